@@ -1,0 +1,40 @@
+# fusionrl: the two commands of the quick start are `make run` and `make test`.
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+
+.PHONY: run test test-unit test-integration bench lint clean
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+## make run: the main job on the embedded default (one machine, every process local)
+run: $(STAMP)
+	$(BIN)/fusion train
+
+## make test: the whole suite (unit + integration over loopback zenoh)
+test: $(STAMP)
+	$(BIN)/pytest -q
+
+test-unit: $(STAMP)
+	$(BIN)/pytest -q -m "not integration and not netns"
+
+test-integration: $(STAMP)
+	$(BIN)/pytest -q -m "integration or netns"
+
+## make bench: every benchmark, figures printed
+bench: $(STAMP)
+	$(BIN)/fusion bench env
+	$(BIN)/fusion bench learner
+	$(BIN)/fusion bench replay
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/mypy fusion actors learner replay models
+
+clean:
+	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,132 @@
+"""Configuration: one frozen pydantic model per role, composed into :class:`Settings`.
+
+Sources, lowest to highest precedence: the defaults here, a TOML file (``--config``), environment
+variables (``FUSION_LEARNER__BATCH_SIZE=64``), CLI options. A bad value fails at start with
+:class:`ConfigError`, whose message names the field (``learner.batch_size``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from fusion.config.actor import ActorConfig
+from fusion.config.arena import ArenaConfig
+from fusion.config.cluster import ClusterConfig
+from fusion.config.learner import ARCHITECTURES, LearnerConfig
+from fusion.config.replay import ReplayConfig
+from fusion.config.zenoh import ZenohConfig
+
+__all__ = [
+    "ARCHITECTURES",
+    "ActorConfig",
+    "ArenaConfig",
+    "ClusterConfig",
+    "ConfigError",
+    "LearnerConfig",
+    "ReplayConfig",
+    "Settings",
+    "ZenohConfig",
+    "load_settings",
+]
+
+
+class ConfigError(ValueError):
+    """An invalid configuration value; the message names each bad field."""
+
+
+class Settings(BaseModel):
+    """Everything a process may need; each role reads its own part."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    zenoh: ZenohConfig = Field(default_factory=ZenohConfig)
+    arena: ArenaConfig = Field(default_factory=ArenaConfig)
+    actor: ActorConfig = Field(default_factory=ActorConfig)
+    replay: ReplayConfig = Field(default_factory=ReplayConfig)
+    learner: LearnerConfig = Field(default_factory=LearnerConfig)
+    cluster: ClusterConfig = Field(default_factory=ClusterConfig)
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # The paper's setup, Sec. V: 1M pool, batch 32, 1.5M batches, RMSProp 1e-4.
+    "paper": {
+        "replay": {"capacity": 1_000_000},
+        "learner": {"batch_size": 32, "total_updates": 1_500_000, "lr": 1e-4},
+    },
+}
+
+
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def load_settings(
+    config_file: str | Path | None = None,
+    overrides: dict[str, dict[str, Any]] | None = None,
+    *,
+    preset: str | None = None,
+) -> Settings:
+    """Build :class:`Settings` from defaults < preset < TOML < env < ``overrides`` (CLI)."""
+    file_values: dict[str, Any] = {}
+    if preset is not None:
+        if preset not in PRESETS:
+            raise ConfigError(f"preset: unknown preset {preset!r}; known: {', '.join(PRESETS)}")
+        file_values = _deep_merge(file_values, PRESETS[preset])
+    if config_file is not None:
+        path = Path(config_file)
+        try:
+            file_values = _deep_merge(file_values, tomllib.loads(path.read_text()))
+        except FileNotFoundError as exc:
+            raise ConfigError(f"config: file {path} does not exist") from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"config: {path} is not valid TOML: {exc}") from exc
+    cli = {k: {f: v for f, v in d.items() if v is not None} for k, d in (overrides or {}).items()}
+    try:
+        return Settings(**_deep_merge(_merge_env_over(file_values), cli))
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(exc)) from exc
+
+
+def _merge_env_over(file_values: dict[str, Any]) -> dict[str, Any]:
+    """File values with every ``FUSION_<SECTION>__<FIELD>`` variable laid over them."""
+    merged = dict(file_values)
+    prefix = "FUSION_"
+    for name, raw in os.environ.items():
+        if not name.startswith(prefix):
+            continue
+        path = name[len(prefix) :].lower().split("__")
+        if len(path) != 2:
+            raise ConfigError(f"{name}: expected FUSION_<SECTION>__<FIELD>, e.g. FUSION_LEARNER__BATCH_SIZE")
+        section, fld = path
+        merged.setdefault(section, {})
+        if isinstance(merged[section], dict):
+            merged[section] = {**merged[section], fld: _parse_env_value(raw)}
+    return merged
+
+
+def _parse_env_value(raw: str) -> Any:
+    """JSON where it parses (numbers, booleans, lists), else the plain string."""
+    try:
+        return json.loads(raw)
+    except ValueError:
+        return raw
+
+
+def format_validation_error(exc: ValidationError) -> str:
+    lines = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"]) or "settings"
+        lines.append(f"{loc}: {err['msg']} (got {err.get('input')!r})")
+    return "invalid configuration:\n  " + "\n  ".join(lines)

@@ -1,0 +1,25 @@
+"""The simulated arena: backend, batch size and the unreliable-sensor model."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from fusion.config.base import RoleConfig
+
+
+class ArenaConfig(RoleConfig):
+    backend: Literal["pybullet", "vector"] = Field(
+        "vector", description="Ray casting and collision backend; vector steps K arenas at once."
+    )
+    max_episode_steps: int = Field(100, ge=1, description="Time limit (paper Sec. V: 100 steps).")
+    sensor_offline_episode_p: float = Field(
+        0.0, ge=0, le=1, description="Probability a remote sensor is offline for a whole episode."
+    )
+    sensor_offline_step_p: float = Field(
+        0.0, ge=0, le=1, description="Probability a remote sensor misses one step's scan."
+    )
+    ray_dropout_p: float = Field(
+        0.0, ge=0, le=1, description="Probability a single ray reads 0 (no echo)."
+    )

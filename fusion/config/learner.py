@@ -1,0 +1,46 @@
+"""The learner: architecture, the double-DQN rule of Sec. V, publishing and checkpoints."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from fusion.config.base import RoleConfig
+
+ARCHITECTURES = ("single", "early-small", "early-large", "late-concat", "late-conv", "late-acc", "acc-dp")
+
+
+class LearnerConfig(RoleConfig):
+    architecture: Literal[
+        "single", "early-small", "early-large", "late-concat", "late-conv", "late-acc", "acc-dp"
+    ] = Field("late-acc", description="Q-network of Table I.")
+    mode: Literal["dqn", "refine"] = Field(
+        "dqn", description="dqn: Eq. 2 with double Q-learning; refine: Eq. 3 from a teacher."
+    )
+    teacher: str | None = Field(None, description="Teacher weights (safetensors) for mode=refine.")
+    total_updates: int = Field(1_500_000, ge=1, description="Budget in minibatches (paper: 1.5M).")
+    batch_size: int = Field(32, ge=1, description="Minibatch size (paper: 32).")
+    lr: float = Field(1e-4, gt=0, description="RMSProp learning rate (paper: 1e-4).")
+    gamma: float = Field(0.99, ge=0, le=1, description="Discount factor.")
+    huber_delta: float = Field(1.0, gt=0, description="Pseudo-Huber delta.")
+    target_update: Literal["soft", "hard"] = Field("soft", description="Slow-moving target kind.")
+    target_tau: float = Field(0.005, gt=0, le=1, description="Soft target update rate per update.")
+    target_period_updates: int = Field(2_000, ge=1, description="Hard target copy period.")
+    droppath_p: float = Field(0.5, ge=0, le=1, description="DropPath rate per remote sensor (refine).")
+    ray_dropout_p: float = Field(0.025, ge=0, le=1, description="Input ray dropout (refine, Sec. V-C).")
+    publish_period_updates: int = Field(100, ge=1, description="Weights are broadcast every N updates.")
+    checkpoint_period_s: float = Field(60.0, gt=0, description="Seconds between checkpoints.")
+    checkpoint_dir: str | None = Field(None, description="Where checkpoints go; None: none.")
+    tensorboard_dir: str | None = Field(None, description="TensorBoard log folder; None: none.")
+    batches_per_fetch: int = Field(16, ge=1, description="Batches fetched per replay query.")
+    prefetch_fetches: int = Field(4, ge=1, description="Queries kept in flight / queued.")
+    device: str = Field("auto", description="auto (CUDA when present), cpu or cuda.")
+    threads: int = Field(2, ge=1, description="torch intra-op threads on CPU.")
+    seed: int = Field(0, description="Seed of the networks' initialisation.")
+
+    @model_validator(mode="after")
+    def _teacher_for_refine(self) -> LearnerConfig:
+        if self.mode == "refine" and not self.teacher:
+            raise ValueError("mode=refine needs teacher (a late-acc weights file)")
+        return self

@@ -1,0 +1,35 @@
+"""`fusion router`: a zenoh router in a Python process, for local runs and tests.
+
+In compose the official ``eclipse/zenoh`` image plays this part with the configs in deploy/.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+
+import zenoh
+
+from fusion.config import ZenohConfig
+from fusion.session import zenoh_config
+
+
+def run_router(cfg: ZenohConfig, *, stop: threading.Event | None = None, ready_file: str | None = None) -> None:
+    """Serve until SIGTERM/SIGINT (or ``stop`` is set)."""
+    if not cfg.listen:
+        raise ValueError("zenoh.listen: a router needs at least one --listen endpoint")
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: stop.set())
+    conf = zenoh_config(cfg, mode="router")
+    session = zenoh.open(conf)
+    try:
+        if ready_file:
+            with open(ready_file, "w") as f:
+                f.write(str(session.zid()))
+        print(f"router {session.zid()} listening on {', '.join(cfg.listen)}", flush=True)
+        while not stop.wait(0.2):
+            pass
+    finally:
+        session.close()

@@ -1,0 +1,52 @@
+"""The one place that builds a zenoh session from :class:`ZenohConfig`.
+
+Multicast scouting is always off (ZENOH.md: unrelated sessions find each other otherwise);
+processes connect to explicit endpoints. Use :func:`open_session` as a context manager: a zenoh
+session that is not closed can hang the process at exit.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from collections.abc import Iterator
+
+import zenoh
+
+from fusion.config import ZenohConfig
+
+
+def zenoh_config(cfg: ZenohConfig, *, mode: str | None = None) -> zenoh.Config:
+    conf = zenoh.Config()
+    chosen = mode or cfg.mode
+    conf.insert_json5("mode", json.dumps(chosen))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/delay", "0")
+    if cfg.connect and chosen != "router":
+        conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    if cfg.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    if chosen == "client":
+        # Keep retrying the router instead of failing at once (ZENOH.md: open() fails
+        # immediately while the router is down unless a timeout is given).
+        conf.insert_json5("connect/timeout_ms", json.dumps(int(cfg.open_timeout_s * 1000)))
+    conf.insert_json5("transport/shared_memory/enabled", json.dumps(bool(cfg.shared_memory)))
+    if cfg.user is not None or cfg.password is not None:
+        if not cfg.user or not cfg.password:
+            raise ValueError("zenoh.user and zenoh.password must be given together")
+        conf.insert_json5(
+            "transport/auth/usrpwd", json.dumps({"user": cfg.user, "password": cfg.password})
+        )
+    if cfg.tls_root_ca:
+        conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(cfg.tls_root_ca))
+    return conf
+
+
+@contextlib.contextmanager
+def open_session(cfg: ZenohConfig, *, mode: str | None = None) -> Iterator[zenoh.Session]:
+    """Open a session and always close it."""
+    session = zenoh.open(zenoh_config(cfg, mode=mode))
+    try:
+        yield session
+    finally:
+        session.close()

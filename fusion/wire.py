@@ -1,0 +1,219 @@
+"""The binary wire schema: one encode, one decode (DESIGN.md, "Message rules").
+
+A message is a fixed little-endian header followed by the arrays of a :class:`Transitions`
+batch as raw bytes, always in the same order. The same layout carries experience from actors
+(``KIND_EXPERIENCE``) and sampled batches from the replay (``KIND_SAMPLE``). Ranges are uint16
+millimetres (a URG-04LX reads 20-5600 mm; 0 means no echo).
+
+:func:`decode` validates everything (magic, schema version, kind, sizes, shapes, action range,
+finite rewards, 0/1 flags, range limits) before it returns, and raises :class:`WireError`
+with a short machine-readable ``reason`` that services count rejects under. Nothing here ever
+unpickles.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+
+import numpy as np
+
+MAGIC = b"FUSN"
+SCHEMA_VERSION = 1
+KIND_EXPERIENCE = 1
+KIND_SAMPLE = 2
+KINDS = (KIND_EXPERIENCE, KIND_SAMPLE)
+
+NUM_SENSORS = 3
+NUM_BEAMS = 128
+NUM_ACTIONS = 7
+MAX_RANGE_MM = 5600
+MAX_SENDER_BYTES = 128
+MAX_COUNT = 1 << 20
+
+# magic, schema version, kind, flags, sensors, beams, count, seq, sender length
+_HEADER = struct.Struct("<4sHBBHHIQH")
+HEADER_BYTES = _HEADER.size
+
+# (name, dtype, per-transition shape as a function of (sensors, beams))
+_FIELDS: tuple[tuple[str, np.dtype, str], ...] = (
+    ("scans_mm", np.dtype("<u2"), "sb"),
+    ("present", np.dtype("u1"), "s"),
+    ("action", np.dtype("u1"), ""),
+    ("reward", np.dtype("<f4"), ""),
+    ("next_scans_mm", np.dtype("<u2"), "sb"),
+    ("next_present", np.dtype("u1"), "s"),
+    ("terminated", np.dtype("u1"), ""),
+    ("truncated", np.dtype("u1"), ""),
+    ("weights_version", np.dtype("<u4"), ""),
+    ("episode_id", np.dtype("<u8"), ""),
+    ("episode_step", np.dtype("<u2"), ""),
+)
+_BOOL_FIELDS = ("present", "next_present", "terminated", "truncated")
+
+
+class WireError(ValueError):
+    """A message that failed validation. ``reason`` is a short counter name."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+@dataclass
+class Transitions:
+    """A batch of N transitions (s, a, r, s') as arrays; the unit of experience and sampling.
+
+    ``present`` masks are bool; scans are uint16 millimetres. ``terminated`` (the episode ended:
+    do not bootstrap) and ``truncated`` (the time limit cut it: bootstrap) stay separate.
+    """
+
+    scans_mm: np.ndarray  # (N, S, B) uint16
+    present: np.ndarray  # (N, S) bool
+    action: np.ndarray  # (N,) uint8
+    reward: np.ndarray  # (N,) float32
+    next_scans_mm: np.ndarray  # (N, S, B) uint16
+    next_present: np.ndarray  # (N, S) bool
+    terminated: np.ndarray  # (N,) bool
+    truncated: np.ndarray  # (N,) bool
+    weights_version: np.ndarray  # (N,) uint32
+    episode_id: np.ndarray  # (N,) uint64
+    episode_step: np.ndarray  # (N,) uint16
+    _len: int = field(init=False, repr=False, default=0)
+
+    def __post_init__(self) -> None:
+        self._len = int(self.action.shape[0])
+
+    def __len__(self) -> int:
+        return self._len
+
+    @classmethod
+    def empty(cls, n: int, *, sensors: int = NUM_SENSORS, beams: int = NUM_BEAMS) -> Transitions:
+        arrays = {}
+        for name, dtype, dims in _FIELDS:
+            shape = (n, *_dims(dims, sensors, beams))
+            out_dtype = np.bool_ if name in _BOOL_FIELDS else dtype.newbyteorder("=")
+            arrays[name] = np.zeros(shape, dtype=out_dtype)
+        return cls(**arrays)
+
+    @classmethod
+    def concat(cls, parts: list[Transitions]) -> Transitions:
+        return cls(**{name: np.concatenate([getattr(p, name) for p in parts]) for name, _, _ in _FIELDS})
+
+    def select(self, index: np.ndarray | slice) -> Transitions:
+        return Transitions(**{name: getattr(self, name)[index] for name, _, _ in _FIELDS})
+
+
+@dataclass(frozen=True)
+class Header:
+    kind: int
+    sender: str
+    seq: int
+    count: int
+    sensors: int
+    beams: int
+
+
+def field_names() -> tuple[str, ...]:
+    return tuple(name for name, _, _ in _FIELDS)
+
+
+def _dims(dims: str, sensors: int, beams: int) -> tuple[int, ...]:
+    return tuple(sensors if d == "s" else beams for d in dims)
+
+
+def scans_to_mm(scans_m: np.ndarray) -> np.ndarray:
+    """Metres (float) -> uint16 millimetres, rounded, clipped to the sensor's range."""
+    mm = np.rint(np.asarray(scans_m, dtype=np.float64) * 1000.0)
+    return np.clip(mm, 0, MAX_RANGE_MM).astype(np.uint16)
+
+
+def mm_to_scans(scans_mm: np.ndarray) -> np.ndarray:
+    """uint16 millimetres -> float32 metres."""
+    return np.asarray(scans_mm, dtype=np.float32) * np.float32(0.001)
+
+
+def message_bytes(count: int, *, sender: str, sensors: int = NUM_SENSORS, beams: int = NUM_BEAMS) -> int:
+    per = sum(dt.itemsize * int(np.prod(_dims(d, sensors, beams), dtype=np.int64)) for _, dt, d in _FIELDS)
+    return HEADER_BYTES + len(sender.encode()) + per * count
+
+
+def encode(batch: Transitions, *, kind: int, sender: str, seq: int) -> bytes:
+    """Serialise ``batch``; the inverse of :func:`decode`."""
+    if kind not in KINDS:
+        raise ValueError(f"unknown message kind {kind}")
+    sender_b = sender.encode("utf-8")
+    if len(sender_b) > MAX_SENDER_BYTES:
+        raise ValueError(f"sender id longer than {MAX_SENDER_BYTES} bytes: {sender!r}")
+    n = len(batch)
+    sensors, beams = batch.scans_mm.shape[1:] if batch.scans_mm.ndim == 3 else (NUM_SENSORS, NUM_BEAMS)
+    parts = [_HEADER.pack(MAGIC, SCHEMA_VERSION, kind, 0, sensors, beams, n, seq, len(sender_b)), sender_b]
+    for name, dtype, dims in _FIELDS:
+        arr = np.ascontiguousarray(getattr(batch, name), dtype=dtype)
+        expected = (n, *_dims(dims, sensors, beams))
+        if arr.shape != expected:
+            raise ValueError(f"field {name} has shape {arr.shape}, expected {expected}")
+        parts.append(arr.tobytes())
+    return b"".join(parts)
+
+
+def decode(
+    data: bytes | bytearray | memoryview,
+    *,
+    expect_kind: int | None = None,
+    sensors: int = NUM_SENSORS,
+    beams: int = NUM_BEAMS,
+) -> tuple[Header, Transitions]:
+    """Parse and validate a message. Raises :class:`WireError` naming the reason."""
+    buf = memoryview(data).cast("B") if not isinstance(data, bytes) else data
+    if len(buf) < HEADER_BYTES:
+        raise WireError("truncated", f"{len(buf)} bytes is shorter than the {HEADER_BYTES}-byte header")
+    magic, version, kind, flags, s, b, count, seq, sender_len = _HEADER.unpack_from(buf, 0)
+    if magic != MAGIC:
+        raise WireError("bad_magic", f"magic {bytes(magic)!r} is not {MAGIC!r}")
+    if version != SCHEMA_VERSION:
+        raise WireError("bad_version", f"schema version {version}, this build speaks {SCHEMA_VERSION}")
+    if kind not in KINDS or (expect_kind is not None and kind != expect_kind):
+        raise WireError("bad_kind", f"message kind {kind}, expected {expect_kind or KINDS}")
+    if flags != 0:
+        raise WireError("bad_flags", f"header flags {flags:#x}, expected 0")
+    if (s, b) != (sensors, beams):
+        raise WireError("bad_shape", f"{s} sensors x {b} beams, expected {sensors} x {beams}")
+    if count == 0 or count > MAX_COUNT:
+        raise WireError("bad_count", f"count {count} outside 1..{MAX_COUNT}")
+    if sender_len > MAX_SENDER_BYTES:
+        raise WireError("bad_sender", f"sender id of {sender_len} bytes")
+    offset = HEADER_BYTES
+    try:
+        sender = bytes(buf[offset : offset + sender_len]).decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise WireError("bad_sender", "sender id is not UTF-8") from exc
+    offset += sender_len
+    expected = message_bytes(count, sender="x" * sender_len, sensors=s, beams=b)
+    if len(buf) != expected:
+        raise WireError("bad_size", f"{len(buf)} bytes, header implies {expected}")
+    arrays: dict[str, np.ndarray] = {}
+    for name, dtype, dims in _FIELDS:
+        shape = (count, *_dims(dims, s, b))
+        n_items = int(np.prod(shape))
+        arr = np.frombuffer(buf, dtype=dtype, count=n_items, offset=offset).reshape(shape)
+        offset += n_items * dtype.itemsize
+        arrays[name] = arr
+    _validate(arrays)
+    for name in _BOOL_FIELDS:
+        arrays[name] = arrays[name].view(np.bool_)
+    return Header(kind, sender, seq, count, s, b), Transitions(**arrays)
+
+
+def _validate(a: dict[str, np.ndarray]) -> None:
+    for name in _BOOL_FIELDS:
+        if a[name].max(initial=0) > 1:
+            raise WireError("bad_flag", f"{name} holds values other than 0 and 1")
+    if a["action"].max(initial=0) >= NUM_ACTIONS:
+        raise WireError("bad_action", f"action {int(a['action'].max())} outside 0..{NUM_ACTIONS - 1}")
+    if not np.isfinite(a["reward"]).all():
+        raise WireError("bad_reward", "reward is NaN or infinite")
+    for name in ("scans_mm", "next_scans_mm"):
+        if a[name].max(initial=0) > MAX_RANGE_MM:
+            raise WireError("bad_range", f"{name} holds {int(a[name].max())} mm > {MAX_RANGE_MM} mm")
