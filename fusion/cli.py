@@ -80,7 +80,16 @@ def router(
 def _register_roles() -> None:
     import importlib
 
-    for name in ("actors.cli", "models.cli", "replay.cli", "learner.cli", "fusion.cluster_cli"):
+    for name in (
+        "actors.cli",
+        "actors.actor_cli",
+        "models.cli",
+        "replay.cli",
+        "learner.cli",
+        "fusion.cluster_cli",
+        "fusion.deploy_cli",
+        "fusion.experiments_cli",
+    ):
         try:
             module = importlib.import_module(name)
         except ModuleNotFoundError as exc:
