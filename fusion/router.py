@@ -14,7 +14,9 @@ from fusion.config import ZenohConfig
 from fusion.session import zenoh_config
 
 
-def run_router(cfg: ZenohConfig, *, stop: threading.Event | None = None, ready_file: str | None = None) -> None:
+def run_router(
+    cfg: ZenohConfig, *, stop: threading.Event | None = None, ready_file: str | None = None
+) -> None:
     """Serve until SIGTERM/SIGINT (or ``stop`` is set)."""
     if not cfg.listen:
         raise ValueError("zenoh.listen: a router needs at least one --listen endpoint")

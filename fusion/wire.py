@@ -99,7 +99,9 @@ class Transitions:
 
     @classmethod
     def concat(cls, parts: list[Transitions]) -> Transitions:
-        return cls(**{name: np.concatenate([getattr(p, name) for p in parts]) for name, _, _ in _FIELDS})
+        return cls(
+            **{name: np.concatenate([getattr(p, name) for p in parts]) for name, _, _ in _FIELDS}
+        )
 
     def select(self, index: np.ndarray | slice) -> Transitions:
         return Transitions(**{name: getattr(self, name)[index] for name, _, _ in _FIELDS})
@@ -134,8 +136,12 @@ def mm_to_scans(scans_mm: np.ndarray) -> np.ndarray:
     return np.asarray(scans_mm, dtype=np.float32) * np.float32(0.001)
 
 
-def message_bytes(count: int, *, sender: str, sensors: int = NUM_SENSORS, beams: int = NUM_BEAMS) -> int:
-    per = sum(dt.itemsize * int(np.prod(_dims(d, sensors, beams), dtype=np.int64)) for _, dt, d in _FIELDS)
+def message_bytes(
+    count: int, *, sender: str, sensors: int = NUM_SENSORS, beams: int = NUM_BEAMS
+) -> int:
+    per = sum(
+        dt.itemsize * int(np.prod(_dims(d, sensors, beams), dtype=np.int64)) for _, dt, d in _FIELDS
+    )
     return HEADER_BYTES + len(sender.encode()) + per * count
 
 
@@ -147,8 +153,13 @@ def encode(batch: Transitions, *, kind: int, sender: str, seq: int) -> bytes:
     if len(sender_b) > MAX_SENDER_BYTES:
         raise ValueError(f"sender id longer than {MAX_SENDER_BYTES} bytes: {sender!r}")
     n = len(batch)
-    sensors, beams = batch.scans_mm.shape[1:] if batch.scans_mm.ndim == 3 else (NUM_SENSORS, NUM_BEAMS)
-    parts = [_HEADER.pack(MAGIC, SCHEMA_VERSION, kind, 0, sensors, beams, n, seq, len(sender_b)), sender_b]
+    sensors, beams = (
+        batch.scans_mm.shape[1:] if batch.scans_mm.ndim == 3 else (NUM_SENSORS, NUM_BEAMS)
+    )
+    parts = [
+        _HEADER.pack(MAGIC, SCHEMA_VERSION, kind, 0, sensors, beams, n, seq, len(sender_b)),
+        sender_b,
+    ]
     for name, dtype, dims in _FIELDS:
         arr = np.ascontiguousarray(getattr(batch, name), dtype=dtype)
         expected = (n, *_dims(dims, sensors, beams))
@@ -168,12 +179,16 @@ def decode(
     """Parse and validate a message. Raises :class:`WireError` naming the reason."""
     buf = memoryview(data).cast("B") if not isinstance(data, bytes) else data
     if len(buf) < HEADER_BYTES:
-        raise WireError("truncated", f"{len(buf)} bytes is shorter than the {HEADER_BYTES}-byte header")
+        raise WireError(
+            "truncated", f"{len(buf)} bytes is shorter than the {HEADER_BYTES}-byte header"
+        )
     magic, version, kind, flags, s, b, count, seq, sender_len = _HEADER.unpack_from(buf, 0)
     if magic != MAGIC:
         raise WireError("bad_magic", f"magic {bytes(magic)!r} is not {MAGIC!r}")
     if version != SCHEMA_VERSION:
-        raise WireError("bad_version", f"schema version {version}, this build speaks {SCHEMA_VERSION}")
+        raise WireError(
+            "bad_version", f"schema version {version}, this build speaks {SCHEMA_VERSION}"
+        )
     if kind not in KINDS or (expect_kind is not None and kind != expect_kind):
         raise WireError("bad_kind", f"message kind {kind}, expected {expect_kind or KINDS}")
     if flags != 0:
@@ -211,9 +226,13 @@ def _validate(a: dict[str, np.ndarray]) -> None:
         if a[name].max(initial=0) > 1:
             raise WireError("bad_flag", f"{name} holds values other than 0 and 1")
     if a["action"].max(initial=0) >= NUM_ACTIONS:
-        raise WireError("bad_action", f"action {int(a['action'].max())} outside 0..{NUM_ACTIONS - 1}")
+        raise WireError(
+            "bad_action", f"action {int(a['action'].max())} outside 0..{NUM_ACTIONS - 1}"
+        )
     if not np.isfinite(a["reward"]).all():
         raise WireError("bad_reward", "reward is NaN or infinite")
     for name in ("scans_mm", "next_scans_mm"):
         if a[name].max(initial=0) > MAX_RANGE_MM:
-            raise WireError("bad_range", f"{name} holds {int(a[name].max())} mm > {MAX_RANGE_MM} mm")
+            raise WireError(
+                "bad_range", f"{name} holds {int(a[name].max())} mm > {MAX_RANGE_MM} mm"
+            )

@@ -108,7 +108,9 @@ def _merge_env_over(file_values: dict[str, Any]) -> dict[str, Any]:
             continue
         path = name[len(prefix) :].lower().split("__")
         if len(path) != 2:
-            raise ConfigError(f"{name}: expected FUSION_<SECTION>__<FIELD>, e.g. FUSION_LEARNER__BATCH_SIZE")
+            raise ConfigError(
+                f"{name}: expected FUSION_<SECTION>__<FIELD>, e.g. FUSION_LEARNER__BATCH_SIZE"
+            )
         section, fld = path
         merged.setdefault(section, {})
         if isinstance(merged[section], dict):

@@ -16,8 +16,12 @@ class ActorConfig(RoleConfig):
         100_000.0, gt=0, description="e-folding learner steps of the exponential annealing."
     )
     apex_epsilons: bool = Field(False, description="Ape-X fixed per-actor epsilons instead.")
-    apex_alpha: float = Field(7.0, gt=0, description="Ape-X epsilon_i = 0.4 ** (1 + i/(N-1) * alpha).")
-    policy: str = Field("epsilon-greedy", description="epsilon-greedy, or teacher-greedy for refinement data.")
+    apex_alpha: float = Field(
+        7.0, gt=0, description="Ape-X epsilon_i = 0.4 ** (1 + i/(N-1) * alpha)."
+    )
+    policy: str = Field(
+        "epsilon-greedy", description="epsilon-greedy, or teacher-greedy for refinement data."
+    )
     publish_batch: int = Field(256, ge=1, description="Transitions per experience message.")
     insert_queue: int = Field(64, ge=1, description="Messages queued before back-pressure.")
     weights_poll_s: float = Field(5.0, gt=0, description="Fallback poll of weights/latest.")

@@ -8,7 +8,15 @@ from pydantic import Field, model_validator
 
 from fusion.config.base import RoleConfig
 
-ARCHITECTURES = ("single", "early-small", "early-large", "late-concat", "late-conv", "late-acc", "acc-dp")
+ARCHITECTURES = (
+    "single",
+    "early-small",
+    "early-large",
+    "late-concat",
+    "late-conv",
+    "late-acc",
+    "acc-dp",
+)
 
 
 class LearnerConfig(RoleConfig):
@@ -27,9 +35,15 @@ class LearnerConfig(RoleConfig):
     target_update: Literal["soft", "hard"] = Field("soft", description="Slow-moving target kind.")
     target_tau: float = Field(0.005, gt=0, le=1, description="Soft target update rate per update.")
     target_period_updates: int = Field(2_000, ge=1, description="Hard target copy period.")
-    droppath_p: float = Field(0.5, ge=0, le=1, description="DropPath rate per remote sensor (refine).")
-    ray_dropout_p: float = Field(0.025, ge=0, le=1, description="Input ray dropout (refine, Sec. V-C).")
-    publish_period_updates: int = Field(100, ge=1, description="Weights are broadcast every N updates.")
+    droppath_p: float = Field(
+        0.5, ge=0, le=1, description="DropPath rate per remote sensor (refine)."
+    )
+    ray_dropout_p: float = Field(
+        0.025, ge=0, le=1, description="Input ray dropout (refine, Sec. V-C)."
+    )
+    publish_period_updates: int = Field(
+        100, ge=1, description="Weights are broadcast every N updates."
+    )
     checkpoint_period_s: float = Field(60.0, gt=0, description="Seconds between checkpoints.")
     checkpoint_dir: str | None = Field(None, description="Where checkpoints go; None: none.")
     tensorboard_dir: str | None = Field(None, description="TensorBoard log folder; None: none.")

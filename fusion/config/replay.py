@@ -8,7 +8,9 @@ from fusion.config.base import RoleConfig
 
 
 class ReplayConfig(RoleConfig):
-    capacity: int = Field(1_000_000, ge=1, description="Transitions kept; FIFO eviction (paper Sec. V).")
+    capacity: int = Field(
+        1_000_000, ge=1, description="Transitions kept; FIFO eviction (paper Sec. V)."
+    )
     min_size_to_sample: int = Field(
         1_000, ge=1, description="No sample is served before the table holds this many."
     )

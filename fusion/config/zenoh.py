@@ -52,6 +52,10 @@ class ZenohConfig(RoleConfig):
     def _endpoints(cls, v: tuple[str, ...]) -> tuple[str, ...]:
         for ep in v:
             proto, sep, rest = ep.partition("/")
-            if not sep or proto not in ("tcp", "tls", "udp", "quic", "unixsock-stream", "ws") or not rest:
+            if (
+                not sep
+                or proto not in ("tcp", "tls", "udp", "quic", "unixsock-stream", "ws")
+                or not rest
+            ):
                 raise ValueError(f"endpoint {ep!r} is not PROTO/ADDRESS (e.g. tcp/127.0.0.1:7447)")
         return v
