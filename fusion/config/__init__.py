@@ -17,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from fusion.config.actor import ActorConfig
 from fusion.config.arena import ArenaConfig
-from fusion.config.cluster import ClusterConfig
+from fusion.config.cluster import LOCAL_PRESET, ClusterConfig
 from fusion.config.learner import ARCHITECTURES, LearnerConfig
 from fusion.config.replay import ReplayConfig
 from fusion.config.zenoh import ZenohConfig
@@ -59,6 +59,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "replay": {"capacity": 1_000_000},
         "learner": {"batch_size": 32, "total_updates": 1_500_000, "lr": 1e-4},
     },
+    # The quick run of `fusion train` / `make run` (fusion/config/cluster.py).
+    "local": LOCAL_PRESET,
 }
 
 
