@@ -1,0 +1,409 @@
+"""Greedy evaluation of a policy from fixed start configurations (paper Sec. V-B, V-C).
+
+The paper "randomly generated 100 start poses for the robot and the can, evaluated each policy
+for each of these start configurations and capture[d] the total return" (Sec. V-B). So that
+every model meets the same starts, the 100 configurations are drawn once, by
+:func:`draw_configs` with the arena's own sampler, and shipped in ``actors/data/eval_configs.json``.
+
+One evaluation runs every configuration at once on the vector backend (one batched forward pass
+per step), greedily (argmax Q, ties to the lowest action), with the remote sensors forced off
+or on by a sensor set (Fig. 5: "all" vs "robot"). Nothing in it is random except the random
+baseline, whose actions come from ``seed``; with the arena's fault model switched off the
+results are a function of (policy, configurations, sensors, seed) alone.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:  # torch stays out of import time
+    import torch
+
+    from fusion.config import ArenaConfig
+
+__all__ = [
+    "CONFIG_COLUMNS",
+    "DEFAULT_CONFIGS",
+    "SENSOR_SETS",
+    "WITHIN_M",
+    "EvalResult",
+    "draw_configs",
+    "evaluate",
+    "load_configs",
+    "save_configs",
+]
+
+# robot (x, y, yaw) then can (x, y): metres and radians in the arena's world frame.
+CONFIG_COLUMNS = ("robot_x", "robot_y", "robot_yaw", "can_x", "can_y")
+DEFAULT_CONFIGS = Path(__file__).resolve().parent / "data" / "eval_configs.json"
+# The seed the shipped file was drawn with (any fixed number; this one is the paper's year).
+DEFAULT_CONFIG_SEED = 2017
+
+# Which sensors are present: robot, corner 1, corner 2 (the observation's sensor order).
+SENSOR_SETS: dict[str, tuple[bool, bool, bool]] = {
+    "all": (True, True, True),
+    "robot": (True, False, False),
+    "robot+corner1": (True, True, False),
+    "robot+corner2": (True, False, True),
+}
+
+# Fig. 6 and the text of Sec. V-C: "All methods end in a 10 cm radius ... in more than half".
+WITHIN_M = 0.10
+
+NUM_ACTIONS = 7  # actors.arena.world.NUM_ACTIONS; kept here so the random policy needs no arena
+
+# A policy is a weights path, a LoadedWeights, a torch module, "random", or a plain function
+# (scans (B,3,128) float32, present (B,3) bool) -> actions (B,) int.
+PolicyFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+class EvalError(ValueError):
+    """A bad evaluation input (configurations, sensor set, policy); the message names it."""
+
+
+# ----------------------------------------------------------------------------- configurations
+
+
+def draw_configs(n: int, seed: int) -> np.ndarray:
+    """Draw ``n`` collision-free start configurations with the arena's own sampler.
+
+    One env reset with ``seed`` and then reset ``n - 1`` more times continues one random
+    stream, so the result depends on ``(n, seed)`` only and the first ``k`` rows of a longer draw
+    equal a draw of ``k``.
+    """
+    if n < 1:
+        raise EvalError(f"n={n}: need at least one configuration")
+    from actors.arena import SearchPickEnv
+    from fusion.config import ArenaConfig
+
+    env = SearchPickEnv(backend="vector", config=ArenaConfig())
+    rows = []
+    try:
+        for i in range(n):
+            _, info = env.reset(seed=seed if i == 0 else None)
+            robot = np.asarray(info["robot"], dtype=np.float64).reshape(3)
+            can = np.asarray(info["can"], dtype=np.float64).reshape(2)
+            rows.append(np.concatenate([robot, can]))
+    finally:
+        env.close()
+    return np.stack(rows)
+
+
+def save_configs(path: str | Path, configs: np.ndarray, *, seed: int | None = None) -> None:
+    """Write configurations as JSON (the shipped data file's format)."""
+    configs = _check_configs(configs, where=str(path))
+    doc = {
+        "about": "Fixed start configurations of `fusion eval` (paper Sec. V-B).",
+        "generator": f"actors.evaluation.draw_configs({len(configs)}, seed={seed})",
+        "seed": seed,
+        "columns": list(CONFIG_COLUMNS),
+        "configs": [[float(v) for v in row] for row in configs],
+    }
+    Path(path).write_text(json.dumps(doc, indent=1) + "\n")
+
+
+def load_configs(path: str | Path | None = None) -> np.ndarray:
+    """The fixed start configurations, (N, 5) float64: robot x, y, yaw, can x, y.
+
+    ``path`` defaults to the shipped ``actors/data/eval_configs.json``. A file may be this
+    JSON format (an object with ``configs``, or a bare list of rows).
+    """
+    p = Path(path) if path is not None else DEFAULT_CONFIGS
+    try:
+        doc = json.loads(p.read_text())
+    except FileNotFoundError as exc:
+        raise EvalError(f"configs file {p} does not exist") from exc
+    except json.JSONDecodeError as exc:
+        raise EvalError(f"configs file {p} is not JSON: {exc}") from exc
+    rows = doc["configs"] if isinstance(doc, dict) and "configs" in doc else doc
+    return _check_configs(np.asarray(rows, dtype=np.float64), where=str(p))
+
+
+def configs_digest(configs: np.ndarray) -> str:
+    """A short hash of the configurations, recorded with every result (same starts or not)."""
+    data = np.ascontiguousarray(configs, dtype="<f8").tobytes()
+    return hashlib.sha256(data).hexdigest()[:16]
+
+
+def _check_configs(configs: np.ndarray, *, where: str) -> np.ndarray:
+    configs = np.asarray(configs, dtype=np.float64)
+    if configs.ndim != 2 or configs.shape[1] != len(CONFIG_COLUMNS) or len(configs) == 0:
+        raise EvalError(
+            f"{where}: configurations must be a non-empty (N, 5) array "
+            f"({', '.join(CONFIG_COLUMNS)}), got shape {configs.shape}"
+        )
+    if not np.all(np.isfinite(configs)):
+        raise EvalError(f"{where}: configurations hold non-finite values")
+    return configs
+
+
+# ----------------------------------------------------------------------------- results
+
+
+@dataclass
+class EvalResult:
+    """Per-episode outcomes of one evaluation, in the order of the configurations."""
+
+    returns: np.ndarray  # (N,) float64, undiscounted sum of rewards
+    successes: np.ndarray  # (N,) bool, the episode ended with a successful grip
+    final_distances: np.ndarray  # (N,) float64 metres, can to grip spot at the episode's end
+    lengths: np.ndarray  # (N,) int64 env steps
+    sensors: str = "all"
+    policy: str = ""
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, float]:
+        """The figures of the report's table (and Fig. 4-6), as plain floats."""
+        return summarize(self.returns, self.successes, self.final_distances)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "schema": "fusion.eval/1",
+            "policy": self.policy,
+            "sensors": self.sensors,
+            **self.meta,
+            "summary": self.summary(),
+            "returns": [float(v) for v in self.returns],
+            "successes": [bool(v) for v in self.successes],
+            "final_distances_m": [float(v) for v in self.final_distances],
+            "lengths": [int(v) for v in self.lengths],
+        }
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> EvalResult:
+        known = {
+            "schema",
+            "policy",
+            "sensors",
+            "summary",
+            "returns",
+            "successes",
+            "final_distances_m",
+            "lengths",
+        }
+        try:
+            return cls(
+                returns=np.asarray(doc["returns"], dtype=np.float64),
+                successes=np.asarray(doc["successes"], dtype=bool),
+                final_distances=np.asarray(doc["final_distances_m"], dtype=np.float64),
+                lengths=np.asarray(doc.get("lengths", []), dtype=np.int64),
+                sensors=str(doc.get("sensors", "all")),
+                policy=str(doc.get("policy", "")),
+                meta={k: v for k, v in doc.items() if k not in known},
+            )
+        except KeyError as exc:
+            raise EvalError(f"evaluation record lacks {exc.args[0]!r}") from exc
+
+
+def summarize(
+    returns: np.ndarray, successes: np.ndarray, final_distances: np.ndarray
+) -> dict[str, float]:
+    """Median and interquartile range of the returns (numpy's linear quantiles), success rate,
+    share of episodes ending within :data:`WITHIN_M` of the grip spot."""
+    r = np.asarray(returns, dtype=np.float64)
+    d = np.asarray(final_distances, dtype=np.float64)
+    q25, q50, q75 = np.quantile(r, [0.25, 0.5, 0.75])
+    return {
+        "episodes": float(len(r)),
+        "mean_return": float(r.mean()),
+        "median_return": float(q50),
+        "q25_return": float(q25),
+        "q75_return": float(q75),
+        "iqr_return": float(q75 - q25),
+        "success_rate": float(np.mean(np.asarray(successes, dtype=bool))),
+        "within_10cm": float(np.mean(d <= WITHIN_M)),
+        "median_final_distance_m": float(np.median(d)),
+    }
+
+
+# ----------------------------------------------------------------------------- policies
+
+
+def resolve_policy(policy: Any, *, device: str = "cpu") -> tuple[PolicyFn, dict[str, Any]]:
+    """Turn what the caller gave into ``fn(scans, present) -> actions`` plus metadata."""
+    if isinstance(policy, str) and policy == "random":
+        return _random_policy_placeholder, {"policy_kind": "random", "architecture": None}
+    if isinstance(policy, str | Path):
+        path = Path(policy)
+        if not path.exists():
+            raise EvalError(f"weights file {path} does not exist")
+        from models import weights
+
+        loaded = weights.load(path)
+        fn, meta = resolve_policy(loaded, device=device)
+        return fn, {**meta, "weights": str(path)}
+    import torch
+
+    if isinstance(policy, torch.nn.Module):
+        return _greedy(policy, device), {"policy_kind": "greedy", "architecture": None}
+    if hasattr(policy, "state_dict") and hasattr(policy, "architecture"):  # LoadedWeights
+        from models import weights
+
+        net = weights.build(policy)
+        meta = {
+            "policy_kind": "greedy",
+            "architecture": policy.architecture,
+            "weights_version": int(policy.version),
+            "learner_step": int(policy.learner_step),
+        }
+        return _greedy(net, device), meta
+    if callable(policy):
+        return policy, {"policy_kind": "function", "architecture": None}
+    raise EvalError(
+        f"policy {policy!r}: expected a weights path, LoadedWeights, torch module, function "
+        "or 'random'"
+    )
+
+
+def _random_policy_placeholder(scans: np.ndarray, present: np.ndarray) -> np.ndarray:
+    raise RuntimeError("the random policy is drawn inside evaluate() from its seed")
+
+
+def _greedy(net: torch.nn.Module, device: str) -> PolicyFn:
+    import torch
+
+    net = net.to(device).eval()
+
+    def act(scans: np.ndarray, present: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            q = net(
+                torch.as_tensor(scans, dtype=torch.float32, device=device),
+                torch.as_tensor(present, dtype=torch.bool, device=device),
+            )
+        return q.argmax(dim=1).cpu().numpy()  # ties: the lowest action index
+
+    return act
+
+
+# ----------------------------------------------------------------------------- rollouts
+
+
+def _make_vector_env(num_envs: int, config: ArenaConfig, seed: int) -> Any:
+    """The batched arena (a seam the unit tests replace with a fake)."""
+    from actors.arena import VectorArena
+
+    return VectorArena(num_envs, config=config, seed=seed)
+
+
+def apply_sensor_set(
+    scans: np.ndarray, present: np.ndarray, sensors: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """Force the sensor set: an absent sensor reads zeros and ``present`` False (as the arena's
+    offline sensor does); a sensor the set keeps is left as the arena gave it."""
+    keep = np.asarray(sensor_mask(sensors))
+    scans = np.where(keep[None, :, None], scans, np.float32(0)).astype(np.float32, copy=False)
+    present = np.logical_and(np.asarray(present, dtype=bool), keep[None, :])
+    return scans, present
+
+
+def sensor_mask(sensors: str) -> tuple[bool, bool, bool]:
+    try:
+        return SENSOR_SETS[sensors]
+    except KeyError:
+        raise EvalError(f"sensors={sensors!r}: choose one of {', '.join(SENSOR_SETS)}") from None
+
+
+def evaluate(
+    policy: Any,
+    *,
+    configs: np.ndarray,
+    sensors: str = "all",
+    seed: int = 0,
+    arena: ArenaConfig | None = None,
+    device: str = "cpu",
+) -> EvalResult:
+    """Run ``policy`` once from every configuration, all at once, and collect the outcomes.
+
+    ``policy``: a weights path, ``models.weights.LoadedWeights``, a torch module called as
+    ``net(scans, present) -> (B, 7)`` (acted on greedily), a function returning actions, or
+    ``"random"`` (uniform actions from ``seed``). ``arena`` defaults to the arena's defaults with
+    every fault probability at 0, so that only ``sensors`` decides what is missing.
+    """
+    from fusion.config import ArenaConfig
+
+    configs = _check_configs(configs, where="configs")
+    mask = sensor_mask(sensors)
+    act, meta = resolve_policy(policy, device=device)
+    random_policy = meta["policy_kind"] == "random"
+    rng = np.random.default_rng(seed)
+    cfg = arena or ArenaConfig(
+        backend="vector", sensor_offline_episode_p=0.0, sensor_offline_step_p=0.0, ray_dropout_p=0.0
+    )
+    n = len(configs)
+    env = _make_vector_env(n, cfg, seed)
+    returns = np.zeros(n, dtype=np.float64)
+    lengths = np.zeros(n, dtype=np.int64)
+    successes = np.zeros(n, dtype=bool)
+    final_d = np.full(n, np.nan, dtype=np.float64)
+    done = np.zeros(n, dtype=bool)
+    try:
+        obs, info = env.reset(
+            seed=seed, options={"robot": configs[:, :3].copy(), "can": configs[:, 3:].copy()}
+        )
+        # A guard against an env that never ends: the time limit plus slack.
+        for _ in range(cfg.max_episode_steps + 1):
+            if done.all():
+                break
+            scans, present = apply_sensor_set(
+                np.asarray(obs["scans"], dtype=np.float32), obs["present"], sensors
+            )
+            if random_policy:
+                actions = rng.integers(0, NUM_ACTIONS, size=n)
+            else:
+                actions = np.asarray(act(scans, present)).astype(np.int64).reshape(n)
+            # Envs already finished keep stepping in their next (autoreset) episode; harmless
+            # and ignored, so the batch keeps one shape.
+            obs, reward, terminated, truncated, info = env.step(actions)
+            live = ~done
+            returns[live] += np.asarray(reward, dtype=np.float64)[live]
+            lengths[live] += 1
+            ended = live & (np.asarray(terminated, bool) | np.asarray(truncated, bool))
+            if ended.any():
+                dist, succ = _final_values(info, n)
+                final_d[ended] = dist[ended]
+                successes[ended] = succ[ended]
+                done |= ended
+    finally:
+        env.close()
+    if not done.all():
+        raise EvalError(
+            f"{int((~done).sum())} episodes did not end within {cfg.max_episode_steps} steps"
+        )
+    meta.update(
+        {
+            "seed": seed,
+            "episodes": n,
+            "configs_sha256": configs_digest(configs),
+            "sensor_mask": list(mask),
+            "max_episode_steps": cfg.max_episode_steps,
+        }
+    )
+    label = (
+        "random"
+        if random_policy
+        else str(meta.get("weights", meta.get("architecture") or "policy"))
+    )
+    return EvalResult(
+        returns, successes, final_d, lengths, sensors=sensors, policy=label, meta=meta
+    )
+
+
+def _final_values(info: dict[str, Any], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Distance and success at the step an episode ended.
+
+    SAME_STEP autoreset: where the arena gives ``final_info`` (gymnasium's convention) the ended
+    episode's values are there; the top-level arrays are taken otherwise.
+    """
+    src = info.get("final_info", info)
+    if not isinstance(src, dict) or "distance" not in src:
+        src = info
+    dist = np.asarray(src["distance"], dtype=np.float64).reshape(n)
+    succ = np.asarray(src["success"], dtype=bool).reshape(n)
+    return dist, succ
