@@ -1,0 +1,156 @@
+"""The report: figures from a small fixture, and a table whose numbers are computed by hand."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from actors.evaluation import EvalResult
+from learner import report
+
+
+def _record(
+    model: str, sensors: str, returns: list[float], dists: list[float], succ: list[bool]
+) -> dict:
+    res = EvalResult(
+        returns=np.asarray(returns, float),
+        successes=np.asarray(succ, bool),
+        final_distances=np.asarray(dists, float),
+        lengths=np.full(len(returns), 100),
+        sensors=sensors,
+        policy="random" if model == "random" else f"results/{model}.safetensors",
+        meta={"model": model},
+    )
+    return res.to_dict()
+
+
+FIXTURE = {
+    # model, sensors: returns, final distances (m), successes
+    ("single", "all"): (
+        [-10.0, -8.0, -6.0, -4.0, -2.0],
+        [0.3, 0.2, 0.05, 0.01, 0.5],
+        [0, 0, 1, 1, 0],
+    ),
+    ("late-acc", "all"): ([-5.0, -4.0, -3.0, -1.0], [0.02, 0.08, 0.1, 0.4], [1, 1, 0, 0]),
+    ("late-acc", "robot"): ([-40.0, -30.0, -20.0], [0.9, 0.8, 0.05], [0, 0, 0]),
+    ("acc-dp", "all"): ([-5.0, -3.5, -3.0, -1.0], [0.02, 0.03, 0.04, 0.4], [1, 1, 1, 0]),
+    ("acc-dp", "robot"): ([-9.0, -6.0, -5.0], [0.3, 0.05, 0.06], [0, 1, 1]),
+    ("random", "all"): ([-60.0, -50.0, -45.0, -30.0], [1.0, 0.7, 0.6, 0.9], [0, 0, 0, 0]),
+}
+
+
+@pytest.fixture
+def evals_dir(tmp_path: Path) -> Path:
+    d = tmp_path / "evals"
+    d.mkdir()
+    for (model, sensors), (r, dist, s) in FIXTURE.items():
+        doc = _record(model, sensors, r, dist, [bool(x) for x in s])
+        (d / f"{model}__{sensors}.json").write_text(json.dumps(doc))
+    (d / "notes.json").write_text("{}")  # not an evaluation record: ignored
+    return d
+
+
+@pytest.fixture
+def runs_dir(tmp_path: Path) -> Path:
+    runs = tmp_path / "runs"
+    # A run that logged JSONL records, with a line cut short by a crash.
+    jl = runs / "repro-single"
+    jl.mkdir(parents=True)
+    (jl / "summary.json").write_text(json.dumps({"architecture": "single"}))
+    lines = [json.dumps({"learner_steps": s, "learner/avg_max_q": 0.01 * s}) for s in range(50)]
+    (jl / "metrics.jsonl").write_text("\n".join(lines) + '\n{"learner_st')
+    # A run that logged TensorBoard scalars.
+    from tensorboard.compat.proto import event_pb2, summary_pb2
+    from tensorboard.summary.writer.event_file_writer import EventFileWriter
+
+    tb = runs / "repro-late-acc" / "tensorboard"
+    tb.mkdir(parents=True)
+    writer = EventFileWriter(str(tb))
+    for step in range(0, 500, 10):
+        value = summary_pb2.Summary.Value(tag="learner/avg_max_q", simple_value=-1.0 + step / 500)
+        writer.add_event(
+            event_pb2.Event(
+                wall_time=time.time(), step=step, summary=summary_pb2.Summary(value=[value])
+            )
+        )
+    writer.close()
+    return runs
+
+
+def test_table_numbers_equal_hand_computation(evals_dir: Path) -> None:
+    rows = {
+        (r["model"], r["sensors"]): r for r in report.summary_rows(report.load_evals(evals_dir))
+    }
+    single = rows[("single", "all")]
+    # returns sorted -10 -8 -6 -4 -2: median -6; q25 -8, q75 -4 (linear) -> IQR 4.
+    assert single["median_return"] == -6.0
+    assert single["iqr_return"] == pytest.approx(4.0)
+    assert single["within_10cm"] == pytest.approx(2 / 5)  # 0.05 and 0.01
+    assert single["success_rate"] == pytest.approx(2 / 5)
+    la = rows[("late-acc", "all")]
+    # -5 -4 -3 -1: median -3.5; q25 = -4.25, q75 = -2.5 -> IQR 1.75; 0.1 m counts as within.
+    assert la["median_return"] == pytest.approx(-3.5)
+    assert la["iqr_return"] == pytest.approx(1.75)
+    assert la["within_10cm"] == pytest.approx(3 / 4)
+    assert la["mean_return"] == pytest.approx(-13 / 4)
+    # Table I order, all sensors before robot-only, random last.
+    assert [k for k in rows] == [
+        ("single", "all"),
+        ("late-acc", "all"),
+        ("late-acc", "robot"),
+        ("acc-dp", "all"),
+        ("acc-dp", "robot"),
+        ("random", "all"),
+    ]
+    table = report.markdown_table(list(rows.values()))
+    assert "| single | all | 5 | -6.00 | 4.00 | 40% | 40% | -6.00 |" in table
+
+
+def test_claims_are_checked_against_the_fixture(evals_dir: Path) -> None:
+    claims = {c["claim"]: c["verdict"] for c in report.check_claims(report.load_evals(evals_dir))}
+    assert claims["Fused models beat single (Fig. 4)"] == "holds"  # -3.5 > -6
+    assert claims["late-acc with the robot's sensor alone does worse than random (Fig. 5)"] == (
+        "does not hold"  # -30 vs -47.5
+    )
+    # acc-dp robot median -6 equals single's -6: on par.
+    assert claims["acc-dp with the robot's sensor alone is on par with single (Fig. 5)"] == "holds"
+    assert claims["The bigger models are slightly better (Fig. 4)"] == "not measured"
+    # single ends within 10 cm in 40% only.
+    assert claims["More than half of the episodes end within 10 cm (Fig. 6)"] == "does not hold"
+
+
+def test_curves_from_jsonl_and_tensorboard(runs_dir: Path) -> None:
+    curves = {c.label: c for c in report.load_curves(runs_dir)}
+    assert set(curves) == {"single", "repro-late-acc"}
+    assert len(curves["single"].steps) == 50
+    assert curves["single"].values[-1] == pytest.approx(0.49)
+    assert curves["repro-late-acc"].steps[-1] == 490
+    assert curves["repro-late-acc"].values[0] == pytest.approx(-1.0)
+
+
+def test_write_report_produces_figures_and_page(
+    evals_dir: Path, runs_dir: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "docs"
+    written = report.write_report(evals_dir, runs_dir, out)
+    for name in report.FIGURES.values():
+        png = out / "figures" / name
+        assert png.stat().st_size > 1000
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    page = (out / "results.md").read_text()
+    assert "| acc-dp | robot | 3 | -6.00 |" in page
+    assert "figures/fig5_droppath.png" in page
+    assert "fusion eval results/acc-dp.safetensors --sensors robot" in page
+    summary = json.loads((out / "results_summary.json").read_text())
+    assert summary["figures"] == written["figures"]
+
+
+def test_report_without_runs_skips_fig3(evals_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "docs"
+    report.write_report(evals_dir, tmp_path / "no-runs", out)
+    assert not (out / "figures" / report.FIGURES["fig3"]).exists()
+    assert "no data" in (out / "results.md").read_text()
