@@ -1,6 +1,8 @@
-"""The actor: how many arenas, exploration (Sec. V) and experience publishing."""
+"""The actor: arenas, exploration (Sec. V), the policy it runs and experience publishing."""
 
 from __future__ import annotations
+
+from typing import Literal
 
 from pydantic import Field, model_validator
 
@@ -9,25 +11,49 @@ from fusion.config.base import RoleConfig
 
 class ActorConfig(RoleConfig):
     num_envs: int = Field(16, ge=1, description="Arenas stepped as one batch (K).")
-    architecture: str = Field("late-acc", description="Q-network the actor runs (Table I).")
+    architecture: str | None = Field(
+        None,
+        description="Architecture the weights must have (None: whatever the learner publishes).",
+    )
+    policy: Literal["epsilon-greedy", "greedy"] = Field(
+        "epsilon-greedy",
+        description="epsilon-greedy: epsilon annealed with the learner's step (Sec. V); greedy: "
+        "fixed greedy_epsilon, e.g. a teacher generating refinement data (Sec. V-C).",
+    )
     epsilon_start: float = Field(1.0, ge=0, le=1, description="Exploration at learner step 0.")
     epsilon_end: float = Field(0.1, ge=0, le=1, description="Floor of the annealing (paper: 0.1).")
     epsilon_decay_updates: float = Field(
         100_000.0, gt=0, description="e-folding learner steps of the exponential annealing."
     )
+    greedy_epsilon: float = Field(
+        0.0, ge=0, le=1, description="Fixed epsilon of policy=greedy (0: purely greedy)."
+    )
     apex_epsilons: bool = Field(False, description="Ape-X fixed per-actor epsilons instead.")
     apex_alpha: float = Field(
         7.0, gt=0, description="Ape-X epsilon_i = 0.4 ** (1 + i/(N-1) * alpha)."
     )
-    policy: str = Field(
-        "epsilon-greedy", description="epsilon-greedy, or teacher-greedy for refinement data."
+    apex_num_actors: int = Field(8, ge=1, description="N of the Ape-X formula (actor index mod N).")
+    weights_path: str | None = Field(
+        None,
+        description="Act with this fixed weights file (a teacher), not the learner's weights.",
     )
+    weights_wait_s: float = Field(
+        10.0,
+        ge=0,
+        description="How long a new actor waits for weights/latest before acting randomly.",
+    )
+    weights_poll_s: float = Field(5.0, gt=0, description="Fallback poll of weights/latest.")
     publish_batch: int = Field(256, ge=1, description="Transitions per experience message.")
     insert_queue: int = Field(64, ge=1, description="Messages queued before back-pressure.")
-    weights_poll_s: float = Field(5.0, gt=0, description="Fallback poll of weights/latest.")
+    insert_timeout_s: float = Field(
+        10.0, gt=0, description="Longest one insert waits on a full queue before it is retried."
+    )
     stats_period_s: float = Field(1.0, gt=0, description="Seconds between stats records.")
     max_env_steps_per_s: float | None = Field(
         None, gt=0, description="Throttle (None: as fast as possible)."
+    )
+    max_env_steps: int | None = Field(
+        None, ge=1, description="Stop after this many env steps (None: run until stopped)."
     )
     seed: int = Field(0, description="Base seed; each actor adds its index.")
 

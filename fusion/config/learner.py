@@ -46,9 +46,16 @@ class LearnerConfig(RoleConfig):
     )
     checkpoint_period_s: float = Field(60.0, gt=0, description="Seconds between checkpoints.")
     checkpoint_dir: str | None = Field(None, description="Where checkpoints go; None: none.")
+    checkpoint_keep: int = Field(
+        3, ge=1, description="Newest checkpoints kept; older ones are deleted."
+    )
     tensorboard_dir: str | None = Field(None, description="TensorBoard log folder; None: none.")
     batches_per_fetch: int = Field(16, ge=1, description="Batches fetched per replay query.")
     prefetch_fetches: int = Field(4, ge=1, description="Queries kept in flight / queued.")
+    sample_timeout_s: float = Field(
+        1.0, gt=0, description="Longest one wait for a sampled batch before stats are refreshed."
+    )
+    stats_period_s: float = Field(1.0, gt=0, description="Seconds between stats records.")
     device: str = Field("auto", description="auto (CUDA when present), cpu or cuda.")
     threads: int = Field(2, ge=1, description="torch intra-op threads on CPU.")
     seed: int = Field(0, description="Seed of the networks' initialisation.")

@@ -1,0 +1,418 @@
+"""The actor process: K arenas, batched epsilon-greedy inference, experience to the replay.
+
+One loop (:func:`run_actor`) reads top to bottom: take the newest weights if any arrived, pick
+K actions with one forward pass, step the K arenas of a :class:`actors.arena.VectorArena`, turn
+the step into K transitions, push full batches to ``experience/<actor_id>``, publish stats
+about once a second. The helpers above it are pure (numpy only) and unit-tested.
+
+The vector env autoresets in SAME_STEP mode: when arena i ends at a step, ``obs[i]`` is already
+the first observation of its next episode, so the successor s' of that transition is
+``info["final_obs"][i]``, never ``obs[i]``. ``terminated`` (can reached or collision: no
+bootstrap) and ``truncated`` (the 100-step limit of Sec. V: bootstrap) travel separately.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import signal
+import threading
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from fusion.config import Settings
+from fusion.wire import Transitions, scans_to_mm
+
+__all__ = [
+    "ActorStats",
+    "EpisodeBook",
+    "assemble_transitions",
+    "ended_values",
+    "run_actor",
+    "successor_obs",
+]
+
+log = logging.getLogger(__name__)
+
+# Episode ids are actor_index << 40 | counter, unique across actors (DESIGN.md "Message rules").
+# The counter starts at a block derived from the wall clock, so a restarted actor with the same
+# index does not reuse its predecessor's ids (2**20 episodes per second of earlier runtime).
+_EPISODE_INDEX_SHIFT = 40
+_EPISODE_BLOCK_SHIFT = 20
+
+
+def successor_obs(
+    next_obs: Mapping[str, np.ndarray], info: Mapping[str, Any]
+) -> dict[str, np.ndarray]:
+    """s' of each env: ``next_obs`` with rows of ended envs replaced by ``info["final_obs"]``.
+
+    Accepts the contract's form (``final_obs`` a dict of (K, ...) arrays, rows valid where
+    ``info["_final_obs"]``) and Gymnasium's SyncVectorEnv form (an object array of per-env dicts).
+    """
+    out = {k: np.array(v, copy=True) for k, v in next_obs.items()}
+    if "final_obs" not in info:
+        return out
+    mask = np.asarray(info.get("_final_obs", np.zeros(len(out["scans"]), bool)), dtype=bool)
+    final = info["final_obs"]
+    for i in np.flatnonzero(mask):
+        for key in out:
+            if isinstance(final, Mapping):
+                out[key][i] = np.asarray(final[key])[i]
+            else:
+                out[key][i] = np.asarray(final[i][key])
+    return out
+
+
+def ended_values(
+    info: Mapping[str, Any], key: str, ended: np.ndarray, default: float = 0.0
+) -> np.ndarray:
+    """Per-env ``key`` at the final step of ended envs (``final_info`` first, then ``info``)."""
+    values = np.full(ended.shape[0], default, dtype=np.float64)
+    final_info = info.get("final_info")
+    if isinstance(final_info, Mapping) and key in final_info:
+        source = np.asarray(final_info[key], dtype=np.float64)
+    elif key in info:
+        source = np.asarray(info[key], dtype=np.float64)
+    else:
+        return values
+    values[ended] = source[ended]
+    return values
+
+
+def assemble_transitions(
+    obs: Mapping[str, np.ndarray],
+    actions: np.ndarray,
+    reward: np.ndarray,
+    next_obs: Mapping[str, np.ndarray],
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+    *,
+    weights_version: int,
+    episode_ids: np.ndarray,
+    episode_steps: np.ndarray,
+) -> Transitions:
+    """K transitions (s, a, r, s', terminated, truncated) of one vector step, on the wire's dtypes.
+
+    ``next_obs`` must already be the successor (see :func:`successor_obs`). Scans go from
+    metres to uint16 millimetres here (the wire and the replay store millimetres).
+    """
+    k = int(np.asarray(actions).shape[0])
+    return Transitions(
+        scans_mm=scans_to_mm(obs["scans"]),
+        present=np.asarray(obs["present"]).astype(bool),
+        action=np.asarray(actions, dtype=np.uint8),
+        reward=np.asarray(reward, dtype=np.float32),
+        next_scans_mm=scans_to_mm(next_obs["scans"]),
+        next_present=np.asarray(next_obs["present"]).astype(bool),
+        terminated=np.asarray(terminated, dtype=bool),
+        truncated=np.asarray(truncated, dtype=bool),
+        weights_version=np.full(k, weights_version, dtype=np.uint32),
+        episode_id=np.asarray(episode_ids, dtype=np.uint64).copy(),
+        episode_step=np.asarray(episode_steps, dtype=np.uint16).copy(),
+    )
+
+
+class EpisodeBook:
+    """Per-env episode ids, step counters and returns; hands out a new id when an episode ends."""
+
+    def __init__(self, num_envs: int, *, actor_index: int, block: int | None = None) -> None:
+        if not 0 <= actor_index < (1 << 23):
+            raise ValueError(f"actor_index must be in 0..{(1 << 23) - 1}, got {actor_index}")
+        if block is None:
+            block = int(time.time()) % (1 << (_EPISODE_INDEX_SHIFT - _EPISODE_BLOCK_SHIFT))
+        self._next = (actor_index << _EPISODE_INDEX_SHIFT) | (block << _EPISODE_BLOCK_SHIFT)
+        self.ids = np.arange(self._next, self._next + num_envs, dtype=np.uint64)
+        self._next += num_envs
+        self.steps = np.zeros(num_envs, dtype=np.int64)
+        self.returns = np.zeros(num_envs, dtype=np.float64)
+
+    def advance(self, reward: np.ndarray, ended: np.ndarray) -> list[tuple[float, int]]:
+        """Account one step; returns (return, length) of each episode that just ended."""
+        self.returns += reward
+        self.steps += 1
+        finished = [(float(self.returns[i]), int(self.steps[i])) for i in np.flatnonzero(ended)]
+        for i in np.flatnonzero(ended):
+            self.ids[i] = self._next
+            self._next += 1
+            self.steps[i] = 0
+            self.returns[i] = 0.0
+        return finished
+
+
+class ActorStats:
+    """Counters behind the ~1 Hz stats record (docs/actor-learner.md has the glossary)."""
+
+    def __init__(self, num_sensors: int = 3, window: int = 100) -> None:
+        self.env_steps = 0
+        self.episodes = 0
+        self.returns: collections.deque[float] = collections.deque(maxlen=window)
+        self.successes: collections.deque[float] = collections.deque(maxlen=window)
+        self._present_sum = np.zeros(num_sensors, dtype=np.float64)
+        self._present_n = 0
+        self._period_start_s = time.monotonic()
+        self._period_env_steps = 0
+
+    def step(self, present: np.ndarray) -> None:
+        self.env_steps += present.shape[0]
+        self._period_env_steps += present.shape[0]
+        self._present_sum += present.sum(axis=0)
+        self._present_n += present.shape[0]
+
+    def episode(self, ret: float, success: bool) -> None:
+        self.episodes += 1
+        self.returns.append(ret)
+        self.successes.append(float(success))
+
+    def record(self) -> dict[str, Any]:
+        """The numbers of this period; restarts the rate and sensor counters."""
+        now = time.monotonic()
+        elapsed = max(now - self._period_start_s, 1e-9)
+        present = self._present_sum / max(self._present_n, 1)
+        rec = {
+            "actor/env_steps": self.env_steps,
+            "actor/env_steps_per_s": self._period_env_steps / elapsed,
+            "actor/episodes": self.episodes,
+            "actor/mean_return": float(np.mean(self.returns)) if self.returns else None,
+            "actor/success_rate": float(np.mean(self.successes)) if self.successes else None,
+            "actor/sensor_present": [round(float(p), 4) for p in present],
+        }
+        self._period_start_s, self._period_env_steps = now, 0
+        self._present_sum[:] = 0.0
+        self._present_n = 0
+        return rec
+
+
+class _Policy:
+    """The network the loop acts with, its weights version and the learner step it came from.
+
+    Version 0 and no network: act uniformly at random (no weights have arrived yet).
+    """
+
+    def __init__(self, num_actions: int) -> None:
+        self.num_actions = num_actions
+        self.net: Any = None
+        self.architecture: str | None = None
+        self.version = 0
+        self.learner_step = 0
+        self.source = "none"
+
+    def load(self, loaded: Any, *, source: str) -> None:
+        from models import weights as model_weights
+
+        if self.net is not None and loaded.architecture == self.architecture:
+            self.net.load_state_dict(loaded.state_dict)
+        else:
+            self.net = model_weights.build(loaded)
+            self.architecture = loaded.architecture
+        self.net.eval()
+        self.version = int(loaded.version)
+        self.learner_step = int(loaded.learner_step)
+        self.source = source
+
+    def act(
+        self, obs: Mapping[str, np.ndarray], epsilon: float, rng: np.random.Generator
+    ) -> np.ndarray:
+        import torch
+
+        from actors.exploration import epsilon_greedy
+
+        k = int(np.asarray(obs["scans"]).shape[0])
+        if self.net is None:
+            return rng.integers(0, self.num_actions, size=k, dtype=np.int64)
+        with torch.no_grad():
+            scans = torch.from_numpy(np.ascontiguousarray(obs["scans"], dtype=np.float32))
+            present = torch.from_numpy(np.asarray(obs["present"]).astype(bool))
+            q = self.net(scans, present).numpy()
+        return epsilon_greedy(q, epsilon, rng, num_actions=self.num_actions)
+
+
+def _install_signal_handlers(stop: threading.Event) -> None:
+    """SIGTERM/SIGINT set ``stop``: the loop ends after its step and flushes its experience."""
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: stop.set())
+
+
+def run_actor(
+    settings: Settings,
+    *,
+    actor_index: int,
+    actor_id: str,
+    stop: threading.Event | None = None,
+) -> dict[str, Any]:
+    """Act in K arenas until ``stop`` (or SIGTERM/SIGINT, or ``actor.max_env_steps``).
+
+    Returns the last stats record. Experience goes to ``experience/<actor_id>``; weights come
+    from the learner (``weights`` and ``weights/latest``) or, with ``actor.weights_path``, from a
+    fixed file (a teacher generating refinement data, Sec. V-C).
+    """
+    import functools
+
+    import torch
+    from replay.client import BackPressureTimeout, Inserter
+
+    from actors.arena import VectorArena
+    from actors.arena.world import NUM_ACTIONS
+    from actors.exploration import schedule_from_config
+    from actors.weights_client import WeightsClient
+    from fusion.keys import Keys, check_name
+    from fusion.session import open_session
+    from fusion.stats import Announcer
+    from models import weights as model_weights
+
+    cfg = settings.actor
+    check_name(actor_id, what="actor id")
+    stop = stop or threading.Event()
+    _install_signal_handlers(stop)
+    # One thread: several processes share the cores; the speed comes from batching K arenas.
+    torch.set_num_threads(1)
+    seed = cfg.seed + actor_index
+    rng = np.random.default_rng(seed)
+    schedule = schedule_from_config(cfg, actor_index=actor_index)
+    keys = Keys(settings.zenoh.run)
+    env = VectorArena(cfg.num_envs, config=settings.arena, seed=seed)
+    book = EpisodeBook(cfg.num_envs, actor_index=actor_index)
+    stats = ActorStats()
+    policy = _Policy(NUM_ACTIONS)
+    record: dict[str, Any] = {}
+    backpressure_timeouts = 0
+    with open_session(settings.zenoh) as session:
+        announcer = Announcer(session, keys, role="actor", ident=actor_id)
+        inserter = Inserter(
+            session,
+            keys,
+            actor_id=actor_id,
+            queue_size=cfg.insert_queue,
+            put_timeout_s=cfg.insert_timeout_s,
+        )
+        client: WeightsClient | None = None
+        if cfg.weights_path:
+            policy.load(
+                model_weights.load(cfg.weights_path, expect_architecture=cfg.architecture),
+                source="file",
+            )
+        else:
+            decode = functools.partial(
+                model_weights.from_bytes, expect_architecture=cfg.architecture
+            )
+            client = WeightsClient(session, keys, decode=decode, poll_period_s=cfg.weights_poll_s)
+            if not client.wait_first(cfg.weights_wait_s, stop):
+                log.warning(
+                    "no weights on %s after %.1f s: acting randomly (version 0)",
+                    keys.weights_latest,
+                    cfg.weights_wait_s,
+                )
+
+        def insert(batch: Transitions) -> None:
+            nonlocal backpressure_timeouts
+            while True:  # BLOCK semantics: a slow replay slows us down, we do not drop data
+                try:
+                    inserter.insert(batch)
+                    return
+                except BackPressureTimeout:
+                    backpressure_timeouts += 1
+                    log.warning("replay is not draining experience; retrying the batch")
+                    if stop.is_set():
+                        return
+
+        try:
+            obs, _info = env.reset(seed=seed)
+            pending: list[Transitions] = []
+            pending_n = 0
+            start_s = time.monotonic()
+            while not stop.is_set():
+                # 1. Newest weights, if any arrived since the last step (never waits).
+                if client is not None and (new := client.take()) is not None:
+                    policy.load(new, source="learner")
+                # 2. One batched forward pass, epsilon from the learner's step (Sec. V).
+                epsilon = schedule(policy.learner_step) if policy.net is not None else 1.0
+                actions = policy.act(obs, epsilon, rng)
+                # 3. Step K arenas; ended ones have already reset (SAME_STEP).
+                next_obs, reward, terminated, truncated, info = env.step(actions)
+                ended = np.asarray(terminated, bool) | np.asarray(truncated, bool)
+                pending.append(
+                    assemble_transitions(
+                        obs,
+                        actions,
+                        reward,
+                        successor_obs(next_obs, info),
+                        terminated,
+                        truncated,
+                        weights_version=policy.version,
+                        episode_ids=book.ids,
+                        episode_steps=book.steps,
+                    )
+                )
+                pending_n += len(actions)
+                successes = ended_values(info, "success", ended)
+                for (ret, _length), i in zip(
+                    book.advance(reward, ended), np.flatnonzero(ended), strict=True
+                ):
+                    stats.episode(ret, bool(successes[i]))
+                stats.step(np.asarray(obs["present"]).astype(bool))
+                obs = next_obs
+                # 4. Full batches to the replay.
+                if pending_n >= cfg.publish_batch:
+                    insert(Transitions.concat(pending))
+                    pending, pending_n = [], 0
+                # 5. Stats about once a second.
+                if announcer.due(cfg.stats_period_s):
+                    record = _stats_record(
+                        stats, policy, client, epsilon, backpressure_timeouts, inserter
+                    )
+                    announcer.publish(record)
+                if cfg.max_env_steps is not None and stats.env_steps >= cfg.max_env_steps:
+                    break
+                if cfg.max_env_steps_per_s is not None:
+                    ahead_s = stats.env_steps / cfg.max_env_steps_per_s - (
+                        time.monotonic() - start_s
+                    )
+                    if ahead_s > 0:
+                        stop.wait(ahead_s)
+            if pending:
+                insert(Transitions.concat(pending))
+            record = _stats_record(
+                stats,
+                policy,
+                client,
+                epsilon if stats.env_steps else 1.0,
+                backpressure_timeouts,
+                inserter,
+            )
+            announcer.publish(record)
+        finally:
+            inserter.flush(timeout_s=5.0)
+            inserter.close()
+            if client is not None:
+                client.close()
+            announcer.close()
+            env.close()
+    return record
+
+
+def _stats_record(
+    stats: ActorStats,
+    policy: _Policy,
+    client: Any,
+    epsilon: float,
+    backpressure_timeouts: int,
+    inserter: Any,
+) -> dict[str, Any]:
+    rec = stats.record()
+    rec.update(
+        {
+            "actor/epsilon": epsilon,
+            "actor/weights_version": policy.version,
+            "actor/learner_step": policy.learner_step,
+            "actor/policy_lag": client.policy_lag(policy.version) if client is not None else 0,
+            "actor/weights_source": policy.source,
+            "actor/acting_randomly": policy.net is None,
+            "actor/backpressure_timeouts": backpressure_timeouts,
+        }
+    )
+    for name, value in inserter.stats().items():
+        rec[f"actor/insert_{name}"] = value
+    return rec
