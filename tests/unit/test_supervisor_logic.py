@@ -1,0 +1,273 @@
+"""The supervisor's pieces alone: backoff, scaling plan, config file, control, stats, children."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+from fusion.children import (
+    Backoff,
+    Child,
+    ClusterError,
+    child_env,
+    plan_scaling,
+    settings_to_toml,
+    stop_children,
+    write_settings,
+)
+from fusion.config import Settings, load_settings
+from fusion.keys import Keys
+from fusion.supervisor import ActorControl, StatsTracker, prepare_run
+
+SLEEPER = [sys.executable, "-c", "import time; time.sleep(60)"]
+# Ignores SIGTERM: only SIGKILL ends it.
+STUBBORN = [
+    sys.executable,
+    "-c",
+    "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); "
+    "print('rea' + 'dy-ok', flush=True); time.sleep(60)",
+]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie still answers kill(0); it is dead for our purposes.
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _wait_dead(pid: int, timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if not _alive(pid):
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def _child(tmp_path: Path, argv: list[str], name: str = "c") -> Child:
+    log_path = tmp_path / f"{name}.log"
+    return Child(name, "actor", argv, log_path, Backoff(1.0, 8.0, 30.0), child_env())
+
+
+# ---------------------------------------------------------------- backoff and scaling
+
+
+def test_backoff_doubles_caps_and_resets_after_a_healthy_run() -> None:
+    b = Backoff(base_s=1.0, max_s=5.0, healthy_after_s=30.0)
+    assert [b.next_delay_s(0.1) for _ in range(5)] == [1.0, 2.0, 4.0, 5.0, 5.0]
+    assert b.crashes_in_row == 5
+    assert b.next_delay_s(31.0) == 1.0  # it ran long enough: a fresh crash
+    assert b.crashes_in_row == 1
+
+
+@pytest.mark.parametrize(
+    ("running", "target", "start", "stop"),
+    [
+        ([], 2, [0, 1], []),
+        ([0, 1], 3, [2], []),
+        ([0, 2], 3, [1], []),  # fills the gap left by a retired actor
+        ([0, 1, 2], 1, [], [2, 1]),  # the highest indices leave first
+        ([0, 1], 2, [], []),
+        ([3], 0, [], [3]),
+    ],
+)
+def test_plan_scaling(running: list[int], target: int, start: list[int], stop: list[int]) -> None:
+    assert plan_scaling(running, target) == (start, stop)
+
+
+def test_plan_scaling_rejects_a_negative_target() -> None:
+    with pytest.raises(ValueError, match="-1"):
+        plan_scaling([0], -1)
+
+
+# ---------------------------------------------------------------- the config file
+
+
+def test_settings_round_trip_through_toml(tmp_path: Path) -> None:
+    settings = load_settings(
+        None,
+        {
+            "zenoh": {"connect": ("tcp/127.0.0.1:7999",), "run": "r1"},
+            "learner": {"total_updates": 123, "checkpoint_dir": '/x/y "q"'},
+            "cluster": {"wall_limit_s": 12.5},
+        },
+        preset="local",
+    )
+    path = tmp_path / "config.toml"
+    write_settings(settings, path)
+    assert Settings(**tomllib.loads(path.read_text())) == settings
+    # A child reading the file with load_settings sees the same settings.
+    assert load_settings(path) == settings
+    assert "[learner]" in settings_to_toml(settings)
+
+
+def test_write_settings_refuses_a_lossy_file(tmp_path: Path) -> None:
+    # A None where the default is a value cannot be written (TOML has no null).
+    bad = Settings().model_copy(
+        update={"cluster": Settings().cluster.model_copy(update={"runs_dir": None})}
+    )
+    with pytest.raises(ClusterError, match="TOML"):
+        write_settings(bad, tmp_path / "config.toml")
+
+
+def test_prepare_run_lays_out_the_run_folder(tmp_path: Path) -> None:
+    run_dir = tmp_path / "runs" / "r"
+    resolved, path = prepare_run(Settings(), run_dir=run_dir, endpoint="tcp/127.0.0.1:7001")
+    for sub in ("logs", "checkpoints", "snapshots", "tensorboard", "plots"):
+        assert (run_dir / sub).is_dir()
+    assert path == run_dir / "config.toml"
+    child_view = load_settings(path)
+    assert child_view.zenoh.connect == ("tcp/127.0.0.1:7001",)
+    assert child_view.learner.checkpoint_dir == str(run_dir / "checkpoints")
+    assert child_view.replay.snapshot_dir == str(run_dir / "snapshots")
+    assert (run_dir / "endpoint").read_text().strip() == "tcp/127.0.0.1:7001"
+    assert resolved == child_view
+
+
+def test_child_env_drops_fusion_variables(monkeypatch: pytest.MonkeyPatch) -> None:
+    # config.toml already holds the resolved values; an env var must not override a CLI value.
+    monkeypatch.setenv("FUSION_LEARNER__TOTAL_UPDATES", "5")
+    env = child_env(threads=1)
+    assert not any(k.startswith("FUSION_") for k in env)
+    assert env["OMP_NUM_THREADS"] == "1"
+
+
+# ---------------------------------------------------------------- control/actors
+
+
+def _query(n: str | None) -> SimpleNamespace:
+    replies: list[tuple[str, str]] = []
+    q = SimpleNamespace(
+        parameters={"n": n} if n is not None else {},
+        key_expr="fusion/r/control/actors",
+        replies=replies,
+    )
+    q.reply = lambda key, body: replies.append(("ok", body))
+    q.reply_err = lambda body: replies.append(("err", body))
+    return q
+
+
+def test_actor_control_reads_and_sets_the_target() -> None:
+    control = ActorControl(2, max_actors=8)
+    control.set_running(["actor-0", "actor-1"])
+    q = _query(None)
+    control.on_query(q)
+    assert json.loads(q.replies[0][1]) == {"target": 2, "running": 2, "ids": ["actor-0", "actor-1"]}
+    q = _query("5")
+    control.on_query(q)
+    assert json.loads(q.replies[0][1])["target"] == 5
+    assert control.describe()["target"] == 5
+
+
+@pytest.mark.parametrize("raw", ["x", "-1", "9"])
+def test_actor_control_rejects_bad_values_with_an_error_reply(raw: str) -> None:
+    control = ActorControl(2, max_actors=8)
+    q = _query(raw)
+    control.on_query(q)
+    kind, body = q.replies[0]
+    assert kind == "err"
+    assert raw in json.loads(body)["error"]
+    assert control.describe()["target"] == 2
+
+
+# ---------------------------------------------------------------- stats tracking
+
+
+def _sample(key: str, record: object) -> SimpleNamespace:
+    payload = json.dumps(record).encode()
+    return SimpleNamespace(key_expr=key, payload=SimpleNamespace(to_bytes=lambda: payload))
+
+
+def test_stats_tracker_sums_env_steps_over_actor_processes(tmp_path: Path) -> None:
+    keys = Keys("r")
+    tracker = StatsTracker(keys, tmp_path / "stats.jsonl")
+    tracker.on_sample(_sample(keys.stats("actor", "actor-0"), {"pid": 1, "actor/env_steps": 100}))
+    tracker.on_sample(_sample(keys.stats("actor", "actor-0"), {"pid": 1, "actor/env_steps": 300}))
+    # actor-0 restarted: a new pid counting from 0 again
+    tracker.on_sample(_sample(keys.stats("actor", "actor-0"), {"pid": 2, "actor/env_steps": 50}))
+    tracker.on_sample(_sample(keys.stats("actor", "actor-1"), {"pid": 3, "actor/env_steps": 10}))
+    tracker.on_sample(_sample(keys.stats("learner", "learner"), {"learner/learner_steps": 42}))
+    tracker.on_sample(_sample(keys.stats("learner", "learner"), ["not", "a", "record"]))
+    tracker.on_sample(_sample("fusion/other/stats/actor/a", {"actor/env_steps": 1}))
+    assert tracker.env_steps() == 360
+    assert tracker.learner_steps() == 42
+    tracker.close()
+    lines = (tmp_path / "stats.jsonl").read_text().splitlines()
+    assert len(lines) == 5
+    assert json.loads(lines[-1])["role"] == "learner"
+
+
+# ---------------------------------------------------------------- children
+
+
+def test_child_runs_in_its_own_group_and_logs(tmp_path: Path) -> None:
+    c = _child(tmp_path, [sys.executable, "-c", "print('hello from the child')"])
+    c.start()
+    assert c.proc is not None
+    c.proc.wait(10)
+    assert c.poll() == 0
+    c.close_log()
+    text = (tmp_path / "c.log").read_text()
+    assert "hello from the child" in text
+    assert "start #0" in text
+
+
+def test_stop_children_terms_then_kills_the_stubborn(tmp_path: Path) -> None:
+    polite = _child(tmp_path, SLEEPER, "polite")
+    stubborn = _child(tmp_path, STUBBORN, "stubborn")
+    polite.start()
+    stubborn.start()
+    assert polite.pid is not None and stubborn.pid is not None
+    assert os.getpgid(polite.pid) == polite.pid  # a group leader: killpg reaches its helpers
+    deadline = time.monotonic() + 10
+    while "ready-ok" not in (tmp_path / "stubborn.log").read_text() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    t0 = time.monotonic()
+    codes = stop_children([polite, stubborn], timeout_s=0.5)
+    assert codes["polite"] == -signal.SIGTERM
+    assert codes["stubborn"] == -signal.SIGKILL
+    assert time.monotonic() - t0 < 5
+
+
+def test_children_die_with_a_sigkilled_supervisor(tmp_path: Path) -> None:
+    """PR_SET_PDEATHSIG: no orphans even when the supervisor gets no chance to clean up."""
+    pid_file = tmp_path / "child.pid"
+    script = (
+        "import sys, time\n"
+        "from pathlib import Path\n"
+        "from fusion.children import Backoff, Child, child_env\n"
+        f"c = Child('a', 'actor', {SLEEPER!r}, Path({str(tmp_path / 'a.log')!r}),"
+        " Backoff(1, 1, 1), child_env())\n"
+        "c.start()\n"
+        f"Path({str(pid_file)!r}).write_text(str(c.pid))\n"
+        "time.sleep(60)\n"
+    )
+    sup = subprocess.Popen([sys.executable, "-c", script], env=child_env())
+    try:
+        deadline = time.monotonic() + 15
+        while not pid_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        child_pid = int(pid_file.read_text())
+        time.sleep(0.3)  # let the launcher exec the child
+        assert _alive(child_pid)
+        sup.kill()
+        sup.wait(5)
+        assert _wait_dead(child_pid), f"child {child_pid} outlived its SIGKILLed supervisor"
+    finally:
+        sup.kill()
