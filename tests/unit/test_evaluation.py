@@ -7,6 +7,7 @@ the real vector arena and the shipped configurations.
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import numpy as np
@@ -178,3 +179,24 @@ def test_configs_round_trip(tmp_path: Any) -> None:
     np.testing.assert_array_equal(ev.load_configs(tmp_path / "c.json"), cfg)
     with pytest.raises(ev.EvalError, match="does not exist"):
         ev.load_configs(tmp_path / "missing.json")
+
+
+def test_eval_cli_writes_record_and_skips_existing(fake_arena: None, tmp_path: Any) -> None:
+    from typer.testing import CliRunner
+
+    from fusion.cli import app
+
+    cfg_file = tmp_path / "configs.json"
+    ev.save_configs(cfg_file, _configs(5), seed=None)
+    out = tmp_path / "evals" / "random__robot.json"
+    args = ["eval", "random", "--sensors", "robot", "--configs", str(cfg_file), "--episodes", "4"]
+    res = CliRunner().invoke(app, [*args, "--out", str(out), "--json"])
+    assert res.exit_code == 0, res.output
+    record = json.loads(res.stdout)
+    assert record["model"] == "random" and record["sensors"] == "robot"
+    assert len(record["returns"]) == 4 and record["summary"]["episodes"] == 4.0
+    assert json.loads(out.read_text()) == record
+    again = CliRunner().invoke(app, [*args, "--out", str(out), "--skip-existing"])
+    assert again.exit_code == 0 and "skipped" in again.output
+    bad = CliRunner().invoke(app, [*args[:-1], "9"])
+    assert bad.exit_code == 2 and "--episodes 9 exceeds the 5" in bad.output

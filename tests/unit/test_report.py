@@ -154,3 +154,17 @@ def test_report_without_runs_skips_fig3(evals_dir: Path, tmp_path: Path) -> None
     report.write_report(evals_dir, tmp_path / "no-runs", out)
     assert not (out / "figures" / report.FIGURES["fig3"]).exists()
     assert "no data" in (out / "results.md").read_text()
+
+
+def test_report_cli(evals_dir: Path, runs_dir: Path, tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from fusion.cli import app
+
+    out = tmp_path / "docs"
+    args = ["report", "--evals", str(evals_dir), "--runs", str(runs_dir), "--out", str(out)]
+    res = CliRunner().invoke(app, [*args, "--json"])
+    assert res.exit_code == 0, res.output
+    assert len(json.loads(res.stdout)["figures"]) == 4
+    missing = CliRunner().invoke(app, ["report", "--evals", str(tmp_path / "none")])
+    assert missing.exit_code == 2 and "is not a folder" in missing.output
