@@ -1,0 +1,134 @@
+"""Learner checkpoints: exact round trip, resuming equals not stopping, atomic and pruned."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from learner.checkpoint import (
+    CheckpointError,
+    latest_checkpoint,
+    list_checkpoints,
+    load_checkpoint,
+    load_latest,
+    restore,
+    save_checkpoint,
+)
+
+
+def _nets(seed: int = 0) -> tuple[torch.nn.Module, torch.nn.Module, torch.optim.Optimizer]:
+    torch.manual_seed(seed)
+    online = torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.ReLU(), torch.nn.Linear(8, 2))
+    target = torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.ReLU(), torch.nn.Linear(8, 2))
+    target.load_state_dict(online.state_dict())
+    return online, target, torch.optim.RMSprop(online.parameters(), lr=1e-3)
+
+
+def _train(online: torch.nn.Module, optimizer: torch.optim.Optimizer, steps: int) -> None:
+    for _ in range(steps):
+        x = torch.randn(16, 4)  # draws from the global generator: checks the RNG is restored
+        loss = online(x).pow(2).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+
+
+def _params(net: torch.nn.Module) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in net.parameters()]
+
+
+def test_resume_is_identical_to_not_stopping(tmp_path: Path) -> None:
+    online, target, opt = _nets()
+    _train(online, opt, 5)
+    path = save_checkpoint(
+        tmp_path,
+        learner_step=5,
+        architecture="toy",
+        online=online,
+        target=target,
+        optimizer=opt,
+        counters={"weights_version": 2},
+    )
+    _train(online, opt, 5)
+    expected = _params(online)
+
+    online2, target2, opt2 = _nets(seed=123)  # different init: everything must come from disk
+    ckpt = load_checkpoint(path)
+    assert ckpt.learner_step == 5 and ckpt.counters == {"weights_version": 2}
+    restore(ckpt, online=online2, target=target2, optimizer=opt2, architecture="toy")
+    for a, b in zip(_params(target2), _params(target), strict=True):
+        torch.testing.assert_close(a, b)
+    _train(online2, opt2, 5)
+    for a, b in zip(_params(online2), expected, strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_files_are_safetensors_and_json_only(tmp_path: Path) -> None:
+    online, target, opt = _nets()
+    _train(online, opt, 1)
+    path = save_checkpoint(
+        tmp_path, learner_step=1, architecture="toy", online=online, target=target, optimizer=opt
+    )
+    assert sorted(p.name for p in path.iterdir()) == ["meta.json", "tensors.safetensors"]
+    meta = json.loads((path / "meta.json").read_text())
+    assert meta["learner_step"] == 1 and meta["optimizer"]["param_groups"][0]["lr"] == 1e-3
+
+
+def test_keep_prunes_and_latest_skips_incomplete(tmp_path: Path) -> None:
+    online, target, opt = _nets()
+    for step in (10, 20, 30, 40):
+        save_checkpoint(
+            tmp_path,
+            learner_step=step,
+            architecture="toy",
+            online=online,
+            target=target,
+            optimizer=opt,
+            keep=2,
+        )
+    assert [p.name for p in list_checkpoints(tmp_path)] == [
+        "ckpt-000000000030",
+        "ckpt-000000000040",
+    ]
+    # A learner killed mid-write leaves a temporary folder and a folder without meta.json.
+    (tmp_path / ".ckpt-000000000050.tmp-99").mkdir()
+    (tmp_path / "ckpt-000000000060").mkdir()
+    assert latest_checkpoint(tmp_path).name == "ckpt-000000000040"
+    # A corrupt newest checkpoint falls back to the one before.
+    (tmp_path / "ckpt-000000000040" / "tensors.safetensors").write_bytes(b"not safetensors")
+    with pytest.raises(CheckpointError, match="cannot be read"):
+        load_checkpoint(tmp_path / "ckpt-000000000040")
+    assert load_latest(tmp_path).learner_step == 30
+    assert load_latest(tmp_path / "nowhere") is None
+
+
+def test_same_step_twice_and_architecture_mismatch(tmp_path: Path) -> None:
+    online, target, opt = _nets()
+    for _ in range(2):
+        path = save_checkpoint(
+            tmp_path,
+            learner_step=7,
+            architecture="toy",
+            online=online,
+            target=target,
+            optimizer=opt,
+        )
+    ckpt = load_checkpoint(path)
+    with pytest.raises(CheckpointError, match="architecture 'toy'"):
+        restore(ckpt, online=online, target=target, optimizer=opt, architecture="late-acc")
+    small = torch.nn.Linear(4, 2)
+    with pytest.raises(CheckpointError, match="does not fit"):
+        restore(ckpt, online=small, target=small, optimizer=torch.optim.RMSprop(small.parameters()))
+    with pytest.raises(ValueError, match="keep"):
+        save_checkpoint(
+            tmp_path,
+            learner_step=8,
+            architecture="toy",
+            online=online,
+            target=target,
+            optimizer=opt,
+            keep=0,
+        )
