@@ -20,6 +20,13 @@ class ArenaConfig(RoleConfig):
     sensor_offline_step_p: float = Field(
         0.0, ge=0, le=1, description="Probability a remote sensor misses one step's scan."
     )
+    grip_tolerance_m: float = Field(
+        0.05,
+        gt=0,
+        le=0.5,
+        description="A grip succeeds with the can's centre this close to the grip spot (our "
+        "choice, docs/arena.md: above the 4.2 cm the 6 cm translation lattice guarantees).",
+    )
     ray_dropout_p: float = Field(
         0.0, ge=0, le=1, description="Probability a single ray reads 0 (no echo)."
     )
