@@ -1,0 +1,132 @@
+"""The refinement of Eq. 3 as `fusion refine` wires it: an acc-dp student that starts from its
+late-acc teacher regresses the teacher's Q-values through DropPath and ray dropout.
+
+Started from the teacher, the student has exactly the teacher's outputs, so with p = 0 the loss
+is ~0 and nothing moves; with DropPath the student sees fewer sensors than the teacher did and
+the loss is positive; the teacher never changes.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+torch = pytest.importorskip("torch")
+try:
+    from learner.rules import Batch, make_optimizer, refine_update
+    from models import DropPath, RayDropout, make_q_network
+except ImportError as exc:  # the models and rules land separately
+    pytest.skip(f"models / learner.rules not available: {exc}", allow_module_level=True)
+
+
+def _batch(n: int = 64, seed: int = 0) -> Batch:
+    g = torch.Generator().manual_seed(seed)
+    scans = torch.rand((n, 3, 128), generator=g) * 3.0 + 0.1  # metres, all rays with an echo
+    present = torch.ones((n, 3), dtype=torch.bool)
+    return Batch(
+        scans=scans,
+        present=present,
+        action=torch.zeros(n, dtype=torch.int64),
+        reward=torch.zeros(n),
+        next_scans=scans.clone(),
+        next_present=present.clone(),
+        terminated=torch.zeros(n, dtype=torch.bool),
+        truncated=torch.zeros(n, dtype=torch.bool),
+    )
+
+
+def _student_from_teacher() -> tuple[torch.nn.Module, torch.nn.Module]:
+    teacher = make_q_network("late-acc", seed=1).eval()
+    for p in teacher.parameters():
+        p.requires_grad_(False)
+    student = make_q_network("acc-dp", seed=2)
+    student.load_state_dict(teacher.state_dict())  # same layers and names (Table I: 272,263)
+    return student.train(), teacher
+
+
+def _params(net: torch.nn.Module) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in net.parameters()]
+
+
+def test_student_from_teacher_has_zero_loss_without_droppath() -> None:
+    student, teacher = _student_from_teacher()
+    before = _params(student)
+    opt = make_optimizer(student, lr=1e-4)
+    m = refine_update(
+        student,
+        teacher,
+        opt,
+        _batch(),
+        droppath=DropPath(0.0),
+        ray_dropout=RayDropout(0.0),
+        huber_delta=1.0,
+    )
+    assert m["loss"] < 1e-10
+    assert m["avg_max_q"] == pytest.approx(m["teacher_avg_max_q"], abs=1e-6)
+    assert m["kept_remote_frac"] == 1.0
+    # A zero loss has a zero gradient: the student stays the teacher.
+    for a, b in zip(before, _params(student), strict=True):
+        torch.testing.assert_close(a, b)
+
+
+def test_droppath_gives_a_positive_loss_and_the_teacher_stays_frozen() -> None:
+    torch.manual_seed(0)
+    student, teacher = _student_from_teacher()
+    teacher_before = _params(teacher)
+    opt = make_optimizer(student, lr=1e-4)
+    m = refine_update(
+        student,
+        teacher,
+        opt,
+        _batch(),
+        droppath=DropPath(0.5).train(),
+        ray_dropout=RayDropout(0.0),
+        huber_delta=1.0,
+    )
+    assert m["loss"] > 1e-6
+    assert 0.25 < m["kept_remote_frac"] < 0.75  # p = 0.5 on the two remote sensors
+    for a, b in zip(teacher_before, _params(teacher), strict=True):
+        torch.testing.assert_close(a, b)
+    assert all(p.grad is None for p in teacher.parameters())
+
+
+def test_ray_dropout_alone_gives_a_positive_loss() -> None:
+    torch.manual_seed(0)
+    student, teacher = _student_from_teacher()
+    m = refine_update(
+        student,
+        teacher,
+        make_optimizer(student),
+        _batch(),
+        droppath=DropPath(0.0),
+        ray_dropout=RayDropout(0.025).train(),
+        huber_delta=1.0,
+    )
+    assert m["loss"] > 0.0
+
+
+def test_refinement_moves_robot_only_outputs_towards_the_teacher() -> None:
+    """The point of Eq. 3: with the remote sensors dropped, the student learns to answer as the
+    teacher would with all of them."""
+    torch.manual_seed(0)
+    student, teacher = _student_from_teacher()
+    batch = _batch(32)
+    robot_only = torch.tensor([[True, False, False]]).expand(32, 3)
+
+    def robot_only_gap() -> float:
+        with torch.no_grad():
+            diff = student(batch.scans, robot_only) - teacher(batch.scans, batch.present)
+        return float(diff.pow(2).mean())
+
+    start = robot_only_gap()
+    opt = make_optimizer(student, lr=1e-3)
+    for _ in range(15):
+        refine_update(
+            student,
+            teacher,
+            opt,
+            batch,
+            droppath=DropPath(0.5).train(),
+            ray_dropout=RayDropout(0.0),
+            huber_delta=1.0,
+        )
+    assert robot_only_gap() < 0.5 * start
