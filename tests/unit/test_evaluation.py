@@ -200,3 +200,63 @@ def test_eval_cli_writes_record_and_skips_existing(fake_arena: None, tmp_path: A
     assert again.exit_code == 0 and "skipped" in again.output
     bad = CliRunner().invoke(app, [*args[:-1], "9"])
     assert bad.exit_code == 2 and "--episodes 9 exceeds the 5" in bad.output
+
+
+# --------------------------------------------------------------------------- the real arena
+
+
+def test_shipped_configs_are_valid_placements() -> None:
+    from actors.arena import VectorArena
+
+    configs = ev.load_configs()
+    assert configs.shape == (100, 5)
+    env = VectorArena(len(configs), seed=0)
+    # reset raises ValueError naming the row for any colliding or out-of-arena placement
+    env.reset(options={"robot": configs[:, :3], "can": configs[:, 3:]})
+    env.close()
+
+
+def test_draw_configs_is_reproducible_and_prefix_stable() -> None:
+    a = ev.draw_configs(6, seed=11)
+    np.testing.assert_array_equal(a, ev.draw_configs(6, seed=11))
+    np.testing.assert_array_equal(a[:3], ev.draw_configs(3, seed=11))
+    assert not np.array_equal(a, ev.draw_configs(6, seed=12))
+
+
+def test_real_arena_greedy_network_matches_single_env_rollouts() -> None:
+    """Batched evaluation equals stepping each configuration alone in the single env."""
+    models = pytest.importorskip("models")
+    if not hasattr(models, "make_q_network"):
+        pytest.skip("models.make_q_network has not landed")
+    from actors.arena import SearchPickEnv
+
+    net = models.make_q_network("late-acc", seed=0).eval()
+    configs = ev.load_configs()[:8]
+    batched = ev.evaluate(net, configs=configs, sensors="robot+corner2")
+    again = ev.evaluate(net, configs=configs, sensors="robot+corner2")
+    np.testing.assert_array_equal(batched.returns, again.returns)
+    env = SearchPickEnv(backend="vector")
+    for i in (0, 5):
+        obs, info = env.reset(options={"robot": configs[i, :3], "can": configs[i, 3:]})
+        total, done = 0.0, False
+        while not done:
+            scans, present = ev.apply_sensor_set(
+                obs["scans"][None], obs["present"][None], "robot+corner2"
+            )
+            with torch.no_grad():
+                a = int(net(torch.as_tensor(scans), torch.as_tensor(present)).argmax(1)[0])
+            obs, r, term, trunc, info = env.step(a)
+            total += float(r)
+            done = term or trunc
+        assert total == pytest.approx(batched.returns[i], abs=1e-4)
+        assert info["distance"] == pytest.approx(batched.final_distances[i], abs=1e-9)
+        assert info["success"] == batched.successes[i]
+
+
+def test_real_arena_random_baseline_reproducible() -> None:
+    configs = ev.load_configs()[:10]
+    a = ev.evaluate("random", configs=configs, seed=3)
+    b = ev.evaluate("random", configs=configs, seed=3)
+    np.testing.assert_array_equal(a.returns, b.returns)
+    np.testing.assert_array_equal(a.final_distances, b.final_distances)
+    assert (a.lengths == 100).sum() >= 8  # random rarely grips the can

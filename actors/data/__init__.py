@@ -1,0 +1,1 @@
+"""Data shipped with the actors package: the fixed evaluation start configurations."""
