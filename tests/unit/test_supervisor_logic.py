@@ -168,7 +168,8 @@ def test_actor_control_reads_and_sets_the_target() -> None:
     control.set_running(["actor-0", "actor-1"])
     q = _query(None)
     control.on_query(q)
-    assert json.loads(q.replies[0][1]) == {"target": 2, "running": 2, "ids": ["actor-0", "actor-1"]}
+    body = json.loads(q.replies[0][1])
+    assert body == {"target": 2, "running": 2, "alive": 0, "ids": ["actor-0", "actor-1"]}
     q = _query("5")
     control.on_query(q)
     assert json.loads(q.replies[0][1])["target"] == 5

@@ -1,0 +1,176 @@
+"""The end of a local run: greedy evaluation against random, ``summary.json`` and the plot.
+
+The evaluation (Sec. V) runs the trained policy greedily and a uniform random policy on the same
+fixed start configurations (``actors.evaluation.load_configs``), so the two mean returns are
+comparable. The plot shows the learner's average max_a Q per minibatch (the paper's Fig. 3) and
+its loss over learner steps, from the stats the supervisor recorded, and both policies' returns.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from fusion.config import Settings
+from fusion.supervisor import RunResult
+
+__all__ = ["finish_run", "learner_series", "rates", "write_plot"]
+
+
+def learner_series(stats_path: Path) -> dict[str, list[float]]:
+    """``time_s``, ``learner_steps``, ``loss``, ``avg_max_q`` of every learner record."""
+    out: dict[str, list[float]] = {"time_s": [], "learner_steps": [], "loss": [], "avg_max_q": []}
+    if not stats_path.exists():
+        return out
+    for line in stats_path.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            continue
+        if rec.get("role") != "learner":
+            continue
+        values = [
+            rec.get(k)
+            for k in ("time_s", "learner/learner_steps", "learner/loss", "learner/avg_max_q")
+        ]
+        if all(isinstance(v, int | float) for v in values):
+            for name, v in zip(out, values, strict=True):
+                out[name].append(float(v))
+    return out
+
+
+def rates(stats_path: Path, *, learner_steps: int, env_steps: int) -> dict[str, float | None]:
+    """Updates/s over the time the learner was learning and env steps/s over the time actors
+    acted (first to last record with a non-zero counter): start-up and evaluation excluded."""
+    spans: dict[str, list[float]] = {"learner": [], "actor": []}
+    counter = {"learner": "learner/learner_steps", "actor": "actor/env_steps"}
+    if stats_path.exists():
+        for line in stats_path.read_text().splitlines():
+            try:
+                rec = json.loads(line)
+            except ValueError:
+                continue
+            role = rec.get("role")
+            if role in spans and (rec.get(counter[role]) or 0) > 0 and "time_s" in rec:
+                spans[role].append(float(rec["time_s"]))
+
+    def per_s(count: int, times: list[float]) -> float | None:
+        span = max(times) - min(times) if len(times) > 1 else 0.0
+        return round(count / span, 2) if span > 0 else None
+
+    return {
+        "updates_per_s": per_s(learner_steps, spans["learner"]),
+        "env_steps_per_s": per_s(env_steps, spans["actor"]),
+    }
+
+
+def _evaluate(settings: Settings, policy_path: Path) -> dict[str, Any]:
+    from actors.evaluation import evaluate, load_configs
+
+    configs = load_configs()[: settings.cluster.eval_episodes]
+    out: dict[str, Any] = {"episodes": int(len(configs)), "sensors": "all"}
+    for name, policy in (("policy", str(policy_path)), ("random", "random")):
+        t0 = time.monotonic()
+        result = evaluate(policy, configs=configs, sensors="all", seed=0)
+        out[name] = {
+            **{k: _plain(v) for k, v in result.summary().items()},
+            "returns": [float(r) for r in result.returns],
+            "eval_s": round(time.monotonic() - t0, 2),
+        }
+    return out
+
+
+def _plain(v: Any) -> Any:
+    try:
+        return float(v) if not isinstance(v, bool | int | str) else v
+    except (TypeError, ValueError):
+        return str(v)
+
+
+def write_plot(
+    path: Path, series: dict[str, list[float]], evaluation: dict[str, Any] | None
+) -> None:
+    """One PNG: avg max Q and loss over learner steps, and the evaluation returns."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    steps = series["learner_steps"]
+    axes[0].plot(steps, series["avg_max_q"], lw=1)
+    axes[0].set(title="average max_a Q per minibatch", xlabel="learner steps", ylabel="Q")
+    axes[1].plot(steps, series["loss"], lw=1, color="tab:red")
+    axes[1].set(
+        title="loss (pseudo-Huber)", xlabel="learner steps", yscale="log" if steps else "linear"
+    )
+    if evaluation is not None:
+        data = [evaluation["policy"]["returns"], evaluation["random"]["returns"]]
+        axes[2].boxplot(data, showmeans=True)
+        axes[2].set_xticks([1, 2], ["trained (greedy)", "random"])
+        axes[2].set(title=f"returns on {evaluation['episodes']} fixed starts", ylabel="return")
+    else:
+        axes[2].set_axis_off()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def finish_run(
+    settings: Settings, result: RunResult, *, run_dir: Path, console: Any
+) -> dict[str, Any]:
+    """Evaluate (unless ``cluster.evaluate`` is off), write ``summary.json`` and the plot."""
+    evaluation: dict[str, Any] | None = None
+    t0 = time.monotonic()
+    if settings.cluster.evaluate:
+        if result.policy_path is None:
+            console.print("[yellow]no weights were received from the learner: no evaluation[/]")
+        else:
+            console.print(
+                f"evaluating {settings.learner.architecture} greedily and a random policy..."
+            )
+            evaluation = _evaluate(settings, result.policy_path)
+    eval_s = time.monotonic() - t0
+    series = learner_series(result.stats_path)
+    plot_path = run_dir / "plots" / "training.png"
+    write_plot(plot_path, series, evaluation)
+    summary: dict[str, Any] = {
+        "run": settings.zenoh.run,
+        "architecture": settings.learner.architecture,
+        "budget": {
+            "total_updates": settings.learner.total_updates,
+            "actors": settings.cluster.actors,
+            "envs_per_actor": settings.actor.num_envs,
+            "replay_capacity": settings.replay.capacity,
+            "min_size_to_sample": settings.replay.min_size_to_sample,
+            "wall_limit_s": settings.cluster.wall_limit_s,
+        },
+        "ended_by": result.reason,
+        "wall_s": round(result.wall_s + eval_s, 1),
+        "train_wall_s": round(result.wall_s, 1),
+        "eval_s": round(eval_s, 1),
+        "learner_steps": result.learner_steps,
+        "env_steps": result.env_steps,
+        **rates(result.stats_path, learner_steps=result.learner_steps, env_steps=result.env_steps),
+        "restarts": {k: v for k, v in result.restarts.items() if v},
+        "policy": str(result.policy_path) if result.policy_path else None,
+        "plot": str(plot_path),
+        "evaluation": evaluation,
+    }
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    console.print(
+        f"wall {summary['wall_s']} s, {summary['updates_per_s']} updates/s, "
+        f"{summary['env_steps_per_s']} env steps/s"
+    )
+    if evaluation is not None:
+        p, r = evaluation["policy"]["mean_return"], evaluation["random"]["mean_return"]
+        verdict = "[green]beats[/]" if p > r else "[red]does not beat[/]"
+        console.print(
+            f"mean return on {evaluation['episodes']} fixed starts: "
+            f"trained {p:.3f} {verdict} random {r:.3f}"
+        )
+    console.print(f"summary: {run_dir / 'summary.json'}   plot: {plot_path}")
+    return summary
