@@ -14,6 +14,7 @@ What each figure is (paper Sec. V):
 
 from __future__ import annotations
 
+import contextlib
 import json
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -97,6 +98,7 @@ class Curve:
     label: str
     steps: np.ndarray
     values: np.ndarray
+    mode: str = "dqn"  # dqn (Eq. 2, what Fig. 3 shows) or refine (Eq. 3)
 
 
 def load_curves(runs_dir: str | Path) -> list[Curve]:
@@ -115,22 +117,35 @@ def load_curves(runs_dir: str | Path) -> list[Curve]:
             steps, values = _jsonl_curve(run)
         if len(steps):
             order = np.argsort(steps, kind="stable")
-            curves.append(Curve(_run_label(run), steps[order], values[order]))
-    return curves
+            label, mode = _run_identity(run)
+            curves.append(Curve(label, steps[order], values[order], mode))
+
+    def rank(c: Curve) -> tuple[int, str]:
+        arch = c.label.removesuffix(" (refine)")
+        return (MODEL_ORDER.index(arch) if arch in MODEL_ORDER else len(MODEL_ORDER), c.label)
+
+    return sorted(curves, key=rank)  # Table I order, as the legend of Fig. 3
 
 
-def _run_label(run: Path) -> str:
-    for name in ("summary.json", "config.json", "settings.json"):
-        try:
-            doc = json.loads((run / name).read_text())
-        except (OSError, json.JSONDecodeError):
+def _run_identity(run: Path) -> tuple[str, str]:
+    """(label, mode) of a run folder: its architecture and learner mode as the run's
+    ``config.toml`` (written by the supervisor) or ``summary.json`` records them."""
+    import tomllib
+
+    docs: list[dict[str, Any]] = []
+    with contextlib.suppress(OSError, tomllib.TOMLDecodeError):
+        docs.append(tomllib.loads((run / "config.toml").read_text()))
+    with contextlib.suppress(OSError, json.JSONDecodeError):
+        docs.append(json.loads((run / "summary.json").read_text()))
+    for doc in docs:
+        if not isinstance(doc, dict):
             continue
-        learner = doc.get("learner", doc.get("settings", {}).get("learner", {}))
-        arch = doc.get("architecture") or (learner.get("architecture") if learner else None)
-        mode = doc.get("mode") or (learner.get("mode") if learner else None)
+        learner = doc.get("learner") or doc.get("settings", {}).get("learner") or {}
+        arch = doc.get("architecture") or learner.get("architecture")
+        mode = str(doc.get("mode") or learner.get("mode") or "dqn")
         if arch:
-            return f"{arch} (refine)" if mode == "refine" else str(arch)
-    return run.name
+            return (f"{arch} (refine)" if mode == "refine" else str(arch)), mode
+    return run.name, "dqn"
 
 
 def _tensorboard_curve(run: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -144,7 +159,8 @@ def _tensorboard_curve(run: Path) -> tuple[np.ndarray, np.ndarray]:
     for folder in sorted({f.parent for f in files}):
         acc = EventAccumulator(str(folder), size_guidance={"scalars": 0})
         acc.Reload()
-        tags = [t for t in acc.Tags().get("scalars", []) if t.endswith("avg_max_q")]
+        # "learner/avg_max_q" (the online net's), not "learner/teacher_avg_max_q" of a refine run
+        tags = [t for t in acc.Tags().get("scalars", []) if t.split("/")[-1] == "avg_max_q"]
         for tag in tags[:1]:
             for event in acc.Scalars(tag):
                 steps.append(event.step)
@@ -407,7 +423,8 @@ def write_report(
     figdir = out / "figures"
     figdir.mkdir(parents=True, exist_ok=True)
     evals = load_evals(evals_dir)
-    curves = load_curves(runs_dir) if runs_dir is not None else []
+    # Fig. 3 is the DQN phase (Eq. 2); a refine run's curve restarts at step 0 on another loss.
+    curves = [c for c in (load_curves(runs_dir) if runs_dir is not None else []) if c.mode == "dqn"]
     written: dict[str, str] = {}
     if curves:
         fig3_avg_max_q(curves, figdir / FIGURES["fig3"])

@@ -71,13 +71,25 @@ def runs_dir(tmp_path: Path) -> Path:
     tb.mkdir(parents=True)
     writer = EventFileWriter(str(tb))
     for step in range(0, 500, 10):
-        value = summary_pb2.Summary.Value(tag="learner/avg_max_q", simple_value=-1.0 + step / 500)
+        values = [
+            summary_pb2.Summary.Value(tag="learner/teacher_avg_max_q", simple_value=9.0),
+            summary_pb2.Summary.Value(tag="learner/avg_max_q", simple_value=-1.0 + step / 500),
+        ]
         writer.add_event(
             event_pb2.Event(
-                wall_time=time.time(), step=step, summary=summary_pb2.Summary(value=[value])
+                wall_time=time.time(), step=step, summary=summary_pb2.Summary(value=values)
             )
         )
     writer.close()
+    # The supervisor's config.toml names the architecture of a run.
+    (runs / "repro-late-acc" / "config.toml").write_text('[learner]\narchitecture = "late-acc"\n')
+    # A refinement run (Eq. 3): not part of Fig. 3.
+    rf = runs / "refine-acc-dp"
+    rf.mkdir()
+    (rf / "config.toml").write_text('[learner]\narchitecture = "acc-dp"\nmode = "refine"\n')
+    (rf / "stats.jsonl").write_text(
+        json.dumps({"learner/learner_steps": 1, "learner/avg_max_q": 2.0})
+    )
     return runs
 
 
@@ -125,11 +137,12 @@ def test_claims_are_checked_against_the_fixture(evals_dir: Path) -> None:
 
 def test_curves_from_jsonl_and_tensorboard(runs_dir: Path) -> None:
     curves = {c.label: c for c in report.load_curves(runs_dir)}
-    assert set(curves) == {"single", "repro-late-acc"}
+    assert set(curves) == {"single", "late-acc", "acc-dp (refine)"}
+    assert curves["acc-dp (refine)"].mode == "refine"
     assert len(curves["single"].steps) == 50
     assert curves["single"].values[-1] == pytest.approx(0.49)
-    assert curves["repro-late-acc"].steps[-1] == 490
-    assert curves["repro-late-acc"].values[0] == pytest.approx(-1.0)
+    assert curves["late-acc"].steps[-1] == 490
+    assert curves["late-acc"].values[0] == pytest.approx(-1.0)  # not the teacher's tag
 
 
 def test_write_report_produces_figures_and_page(
@@ -147,6 +160,7 @@ def test_write_report_produces_figures_and_page(
     assert "fusion eval results/acc-dp.safetensors --sensors robot" in page
     summary = json.loads((out / "results_summary.json").read_text())
     assert summary["figures"] == written["figures"]
+    assert summary["curves"] == ["single", "late-acc"]  # Table I order; the refine run left out
 
 
 def test_report_without_runs_skips_fig3(evals_dir: Path, tmp_path: Path) -> None:
