@@ -1,1 +1,44 @@
-"""placeholder"""
+"""The replay service and its client library (issue 4; docs/replay.md).
+
+Public names: the client side that actors and the learner import (:class:`Inserter`,
+:class:`Sampler`, :func:`info` and their timeouts) and the service entry point :func:`serve`.
+The pure parts (:class:`Storage`, :class:`UniformSampler`, :class:`RateLimiter`) are importable
+for tests and tools. Imports are lazy so ``import replay`` pulls in neither zenoh nor numpy.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+__all__ = [
+    "BackPressureTimeout",
+    "InfoTimeout",
+    "Inserter",
+    "RateLimiter",
+    "SampleTimeout",
+    "Sampler",
+    "Storage",
+    "UniformSampler",
+    "info",
+    "serve",
+]
+
+_WHERE = {
+    "BackPressureTimeout": "replay.client",
+    "InfoTimeout": "replay.client",
+    "Inserter": "replay.client",
+    "SampleTimeout": "replay.client",
+    "Sampler": "replay.client",
+    "info": "replay.client",
+    "serve": "replay.service",
+    "Storage": "replay.storage",
+    "UniformSampler": "replay.sampling",
+    "RateLimiter": "replay.sampling",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _WHERE:
+        return getattr(importlib.import_module(_WHERE[name]), name)
+    raise AttributeError(f"module 'replay' has no attribute {name!r}")

@@ -11,6 +11,14 @@ class ReplayConfig(RoleConfig):
     capacity: int = Field(
         1_000_000, ge=1, description="Transitions kept; FIFO eviction (paper Sec. V)."
     )
+    obs_rows_per_transition: float = Field(
+        1.1,
+        gt=1.0,
+        le=2.0,
+        description="Observation rows per transition slot. Each observation is stored once; an "
+        "episode of L steps needs L+1 rows, so 1.1 keeps the full capacity for episodes of 10+ "
+        "steps (shorter episodes: the table holds fewer, at least half).",
+    )
     min_size_to_sample: int = Field(
         1_000, ge=1, description="No sample is served before the table holds this many."
     )
@@ -23,11 +31,26 @@ class ReplayConfig(RoleConfig):
     sample_wait_s: float = Field(
         1.0, gt=0, description="Longest a sample query waits for the gate or the limiter."
     )
+    max_batch_size: int = Field(4096, ge=1, description="Upper bound on a query's batch_size.")
     max_batches_per_query: int = Field(256, ge=1, description="Upper bound on num_batches.")
+    ident: str = Field("replay", description="Id in stats/replay/<id> and alive/replay/<id>.")
     snapshot_dir: str | None = Field(None, description="Where snapshots go; None: no snapshots.")
     snapshot_period_s: float = Field(300.0, gt=0, description="Seconds between periodic snapshots.")
+    snapshots_kept: int = Field(2, ge=1, description="Complete snapshots kept on disk.")
     stats_period_s: float = Field(1.0, gt=0, description="Seconds between stats records.")
+    ingest_queue_messages: int = Field(
+        256, ge=1, description="Experience messages buffered before back-pressure on the actors."
+    )
     seed: int = Field(0, description="Seed of the sampler.")
+
+    @property
+    def obs_rows(self) -> int:
+        return self.capacity + max(2, int(self.capacity * (self.obs_rows_per_transition - 1.0)))
+
+    @property
+    def guaranteed_size(self) -> int:
+        """What the table holds whatever the episode lengths (see replay/storage.py)."""
+        return max(1, min(self.capacity, (self.capacity - 1) // 2))
 
     @model_validator(mode="after")
     def _no_deadlock(self) -> ReplayConfig:
@@ -35,5 +58,17 @@ class ReplayConfig(RoleConfig):
             raise ValueError(
                 f"min_size_to_sample={self.min_size_to_sample} exceeds capacity={self.capacity}: "
                 "the table could never be sampled"
+            )
+        if self.min_size_to_sample > self.guaranteed_size:
+            raise ValueError(
+                f"min_size_to_sample={self.min_size_to_sample} exceeds half the capacity "
+                f"({self.guaranteed_size} of capacity={self.capacity}): with one-step episodes "
+                "every transition stores two observations and the table would never reach it"
+            )
+        spi = self.samples_per_insert
+        if spi is not None and self.samples_per_insert_tolerance < max(1.0, spi):
+            raise ValueError(
+                f"samples_per_insert_tolerance={self.samples_per_insert_tolerance} is below "
+                f"max(1, samples_per_insert={spi}): the limiter could refuse every sample"
             )
         return self

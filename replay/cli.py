@@ -1,0 +1,88 @@
+"""`fusion replay` and `fusion bench replay`."""
+
+# No `from __future__ import annotations`: typer evaluates the option types, which are
+# imported inside register() (fusion.cli imports this module while it loads).
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def register(app: typer.Typer, bench_app: typer.Typer) -> None:
+    from fusion.cli import (
+        ConfigOpt,
+        ConnectOpt,
+        JsonOpt,
+        ListenOpt,
+        RunOpt,
+        settings_or_exit,
+        zenoh_overrides,
+    )
+
+    @app.command("replay")
+    def replay_cmd(
+        run: RunOpt = None,
+        connect: ConnectOpt = None,
+        listen: ListenOpt = None,
+        config: ConfigOpt = None,
+        capacity: Annotated[int | None, typer.Option(help="Transitions kept (FIFO).")] = None,
+        min_size: Annotated[
+            int | None, typer.Option("--min-size", help="min_size_to_sample.")
+        ] = None,
+        snapshot_dir: Annotated[
+            Path | None, typer.Option(help="Snapshot folder (restored from at start).")
+        ] = None,
+        snapshot_period_s: Annotated[
+            float | None, typer.Option(help="Seconds between periodic snapshots.")
+        ] = None,
+        samples_per_insert: Annotated[
+            float | None, typer.Option(help="Rate limit: sampled per inserted transition.")
+        ] = None,
+    ) -> None:
+        """Serve the FIFO experience pool until SIGTERM or Ctrl-C (then a final snapshot)."""
+        from replay.service import serve
+
+        replay = {
+            "capacity": capacity,
+            "min_size_to_sample": min_size,
+            "snapshot_dir": str(snapshot_dir) if snapshot_dir else None,
+            "snapshot_period_s": snapshot_period_s,
+            "samples_per_insert": samples_per_insert,
+        }
+        settings = settings_or_exit(
+            config, {"zenoh": zenoh_overrides(run, connect, listen), "replay": replay}
+        )
+        try:
+            serve(settings)
+        except ValueError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from exc
+
+    @bench_app.command("replay")
+    def bench_replay_cmd(
+        as_json: JsonOpt = False,
+        publishers: Annotated[int, typer.Option(help="Publisher processes (P).")] = 2,
+        transitions: Annotated[
+            int, typer.Option(help="Transitions stored (the table size).")
+        ] = 1_000_000,
+        ingest_s: Annotated[float, typer.Option(help="Seconds of timed ingest.")] = 5.0,
+        sample_s: Annotated[float, typer.Option(help="Seconds of timed sampling.")] = 5.0,
+        batches_per_fetch: Annotated[int, typer.Option(help="Batches per sample query.")] = 32,
+    ) -> None:
+        """Ingest, sampling, memory, snapshot and restore figures of the replay service."""
+        from replay.bench import run_bench
+
+        result = run_bench(
+            publishers=publishers,
+            transitions=transitions,
+            ingest_s=ingest_s,
+            sample_s=sample_s,
+            batches_per_fetch=batches_per_fetch,
+        )
+        if as_json:
+            typer.echo(json.dumps(result))
+        else:
+            for k, v in result.items():
+                typer.echo(f"{k:40s} {v}")

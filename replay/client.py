@@ -1,0 +1,277 @@
+"""What actors and the learner import: :class:`Inserter`, :class:`Sampler` and :func:`info`.
+
+Neither side grows without bound when the other is slow or gone: the inserter's queue holds at
+most ``queue_size`` messages and then pushes back (:class:`BackPressureTimeout`); the sampler
+keeps at most ``prefetch`` fetches of ``batches_per_fetch`` batches, queued or in flight.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import json
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import zenoh
+
+from fusion.keys import Keys
+from fusion.wire import KIND_EXPERIENCE, KIND_SAMPLE, Transitions, WireError, decode, encode
+
+
+class BackPressureTimeout(TimeoutError):
+    """The insert queue stayed full for ``put_timeout_s``: the replay is slow or gone."""
+
+
+class SampleTimeout(TimeoutError):
+    """No batch arrived within the timeout; the message carries the replay's last answer."""
+
+
+class InfoTimeout(TimeoutError):
+    """No replay answered ``replay/info`` in time."""
+
+
+class Inserter:
+    """Publishes experience batches on ``experience/<actor_id>`` from a background thread.
+
+    ``insert`` encodes at once (the caller may reuse its arrays) and queues the message; a
+    thread puts it with CongestionControl.BLOCK and reliable delivery (DESIGN.md: a slow replay
+    pushes back instead of losing data). Messages carry per-sender sequence numbers from 0, so
+    the replay counts lost batches and sees a restart.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        *,
+        actor_id: str,
+        queue_size: int = 64,
+        put_timeout_s: float = 10.0,
+    ) -> None:
+        if queue_size < 1:
+            raise ValueError(f"queue_size={queue_size} must be >= 1")
+        self.actor_id = actor_id
+        self.put_timeout_s = put_timeout_s
+        self._publisher = session.declare_publisher(
+            keys.experience(actor_id),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE,
+        )
+        self._queue: queue.Queue[tuple[bytes, int] | None] = queue.Queue(maxsize=queue_size)
+        self._lock = threading.Lock()
+        self._idle = threading.Condition()
+        self._pending = 0
+        self._seq = 0
+        self._closed = False
+        self._counts = {
+            "published_messages": 0,
+            "published_transitions": 0,
+            "put_errors": 0,
+            "back_pressure_timeouts": 0,
+        }
+        self._thread = threading.Thread(target=self._run, name=f"inserter-{actor_id}", daemon=True)
+        self._thread.start()
+
+    def insert(self, t: Transitions) -> None:
+        """Queue ``t``; blocks while the queue is full, at most ``put_timeout_s``."""
+        if self._closed:
+            raise RuntimeError("Inserter is closed")
+        if len(t) == 0:
+            return
+        with self._lock:
+            payload = encode(t, kind=KIND_EXPERIENCE, sender=self.actor_id, seq=self._seq)
+            with self._idle:
+                self._pending += 1
+            try:
+                self._queue.put((payload, len(t)), timeout=self.put_timeout_s)
+            except queue.Full:
+                with self._idle:
+                    self._pending -= 1
+                self._counts["back_pressure_timeouts"] += 1
+                raise BackPressureTimeout(
+                    f"insert queue of {self._queue.maxsize} messages full for "
+                    f"{self.put_timeout_s} s: is the replay running?"
+                ) from None
+            self._seq += 1
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            payload, n = item
+            try:
+                self._publisher.put(payload)
+                self._counts["published_messages"] += 1
+                self._counts["published_transitions"] += n
+            except zenoh.ZError:
+                self._counts["put_errors"] += 1
+            finally:
+                with self._idle:
+                    self._pending -= 1
+                    self._idle.notify_all()
+
+    def flush(self, timeout_s: float = 10.0) -> bool:
+        """Wait until every queued message is put; False if ``timeout_s`` ran out first."""
+        with self._idle:
+            return self._idle.wait_for(lambda: self._pending == 0, timeout=timeout_s)
+
+    def stats(self) -> dict[str, int]:
+        return {**self._counts, "queue_messages": self._queue.qsize(), "next_seq": self._seq}
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Flush up to ``timeout_s``, stop the thread, undeclare the publisher."""
+        if self._closed:
+            return
+        self._closed = True
+        self.flush(timeout_s)
+        with contextlib.suppress(queue.Full):  # the thread is stuck in put(): it is a daemon
+            self._queue.put(None, timeout=timeout_s)
+        self._thread.join(timeout=timeout_s)
+        self._publisher.undeclare()
+
+    def __enter__(self) -> Inserter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@dataclass
+class _Fetch:
+    got: bool = False
+    error: str | None = None
+    batches: list[Transitions] = field(default_factory=list)
+
+
+class Sampler:
+    """Prefetches sampled batches from ``replay/sample`` into a bounded buffer.
+
+    Up to ``prefetch`` queries are in flight or waiting to be consumed, each asking for
+    ``batches_per_fetch`` batches of ``batch_size`` (one reply message). A fetch slot is freed
+    when its last batch is taken, so memory stays at most ``prefetch * batches_per_fetch``
+    batches however slow the learner is.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        *,
+        batch_size: int = 32,
+        batches_per_fetch: int = 16,
+        prefetch: int = 4,
+        timeout_s: float = 5.0,
+    ) -> None:
+        for name, v in (
+            ("batch_size", batch_size),
+            ("batches_per_fetch", batches_per_fetch),
+            ("prefetch", prefetch),
+        ):
+            if v < 1:
+                raise ValueError(f"{name}={v} must be >= 1")
+        self.batch_size = batch_size
+        self.batches_per_fetch = batches_per_fetch
+        self.timeout_s = timeout_s
+        self._session = session
+        self._selector = (
+            f"{keys.replay_sample}?batch_size={batch_size};num_batches={batches_per_fetch}"
+        )
+        self._slots = threading.Semaphore(prefetch)
+        self._ready: collections.deque[tuple[Transitions, bool]] = collections.deque()
+        self._cond = threading.Condition()
+        self._closed = threading.Event()
+        self._failures = 0
+        self.last_error: str | None = None
+        self.fetched_batches = 0
+        self._thread = threading.Thread(target=self._run, name="sampler-fetch", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._closed.is_set():
+            if not self._slots.acquire(timeout=0.1):
+                continue
+            if self._failures:  # the replay is absent or refused: do not spin
+                self._closed.wait(min(0.5, 0.01 * 2 ** min(self._failures, 6)))
+            state = _Fetch()
+            try:
+                self._session.get(
+                    self._selector,
+                    zenoh.handlers.Callback(
+                        lambda r, s=state: self._on_reply(s, r), lambda s=state: self._on_done(s)
+                    ),
+                    consolidation=zenoh.ConsolidationMode.NONE,
+                    timeout=self.timeout_s,
+                )
+            except zenoh.ZError as exc:
+                self.last_error = f"get failed: {exc}"
+                self._failures += 1
+                self._slots.release()
+
+    def _on_reply(self, state: _Fetch, reply: zenoh.Reply) -> None:
+        if reply.ok is None:
+            state.error = reply.err.payload.to_string() if reply.err is not None else "error"
+            return
+        try:
+            # bytearray: the decoded arrays are writable views (torch.from_numpy wants that).
+            _, t = decode(bytearray(reply.ok.payload.to_bytes()), expect_kind=KIND_SAMPLE)
+        except WireError as exc:
+            state.error = f"bad sample reply: {exc}"
+            return
+        bs = self.batch_size
+        n = len(t) // bs
+        if n < 1 or len(t) % bs:
+            state.error = f"reply of {len(t)} transitions is not a multiple of batch_size {bs}"
+            return
+        state.batches = [t.select(slice(i * bs, (i + 1) * bs)) for i in range(n)]
+        state.got = True
+
+    def _on_done(self, state: _Fetch) -> None:
+        if not state.got:
+            self.last_error = state.error or f"no reply from the replay within {self.timeout_s} s"
+            self._failures += 1
+            self._slots.release()
+            return
+        self._failures = 0
+        with self._cond:
+            last = len(state.batches) - 1
+            self._ready.extend((b, i == last) for i, b in enumerate(state.batches))
+            self.fetched_batches += len(state.batches)
+            self._cond.notify()
+
+    def sample(self, timeout_s: float | None = None) -> Transitions:
+        """One batch of ``batch_size``; raises :class:`SampleTimeout` after ``timeout_s``."""
+        wait_s = self.timeout_s if timeout_s is None else timeout_s
+        with self._cond:
+            if not self._cond.wait_for(lambda: bool(self._ready), timeout=wait_s):
+                raise SampleTimeout(
+                    f"no sampled batch within {wait_s} s; replay's last answer: {self.last_error}"
+                )
+            batch, last_of_fetch = self._ready.popleft()
+        if last_of_fetch:
+            self._slots.release()
+        return batch
+
+    def close(self) -> None:
+        self._closed.set()
+        self._thread.join(timeout=1.0)
+
+    def __enter__(self) -> Sampler:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def info(session: zenoh.Session, keys: Keys, *, timeout_s: float = 2.0) -> dict[str, Any]:
+    """The replay's ``replay/info`` JSON; raises :class:`InfoTimeout` when nobody answers."""
+    t0 = time.monotonic()
+    for reply in session.get(keys.replay_info, timeout=timeout_s):
+        if reply.ok is not None:
+            record: dict[str, Any] = json.loads(reply.ok.payload.to_string())
+            return record
+    raise InfoTimeout(f"no replay answered {keys.replay_info} in {time.monotonic() - t0:.1f} s")

@@ -1,0 +1,313 @@
+"""`fusion replay`: the shared FIFO experience pool of the paper (Sec. IV-C, V) over zenoh.
+
+Threads, and why:
+
+* zenoh's subscriber callback only copies each experience payload into a bounded queue
+  (ZENOH.md: callbacks must do minimal work). When the queue is full the callback waits, the
+  session stops reading, and actors publishing with BLOCK feel the back-pressure: no loss.
+* the main loop (:func:`serve`) drains that queue: decode + validate, then insert; it also
+  publishes stats ~1 Hz and takes snapshots.
+* the ``replay/sample`` callback hands each query to a sample worker thread through a bounded
+  queue (a full queue answers ``busy`` at once), because a query may wait for the min-size gate
+  or the rate limiter up to ``sample_wait_s``, and a session runs a queryable's callbacks one
+  at a time. Each query gets exactly one reply: one ``KIND_SAMPLE`` message holding
+  ``batch_size * num_batches`` transitions (the client splits it), or an error
+  ``"<reason>: <detail>"`` with reason ``not_ready``, ``rate_limited``, ``bad_parameters`` or
+  ``busy``.
+* ``replay/info`` is answered in its callback (a JSON dict, the same keys as the stats record).
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import signal
+import sys
+import threading
+import time
+from typing import Any
+
+import zenoh
+
+from fusion.config import ReplayConfig, Settings
+from fusion.keys import Keys
+from fusion.session import open_session
+from fusion.stats import Announcer, resident_memory_bytes
+from fusion.wire import KIND_EXPERIENCE, KIND_SAMPLE, WireError, decode, encode
+from replay.sampling import Admission
+from replay.snapshot import restore_latest, write_snapshot
+from replay.table import Table
+
+
+def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
+    """Run the replay service until ``stop`` is set or SIGTERM/SIGINT; snapshot on the way out."""
+    cfg = settings.replay
+    keys = Keys(settings.zenoh.run)
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: stop.set())
+
+    table = Table(cfg)
+    status: dict[str, Any] = {"restore_s": None, "restored_from": None, "snapshot_s": None}
+    if cfg.snapshot_dir:
+        _restore(table, cfg, status)
+    last_snapshot = time.monotonic()
+    last_snapshot_tail = table.storage.tail
+
+    inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=cfg.ingest_queue_messages)
+    queries: queue.Queue[zenoh.Query] = queue.Queue(maxsize=64)
+    rates = _Rates()
+
+    with open_session(settings.zenoh) as session:
+        subscriber = session.declare_subscriber(
+            keys.experience_all,
+            lambda s: _enqueue(inbox, (str(s.key_expr), s.payload.to_bytes()), stop),
+        )
+        sampleable = session.declare_queryable(
+            keys.replay_sample, lambda q: _accept_query(queries, q)
+        )
+        infoable = session.declare_queryable(
+            keys.replay_info,
+            lambda q: _answer_info(q, keys, _record(table, cfg, rates, status, inbox)),
+        )
+        worker = threading.Thread(
+            target=_sample_worker,
+            args=(table, cfg, keys, queries, stop),
+            name="replay-sample",
+            daemon=True,
+        )
+        worker.start()
+        announcer = Announcer(session, keys, role="replay", ident=cfg.ident)
+        print(
+            f"replay {cfg.ident}: run {keys.run}, capacity {cfg.capacity}, "
+            f"size {table.storage.size}, min_size_to_sample {cfg.min_size_to_sample}",
+            flush=True,
+        )
+        try:
+            while not stop.is_set():
+                _drain(inbox, table, keys, timeout_s=0.05)
+                if announcer.due(cfg.stats_period_s):
+                    announcer.publish(_record(table, cfg, rates, status, inbox, advance=True))
+                due = time.monotonic() - last_snapshot >= cfg.snapshot_period_s
+                if cfg.snapshot_dir and due and table.storage.tail != last_snapshot_tail:
+                    _snapshot(table, cfg, status)
+                    last_snapshot, last_snapshot_tail = time.monotonic(), table.storage.tail
+        finally:
+            stop.set()
+            subscriber.undeclare()
+            _drain(inbox, table, keys, timeout_s=0.0)  # what was already received is kept
+            if cfg.snapshot_dir and table.storage.tail != last_snapshot_tail:
+                _snapshot(table, cfg, status)
+            worker.join(timeout=cfg.sample_wait_s + 1.0)
+            sampleable.undeclare()
+            infoable.undeclare()
+            announcer.close()
+
+
+# ---- ingest ------------------------------------------------------------------------------
+def _enqueue(
+    inbox: queue.Queue[tuple[str, bytes]], item: tuple[str, bytes], stop: threading.Event
+) -> None:
+    """Subscriber callback: wait for room (back-pressure), but never past shutdown."""
+    while not stop.is_set():
+        try:
+            inbox.put(item, timeout=0.2)
+            return
+        except queue.Full:
+            continue
+
+
+def _drain(
+    inbox: queue.Queue[tuple[str, bytes]], table: Table, keys: Keys, *, timeout_s: float
+) -> None:
+    """Decode, validate and insert every queued message (waiting ``timeout_s`` for the first)."""
+    try:
+        item = inbox.get(timeout=timeout_s) if timeout_s > 0 else inbox.get_nowait()
+    except queue.Empty:
+        return
+    while True:
+        _ingest(table, keys, *item)
+        try:
+            item = inbox.get_nowait()
+        except queue.Empty:
+            return
+
+
+def _ingest(table: Table, keys: Keys, key: str, payload: bytes) -> None:
+    try:
+        header, batch = decode(payload, expect_kind=KIND_EXPERIENCE)
+    except WireError as exc:
+        table.reject(exc.reason)
+        return
+    if key.rsplit("/", 1)[-1] != header.sender:
+        table.reject("sender_mismatch")  # experience/<actor_id> must match the header's sender
+        return
+    table.insert(header, batch)
+
+
+# ---- sampling ----------------------------------------------------------------------------
+def _accept_query(queries: queue.Queue[zenoh.Query], query: zenoh.Query) -> None:
+    try:
+        queries.put_nowait(query)
+    except queue.Full:
+        query.reply_err(b"busy: too many sample queries waiting")
+        query.drop()
+
+
+def _parse(query: zenoh.Query, cfg: ReplayConfig) -> tuple[int, int]:
+    params = query.parameters
+    try:
+        batch_size = int(params.get("batch_size", "32") or "32")
+        num_batches = int(params.get("num_batches", "1") or "1")
+    except ValueError as exc:
+        raise ValueError(f"batch_size and num_batches must be integers ({exc})") from exc
+    if not 1 <= batch_size <= cfg.max_batch_size:
+        raise ValueError(f"batch_size={batch_size} outside 1..{cfg.max_batch_size}")
+    if not 1 <= num_batches <= cfg.max_batches_per_query:
+        raise ValueError(f"num_batches={num_batches} outside 1..{cfg.max_batches_per_query}")
+    return batch_size, num_batches
+
+
+def _sample_worker(
+    table: Table,
+    cfg: ReplayConfig,
+    keys: Keys,
+    queries: queue.Queue[zenoh.Query],
+    stop: threading.Event,
+) -> None:
+    seq = 0
+    while not stop.is_set() or not queries.empty():
+        try:
+            query = queries.get(timeout=0.1)
+        except queue.Empty:
+            continue
+        try:
+            try:
+                batch_size, num_batches = _parse(query, cfg)
+            except ValueError as exc:
+                query.reply_err(f"bad_parameters: {exc}".encode())
+                continue
+            wait_s = 0.0 if stop.is_set() else cfg.sample_wait_s
+            got = table.sample(batch_size * num_batches, wait_s=wait_s)
+            if isinstance(got, Admission):
+                query.reply_err(f"{got.reason}: {got.detail}".encode())
+                continue
+            query.reply(
+                keys.replay_sample, encode(got, kind=KIND_SAMPLE, sender=cfg.ident, seq=seq)
+            )
+            seq += 1
+        except Exception as exc:  # noqa: BLE001 - one bad query must not end the service
+            print(f"replay: sample query failed: {exc!r}", file=sys.stderr, flush=True)
+        finally:
+            query.drop()
+
+
+# ---- stats, info, snapshots ---------------------------------------------------------------
+class _Rates:
+    """Per-second rates between two stats records."""
+
+    def __init__(self) -> None:
+        self.t = time.monotonic()
+        self.inserted = 0
+        self.sampled = 0
+        self.inserts_per_s = 0.0
+        self.samples_per_s = 0.0
+
+    def advance(self, inserted: int, sampled: int) -> None:
+        now = time.monotonic()
+        dt = max(now - self.t, 1e-6)
+        self.inserts_per_s = (inserted - self.inserted) / dt
+        self.samples_per_s = (sampled - self.sampled) / dt
+        self.t, self.inserted, self.sampled = now, inserted, sampled
+
+
+def _record(
+    table: Table,
+    cfg: ReplayConfig,
+    rates: _Rates,
+    status: dict[str, Any],
+    inbox: queue.Queue[tuple[str, bytes]],
+    *,
+    advance: bool = False,
+) -> dict[str, Any]:
+    with table.lock:
+        c = table.counters
+        if advance:
+            rates.advance(c.inserted_transitions, c.sampled_transitions)
+        s = table.storage
+        written = status.get("snapshot_unix_s")
+        return {
+            "replay/size": s.size,
+            "replay/capacity": s.capacity,
+            "replay/min_size_to_sample": cfg.min_size_to_sample,
+            "replay/inserts_per_s": rates.inserts_per_s,
+            "replay/samples_per_s": rates.samples_per_s,
+            "replay/inserted_transitions": c.inserted_transitions,
+            "replay/inserted_messages": c.inserted_messages,
+            "replay/sampled_transitions": c.sampled_transitions,
+            "replay/sample_queries": c.sample_queries,
+            "replay/refused_queries": dict(c.refused_queries),
+            "replay/rejects": dict(c.rejects),
+            "replay/lost_batches": {k: v.lost_batches for k, v in table.senders.items()},
+            "replay/actor_restarts": {
+                k: v.restarts for k, v in table.senders.items() if v.restarts
+            },
+            "replay/evicted_for_rows": s.evicted_for_rows,
+            "replay/obs_rows_used": min(s.rows_allocated, s.obs_rows),
+            "replay/table_bytes": s.nbytes,
+            "replay/resident_bytes": resident_memory_bytes(),
+            "replay/ingest_queue_messages": inbox.qsize(),
+            "replay/snapshot_age_s": None if written is None else time.time() - written,
+            "replay/snapshot_write_s": status.get("snapshot_s"),
+            "replay/restore_s": status.get("restore_s"),
+            "replay/restored_from": status.get("restored_from"),
+        }
+
+
+def _answer_info(query: zenoh.Query, keys: Keys, record: dict[str, Any]) -> None:
+    try:
+        query.reply(keys.replay_info, json.dumps(record))
+    finally:
+        query.drop()
+
+
+def _restore(table: Table, cfg: ReplayConfig, status: dict[str, Any]) -> None:
+    if not cfg.snapshot_dir:
+        return
+    t0 = time.perf_counter()
+    path, meta, problems = restore_latest(cfg.snapshot_dir, table.storage)
+    for p in problems:
+        print(f"replay: skipped snapshot: {p}", file=sys.stderr, flush=True)
+    if path is None:
+        return
+    table.restore_counters(meta.get("extra", {}))
+    status["restore_s"] = time.perf_counter() - t0
+    status["restored_from"] = str(path)
+    status["snapshot_unix_s"] = meta.get("written_unix_s")
+    print(
+        f"replay: restored {table.storage.size} transitions from {path} in "
+        f"{status['restore_s']:.2f} s",
+        flush=True,
+    )
+
+
+def _snapshot(table: Table, cfg: ReplayConfig, status: dict[str, Any]) -> None:
+    """Only the main loop mutates the storage, so it reads it here without the lock."""
+    if not cfg.snapshot_dir:
+        return
+    with table.lock:
+        extra = table.snapshot_extra()
+    try:
+        path, seconds = write_snapshot(
+            table.storage, cfg.snapshot_dir, extra=extra, keep=cfg.snapshots_kept
+        )
+    except OSError as exc:  # a full disk must not end the service; the next period retries
+        print(f"replay: snapshot to {cfg.snapshot_dir} failed: {exc}", file=sys.stderr, flush=True)
+    else:
+        status["snapshot_s"] = seconds
+        status["snapshot_unix_s"] = time.time()
+        print(
+            f"replay: snapshot of {table.storage.size} transitions to {path} in {seconds:.2f} s",
+            flush=True,
+        )

@@ -1,0 +1,215 @@
+"""Atomic snapshots of the table: raw ``.npy`` arrays plus a JSON header, never pickle.
+
+A snapshot is a directory ``snapshot-<tail:016d>`` holding one ``.npy`` file per array
+(``np.save``; loaded back with ``allow_pickle=False`` semantics by reading the raw bytes into
+the preallocated arrays), ``meta.json`` (counters and geometry) and, written last, the empty
+completion marker ``COMPLETE``. It is written under a ``.tmp-*`` name, fsynced, then renamed:
+a crash at any point leaves either the previous complete snapshot or a temporary folder that
+the next start deletes. :func:`restore_latest` takes the newest snapshot with its marker whose
+header matches the table's geometry, and falls back to older ones if a file is damaged.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from replay.storage import TRANSITION_FIELDS, Storage
+
+SNAPSHOT_FORMAT = 1
+MARKER = "COMPLETE"
+_PREFIX = "snapshot-"
+
+
+class SnapshotError(RuntimeError):
+    """A snapshot that cannot be used (damaged, or a different table geometry)."""
+
+
+class SnapshotMismatch(SnapshotError):
+    """A complete snapshot of a table with another geometry: refuse to start over it."""
+
+
+def _arrays(storage: Storage) -> dict[str, np.ndarray]:
+    """The arrays a snapshot holds, cut to the part ever written (a young table is small)."""
+    rows = min(storage.rows_allocated, storage.obs_rows)
+    slots = min(storage.tail, storage.capacity)
+    out = {
+        "scans_mm": storage.scans_mm[:rows],
+        "present": storage.present[:rows],
+        "row_last_ref": storage.row_last_ref[:rows],
+        "obs_row": storage.obs_row[:slots],
+        "next_row": storage.next_row[:slots],
+    }
+    out.update({name: storage.fields[name][:slots] for name, _ in TRANSITION_FIELDS})
+    return out
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def write_snapshot(
+    storage: Storage, directory: str | Path, *, extra: dict[str, Any] | None = None, keep: int = 2
+) -> tuple[Path, float]:
+    """Write a complete snapshot of ``storage`` into ``directory``; returns (path, seconds)."""
+    t0 = time.perf_counter()
+    root = Path(directory)
+    root.mkdir(parents=True, exist_ok=True)
+    final = root / f"{_PREFIX}{storage.tail:016d}"
+    tmp = root / f".tmp-{final.name}-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    sizes = {}
+    for name, arr in _arrays(storage).items():
+        with open(tmp / f"{name}.npy", "wb") as f:
+            np.save(f, arr, allow_pickle=False)
+            f.flush()
+            os.fsync(f.fileno())
+        sizes[name] = int(arr.shape[0])
+    meta = {
+        "format": SNAPSHOT_FORMAT,
+        "capacity": storage.capacity,
+        "obs_rows": storage.obs_rows,
+        "link_window_rows": storage.link_window_rows,
+        "sensors": storage.sensors,
+        "beams": storage.beams,
+        "head": storage.head,
+        "tail": storage.tail,
+        "rows_allocated": storage.rows_allocated,
+        "evicted_for_rows": storage.evicted_for_rows,
+        "lengths": sizes,
+        "written_unix_s": time.time(),
+        "extra": extra or {},
+    }
+    (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
+    with open(tmp / MARKER, "wb") as f:
+        os.fsync(f.fileno())
+    _fsync_dir(tmp)
+    if final.exists():  # the same tail snapshotted twice: replace it
+        shutil.rmtree(final)
+    os.rename(tmp, final)
+    _fsync_dir(root)
+    _prune(root, keep)
+    return final, time.perf_counter() - t0
+
+
+def complete_snapshots(directory: str | Path) -> list[Path]:
+    """Complete snapshots in ``directory``, newest first."""
+    root = Path(directory)
+    if not root.is_dir():
+        return []
+    found = [p for p in root.iterdir() if p.name.startswith(_PREFIX) and (p / MARKER).is_file()]
+    return sorted(found, key=lambda p: p.name, reverse=True)
+
+
+def _prune(root: Path, keep: int) -> None:
+    for old in complete_snapshots(root)[keep:]:
+        shutil.rmtree(old, ignore_errors=True)
+    for p in root.iterdir():  # incomplete leftovers of this or a crashed writer
+        if p.name.startswith(_PREFIX) and not (p / MARKER).is_file():
+            shutil.rmtree(p, ignore_errors=True)
+
+
+def clean_temporaries(directory: str | Path) -> int:
+    """Delete ``.tmp-*`` folders left by a writer that crashed; returns how many."""
+    root = Path(directory)
+    if not root.is_dir():
+        return 0
+    gone = 0
+    for p in root.iterdir():
+        if p.name.startswith(".tmp-"):
+            shutil.rmtree(p, ignore_errors=True)
+            gone += 1
+    return gone
+
+
+def _read_into(path: Path, out: np.ndarray) -> None:
+    """Read a ``.npy`` file's raw data straight into ``out`` (no second copy, no pickle)."""
+    with open(path, "rb") as f:
+        version = np.lib.format.read_magic(f)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+        else:
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+        if dtype.hasobject:
+            raise SnapshotError(f"{path} holds Python objects; refusing to load it")
+        if tuple(shape) != out.shape or dtype != out.dtype or fortran:
+            raise SnapshotError(f"{path}: {shape} {dtype}, expected {out.shape} {out.dtype}")
+        view = memoryview(out.reshape(-1).view(np.uint8))
+        got = f.readinto(view)
+        if got != out.nbytes:
+            raise SnapshotError(f"{path} is truncated: {got} of {out.nbytes} bytes")
+
+
+def load_snapshot(path: str | Path, storage: Storage) -> dict[str, Any]:
+    """Load one snapshot into ``storage`` (same geometry); returns its ``meta``."""
+    path = Path(path)
+    try:
+        meta = json.loads((path / "meta.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise SnapshotError(f"{path}/meta.json unreadable: {exc}") from exc
+    geometry = ("capacity", "obs_rows", "link_window_rows", "sensors", "beams")
+    if meta.get("format") != SNAPSHOT_FORMAT:
+        raise SnapshotError(
+            f"{path}: format {meta.get('format')}, this build reads {SNAPSHOT_FORMAT}"
+        )
+    mismatch = [
+        f"{k}={meta.get(k)} (table: {getattr(storage, k)})"
+        for k in geometry
+        if meta.get(k) != getattr(storage, k)
+    ]
+    if mismatch:
+        raise SnapshotMismatch(f"{path} has another table geometry: {', '.join(mismatch)}")
+    for name, arr in _arrays_full(storage).items():
+        n = int(meta["lengths"][name])
+        _read_into(path / f"{name}.npy", arr[:n])
+    storage.head = int(meta["head"])
+    storage.tail = int(meta["tail"])
+    storage.rows_allocated = int(meta["rows_allocated"])
+    storage.evicted_for_rows = int(meta.get("evicted_for_rows", 0))
+    return meta
+
+
+def _arrays_full(storage: Storage) -> dict[str, np.ndarray]:
+    out = {
+        "scans_mm": storage.scans_mm,
+        "present": storage.present,
+        "row_last_ref": storage.row_last_ref,
+        "obs_row": storage.obs_row,
+        "next_row": storage.next_row,
+    }
+    out.update({name: storage.fields[name] for name, _ in TRANSITION_FIELDS})
+    return out
+
+
+def restore_latest(
+    directory: str | Path, storage: Storage
+) -> tuple[Path | None, dict[str, Any], list[str]]:
+    """Restore the newest usable snapshot. Returns (path or None, meta, problems skipped).
+
+    A damaged snapshot is skipped (its problem is returned); one of another geometry raises
+    :class:`SnapshotMismatch`, because starting empty over it would silently drop the data.
+    """
+    clean_temporaries(directory)
+    problems: list[str] = []
+    for path in complete_snapshots(directory):
+        try:
+            return path, load_snapshot(path, storage), problems
+        except SnapshotMismatch:
+            raise
+        except (SnapshotError, OSError, KeyError, ValueError) as exc:
+            problems.append(str(exc))
+            storage.head = storage.tail = storage.rows_allocated = 0
+            storage.row_last_ref.fill(-1)
+    return None, {}, problems
