@@ -1,0 +1,258 @@
+"""The double-DQN rule (Eq. 2 + double Q) and the refinement rule (Eq. 3) on hand-made batches."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from fusion.wire import Transitions
+from learner.rules import (
+    Batch,
+    DQNConfig,
+    double_dqn_target,
+    dqn_update,
+    hard_update,
+    make_optimizer,
+    pseudo_huber,
+    refine_update,
+    soft_update,
+)
+from models import DropPath, RayDropout, make_q_network
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> object:
+    """One intra-op thread: on a shared 2-core machine OpenMP's spinning threads stall."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+class TableQ(nn.Module):
+    """Q(s, .) = table[s] where the state index s is written in scans[:, 0, 0]."""
+
+    def __init__(self, table: list[list[float]]) -> None:
+        super().__init__()
+        self.table = nn.Parameter(torch.tensor(table, dtype=torch.float32))
+        self.seen_present: list[torch.Tensor] = []
+        self.seen_scans: list[torch.Tensor] = []
+
+    def forward(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
+        self.seen_present.append(present.clone())
+        self.seen_scans.append(scans.clone())
+        return self.table[scans[:, 0, 0].long()]
+
+
+def _batch(
+    states: list[int],
+    actions: list[int],
+    rewards: list[float],
+    next_states: list[int],
+    terminated: list[bool],
+    truncated: list[bool] | None = None,
+) -> Batch:
+    b = len(states)
+
+    def scans(idx: list[int]) -> torch.Tensor:
+        s = torch.zeros(b, 3, 128)
+        s[:, 0, 0] = torch.tensor(idx, dtype=torch.float32)
+        return s
+
+    return Batch(
+        scans=scans(states),
+        present=torch.ones(b, 3, dtype=torch.bool),
+        action=torch.tensor(actions, dtype=torch.int64),
+        reward=torch.tensor(rewards, dtype=torch.float32),
+        next_scans=scans(next_states),
+        next_present=torch.ones(b, 3, dtype=torch.bool),
+        terminated=torch.tensor(terminated),
+        truncated=torch.tensor(truncated or [False] * b),
+    )
+
+
+def test_pseudo_huber_values() -> None:
+    e = torch.tensor([0.0, 1.0, -3.0, 100.0])
+    expected = [0.0, math.sqrt(2) - 1, math.sqrt(10) - 1, math.sqrt(1 + 1e4) - 1]
+    torch.testing.assert_close(pseudo_huber(e, 1.0), torch.tensor(expected))
+    # delta scales: delta^2 (sqrt(1 + (e/delta)^2) - 1); small errors ~ e^2 / 2
+    expected_2 = torch.tensor([4 * (math.sqrt(2) - 1)])
+    torch.testing.assert_close(pseudo_huber(torch.tensor([2.0]), 2.0), expected_2)
+    assert abs(pseudo_huber(torch.tensor([1e-3]), 1.0).item() - 0.5e-6) < 1e-9
+
+
+def test_double_dqn_target_by_hand() -> None:
+    q_online = torch.tensor([[1.0, 5.0, 2.0], [9.0, 0.0, 1.0], [0.0, 0.0, 3.0]])
+    q_target = torch.tensor([[7.0, 2.0, 4.0], [1.0, 8.0, 6.0], [5.0, 5.0, -1.0]])
+    r = torch.tensor([1.0, 0.5, -1.0])
+    term = torch.tensor([False, False, True])
+    y = double_dqn_target(q_online, q_target, r, term, 0.9)
+    # online picks a' = 1, 0, 2; target values them 2, 1, (terminated: no bootstrap)
+    torch.testing.assert_close(y, torch.tensor([1.0 + 0.9 * 2.0, 0.5 + 0.9 * 1.0, -1.0]))
+    # plain DQN takes the target's own max instead
+    y_max = double_dqn_target(q_online, q_target, r, term, 0.9, double=False)
+    torch.testing.assert_close(y_max, torch.tensor([1.0 + 0.9 * 7.0, 0.5 + 0.9 * 8.0, -1.0]))
+
+
+def test_dqn_update_loss_metrics_and_step_by_hand() -> None:
+    online = TableQ([[1.0, 2.0], [3.0, 0.0], [0.0, 4.0]])
+    target = TableQ([[0.5, 0.5], [10.0, 20.0], [-2.0, 6.0]])
+    opt = torch.optim.SGD(online.parameters(), lr=0.1)
+    # s=0 a=1 r=1 s'=1 (online picks a'=0 -> target 10); s=2 a=0 r=0 s'=2 terminated;
+    # s=1 a=0 r=2 s'=2 truncated (still bootstraps: online picks a'=1 -> target 6)
+    batch = _batch(
+        [0, 2, 1], [1, 0, 0], [1.0, 0.0, 2.0], [1, 2, 2], [False, True, False], [False, False, True]
+    )
+    m = dqn_update(online, target, opt, batch, DQNConfig(gamma=0.5, huber_delta=1.0))
+    y = torch.tensor([1.0 + 0.5 * 10.0, 0.0, 2.0 + 0.5 * 6.0])
+    q_taken = torch.tensor([2.0, 0.0, 3.0])
+    td = y - q_taken
+    loss = (torch.sqrt(1 + td**2) - 1).mean()
+    assert m["loss"] == pytest.approx(loss.item(), rel=1e-6)
+    assert m["avg_max_q"] == pytest.approx((2.0 + 4.0 + 3.0) / 3)
+    assert m["avg_target"] == pytest.approx(y.mean().item())
+    assert m["avg_q_taken"] == pytest.approx(q_taken.mean().item())
+    assert m["td_abs"] == pytest.approx(td.abs().mean().item())
+    # d loss / d Q(s,a) = -(td / sqrt(1 + td^2)) / B on the taken entries only
+    grad = -(td / torch.sqrt(1 + td**2)) / 3
+    expected = torch.tensor([[1.0, 2.0], [3.0, 0.0], [0.0, 4.0]])
+    expected[0, 1] -= 0.1 * grad[0]
+    expected[2, 0] -= 0.1 * grad[1]
+    expected[1, 0] -= 0.1 * grad[2]
+    torch.testing.assert_close(online.table.detach(), expected)
+    assert m["grad_norm"] == pytest.approx(grad.norm().item(), rel=1e-5)
+    # the target network is untouched by the update
+    before = torch.tensor([[0.5, 0.5], [10.0, 20.0], [-2.0, 6.0]])
+    torch.testing.assert_close(target.table.detach(), before)
+
+
+def test_dqn_update_learns_a_fixed_batch() -> None:
+    torch.manual_seed(0)
+    online = make_q_network("late-acc", seed=0)
+    target = copy.deepcopy(online)
+    opt = make_optimizer(online, lr=1e-3)
+    g = torch.Generator().manual_seed(0)
+    b = 16
+    batch = Batch(
+        scans=torch.rand(b, 3, 128, generator=g) * 5,
+        present=torch.ones(b, 3, dtype=torch.bool),
+        action=torch.randint(0, 7, (b,), generator=g),
+        reward=torch.randn(b, generator=g),
+        next_scans=torch.rand(b, 3, 128, generator=g) * 5,
+        next_present=torch.ones(b, 3, dtype=torch.bool),
+        terminated=torch.ones(b, dtype=torch.bool),  # y = r: a pure regression
+        truncated=torch.zeros(b, dtype=torch.bool),
+    )
+    first = dqn_update(online, target, opt, batch)["loss"]
+    for _ in range(30):
+        last = dqn_update(online, target, opt, batch)["loss"]
+    assert last < 0.2 * first
+
+
+def test_refine_update_regresses_teacher_with_droppath_on_student_only() -> None:
+    teacher = TableQ([[1.0, 2.0, 3.0], [0.0, 0.0, 0.0]])
+    student = TableQ([[0.0, 2.0, 5.0], [1.0, 1.0, 1.0]])
+    opt = torch.optim.SGD(student.parameters(), lr=0.0)
+    batch = _batch([0, 1], [0, 0], [0.0, 0.0], [0, 0], [False, False])
+    torch.manual_seed(0)
+    dp = DropPath(p=1.0).train()  # every remote sensor dropped: visible in what the nets saw
+    rd = RayDropout(p=0.0).train()
+    m = refine_update(student, teacher, opt, batch, droppath=dp, ray_dropout=rd, huber_delta=None)
+    err = torch.tensor([[-1.0, 0.0, 2.0], [1.0, 1.0, 1.0]])
+    assert m["loss"] == pytest.approx((err**2).mean().item())  # Eq. 3: squared error, all actions
+    assert m["avg_max_q"] == pytest.approx((5.0 + 1.0) / 2)
+    assert m["teacher_avg_max_q"] == pytest.approx((3.0 + 0.0) / 2)
+    assert m["kept_remote_frac"] == 0.0
+    assert teacher.seen_present[0].all()  # the teacher sees every sensor
+    assert torch.equal(student.seen_present[0], torch.tensor([[True, False, False]] * 2))
+    assert teacher.table.grad is None
+    m2 = refine_update(student, teacher, opt, batch, droppath=dp, ray_dropout=rd, huber_delta=1.0)
+    assert m2["loss"] == pytest.approx(pseudo_huber(err, 1.0).mean().item(), rel=1e-6)
+
+
+def test_refine_update_ray_dropout_reaches_student_only() -> None:
+    teacher = TableQ([[0.0] * 7])
+    student = TableQ([[0.0] * 7])
+    batch = _batch([0], [0], [0.0], [0], [False])
+    batch.scans[:, :, 1:] = 3.0
+    refine_update(
+        student,
+        teacher,
+        torch.optim.SGD(student.parameters(), lr=0.0),
+        batch,
+        droppath=DropPath(0.0),
+        ray_dropout=RayDropout(1.0).train(),
+    )
+    assert (student.seen_scans[0] == 0).all()
+    assert (teacher.seen_scans[0][:, :, 1:] == 3.0).all()
+
+
+def test_refine_with_identical_nets_and_no_dropout_is_zero_loss() -> None:
+    teacher = make_q_network("late-acc", seed=0).eval()
+    student = make_q_network("acc-dp")
+    student.load_state_dict(teacher.state_dict())
+    g = torch.Generator().manual_seed(1)
+    batch = _batch([0, 0, 0, 0], [0] * 4, [0.0] * 4, [0] * 4, [False] * 4)
+    batch.scans = torch.rand(4, 3, 128, generator=g) * 5
+    m = refine_update(
+        student,
+        teacher,
+        make_optimizer(student),
+        batch,
+        droppath=DropPath(0.0),
+        ray_dropout=RayDropout(0.0),
+    )
+    assert m["loss"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_soft_and_hard_update() -> None:
+    online = TableQ([[2.0, 4.0]])
+    target = TableQ([[0.0, 0.0]])
+    soft_update(target, online, 0.25)
+    torch.testing.assert_close(target.table.detach(), torch.tensor([[0.5, 1.0]]))
+    soft_update(target, online, 1.0)
+    torch.testing.assert_close(target.table.detach(), online.table.detach())
+    a, b = make_q_network("late-conv", seed=0), make_q_network("late-conv", seed=1)
+    hard_update(b, a)
+    assert all(torch.equal(x, y) for x, y in zip(a.parameters(), b.parameters(), strict=True))
+    with pytest.raises(ValueError, match="tau must lie in"):
+        soft_update(target, online, 0.0)
+
+
+def test_make_optimizer_is_rmsprop_lr_1e4() -> None:
+    opt = make_optimizer(make_q_network("single"))
+    assert isinstance(opt, torch.optim.RMSprop)
+    assert opt.param_groups[0]["lr"] == 1e-4
+    with pytest.raises(ValueError, match="lr must be > 0"):
+        make_optimizer(make_q_network("single"), lr=0.0)
+
+
+def test_config_validation() -> None:
+    with pytest.raises(ValueError, match="gamma"):
+        DQNConfig(gamma=1.5)
+    with pytest.raises(ValueError, match="huber_delta"):
+        DQNConfig(huber_delta=0.0)
+
+
+def test_batch_from_transitions_converts_mm_to_metres() -> None:
+    t = Transitions.empty(2)
+    t.scans_mm[:] = 1500
+    t.next_scans_mm[0, 1, 3] = 5600
+    t.present[:] = True
+    t.action[:] = [3, 6]
+    t.reward[:] = [1.0, -0.5]
+    t.terminated[:] = [True, False]
+    t.truncated[:] = [False, True]
+    b = Batch.from_transitions(t, "cpu")
+    assert b.scans.dtype == torch.float32 and b.scans.shape == (2, 3, 128)
+    torch.testing.assert_close(b.scans, torch.full((2, 3, 128), 1.5))
+    assert b.next_scans[0, 1, 3].item() == pytest.approx(5.6)
+    assert b.action.dtype == torch.int64 and b.action.tolist() == [3, 6]
+    assert b.present.dtype == torch.bool and b.terminated.tolist() == [True, False]
+    assert b.truncated.tolist() == [False, True] and len(b) == 2
+    assert np.allclose(b.reward.numpy(), [1.0, -0.5])
