@@ -5,8 +5,11 @@ In compose the official ``eclipse/zenoh`` image plays this part with the configs
 
 from __future__ import annotations
 
+import json
 import signal
 import threading
+from collections.abc import Mapping
+from typing import Any
 
 import zenoh
 
@@ -15,9 +18,17 @@ from fusion.session import zenoh_config
 
 
 def run_router(
-    cfg: ZenohConfig, *, stop: threading.Event | None = None, ready_file: str | None = None
+    cfg: ZenohConfig,
+    *,
+    stop: threading.Event | None = None,
+    ready_file: str | None = None,
+    overlay: Mapping[str, Any] | None = None,
 ) -> None:
-    """Serve until SIGTERM/SIGINT (or ``stop`` is set)."""
+    """Serve until SIGTERM/SIGINT (or ``stop`` is set).
+
+    ``overlay`` maps zenoh config paths to values set last, over ``cfg`` (the secured router
+    of :func:`fusion.security.router_overlay`: usrpwd dictionary, TLS, access control).
+    """
     if not cfg.listen:
         raise ValueError("zenoh.listen: a router needs at least one --listen endpoint")
     stop = stop or threading.Event()
@@ -25,6 +36,8 @@ def run_router(
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
     conf = zenoh_config(cfg, mode="router")
+    for path, value in (overlay or {}).items():
+        conf.insert_json5(path, json.dumps(value))
     session = zenoh.open(conf)
     try:
         if ready_file:

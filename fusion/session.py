@@ -17,7 +17,12 @@ from fusion.config import ZenohConfig
 
 
 def zenoh_config(cfg: ZenohConfig, *, mode: str | None = None) -> zenoh.Config:
-    conf = zenoh.Config()
+    # A JSON5 file (cfg.zenoh_config_file, e.g. an access-control template) lies underneath;
+    # every key set below wins over it.
+    if cfg.zenoh_config_file:
+        conf = zenoh.Config.from_file(cfg.zenoh_config_file)
+    else:
+        conf = zenoh.Config()
     chosen = mode or cfg.mode
     conf.insert_json5("mode", json.dumps(chosen))
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -39,7 +44,30 @@ def zenoh_config(cfg: ZenohConfig, *, mode: str | None = None) -> zenoh.Config:
         )
     if cfg.tls_root_ca:
         conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(cfg.tls_root_ca))
+    _insert_security(conf, cfg)
     return conf
+
+
+def _insert_security(conf: zenoh.Config, cfg: ZenohConfig) -> None:
+    """TLS certificates, mutual TLS and the user/password dictionary (docs/cluster.md)."""
+    tls_keys = {
+        "connect_certificate": cfg.tls_connect_certificate,
+        "connect_private_key": cfg.tls_connect_private_key,
+        "listen_certificate": cfg.tls_listen_certificate,
+        "listen_private_key": cfg.tls_listen_private_key,
+    }
+    for key, value in tls_keys.items():
+        if value:
+            conf.insert_json5(f"transport/link/tls/{key}", json.dumps(value))
+    if cfg.tls_mtls:
+        conf.insert_json5("transport/link/tls/enable_mtls", "true")
+    if cfg.usrpwd_dictionary_file:
+        conf.insert_json5(
+            "transport/auth/usrpwd/dictionary_file", json.dumps(cfg.usrpwd_dictionary_file)
+        )
+    if any(ep.startswith(("tls/", "quic/")) for ep in (*cfg.connect, *cfg.listen)):
+        # ZENOH.md: shared-memory payloads bypass TLS between processes of one host.
+        conf.insert_json5("transport/shared_memory/enabled", "false")
 
 
 @contextlib.contextmanager

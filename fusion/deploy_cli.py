@@ -1,0 +1,199 @@
+"""Deployment commands: certificates, secrets, the secured Python router, healthchecks.
+
+``fusion certs DIR`` makes a development CA and certificates; ``fusion deploy ...`` holds the
+rest (docs/cluster.md walks through them in the order a cluster needs them).
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+import tempfile
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+__all__ = ["register"]
+
+# The common options of fusion.cli, restated: importing fusion.cli at import time breaks
+# `python -m fusion.cli` (the root runs as __main__, and a second copy of it imports this
+# module half-initialised). Keep them identical to fusion/cli.py; settings_or_exit and
+# zenoh_overrides are imported inside the commands.
+RunOpt = Annotated[str | None, typer.Option("--run", help="Run name (keys under fusion/<run>/).")]
+ListenOpt = Annotated[list[str] | None, typer.Option("--listen", help="Endpoint to listen on.")]
+ConfigOpt = Annotated[
+    Path | None, typer.Option("--config", help="TOML file with [section] tables of settings.")
+]
+
+REPO_DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
+
+deploy_app = typer.Typer(help="Deployment: the secured router, secrets, healthchecks, configs.")
+
+
+def _fail(message: str, code: int = 2) -> typer.Exit:
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(code)
+
+
+def certs(
+    out_dir: Annotated[Path, typer.Argument(help="Folder for the CA, router and client files.")],
+    host: Annotated[
+        list[str] | None,
+        typer.Option("--host", help="Extra name or IP of the router in its certificate."),
+    ] = None,
+    days: Annotated[int, typer.Option(help="Validity in days.")] = 365,
+    force: Annotated[bool, typer.Option(help="Replace existing files.")] = False,
+) -> None:
+    """Make a development CA and router/client certificates (keys mode 0600)."""
+    from fusion.security import SecurityError, make_dev_certificates
+
+    try:
+        paths = make_dev_certificates(out_dir, hosts=host or (), days=days, force=force)
+    except SecurityError as exc:
+        raise _fail(str(exc)) from exc
+    for p in paths.values():
+        typer.echo(str(p))
+
+
+@deploy_app.command("router")
+def secure_router(
+    run: RunOpt = None,
+    listen: ListenOpt = None,
+    config: ConfigOpt = None,
+    certs_dir: Annotated[
+        Path | None,
+        typer.Option("--certs", help="Folder of `fusion certs` (enables TLS on tls/ endpoints)."),
+    ] = None,
+    mtls: Annotated[bool, typer.Option(help="Also demand client certificates.")] = False,
+    ready_file: Annotated[
+        Path | None, typer.Option(help="Write the router id here once it listens.")
+    ] = None,
+) -> None:
+    """The secured router in Python: a password per role, TLS, access control per role.
+
+    Passwords come from FUSIONRL_<ROLE>_PASSWORD; a missing one stops it before it listens.
+    """
+    from fusion.cli import settings_or_exit, zenoh_overrides
+    from fusion.router import run_router
+    from fusion.security import SecurityError, TlsFiles, passwords_from_env, router_overlay
+    from fusion.security import write_dictionary_file as write_dict
+
+    settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, None, listen)})
+    try:
+        passwords = passwords_from_env()
+        tls = TlsFiles.from_dir(certs_dir) if certs_dir else None
+        if tls is None and any(ep.startswith("tls/") for ep in settings.zenoh.listen):
+            raise SecurityError("a tls/ endpoint needs --certs DIR (make one with fusion certs)")
+    except SecurityError as exc:
+        raise _fail(str(exc)) from exc
+    with tempfile.TemporaryDirectory(prefix="fusion-router-") as tmp:
+        dictionary = write_dict(Path(tmp) / "usrpwd.txt", passwords)
+        overlay = router_overlay(dictionary_file=str(dictionary), tls=tls, mtls=mtls)
+        try:
+            run_router(
+                settings.zenoh, ready_file=str(ready_file) if ready_file else None, overlay=overlay
+            )
+        except ValueError as exc:
+            raise _fail(str(exc)) from exc
+
+
+@deploy_app.command("secrets")
+def write_secrets(
+    env_file: Annotated[Path, typer.Option(help="Where to write the variables.")] = Path(".env"),
+    force: Annotated[bool, typer.Option(help="Replace an existing file.")] = False,
+) -> None:
+    """Write a random password per role (FUSIONRL_<ROLE>_PASSWORD) to an env file, mode 0600.
+
+    docker compose reads ``.env`` next to docker-compose.yml; keep the file out of git.
+    """
+    from fusion.security import ROLE_USERS, password_env
+
+    if env_file.exists() and not force:
+        raise _fail(f"{env_file} exists; pass --force to replace it")
+    lines = [f"{password_env(role)}={secrets.token_urlsafe(24)}\n" for role in ROLE_USERS]
+    fd = os.open(env_file, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write("# fusionrl cluster credentials (fusion deploy secrets). Never commit.\n")
+        f.writelines(lines)
+    typer.echo(f"wrote {len(lines)} passwords to {env_file}")
+
+
+@deploy_app.command("check-env")
+def check_env() -> None:
+    """Exit 2 naming each missing FUSIONRL_<ROLE>_PASSWORD; 0 when all are set."""
+    from fusion.security import SecurityError, passwords_from_env
+
+    try:
+        passwords_from_env()
+    except SecurityError as exc:
+        raise _fail(str(exc)) from exc
+    typer.echo("credentials: every role has a password")
+
+
+@deploy_app.command("render-router-config")
+def render_router_config(
+    out_dir: Annotated[Path, typer.Option(help="Folder of the zenoh configs.")] = REPO_DEPLOY
+    / "zenoh",
+) -> None:
+    """Regenerate deploy/zenoh/router-secure.json5 and acl.json5 from fusion/security.py."""
+    from fusion.security import access_control, dump_json5, render_router_json5
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "router-secure.json5").write_text(render_router_json5())
+    acl = (
+        "// Access control per role for a zenoh router (GENERATED from fusion/security.py by\n"
+        "// `fusion deploy render-router-config`). Usable as FUSION_ZENOH__ZENOH_CONFIG_FILE\n"
+        "// of `fusion router` together with a usrpwd dictionary file.\n"
+        + dump_json5({"access_control": access_control()})
+        + "\n"
+    )
+    (out_dir / "acl.json5").write_text(acl)
+    typer.echo(f"wrote {out_dir / 'router-secure.json5'} and {out_dir / 'acl.json5'}")
+
+
+@deploy_app.command("healthcheck")
+def healthcheck(
+    role: Annotated[str, typer.Argument(help="Role whose liveliness token must exist.")],
+    ident: Annotated[
+        str | None, typer.Option("--id", help="One member's id (default: any).")
+    ] = None,
+    run: RunOpt = None,
+    config: ConfigOpt = None,
+    timeout_s: Annotated[float, typer.Option(help="How long to wait for an answer.")] = 3.0,
+) -> None:
+    """Exit 0 when a ``ROLE`` (or ``ROLE/ID``) liveliness token is alive; 1 otherwise.
+
+    The compose healthcheck: the container's own settings (FUSION_ZENOH__*) open a short
+    session to the router and ask who is alive.
+    """
+    from fusion.cli import settings_or_exit, zenoh_overrides
+    from fusion.keys import Keys
+    from fusion.session import open_session
+
+    settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, None, None)})
+    keys = Keys(settings.zenoh.run)
+    selector = keys.alive(role, ident) if ident else f"{keys.prefix}/alive/{role}/*"
+    deadline = time.monotonic() + timeout_s
+    try:
+        with open_session(settings.zenoh.model_copy(update={"open_timeout_s": timeout_s})) as s:
+            while time.monotonic() < deadline:
+                replies = list(s.liveliness().get(selector, timeout=max(0.1, timeout_s / 3)))
+                alive = [str(r.ok.key_expr) for r in replies if r.ok is not None]
+                if alive:
+                    typer.echo(f"healthy: {alive[0]}")
+                    return
+                time.sleep(0.2)
+    except Exception as exc:  # zenoh raises ZError; the message says only "could not connect"
+        typer.echo(f"unhealthy: {exc}", err=True)
+        raise typer.Exit(1) from exc
+    typer.echo(f"unhealthy: no liveliness token on {selector}", err=True)
+    raise typer.Exit(1)
+
+
+def register(app: typer.Typer, bench_app: typer.Typer) -> None:
+    """Add ``fusion certs`` and the ``fusion deploy`` group to the CLI root."""
+    del bench_app  # no benchmarks here
+    app.command("certs")(certs)
+    app.add_typer(deploy_app, name="deploy")
