@@ -119,8 +119,8 @@ class ArenaBatch:
         for i in np.flatnonzero(bad):
             why = placement_problem(robot[i], can[i]) or "the placement collides"
             raise ValueError(
-                f"reset options: robot (x, y, yaw)={tuple(robot[i].round(4))} with can "
-                f"(x, y)={tuple(can[i].round(4))}: {why}"
+                f"reset options: robot (x, y, yaw)={_fmt(robot[i])} with can "
+                f"(x, y)={_fmt(can[i])}: {why}"
             )
         return robot, can
 
@@ -178,3 +178,7 @@ def _as_actions(a: npt.NDArray[Any], k: int) -> npt.NDArray[np.int64]:
     if not np.array_equal(ints, flat):
         raise ValueError(f"actions: need integers 0..{world.NUM_ACTIONS - 1}, got {a}")
     return ints
+
+
+def _fmt(v: FloatArray) -> str:
+    return "(" + ", ".join(f"{float(x):.4f}" for x in v) + ")"

@@ -97,13 +97,25 @@ def circles_overlap_boxes(
     ly = -s * px + c * py
     ex = lx - np.clip(lx, -hl, hl)
     ey = ly - np.clip(ly, -hw, hw)
-    return np.asarray(ex * ex + ey * ey < r * r)
+    return np.asarray(np.sqrt(ex * ex + ey * ey) < r - world.CONTACT_TOLERANCE_M)
 
 
 class VectorBackend:
     """The :class:`actors.arena.world.Backend` in closed form: any K, no state but caches."""
 
-    def __init__(self) -> None:
+    def __init__(self, *, inflate_m: float = 0.0) -> None:
+        """``inflate_m`` grows every obstacle by that much (negative shrinks); 0 is the world.
+
+        Only tests use it: at a silhouette two exact ray casters may disagree by a whole wall
+        distance, so the backend test brackets pybullet's reading between scans of the scene grown
+        and shrunk by 1 mm.
+        """
+        self._can_r = world.CAN_RADIUS_M + inflate_m
+        self._housing_r = world.HOUSING_RADIUS_M + inflate_m
+        self._hl = world.ROBOT_HALF_LENGTH + inflate_m
+        self._hw = world.ROBOT_HALF_WIDTH + inflate_m
+        self._hx = world.HALF_X - inflate_m
+        self._hy = world.HALF_Y - inflate_m
         poses = world.CORNER_SENSOR_POSES  # (2,3)
         ang = poses[:, 2:3] + world.BEAM_ANGLES_RAD  # (2,128)
         self._corner_ox = np.broadcast_to(poses[:, 0:1], ang.shape).copy()
@@ -111,14 +123,13 @@ class VectorBackend:
         self._corner_dx = np.cos(ang)
         self._corner_dy = np.sin(ang)
         static = ray_rectangle_inside(
-            self._corner_ox, self._corner_oy, self._corner_dx, self._corner_dy,
-            world.HALF_X, world.HALF_Y,
+            self._corner_ox, self._corner_oy, self._corner_dx, self._corner_dy, self._hx, self._hy
         )
         for own, other in ((0, 1), (1, 0)):
             h = world.HOUSING_CENTRES[other]
             t = ray_circle(
                 self._corner_ox[own], self._corner_oy[own], self._corner_dx[own],
-                self._corner_dy[own], h[0], h[1], world.HOUSING_RADIUS_M,
+                self._corner_dy[own], h[0], h[1], self._housing_r,
             )
             static[own] = np.minimum(static[own], t)
         self._corner_static = static  # (2,128): walls and the other housing
@@ -132,41 +143,38 @@ class VectorBackend:
         oy = robot[:, 1:2] + world.ROBOT_LIDAR_OFFSET_M * np.sin(yaw)
         ang = yaw + world.BEAM_ANGLES_RAD
         dx, dy = np.cos(ang), np.sin(ang)
-        t = ray_rectangle_inside(ox, oy, dx, dy, world.HALF_X, world.HALF_Y)
+        t = ray_rectangle_inside(ox, oy, dx, dy, self._hx, self._hy)
         for h in world.HOUSING_CENTRES:
-            t = np.minimum(t, ray_circle(ox, oy, dx, dy, h[0], h[1], world.HOUSING_RADIUS_M))
-        t = np.minimum(
-            t, ray_circle(ox, oy, dx, dy, can[:, 0:1], can[:, 1:2], world.CAN_RADIUS_M)
-        )
+            t = np.minimum(t, ray_circle(ox, oy, dx, dy, h[0], h[1], self._housing_r))
+        t = np.minimum(t, ray_circle(ox, oy, dx, dy, can[:, 0:1], can[:, 1:2], self._can_r))
         out[:, 0] = t
         # Sensors 1 and 2, the corners: the static part, the can and the base.
         cox, coy = self._corner_ox[None], self._corner_oy[None]
         cdx, cdy = self._corner_dx[None], self._corner_dy[None]
         tc = ray_circle(
-            cox, coy, cdx, cdy, can[:, 0, None, None], can[:, 1, None, None], world.CAN_RADIUS_M
+            cox, coy, cdx, cdy, can[:, 0, None, None], can[:, 1, None, None], self._can_r
         )
-        tb = ray_oriented_box(
-            cox, coy, cdx, cdy, robot, world.ROBOT_HALF_LENGTH, world.ROBOT_HALF_WIDTH
-        )
+        tb = ray_oriented_box(cox, coy, cdx, cdy, robot, self._hl, self._hw)
         out[:, 1:] = np.minimum(np.minimum(tc, tb), self._corner_static[None])
         return out
 
     def collides(self, robot: FloatArray, can: FloatArray) -> BoolArray:
-        corners = world.robot_corners(robot)
-        outside = (np.abs(corners[..., 0]) > world.HALF_X) | (
-            np.abs(corners[..., 1]) > world.HALF_Y
-        )
-        hit = outside.any(axis=1)
-        hl, hw = world.ROBOT_HALF_LENGTH, world.ROBOT_HALF_WIDTH
-        hit |= circles_overlap_boxes(can[:, 0], can[:, 1], world.CAN_RADIUS_M, robot, hl, hw)
-        r = world.CAN_RADIUS_M
-        hit |= (np.abs(can[:, 0]) > world.HALF_X - r) | (np.abs(can[:, 1]) > world.HALF_Y - r)
+        hl, hw, r = self._hl, self._hw, self._can_r
+        # A box lies inside the (convex) rectangle iff its four corners do.
+        c, s = np.abs(np.cos(robot[:, 2])), np.abs(np.sin(robot[:, 2]))
+        ext_x = hl * c + hw * s
+        ext_y = hl * s + hw * c
+        tol = world.CONTACT_TOLERANCE_M
+        hx, hy = self._hx + tol, self._hy + tol
+        hit = (np.abs(robot[:, 0]) + ext_x > hx) | (np.abs(robot[:, 1]) + ext_y > hy)
+        hit |= (np.abs(can[:, 0]) > hx - r) | (np.abs(can[:, 1]) > hy - r)
+        hit |= circles_overlap_boxes(can[:, 0], can[:, 1], r, robot, hl, hw)
+        gap = self._housing_r + r
         for h in world.HOUSING_CENTRES:
             hx = np.full(robot.shape[0], h[0])
             hy = np.full(robot.shape[0], h[1])
-            hit |= circles_overlap_boxes(hx, hy, world.HOUSING_RADIUS_M, robot, hl, hw)
-            gap = world.HOUSING_RADIUS_M + r
-            hit |= (can[:, 0] - h[0]) ** 2 + (can[:, 1] - h[1]) ** 2 < gap * gap
+            hit |= circles_overlap_boxes(hx, hy, self._housing_r, robot, hl, hw)
+            hit |= np.hypot(can[:, 0] - h[0], can[:, 1] - h[1]) < gap - tol
         return np.asarray(hit)
 
     def close(self) -> None:
@@ -178,19 +186,20 @@ def placement_problem(robot: FloatArray, can: FloatArray) -> str | None:
     r, c = robot.reshape(1, 3), can.reshape(1, 2)
     hl, hw = world.ROBOT_HALF_LENGTH, world.ROBOT_HALF_WIDTH
     corners = world.robot_corners(r)[0]
-    if (np.abs(corners[:, 0]) > world.HALF_X).any() or (np.abs(corners[:, 1]) > world.HALF_Y).any():
+    hx, hy = world.HALF_X + world.CONTACT_TOLERANCE_M, world.HALF_Y + world.CONTACT_TOLERANCE_M
+    if (np.abs(corners[:, 0]) > hx).any() or (np.abs(corners[:, 1]) > hy).any():
         return (
             f"the base leaves the arena (|x| <= {world.HALF_X}, |y| <= {world.HALF_Y} m; "
             f"footprint {world.ROBOT_LENGTH_M} x {world.ROBOT_WIDTH_M} m)"
         )
     rad = world.CAN_RADIUS_M
-    if abs(can[0]) > world.HALF_X - rad or abs(can[1]) > world.HALF_Y - rad:
+    if abs(can[0]) > hx - rad or abs(can[1]) > hy - rad:
         return f"the can leaves the arena (its centre must keep {rad} m from the walls)"
     if circles_overlap_boxes(c[:, 0], c[:, 1], rad, r, hl, hw)[0]:
         return "the base overlaps the can"
     for i, h in enumerate(world.HOUSING_CENTRES, start=1):
         if circles_overlap_boxes(h[:1], h[1:], world.HOUSING_RADIUS_M, r, hl, hw)[0]:
             return f"the base overlaps corner sensor {i}'s housing at {tuple(h)}"
-        if np.hypot(*(can - h)) < world.HOUSING_RADIUS_M + rad:
+        if np.hypot(*(can - h)) < world.HOUSING_RADIUS_M + rad - world.CONTACT_TOLERANCE_M:
             return f"the can overlaps corner sensor {i}'s housing at {tuple(h)}"
     return None

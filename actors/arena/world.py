@@ -103,6 +103,9 @@ _ACTION_TABLE: Final = np.array(
 # centre, i.e. the can's surface 3.7 cm in front of the front face (the lidar reads 3.7 cm there).
 GRIP_OFFSET_M: Final = 0.36
 DEFAULT_GRIP_TOLERANCE_M: Final = 0.05
+# Touching is not overlapping: an overlap must exceed 1 nm, far above float noise (pybullet reports
+# -5e-17 m for a base flush with a wall) and far below anything a 6 cm step can land on.
+CONTACT_TOLERANCE_M: Final = 1e-9
 MAX_EPISODE_STEPS: Final = 100  # Sec. V: "Every roll-out is capped at 100 simulation steps"
 COLLISION_REWARD: Final = -1.0  # Sec. V: "A fixed reward of -1 is given when the robot collides"
 FAILED_GRIP_REWARD: Final = -1.0

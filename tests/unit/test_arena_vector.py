@@ -1,0 +1,119 @@
+"""VectorArena: a gymnasium VectorEnv of K arenas, SAME_STEP autoreset, gym.make_vec."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode
+
+import actors  # noqa: F401  (registers fusion/SearchPick-v0)
+from actors.arena import SearchPickEnv, VectorArena, world
+from fusion.config import ArenaConfig
+
+
+def test_make_vec_gives_a_vector_arena() -> None:
+    env = gym.make_vec("fusion/SearchPick-v0", num_envs=8)
+    assert isinstance(env, VectorArena) and env.num_envs == 8
+    assert env.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
+    obs, info = env.reset(seed=0)
+    assert obs["scans"].shape == (8, 3, 128) and obs["scans"].dtype == np.float32
+    assert obs["present"].shape == (8, 3) and obs["present"].dtype == np.bool_
+    assert obs in env.observation_space or env.observation_space.contains(obs)
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    assert reward.shape == (8,) and reward.dtype == np.float32
+    assert terminated.dtype == np.bool_ and truncated.dtype == np.bool_
+    for key in ("distance", "success", "collision"):
+        assert info[key].shape == (8,)
+    assert info["robot"].shape == (8, 3) and info["can"].shape == (8, 2)
+    env.close()
+
+
+def test_steps_match_the_single_env() -> None:
+    """K arenas placed like K single envs give the same scans, rewards and flags, step by step."""
+    k = 6
+    rng = np.random.default_rng(1)
+    singles = [SearchPickEnv(backend="vector") for _ in range(k)]
+    starts = [e.reset(seed=i)[1] for i, e in enumerate(singles)]
+    vec = VectorArena(k, seed=0)
+    vec.reset(options={"robot": [s["robot"] for s in starts], "can": [s["can"] for s in starts]})
+    for _ in range(30):
+        actions = rng.integers(0, world.NUM_ACTIONS, k)
+        obs, reward, terminated, truncated, info = vec.step(actions)
+        for i, e in enumerate(singles):
+            o, r, te, tr, inf = e.step(int(actions[i]))
+            if te or tr:
+                e.reset(options={"robot": tuple(info["robot"][i]), "can": tuple(info["can"][i])})
+                np.testing.assert_array_equal(info["final_obs"]["scans"][i], o["scans"])
+                continue
+            np.testing.assert_array_equal(obs["scans"][i], o["scans"])
+            assert reward[i] == pytest.approx(r) and terminated[i] == te and truncated[i] == tr
+            assert info["collision"][i] == inf["collision"]
+            np.testing.assert_allclose(info["robot"][i], inf["robot"])
+
+
+def test_same_step_autoreset() -> None:
+    env = VectorArena(4, config=ArenaConfig(max_episode_steps=3), seed=5)
+    env.reset()
+    for _ in range(2):
+        _, _, _, truncated, info = env.step(np.full(4, world.ROTATE_CW))
+        assert not truncated.any() and "final_obs" not in info
+    obs, _, terminated, truncated, info = env.step(np.full(4, world.ROTATE_CW))
+    assert truncated.all() and not terminated.any()
+    assert info["_final_obs"].all()
+    assert info["final_obs"]["scans"].shape == (4, 3, 128)
+    assert info["elapsed_steps"].tolist() == [3, 3, 3, 3]
+    # obs already is the first observation of the next episode; final_obs the last of the old.
+    assert not np.array_equal(obs["scans"], info["final_obs"]["scans"])
+    _, _, _, _, info = env.step(np.full(4, world.GRIP))
+    assert info["elapsed_steps"].tolist() == [1, 1, 1, 1]
+
+
+def test_success_autoresets_only_that_arena() -> None:
+    env = VectorArena(3, seed=0)
+    robot = np.array([[0.0, 0.0, 0.0], [0.5, 0.3, 1.0], [-0.5, -0.2, 2.0]])
+    can = world.grip_spots(robot)
+    can[1] += 0.1 * np.array([np.cos(1.0), np.sin(1.0)])  # 10 cm too far for arena 1
+    env.reset(options={"robot": robot, "can": can})
+    _, reward, terminated, truncated, info = env.step(np.full(3, world.GRIP))
+    assert terminated.tolist() == [True, False, True] and not truncated.any()
+    assert info["_final_obs"].tolist() == [True, False, True]
+    assert reward[1] == -1.0 and reward[0] == 0.0
+    assert info["success"].tolist() == [True, False, True]
+
+
+def test_seeded_vector_resets_repeat() -> None:
+    a, b = VectorArena(16, seed=0), VectorArena(16, seed=1)
+    oa, _ = a.reset(seed=123)
+    ob, _ = b.reset(seed=123)
+    np.testing.assert_array_equal(oa["scans"], ob["scans"])
+    actions = np.random.default_rng(0).integers(0, 7, (20, 16))
+    for act in actions:
+        ra, rb = a.step(act), b.step(act)
+        np.testing.assert_array_equal(ra[0]["scans"], rb[0]["scans"])
+        np.testing.assert_array_equal(ra[1], rb[1])
+
+
+def test_vector_starts_are_collision_free_and_spread() -> None:
+    env = VectorArena(256, seed=3)
+    _, info = env.reset()
+    from actors.arena.vector_backend import VectorBackend
+
+    assert not VectorBackend().collides(info["robot"], info["can"]).any()
+    assert np.ptp(info["robot"][:, 0]) > 2.0 and np.ptp(info["can"][:, 1]) > 1.6
+
+
+def test_vector_faults_and_options_validation() -> None:
+    env = VectorArena(
+        32, config=ArenaConfig(sensor_offline_episode_p=0.5, ray_dropout_p=0.1), seed=0
+    )
+    obs, _ = env.reset()
+    assert obs["present"][:, 0].all() and not obs["present"][:, 1:].all()
+    off = ~obs["present"]
+    assert not obs["scans"][off].any()
+    with pytest.raises(ValueError, match="need 32 robot poses"):
+        env.reset(options={"robot": np.zeros((2, 3)), "can": np.zeros((2, 2))})
+    with pytest.raises(ValueError, match="actions"):
+        env.step(np.full(32, 7))
+    with pytest.raises(ValueError, match="backend"):
+        VectorArena(2, backend="pybullet")
