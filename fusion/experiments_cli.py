@@ -158,30 +158,158 @@ def refine_command(
     updates: Annotated[
         int | None, typer.Option("--updates", min=1, help="Minibatches (paper: 1M).")
     ] = None,
+    samples: Annotated[
+        int | None,
+        typer.Option("--samples", min=1, help="Experience pool of teacher samples (paper: 5M)."),
+    ] = None,
+    epsilon: Annotated[
+        float, typer.Option("--epsilon", min=0.0, max=1.0, help="Teacher's epsilon (0: greedy).")
+    ] = 0.0,
     actors: Annotated[int | None, typer.Option("--actors", min=0, help="Actor processes.")] = None,
+    envs: Annotated[int | None, typer.Option("--envs", min=1, help="Arenas per actor (K).")] = None,
+    min_size: Annotated[
+        int | None, typer.Option("--min-size", help="Replay size before sampling starts.")
+    ] = None,
+    wall_limit: Annotated[
+        float | None, typer.Option("--wall-limit", help="Stop after this many seconds.")
+    ] = None,
+    preset: Annotated[
+        str | None, typer.Option("--preset", help="Base settings: local (default) or paper.")
+    ] = None,
+    runs_dir: Annotated[str | None, typer.Option("--runs-dir", help="Folder of runs.")] = None,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Continue runs/<run>/ instead of archiving it.")
+    ] = False,
+    evaluate: Annotated[
+        bool, typer.Option("--eval/--no-eval", help="Final evaluation against random.")
+    ] = True,
     run: RunOpt = None,
     connect: ConnectOpt = None,
     listen: ListenOpt = None,
     config: ConfigOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
-    """Eq. 3: refine acc-dp from a late-acc teacher on the teacher's own experience."""
-    _run_refine(
-        teacher=teacher,
-        out=out,
-        updates=updates,
-        actors=actors,
-        run=run,
-        connect=connect,
-        listen=listen,
-        config=config,
-        json_out=json_out,
+    """Eq. 3: refine acc-dp from a late-acc teacher on the teacher's own experience (Sec. V-C).
+
+    The same distributed run as `fusion train` (router, replay, learner, actors under the local
+    supervisor), with the learner in mode refine (student acc-dp initialised from the teacher,
+    DropPath 0.5 on each remote sensor, ray dropout 0.025) and the actors acting with the
+    teacher's weights file greedily. The refined weights are copied to --out when the run ends by
+    its budget or wall limit; a stopped run is continued with --resume.
+    """
+    from fusion.cli import settings_or_exit
+
+    if connect:
+        typer.echo("error: --connect: refine starts its own local router (use --listen)", err=True)
+        raise typer.Exit(2)
+    teacher_path = _check_teacher(teacher)
+    overrides: dict[str, dict[str, Any]] = {
+        "zenoh": {"run": run or "refine-acc-dp"},
+        "learner": {
+            "mode": "refine",
+            "architecture": "acc-dp",
+            "teacher": str(teacher_path),
+            "total_updates": updates,
+        },
+        "actor": {
+            "policy": "greedy",
+            "weights_path": str(teacher_path),
+            "architecture": "late-acc",
+            "greedy_epsilon": epsilon,
+            "num_envs": envs,
+        },
+        "replay": {"capacity": samples, "min_size_to_sample": min_size},
+        "cluster": {
+            "actors": actors,
+            "wall_limit_s": wall_limit,
+            "runs_dir": runs_dir,
+            "evaluate": evaluate,
+        },
+    }
+    if listen:
+        port = listen[0].rsplit(":", 1)[-1]
+        if not port.isdigit():
+            typer.echo(f"error: --listen {listen[0]!r}: expected tcp/127.0.0.1:PORT", err=True)
+            raise typer.Exit(2)
+        overrides["cluster"]["router_port"] = int(port)
+    settings = settings_or_exit(config, overrides, preset=preset or "local")
+    code = _run_refine(settings, out=out, resume=resume, json_out=json_out)
+    raise typer.Exit(code)
+
+
+def _check_teacher(teacher: Path) -> Path:
+    """The teacher must be a late-acc weights file (the paper refines Late (acc), Sec. V-C)."""
+    from models import weights
+
+    try:
+        weights.load(teacher, expect_architecture="late-acc")
+    except FileNotFoundError as exc:
+        typer.echo(f"error: --teacher {teacher} does not exist", err=True)
+        raise typer.Exit(2) from exc
+    except ValueError as exc:  # models.weights.WeightsError
+        typer.echo(f"error: --teacher {teacher}: {exc}", err=True)
+        raise typer.Exit(2) from exc
+    return teacher.resolve()
+
+
+def _run_refine(settings: Any, *, out: Path, resume: bool, json_out: bool) -> int:
+    """The refinement run under the local supervisor; returns the exit code."""
+    import shutil
+    import time
+
+    from rich.console import Console
+
+    from fusion.children import ClusterError
+    from fusion.summary import finish_run
+    from fusion.supervisor import ClusterStatus, run_local
+
+    console = Console(stderr=True)
+    run_dir = Path(settings.cluster.runs_dir) / settings.zenoh.run
+    if not resume and (run_dir / "config.toml").exists():
+        moved = run_dir.with_name(f"{run_dir.name}.{time.strftime('%Y%m%dT%H%M%S')}")
+        run_dir.rename(moved)  # nothing is deleted (as `fusion train` does)
+        console.print(f"{run_dir} held an earlier run: moved it to {moved}")
+    lc = settings.learner
+    console.print(
+        f"refine [bold]{lc.architecture}[/] from {lc.teacher} in {run_dir}: {lc.total_updates:,} "
+        f"updates, DropPath p={lc.droppath_p}, ray dropout {lc.ray_dropout_p}, pool "
+        f"{settings.replay.capacity:,} samples from {settings.cluster.actors} teacher actors"
     )
+    last = [0.0]
 
+    def on_status(s: ClusterStatus) -> None:
+        if time.monotonic() - last[0] >= 10.0:
+            last[0] = time.monotonic()
+            loss = "-" if s.loss is None else f"{s.loss:.4f}"
+            console.print(
+                f"  {s.learner_steps:,}/{s.total_updates:,} updates  loss {loss}  "
+                f"replay {s.replay_size or 0:,}  {s.elapsed_s:.0f} s"
+            )
 
-def _run_refine(**kw: Any) -> None:
-    typer.echo("error: refine is not wired yet", err=True)
-    raise typer.Exit(2)
+    try:
+        result = run_local(settings, run_dir=run_dir, on_status=on_status, log=console.log)
+    except ClusterError as exc:
+        console.print(f"[red]error:[/] {exc}")
+        return 1
+    console.print(f"refinement ended ({result.reason}) after {result.wall_s:.0f} s")
+    if result.reason == "interrupted":
+        return 130
+    summary = finish_run(settings, result, run_dir=run_dir, console=console)
+    summary["mode"] = "refine"
+    summary["teacher"] = lc.teacher
+    copied = None
+    if result.policy_path is not None and result.reason in ("budget", "wall-limit"):
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(out.name + ".tmp")
+        shutil.copyfile(result.policy_path, tmp)
+        tmp.replace(out)
+        copied = str(out)
+        console.print(f"refined weights: {out}")
+    summary["refined_weights"] = copied
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if json_out:
+        typer.echo(json.dumps(summary))
+    return 0 if copied else 1
 
 
 def register(app: typer.Typer, bench_app: typer.Typer) -> None:

@@ -252,9 +252,9 @@ def check_claims(evals: dict[Key, EvalResult]) -> list[dict[str, str]]:
     diff = None if not early or not late else abs(float(np.mean(early)) - float(np.mean(late)))
     add(
         "Early and late fusion are close (Fig. 4)",
-        "|mean early median - mean late median| below half the fused-minus-single gap",
+        "abs(mean early median - mean late median) below half the fused-minus-single gap",
         None if diff is None or gap is None else diff < abs(gap) / 2,
-        _fmt({"|early-late|": diff, "fused-single": gap}),
+        _fmt({"abs(early - late)": diff, "fused - single": gap}),
     )
     big = [fused_m[a] for a in ("early-large", "late-concat") if a in fused_m]
     small = [fused_m[a] for a in ("early-small", "late-conv", "late-acc") if a in fused_m]
@@ -451,6 +451,10 @@ def write_report(
     return {"markdown": str(out / name), **summary}
 
 
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|")  # a bare pipe would split a markdown table cell
+
+
 def _page(
     rows: list[dict[str, Any]],
     claims: list[dict[str, str]],
@@ -475,7 +479,9 @@ def _page(
         "| --- | --- | --- | --- |",
     ]
     parts += [
-        f"| {c['claim']} | {c['criterion']} | **{c['verdict']}** | {c['detail']} |" for c in claims
+        f"| {_cell(c['claim'])} | {_cell(c['criterion'])} | **{c['verdict']}** "
+        f"| {_cell(c['detail'])} |"
+        for c in claims
     ]
     parts += ["", "## Figures", ""]
     captions = {

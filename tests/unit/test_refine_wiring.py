@@ -130,3 +130,59 @@ def test_refinement_moves_robot_only_outputs_towards_the_teacher() -> None:
             huber_delta=1.0,
         )
     assert robot_only_gap() < 0.5 * start
+
+
+def test_fusion_refine_wires_learner_and_actors(tmp_path, monkeypatch) -> None:
+    """`fusion refine` runs the training machinery with the learner in mode refine (student
+    acc-dp from the teacher) and actors acting greedily with the teacher's weights file."""
+    from typer.testing import CliRunner
+
+    from fusion import experiments_cli
+    from fusion.cli import app
+    from models import weights
+
+    teacher = tmp_path / "late-acc.safetensors"
+    weights.save(
+        teacher,
+        make_q_network("late-acc", seed=0),
+        architecture="late-acc",
+        version=3,
+        learner_step=10,
+    )
+    seen = {}
+
+    def fake_run(settings, *, out, resume, json_out):
+        seen.update(settings=settings, out=out, resume=resume)
+        return 0
+
+    monkeypatch.setattr(experiments_cli, "_run_refine", fake_run)
+    args = [
+        "refine",
+        "--teacher",
+        str(teacher),
+        "--updates",
+        "500",
+        "--samples",
+        "20000",
+        "--actors",
+        "3",
+        "--runs-dir",
+        str(tmp_path / "runs"),
+        "--resume",
+    ]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    s = seen["settings"]
+    assert (s.learner.mode, s.learner.architecture) == ("refine", "acc-dp")
+    assert s.learner.teacher == str(teacher.resolve()) and s.learner.total_updates == 500
+    assert (s.learner.droppath_p, s.learner.ray_dropout_p) == (0.5, 0.025)  # Sec. V-B, V-C
+    assert s.actor.policy == "greedy" and s.actor.greedy_epsilon == 0.0
+    assert s.actor.weights_path == str(teacher.resolve()) and s.actor.architecture == "late-acc"
+    assert s.replay.capacity == 20000 and s.cluster.actors == 3 and seen["resume"]
+    # A teacher of another architecture is refused before anything starts.
+    single = tmp_path / "single.safetensors"
+    weights.save(
+        single, make_q_network("single", seed=0), architecture="single", version=1, learner_step=0
+    )
+    bad = CliRunner().invoke(app, ["refine", "--teacher", str(single)])
+    assert bad.exit_code == 2 and "late-acc" in bad.output
