@@ -60,7 +60,16 @@ def runs_dir(tmp_path: Path) -> Path:
     # A run that logged JSONL records, with a line cut short by a crash.
     jl = runs / "repro-single"
     jl.mkdir(parents=True)
-    (jl / "summary.json").write_text(json.dumps({"architecture": "single"}))
+    summary = {
+        "architecture": "single",
+        "learner_steps": 30_000,
+        "env_steps": 123_456,
+        "train_wall_s": 600.2,
+        "updates_per_s": 50.0,
+        "env_steps_per_s": 205.8,
+        "ended_by": "budget",
+    }
+    (jl / "summary.json").write_text(json.dumps(summary))
     lines = [json.dumps({"learner_steps": s, "learner/avg_max_q": 0.01 * s}) for s in range(50)]
     (jl / "metrics.jsonl").write_text("\n".join(lines) + '\n{"learner_st')
     # A run that logged TensorBoard scalars.
@@ -158,6 +167,10 @@ def test_write_report_produces_figures_and_page(
     assert "| acc-dp | robot | 3 | -6.00 |" in page
     assert "figures/fig5_droppath.png" in page
     assert "fusion eval results/acc-dp.safetensors --sensors robot" in page
+    # 30,000 of the paper's 1.5M minibatches: 2%
+    assert (
+        "| repro-single | single | 30,000 | 2.00% | 123,456 | 600 | 50.0 | 206 | budget |" in page
+    )
     summary = json.loads((out / "results_summary.json").read_text())
     assert summary["figures"] == written["figures"]
     assert summary["curves"] == ["single", "late-acc"]  # Table I order; the refine run left out

@@ -1,0 +1,98 @@
+#!/usr/bin/env bash
+# Reproduce the experiments of the paper's Sec. V on this machine, resumably:
+#   1. train the six DQN architectures of Table I with one budget (`fusion train`),
+#   2. refine acc-dp from the trained late-acc (Eq. 3, `fusion refine`),
+#   3. evaluate every model on every sensor set, and the random baseline (`fusion eval`),
+#   4. draw the figures and write the results page (`fusion report`).
+#
+# Every step skips what already exists (results/<model>.safetensors, results/evals/*.json), and
+# a stopped training run resumes from its checkpoint (--resume), so the script can be stopped
+# and started again at any point without losing a run. Settings come from the environment:
+#
+#   UPDATES=20000 ACTORS=2 ENVS=8 scripts/reproduce.sh        # the default budget
+#   ARCHS="single late-acc" UPDATES=5000 scripts/reproduce.sh  # a subset
+#
+# The paper trained 1.5M minibatches of 32 per model (Sec. V) and refined for 1M more on 5M
+# teacher samples; docs/experiments.md says which budget fits this machine.
+set -euo pipefail
+
+cd "$(dirname "$0")/.."
+
+UPDATES=${UPDATES:-20000}                     # minibatches per DQN run (paper: 1,500,000)
+REFINE_UPDATES=${REFINE_UPDATES:-$UPDATES}    # refinement minibatches (paper: 1,000,000)
+REFINE_SAMPLES=${REFINE_SAMPLES:-100000}      # teacher experience pool (paper: 5,000,000)
+ACTORS=${ACTORS:-2}                           # actor processes per run
+ENVS=${ENVS:-8}                               # arenas per actor
+WALL=${WALL:-86400}                           # per-run wall limit, s (the budget should end it)
+PRESET=${PRESET:-local}                       # base settings of fusion train / refine
+ARCHS=${ARCHS:-"single early-small early-large late-concat late-conv late-acc"}
+SENSOR_SETS=${SENSOR_SETS:-"all robot robot+corner1 robot+corner2"}
+RESULTS=${RESULTS:-results}
+RUNS=${RUNS:-runs/reproduce}
+DOCS=${DOCS:-docs}
+if [[ -z "${FUSION:-}" ]]; then
+    if [[ -x .venv/bin/fusion ]]; then FUSION=.venv/bin/fusion; else FUSION=fusion; fi
+fi
+PY=${PY:-.venv/bin/python}
+[[ -x "$PY" ]] || PY=python3
+
+mkdir -p "$RESULTS/evals" "$RUNS"
+log() { printf '[reproduce %s] %s\n' "$(date -u +%H:%M:%S)" "$*" >&2; }
+
+# Copy runs/<run>/policy.safetensors to results/ once the run ended by its budget or wall limit.
+collect() {
+    local run_dir=$1 dest=$2
+    "$PY" - "$run_dir" "$dest" <<'EOF'
+import json, shutil, sys
+from pathlib import Path
+run_dir, dest = Path(sys.argv[1]), Path(sys.argv[2])
+summary = json.loads((run_dir / "summary.json").read_text())
+if summary.get("ended_by") not in ("budget", "wall-limit") or not summary.get("policy"):
+    sys.exit(f"{run_dir}: ended by {summary.get('ended_by')!r} without final weights; rerun to resume")
+tmp = dest.with_name(dest.name + ".tmp")
+shutil.copyfile(summary["policy"], tmp)
+tmp.replace(dest)
+print(f"{dest}: {summary['learner_steps']} learner steps, {summary['env_steps']} env steps, "
+      f"{summary['train_wall_s']} s")
+EOF
+}
+
+# 1. DQN training (Eq. 2 with double Q-learning), one run per architecture.
+for arch in $ARCHS; do
+    dest="$RESULTS/$arch.safetensors"
+    if [[ -f "$dest" ]]; then log "$arch: $dest exists, skipped"; continue; fi
+    log "$arch: training $UPDATES updates"
+    "$FUSION" train --preset "$PRESET" --run "repro-$arch" --runs-dir "$RUNS" --resume \
+        --architecture "$arch" --updates "$UPDATES" --actors "$ACTORS" --envs "$ENVS" \
+        --wall-limit "$WALL" --no-eval
+    collect "$RUNS/repro-$arch" "$dest"
+done
+
+# 2. DropPath refinement of late-acc into acc-dp (Eq. 3).
+if [[ -f "$RESULTS/acc-dp.safetensors" ]]; then
+    log "acc-dp: exists, skipped"
+elif [[ -f "$RESULTS/late-acc.safetensors" ]]; then
+    log "acc-dp: refining $REFINE_UPDATES updates on $REFINE_SAMPLES teacher samples"
+    "$FUSION" refine --preset "$PRESET" --teacher "$RESULTS/late-acc.safetensors" \
+        --out "$RESULTS/acc-dp.safetensors" --run repro-acc-dp --runs-dir "$RUNS" --resume \
+        --updates "$REFINE_UPDATES" --samples "$REFINE_SAMPLES" --actors "$ACTORS" \
+        --envs "$ENVS" --wall-limit "$WALL" --no-eval
+else
+    log "acc-dp: no $RESULTS/late-acc.safetensors to refine from, skipped"
+fi
+
+# 3. Greedy evaluation from the 100 fixed start configurations, every sensor set.
+"$FUSION" eval random --out "$RESULTS/evals/random__all.json" --skip-existing >/dev/null
+for model in $ARCHS acc-dp; do
+    weights="$RESULTS/$model.safetensors"
+    [[ -f "$weights" ]] || continue
+    for sensors in $SENSOR_SETS; do
+        out="$RESULTS/evals/${model}__${sensors}.json"
+        "$FUSION" eval "$weights" --sensors "$sensors" --out "$out" --skip-existing >/dev/null
+    done
+    log "$model: evaluated on $SENSOR_SETS"
+done
+
+# 4. Figures 3-6, the table and the claims check.
+"$FUSION" report --evals "$RESULTS/evals" --runs "$RUNS" --out "$DOCS"
+log "done: $DOCS/results.md"
