@@ -29,11 +29,11 @@ GONE_KEEP_S = 10.0
 REPLAY_COLUMNS: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("size", ("replay/size",), "{:,.0f}"),
     ("capacity", ("replay/capacity",), "{:,.0f}"),
-    ("ingest/s", ("replay/inserts_per_s", "replay/insert_per_s"), "{:,.0f}"),
-    ("sample/s", ("replay/samples_per_s", "replay/sampled_per_s"), "{:,.0f}"),
-    ("rejects", ("replay/rejects", "replay/rejected"), "{:,.0f}"),
-    ("lost batches", ("replay/lost_batches",), "{:,.0f}"),
-    ("memory", ("replay/memory_bytes", "replay/rss_bytes"), "bytes"),
+    ("ingest/s", ("replay/inserts_per_s",), "{:,.0f}"),
+    ("sample/s", ("replay/samples_per_s",), "{:,.0f}"),
+    ("rejects", ("replay/rejects",), "total"),
+    ("lost batches", ("replay/lost_batches",), "total"),
+    ("memory", ("replay/resident_bytes", "replay/table_bytes"), "bytes"),
 )
 LEARNER_COLUMNS: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("steps", ("learner/learner_steps",), "{:,.0f}"),
@@ -46,12 +46,12 @@ LEARNER_COLUMNS: tuple[tuple[str, tuple[str, ...], str], ...] = (
 ACTOR_COLUMNS: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("env steps/s", ("actor/env_steps_per_s",), "{:,.0f}"),
     ("episodes", ("actor/episodes",), "{:,.0f}"),
-    ("return", ("actor/mean_return", "actor/episode_return"), "{:.2f}"),
+    ("return", ("actor/mean_return",), "{:.2f}"),
     ("success", ("actor/success_rate",), "{:.0%}"),
     ("epsilon", ("actor/epsilon",), "{:.3f}"),
     ("weights v", ("actor/weights_version",), "{:.0f}"),
     ("policy lag", ("actor/policy_lag",), "{:.0f}"),
-    ("sensors", ("actor/sensor_availability", "actor/sensors_present"), "sensors"),
+    ("sensors", ("actor/sensor_present",), "sensors"),
 )
 
 
@@ -144,6 +144,9 @@ def _fmt(record: dict[str, Any], candidates: tuple[str, ...], fmt: str) -> str:
         if key in record and record[key] is not None:
             value = record[key]
             try:
+                if fmt == "total":  # a dict of counts (by reason, by sender): their sum
+                    total = sum(value.values()) if isinstance(value, dict) else value
+                    return f"{float(total):,.0f}"
                 if fmt == "bytes":
                     return f"{float(value) / 2**20:,.0f} MiB"
                 if fmt == "sensors":

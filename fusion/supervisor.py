@@ -340,9 +340,7 @@ def run_local(
     children: dict[str, Child] = {}
     control = ActorControl(cfg.actors, keys)
     tracker = StatsTracker(keys, run_dir / "stats.jsonl")
-    latest_weights: list[bytes] = []
     reason = "interrupted"
-    policy_path: Path | None = None
 
     def make(name: str, role: str, argv: list[str], index: int | None = None) -> Child:
         backoff = Backoff(cfg.restart_backoff_s, cfg.restart_backoff_max_s, cfg.healthy_after_s)
@@ -354,9 +352,6 @@ def run_local(
         child.start()
         log(f"started {name} (pid {child.pid})")
         return child
-
-    def keep_weights(sample: Any) -> None:
-        latest_weights[:] = [sample.payload.to_bytes()]
 
     def actors() -> dict[int, Child]:
         return {
@@ -372,7 +367,6 @@ def run_local(
             session = stack.enter_context(open_session(settings.zenoh))
             subs = [
                 session.declare_subscriber(keys.stats_all, tracker.on_sample),
-                session.declare_subscriber(keys.weights, keep_weights),
                 session.declare_queryable(keys.control_actors, control.on_query),
                 session.liveliness().declare_subscriber(
                     keys.alive_all, control.on_alive, history=True
@@ -438,8 +432,6 @@ def run_local(
                     )
                 if on_status is not None:
                     on_status(status)
-            if "learner" in children and children["learner"].running():
-                _fetch_latest(session, keys, latest_weights)
             announcer.close()
             for sub in subs:
                 sub.undeclare()
@@ -455,11 +447,9 @@ def run_local(
                     if c.proc is not None:
                         log(f"stopped {c.name} (exit {c.last_rc})")
             tracker.close()
-    if latest_weights:
-        policy_path = run_dir / "policy.safetensors"
-        tmp = policy_path.with_suffix(".tmp")
-        tmp.write_bytes(latest_weights[0])
-        tmp.replace(policy_path)
+    # The learner keeps its newest published weights there (learner/learner.py, POLICY_FILE).
+    policy = run_dir / "checkpoints" / "policy.safetensors"
+    policy_path = policy if policy.is_file() else None
     return RunResult(
         reason=reason,
         wall_s=time.monotonic() - t0,
@@ -504,15 +494,6 @@ def _reap(children: dict[str, Child], max_crashes: int, log: Callable[[str], Non
         child.restart_at = now + delay
         log(f"{name} exited {rc}; restarting in {delay:.1f} s")
     return ended
-
-
-def _fetch_latest(session: Any, keys: Keys, latest: list[bytes], timeout_s: float = 5.0) -> None:
-    """The learner's newest weights from ``weights/latest`` (fresher than the last broadcast)."""
-    with contextlib.suppress(Exception):
-        for reply in session.get(keys.weights_latest, timeout=timeout_s):
-            if reply.ok is not None:
-                latest[:] = [reply.ok.payload.to_bytes()]
-                return
 
 
 def _number(record: dict[str, Any] | None, key: str) -> float | None:

@@ -1,4 +1,4 @@
-"""The local supervisor of `fusion train`: which processes, where the run writes, the default budget.
+"""The local supervisor of `fusion train`: its processes, where a run writes, the default budget.
 
 ``LOCAL_PRESET`` is the embedded default of ``fusion train`` / ``make run`` (preset ``local``):
 the one place to change the quick run's budget. It must finish, evaluation included, within
@@ -20,10 +20,13 @@ LOCAL_PRESET: dict[str, dict[str, Any]] = {
         "total_updates": 20_000,
         "publish_period_updates": 100,
         "checkpoint_period_s": 30.0,
+        # One torch thread: on 2 busy cores two intra-op threads ran 20x slower (OpenMP spinning).
+        "threads": 1,
     },
     "replay": {"capacity": 100_000, "min_size_to_sample": 2_000, "snapshot_period_s": 120.0},
     # Sec. V anneals epsilon 1 -> 0.1; over a short budget the e-folding must be short too.
-    "actor": {"num_envs": 8, "epsilon_decay_updates": 4_000.0},
+    # max_env_steps_per_s keeps actors from starving the learner of CPU on 2 cores.
+    "actor": {"num_envs": 8, "epsilon_decay_updates": 4_000.0, "max_env_steps_per_s": 250.0},
     "cluster": {"actors": 2, "wall_limit_s": 600.0, "eval_episodes": 100},
 }
 
@@ -38,7 +41,9 @@ class ClusterConfig(RoleConfig):
         description="Loopback port of the local router (0: a free one; a busy port falls back "
         "to a free one, written to runs/<run>/endpoint).",
     )
-    restart_backoff_s: float = Field(1.0, gt=0, description="Wait before restarting a crashed child.")
+    restart_backoff_s: float = Field(
+        1.0, gt=0, description="Wait before restarting a crashed child."
+    )
     restart_backoff_max_s: float = Field(
         30.0, gt=0, description="Cap of the exponential restart backoff (doubles per crash)."
     )
@@ -55,7 +60,13 @@ class ClusterConfig(RoleConfig):
     budget_grace_s: float = Field(
         20.0, gt=0, description="After the learner reports its budget, time it gets to exit itself."
     )
-    stats_period_s: float = Field(1.0, gt=0, description="Seconds between supervisor stats records.")
-    evaluate: bool = Field(True, description="Evaluate the trained policy against random at the end.")
-    eval_episodes: int = Field(100, ge=1, description="Start configurations of the final evaluation.")
+    stats_period_s: float = Field(
+        1.0, gt=0, description="Seconds between supervisor stats records."
+    )
+    evaluate: bool = Field(
+        True, description="Evaluate the trained policy against random at the end."
+    )
+    eval_episodes: int = Field(
+        100, ge=1, description="Start configurations of the final evaluation."
+    )
     wall_limit_s: float | None = Field(None, gt=0, description="Stop training after this long.")

@@ -1,0 +1,332 @@
+"""The local cluster for real: `fusion train` starts router, replay, learner and actors as
+processes on loopback; we watch it through zenoh, scale it, kill parts of it, and stop it.
+
+One cluster serves the tests of this module, in order (a module-scoped fixture); a small config
+keeps it within about a minute on 2 busy cores. A second, fake-role run checks the budget end.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from fusion.children import RoleCommands
+from fusion.config import ZenohConfig, load_settings
+from fusion.monitor import collect_once
+from fusion.supervisor import request_actors, run_local
+from conftest import child_env, fusion_cmd
+
+pytestmark = pytest.mark.integration
+
+CONFIG = """
+[replay]
+capacity = 20000
+min_size_to_sample = 200
+snapshot_period_s = 5.0
+
+[learner]
+total_updates = 1000000
+threads = 1
+publish_period_updates = 20
+checkpoint_period_s = 2.0
+
+[actor]
+num_envs = 4
+max_env_steps_per_s = 300.0
+publish_batch = 64
+
+[cluster]
+actors = 2
+router_port = 0
+evaluate = false
+restart_backoff_s = 0.5
+stop_timeout_s = 15.0
+"""
+
+
+def _wait(what: str, cond: Callable[[], Any], timeout_s: float, period_s: float = 0.5) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = cond()
+        if value:
+            return value
+        time.sleep(period_s)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@dataclass
+class Cluster:
+    proc: subprocess.Popen[bytes]
+    run: str
+    run_dir: Path
+    zcfg: ZenohConfig
+    pids: set[int] = field(default_factory=set)
+
+    def snap(self, timeout_s: float = 3.0) -> dict[str, Any]:
+        snap = collect_once(self.zcfg, timeout_s=timeout_s)
+        for members in snap["roles"].values():
+            for m in members.values():
+                if isinstance(m["stats"].get("pid"), int):
+                    self.pids.add(m["stats"]["pid"])
+        return snap
+
+    def alive(self, role: str) -> dict[str, dict[str, Any]]:
+        return {i: m for i, m in self.snap()["roles"].get(role, {}).items() if m["alive"]}
+
+    def stat(self, role: str, ident: str, key: str) -> Any:
+        member = self.snap()["roles"].get(role, {}).get(ident)
+        return member["stats"].get(key) if member and member["alive"] else None
+
+    def log(self) -> str:
+        return (self.run_dir.parent / "train.out").read_text(errors="replace")
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
+    runs = tmp_path_factory.mktemp("runs")
+    config = runs / "test.toml"
+    config.write_text(CONFIG)
+    run = f"itest-{uuid.uuid4().hex[:8]}"
+    out = open(runs / "train.out", "wb")  # noqa: SIM115 - closed below
+    proc = subprocess.Popen(
+        fusion_cmd("train", "--run", run, "--config", str(config), "--runs-dir", str(runs)),
+        env=child_env(),
+        stdout=out,
+        stderr=subprocess.STDOUT,
+    )
+    run_dir = runs / run
+    try:
+        endpoint = _wait("runs/<run>/endpoint", lambda: _read(run_dir / "endpoint"), 60, 0.1)
+        zcfg = ZenohConfig(run=run, connect=(endpoint,))
+        yield Cluster(proc, run, run_dir, zcfg)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        out.close()
+
+
+def _read(path: Path) -> str | None:
+    try:
+        return path.read_text().strip() or None
+    except FileNotFoundError:
+        return None
+
+
+def test_replay_fills_and_learner_advances(cluster: Cluster) -> None:
+    size = _wait(
+        "replay size >= 200",
+        lambda: (cluster.stat("replay", "replay", "replay/size") or 0) >= 200,
+        90,
+    )
+    assert size
+    first = _wait(
+        "learner steps > 0", lambda: cluster.stat("learner", "learner", "learner/learner_steps"), 60
+    )
+    _wait(
+        "learner advancing",
+        lambda: (cluster.stat("learner", "learner", "learner/learner_steps") or 0) > first + 20,
+        60,
+    )
+
+
+def test_new_weights_reach_the_actors(cluster: Cluster) -> None:
+    def versions() -> dict[str, int]:
+        return {
+            i: m["stats"].get("actor/weights_version") or 0
+            for i, m in cluster.alive("actor").items()
+        }
+
+    start = _wait("two actors with weights", lambda: (v := versions()) and len(v) == 2 and v, 60)
+    _wait(
+        "every actor's weights version rises",
+        lambda: all(versions().get(i, 0) > v for i, v in start.items()),
+        60,
+    )
+
+
+def test_monitor_once_json_reports_every_role(cluster: Cluster) -> None:
+    res = subprocess.run(
+        fusion_cmd(
+            "monitor",
+            "--run",
+            cluster.run,
+            "--connect",
+            cluster.zcfg.connect[0],
+            "--once",
+            "--json",
+            "--timeout",
+            "10",
+        ),  # fmt: skip
+        env=child_env(),
+        capture_output=True,
+        timeout=60,
+    )
+    assert res.returncode == 0, res.stderr.decode()
+    snap = json.loads(res.stdout)
+    for role in ("replay", "learner", "actor", "supervisor"):
+        members = snap["roles"].get(role, {})
+        assert any(m["alive"] and m["stats"] for m in members.values()), (role, snap)
+
+
+def test_scale_actors_up_then_down(cluster: Cluster) -> None:
+    for n in (3, 1):
+        res = subprocess.run(
+            fusion_cmd(
+                "scale",
+                "actors",
+                str(n),
+                "--run",
+                cluster.run,
+                "--connect",
+                cluster.zcfg.connect[0],
+                "--json",
+                "--timeout",
+                "90",
+            ),  # fmt: skip
+            env=child_env(),
+            capture_output=True,
+            timeout=120,
+        )
+        assert res.returncode == 0, (res.stdout, res.stderr.decode())
+        assert json.loads(res.stdout)["alive"] == n
+        assert len(_wait(f"{n} live actors", lambda n=n: len(cluster.alive("actor")) == n
+                         and cluster.alive("actor"), 30)) == n  # fmt: skip
+    assert set(cluster.alive("actor")) == {"actor-0"}
+    # The learner went on through it all.
+    steps = cluster.stat("learner", "learner", "learner/learner_steps")
+    _wait("learner still advancing",
+          lambda: (cluster.stat("learner", "learner", "learner/learner_steps") or 0) > steps, 60)  # fmt: skip
+
+
+def test_a_sigkilled_actor_is_restarted_and_training_goes_on(cluster: Cluster) -> None:
+    old_pid = _wait("actor-0 pid", lambda: cluster.stat("actor", "actor-0", "pid"), 30)
+    steps = cluster.stat("learner", "learner", "learner/learner_steps")
+    os.kill(old_pid, signal.SIGKILL)
+    _wait(
+        "actor-0 back with a new pid",
+        lambda: (pid := cluster.stat("actor", "actor-0", "pid")) and pid != old_pid,
+        90,
+    )
+    _wait("learner advancing",
+          lambda: (cluster.stat("learner", "learner", "learner/learner_steps") or 0) > steps, 60)  # fmt: skip
+    assert "actor-0 exited -9; restarting" in cluster.log()
+
+
+def test_a_killed_learner_resumes_from_its_checkpoint(cluster: Cluster) -> None:
+    _wait("a learner checkpoint",
+          lambda: cluster.stat("learner", "learner", "learner/checkpoint_age_s") is not None, 60)  # fmt: skip
+    old_pid = cluster.stat("learner", "learner", "pid")
+    os.kill(old_pid, signal.SIGKILL)
+
+    def resumed() -> int | None:
+        member = cluster.snap()["roles"].get("learner", {}).get("learner")
+        if not member or member["stats"].get("pid") in (None, old_pid):
+            return None
+        return member["stats"].get("learner/resumed_from_step")
+
+    step = _wait("the learner back, resumed from a checkpoint", resumed, 120)
+    assert step > 0
+    assert (cluster.stat("learner", "learner", "learner/learner_steps") or 0) >= step
+
+
+def test_sigterm_stops_every_child_cleanly(cluster: Cluster) -> None:
+    cluster.snap()  # collect the pids of the current children
+    children = {p for p in cluster.pids if p != cluster.proc.pid}
+    cluster.proc.send_signal(signal.SIGTERM)
+    rc = cluster.proc.wait(90)
+    assert rc == 130, cluster.log()[-3000:]
+    orphans = {p for p in children if _pid_alive(p)}
+    assert not orphans, f"children left running: {orphans}"
+    for sub in ("config.toml", "logs/learner.log", "logs/replay.log", "logs/router.log",
+                "logs/actor-0.log", "stats.jsonl"):  # fmt: skip
+        assert (cluster.run_dir / sub).exists(), sub
+    assert list((cluster.run_dir / "checkpoints").glob("*")), "the learner wrote no checkpoint"
+    assert list((cluster.run_dir / "snapshots").glob("*")), "the replay wrote no snapshot"
+    text = cluster.log()
+    assert "stopped learner (exit 0)" in text and "stopped replay (exit 0)" in text
+
+
+# ------------------------------------------------------------------ fake roles: the budget end
+
+FAKE_ROLE = """
+import signal, sys, time
+from fusion.config import load_settings
+from fusion.keys import Keys
+from fusion.session import open_session
+from fusion.stats import Announcer
+
+config, role, ident = sys.argv[1], sys.argv[2], sys.argv[3]
+s = load_settings(config)
+stop = []
+signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
+with open_session(s.zenoh) as z:
+    a = Announcer(z, Keys(s.zenoh.run), role=role, ident=ident)
+    steps = 0
+    while not stop:
+        steps += 50
+        a.publish({"learner/learner_steps": steps, "actor/env_steps": steps})
+        if role == "learner" and steps >= s.learner.total_updates:
+            break
+        time.sleep(0.1)
+    a.close()
+"""
+
+
+def test_run_local_ends_at_the_learner_budget(tmp_path: Path) -> None:
+    script = tmp_path / "fake_role.py"
+    script.write_text(FAKE_ROLE)
+
+    class Fake(RoleCommands):
+        def _fake(self, role: str, ident: str) -> list[str]:
+            return [sys.executable, str(script), str(self.config_path), role, ident]
+
+        def replay(self, endpoint: str) -> list[str]:
+            return self._fake("replay", "replay")
+
+        def learner(self, endpoint: str) -> list[str]:
+            return self._fake("learner", "learner")
+
+        def actor(self, endpoint: str, index: int) -> list[str]:
+            return self._fake("actor", f"actor-{index}")
+
+    settings = load_settings(
+        None,
+        {
+            "zenoh": {"run": f"fake-{uuid.uuid4().hex[:6]}"},
+            "learner": {"total_updates": 500},
+            "cluster": {"router_port": 0, "actors": 2},
+        },
+    )
+    lines: list[str] = []
+    result = run_local(settings, run_dir=tmp_path / "run", commands=Fake, log=lines.append)
+    assert result.reason == "budget", lines
+    assert result.learner_steps >= 500
+    assert result.env_steps > 0
+    assert all(rc == 0 for rc in result.exit_codes.values()), result.exit_codes
+    # Nobody answers control/actors once the run is over.
+    zcfg = ZenohConfig(run=settings.zenoh.run, connect=(result.endpoint,), open_timeout_s=1.0)
+    with pytest.raises(Exception):  # noqa: B017 - no router any more: open or get fails
+        request_actors(zcfg, None, timeout_s=1.0)
