@@ -75,7 +75,11 @@ class Storage:
             raise ValueError(f"capacity={capacity} must be >= 1")
         # Default: 10 % more rows than transitions, so episodes of 10+ steps never bind.
         rows = obs_rows if obs_rows is not None else capacity + max(2, capacity // 10)
-        window = link_window_rows if link_window_rows is not None else rows - capacity
+        window = (
+            link_window_rows
+            if link_window_rows is not None
+            else max(0, min(rows - capacity, rows - 2))
+        )
         if rows < 2:
             raise ValueError(f"obs_rows={rows} must be >= 2")
         if not 0 <= window <= rows - 2:
