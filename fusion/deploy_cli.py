@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import secrets
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -153,43 +154,64 @@ def render_router_config(
     typer.echo(f"wrote {out_dir / 'router-secure.json5'} and {out_dir / 'acl.json5'}")
 
 
+def probe(
+    role: str, ident: str | None = None, *, config: Path | None = None, timeout_s: float = 3.0
+) -> str:
+    """The key of a live ``role`` (or ``role/ident``) liveliness token; raises when none.
+
+    Uses the process's own settings (FUSION_ZENOH__* in a container) for a short session.
+    Imports zenoh and pydantic only, never torch: compose runs it every few seconds.
+    """
+    from fusion.config import load_settings
+    from fusion.keys import Keys
+    from fusion.session import open_session
+
+    settings = load_settings(config)
+    keys = Keys(settings.zenoh.run)
+    selector = keys.alive(role, ident) if ident else f"{keys.prefix}/alive/{role}/*"
+    deadline = time.monotonic() + timeout_s
+    cfg = settings.zenoh.model_copy(update={"open_timeout_s": timeout_s})
+    with open_session(cfg) as session:
+        while True:
+            replies = session.liveliness().get(selector, timeout=max(0.1, timeout_s / 3))
+            alive = [str(r.ok.key_expr) for r in replies if r.ok is not None]
+            if alive:
+                return alive[0]
+            if time.monotonic() >= deadline:
+                raise TimeoutError(f"no liveliness token on {selector} within {timeout_s} s")
+            time.sleep(0.2)
+
+
+def probe_main(argv: list[str]) -> int:
+    """``ROLE [ID]`` -> exit status 0 (healthy) or 1; the image's ``healthcheck`` entry."""
+    if not 1 <= len(argv) <= 2:
+        print("usage: healthcheck ROLE [ID]", file=sys.stderr)
+        return 2
+    try:
+        key = probe(argv[0], argv[1] if len(argv) == 2 else None)
+    except Exception as exc:  # zenoh's ZError, a timeout, a bad setting: all mean unhealthy
+        print(f"unhealthy: {exc}", file=sys.stderr)
+        return 1
+    print(f"healthy: {key}")
+    return 0
+
+
 @deploy_app.command("healthcheck")
 def healthcheck(
     role: Annotated[str, typer.Argument(help="Role whose liveliness token must exist.")],
     ident: Annotated[
         str | None, typer.Option("--id", help="One member's id (default: any).")
     ] = None,
-    run: RunOpt = None,
     config: ConfigOpt = None,
     timeout_s: Annotated[float, typer.Option(help="How long to wait for an answer.")] = 3.0,
 ) -> None:
-    """Exit 0 when a ``ROLE`` (or ``ROLE/ID``) liveliness token is alive; 1 otherwise.
-
-    The compose healthcheck: the container's own settings (FUSION_ZENOH__*) open a short
-    session to the router and ask who is alive.
-    """
-    from fusion.cli import settings_or_exit, zenoh_overrides
-    from fusion.keys import Keys
-    from fusion.session import open_session
-
-    settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, None, None)})
-    keys = Keys(settings.zenoh.run)
-    selector = keys.alive(role, ident) if ident else f"{keys.prefix}/alive/{role}/*"
-    deadline = time.monotonic() + timeout_s
+    """Exit 0 when a ``ROLE`` (or ``ROLE/ID``) liveliness token is alive; 1 otherwise."""
     try:
-        with open_session(settings.zenoh.model_copy(update={"open_timeout_s": timeout_s})) as s:
-            while time.monotonic() < deadline:
-                replies = list(s.liveliness().get(selector, timeout=max(0.1, timeout_s / 3)))
-                alive = [str(r.ok.key_expr) for r in replies if r.ok is not None]
-                if alive:
-                    typer.echo(f"healthy: {alive[0]}")
-                    return
-                time.sleep(0.2)
-    except Exception as exc:  # zenoh raises ZError; the message says only "could not connect"
+        key = probe(role, ident, config=config, timeout_s=timeout_s)
+    except Exception as exc:
         typer.echo(f"unhealthy: {exc}", err=True)
         raise typer.Exit(1) from exc
-    typer.echo(f"unhealthy: no liveliness token on {selector}", err=True)
-    raise typer.Exit(1)
+    typer.echo(f"healthy: {key}")
 
 
 def register(app: typer.Typer, bench_app: typer.Typer) -> None:

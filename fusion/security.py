@@ -4,7 +4,7 @@ Who may do what is one table, :data:`ROLE_GRANTS`, turned into zenoh's ``access_
 section (rules, subjects by user name, policies, default deny) by :func:`access_control`.
 The same function renders ``deploy/zenoh/router-secure.json5`` for the official ``zenohd``
 image and configures ``fusion deploy router`` (the Python router), so the file that compose
-runs is the file the tests exercise (tests/unit/test_security_config.py checks they agree).
+runs is the file the tests exercise (tests/unit/test_compose.py checks they agree).
 
 Passwords never live in a file of the repository: each role's password comes from the
 environment variable ``FUSIONRL_<ROLE>_PASSWORD`` (not ``FUSION_...``: that prefix is the

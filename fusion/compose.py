@@ -1,0 +1,108 @@
+"""docker compose from Python: the command lines the cluster CLI runs (``fusion scale --compose``).
+
+The functions that build command lines are pure (tested without a Docker engine); the runner
+takes the subprocess function as a parameter so a test can stand in for Docker.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "DEFAULT_COMPOSE_FILE",
+    "ComposeError",
+    "compose_scale_command",
+    "find_compose",
+    "run_compose",
+    "scale_actors",
+]
+
+DEFAULT_COMPOSE_FILE = Path("docker-compose.yml")
+
+# The compose CLI: the Docker plugin (`docker compose`, v2) is the default; Debian's
+# `docker-compose` (v1.29) takes the same arguments for everything used here.
+_PLUGIN = ("docker", "compose")
+_STANDALONE = ("docker-compose",)
+
+Runner = Callable[..., "subprocess.CompletedProcess[str]"]
+
+
+class ComposeError(RuntimeError):
+    """docker compose is missing or failed; the message carries its stderr."""
+
+
+def compose_scale_command(
+    n: int,
+    *,
+    file: str | Path = DEFAULT_COMPOSE_FILE,
+    service: str = "actor",
+    compose: Sequence[str] = _PLUGIN,
+) -> list[str]:
+    """``docker compose -f FILE up -d --scale actor=N --no-recreate``.
+
+    ``--no-recreate`` keeps the running containers (the learner's and replay's state, the
+    actors already working) and only adds or removes replicas.
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        raise ValueError(f"number of {service} replicas must be an integer >= 0, got {n!r}")
+    return [*compose, "-f", str(file), "up", "-d", "--scale", f"{service}={n}", "--no-recreate"]
+
+
+def find_compose(*, runner: Runner = subprocess.run) -> list[str]:
+    """The compose CLI available here: ``docker compose`` if the plugin answers, else
+    ``docker-compose``; :class:`ComposeError` when there is neither."""
+    if shutil.which("docker"):
+        probe = runner(
+            [*_PLUGIN, "version"], capture_output=True, text=True, timeout=30, check=False
+        )
+        if probe.returncode == 0:
+            return list(_PLUGIN)
+    if shutil.which("docker-compose"):
+        return list(_STANDALONE)
+    raise ComposeError(
+        "neither `docker compose` nor `docker-compose` is installed "
+        "(https://docs.docker.com/compose/install/)"
+    )
+
+
+def run_compose(
+    args: Sequence[str],
+    *,
+    runner: Runner = subprocess.run,
+    timeout_s: float = 900.0,
+    **kw: Any,
+) -> subprocess.CompletedProcess[str]:
+    """Run a compose command line; raise :class:`ComposeError` with its stderr on failure."""
+    try:
+        done = runner(
+            list(args), capture_output=True, text=True, timeout=timeout_s, check=False, **kw
+        )
+    except FileNotFoundError as exc:
+        raise ComposeError(f"{args[0]}: not found ({exc})") from exc
+    except subprocess.TimeoutExpired as exc:
+        raise ComposeError(f"{' '.join(args)}: no answer within {timeout_s} s") from exc
+    if done.returncode != 0:
+        raise ComposeError(
+            f"{' '.join(args)} failed with exit status {done.returncode}: "
+            f"{(done.stderr or '').strip()[-2000:]}"
+        )
+    return done
+
+
+def scale_actors(
+    n: int,
+    *,
+    file: str | Path = DEFAULT_COMPOSE_FILE,
+    compose: Sequence[str] | None = None,
+    runner: Runner = subprocess.run,
+    timeout_s: float = 900.0,
+) -> subprocess.CompletedProcess[str]:
+    """Scale the compose ``actor`` service to ``n`` replicas, keeping running containers."""
+    cli = list(compose) if compose is not None else find_compose(runner=runner)
+    return run_compose(
+        compose_scale_command(n, file=file, compose=cli), runner=runner, timeout_s=timeout_s
+    )
