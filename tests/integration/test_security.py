@@ -263,3 +263,48 @@ def test_without_credentials_the_router_refuses_to_start(monkeypatch: pytest.Mon
     result = CliRunner().invoke(app, ["deploy", "router", "--listen", f"tls/127.0.0.1:{port}"])
     assert result.exit_code == 2, result.output
     assert "--certs" in result.output
+
+
+def test_compose_router_config_file_works_as_is(tmp_path: Path) -> None:
+    """deploy/zenoh/router-secure.json5 (what zenohd runs in compose), paths moved to tmp."""
+    certs = tmp_path / "certs"
+    make_dev_certificates(certs)
+    dictionary = tmp_path / "usrpwd.txt"
+    dictionary.write_text("".join(f"{r}:{pw}\n" for r, pw in PASSWORDS.items()))
+    source = Path(__file__).resolve().parents[2] / "deploy" / "zenoh" / "router-secure.json5"
+    text = source.read_text().replace("/certs/", f"{certs}/")
+    conf_file = tmp_path / "router-secure.json5"
+    conf_file.write_text(text.replace("/run/fusion/usrpwd.txt", str(dictionary)))
+    port = free_port()
+    env = _router_env({}) | {"FUSION_ZENOH__ZENOH_CONFIG_FILE": str(conf_file)}
+    proc = subprocess.Popen(
+        fusion_cmd("router", "--listen", f"tls/127.0.0.1:{port}"),
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        wait_port(port)
+        here = (f"tls/127.0.0.1:{port}", certs)
+        with (
+            _as(here, "learner") as learner,
+            _as(here, "actor") as actor,
+            _as(here, "actor") as rogue,
+        ):
+            got: list[bytes] = []
+            sub = actor.declare_subscriber(KEYS.weights, lambda s: got.append(s.payload.to_bytes()))
+            time.sleep(0.3)
+            rogue.put(KEYS.weights, b"forged")  # another session: its own would deliver locally
+            learner.put(KEYS.weights, b"real")
+            assert _wait(lambda: got == [b"real"]), got
+            sub.undeclare()
+        bad = _cfg(here, "learner", "not-the-password-0", open_timeout_s=1.0)
+        with pytest.raises(zenoh.ZError), open_session(bad):
+            pytest.fail("wrong password accepted")
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
