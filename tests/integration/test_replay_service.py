@@ -1,0 +1,262 @@
+"""The replay service as a real process over a `fusion router` on loopback.
+
+Several publisher processes and a sampler; malformed payloads rejected and counted while valid
+traffic flows; kill -9 of the replay and a restart that restores the last snapshot.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+from conftest import child_env, fusion_cmd
+
+from fusion.config import ZenohConfig
+from fusion.keys import Keys
+from fusion.session import open_session
+from fusion.wire import KIND_EXPERIENCE, Transitions, encode
+from replay.client import InfoTimeout, Inserter, Sampler, info
+
+pytestmark = pytest.mark.integration
+
+RUN = "itest-replay"
+KEYS = Keys(RUN)
+
+# A publisher process: K=4 arenas, episodes of 10 steps, observations a function of
+# (episode id, step) so a sampled transition can be checked end to end.
+PUBLISHER = """
+import sys, numpy as np
+from fusion.config import ZenohConfig
+from fusion.keys import Keys
+from fusion.session import open_session
+from fusion.wire import Transitions
+from replay.client import Inserter
+endpoint, actor, messages, base = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+def fill(eid, step):
+    return (eid * 37 + step * 11) % 5600
+with open_session(ZenohConfig(run="itest-replay", connect=(endpoint,))) as s:
+    ins = Inserter(s, Keys("itest-replay"), actor_id=actor)
+    for m in range(messages):
+        t = Transitions.empty(64)
+        i = np.arange(64)
+        step_global = m * 16 + i // 4
+        t.episode_id[:] = base + (i % 4) * 1000 + step_global // 10
+        t.episode_step[:] = step_global % 10
+        t.truncated[:] = t.episode_step == 9
+        t.scans_mm[:] = fill(t.episode_id, t.episode_step.astype(np.int64))[:, None, None]
+        t.next_scans_mm[:] = fill(t.episode_id, t.episode_step.astype(np.int64) + 1)[:, None, None]
+        t.present[:] = True
+        t.next_present[:] = True
+        t.action[:] = i % 7
+        t.reward[:] = 0.5
+        ins.insert(t)
+    assert ins.flush(20.0)
+    ins.close()
+"""
+
+
+def fill(eid: np.ndarray, step: np.ndarray) -> np.ndarray:
+    return (eid.astype(np.int64) * 37 + step.astype(np.int64) * 11) % 5600
+
+
+def wait_for(pred: Any, timeout_s: float, what: str) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        got = pred()
+        if got:
+            return got
+        time.sleep(0.1)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def try_info(session: zenoh.Session) -> dict[str, Any] | None:
+    try:
+        return info(session, KEYS, timeout_s=1.0)
+    except InfoTimeout:
+        return None
+
+
+@contextmanager
+def replay_process(endpoint: str, *extra: str) -> Iterator[subprocess.Popen[bytes]]:
+    proc = subprocess.Popen(
+        fusion_cmd("replay", "--run", RUN, "--connect", endpoint, *extra),
+        env=child_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def publisher(endpoint: str, actor: str, messages: int, base: int) -> subprocess.Popen[bytes]:
+    return subprocess.Popen(
+        [sys.executable, "-c", PUBLISHER, endpoint, actor, str(messages), str(base)],
+        env=child_env(),
+    )
+
+
+def test_several_publishers_and_a_sampler(router_endpoint: str) -> None:
+    with (
+        replay_process(router_endpoint, "--capacity", "20000", "--min-size", "1000"),
+        open_session(ZenohConfig(run=RUN, connect=(router_endpoint,))) as session,
+    ):
+        wait_for(lambda: try_info(session), 30, "the replay to answer replay/info")
+        pubs = [publisher(router_endpoint, f"actor-{k}", 40, k * 1_000_000) for k in range(3)]
+        for p in pubs:
+            assert p.wait(60) == 0
+        rec = wait_for(
+            lambda: (
+                (r := try_info(session)) and r["replay/inserted_transitions"] == 3 * 40 * 64 and r
+            ),
+            20,
+            "all 7680 transitions",
+        )
+        assert rec["replay/size"] == 7680
+        assert rec["replay/lost_batches"] == {"actor-0": 0, "actor-1": 0, "actor-2": 0}
+        assert rec["replay/rejects"] == {}
+        # 3 actors x 4 arenas x 64 episodes of 10 steps: 11 observation rows per 10 transitions.
+        assert rec["replay/obs_rows_used"] == 7680 + 7680 // 10
+
+        with Sampler(session, KEYS, batch_size=32, batches_per_fetch=8, prefetch=2) as sampler:
+            for _ in range(50):
+                b = sampler.sample(timeout_s=10)
+                assert len(b) == 32
+                np.testing.assert_array_equal(
+                    b.scans_mm[:, 0, 0], fill(b.episode_id, b.episode_step)
+                )
+                np.testing.assert_array_equal(
+                    b.next_scans_mm[:, 2, 127], fill(b.episode_id, b.episode_step + 1)
+                )
+                assert b.truncated.tolist() == (b.episode_step == 9).tolist()
+                assert not b.terminated.any()
+        rec = info(session, KEYS)
+        assert rec["replay/sampled_transitions"] >= 50 * 32
+
+
+def test_sampling_below_min_size_times_out_with_the_reason(router_endpoint: str) -> None:
+    with (
+        replay_process(router_endpoint, "--capacity", "5000", "--min-size", "1000"),
+        open_session(ZenohConfig(run=RUN, connect=(router_endpoint,))) as session,
+    ):
+        wait_for(lambda: try_info(session), 30, "the replay")
+        with (
+            Sampler(session, KEYS, batch_size=8, batches_per_fetch=1, timeout_s=3.0) as sampler,
+            pytest.raises(TimeoutError, match="not_ready: size 0 < min_size_to_sample 1000"),
+        ):
+            sampler.sample(timeout_s=3.0)
+
+
+def test_malformed_payloads_are_rejected_and_counted(router_endpoint: str) -> None:
+    with (
+        replay_process(router_endpoint, "--capacity", "20000", "--min-size", "100"),
+        open_session(ZenohConfig(run=RUN, connect=(router_endpoint,))) as session,
+    ):
+        wait_for(lambda: try_info(session), 30, "the replay")
+        good = publisher(router_endpoint, "good", 60, 0)
+        valid = Transitions.empty(4)
+        bad_action = Transitions.empty(4)
+        bad_action.action[:] = 9
+        evil = session.declare_publisher(
+            KEYS.experience("evil"), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        evil.put(b"not a message at all, but longer than the header" * 3)
+        evil.put(encode(valid, kind=KIND_EXPERIENCE, sender="evil", seq=0)[:-5])  # truncated
+        evil.put(encode(bad_action, kind=KIND_EXPERIENCE, sender="evil", seq=1))
+        evil.put(encode(valid, kind=KIND_EXPERIENCE, sender="somebody-else", seq=2))
+        evil.put(
+            encode(valid, kind=2, sender="evil", seq=3)
+        )  # a sample reply on the experience key
+        assert good.wait(60) == 0
+        rec = wait_for(
+            lambda: (r := try_info(session)) and r["replay/inserted_transitions"] == 60 * 64 and r,
+            20,
+            "the valid traffic",
+        )
+        assert rec["replay/rejects"] == {
+            "bad_magic": 1,
+            "bad_size": 1,
+            "bad_action": 1,
+            "sender_mismatch": 1,
+            "bad_kind": 1,
+        }
+        assert rec["replay/lost_batches"] == {"good": 0}
+        evil.undeclare()
+
+
+def test_kill9_and_restart_restores_the_last_snapshot(router_endpoint: str, tmp_path: Path) -> None:
+    snap = tmp_path / "snapshots"
+    args = (
+        "--capacity",
+        "20000",
+        "--min-size",
+        "100",
+        "--snapshot-dir",
+        str(snap),
+        "--snapshot-period-s",
+        "0.5",
+    )
+    with open_session(ZenohConfig(run=RUN, connect=(router_endpoint,))) as session:
+        with replay_process(router_endpoint, *args) as proc:
+            wait_for(lambda: try_info(session), 30, "the replay")
+            assert publisher(router_endpoint, "a0", 30, 0).wait(60) == 0
+            wait_for(
+                lambda: (snap / f"snapshot-{30 * 64:016d}" / "COMPLETE").exists(),
+                20,
+                "a snapshot holding all 1920 transitions",
+            )
+            before = info(session, KEYS)
+            os.kill(proc.pid, 9)
+            proc.wait(10)
+        assert before["replay/size"] == 1920
+        with replay_process(router_endpoint, *args):
+            rec = wait_for(lambda: try_info(session), 30, "the restarted replay")
+            assert rec["replay/size"] == 1920
+            assert rec["replay/inserted_transitions"] == 1920
+            assert rec["replay/restored_from"].endswith(f"snapshot-{1920:016d}")
+            assert rec["replay/restore_s"] < 5.0
+            with Sampler(session, KEYS, batch_size=16, batches_per_fetch=2) as sampler:
+                b = sampler.sample(timeout_s=10)
+                np.testing.assert_array_equal(
+                    b.scans_mm[:, 1, 5], fill(b.episode_id, b.episode_step)
+                )
+            # The same actor restarting (seq from 0 again) is seen as a restart, not as loss.
+            assert publisher(router_endpoint, "a0", 5, 5_000_000).wait(60) == 0
+            rec = wait_for(
+                lambda: (r := try_info(session)) and r["replay/size"] == 1920 + 320 and r,
+                20,
+                "the new inserts",
+            )
+            assert rec["replay/lost_batches"] == {"a0": 0}
+
+
+def test_inserter_pushes_back_when_nobody_listens(router_endpoint: str) -> None:
+    # Without a subscriber zenoh drops the puts at the source, so the queue drains; what we
+    # check is that insert never blocks past put_timeout_s and flush reports the state.
+    with open_session(ZenohConfig(run=RUN, connect=(router_endpoint,))) as session:
+        ins = Inserter(session, KEYS, actor_id="lonely", queue_size=2, put_timeout_s=0.5)
+        t0 = time.monotonic()
+        for _ in range(10):
+            ins.insert(Transitions.empty(8))
+        assert ins.flush(5.0)
+        assert time.monotonic() - t0 < 5.0
+        assert ins.stats()["published_messages"] == 10
+        ins.close()
+    assert json.dumps(ins.stats())
