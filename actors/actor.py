@@ -252,7 +252,6 @@ def run_actor(
     import functools
 
     import torch
-    from replay.client import BackPressureTimeout, Inserter
 
     from actors.arena import VectorArena
     from actors.arena.world import NUM_ACTIONS
@@ -262,6 +261,7 @@ def run_actor(
     from fusion.session import open_session
     from fusion.stats import Announcer
     from models import weights as model_weights
+    from replay.client import BackPressureTimeout, Inserter
 
     cfg = settings.actor
     check_name(actor_id, what="actor id")
@@ -278,7 +278,6 @@ def run_actor(
     stats = ActorStats()
     policy = _Policy(NUM_ACTIONS)
     record: dict[str, Any] = {}
-    backpressure_timeouts = 0
     with open_session(settings.zenoh) as session:
         announcer = Announcer(session, keys, role="actor", ident=actor_id)
         inserter = Inserter(
@@ -307,13 +306,11 @@ def run_actor(
                 )
 
         def insert(batch: Transitions) -> None:
-            nonlocal backpressure_timeouts
             while True:  # BLOCK semantics: a slow replay slows us down, we do not drop data
                 try:
                     inserter.insert(batch)
                     return
                 except BackPressureTimeout:
-                    backpressure_timeouts += 1
                     log.warning("replay is not draining experience; retrying the batch")
                     if stop.is_set():
                         return
@@ -323,6 +320,7 @@ def run_actor(
             pending: list[Transitions] = []
             pending_n = 0
             start_s = time.monotonic()
+            epsilon = 1.0
             while not stop.is_set():
                 # 1. Newest weights, if any arrived since the last step (never waits).
                 if client is not None and (new := client.take()) is not None:
@@ -360,9 +358,7 @@ def run_actor(
                     pending, pending_n = [], 0
                 # 5. Stats about once a second.
                 if announcer.due(cfg.stats_period_s):
-                    record = _stats_record(
-                        stats, policy, client, epsilon, backpressure_timeouts, inserter
-                    )
+                    record = _stats_record(stats, policy, client, epsilon, inserter)
                     announcer.publish(record)
                 if cfg.max_env_steps is not None and stats.env_steps >= cfg.max_env_steps:
                     break
@@ -374,14 +370,7 @@ def run_actor(
                         stop.wait(ahead_s)
             if pending:
                 insert(Transitions.concat(pending))
-            record = _stats_record(
-                stats,
-                policy,
-                client,
-                epsilon if stats.env_steps else 1.0,
-                backpressure_timeouts,
-                inserter,
-            )
+            record = _stats_record(stats, policy, client, epsilon, inserter)
             announcer.publish(record)
         finally:
             inserter.flush(timeout_s=5.0)
@@ -398,7 +387,6 @@ def _stats_record(
     policy: _Policy,
     client: Any,
     epsilon: float,
-    backpressure_timeouts: int,
     inserter: Any,
 ) -> dict[str, Any]:
     rec = stats.record()
@@ -410,7 +398,6 @@ def _stats_record(
             "actor/policy_lag": client.policy_lag(policy.version) if client is not None else 0,
             "actor/weights_source": policy.source,
             "actor/acting_randomly": policy.net is None,
-            "actor/backpressure_timeouts": backpressure_timeouts,
         }
     )
     for name, value in inserter.stats().items():

@@ -4,6 +4,7 @@
 # imported inside register() (fusion.cli imports this module while it loads).
 
 import logging
+import os
 from pathlib import Path
 from typing import Annotated
 
@@ -55,6 +56,8 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         ] = "learner",
     ) -> None:
         """Sample from the replay, update the Q-network, publish weights, checkpoint."""
+        # Before torch loads OpenMP: idle threads sleep instead of spinning on shared cores.
+        os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
         settings = settings_or_exit(
             config,
             {

@@ -57,7 +57,13 @@ class LearnerConfig(RoleConfig):
     )
     stats_period_s: float = Field(1.0, gt=0, description="Seconds between stats records.")
     device: str = Field("auto", description="auto (CUDA when present), cpu or cuda.")
-    threads: int = Field(2, ge=1, description="torch intra-op threads on CPU.")
+    threads: int = Field(
+        1,
+        ge=1,
+        description="torch intra-op threads on CPU. 1 by default: with the router, replay and "
+        "actors on the same cores, 2 OpenMP threads ran an update 2-50x slower (busy-waiting "
+        "threads that lose their core; docs/actor-learner.md).",
+    )
     seed: int = Field(0, description="Seed of the networks' initialisation.")
 
     @model_validator(mode="after")
