@@ -51,7 +51,7 @@ ACTOR_COLUMNS: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("epsilon", ("actor/epsilon",), "{:.3f}"),
     ("weights v", ("actor/weights_version",), "{:.0f}"),
     ("policy lag", ("actor/policy_lag",), "{:.0f}"),
-    ("sensors", ("actor/sensor_present",), "sensors"),
+    ("sensors %", ("actor/sensor_present",), "sensors"),
 )
 
 
@@ -151,7 +151,7 @@ def _fmt(record: dict[str, Any], candidates: tuple[str, ...], fmt: str) -> str:
                     return f"{float(value) / 2**20:,.0f} MiB"
                 if fmt == "sensors":
                     if isinstance(value, list):
-                        return " ".join(f"{float(v):.0%}" for v in value)
+                        return "/".join(f"{100 * float(v):.0f}" for v in value)
                     return f"{float(value):.0%}"
                 return fmt.format(float(value))
             except (TypeError, ValueError):
