@@ -8,8 +8,9 @@ see (the robot's lidar skips the robot; a corner lidar skips its own housing, fr
 rays start anyway).
 
 The corner lidars do not move, so their rays against the fixed scene (walls and the other housing)
-are cast once with pybullet at construction; per step they are cast only against the can and the
-base, and the nearer hit kept. The robot's rays are cast against everything but the robot.
+are cast once with pybullet at construction; per step only the beams pointing at the can's or the
+base's bounding circle are cast, against those two, and the nearer hit kept. The robot's 128 rays
+are cast against everything but the robot.
 """
 
 from __future__ import annotations
@@ -26,6 +27,9 @@ from actors.arena.world import BoolArray, FloatArray
 _WALLS, _ROBOT, _CAN, _HOUSING_1, _HOUSING_2, _WALL_BOXES = 1, 2, 4, 8, 16, 32
 _ALL = _WALLS | _ROBOT | _CAN | _HOUSING_1 | _HOUSING_2 | _WALL_BOXES
 _WALL_THICKNESS_M = 1.0  # thick: a pose far outside the arena still overlaps a wall box
+_ROBOT_BOUND_M = math.hypot(world.ROBOT_HALF_LENGTH, world.ROBOT_HALF_WIDTH)
+_BEAM_MARGIN_RAD = world.FOV_RAD / world.NUM_BEAMS / 2
+_CORNER_POSES = [tuple(float(v) for v in pose) for pose in world.CORNER_SENSOR_POSES]
 
 
 class PybulletBackend:
@@ -154,9 +158,37 @@ class PybulletBackend:
             to[:, 0] = ox + world.MAX_RANGE_M * (c * self._beam_cos - s * self._beam_sin)
             to[:, 1] = oy + world.MAX_RANGE_M * (s * self._beam_cos + c * self._beam_sin)
             out[i, 0] = self._cast(frm, to, _WALLS | _CAN | _HOUSING_1 | _HOUSING_2)
-            moving = self._cast(self._corner_from, self._corner_to, _ROBOT | _CAN)
-            out[i, 1:] = np.minimum(moving.reshape(2, n), self._corner_static)
+            out[i, 1:] = self._corner_static
+            sel = self._corner_beams_towards(robot[i], can[i])
+            if sel.any():
+                moving = self._cast(self._corner_from[sel], self._corner_to[sel], _ROBOT | _CAN)
+                flat = out[i, 1:].reshape(-1)
+                flat[sel] = np.minimum(flat[sel], moving)
+                out[i, 1:] = flat.reshape(2, n)
         return out
+
+    def _corner_beams_towards(self, robot: FloatArray, can: FloatArray) -> BoolArray:
+        """(256,) corner beams whose direction passes within the base's or the can's bounding
+        circle: the only ones that can hit a moving body. A broadphase of our own, conservative
+        by half a beam spacing; it spares pybullet about two thirds of the corner rays."""
+        sel = np.zeros((2, world.NUM_BEAMS), dtype=bool)
+        step = world.FOV_RAD / world.NUM_BEAMS
+        for j, (sx, sy, heading) in enumerate(_CORNER_POSES):
+            for cx, cy, radius in (
+                (robot[0], robot[1], _ROBOT_BOUND_M),
+                (can[0], can[1], world.CAN_RADIUS_M),
+            ):
+                dist = math.hypot(cx - sx, cy - sy)
+                if dist <= radius:
+                    sel[j] = True
+                    continue
+                half = math.asin(radius / dist) + _BEAM_MARGIN_RAD
+                bearing = (math.atan2(cy - sy, cx - sx) - heading + math.pi) % math.tau - math.pi
+                lo = max(math.ceil((bearing - half + world.FOV_RAD / 2) / step - 0.5), 0)
+                hi = min(math.floor((bearing + half + world.FOV_RAD / 2) / step - 0.5), 127)
+                if lo <= hi:
+                    sel[j, lo : hi + 1] = True
+        return sel.reshape(-1)
 
     def _overlaps(self, a: int, b: int) -> bool:
         pts = self._p.getClosestPoints(a, b, 0.0, physicsClientId=self._cid)

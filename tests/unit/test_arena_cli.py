@@ -1,0 +1,52 @@
+"""`fusion render` writes a GIF and a PNG; `fusion bench env --json` prints one JSON object."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+from conftest import child_env, fusion_cmd
+from PIL import Image
+from typer.testing import CliRunner
+
+from fusion.cli import app
+
+
+def test_render_writes_gif_and_png(tmp_path: Path) -> None:
+    result = CliRunner().invoke(
+        app,
+        ["render", "--out", str(tmp_path), "--seed", "3"],
+        env={"FUSION_ARENA__MAX_EPISODE_STEPS": "12"},
+    )
+    assert result.exit_code == 0, result.output
+    gif, png = tmp_path / "episode.gif", tmp_path / "episode.png"
+    assert str(gif) in result.output and str(png) in result.output
+    with Image.open(gif) as im:
+        assert im.n_frames >= 2  # PIL merges identical frames (a blocked move)
+    with Image.open(png) as im:
+        assert im.size[0] > im.size[1] > 100
+
+
+def test_render_rejects_an_unknown_backend(tmp_path: Path) -> None:
+    result = CliRunner().invoke(app, ["render", "--out", str(tmp_path), "--backend", "mujoco"])
+    assert result.exit_code == 2
+    assert "unknown backend 'mujoco'" in result.output
+
+
+@pytest.mark.integration
+def test_bench_env_json_is_one_object() -> None:
+    proc = subprocess.run(
+        fusion_cmd("bench", "env", "--json", "--seconds", "0.05"),
+        env=child_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    cases = {(r["backend"], r["num_envs"]) for r in doc["results"]}
+    assert cases >= {("pybullet", 1), ("vector", 1), ("vector", 16), ("vector", 64)}
+    assert all(r["env_steps_per_cpu_s"] > 0 for r in doc["results"])
+    assert len(doc["cpus"]) == 1
