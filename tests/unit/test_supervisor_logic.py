@@ -272,3 +272,118 @@ def test_children_die_with_a_sigkilled_supervisor(tmp_path: Path) -> None:
         assert _wait_dead(child_pid), f"child {child_pid} outlived its SIGKILLed supervisor"
     finally:
         sup.kill()
+
+
+# ---------------------------------------------------------------- monitor view and table
+
+
+def _live(key: str, kind: str) -> SimpleNamespace:
+    import zenoh
+
+    sample_kind = zenoh.SampleKind.DELETE if kind == "delete" else zenoh.SampleKind.PUT
+    return SimpleNamespace(key_expr=key, kind=sample_kind)
+
+
+def test_cluster_view_tracks_liveliness_and_stats() -> None:
+    from fusion.monitor import ClusterView
+
+    keys = Keys("r")
+    view = ClusterView(keys)
+    assert not view.complete()  # nobody yet
+    view.on_alive(_live(keys.alive("learner", "learner"), "put"))
+    view.on_alive(_live(keys.alive("actor", "actor-0"), "put"))
+    view.on_stats(_sample(keys.stats("learner", "learner"), {"learner/learner_steps": 7}))
+    assert not view.complete()  # actor-0 has not reported yet
+    view.on_stats(_sample(keys.stats("actor", "actor-0"), {"actor/env_steps": 3}))
+    assert view.complete()
+    view.on_alive(_live(keys.alive("actor", "actor-0"), "delete"))
+    snap = view.snapshot()
+    assert snap["roles"]["learner"]["learner"]["alive"] is True
+    assert snap["roles"]["learner"]["learner"]["stats"]["learner/learner_steps"] == 7
+    assert snap["roles"]["actor"]["actor-0"]["alive"] is False  # gone, still listed a while
+    json.dumps(snap)  # what --once --json prints
+
+
+def test_render_fills_the_tables_from_the_real_keys() -> None:
+    from rich.console import Console
+
+    from fusion.monitor import render
+
+    snap = {
+        "roles": {
+            "replay": {"replay": {"alive": True, "age_s": 0.1, "stats": {
+                "replay/size": 1234, "replay/capacity": 100000,
+                "replay/rejects": {"bad": 2, "dup": 1},
+                "replay/resident_bytes": 300 * 2**20}}},
+            "learner": {"learner": {"alive": True, "age_s": 0.1, "stats": {
+                "learner/updates_per_s": 88.5, "learner/avg_max_q": -1.25}}},
+            "actor": {"actor-0": {"alive": True, "age_s": 0.1, "stats": {
+                "actor/epsilon": 0.5, "actor/sensor_present": [1.0, 0.5, 0.25]}}},
+            "supervisor": {"local": {"alive": True, "age_s": 0.1, "stats": {}}},
+        }
+    }  # fmt: skip
+    console = Console(width=200, record=True)
+    console.print(render(snap))
+    text = console.export_text()
+    for expected in ("1,234", "100,000", "300 MiB", "88.5", "-1.250", "0.500", "100/50/25",
+                     "supervisor/local"):  # fmt: skip
+        assert expected in text, expected
+    assert " 3 " in text  # rejects summed over reasons
+
+
+# ---------------------------------------------------------------- the CLI
+
+
+def test_train_rejects_a_bad_value_before_anything_starts(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from fusion.cli import app
+
+    res = CliRunner().invoke(app, ["train", "--envs", "0", "--runs-dir", str(tmp_path)])
+    assert res.exit_code == 2
+    assert "actor.num_envs" in res.output
+    assert not list(tmp_path.iterdir())  # no run folder, no process
+
+
+def test_scale_compose_without_the_compose_module_says_so(monkeypatch: pytest.MonkeyPatch) -> None:
+    import builtins
+
+    from typer.testing import CliRunner
+
+    from fusion.cli import app
+
+    real_import = builtins.__import__
+
+    def no_compose(name: str, *args: object, **kw: object) -> object:
+        if name == "fusion.compose":
+            raise ModuleNotFoundError(name=name)
+        return real_import(name, *args, **kw)
+
+    monkeypatch.setattr(builtins, "__import__", no_compose)
+    res = CliRunner().invoke(app, ["scale", "actors", "3", "--compose"])
+    assert res.exit_code == 2
+    assert "fusion.compose" in res.output
+
+
+def test_scale_and_monitor_find_the_run_through_its_endpoint_file(tmp_path: Path) -> None:
+    from fusion.cluster_cli import _connect_to_run
+
+    settings = load_settings(None, {"zenoh": {"run": "r"}, "cluster": {"runs_dir": str(tmp_path)}})
+    assert _connect_to_run(settings, None).connect == ("tcp/127.0.0.1:7447",)
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "endpoint").write_text("tcp/127.0.0.1:40001\n")
+    assert _connect_to_run(settings, None).connect == ("tcp/127.0.0.1:40001",)
+    explicit = load_settings(None, {"zenoh": {"run": "r", "connect": ("tcp/10.0.0.1:7447",)}})
+    assert _connect_to_run(explicit, ["tcp/10.0.0.1:7447"]).connect == ("tcp/10.0.0.1:7447",)
+
+
+def test_an_earlier_run_folder_is_moved_aside_not_deleted(tmp_path: Path) -> None:
+    from fusion.cluster_cli import _archive
+
+    run_dir = tmp_path / "default"
+    assert _archive(run_dir) is None  # nothing there
+    run_dir.mkdir()
+    (run_dir / "config.toml").write_text("")
+    moved = _archive(run_dir)
+    assert moved is not None and (moved / "config.toml").exists()
+    assert not run_dir.exists()
