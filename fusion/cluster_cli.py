@@ -153,6 +153,9 @@ def _train_with_progress(settings: Settings, *, run_dir: Path) -> int:
     def on_status(s: ClusterStatus) -> None:
         progress.update(task, completed=min(s.learner_steps, s.total_updates), figures=_figures(s))
 
+    def log(message: str) -> None:
+        progress.console.print(f"[dim]{time.strftime('%H:%M:%S')}[/] {message}")
+
     console.print(
         f"run [bold]{settings.zenoh.run}[/] in {run_dir}: {settings.cluster.actors} "
         f"actors x {settings.actor.num_envs} arenas, {settings.learner.total_updates:,} "
@@ -160,9 +163,7 @@ def _train_with_progress(settings: Settings, *, run_dir: Path) -> int:
     )
     try:
         with progress:
-            result = run_local(
-                settings, run_dir=run_dir, on_status=on_status, log=progress.console.log
-            )
+            result = run_local(settings, run_dir=run_dir, on_status=on_status, log=log)
     except ClusterError as exc:
         console.print(f"[red]error:[/] {exc}")
         return 1

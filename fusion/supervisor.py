@@ -56,6 +56,8 @@ __all__ = [
 STOP_ORDER = ("actor", "learner", "replay", "router")
 CRITICAL_ROLES = ("router", "replay", "learner")
 TICK_S = 0.2
+# Typer's (and our CLIs') exit status for a bad option or setting.
+USAGE_EXIT = 2
 RUN_SUBDIRS = ("logs", "checkpoints", "snapshots", "tensorboard", "plots")
 
 # Stats keys the supervisor reads (glossary: docs/stats.md).
@@ -484,11 +486,16 @@ def _reap(children: dict[str, Child], max_crashes: int, log: Callable[[str], Non
             ended.add(name)
             log("learner exited 0: budget done")
             continue
+        if rc == USAGE_EXIT:  # a bad setting or argument: a restart would fail the same way
+            raise ClusterError(
+                f"{name} exited {rc} (a usage or configuration error); the end of "
+                f"{child.log_path}:\n{child.log_tail()}"
+            )
         delay = child.backoff.next_delay_s(now - child.started_at)
         if child.role in CRITICAL_ROLES and child.backoff.crashes_in_row > max_crashes:
             raise ClusterError(
                 f"{name} crashed {child.backoff.crashes_in_row} times in a row (last exit {rc}); "
-                f"see {child.log_path}"
+                f"the end of {child.log_path}:\n{child.log_tail()}"
             )
         child.signal_group(signal.SIGKILL)  # helpers the crashed child left behind
         child.restart_at = now + delay

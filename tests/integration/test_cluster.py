@@ -20,12 +20,14 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
-from fusion.children import RoleCommands
-from fusion.config import ZenohConfig, load_settings
-from fusion.monitor import collect_once
-from fusion.supervisor import request_actors, run_local
 from conftest import child_env, fusion_cmd
+
+from fusion.children import ClusterError, RoleCommands
+from fusion.config import ZenohConfig, load_settings
+from fusion.keys import Keys
+from fusion.monitor import ClusterView
+from fusion.session import open_session
+from fusion.supervisor import request_actors, run_local
 
 pytestmark = pytest.mark.integration
 
@@ -55,7 +57,7 @@ stop_timeout_s = 15.0
 """
 
 
-def _wait(what: str, cond: Callable[[], Any], timeout_s: float, period_s: float = 0.5) -> Any:
+def _wait(what: str, cond: Callable[[], Any], timeout_s: float, period_s: float = 0.2) -> Any:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         value = cond()
@@ -75,14 +77,17 @@ def _pid_alive(pid: int) -> bool:
 
 @dataclass
 class Cluster:
+    """The running `fusion train` and a live view of its members (one zenoh session)."""
+
     proc: subprocess.Popen[bytes]
     run: str
     run_dir: Path
     zcfg: ZenohConfig
+    view: ClusterView
     pids: set[int] = field(default_factory=set)
 
-    def snap(self, timeout_s: float = 3.0) -> dict[str, Any]:
-        snap = collect_once(self.zcfg, timeout_s=timeout_s)
+    def snap(self) -> dict[str, Any]:
+        snap = self.view.snapshot()
         for members in snap["roles"].values():
             for m in members.values():
                 if isinstance(m["stats"].get("pid"), int):
@@ -95,6 +100,9 @@ class Cluster:
     def stat(self, role: str, ident: str, key: str) -> Any:
         member = self.snap()["roles"].get(role, {}).get(ident)
         return member["stats"].get(key) if member and member["alive"] else None
+
+    def steps(self) -> int:
+        return int(self.stat("learner", "learner", "learner/learner_steps") or 0)
 
     def log(self) -> str:
         return (self.run_dir.parent / "train.out").read_text(errors="replace")
@@ -117,7 +125,18 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
     try:
         endpoint = _wait("runs/<run>/endpoint", lambda: _read(run_dir / "endpoint"), 60, 0.1)
         zcfg = ZenohConfig(run=run, connect=(endpoint,))
-        yield Cluster(proc, run, run_dir, zcfg)
+        view = ClusterView(Keys(run))
+        with open_session(zcfg) as session:
+            keys = Keys(run)
+            subs = [
+                session.liveliness().declare_subscriber(
+                    keys.alive_all, view.on_alive, history=True
+                ),
+                session.declare_subscriber(keys.stats_all, view.on_stats),
+            ]
+            yield Cluster(proc, run, run_dir, zcfg, view)
+            for sub in subs:
+                sub.undeclare()
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)
@@ -142,14 +161,8 @@ def test_replay_fills_and_learner_advances(cluster: Cluster) -> None:
         90,
     )
     assert size
-    first = _wait(
-        "learner steps > 0", lambda: cluster.stat("learner", "learner", "learner/learner_steps"), 60
-    )
-    _wait(
-        "learner advancing",
-        lambda: (cluster.stat("learner", "learner", "learner/learner_steps") or 0) > first + 20,
-        60,
-    )
+    first = _wait("learner steps > 0", cluster.steps, 60)
+    _wait("learner advancing", lambda: cluster.steps() > first + 20, 60)
 
 
 def test_new_weights_reach_the_actors(cluster: Cluster) -> None:
@@ -216,28 +229,29 @@ def test_scale_actors_up_then_down(cluster: Cluster) -> None:
                          and cluster.alive("actor"), 30)) == n  # fmt: skip
     assert set(cluster.alive("actor")) == {"actor-0"}
     # The learner went on through it all.
-    steps = cluster.stat("learner", "learner", "learner/learner_steps")
-    _wait("learner still advancing",
-          lambda: (cluster.stat("learner", "learner", "learner/learner_steps") or 0) > steps, 60)  # fmt: skip
+    steps = cluster.steps()
+    _wait("learner still advancing", lambda: cluster.steps() > steps, 60)
 
 
 def test_a_sigkilled_actor_is_restarted_and_training_goes_on(cluster: Cluster) -> None:
     old_pid = _wait("actor-0 pid", lambda: cluster.stat("actor", "actor-0", "pid"), 30)
-    steps = cluster.stat("learner", "learner", "learner/learner_steps")
+    steps = cluster.steps()
     os.kill(old_pid, signal.SIGKILL)
     _wait(
         "actor-0 back with a new pid",
         lambda: (pid := cluster.stat("actor", "actor-0", "pid")) and pid != old_pid,
         90,
     )
-    _wait("learner advancing",
-          lambda: (cluster.stat("learner", "learner", "learner/learner_steps") or 0) > steps, 60)  # fmt: skip
+    _wait("learner advancing", lambda: cluster.steps() > steps, 60)
     assert "actor-0 exited -9; restarting" in cluster.log()
 
 
 def test_a_killed_learner_resumes_from_its_checkpoint(cluster: Cluster) -> None:
-    _wait("a learner checkpoint",
-          lambda: cluster.stat("learner", "learner", "learner/checkpoint_age_s") is not None, 60)  # fmt: skip
+    _wait(
+        "a learner checkpoint",
+        lambda: cluster.stat("learner", "learner", "learner/checkpoint_age_s") is not None,
+        60,
+    )
     old_pid = cluster.stat("learner", "learner", "pid")
     os.kill(old_pid, signal.SIGKILL)
 
@@ -249,7 +263,7 @@ def test_a_killed_learner_resumes_from_its_checkpoint(cluster: Cluster) -> None:
 
     step = _wait("the learner back, resumed from a checkpoint", resumed, 120)
     assert step > 0
-    assert (cluster.stat("learner", "learner", "learner/learner_steps") or 0) >= step
+    assert cluster.steps() >= step
 
 
 def test_sigterm_stops_every_child_cleanly(cluster: Cluster) -> None:
@@ -330,3 +344,23 @@ def test_run_local_ends_at_the_learner_budget(tmp_path: Path) -> None:
     zcfg = ZenohConfig(run=settings.zenoh.run, connect=(result.endpoint,), open_timeout_s=1.0)
     with pytest.raises(Exception):  # noqa: B017 - no router any more: open or get fails
         request_actors(zcfg, None, timeout_s=1.0)
+
+
+def test_a_configuration_error_in_a_child_ends_the_run_at_once(tmp_path: Path) -> None:
+    class BadReplay(RoleCommands):
+        def replay(self, endpoint: str) -> list[str]:
+            return [sys.executable, "-c", "import sys; print('error: replay.x: bad'); sys.exit(2)"]
+
+        def learner(self, endpoint: str) -> list[str]:
+            return [sys.executable, "-c", "import time; time.sleep(60)"]
+
+        def actor(self, endpoint: str, index: int) -> list[str]:
+            return [sys.executable, "-c", "import time; time.sleep(60)"]
+
+    settings = load_settings(
+        None, {"zenoh": {"run": f"bad-{uuid.uuid4().hex[:6]}"}, "cluster": {"router_port": 0}}
+    )
+    t0 = time.monotonic()
+    with pytest.raises(ClusterError, match=r"replay exited 2[\s\S]*replay.x: bad"):
+        run_local(settings, run_dir=tmp_path / "run", commands=BadReplay)
+    assert time.monotonic() - t0 < 30  # no backoff loop, and the sleepers were stopped
