@@ -103,6 +103,11 @@ _ACTION_TABLE: Final = np.array(
 # centre, i.e. the can's surface 3.7 cm in front of the front face (the lidar reads 3.7 cm there).
 GRIP_OFFSET_M: Final = 0.36
 DEFAULT_GRIP_TOLERANCE_M: Final = 0.05
+# Random starts keep the can's centre 10 cm from every wall. Deep in a corner no pose grips it:
+# with the can a from both walls, the base's front corners need a >= 8.5 cm (at a 45 degree
+# approach), so a start there could not be solved, while the paper (Sec. V) says 100 steps fetch
+# the can from any start. Explicit placements may put the can anywhere it fits.
+CAN_SPAWN_MARGIN_M: Final = 0.10
 # Touching is not overlapping: an overlap must exceed 1 nm, far above float noise (pybullet reports
 # -5e-17 m for a base flush with a wall) and far below anything a 6 cm step can land on.
 CONTACT_TOLERANCE_M: Final = 1e-9
@@ -194,7 +199,10 @@ def ranges_to_readings(t: FloatArray) -> npt.NDArray[np.float32]:
 
 
 def sample_uniform_states(rng: np.random.Generator, n: int) -> tuple[FloatArray, FloatArray]:
-    """n candidate (robot, can) states drawn uniformly over the arena; callers reject collisions.
+    """n candidate (robot, can) states drawn uniformly; callers reject collisions.
+
+    The robot's centre anywhere its narrow side fits, any yaw; the can's centre at least
+    CAN_SPAWN_MARGIN_M from the walls.
 
     The draw order (robot x, y, yaw, then can x, y, in one call each) is fixed so a seed repeats.
     """
@@ -203,8 +211,8 @@ def sample_uniform_states(rng: np.random.Generator, n: int) -> tuple[FloatArray,
     robot[:, 1] = rng.uniform(-HALF_Y + ROBOT_HALF_WIDTH, HALF_Y - ROBOT_HALF_WIDTH, n)
     robot[:, 2] = rng.uniform(-math.pi, math.pi, n)
     can = np.empty((n, 2))
-    can[:, 0] = rng.uniform(-HALF_X + CAN_RADIUS_M, HALF_X - CAN_RADIUS_M, n)
-    can[:, 1] = rng.uniform(-HALF_Y + CAN_RADIUS_M, HALF_Y - CAN_RADIUS_M, n)
+    can[:, 0] = rng.uniform(-HALF_X + CAN_SPAWN_MARGIN_M, HALF_X - CAN_SPAWN_MARGIN_M, n)
+    can[:, 1] = rng.uniform(-HALF_Y + CAN_SPAWN_MARGIN_M, HALF_Y - CAN_SPAWN_MARGIN_M, n)
     return robot, can
 
 

@@ -100,7 +100,9 @@ def test_vector_starts_are_collision_free_and_spread() -> None:
     from actors.arena.vector_backend import VectorBackend
 
     assert not VectorBackend().collides(info["robot"], info["can"]).any()
-    assert np.ptp(info["robot"][:, 0]) > 2.0 and np.ptp(info["can"][:, 1]) > 1.6
+    assert np.ptp(info["robot"][:, 0]) > 2.0 and np.ptp(info["can"][:, 1]) > 1.5
+    margin = world.CAN_SPAWN_MARGIN_M
+    assert (np.abs(info["can"]) <= [world.HALF_X - margin, world.HALF_Y - margin]).all()
 
 
 def test_vector_faults_and_options_validation() -> None:
