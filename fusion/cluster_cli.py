@@ -265,7 +265,10 @@ def monitor(
     else:
         from rich.console import Console
 
-        Console().print(mon.render(snap))
+        console = Console()
+        if not console.is_terminal:
+            console = Console(width=160)  # a pipe or file: no terminal width to fit
+        console.print(mon.render(snap))
 
 
 def register(app: typer.Typer, bench_app: typer.Typer) -> None:

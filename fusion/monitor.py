@@ -13,6 +13,7 @@ import threading
 import time
 from typing import Any
 
+from rich import box
 from rich.console import Group
 from rich.table import Table
 
@@ -29,29 +30,29 @@ GONE_KEEP_S = 10.0
 REPLAY_COLUMNS: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("size", ("replay/size",), "{:,.0f}"),
     ("capacity", ("replay/capacity",), "{:,.0f}"),
-    ("ingest/s", ("replay/inserts_per_s",), "{:,.0f}"),
-    ("sample/s", ("replay/samples_per_s",), "{:,.0f}"),
+    ("in/s", ("replay/inserts_per_s",), "{:,.0f}"),
+    ("out/s", ("replay/samples_per_s",), "{:,.0f}"),
     ("rejects", ("replay/rejects",), "total"),
-    ("lost batches", ("replay/lost_batches",), "total"),
-    ("memory", ("replay/resident_bytes", "replay/table_bytes"), "bytes"),
+    ("lost", ("replay/lost_batches",), "total"),
+    ("rss", ("replay/resident_bytes", "replay/table_bytes"), "bytes"),
 )
 LEARNER_COLUMNS: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("steps", ("learner/learner_steps",), "{:,.0f}"),
     ("updates/s", ("learner/updates_per_s",), "{:,.1f}"),
     ("loss", ("learner/loss",), "{:.4f}"),
     ("avg max Q", ("learner/avg_max_q",), "{:.3f}"),
-    ("weights v", ("learner/weights_version",), "{:.0f}"),
+    ("version", ("learner/weights_version",), "{:.0f}"),
     ("ckpt age s", ("learner/checkpoint_age_s",), "{:,.0f}"),
 )
 ACTOR_COLUMNS: tuple[tuple[str, tuple[str, ...], str], ...] = (
-    ("env steps/s", ("actor/env_steps_per_s",), "{:,.0f}"),
+    ("env/s", ("actor/env_steps_per_s",), "{:,.0f}"),
     ("episodes", ("actor/episodes",), "{:,.0f}"),
-    ("return", ("actor/mean_return",), "{:.2f}"),
-    ("success", ("actor/success_rate",), "{:.0%}"),
-    ("epsilon", ("actor/epsilon",), "{:.3f}"),
-    ("weights v", ("actor/weights_version",), "{:.0f}"),
-    ("policy lag", ("actor/policy_lag",), "{:.0f}"),
-    ("sensors %", ("actor/sensor_present",), "sensors"),
+    ("return", ("actor/mean_return",), "{:.1f}"),
+    ("succ", ("actor/success_rate",), "{:.0%}"),
+    ("eps", ("actor/epsilon",), "{:.3f}"),
+    ("ver", ("actor/weights_version",), "{:.0f}"),
+    ("lag", ("actor/policy_lag",), "{:.0f}"),
+    ("sensors%", ("actor/sensor_present",), "sensors"),
 )
 
 
@@ -148,7 +149,7 @@ def _fmt(record: dict[str, Any], candidates: tuple[str, ...], fmt: str) -> str:
                     total = sum(value.values()) if isinstance(value, dict) else value
                     return f"{float(total):,.0f}"
                 if fmt == "bytes":
-                    return f"{float(value) / 2**20:,.0f} MiB"
+                    return f"{float(value) / 2**20:,.0f}M"
                 if fmt == "sensors":
                     if isinstance(value, list):
                         return "/".join(f"{100 * float(v):.0f}" for v in value)
@@ -160,13 +161,13 @@ def _fmt(record: dict[str, Any], candidates: tuple[str, ...], fmt: str) -> str:
 
 
 def _table(title: str, members: dict[str, Any], columns: Any) -> Table:
-    table = Table(title=title, title_justify="left", expand=False)
-    table.add_column("id")
-    table.add_column("alive")
+    table = Table(title=title, title_justify="left", box=box.SIMPLE_HEAD, padding=(0, 1))
+    table.add_column("id", no_wrap=True)
+    table.add_column("up", no_wrap=True)
     for header, _, _ in columns:
-        table.add_column(header, justify="right")
+        table.add_column(header, justify="right", no_wrap=True)
     for ident, member in sorted(members.items()):
-        alive = "[green]yes[/]" if member["alive"] else "[red]gone[/]"
+        alive = "[green]yes[/]" if member["alive"] else "[red]no[/]"
         cells = [_fmt(member["stats"], keys, fmt) for _, keys, fmt in columns]
         table.add_row(ident, alive, *cells, style=None if member["alive"] else "dim")
     return table

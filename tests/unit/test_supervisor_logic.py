@@ -325,7 +325,7 @@ def test_render_fills_the_tables_from_the_real_keys() -> None:
     console = Console(width=200, record=True)
     console.print(render(snap))
     text = console.export_text()
-    for expected in ("1,234", "100,000", "300 MiB", "88.5", "-1.250", "0.500", "100/50/25",
+    for expected in ("1,234", "100,000", "300M", "88.5", "-1.250", "0.500", "100/50/25",
                      "supervisor/local"):  # fmt: skip
         assert expected in text, expected
     assert " 3 " in text  # rejects summed over reasons
