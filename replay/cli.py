@@ -67,9 +67,8 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         transitions: Annotated[
             int, typer.Option(help="Transitions stored (the table size).")
         ] = 1_000_000,
-        ingest_s: Annotated[float, typer.Option(help="Seconds of timed ingest.")] = 5.0,
         sample_s: Annotated[float, typer.Option(help="Seconds of timed sampling.")] = 5.0,
-        batches_per_fetch: Annotated[int, typer.Option(help="Batches per sample query.")] = 32,
+        batches_per_fetch: Annotated[int, typer.Option(help="Batches per sample query.")] = 16,
     ) -> None:
         """Ingest, sampling, memory, snapshot and restore figures of the replay service."""
         from replay.bench import run_bench
@@ -77,7 +76,6 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         result = run_bench(
             publishers=publishers,
             transitions=transitions,
-            ingest_s=ingest_s,
             sample_s=sample_s,
             batches_per_fetch=batches_per_fetch,
         )

@@ -19,6 +19,8 @@ Threads, and why:
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import json
 import queue
 import signal
@@ -48,6 +50,7 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
 
+    malloc = _Malloc()
     table = Table(cfg)
     status: dict[str, Any] = {"restore_s": None, "restored_from": None, "snapshot_s": None}
     if cfg.snapshot_dir:
@@ -88,6 +91,7 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
             while not stop.is_set():
                 _drain(inbox, table, keys, timeout_s=0.05)
                 if announcer.due(cfg.stats_period_s):
+                    malloc.trim()
                     announcer.publish(_record(table, cfg, rates, status, inbox, advance=True))
                 due = time.monotonic() - last_snapshot >= cfg.snapshot_period_s
                 if cfg.snapshot_dir and due and table.storage.tail != last_snapshot_tail:
@@ -103,6 +107,32 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
             sampleable.undeclare()
             infoable.undeclare()
             announcer.close()
+
+
+class _Malloc:
+    """glibc knobs that keep payload copies from inflating resident memory (Linux only).
+
+    Every experience payload (~400 KB) is copied by the subscriber thread and freed by the main
+    loop; glibc serves these from per-thread arenas (64 MB heaps) and keeps the freed space.
+    Measured here at 300k transitions: 424 MB resident without, 309 MB with a fixed mmap
+    threshold plus ``malloc_trim`` once per stats period (about 0.1 KB per transition at 1M).
+    """
+
+    def __init__(self) -> None:
+        self._libc: Any = None
+        name = ctypes.util.find_library("c") if sys.platform.startswith("linux") else None
+        if not name:
+            return
+        try:
+            libc = ctypes.CDLL(name)
+            libc.mallopt(-3, 128 * 1024)  # M_MMAP_THRESHOLD; fixing it stops the dynamic rule
+            self._libc = libc
+        except (OSError, AttributeError):
+            self._libc = None
+
+    def trim(self) -> None:
+        if self._libc is not None:
+            self._libc.malloc_trim(0)
 
 
 # ---- ingest ------------------------------------------------------------------------------

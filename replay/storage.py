@@ -26,8 +26,6 @@ Not thread-safe: the service serialises insert and gather with one lock.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from fusion.wire import NUM_BEAMS, NUM_SENSORS, Transitions
@@ -45,14 +43,6 @@ TRANSITION_FIELDS: tuple[tuple[str, type], ...] = (
 
 # Most episode chains remembered per table; older ones are pruned (they can no longer link).
 _MAX_CHAINS = 65_536
-
-
-@dataclass
-class _Chain:
-    """Where the episode of one sender continues: the step expected next and its obs row."""
-
-    next_step: int
-    row_seq: int
 
 
 class Storage:
@@ -106,7 +96,8 @@ class Storage:
         self.tail = 0
         self.rows_allocated = 0
         self.evicted_for_rows = 0
-        self._chains: dict[tuple[str, int], _Chain] = {}
+        # (sender, episode id) -> (next step expected, row seq of its observation)
+        self._chains: dict[tuple[str, int], tuple[int, int]] = {}
 
     # ---- sizes ---------------------------------------------------------------------------
     @property
@@ -173,8 +164,10 @@ class Storage:
             self.scans_mm[rows_obs[unlinked]] = t.scans_mm[unlinked]
             self.present[rows_obs[unlinked]] = t.present[unlinked]
             self.row_last_ref[rows_obs[unlinked]] = tseq[unlinked]
+        # A row is the obs of at most one successor, so these rows are distinct, and a newer
+        # tseq always exceeds the allocator's: plain assignment is the maximum.
         linked_idx = np.nonzero(linked)[0]
-        np.maximum.at(self.row_last_ref, rows_obs[linked_idx], tseq[linked_idx])
+        self.row_last_ref[rows_obs[linked_idx]] = tseq[linked_idx]
         self.rows_allocated += m
 
         slots = tseq % self.capacity
@@ -202,7 +195,7 @@ class Storage:
         linked = pred >= 0
         idx = np.nonzero(linked)[0]
         if idx.size:
-            same = (t.scans_mm[idx] == t.next_scans_mm[pred[idx]]).all(axis=(1, 2)) & (
+            same = _rows_equal(t.scans_mm[idx], t.next_scans_mm[pred[idx]]) & (
                 t.present[idx] == t.next_present[pred[idx]]
             ).all(axis=1)
             linked[idx] = same
@@ -210,29 +203,39 @@ class Storage:
         # Heads of episode runs in this batch: continue a stored chain when it is still valid.
         starts = order[np.concatenate(([True], ~follows))]
         oldest_linkable = self.rows_allocated - self.link_window_rows
-        for i in starts.tolist():
-            chain = self._chains.get((sender, int(eid[i])))
-            if chain is None or chain.next_step != int(step[i]) or chain.row_seq < oldest_linkable:
-                continue
-            row = chain.row_seq % self.obs_rows
-            if np.array_equal(self.scans_mm[row], t.scans_mm[i]) and np.array_equal(
-                self.present[row], t.present[i]
-            ):
-                linked[i] = True
-                obs_seq[i] = chain.row_seq
+        eids, steps = eid[starts].tolist(), step[starts].tolist()
+        heads, rows = [], []
+        for i, e, k in zip(starts.tolist(), eids, steps, strict=True):
+            chain = self._chains.get((sender, e))
+            if chain is not None and chain[0] == k and chain[1] >= oldest_linkable:
+                heads.append(i)
+                rows.append(chain[1])
+        if heads:
+            hi, rs = np.array(heads), np.array(rows, dtype=np.int64)
+            slot = rs % self.obs_rows
+            same = _rows_equal(self.scans_mm[slot], t.scans_mm[hi]) & (
+                self.present[slot] == t.present[hi]
+            ).all(axis=1)
+            linked[hi[same]] = True
+            obs_seq[hi[same]] = rs[same]
         return obs_seq, linked
 
     def _remember_chains(self, t: Transitions, sender: str, next_seq: np.ndarray) -> None:
-        ended = t.terminated | t.truncated
-        for i in range(len(t)):
-            key = (sender, int(t.episode_id[i]))
-            if ended[i]:
-                self._chains.pop(key, None)
+        """Where each episode of this batch continues: after its last transition in the batch."""
+        eid = t.episode_id[::-1]
+        uniq, first_rev = np.unique(eid, return_index=True)
+        last = len(t) - 1 - first_rev
+        ended = (t.terminated | t.truncated)[last].tolist()
+        steps = t.episode_step[last].tolist()
+        seqs = next_seq[last].tolist()
+        for e, done, k, q in zip(uniq.tolist(), ended, steps, seqs, strict=True):
+            if done:
+                self._chains.pop((sender, e), None)
             else:
-                self._chains[key] = _Chain(int(t.episode_step[i]) + 1, int(next_seq[i]))
+                self._chains[(sender, e)] = (k + 1, q)
         if len(self._chains) > _MAX_CHAINS:
             oldest = self.rows_allocated - self.link_window_rows
-            self._chains = {k: c for k, c in self._chains.items() if c.row_seq >= oldest}
+            self._chains = {k: c for k, c in self._chains.items() if c[1] >= oldest}
             while len(self._chains) > _MAX_CHAINS:
                 self._chains.pop(next(iter(self._chains)))
 
@@ -259,3 +262,12 @@ class Storage:
     def all(self) -> Transitions:
         """Every stored transition, oldest first (tests and tools; copies)."""
         return self.gather(np.arange(self.size))
+
+
+def _rows_equal(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise equality of two (n, S, B) uint16 arrays, compared as 8-byte words when possible."""
+    n = a.shape[0]
+    flat_a, flat_b = a.reshape(n, -1), b.reshape(n, -1)
+    if flat_a.shape[1] % 4 == 0 and flat_a.flags.c_contiguous and flat_b.flags.c_contiguous:
+        flat_a, flat_b = flat_a.view(np.uint64), flat_b.view(np.uint64)
+    return np.asarray((flat_a == flat_b).all(axis=1))

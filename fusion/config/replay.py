@@ -12,12 +12,13 @@ class ReplayConfig(RoleConfig):
         1_000_000, ge=1, description="Transitions kept; FIFO eviction (paper Sec. V)."
     )
     obs_rows_per_transition: float = Field(
-        1.1,
+        1.05,
         gt=1.0,
         le=2.0,
         description="Observation rows per transition slot. Each observation is stored once; an "
-        "episode of L steps needs L+1 rows, so 1.1 keeps the full capacity for episodes of 10+ "
-        "steps (shorter episodes: the table holds fewer, at least half).",
+        "episode of L steps needs L+1 rows, so 1.05 keeps the full capacity for episodes of 20+ "
+        "steps (paper Sec. V: at most 100); shorter episodes: the table holds fewer, at least "
+        "half.",
     )
     min_size_to_sample: int = Field(
         1_000, ge=1, description="No sample is served before the table holds this many."
@@ -39,7 +40,7 @@ class ReplayConfig(RoleConfig):
     snapshots_kept: int = Field(2, ge=1, description="Complete snapshots kept on disk.")
     stats_period_s: float = Field(1.0, gt=0, description="Seconds between stats records.")
     ingest_queue_messages: int = Field(
-        256, ge=1, description="Experience messages buffered before back-pressure on the actors."
+        32, ge=1, description="Experience messages buffered before back-pressure on the actors."
     )
     seed: int = Field(0, description="Seed of the sampler.")
 
