@@ -30,6 +30,11 @@ x-role: &role
   init: true
   restart: unless-stopped
   stop_grace_period: 30s
+  sysctls: &tcp-sysctls
+    # A peer that vanished (a host powered off, a cable pulled) with data in flight is dropped
+    # after ~13 s of TCP retransmissions instead of ~15 min: zenoh's lease alone does not close
+    # a link whose socket write is stuck (tests/integration/test_netns.py measured it).
+    net.ipv4.tcp_retries2: 5
 
 x-zenoh-env: &zenoh-env
   FUSION_ZENOH__RUN: ${FUSION_RUN:-default}
@@ -64,6 +69,7 @@ services:
       - *certs
     tmpfs:
       - /run/fusion
+    sysctls: *tcp-sysctls
     ports:
       - "${FUSION_ROUTER_BIND:-127.0.0.1}:${FUSION_ROUTER_PORT:-7447}:7447"
     healthcheck:

@@ -72,6 +72,8 @@ def test_compose_shape() -> None:
         assert "healthcheck" in svc
     assert services["learner"]["depends_on"]["replay"]["condition"] == "service_healthy"
     assert services["tensorboard"]["profiles"] == ["tensorboard"]
+    for name in ("router", "replay", "learner", "actor"):  # as tests/integration/test_netns.py
+        assert services[name]["sysctls"]["net.ipv4.tcp_retries2"] == 5
     volumes = " ".join(
         str(v) for v in services["replay"]["volumes"] + services["learner"]["volumes"]
     )
