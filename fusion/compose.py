@@ -18,7 +18,7 @@ __all__ = [
     "compose_scale_command",
     "find_compose",
     "run_compose",
-    "scale_actors",
+    "run_compose_scale",
 ]
 
 DEFAULT_COMPOSE_FILE = Path("docker-compose.yml")
@@ -93,7 +93,7 @@ def run_compose(
     return done
 
 
-def scale_actors(
+def run_compose_scale(
     n: int,
     *,
     file: str | Path = DEFAULT_COMPOSE_FILE,

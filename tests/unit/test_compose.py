@@ -15,7 +15,7 @@ from typing import Any
 import pytest
 import zenoh
 
-from fusion.compose import ComposeError, compose_scale_command, find_compose, scale_actors
+from fusion.compose import ComposeError, compose_scale_command, find_compose, run_compose_scale
 from fusion.security import ROLE_USERS, access_control, password_env, render_router_json5
 
 REPO = Path(__file__).resolve().parents[2]
@@ -190,10 +190,10 @@ def test_scale_actors_runs_compose_and_reports_failure() -> None:
     def broken(args: list[str], **kw: Any) -> subprocess.CompletedProcess[str]:
         return subprocess.CompletedProcess(args, 1, "", "no such service: actor")
 
-    scale_actors(3, compose=["docker", "compose"], runner=ok)
+    run_compose_scale(3, compose=["docker", "compose"], runner=ok)
     assert calls == [compose_scale_command(3)]
     with pytest.raises(ComposeError, match="no such service"):
-        scale_actors(3, compose=["docker", "compose"], runner=broken)
+        run_compose_scale(3, compose=["docker", "compose"], runner=broken)
 
 
 def test_find_compose_prefers_the_plugin(monkeypatch: pytest.MonkeyPatch) -> None:
