@@ -229,6 +229,16 @@ class _Policy:
         return epsilon_greedy(q, epsilon, rng, num_actions=self.num_actions)
 
 
+def _pace(due_s: float, stop: threading.Event, max_debt_s: float = 1.0) -> float:
+    """Sleep until ``due_s``; returns the next step's base. A loop that fell behind (a stall on
+    back-pressure) catches up at most ``max_debt_s`` in a burst, never the whole stall."""
+    now = time.monotonic()
+    if due_s > now:
+        stop.wait(due_s - now)
+        return due_s
+    return max(due_s, now - max_debt_s)
+
+
 def _install_signal_handlers(stop: threading.Event) -> None:
     """SIGTERM/SIGINT set ``stop``: the loop ends after its step and flushes its experience."""
     if threading.current_thread() is threading.main_thread():
@@ -319,7 +329,10 @@ def run_actor(
             obs, _info = env.reset(seed=seed)
             pending: list[Transitions] = []
             pending_n = 0
-            start_s = time.monotonic()
+            # Seconds per vector step under actor.max_env_steps_per_s (0: unthrottled).
+            rate = cfg.max_env_steps_per_s
+            pace_s = cfg.num_envs / rate if rate else 0.0
+            next_step_s = time.monotonic()
             epsilon = 1.0
             while not stop.is_set():
                 # 1. Newest weights, if any arrived since the last step (never waits).
@@ -362,12 +375,8 @@ def run_actor(
                     announcer.publish(record)
                 if cfg.max_env_steps is not None and stats.env_steps >= cfg.max_env_steps:
                     break
-                if cfg.max_env_steps_per_s is not None:
-                    ahead_s = stats.env_steps / cfg.max_env_steps_per_s - (
-                        time.monotonic() - start_s
-                    )
-                    if ahead_s > 0:
-                        stop.wait(ahead_s)
+                if pace_s > 0.0:  # throttle: leave the cores to the learner
+                    next_step_s = _pace(next_step_s + pace_s, stop)
             if pending:
                 insert(Transitions.concat(pending))
             record = _stats_record(stats, policy, client, epsilon, inserter)

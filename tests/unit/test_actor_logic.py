@@ -238,3 +238,23 @@ def test_weights_client_subscriber_path() -> None:
         assert client.take().version == 1
     finally:
         client.close()
+
+
+def test_pace_sleeps_until_due_and_forgives_long_stalls() -> None:
+    import threading
+    import time
+
+    from actors.actor import _pace
+
+    stop = threading.Event()
+    now = time.monotonic()
+    t0 = time.monotonic()
+    assert _pace(now + 0.05, stop) == now + 0.05
+    assert time.monotonic() - t0 >= 0.045
+    # 10 s behind (a back-pressure stall): catch up at most 1 s, not in a 10 s burst.
+    base = _pace(time.monotonic() - 10.0, stop)
+    assert time.monotonic() - base <= 1.01
+    stop.set()  # a stop cuts the wait short
+    t0 = time.monotonic()
+    _pace(time.monotonic() + 5.0, stop)
+    assert time.monotonic() - t0 < 1.0
