@@ -43,6 +43,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
     ) -> None:
         """Serve the FIFO experience pool until SIGTERM or Ctrl-C (then a final snapshot)."""
         from replay.service import serve
+        from replay.snapshot import SnapshotError
 
         replay = {
             "capacity": capacity,
@@ -56,7 +57,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         )
         try:
             serve(settings)
-        except ValueError as exc:
+        except (ValueError, SnapshotError) as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from exc
 

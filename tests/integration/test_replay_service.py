@@ -260,3 +260,33 @@ def test_inserter_pushes_back_when_nobody_listens(router_endpoint: str) -> None:
         assert ins.stats()["published_messages"] == 10
         ins.close()
     assert json.dumps(ins.stats())
+
+
+def test_settings_that_could_deadlock_or_lose_a_snapshot_fail_at_start(tmp_path: Path) -> None:
+    bad = subprocess.run(
+        fusion_cmd("replay", "--capacity", "10", "--min-size", "8"),
+        env=child_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert bad.returncode == 2
+    assert "min_size_to_sample=8 exceeds half the capacity" in bad.stderr
+
+    from replay.snapshot import write_snapshot
+    from replay.storage import Storage
+
+    st = Storage(100, obs_rows=105)
+    st.insert(Transitions.empty(3))
+    write_snapshot(st, tmp_path)
+    other = subprocess.run(
+        fusion_cmd(
+            "replay", "--capacity", "200", "--min-size", "10", "--snapshot-dir", str(tmp_path)
+        ),
+        env=child_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert other.returncode == 2
+    assert "capacity=100 (table: 200)" in other.stderr
