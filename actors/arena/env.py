@@ -20,7 +20,7 @@ from actors.arena import world
 from actors.arena.core import ArenaBatch, StepResult, make_backend
 from fusion.config import ArenaConfig
 
-ObsDict = dict[str, npt.NDArray[Any]]
+ObsDict = dict[str, Any]  # {"scans": (3,128) float32, "present": (3,) bool}, batched in K
 
 
 def observation_space() -> spaces.Dict:
@@ -109,7 +109,7 @@ class SearchPickEnv(gym.Env[ObsDict, np.int64]):
             "elapsed_steps": int(b.elapsed_steps[0]),
         }
 
-    def render(self) -> npt.NDArray[np.uint8] | None:  # type: ignore[override]
+    def render(self) -> npt.NDArray[np.uint8] | None:
         if self.render_mode != "rgb_array":
             return None
         from actors.arena.render import render_frame
@@ -122,7 +122,7 @@ class SearchPickEnv(gym.Env[ObsDict, np.int64]):
         super().close()
 
 
-class VectorArena(VectorEnv[ObsDict, npt.NDArray[np.int64], npt.NDArray[np.int64]]):
+class VectorArena(VectorEnv[ObsDict, npt.NDArray[np.int64], npt.NDArray[Any]]):
     """K arenas on the vector backend, stepped as one batch; autoreset mode SAME_STEP.
 
     When arena i ends at a step, ``obs[i]`` is already the first observation of its next episode;

@@ -171,9 +171,9 @@ class VectorBackend:
         hit |= circles_overlap_boxes(can[:, 0], can[:, 1], r, robot, hl, hw)
         gap = self._housing_r + r
         for h in world.HOUSING_CENTRES:
-            hx = np.full(robot.shape[0], h[0])
-            hy = np.full(robot.shape[0], h[1])
-            hit |= circles_overlap_boxes(hx, hy, self._housing_r, robot, hl, hw)
+            centre_x = np.full(robot.shape[0], h[0])
+            centre_y = np.full(robot.shape[0], h[1])
+            hit |= circles_overlap_boxes(centre_x, centre_y, self._housing_r, robot, hl, hw)
             hit |= np.hypot(can[:, 0] - h[0], can[:, 1] - h[1]) < gap - tol
         return np.asarray(hit)
 
