@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import shlex
-import sys
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -33,7 +32,9 @@ JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on 
 SensorsOpt = Annotated[
     str,
     typer.Option(
-        "--sensors", help="Sensors present: all, robot, robot+corner1 or robot+corner2 (Fig. 5)."
+        "--sensors",
+        help="Sensors present: all, robot, robot+corner1 or robot+corner2 (Fig. 5); several "
+        "comma-separated, or 'each' for all four (with --out-dir).",
     ),
 ]
 
@@ -53,20 +54,25 @@ def eval_command(
         str | None, typer.Option("--label", help="Model name in the report (file stem).")
     ] = None,
     out: Annotated[Path | None, typer.Option("--out", help="Write the full record here.")] = None,
+    out_dir: Annotated[
+        Path | None,
+        typer.Option("--out-dir", help="Write each record to DIR/<model>__<sensors>.json."),
+    ] = None,
     skip_existing: Annotated[
-        bool, typer.Option("--skip-existing", help="Do nothing when --out exists.")
+        bool, typer.Option("--skip-existing", help="Skip a sensor set whose record exists.")
     ] = False,
     device: Annotated[str, typer.Option("--device", help="torch device.")] = "cpu",
     json_out: JsonOpt = False,
 ) -> None:
     """Run a policy greedily from the fixed start configurations (Sec. V-B)."""
-    from actors.evaluation import EvalError, evaluate, load_configs
+    from actors.evaluation import SENSOR_SETS, EvalError, evaluate, load_configs
 
-    if out is not None and skip_existing and out.exists():
-        typer.echo(f"{out} exists: skipped", err=True)
-        if json_out:
-            typer.echo(out.read_text().strip())
-        return
+    sets = list(SENSOR_SETS) if sensors == "each" else [x.strip() for x in sensors.split(",")]
+    model = label or ("random" if policy == "random" else Path(policy).stem)
+    if out is not None and (out_dir is not None or len(sets) > 1):
+        typer.echo("error: --out takes one sensor set; use --out-dir for several", err=True)
+        raise typer.Exit(2)
+    records = []
     try:
         cfgs = load_configs(configs)
         if episodes is not None:
@@ -76,30 +82,52 @@ def eval_command(
                     f"{configs or 'the shipped file'}"
                 )
             cfgs = cfgs[:episodes]
-        result = evaluate(policy, configs=cfgs, sensors=sensors, seed=seed, device=device)
+        for sensor_set in sets:
+            dest = out if out_dir is None else out_dir / f"{model}__{sensor_set}.json"
+            if dest is not None and skip_existing and dest.exists():
+                typer.echo(f"{dest} exists: skipped", err=True)
+                records.append(json.loads(dest.read_text()))
+                continue
+            result = evaluate(policy, configs=cfgs, sensors=sensor_set, seed=seed, device=device)
+            result.meta["model"] = model
+            result.meta["command"] = _eval_line(policy, sensor_set, episodes, configs, seed, label)
+            record = result.to_dict()
+            if dest is not None:
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                tmp = dest.with_name(dest.name + ".tmp")
+                tmp.write_text(json.dumps(record) + "\n")
+                tmp.replace(dest)  # atomic: a stopped reproduction never leaves half a record
+                typer.echo(f"wrote {dest}", err=True)
+            records.append(record)
     except EvalError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from exc
-    result.meta["model"] = label or ("random" if policy == "random" else Path(policy).stem)
-    result.meta["command"] = "fusion eval " + " ".join(shlex.quote(a) for a in _argv_tail("eval"))
-    record = result.to_dict()
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(out.name + ".tmp")
-        tmp.write_text(json.dumps(record) + "\n")
-        tmp.replace(out)  # atomic: a stopped reproduction never leaves half a record
     if json_out:
-        typer.echo(json.dumps(record))
+        typer.echo(json.dumps(records[0] if len(records) == 1 else {"evaluations": records}))
     else:
-        _print_summary(record)
-        if out is not None:
-            typer.echo(f"wrote {out}", err=True)
+        for record in records:
+            _print_summary(record)
 
 
-def _argv_tail(command: str) -> list[str]:
-    """The arguments after the subcommand's name, for the record's reproduce line."""
-    argv = sys.argv[1:]
-    return argv[argv.index(command) + 1 :] if command in argv else argv
+def _eval_line(
+    policy: str,
+    sensors: str,
+    episodes: int | None,
+    configs: Path | None,
+    seed: int,
+    label: str | None,
+) -> str:
+    """The command that reproduces one record (the report lists it beside the table)."""
+    parts = ["fusion", "eval", policy, "--sensors", sensors]
+    if episodes is not None:
+        parts += ["--episodes", str(episodes)]
+    if configs is not None:
+        parts += ["--configs", str(configs)]
+    if policy == "random" and seed != 0:
+        parts += ["--seed", str(seed)]
+    if label is not None:
+        parts += ["--label", label]
+    return " ".join(shlex.quote(p) for p in parts)
 
 
 def _print_summary(record: dict[str, Any]) -> None:

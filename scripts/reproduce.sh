@@ -25,6 +25,9 @@ ACTORS=${ACTORS:-2}                           # actor processes per run
 ENVS=${ENVS:-8}                               # arenas per actor
 WALL=${WALL:-86400}                           # per-run wall limit, s (the budget should end it)
 PRESET=${PRESET:-local}                       # base settings of fusion train / refine
+# Sec. V anneals epsilon 1 -> 0.1 exponentially; over a short budget the e-folding must shrink
+# with it (the local preset's 4,000 for its 20,000 updates): UPDATES / 5 reaches 0.1 at ~44%.
+export FUSION_ACTOR__EPSILON_DECAY_UPDATES=${EPSILON_DECAY_UPDATES:-$((UPDATES / 5))}
 ARCHS=${ARCHS:-"single early-small early-large late-concat late-conv late-acc"}
 SENSOR_SETS=${SENSOR_SETS:-"all robot robot+corner1 robot+corner2"}
 RESULTS=${RESULTS:-results}
@@ -83,13 +86,13 @@ fi
 
 # 3. Greedy evaluation from the 100 fixed start configurations, every sensor set.
 "$FUSION" eval random --out "$RESULTS/evals/random__all.json" --skip-existing >/dev/null
+sets=$(tr ' ' ',' <<<"$SENSOR_SETS")
 for model in $ARCHS acc-dp; do
     weights="$RESULTS/$model.safetensors"
     [[ -f "$weights" ]] || continue
-    for sensors in $SENSOR_SETS; do
-        out="$RESULTS/evals/${model}__${sensors}.json"
-        "$FUSION" eval "$weights" --sensors "$sensors" --out "$out" --skip-existing >/dev/null
-    done
+    # One process per model for all its sensor sets (torch's start-up is paid once).
+    "$FUSION" eval "$weights" --sensors "$sets" --out-dir "$RESULTS/evals" --skip-existing \
+        >/dev/null
     log "$model: evaluated on $SENSOR_SETS"
 done
 

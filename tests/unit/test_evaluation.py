@@ -260,3 +260,24 @@ def test_real_arena_random_baseline_reproducible() -> None:
     np.testing.assert_array_equal(a.returns, b.returns)
     np.testing.assert_array_equal(a.final_distances, b.final_distances)
     assert (a.lengths == 100).sum() >= 8  # random rarely grips the can
+
+
+def test_eval_cli_each_sensor_set_into_a_folder(fake_arena: None, tmp_path: Any) -> None:
+    from typer.testing import CliRunner
+
+    from fusion.cli import app
+
+    cfg_file = tmp_path / "configs.json"
+    ev.save_configs(cfg_file, _configs(3), seed=None)
+    out_dir = tmp_path / "evals"
+    args = ["eval", "random", "--sensors", "each", "--configs", str(cfg_file)]
+    res = CliRunner().invoke(app, [*args, "--out-dir", str(out_dir), "--json"])
+    assert res.exit_code == 0, res.output
+    records = json.loads(res.stdout)["evaluations"]
+    assert [r["sensors"] for r in records] == list(ev.SENSOR_SETS)
+    assert sorted(p.name for p in out_dir.iterdir()) == sorted(
+        f"random__{s}.json" for s in ev.SENSOR_SETS
+    )
+    assert records[1]["command"] == f"fusion eval random --sensors robot --configs {cfg_file}"
+    both = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "x.json")])
+    assert both.exit_code == 2 and "--out-dir" in both.output
