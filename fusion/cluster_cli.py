@@ -39,7 +39,7 @@ def _connect_to_run(settings: Settings, connect: list[str] | None) -> ZenohConfi
     """Without an explicit endpoint, reach the router of a local ``fusion train`` of this run
     through ``runs/<run>/endpoint`` (its port may have been picked free)."""
     zcfg = settings.zenoh
-    if connect or zcfg.connect != ZenohConfig().connect:
+    if connect or zcfg.connect != ZenohConfig.model_fields["connect"].default:
         return zcfg
     endpoint_file = _run_dir(settings) / "endpoint"
     if endpoint_file.exists():
@@ -214,7 +214,7 @@ def scale_actors(
     """Change the number of actors of a running `fusion train` (its control/actors queryable)."""
     if compose:
         try:
-            from fusion.compose import run_compose_scale  # type: ignore[import-not-found]
+            from fusion.compose import run_compose_scale
         except ModuleNotFoundError as exc:
             typer.echo(
                 "error: --compose needs fusion.compose (the docker compose deployment), "
@@ -222,7 +222,14 @@ def scale_actors(
                 err=True,
             )
             raise typer.Exit(2) from exc
-        run_compose_scale(n)
+        from fusion.compose import ComposeError
+
+        try:
+            run_compose_scale(n)
+        except (ComposeError, ValueError) as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(1) from exc
+        typer.echo(f"compose: actor service scaled to {n}")
         return
     settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
     from fusion.supervisor import ControlError, request_actors

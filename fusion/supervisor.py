@@ -367,7 +367,7 @@ def run_local(
             router = make("router", "router", cmds.router(endpoint))
             wait_port(port, cfg.startup_timeout_s, alive=router.running)
             session = stack.enter_context(open_session(settings.zenoh))
-            subs = [
+            subs: list[Any] = [
                 session.declare_subscriber(keys.stats_all, tracker.on_sample),
                 session.declare_queryable(keys.control_actors, control.on_query),
                 session.liveliness().declare_subscriber(
