@@ -41,7 +41,10 @@ class ZenohConfig(RoleConfig):
         None, description="Private key (PEM) of tls_listen_certificate."
     )
     tls_mtls: bool = Field(
-        False, description="Listening side: demand a client certificate signed by tls_root_ca."
+        False,
+        description="Mutual TLS, on both sides: a listener demands a client certificate "
+        "signed by tls_root_ca; a client presents tls_connect_certificate (zenoh sends it "
+        "only with this on).",
     )
     usrpwd_dictionary_file: str | None = Field(
         None,

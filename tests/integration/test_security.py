@@ -308,3 +308,39 @@ def test_compose_router_config_file_works_as_is(tmp_path: Path) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+def test_mutual_tls_demands_a_client_certificate(tmp_path: Path) -> None:
+    certs = tmp_path / "certs"
+    make_dev_certificates(certs)
+    port = free_port()
+    endpoint = f"tls/127.0.0.1:{port}"
+    proc = subprocess.Popen(
+        fusion_cmd("deploy", "router", "--listen", endpoint, "--certs", str(certs), "--mtls"),
+        env=_router_env(PASSWORDS),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        wait_port(port)
+        here = (endpoint, certs)
+        with_cert = _cfg(
+            here,
+            "learner",
+            PASSWORDS["learner"],
+            tls_connect_certificate=str(certs / "client.pem"),
+            tls_connect_private_key=str(certs / "client-key.pem"),
+            tls_mtls=True,
+        )
+        with open_session(with_cert) as session:
+            assert session.zid()
+        without = _cfg(here, "learner", PASSWORDS["learner"], open_timeout_s=1.0)
+        with pytest.raises(zenoh.ZError), open_session(without):
+            pytest.fail("mTLS router accepted a client without a certificate")
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
