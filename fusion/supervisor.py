@@ -259,6 +259,7 @@ def _control_get(
 def prepare_run(settings: Settings, *, run_dir: Path, endpoint: str) -> tuple[Settings, Path]:
     """Create the run folder and write ``config.toml``: the settings every child reads, with the
     router endpoint and the run's checkpoint, snapshot and TensorBoard folders filled in."""
+    run_dir = run_dir.resolve()
     for sub in RUN_SUBDIRS:
         (run_dir / sub).mkdir(parents=True, exist_ok=True)
     resolved = settings.model_copy(

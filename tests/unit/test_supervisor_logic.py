@@ -387,3 +387,18 @@ def test_an_earlier_run_folder_is_moved_aside_not_deleted(tmp_path: Path) -> Non
     moved = _archive(run_dir)
     assert moved is not None and (moved / "config.toml").exists()
     assert not run_dir.exists()
+
+
+def test_toml_values_of_every_kind() -> None:
+    from fusion.children import _toml_value
+
+    assert _toml_value(True) == "true"
+    assert _toml_value(3) == "3"
+    assert _toml_value(float("inf")) == "inf"
+    assert _toml_value('a "b"\n') == '"a \\"b\\"\\n"'
+    assert tomllib.loads("x = " + _toml_value({"a": 1, "b c": [1.5, "x"], "n": None}))["x"] == {
+        "a": 1,
+        "b c": [1.5, "x"],
+    }
+    with pytest.raises(TypeError, match="object"):
+        _toml_value(object())
