@@ -57,6 +57,8 @@ _STEP_KEYS = ("learner_steps", "learner/learner_steps", "learner_step", "step")
 _Q_KEYS = ("avg_max_q", "learner/avg_max_q")
 
 Key = tuple[str, str]  # (model, sensors)
+DP_ROBOT: Key = ("acc-dp", "robot")
+LA_ROBOT: Key = ("late-acc", "robot")
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -441,7 +443,9 @@ def fig5_droppath(evals: dict[Key, EvalResult], path: Path) -> list[Key]:
 
 
 def fig6_distance_cdf(evals: dict[Key, EvalResult], path: Path) -> list[Key]:
-    keys = [k for k in _order(evals) if k[1] == "all" or k[1] == "robot"]
+    # All sensors for every model; the robot's alone for the two of Fig. 5 (single has no
+    # remote sensors, so its robot-only curve would repeat its own).
+    keys = [k for k in _order(evals) if k[1] == "all" or k in (DP_ROBOT, LA_ROBOT)]
     keys = [k for k in keys if k[0] != "random"] + [k for k in keys if k[0] == "random"][:1]
     fig = _figure()
     ax = fig.add_subplot()

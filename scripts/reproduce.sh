@@ -9,7 +9,7 @@
 # a stopped training run resumes from its checkpoint (--resume), so the script can be stopped
 # and started again at any point without losing a run. Settings come from the environment:
 #
-#   UPDATES=20000 ACTORS=2 ENVS=8 scripts/reproduce.sh        # the default budget
+#   UPDATES=10000 ACTORS=2 ENVS=8 scripts/reproduce.sh        # the default budget
 #   ARCHS="single late-acc" UPDATES=5000 scripts/reproduce.sh  # a subset
 #
 # The paper trained 1.5M minibatches of 32 per model (Sec. V) and refined for 1M more on 5M
@@ -18,8 +18,8 @@ set -euo pipefail
 
 cd "$(dirname "$0")/.."
 
-UPDATES=${UPDATES:-20000}                     # minibatches per DQN run (paper: 1,500,000)
-REFINE_UPDATES=${REFINE_UPDATES:-$UPDATES}    # refinement minibatches (paper: 1,000,000)
+UPDATES=${UPDATES:-10000}                     # minibatches per DQN run (paper: 1,500,000)
+REFINE_UPDATES=${REFINE_UPDATES:-$((UPDATES / 2))}  # refinement minibatches (paper: 1,000,000)
 REFINE_SAMPLES=${REFINE_SAMPLES:-100000}      # teacher experience pool (paper: 5,000,000)
 ACTORS=${ACTORS:-2}                           # actor processes per run
 ENVS=${ENVS:-8}                               # arenas per actor
