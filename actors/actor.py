@@ -412,3 +412,64 @@ def _stats_record(
     for name, value in inserter.stats().items():
         rec[f"actor/insert_{name}"] = value
     return rec
+
+
+def bench_actor_loop(
+    *, num_envs: int, seconds: float, architecture: str = "late-acc", epsilon: float = 0.1
+) -> dict[str, Any]:
+    """The actor's loop without zenoh: env steps/s and the share of time per phase.
+
+    Steps K arenas with batched inference of a fresh ``architecture`` network, assembles and
+    encodes the transitions as :func:`run_actor` does; what is left out is only the put.
+    """
+    import torch
+
+    from actors.arena import VectorArena
+    from actors.arena.world import NUM_ACTIONS
+    from fusion.wire import KIND_EXPERIENCE, encode
+    from models import make_q_network
+    from models import weights as model_weights
+
+    torch.set_num_threads(1)
+    env = VectorArena(num_envs, seed=0)
+    obs, _ = env.reset(seed=0)
+    policy = _Policy(NUM_ACTIONS)
+    net = make_q_network(architecture, seed=0)
+    data = model_weights.to_bytes(net, architecture=architecture, version=1, learner_step=0)
+    policy.load(model_weights.from_bytes(data), source="bench")
+    rng = np.random.default_rng(0)
+    book = EpisodeBook(num_envs, actor_index=0, block=0)
+    phases = {"act": 0.0, "env_step": 0.0, "assemble": 0.0, "encode": 0.0}
+    pending: list[Transitions] = []
+    env_steps = 0
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        t0 = time.perf_counter()
+        actions = policy.act(obs, epsilon, rng)
+        t1 = time.perf_counter()
+        next_obs, reward, terminated, truncated, info = env.step(actions)
+        t2 = time.perf_counter()
+        pending.append(assemble_transitions(
+            obs, actions, reward, successor_obs(next_obs, info), terminated, truncated,
+            weights_version=1, episode_ids=book.ids, episode_steps=book.steps,
+        ))  # fmt: skip
+        book.advance(reward, np.asarray(terminated) | np.asarray(truncated))
+        obs = next_obs
+        env_steps += num_envs
+        t3 = time.perf_counter()
+        if sum(len(p) for p in pending) >= 256:
+            encode(Transitions.concat(pending), kind=KIND_EXPERIENCE, sender="bench", seq=0)
+            pending = []
+        t4 = time.perf_counter()
+        for name, dt in zip(phases, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
+            phases[name] += dt
+    elapsed = time.perf_counter() - start
+    env.close()
+    return {
+        "num_envs": num_envs,
+        "architecture": architecture,
+        "seconds": round(elapsed, 3),
+        "env_steps": env_steps,
+        "env_steps_per_s": env_steps / elapsed,
+        "share": {k: round(v / elapsed, 3) for k, v in phases.items()},
+    }

@@ -3,6 +3,7 @@
 # No `from __future__ import annotations`: typer evaluates the option types, which are
 # imported inside register() (fusion.cli imports this module while it loads).
 
+import json
 import logging
 from pathlib import Path
 from typing import Annotated
@@ -11,10 +12,11 @@ import typer
 
 
 def register(app: typer.Typer, bench_app: typer.Typer) -> None:
-    """Add ``fusion actor`` to the CLI root."""
+    """Add ``fusion actor`` to the CLI root and ``actor`` to ``fusion bench``."""
     from fusion.cli import (
         ConfigOpt,
         ConnectOpt,
+        JsonOpt,
         ListenOpt,
         RunOpt,
         settings_or_exit,
@@ -84,3 +86,28 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             f"{record.get('actor/episodes')} episodes",
             err=True,
         )
+
+    @bench_app.command("actor")
+    def bench_actor_command(
+        json_out: JsonOpt = False,
+        seconds: Annotated[float, typer.Option("--seconds", help="Seconds per case.")] = 3.0,
+        num_envs: Annotated[
+            list[int] | None, typer.Option("--num-envs", help="K to measure (repeatable).")
+        ] = None,
+        architecture: Annotated[
+            str, typer.Option("--architecture", help="Q-network.")
+        ] = "late-acc",
+    ) -> None:
+        """Env steps/s of the actor loop without zenoh (env, inference, assembly, encoding)."""
+        from actors.actor import bench_actor_loop
+
+        cases = []
+        for k in num_envs or [8, 16, 32]:
+            case = bench_actor_loop(num_envs=k, seconds=seconds, architecture=architecture)
+            typer.echo(
+                f"K={k:3d}  {case['env_steps_per_s']:8.0f} env steps/s  share {case['share']}",
+                err=json_out,
+            )
+            cases.append(case)
+        if json_out:
+            typer.echo(json.dumps({"bench": "actor", "threads": 1, "cases": cases}))

@@ -3,6 +3,7 @@
 # No `from __future__ import annotations`: typer evaluates the option types, which are
 # imported inside register() (fusion.cli imports this module while it loads).
 
+import json
 import logging
 import os
 from pathlib import Path
@@ -12,10 +13,11 @@ import typer
 
 
 def register(app: typer.Typer, bench_app: typer.Typer) -> None:
-    """Add ``fusion learner`` to the CLI root."""
+    """Add ``fusion learner`` to the CLI root and ``learner`` to ``fusion bench``."""
     from fusion.cli import (
         ConfigOpt,
         ConnectOpt,
+        JsonOpt,
         ListenOpt,
         RunOpt,
         settings_or_exit,
@@ -88,3 +90,38 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             f"(weights version {record.get('learner/weights_version')})",
             err=True,
         )
+
+    if any(c.name == "learner" for c in bench_app.registered_commands):
+        return  # another package measures the update rule already; do not shadow it
+
+    @bench_app.command("learner")
+    def bench_learner_command(
+        json_out: JsonOpt = False,
+        seconds: Annotated[float, typer.Option("--seconds", help="Seconds per case.")] = 3.0,
+        architecture: Annotated[
+            list[str] | None, typer.Option("--architecture", help="Q-networks (repeatable).")
+        ] = None,
+        mode: Annotated[str, typer.Option("--mode", help="dqn or refine.")] = "dqn",
+        threads: Annotated[
+            list[int] | None, typer.Option("--threads", help="torch threads (repeatable).")
+        ] = None,
+        device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
+    ) -> None:
+        """Updates/s of the learner's step (batch 32, synthetic batches, no zenoh)."""
+        os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+        from learner.learner import bench_updates
+
+        cases = []
+        for arch in architecture or ["late-acc"]:
+            for n in threads or [1]:
+                case = bench_updates(
+                    architecture=arch, mode=mode, seconds=seconds, threads=n, device=device
+                )
+                typer.echo(
+                    f"{arch:12s} {mode} {case['device']} threads={n}: "
+                    f"{case['updates_per_s']:7.1f} updates/s",
+                    err=json_out,
+                )
+                cases.append(case)
+        if json_out:
+            typer.echo(json.dumps({"bench": "learner", "cases": cases}))

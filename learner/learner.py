@@ -298,3 +298,70 @@ def run_learner(
             if writer is not None:
                 writer.close()
     return record
+
+
+def bench_updates(
+    *,
+    architecture: str = "late-acc",
+    mode: str = "dqn",
+    seconds: float = 3.0,
+    batch_size: int = 32,
+    threads: int = 1,
+    device: str = "auto",
+) -> dict[str, Any]:
+    """Updates/s of the learner's step on synthetic batches (no zenoh, no replay).
+
+    One step is what :func:`run_learner` does per minibatch: ``Batch.from_transitions`` from a
+    wire batch, ``dqn_update`` + soft target update (or ``refine_update``).
+    """
+    import numpy as np
+    import torch
+
+    from fusion.wire import Transitions
+    from learner import rules
+    from models import DropPath, RayDropout, make_q_network
+
+    dev = pick_device(device)
+    if dev.type == "cpu":
+        torch.set_num_threads(threads)
+    online = make_q_network(architecture, seed=0).to(dev)
+    target = make_q_network(architecture, seed=1).to(dev)
+    optimizer = rules.make_optimizer(online, 1e-4)
+    rng = np.random.default_rng(0)
+    t = Transitions.empty(batch_size)
+    t.scans_mm[:] = rng.integers(20, 5600, t.scans_mm.shape)
+    t.next_scans_mm[:] = rng.integers(20, 5600, t.scans_mm.shape)
+    t.present[:] = True
+    t.next_present[:] = True
+    t.action[:] = rng.integers(0, 7, batch_size)
+    t.reward[:] = -rng.random(batch_size)
+    droppath, ray_dropout = DropPath(p=0.5).train(), RayDropout(p=0.025).train()
+
+    def step() -> None:
+        batch = rules.Batch.from_transitions(t, dev)
+        if mode == "dqn":
+            rules.dqn_update(online, target, optimizer, batch)
+            rules.soft_update(target, online, 0.005)
+        else:
+            rules.refine_update(online, target, optimizer, batch, droppath=droppath,
+                                ray_dropout=ray_dropout)  # fmt: skip
+
+    for _ in range(5):  # warm-up: lazy inits, allocator
+        step()
+    updates, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        step()
+        updates += 1
+    if dev.type == "cuda":
+        torch.cuda.synchronize()
+    elapsed = time.perf_counter() - start
+    return {
+        "architecture": architecture,
+        "mode": mode,
+        "batch_size": batch_size,
+        "device": str(dev),
+        "threads": threads if dev.type == "cpu" else None,
+        "updates": updates,
+        "seconds": round(elapsed, 3),
+        "updates_per_s": updates / elapsed,
+    }
