@@ -337,7 +337,7 @@ def run_actor(
             while not stop.is_set():
                 # 1. Newest weights, if any arrived since the last step (never waits).
                 if client is not None and (new := client.take()) is not None:
-                    policy.load(new, source="learner")
+                    policy.load(new[0], source=new[1])
                 # 2. One batched forward pass, epsilon from the learner's step (Sec. V).
                 epsilon = schedule(policy.learner_step) if policy.net is not None else 1.0
                 actions = policy.act(obs, epsilon, rng)

@@ -66,16 +66,20 @@ class WeightsClient:
         self._stop = threading.Event()
         self.received = 0
         self.rejected = 0
+        self.newest_source = "none"
         self._subscriber = session.declare_subscriber(keys.weights, self._on_sample)
         self._poller = threading.Thread(target=self._poll_loop, name="weights-poll", daemon=True)
         self._poller.start()
 
     # ---- producers (zenoh callback thread, poll thread) --------------------------------------
     def _on_sample(self, sample: Any) -> None:
-        self.offer(sample.payload.to_bytes())
+        self.offer(sample.payload.to_bytes(), source="broadcast")
 
-    def offer(self, data: bytes) -> bool:
-        """Decode ``data`` and keep it if it is newer than what we have. True when kept."""
+    def offer(self, data: bytes, *, source: str = "broadcast") -> bool:
+        """Decode ``data`` and keep it if it is newer than what we have. True when kept.
+
+        ``source`` (``broadcast`` or ``latest``) is remembered with it, for the stats.
+        """
         try:
             loaded = self._decode(data)
         except Exception as exc:  # a bad peer or a mismatched architecture: never act on it
@@ -87,6 +91,7 @@ class WeightsClient:
             if self._newest is not None and loaded.version <= self._newest.version:
                 return False
             self._newest = loaded
+            self.newest_source = source
         self._arrived.set()
         return True
 
@@ -101,7 +106,7 @@ class WeightsClient:
         except Exception as exc:  # the session is closing, or the router is away
             log.debug("weights/latest query failed: %s", exc)
             return False
-        return data is not None and self.offer(data)
+        return data is not None and self.offer(data, source="latest")
 
     # ---- the acting loop ---------------------------------------------------------------------
     def wait_first(self, timeout_s: float, stop: threading.Event | None = None) -> bool:
@@ -116,14 +121,17 @@ class WeightsClient:
                 self._arrived.wait(min(0.25, max(remaining, 0.0)))
         return self._arrived.is_set()
 
-    def take(self) -> Any:
-        """The newest weights if newer than the last taken, else None. Never blocks on I/O."""
+    def take(self) -> tuple[Any, str] | None:
+        """(newest weights, their source) if newer than the last taken, else None.
+
+        Never blocks on I/O: decoding already happened on the producing thread.
+        """
         with self._lock:
             newest = self._newest
             if newest is None or newest.version <= self._taken_version:
                 return None
             self._taken_version = newest.version
-            return newest
+            return newest, self.newest_source
 
     @property
     def newest_version(self) -> int:

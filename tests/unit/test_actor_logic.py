@@ -216,13 +216,13 @@ def test_weights_client_keeps_newest_and_reports_lag() -> None:
         assert not client.wait_first(0.05)  # no learner: gives up after the timeout
         session.latest = b"v2:200"
         assert client.wait_first(1.0)  # found through weights/latest
-        got = client.take()
-        assert (got.version, got.learner_step) == (2, 200)
+        got, source = client.take()
+        assert (got.version, got.learner_step, source) == (2, 200, "latest")
         assert client.take() is None  # handed out once
         assert client.offer(b"v5:500") and not client.offer(b"v4:400")  # older loses
         assert not client.offer(b"garbage") and client.rejected == 1
         assert client.policy_lag(2) == 3 and client.newest_learner_step == 500
-        assert client.take().version == 5 and client.policy_lag(5) == 0
+        assert client.take()[0].version == 5 and client.policy_lag(5) == 0
     finally:
         client.close()
     assert session.callback is None
@@ -235,7 +235,7 @@ def test_weights_client_subscriber_path() -> None:
         sample = type("S", (), {"payload": type("P", (), {"to_bytes": lambda _s: b"v1:10"})()})()
         session.callback(sample)
         assert client.wait_first(0.01)
-        assert client.take().version == 1
+        assert client.take()[0].version == 1 and client.newest_source == "broadcast"
     finally:
         client.close()
 
