@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import json
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -295,7 +295,7 @@ def check_claims(evals: dict[Key, EvalResult]) -> list[dict[str, str]]:
         claims.append({"claim": claim, "criterion": criterion, "verdict": text, "detail": detail})
 
     fused = ("early-small", "early-large", "late-concat", "late-conv", "late-acc")
-    fused_m = {a: m(a) for a in fused if m(a) is not None}
+    fused_m: dict[str, float] = {a: med[(a, "all")] for a in fused if (a, "all") in med}
     single = m("single")
     add(
         "Fused models beat single (Fig. 4)",
@@ -365,7 +365,7 @@ def _mean(xs: list[float]) -> float | None:
     return float(np.mean(xs)) if xs else None
 
 
-def _fmt(values: dict[str, float | None]) -> str:
+def _fmt(values: Mapping[str, float | None]) -> str:
     return ", ".join(f"{k} {'-' if v is None else f'{v:.3f}'}" for k, v in values.items())
 
 
