@@ -294,8 +294,11 @@ class Child:
             self._log = None
 
 
-def stop_children(children: Iterable[Child], *, timeout_s: float) -> dict[str, int | None]:
-    """SIGTERM every child's group, wait up to ``timeout_s``, then SIGKILL what is left.
+def stop_children(
+    children: Iterable[Child], *, timeout_s: float, hurry: Callable[[], bool] = lambda: False
+) -> dict[str, int | None]:
+    """SIGTERM every child's group, wait up to ``timeout_s`` (less once ``hurry()`` turns true,
+    e.g. a second Ctrl-C), then SIGKILL what is left.
 
     Returns each child's exit status. The group is signalled again after the leader exited, so
     a helper process the child left behind is not orphaned.
@@ -305,15 +308,16 @@ def stop_children(children: Iterable[Child], *, timeout_s: float) -> dict[str, i
         if c.running():
             c.signal_group(signal.SIGTERM)
     deadline = time.monotonic() + timeout_s
+    while any(c.running() for c in group) and time.monotonic() < deadline and not hurry():
+        time.sleep(0.05)
     for c in group:
         proc = c.proc
         if proc is None:
             continue
-        try:
-            proc.wait(max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
+        if proc.poll() is None:
             c.signal_group(signal.SIGKILL)
-            proc.wait(10)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(10)
     for c in group:
         c.signal_group(signal.SIGKILL)  # stragglers of the group, if any
         c.last_rc = c.proc.returncode if c.proc is not None else None

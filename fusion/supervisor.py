@@ -445,7 +445,9 @@ def run_local(
                 if role == "router":
                     stack.close()  # close our zenoh session while the router is still up
                 group = [c for c in children.values() if c.role == role]
-                exit_codes.update(stop_children(group, timeout_s=timeout_s))
+                exit_codes.update(
+                    stop_children(group, timeout_s=timeout_s, hurry=lambda: sigs.hurry)
+                )
                 for c in group:
                     if c.proc is not None:
                         log(f"stopped {c.name} (exit {c.last_rc})")

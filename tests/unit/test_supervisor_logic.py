@@ -402,3 +402,15 @@ def test_toml_values_of_every_kind() -> None:
     }
     with pytest.raises(TypeError, match="object"):
         _toml_value(object())
+
+
+def test_stop_children_hurries_when_asked(tmp_path: Path) -> None:
+    stubborn = _child(tmp_path, STUBBORN, "stubborn")
+    stubborn.start()
+    deadline = time.monotonic() + 10
+    while "ready-ok" not in (tmp_path / "stubborn.log").read_text() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    t0 = time.monotonic()
+    codes = stop_children([stubborn], timeout_s=60, hurry=lambda: time.monotonic() - t0 > 0.3)
+    assert codes["stubborn"] == -signal.SIGKILL
+    assert time.monotonic() - t0 < 5  # not the 60 s
