@@ -176,10 +176,13 @@ def run_learner(
     ray_dropout = RayDropout(p=cfg.ray_dropout_p).train()
     ckpt_dir = Path(cfg.checkpoint_dir) if cfg.checkpoint_dir else None
     learner_step, version, resumed_from = 0, 0, None
+    # Wall-clock time of the newest checkpoint (a resumed one counts: its age is real).
+    last_ckpt_s: float | None = None
     if ckpt_dir is not None and (found := ckpt.load_latest(ckpt_dir)) is not None:
         ckpt.restore(found, online=online, target=target, optimizer=optimizer,
                      architecture=cfg.architecture)  # fmt: skip
         learner_step = resumed_from = found.learner_step
+        last_ckpt_s = found.created_s
         version = int(found.counters.get("weights_version", 0))
         log.info("resumed from %s at learner step %d", found.path, learner_step)
     if ckpt_dir is not None and (ckpt_dir / POLICY_FILE).is_file():
@@ -194,7 +197,6 @@ def run_learner(
 
         writer = SummaryWriter(log_dir=cfg.tensorboard_dir)
     record: dict[str, Any] = {}
-    last_ckpt_s: float | None = None
     with open_session(settings.zenoh) as session:
         announcer = Announcer(session, keys, role="learner", ident=ident)
         if ckpt_dir is not None:
@@ -223,7 +225,7 @@ def run_learner(
                 optimizer=optimizer, counters={"weights_version": version},
                 keep=cfg.checkpoint_keep,
             )  # fmt: skip
-            last_ckpt_s = time.monotonic()
+            last_ckpt_s = time.time()
 
         def stats(meter: _Meter) -> dict[str, Any]:
             m = meter.take()
@@ -233,7 +235,7 @@ def run_learner(
                 "learner/total_updates": cfg.total_updates,
                 "learner/weights_version": version,
                 "learner/checkpoint_age_s": None if last_ckpt_s is None
-                else time.monotonic() - last_ckpt_s,
+                else time.time() - last_ckpt_s,
                 "learner/resumed_from_step": resumed_from,
                 "learner/mode": cfg.mode,
                 "learner/architecture": cfg.architecture,
@@ -250,7 +252,6 @@ def run_learner(
         meter = _Meter()
         try:
             publish_weights()  # actors start from the learner's weights, not from nothing
-            last_ckpt_s = time.monotonic() if resumed_from is not None else None
             next_ckpt_s = time.monotonic() + cfg.checkpoint_period_s
             while learner_step < cfg.total_updates and not stop.is_set():
                 # 1. A prefetched minibatch; waiting is not spinning (the queue blocks).
