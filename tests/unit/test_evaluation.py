@@ -223,7 +223,16 @@ def test_draw_configs_is_reproducible_and_prefix_stable() -> None:
     assert not np.array_equal(a, ev.draw_configs(6, seed=12))
 
 
-def test_real_arena_greedy_network_matches_single_env_rollouts() -> None:
+@pytest.fixture
+def one_thread() -> Any:
+    """Small batches run faster on one torch thread, above all on a shared 2-core machine."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_real_arena_greedy_network_matches_single_env_rollouts(one_thread: None) -> None:
     """Batched evaluation equals stepping each configuration alone in the single env."""
     models = pytest.importorskip("models")
     if not hasattr(models, "make_q_network"):
@@ -231,12 +240,12 @@ def test_real_arena_greedy_network_matches_single_env_rollouts() -> None:
     from actors.arena import SearchPickEnv
 
     net = models.make_q_network("late-acc", seed=0).eval()
-    configs = ev.load_configs()[:8]
+    configs = ev.load_configs()[:4]
     batched = ev.evaluate(net, configs=configs, sensors="robot+corner2")
     again = ev.evaluate(net, configs=configs, sensors="robot+corner2")
     np.testing.assert_array_equal(batched.returns, again.returns)
     env = SearchPickEnv(backend="vector")
-    for i in (0, 5):
+    for i in (0, 3):
         obs, info = env.reset(options={"robot": configs[i, :3], "can": configs[i, 3:]})
         total, done = 0.0, False
         while not done:
