@@ -226,17 +226,27 @@ def summarize(
 # ----------------------------------------------------------------------------- policies
 
 
-def resolve_policy(policy: Any, *, device: str = "cpu") -> tuple[PolicyFn, dict[str, Any]]:
+def resolve_policy(
+    policy: Any, *, device: str = "cpu", seed: int = 0
+) -> tuple[PolicyFn, dict[str, Any]]:
     """Turn what the caller gave into ``fn(scans, present) -> actions`` plus metadata."""
     if isinstance(policy, str) and policy == "random":
-        return _random_policy_placeholder, {"policy_kind": "random", "architecture": None}
+        rng = np.random.default_rng(seed)
+
+        def uniform(scans: np.ndarray, present: np.ndarray) -> np.ndarray:
+            return rng.integers(0, NUM_ACTIONS, size=len(scans))
+
+        return uniform, {"policy_kind": "random", "architecture": None}
     if isinstance(policy, str | Path):
         path = Path(policy)
         if not path.exists():
             raise EvalError(f"weights file {path} does not exist")
         from models import weights
 
-        loaded = weights.load(path)
+        try:
+            loaded = weights.load(path)
+        except ValueError as exc:  # models.weights.WeightsError: not a weights file we can use
+            raise EvalError(f"weights file {path}: {exc}") from exc
         fn, meta = resolve_policy(loaded, device=device)
         return fn, {**meta, "weights": str(path)}
     import torch
@@ -260,10 +270,6 @@ def resolve_policy(policy: Any, *, device: str = "cpu") -> tuple[PolicyFn, dict[
         f"policy {policy!r}: expected a weights path, LoadedWeights, torch module, function "
         "or 'random'"
     )
-
-
-def _random_policy_placeholder(scans: np.ndarray, present: np.ndarray) -> np.ndarray:
-    raise RuntimeError("the random policy is drawn inside evaluate() from its seed")
 
 
 def _greedy(net: torch.nn.Module, device: str) -> PolicyFn:
@@ -330,9 +336,8 @@ def evaluate(
 
     configs = _check_configs(configs, where="configs")
     mask = sensor_mask(sensors)
-    act, meta = resolve_policy(policy, device=device)
+    act, meta = resolve_policy(policy, device=device, seed=seed)
     random_policy = meta["policy_kind"] == "random"
-    rng = np.random.default_rng(seed)
     cfg = arena or ArenaConfig(
         backend="vector", sensor_offline_episode_p=0.0, sensor_offline_step_p=0.0, ray_dropout_p=0.0
     )
@@ -354,10 +359,7 @@ def evaluate(
             scans, present = apply_sensor_set(
                 np.asarray(obs["scans"], dtype=np.float32), obs["present"], sensors
             )
-            if random_policy:
-                actions = rng.integers(0, NUM_ACTIONS, size=n)
-            else:
-                actions = np.asarray(act(scans, present)).astype(np.int64).reshape(n)
+            actions = np.asarray(act(scans, present)).astype(np.int64).reshape(n)
             # Envs already finished keep stepping in their next (autoreset) episode; harmless
             # and ignored, so the batch keeps one shape.
             obs, reward, terminated, truncated, info = env.step(actions)

@@ -153,6 +153,13 @@ def test_bad_inputs_name_the_value(fake_arena: None) -> None:
         ev.evaluate("/nonexistent/w.safetensors", configs=_configs(2))
 
 
+def test_a_file_that_is_not_weights_is_refused(fake_arena: None, tmp_path: Any) -> None:
+    bad = tmp_path / "notes.safetensors"
+    bad.write_text("not a safetensors file")
+    with pytest.raises(ev.EvalError, match="notes.safetensors"):
+        ev.evaluate(bad, configs=_configs(2))
+
+
 def test_result_round_trips_through_json(fake_arena: None) -> None:
     res = ev.evaluate(TinyPolicy(), configs=_configs(4), sensors="robot")
     back = ev.EvalResult.from_dict(res.to_dict())
