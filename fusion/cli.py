@@ -14,6 +14,11 @@ import typer
 
 from fusion.config import ConfigError, Settings, load_settings
 
+if __name__ == "__main__":
+    # `python -m fusion.cli` runs this file as __main__; role modules import `fusion.cli` for the
+    # shared options, which would otherwise load a second copy of this module (and its app).
+    sys.modules.setdefault("fusion.cli", sys.modules[__name__])
+
 app = typer.Typer(
     name="fusion",
     help="fusionrl: sensor-fusion deep RL over Eclipse Zenoh (Bohez et al., IROS 2017).",

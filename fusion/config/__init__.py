@@ -128,9 +128,17 @@ def _parse_env_value(raw: str) -> Any:
         return raw
 
 
+_SECRET_FIELDS = ("password", "secret", "private_key", "token")
+
+
 def format_validation_error(exc: ValidationError) -> str:
     lines = []
     for err in exc.errors():
         loc = ".".join(str(p) for p in err["loc"]) or "settings"
-        lines.append(f"{loc}: {err['msg']} (got {err.get('input')!r})")
+        shown = err.get("input")
+        if any(s in loc for s in _SECRET_FIELDS) or isinstance(shown, dict):
+            # Never echo a credential, nor a whole section that may hold one.
+            lines.append(f"{loc}: {err['msg']}")
+        else:
+            lines.append(f"{loc}: {err['msg']} (got {shown!r})")
     return "invalid configuration:\n  " + "\n  ".join(lines)
