@@ -1,16 +1,24 @@
 """The reference backend: the arena built in pybullet, rays by ``rayTestBatch``, collisions by
 ``getClosestPoints``.
 
-One DIRECT client per backend (so per env). The scene is 3-D: walls 0.3 m high, the base a
-0.58 x 0.38 x 0.14 m box, the can a 0.12 m cylinder, the housings 0.1 m cylinders, the scan plane
-at 0.07 m. Bodies carry collision filter groups so each sensor's rays skip what that sensor cannot
-see (the robot's lidar skips the robot; a corner lidar skips its own housing, from inside which its
-rays start anyway).
+Two DIRECT clients per backend (so per env), each holding the scene in 3-D (walls 0.3 m high, the
+base a 0.58 x 0.38 x 0.14 m box, the can 0.12 m tall, the housings 0.1 m tall, the scan plane at
+0.07 m):
+
+- the **collision scene** in pybullet's convex primitives: four thick wall boxes whose inner faces
+  are the rectangle |x| = 1.35, |y| = 0.9 (a box also catches a pose wholly outside the arena),
+  the base a box, can and housings cylinders; an overlap is a closest-point distance below -1 nm.
+- the **ray scene** in triangle meshes: the walls' four inner faces, the base a closed box mesh,
+  can and housings 48-sided prisms (inscribed: at most 0.07 mm inside the circle). pybullet's ray
+  cast against a convex primitive costs about twice a ray-triangle test, and a ray crossing a
+  thick collision box would pay for it, hence the separate scene. Bodies carry collision filter
+  groups so each sensor's rays skip what it cannot see (the robot's lidar skips the robot; a
+  corner lidar skips its own housing, from inside which its rays start anyway).
 
 The corner lidars do not move, so their rays against the fixed scene (walls and the other housing)
 are cast once with pybullet at construction; per step only the beams pointing at the can's or the
-base's bounding circle are cast, against those two, and the nearer hit kept. The robot's 128 rays
-are cast against everything but the robot.
+base's bounding circle are cast (about 47 of 256 on average), against those two, and the nearer
+hit kept. The robot's 128 rays are cast against everything but the robot.
 """
 
 from __future__ import annotations
@@ -23,79 +31,115 @@ import numpy as np
 from actors.arena import world
 from actors.arena.world import BoolArray, FloatArray
 
-# Collision filter groups; rays name the groups they may hit. _WALL_BOXES is collision-only.
-_WALLS, _ROBOT, _CAN, _HOUSING_1, _HOUSING_2, _WALL_BOXES = 1, 2, 4, 8, 16, 32
-_ALL = _WALLS | _ROBOT | _CAN | _HOUSING_1 | _HOUSING_2 | _WALL_BOXES
-_WALL_THICKNESS_M = 1.0  # thick: a pose far outside the arena still overlaps a wall box
+# Collision filter groups of the ray scene; each cast names the groups it may hit.
+_WALLS, _ROBOT, _CAN, _HOUSING_1, _HOUSING_2 = 1, 2, 4, 8, 16
+_ALL = _WALLS | _ROBOT | _CAN | _HOUSING_1 | _HOUSING_2
+_WALL_THICKNESS_M = 1.0  # collision walls: thick, so a pose far outside still overlaps one
+_PRISM_SIDES = 48
 _ROBOT_BOUND_M = math.hypot(world.ROBOT_HALF_LENGTH, world.ROBOT_HALF_WIDTH)
 _BEAM_MARGIN_RAD = world.FOV_RAD / world.NUM_BEAMS / 2
 _CORNER_POSES = [tuple(float(v) for v in pose) for pose in world.CORNER_SENSOR_POSES]
 
 
+def _prism(radius: float, height: float, sides: int) -> tuple[list[list[float]], list[int]]:
+    """A closed mesh of a vertical prism inscribed in a cylinder, base at z = 0."""
+    verts = [[0.0, 0.0, 0.0], [0.0, 0.0, height]]
+    for k in range(sides):
+        a = 2 * math.pi * k / sides
+        verts += [[radius * math.cos(a), radius * math.sin(a), z] for z in (0.0, height)]
+    idx: list[int] = []
+    for k in range(sides):
+        b0, t0 = 2 + 2 * k, 3 + 2 * k
+        b1, t1 = 2 + 2 * ((k + 1) % sides), 3 + 2 * ((k + 1) % sides)
+        idx += [b0, b1, t1, b0, t1, t0, 0, b1, b0, 1, t0, t1]
+    return verts, idx
+
+
+def _box_mesh(hx: float, hy: float, height: float) -> tuple[list[list[float]], list[int]]:
+    """A closed box mesh centred on (0, 0), base at z = 0."""
+    verts = [[sx * hx, sy * hy, z] for sx in (-1, 1) for sy in (-1, 1) for z in (0.0, height)]
+    faces = [0, 2, 3, 0, 3, 1, 4, 5, 7, 4, 7, 6, 0, 1, 5, 0, 5, 4,
+             2, 6, 7, 2, 7, 3, 0, 4, 6, 0, 6, 2, 1, 3, 7, 1, 7, 5]
+    return verts, faces
+
+
 class PybulletBackend:
-    """The :class:`actors.arena.world.Backend` on a pybullet DIRECT client."""
+    """The :class:`actors.arena.world.Backend` on two pybullet DIRECT clients."""
 
     def __init__(self) -> None:
         import pybullet as p
 
         self._p = p
-        self._cid = p.connect(p.DIRECT)
-        self._bodies: dict[str, int] = {}
+        self._ray_cid = p.connect(p.DIRECT)
+        self._col_cid = p.connect(p.DIRECT)
         try:
-            self._build()
+            self._build_collision_scene()
+            self._build_ray_scene()
         except Exception:
-            p.disconnect(self._cid)
+            self.close()
             raise
 
-    # --- the scene ---------------------------------------------------------------------
-    def _shape(self, kind: int, **kw: Any) -> int:
-        return int(self._p.createCollisionShape(kind, physicsClientId=self._cid, **kw))
-
-    def _body(self, shape: int, pos: tuple[float, float, float], group: int) -> int:
+    # --- the scenes ----------------------------------------------------------------------
+    def _body(self, cid: int, shape: int, pos: tuple[float, float, float], group: int) -> int:
         p = self._p
-        body = int(p.createMultiBody(0, shape, basePosition=pos, physicsClientId=self._cid))
-        p.setCollisionFilterGroupMask(body, -1, group, _ALL, physicsClientId=self._cid)
+        body = int(p.createMultiBody(0, shape, basePosition=pos, physicsClientId=cid))
+        p.setCollisionFilterGroupMask(body, -1, group, _ALL, physicsClientId=cid)
         return body
 
-    def _build(self) -> None:
+    def _mesh(self, cid: int, mesh: tuple[list[list[float]], list[int]]) -> int:
         p = self._p
+        return int(
+            p.createCollisionShape(
+                p.GEOM_MESH, vertices=mesh[0], indices=mesh[1],
+                flags=p.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=cid,
+            )
+        )
+
+    def _build_collision_scene(self) -> None:
+        p, cid = self._p, self._col_cid
         hx, hy, th, hz = world.HALF_X, world.HALF_Y, _WALL_THICKNESS_M / 2, world.WALL_HEIGHT_M / 2
-        # The walls twice: for rays, the four inner faces as one triangle mesh (exact, and a
-        # ray-triangle test is about half the cost of pybullet's convex cast against a box, which
-        # every beam pays); for collisions, four thick convex boxes whose inner faces are the same
-        # rectangle |x| = 1.35, |y| = 0.9 (a box also catches a pose wholly outside the arena).
-        zt = world.WALL_HEIGHT_M
+
+        def shape(kind: int, **kw: Any) -> int:
+            return int(p.createCollisionShape(kind, physicsClientId=cid, **kw))
+
+        x_wall = shape(p.GEOM_BOX, halfExtents=[th, hy + 2 * th, hz])
+        y_wall = shape(p.GEOM_BOX, halfExtents=[hx + 2 * th, th, hz])
+        walls = [
+            self._body(cid, x_wall, (hx + th, 0.0, hz), _WALLS),
+            self._body(cid, x_wall, (-hx - th, 0.0, hz), _WALLS),
+            self._body(cid, y_wall, (0.0, hy + th, hz), _WALLS),
+            self._body(cid, y_wall, (0.0, -hy - th, hz), _WALLS),
+        ]
+        housing = shape(p.GEOM_CYLINDER, radius=world.HOUSING_RADIUS_M, height=0.1)
+        housings = [
+            self._body(cid, housing, (float(c[0]), float(c[1]), 0.05), _ALL)
+            for c in world.HOUSING_CENTRES
+        ]
+        half = [world.ROBOT_HALF_LENGTH, world.ROBOT_HALF_WIDTH, world.ROBOT_HEIGHT_M / 2]
+        self._col_robot = self._body(
+            cid, shape(p.GEOM_BOX, halfExtents=half), (0.0, 0.0, world.ROBOT_HEIGHT_M / 2), _ROBOT
+        )
+        can = shape(p.GEOM_CYLINDER, radius=world.CAN_RADIUS_M, height=world.CAN_HEIGHT_M)
+        self._col_can = self._body(cid, can, (0.0, 0.0, world.CAN_HEIGHT_M / 2), _CAN)
+        self._fixed = [*walls, *housings]
+
+    def _build_ray_scene(self) -> None:
+        cid = self._ray_cid
+        hx, hy, zt = world.HALF_X, world.HALF_Y, world.WALL_HEIGHT_M
         corners = [(-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy)]
         vertices = [[x, y, z] for x, y in corners for z in (0.0, zt)]
         indices: list[int] = []
         for i in range(4):
             a, b = 2 * i, 2 * ((i + 1) % 4)
             indices += [a, b, b + 1, a, b + 1, a + 1]
-        faces = self._shape(
-            p.GEOM_MESH, vertices=vertices, indices=indices, flags=p.GEOM_FORCE_CONCAVE_TRIMESH
-        )
-        self._wall_faces = self._body(faces, (0.0, 0.0, 0.0), _WALLS)
-        x_wall = self._shape(p.GEOM_BOX, halfExtents=[th, hy + 2 * th, hz])
-        y_wall = self._shape(p.GEOM_BOX, halfExtents=[hx + 2 * th, th, hz])
-        self._walls = [
-            self._body(x_wall, (hx + th, 0.0, hz), _WALL_BOXES),
-            self._body(x_wall, (-hx - th, 0.0, hz), _WALL_BOXES),
-            self._body(y_wall, (0.0, hy + th, hz), _WALL_BOXES),
-            self._body(y_wall, (0.0, -hy - th, hz), _WALL_BOXES),
-        ]
-        housing = self._shape(p.GEOM_CYLINDER, radius=world.HOUSING_RADIUS_M, height=0.1)
-        self._housings = [
-            self._body(housing, (float(c[0]), float(c[1]), 0.05), g)
-            for c, g in zip(world.HOUSING_CENTRES, (_HOUSING_1, _HOUSING_2), strict=True)
-        ]
-        base = self._shape(
-            p.GEOM_BOX,
-            halfExtents=[world.ROBOT_HALF_LENGTH, world.ROBOT_HALF_WIDTH, world.ROBOT_HEIGHT_M / 2],
-        )
-        self._robot = self._body(base, (0.0, 0.0, world.ROBOT_HEIGHT_M / 2), _ROBOT)
-        can = self._shape(p.GEOM_CYLINDER, radius=world.CAN_RADIUS_M, height=world.CAN_HEIGHT_M)
-        self._can = self._body(can, (0.0, 0.0, world.CAN_HEIGHT_M / 2), _CAN)
-        self._fixed = [*self._walls, *self._housings]
+        self._body(cid, self._mesh(cid, (vertices, indices)), (0.0, 0.0, 0.0), _WALLS)
+        housing = self._mesh(cid, _prism(world.HOUSING_RADIUS_M, 0.1, _PRISM_SIDES))
+        for c, g in zip(world.HOUSING_CENTRES, (_HOUSING_1, _HOUSING_2), strict=True):
+            self._body(cid, housing, (float(c[0]), float(c[1]), 0.0), g)
+        base = _box_mesh(world.ROBOT_HALF_LENGTH, world.ROBOT_HALF_WIDTH, world.ROBOT_HEIGHT_M)
+        self._ray_robot = self._body(cid, self._mesh(cid, base), (0.0, 0.0, 0.0), _ROBOT)
+        can = self._mesh(cid, _prism(world.CAN_RADIUS_M, world.CAN_HEIGHT_M, _PRISM_SIDES))
+        self._ray_can = self._body(cid, can, (0.0, 0.0, 0.0), _CAN)
 
         # Corner rays, fixed: from/to in 3-D at the scan height, 5.6 m long.
         z = world.SCAN_HEIGHT_M
@@ -111,7 +155,7 @@ class PybulletBackend:
         self._corner_from = frm.reshape(-1, 3)
         self._corner_to = to.reshape(-1, 3)
         # Park the robot and the can far outside so the fixed scene is cast alone.
-        self._place(np.array([[50.0, 50.0, 0.0]]), np.array([[60.0, 60.0]]), 0)
+        self._place_ray(50.0, 50.0, 0.0, 60.0, 60.0)
         static = np.empty((2, world.NUM_BEAMS))
         for i, other in ((0, _HOUSING_2), (1, _HOUSING_1)):
             static[i] = self._cast(frm[i], to[i], _WALLS | other)
@@ -121,21 +165,27 @@ class PybulletBackend:
         self._robot_from = np.full((world.NUM_BEAMS, 3), z)
         self._robot_to = np.full((world.NUM_BEAMS, 3), z)
 
-    def _place(self, robot: FloatArray, can: FloatArray, i: int) -> None:
-        p, cid = self._p, self._cid
-        x, y, yaw = robot[i]
+    def _place_ray(self, x: float, y: float, yaw: float, cx: float, cy: float) -> None:
+        p, cid = self._p, self._ray_cid
+        quat = (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+        p.resetBasePositionAndOrientation(self._ray_robot, (x, y, 0.0), quat, physicsClientId=cid)
+        p.resetBasePositionAndOrientation(
+            self._ray_can, (cx, cy, 0.0), (0, 0, 0, 1), physicsClientId=cid
+        )
+
+    def _place_collision(self, x: float, y: float, yaw: float, cx: float, cy: float) -> None:
+        p, cid = self._p, self._col_cid
         quat = (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
         p.resetBasePositionAndOrientation(
-            self._robot, (x, y, world.ROBOT_HEIGHT_M / 2), quat, physicsClientId=cid
+            self._col_robot, (x, y, world.ROBOT_HEIGHT_M / 2), quat, physicsClientId=cid
         )
         p.resetBasePositionAndOrientation(
-            self._can, (can[i, 0], can[i, 1], world.CAN_HEIGHT_M / 2), (0, 0, 0, 1),
-            physicsClientId=cid,
+            self._col_can, (cx, cy, world.CAN_HEIGHT_M / 2), (0, 0, 0, 1), physicsClientId=cid
         )
 
     def _cast(self, frm: FloatArray, to: FloatArray, mask: int) -> FloatArray:
         hits = self._p.rayTestBatch(
-            frm, to, collisionFilterMask=mask, physicsClientId=self._cid
+            frm, to, collisionFilterMask=mask, physicsClientId=self._ray_cid
         )
         t = np.array([h[2] if h[0] >= 0 else math.inf for h in hits]) * world.MAX_RANGE_M
         return t
@@ -146,8 +196,8 @@ class PybulletBackend:
         out = np.empty((k, world.NUM_SENSORS, world.NUM_BEAMS))
         n = world.NUM_BEAMS
         for i in range(k):
-            self._place(robot, can, i)
-            x, y, yaw = robot[i]
+            x, y, yaw = (float(v) for v in robot[i])
+            self._place_ray(x, y, yaw, float(can[i, 0]), float(can[i, 1]))
             c, s = math.cos(yaw), math.sin(yaw)
             ox = x + world.ROBOT_LIDAR_OFFSET_M * c
             oy = y + world.ROBOT_LIDAR_OFFSET_M * s
@@ -191,23 +241,24 @@ class PybulletBackend:
         return sel.reshape(-1)
 
     def _overlaps(self, a: int, b: int) -> bool:
-        pts = self._p.getClosestPoints(a, b, 0.0, physicsClientId=self._cid)
+        pts = self._p.getClosestPoints(a, b, 0.0, physicsClientId=self._col_cid)
         return any(pt[8] < -world.CONTACT_TOLERANCE_M for pt in pts)
 
     def collides(self, robot: FloatArray, can: FloatArray) -> BoolArray:
         k = robot.shape[0]
         out = np.zeros(k, dtype=bool)
         for i in range(k):
-            self._place(robot, can, i)
-            out[i] = any(self._overlaps(self._robot, b) for b in (*self._fixed, self._can)) or any(
-                self._overlaps(self._can, b) for b in self._fixed
-            )
+            x, y, yaw = (float(v) for v in robot[i])
+            self._place_collision(x, y, yaw, float(can[i, 0]), float(can[i, 1]))
+            out[i] = any(
+                self._overlaps(self._col_robot, b) for b in (*self._fixed, self._col_can)
+            ) or any(self._overlaps(self._col_can, b) for b in self._fixed)
         return out
 
     def close(self) -> None:
-        """Disconnect the DIRECT client (idempotent)."""
-        if self._cid >= 0:
-            try:
-                self._p.disconnect(self._cid)
-            finally:
-                self._cid = -1
+        """Disconnect both DIRECT clients (idempotent)."""
+        for name in ("_ray_cid", "_col_cid"):
+            cid = getattr(self, name, -1)
+            if cid >= 0:
+                setattr(self, name, -1)
+                self._p.disconnect(cid)

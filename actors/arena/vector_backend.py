@@ -12,9 +12,12 @@ once, at construction, and only the can and the base are intersected per step.
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from actors.arena import world
 from actors.arena.world import BoolArray, FloatArray
+
+F32 = np.float32
 
 
 def ray_rectangle_inside(
@@ -132,24 +135,35 @@ class VectorBackend:
                 self._corner_dy[own], h[0], h[1], self._housing_r,
             )
             static[own] = np.minimum(static[own], t)
-        self._corner_static = static  # (2,128): walls and the other housing
+        # Rays are cast in float32: half the memory traffic, twice the SIMD lanes (2-4x faster at
+        # K = 64), and at arena distances (< 3.3 m) an error of a few micrometres.
+        self._corner_static = static.astype(F32)  # (2,128): walls and the other housing
+        # One origin per corner sensor, (1,2,1): the per-arena terms stay (K,2,1), not (K,2,128).
+        self._corner_ox = poses[None, :, 0:1].astype(F32)
+        self._corner_oy = poses[None, :, 1:2].astype(F32)
+        self._corner_dx = self._corner_dx.astype(F32)
+        self._corner_dy = self._corner_dy.astype(F32)
+        self._beam_angles = world.BEAM_ANGLES_RAD.astype(F32)
+        self._housings = [(float(h[0]), float(h[1])) for h in world.HOUSING_CENTRES]
 
-    def scan(self, robot: FloatArray, can: FloatArray) -> FloatArray:
+    def scan(self, robot: FloatArray, can: FloatArray) -> npt.NDArray[np.float32]:
         k = robot.shape[0]
-        out = np.empty((k, world.NUM_SENSORS, world.NUM_BEAMS))
+        robot = robot.astype(F32)
+        can = can.astype(F32)
+        out = np.empty((k, world.NUM_SENSORS, world.NUM_BEAMS), dtype=F32)
         # Sensor 0, the robot's lidar: walls, both housings, the can (not the robot itself).
         yaw = robot[:, 2:3]
         ox = robot[:, 0:1] + world.ROBOT_LIDAR_OFFSET_M * np.cos(yaw)
         oy = robot[:, 1:2] + world.ROBOT_LIDAR_OFFSET_M * np.sin(yaw)
-        ang = yaw + world.BEAM_ANGLES_RAD
+        ang = yaw + self._beam_angles
         dx, dy = np.cos(ang), np.sin(ang)
         t = ray_rectangle_inside(ox, oy, dx, dy, self._hx, self._hy)
-        for h in world.HOUSING_CENTRES:
-            t = np.minimum(t, ray_circle(ox, oy, dx, dy, h[0], h[1], self._housing_r))
+        for hx, hy in self._housings:
+            t = np.minimum(t, ray_circle(ox, oy, dx, dy, hx, hy, self._housing_r))
         t = np.minimum(t, ray_circle(ox, oy, dx, dy, can[:, 0:1], can[:, 1:2], self._can_r))
         out[:, 0] = t
         # Sensors 1 and 2, the corners: the static part, the can and the base.
-        cox, coy = self._corner_ox[None], self._corner_oy[None]
+        cox, coy = self._corner_ox, self._corner_oy
         cdx, cdy = self._corner_dx[None], self._corner_dy[None]
         tc = ray_circle(
             cox, coy, cdx, cdy, can[:, 0, None, None], can[:, 1, None, None], self._can_r

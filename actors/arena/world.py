@@ -17,7 +17,7 @@ function is batched over a leading axis of K arenas and pure numpy.
 from __future__ import annotations
 
 import math
-from typing import Final, Protocol
+from typing import Any, Final, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -192,10 +192,10 @@ def robot_corners(robot: FloatArray) -> FloatArray:
     return np.stack([x, y], axis=2)
 
 
-def ranges_to_readings(t: FloatArray) -> npt.NDArray[np.float32]:
+def ranges_to_readings(t: npt.NDArray[np.floating[Any]]) -> npt.NDArray[np.float32]:
     """Raw hit distances (inf where no hit) to sensor readings: 0 outside [0.02, 5.6] m."""
     ok = (t >= MIN_RANGE_M) & (t <= MAX_RANGE_M)
-    return np.where(ok, t, NO_ECHO).astype(np.float32)
+    return np.where(ok, t, NO_ECHO).astype(np.float32, copy=False)
 
 
 def sample_uniform_states(rng: np.random.Generator, n: int) -> tuple[FloatArray, FloatArray]:
@@ -219,7 +219,7 @@ def sample_uniform_states(rng: np.random.Generator, n: int) -> tuple[FloatArray,
 class Backend(Protocol):
     """The two questions a backend answers for this world, batched over K arenas."""
 
-    def scan(self, robot: FloatArray, can: FloatArray) -> FloatArray:
+    def scan(self, robot: FloatArray, can: FloatArray) -> npt.NDArray[np.floating[Any]]:
         """(K,3,128) distance along each beam to the first hit, ``inf`` where nothing is hit.
 
         Sensor 0 (the robot's) ignores the robot itself; the corner sensors see the base. Every
