@@ -3,8 +3,8 @@
 A scripted controller that knows the true poses: choose the grip pose (the can on the grip spot,
 a heading on the start's 10-degree lattice, collision-free), turn to its heading, then slide and
 drive on the 6 cm lattice and grip. It is greedy, not a planner: it cannot yet steer round the can
-when the can stands between it and the grip pose, so it may miss a rare start (1 in 300 with seed 2024);
-every other start is fetched within 100 steps, most in well under 60.
+when the can stands between it and the grip pose, so it may miss a rare start (1 in 300 with seed
+2024); every other start is fetched within 100 steps, most in well under 60.
 """
 
 from __future__ import annotations
