@@ -329,8 +329,9 @@ def evaluate(
 
     ``policy``: a weights path, ``models.weights.LoadedWeights``, a torch module called as
     ``net(scans, present) -> (B, 7)`` (acted on greedily), a function returning actions, or
-    ``"random"`` (uniform actions from ``seed``). ``arena`` defaults to the arena's defaults with
-    every fault probability at 0, so that only ``sensors`` decides what is missing.
+    ``"random"`` (uniform actions from ``seed``). ``arena`` (default: the arena's defaults) sets
+    the rules, time limit and grip tolerance; its fault probabilities are set to 0 whatever they
+    were, so that only ``sensors`` decides what is missing.
     """
     from fusion.config import ArenaConfig
 
@@ -338,8 +339,14 @@ def evaluate(
     mask = sensor_mask(sensors)
     act, meta = resolve_policy(policy, device=device, seed=seed)
     random_policy = meta["policy_kind"] == "random"
-    cfg = arena or ArenaConfig(
-        backend="vector", sensor_offline_episode_p=0.0, sensor_offline_step_p=0.0, ray_dropout_p=0.0
+    # The fault model is always off: the sensor set alone decides what is missing.
+    cfg = (arena or ArenaConfig()).model_copy(
+        update={
+            "backend": "vector",
+            "sensor_offline_episode_p": 0.0,
+            "sensor_offline_step_p": 0.0,
+            "ray_dropout_p": 0.0,
+        }
     )
     n = len(configs)
     env = _make_vector_env(n, cfg, seed)
@@ -385,6 +392,7 @@ def evaluate(
             "configs_sha256": configs_digest(configs),
             "sensor_mask": list(mask),
             "max_episode_steps": cfg.max_episode_steps,
+            "grip_tolerance_m": cfg.grip_tolerance_m,
         }
     )
     label = (

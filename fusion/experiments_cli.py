@@ -62,10 +62,18 @@ def eval_command(
         bool, typer.Option("--skip-existing", help="Skip a sensor set whose record exists.")
     ] = False,
     device: Annotated[str, typer.Option("--device", help="torch device.")] = "cpu",
+    config: ConfigOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
-    """Run a policy greedily from the fixed start configurations (Sec. V-B)."""
+    """Run a policy greedily from the fixed start configurations (Sec. V-B).
+
+    The arena's rules come from the settings ([arena] of --config, FUSION_ARENA__*); its
+    fault model is off, so only --sensors decides which sensors are missing.
+    """
     from actors.evaluation import SENSOR_SETS, EvalError, evaluate, load_configs
+    from fusion.cli import settings_or_exit
+
+    arena = settings_or_exit(config).arena
 
     sets = list(SENSOR_SETS) if sensors == "each" else [x.strip() for x in sensors.split(",")]
     model = label or ("random" if policy == "random" else Path(policy).stem)
@@ -88,7 +96,9 @@ def eval_command(
                 typer.echo(f"{dest} exists: skipped", err=True)
                 records.append(json.loads(dest.read_text()))
                 continue
-            result = evaluate(policy, configs=cfgs, sensors=sensor_set, seed=seed, device=device)
+            result = evaluate(
+                policy, configs=cfgs, sensors=sensor_set, seed=seed, arena=arena, device=device
+            )
             result.meta["model"] = model
             result.meta["command"] = _eval_line(policy, sensor_set, episodes, configs, seed, label)
             record = result.to_dict()

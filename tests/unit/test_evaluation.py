@@ -297,3 +297,18 @@ def test_eval_cli_each_sensor_set_into_a_folder(fake_arena: None, tmp_path: Any)
     assert records[1]["command"] == f"fusion eval random --sensors robot --configs {cfg_file}"
     both = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "x.json")])
     assert both.exit_code == 2 and "--out-dir" in both.output
+
+
+def test_arena_fault_model_is_off_in_evaluation() -> None:
+    from fusion.config import ArenaConfig
+
+    seen: list[np.ndarray] = []
+
+    def record(scans: np.ndarray, present: np.ndarray) -> np.ndarray:
+        seen.append(present.copy())
+        return np.full(len(scans), 6)
+
+    faulty = ArenaConfig(sensor_offline_episode_p=1.0, ray_dropout_p=0.5)
+    res = ev.evaluate(record, configs=ev.load_configs()[:3], arena=faulty)
+    assert all(p.all() for p in seen)  # sensors="all": every sensor present despite p = 1
+    assert res.meta["grip_tolerance_m"] == faulty.grip_tolerance_m
