@@ -171,12 +171,12 @@ def _train_with_progress(settings: Settings, *, run_dir: Path) -> int:
         f"training ended ({result.reason}) after {result.wall_s:.0f} s: "
         f"{result.learner_steps:,} updates, {result.env_steps:,} env steps"
     )
-    if result.reason == "interrupted":
-        return 130
     from fusion.summary import finish_run
 
-    finish_run(settings, result, run_dir=run_dir, console=console)
-    return 0
+    interrupted = result.reason == "interrupted"
+    # Interrupted: write what there is (summary, plot) but skip the evaluation, to exit soon.
+    finish_run(settings, result, run_dir=run_dir, console=console, evaluate=not interrupted)
+    return 130 if interrupted else 0
 
 
 def _figures(s: Any) -> str:

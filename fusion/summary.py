@@ -120,12 +120,13 @@ def write_plot(
 
 
 def finish_run(
-    settings: Settings, result: RunResult, *, run_dir: Path, console: Any
+    settings: Settings, result: RunResult, *, run_dir: Path, console: Any, evaluate: bool = True
 ) -> dict[str, Any]:
-    """Evaluate (unless ``cluster.evaluate`` is off), write ``summary.json`` and the plot."""
+    """Evaluate (unless ``cluster.evaluate`` or ``evaluate`` is off), write ``summary.json``
+    and the plot."""
     evaluation: dict[str, Any] | None = None
     t0 = time.monotonic()
-    if settings.cluster.evaluate:
+    if settings.cluster.evaluate and evaluate:
         if result.policy_path is None:
             console.print("[yellow]no weights were received from the learner: no evaluation[/]")
         else:

@@ -17,7 +17,7 @@ from fusion.config.base import RoleConfig
 # 2-core development machine: see docs/training.md for the measured wall time and returns.
 LOCAL_PRESET: dict[str, dict[str, Any]] = {
     "learner": {
-        "total_updates": 20_000,
+        "total_updates": 30_000,
         "publish_period_updates": 100,
         "checkpoint_period_s": 30.0,
         # One torch thread: on 2 busy cores two intra-op threads ran 20x slower (OpenMP spinning).

@@ -281,6 +281,9 @@ def test_sigterm_stops_every_child_cleanly(cluster: Cluster) -> None:
     assert list((cluster.run_dir / "snapshots").glob("*")), "the replay wrote no snapshot"
     text = cluster.log()
     assert "stopped learner (exit 0)" in text and "stopped replay (exit 0)" in text
+    summary = json.loads((cluster.run_dir / "summary.json").read_text())
+    assert summary["ended_by"] == "interrupted" and summary["evaluation"] is None
+    assert summary["learner_steps"] > 0 and summary["env_steps"] > 0
 
 
 # ------------------------------------------------------------------ fake roles: the budget end
@@ -364,3 +367,29 @@ def test_a_configuration_error_in_a_child_ends_the_run_at_once(tmp_path: Path) -
     with pytest.raises(ClusterError, match=r"replay exited 2[\s\S]*replay.x: bad"):
         run_local(settings, run_dir=tmp_path / "run", commands=BadReplay)
     assert time.monotonic() - t0 < 30  # no backoff loop, and the sleepers were stopped
+
+
+def test_the_final_evaluation_compares_policy_and_random_on_the_same_starts(tmp_path: Path) -> None:
+    from rich.console import Console
+
+    from fusion.summary import finish_run
+    from fusion.supervisor import RunResult
+    from models import make_q_network
+    from models import weights as model_weights
+
+    policy = tmp_path / "policy.safetensors"
+    net = make_q_network("late-acc")
+    model_weights.save(policy, net, architecture="late-acc", version=1, learner_step=0)
+    settings = load_settings(None, {"cluster": {"eval_episodes": 4}})
+    result = RunResult(
+        reason="budget", wall_s=1.0, learner_steps=0, env_steps=0, restarts={}, exit_codes={},
+        policy_path=policy, stats_path=tmp_path / "stats.jsonl", endpoint="tcp/127.0.0.1:1",
+    )  # fmt: skip
+    console = Console(record=True, width=200)
+    summary = finish_run(settings, result, run_dir=tmp_path, console=console)
+    evaluation = summary["evaluation"]
+    assert evaluation["episodes"] == 4
+    for name in ("policy", "random"):
+        assert len(evaluation[name]["returns"]) == 4
+        assert isinstance(evaluation[name]["mean_return"], float)
+    assert "mean return on 4 fixed starts" in console.export_text()

@@ -414,3 +414,37 @@ def test_stop_children_hurries_when_asked(tmp_path: Path) -> None:
     codes = stop_children([stubborn], timeout_s=60, hurry=lambda: time.monotonic() - t0 > 0.3)
     assert codes["stubborn"] == -signal.SIGKILL
     assert time.monotonic() - t0 < 5  # not the 60 s
+
+
+# ---------------------------------------------------------------- summary
+
+
+def test_finish_run_writes_summary_and_plot_from_the_recorded_stats(tmp_path: Path) -> None:
+    from rich.console import Console
+
+    from fusion.summary import finish_run
+    from fusion.supervisor import RunResult
+
+    stats = tmp_path / "stats.jsonl"
+    with stats.open("w") as f:
+        for i in range(1, 11):
+            rec = {"role": "learner", "time_s": 100.0 + i, "learner/learner_steps": 50 * i}
+            rec.update({"learner/loss": 0.1 / i, "learner/avg_max_q": -0.1 * i})
+            f.write(json.dumps(rec) + "\n")
+            f.write(
+                json.dumps({"role": "actor", "time_s": 100.0 + i, "actor/env_steps": 400 * i})
+                + "\n"
+            )
+    result = RunResult(
+        reason="budget", wall_s=20.0, learner_steps=500, env_steps=4000, restarts={"actor-0": 1},
+        exit_codes={}, policy_path=None, stats_path=stats, endpoint="tcp/127.0.0.1:1",
+    )  # fmt: skip
+    console = Console(record=True, width=200)
+    summary = finish_run(Settings(), result, run_dir=tmp_path, console=console, evaluate=False)
+    written = json.loads((tmp_path / "summary.json").read_text())
+    assert written == summary
+    assert written["updates_per_s"] == pytest.approx(500 / 9, abs=0.01)  # first to last: 9 s
+    assert written["env_steps_per_s"] == pytest.approx(4000 / 9, abs=0.01)
+    assert written["restarts"] == {"actor-0": 1}
+    assert written["evaluation"] is None
+    assert (tmp_path / "plots" / "training.png").stat().st_size > 1000
