@@ -50,3 +50,22 @@ def test_bench_env_json_is_one_object() -> None:
     assert cases >= {("pybullet", 1), ("vector", 1), ("vector", 16), ("vector", 64)}
     assert all(r["env_steps_per_cpu_s"] > 0 for r in doc["results"])
     assert len(doc["cpus"]) == 1
+
+
+@pytest.mark.integration
+def test_render_greedy_on_a_weights_file(tmp_path: Path) -> None:
+    models = pytest.importorskip("models")
+    from models import weights
+
+    path = tmp_path / "w.safetensors"
+    weights.save(path, models.make_q_network("single"), architecture="single", version=3,
+                 learner_step=0)
+    result = CliRunner().invoke(
+        app,
+        ["render", "--out", str(tmp_path / "r"), "--weights", str(path)],
+        env={"FUSION_ARENA__MAX_EPISODE_STEPS": "5"},
+    )
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "r" / "episode.gif").is_file()
+    bad = CliRunner().invoke(app, ["render", "--weights", str(tmp_path / "missing")])
+    assert bad.exit_code == 2 and "cannot load weights" in bad.output
