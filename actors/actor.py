@@ -239,6 +239,30 @@ def _pace(due_s: float, stop: threading.Event, max_debt_s: float = 1.0) -> float
     return max(due_s, now - max_debt_s)
 
 
+def _role_of(keys: Any, key: str) -> str | None:
+    try:
+        return str(keys.parse_role_id(key)[0])
+    except ValueError:
+        return None
+
+
+def _wait_for_replay(session: Any, keys: Any, timeout_s: float, stop: threading.Event) -> bool:
+    """Wait until some replay holds its liveliness token (``alive/replay/<id>``), at most
+    ``timeout_s``: a put with no subscriber is lost, even with congestion control BLOCK."""
+    deadline = time.monotonic() + timeout_s
+    while not stop.is_set():
+        remaining = deadline - time.monotonic()
+        for reply in session.liveliness().get(
+            keys.alive_all, timeout=max(min(remaining, 1.0), 0.1)
+        ):
+            if reply.ok is not None and _role_of(keys, str(reply.ok.key_expr)) == "replay":
+                return True
+        if remaining <= 0:
+            return False
+        stop.wait(min(0.25, remaining))
+    return False
+
+
 def _install_signal_handlers(stop: threading.Event) -> None:
     """SIGTERM/SIGINT set ``stop``: the loop ends after its step and flushes its experience."""
     if threading.current_thread() is threading.main_thread():
@@ -297,6 +321,8 @@ def run_actor(
             queue_size=cfg.insert_queue,
             put_timeout_s=cfg.insert_timeout_s,
         )
+        if not _wait_for_replay(session, keys, cfg.replay_wait_s, stop):
+            log.warning("no replay alive after %.1f s: experience may be lost", cfg.replay_wait_s)
         client: WeightsClient | None = None
         if cfg.weights_path:
             policy.load(

@@ -42,6 +42,12 @@ class ActorConfig(RoleConfig):
         ge=0,
         description="How long a new actor waits for weights/latest before acting randomly.",
     )
+    replay_wait_s: float = Field(
+        10.0,
+        ge=0,
+        description="How long to wait for a replay's liveliness token before acting: experience "
+        "put while no replay subscribes is lost.",
+    )
     weights_poll_s: float = Field(5.0, gt=0, description="Fallback poll of weights/latest.")
     publish_batch: int = Field(256, ge=1, description="Transitions per experience message.")
     insert_queue: int = Field(64, ge=1, description="Messages queued before back-pressure.")

@@ -258,3 +258,29 @@ def test_pace_sleeps_until_due_and_forgives_long_stalls() -> None:
     t0 = time.monotonic()
     _pace(time.monotonic() + 5.0, stop)
     assert time.monotonic() - t0 < 1.0
+
+
+def test_wait_for_replay_looks_for_a_replay_token() -> None:
+    import threading
+
+    from actors.actor import _wait_for_replay
+
+    class Live:
+        def __init__(self, keys: list[str]) -> None:
+            self.keys = keys
+
+        def get(self, key: str, timeout: float) -> list[Any]:
+            return [type("R", (), {"ok": type("S", (), {"key_expr": k})()})() for k in self.keys]
+
+    class Sess:
+        def __init__(self, keys: list[str]) -> None:
+            self._live = Live(keys)
+
+        def liveliness(self) -> Live:
+            return self._live
+
+    keys = Keys("t")
+    stop = threading.Event()
+    with_replay = Sess([keys.alive("actor", "actor-1"), "odd/key", keys.alive("replay", "replay")])
+    assert _wait_for_replay(with_replay, keys, 5.0, stop)
+    assert not _wait_for_replay(Sess([keys.alive("learner", "learner")]), keys, 0.2, stop)
