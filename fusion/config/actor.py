@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from fusion.config.base import RoleConfig
+from fusion.config.learner import ARCHITECTURES
 
 
 class ActorConfig(RoleConfig):
@@ -62,6 +63,13 @@ class ActorConfig(RoleConfig):
         None, ge=1, description="Stop after this many env steps (None: run until stopped)."
     )
     seed: int = Field(0, description="Base seed; each actor adds its index.")
+
+    @field_validator("architecture")
+    @classmethod
+    def _known_architecture(cls, v: str | None) -> str | None:
+        if v is not None and v not in ARCHITECTURES:
+            raise ValueError(f"unknown architecture {v!r}; known: {', '.join(ARCHITECTURES)}")
+        return v
 
     @model_validator(mode="after")
     def _epsilon_order(self) -> ActorConfig:

@@ -284,3 +284,14 @@ def test_wait_for_replay_looks_for_a_replay_token() -> None:
     with_replay = Sess([keys.alive("actor", "actor-1"), "odd/key", keys.alive("replay", "replay")])
     assert _wait_for_replay(with_replay, keys, 5.0, stop)
     assert not _wait_for_replay(Sess([keys.alive("learner", "learner")]), keys, 0.2, stop)
+
+
+def test_actor_config_names_bad_fields() -> None:
+    from fusion.config import ConfigError, load_settings
+
+    with pytest.raises(ConfigError, match="actor.architecture"):
+        load_settings(overrides={"actor": {"architecture": "nope"}})
+    with pytest.raises(ConfigError, match="epsilon_end"):
+        load_settings(overrides={"actor": {"epsilon_end": 0.5, "epsilon_start": 0.2}})
+    with pytest.raises(ConfigError, match="actor.policy"):
+        load_settings(overrides={"actor": {"policy": "softmax"}})
