@@ -269,3 +269,17 @@ def test_render_rgb_array() -> None:
     assert frame is not None and frame.dtype == np.uint8 and frame.ndim == 3
     assert frame.shape[2] == 3 and frame.shape[1] > frame.shape[0]
     e.close()
+
+
+def test_importing_actors_pulls_neither_zenoh_nor_pybullet() -> None:
+    """DESIGN.md: the arena does not import zenoh; pybullet loads only with its backend."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, actors, gymnasium as gym; gym.make('fusion/SearchPick-v0', backend='vector');"
+        "print(sorted(m for m in ('zenoh', 'pybullet', 'torch') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
