@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import functools
 import json
 import queue
 import threading
@@ -202,7 +203,8 @@ class Sampler:
                 self._session.get(
                     self._selector,
                     zenoh.handlers.Callback(
-                        lambda r, s=state: self._on_reply(s, r), lambda s=state: self._on_done(s)
+                        functools.partial(self._on_reply, state),
+                        functools.partial(self._on_done, state),
                     ),
                     consolidation=zenoh.ConsolidationMode.NONE,
                     timeout=self.timeout_s,

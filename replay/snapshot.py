@@ -146,8 +146,9 @@ def _read_into(path: Path, out: np.ndarray) -> None:
             raise SnapshotError(f"{path} holds Python objects; refusing to load it")
         if tuple(shape) != out.shape or dtype != out.dtype or fortran:
             raise SnapshotError(f"{path}: {shape} {dtype}, expected {out.shape} {out.dtype}")
-        view = memoryview(out.reshape(-1).view(np.uint8))
-        got = f.readinto(view)
+        if not out.flags.c_contiguous:  # reshape would copy, and we would read into the copy
+            raise SnapshotError(f"{path}: target array is not contiguous")
+        got = f.readinto(memoryview(out.reshape(-1).view(np.uint8)))  # type: ignore[arg-type]
         if got != out.nbytes:
             raise SnapshotError(f"{path} is truncated: {got} of {out.nbytes} bytes")
 

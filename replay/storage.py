@@ -91,7 +91,9 @@ class Storage:
         self.row_last_ref = np.full(rows, -1, dtype=np.int64)
         self.obs_row = np.zeros(capacity, dtype=np.int32)
         self.next_row = np.zeros(capacity, dtype=np.int32)
-        self.fields = {name: np.zeros(capacity, dtype=dt) for name, dt in TRANSITION_FIELDS}
+        self.fields: dict[str, np.ndarray] = {
+            name: np.zeros(capacity, dtype=dt) for name, dt in TRANSITION_FIELDS
+        }
         self.head = 0
         self.tail = 0
         self.rows_allocated = 0
