@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import threading
+import time
+
 import numpy as np
 import pytest
 from pydantic import ValidationError
 
 from fusion.config import ReplayConfig
-from replay.sampling import RateLimiter, UniformSampler
+from fusion.wire import Header, Transitions
+from replay.sampling import Admission, RateLimiter, UniformSampler
+from replay.table import Table
 
 
 def test_uniform_sampler_covers_every_offset_evenly() -> None:
@@ -72,3 +77,54 @@ def test_config_rejects_deadlocking_settings_naming_the_values() -> None:
         capacity=10, min_size_to_sample=4, samples_per_insert=8, samples_per_insert_tolerance=8
     )
     assert ok.obs_rows == 12
+
+
+def _table(**kw: object) -> Table:
+    return Table(ReplayConfig(**{"capacity": 1000, "min_size_to_sample": 10, **kw}))
+
+
+def _header(sender: str, seq: int, n: int = 4) -> Header:
+    return Header(kind=1, sender=sender, seq=seq, count=n, sensors=3, beams=128)
+
+
+def test_table_counts_lost_duplicate_late_and_restarted_batches() -> None:
+    table = _table()
+    for seq in (0, 1, 4, 4, 3, 5):  # 2 and 3 missing, 4 repeated, 3 arrives late
+        table.insert(_header("a", seq), Transitions.empty(4))
+    track = table.senders["a"]
+    assert (track.lost_batches, track.duplicate_batches, track.late_batches) == (1, 1, 1)
+    assert table.counters.rejects == {"duplicate": 1}
+    assert table.storage.size == 5 * 4
+    table.insert(_header("a", 0), Transitions.empty(4))  # the actor process restarted
+    assert (track.restarts, track.lost_batches) == (1, 1)
+    table.insert(_header("a", 1), Transitions.empty(4))
+    assert track.lost_batches == 1
+
+
+def test_a_waiting_sample_is_served_when_inserts_arrive_and_refused_otherwise() -> None:
+    table = _table()
+    refused = table.sample(8, wait_s=0.05)
+    assert isinstance(refused, Admission) and refused.reason == "not_ready"
+    assert table.counters.refused_queries == {"not_ready": 1}
+
+    def feed() -> None:
+        time.sleep(0.1)
+        table.insert(_header("a", 0, 16), Transitions.empty(16))
+
+    feeder = threading.Thread(target=feed)
+    feeder.start()
+    t0 = time.monotonic()
+    got = table.sample(8, wait_s=5.0)
+    feeder.join()
+    assert isinstance(got, Transitions) and len(got) == 8
+    assert time.monotonic() - t0 < 2.0
+    assert table.counters.sampled_transitions == 8
+
+
+def test_table_rate_limited_reply_names_the_ratio() -> None:
+    table = _table(samples_per_insert=1.0, samples_per_insert_tolerance=8)
+    table.insert(_header("a", 0, 10), Transitions.empty(10))
+    assert isinstance(table.sample(8, wait_s=0.0), Transitions)
+    refused = table.sample(8, wait_s=0.05)
+    assert isinstance(refused, Admission) and refused.reason == "rate_limited"
+    assert "samples_per_insert 1.0" in refused.detail
