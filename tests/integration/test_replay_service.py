@@ -26,6 +26,7 @@ from fusion.keys import Keys
 from fusion.session import open_session
 from fusion.wire import KIND_EXPERIENCE, Transitions, encode
 from replay.client import InfoTimeout, Inserter, Sampler, info
+from replay.snapshot import complete_snapshots
 
 pytestmark = pytest.mark.integration
 
@@ -290,3 +291,22 @@ def test_settings_that_could_deadlock_or_lose_a_snapshot_fail_at_start(tmp_path:
     )
     assert other.returncode == 2
     assert "capacity=100 (table: 200)" in other.stderr
+
+
+def test_sigterm_writes_a_final_snapshot_that_the_next_start_restores(
+    router_endpoint: str, tmp_path: Path
+) -> None:
+    snap = tmp_path / "snapshots"
+    args = ("--capacity", "20000", "--min-size", "100", "--snapshot-dir", str(snap))
+    with open_session(ZenohConfig(run=RUN, connect=(router_endpoint,))) as session:
+        with replay_process(router_endpoint, *args) as proc:
+            wait_for(lambda: try_info(session), 30, "the replay")
+            assert publisher(router_endpoint, "a0", 10, 0).wait(60) == 0
+            wait_for(lambda: (r := try_info(session)) and r["replay/size"] == 640, 20, "640 stored")
+            assert not complete_snapshots(snap)  # the period (300 s) has not come yet
+            proc.terminate()
+            assert proc.wait(30) == 0
+        assert [p.name for p in complete_snapshots(snap)] == [f"snapshot-{640:016d}"]
+        with replay_process(router_endpoint, *args):
+            rec = wait_for(lambda: try_info(session), 30, "the restarted replay")
+            assert rec["replay/size"] == 640
