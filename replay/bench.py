@@ -230,6 +230,12 @@ def run_bench(
             result["sample_batch_size"] = 32
             result["sample_batches_per_fetch"] = batches_per_fetch
             _log(f"sampling {result['sample_batches_per_s']:.0f} batches/s")
+            # (3b) both at once, as in training: one publisher streams while the learner samples
+            result.update(_mixed(session, endpoint, sample_s, batches_per_fetch))
+            _log(
+                f"mixed: {result['mixed_sample_batches_per_s']:.0f} batches/s while ingesting "
+                f"{result['mixed_ingest_transitions_per_s']:.0f} transitions/s"
+            )
             # (4) snapshot on SIGTERM, (5) restore in a new process
             t0 = time.perf_counter()
             replay.send_signal(signal.SIGTERM)
@@ -265,6 +271,43 @@ def run_bench(
         "memory": result.get("resident_bytes_per_transition", 1e9) <= 1_000,
     }
     return result
+
+
+def _mixed(
+    session: Any, endpoint: str, sample_s: float, batches_per_fetch: int
+) -> dict[str, float]:
+    from replay.client import Sampler
+
+    messages = int(200_000 * sample_s / BATCH)  # more than one publisher sends in sample_s
+    pub = subprocess.Popen(
+        [sys.executable, "-c", PUBLISHER, endpoint, "bench-mixed", str(messages), "7"], env=_env()
+    )
+    try:
+        start = _info(session)["replay/inserted_transitions"]
+        while _info(session)["replay/inserted_transitions"] == start:  # the publisher is up
+            time.sleep(0.1)
+        with Sampler(
+            session,
+            Keys(RUN),
+            batch_size=32,
+            batches_per_fetch=batches_per_fetch,
+            prefetch=4,
+            timeout_s=10.0,
+        ) as sampler:
+            before = _info(session)["replay/inserted_transitions"]
+            n, t0 = 0, time.perf_counter()
+            while time.perf_counter() - t0 < sample_s:
+                sampler.sample()
+                n += 1
+            dt = time.perf_counter() - t0
+            after = _info(session)["replay/inserted_transitions"]
+    finally:
+        pub.kill()
+        pub.wait(30)
+    return {
+        "mixed_sample_batches_per_s": n / dt,
+        "mixed_ingest_transitions_per_s": (after - before) / dt,
+    }
 
 
 def _slope(points: list[tuple[float, int]], total: int) -> float:
