@@ -100,7 +100,8 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
         finally:
             stop.set()
             subscriber.undeclare()
-            _drain(inbox, table, keys, timeout_s=0.0)  # what was already received is kept
+            while _drain(inbox, table, keys, timeout_s=0.0):  # what was received is kept
+                pass
             if cfg.snapshot_dir and table.storage.tail != last_snapshot_tail:
                 _snapshot(table, cfg, status)
             worker.join(timeout=cfg.sample_wait_s + 1.0)
@@ -150,18 +151,26 @@ def _enqueue(
 
 def _drain(
     inbox: queue.Queue[tuple[str, bytes]], table: Table, keys: Keys, *, timeout_s: float
-) -> None:
-    """Decode, validate and insert every queued message (waiting ``timeout_s`` for the first)."""
+) -> int:
+    """Decode, validate and insert queued messages (waiting ``timeout_s`` for the first).
+
+    At most one queue's worth per call: under steady back-pressure the queue never empties,
+    and the loop must still get back to its stats and snapshots.
+    """
     try:
         item = inbox.get(timeout=timeout_s) if timeout_s > 0 else inbox.get_nowait()
     except queue.Empty:
-        return
+        return 0
+    done = 0
     while True:
         _ingest(table, keys, *item)
+        done += 1
+        if done >= inbox.maxsize:
+            return done
         try:
             item = inbox.get_nowait()
         except queue.Empty:
-            return
+            return done
 
 
 def _ingest(table: Table, keys: Keys, key: str, payload: bytes) -> None:
