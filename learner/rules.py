@@ -222,9 +222,21 @@ def _grad_norm(optimizer: torch.optim.Optimizer) -> torch.Tensor:
 
 @torch.no_grad()
 def soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:
-    """Polyak step theta_bar <- theta_bar + tau (theta - theta_bar), in place (one foreach op)."""
+    """Polyak step theta_bar <- theta_bar + tau (theta - theta_bar), in place.
+
+    Where both networks' parameters live in one flat buffer (:func:`pack_parameters`; the
+    target is packed here on first use) this is one ``lerp_`` over 272k floats; otherwise one
+    ``_foreach_lerp_`` over the parameter list.
+    """
     if not 0.0 < tau <= 1.0:
         raise ValueError(f"soft_update: tau must lie in (0, 1], got {tau}")
+    t_flat = _packed(target)
+    if t_flat is None:
+        t_flat = pack_parameters(target)
+    o_flat = _packed(online)
+    if o_flat is not None and o_flat.shape == t_flat.shape:
+        t_flat.lerp_(o_flat, tau)
+        return
     t_params = list(target.parameters())
     o_params = list(online.parameters())
     if len(t_params) != len(o_params):
@@ -234,14 +246,140 @@ def soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:
 
 @torch.no_grad()
 def hard_update(target: nn.Module, online: nn.Module) -> None:
-    """Copy the online weights into the target (the every-N-updates schedule)."""
+    """Copy the online weights into the target (the every-N-updates schedule), in place."""
     target.load_state_dict(online.state_dict())
 
 
+_FLAT_ATTR = "_fusion_flat_params"
+_SQUARE_AVG_FLOOR = 1e-30  # a normal float32 (> 1.2e-38); its sqrt (1e-15) is << RMSPROP_EPS
+
+
+@torch.no_grad()
+def pack_parameters(net: nn.Module) -> torch.Tensor:
+    """Move ``net``'s parameters into one contiguous buffer (values unchanged); return it.
+
+    Every parameter becomes a view of the buffer, so a whole-network operation (optimiser
+    step, soft update, zeroing, gradient norm) is one kernel instead of one per tensor: on a
+    2-core CPU that saves ~0.5 ms of a ~3 ms update (docs/models.md). Moving the network
+    afterwards (``net.to``) undoes the packing; :func:`_packed` notices that.
+    """
+    params = [p for p in net.parameters()]
+    if not params:
+        raise ValueError("pack_parameters: the network has no parameters")
+    first = params[0]
+    flat = torch.empty(sum(p.numel() for p in params), dtype=first.dtype, device=first.device)
+    offset = 0
+    for p in params:
+        n = p.numel()
+        flat[offset : offset + n].copy_(p.reshape(-1))
+        p.data = flat[offset : offset + n].view_as(p)
+        offset += n
+    setattr(net, _FLAT_ATTR, flat)
+    return flat
+
+
+def _packed(net: nn.Module) -> torch.Tensor | None:
+    """The flat buffer of a packed network, or None if it was never packed or was moved."""
+    flat = getattr(net, _FLAT_ATTR, None)
+    if flat is None:
+        return None
+    params = list(net.parameters())
+    first, last = params[0], params[-1]
+    end = flat.data_ptr() + (flat.numel() - last.numel()) * flat.element_size()
+    if first.data_ptr() != flat.data_ptr() or last.data_ptr() != end:
+        return None
+    return flat
+
+
+class FlatRMSprop(torch.optim.RMSprop):
+    """``torch.optim.RMSprop`` over ONE flat tensor holding all parameters of a network.
+
+    Made by :func:`make_optimizer`. The network's parameters and gradients are views of two
+    flat buffers, so a step is five elementwise kernels on 272k floats (about 0.13 ms here)
+    instead of ~45 small ones (about 0.6 ms). The state dict has torch's RMSprop layout (one
+    parameter), so checkpoints load into either class.
+    """
+
+    def __init__(self, net: nn.Module, *, lr: float, alpha: float, eps: float) -> None:
+        flat = _packed(net)
+        if flat is None:
+            flat = pack_parameters(net)
+        self._params = list(net.parameters())
+        self._flat = nn.Parameter(flat)  # shares flat's storage
+        self._flat.grad = torch.zeros_like(flat)
+        self._denom = torch.empty_like(flat)  # reused every step: no 1 MB allocation
+        self._views: list[tuple[torch.Tensor, int]] = []
+        self._attach_grads()
+        super().__init__([self._flat], lr=lr, alpha=alpha, eps=eps, foreach=False)
+
+    def _attach_grads(self) -> None:
+        grad = self._flat.grad
+        offset = 0
+        for p in self._params:
+            n = p.numel()
+            view = grad[offset : offset + n].view_as(p)
+            if p.grad is not None and p.grad.data_ptr() != view.data_ptr():
+                view.copy_(p.grad)  # a gradient made elsewhere (set_to_none): keep it
+            p.grad = view
+            offset += n
+
+    def _check(self) -> None:
+        flat = self._flat
+        if self._params[0].data_ptr() != flat.data_ptr():
+            raise RuntimeError(
+                "FlatRMSprop: the network's parameters moved after make_optimizer "
+                "(net.to(...) or load_state_dict(assign=True)); make the optimizer afterwards"
+            )
+        grad = flat.grad
+        if grad is None:
+            raise RuntimeError("FlatRMSprop: the flat gradient was removed")
+        offset = 0
+        for p in self._params:
+            if p.grad is None or p.grad.data_ptr() != grad.data_ptr() + offset * 4:
+                self._attach_grads()
+                return
+            offset += p.numel()
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        """Zero the flat gradient in place (the views must stay; ``set_to_none`` is moot)."""
+        if self._flat.grad is not None:
+            self._flat.grad.zero_()
+
+    @torch.no_grad()
+    def step(self, closure: object = None) -> None:  # type: ignore[override]
+        if closure is not None:
+            raise ValueError("FlatRMSprop.step takes no closure")
+        self._check()
+        group = self.param_groups[0]
+        if group["momentum"] or group["centered"] or group["weight_decay"]:
+            super().step()
+            return
+        p, g = self._flat, self._flat.grad
+        state = self.state[p]
+        if not state:
+            state["step"] = torch.zeros((), dtype=torch.float32)
+            state["square_avg"] = torch.zeros_like(p)
+        state["step"] += 1
+        alpha, lr, eps = group["alpha"], group["lr"], group["eps"]
+        sq = state["square_avg"]
+        # The floor keeps square_avg away from exact zeros and subnormals: on this CPU
+        # (measured, 272k floats) torch's sqrt takes ~20 us on normal values but ~360 us on
+        # zeros and ~1 ms on subnormals, and a multiply on subnormals ~650 us instead of 20.
+        # Parameters whose gradient stays 0 (dead ReLUs: a quarter of late-acc's) would
+        # otherwise decay by alpha each step into that range. sqrt(1e-30) = 1e-15 << eps, so
+        # the update equals torch's RMSprop to float precision.
+        sq.mul_(alpha).addcmul_(g, g, value=1.0 - alpha).clamp_min_(_SQUARE_AVG_FLOOR)
+        denom = self._denom
+        torch.sqrt(sq, out=denom).add_(eps)
+        p.addcdiv_(g, denom, value=-lr)
+
+
 def make_optimizer(net: nn.Module, lr: float = 1e-4) -> torch.optim.RMSprop:
-    """RMSProp of Sec. V-A (lr 1e-4), TF/DIANNE-like decay; foreach kernels (fewer ops)."""
+    """RMSProp of Sec. V-A (lr 1e-4, TF/DIANNE-like decay) as a :class:`FlatRMSprop`.
+
+    Packs ``net``'s parameters into one buffer first (:func:`pack_parameters`); build the
+    optimizer after moving the network to its device.
+    """
     if not lr > 0.0:
         raise ValueError(f"make_optimizer: lr must be > 0, got {lr}")
-    return torch.optim.RMSprop(
-        net.parameters(), lr=lr, alpha=RMSPROP_ALPHA, eps=RMSPROP_EPS, foreach=True
-    )
+    return FlatRMSprop(net, lr=lr, alpha=RMSPROP_ALPHA, eps=RMSPROP_EPS)
