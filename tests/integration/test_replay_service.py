@@ -116,7 +116,9 @@ def publisher(endpoint: str, actor: str, messages: int, base: int) -> subprocess
 
 def test_several_publishers_and_a_sampler(router_endpoint: str) -> None:
     with (
-        replay_process(router_endpoint, "--capacity", "20000", "--min-size", "1000"),
+        # capacity 200k: a link window of 10k rows, more than the whole run, so no publisher
+        # that the scheduler holds back loses its episode links (exact row count below)
+        replay_process(router_endpoint, "--capacity", "200000", "--min-size", "1000"),
         open_session(ZenohConfig(run=RUN, connect=(router_endpoint,))) as session,
     ):
         wait_for(lambda: try_info(session), 30, "the replay to answer replay/info")
