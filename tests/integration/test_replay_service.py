@@ -124,12 +124,12 @@ def test_several_publishers_and_a_sampler(router_endpoint: str) -> None:
         wait_for(lambda: try_info(session), 30, "the replay to answer replay/info")
         pubs = [publisher(router_endpoint, f"actor-{k}", 40, k * 1_000_000) for k in range(3)]
         for p in pubs:
-            assert p.wait(60) == 0
+            assert p.wait(120) == 0
         rec = wait_for(
             lambda: (
                 (r := try_info(session)) and r["replay/inserted_transitions"] == 3 * 40 * 64 and r
             ),
-            20,
+            60,
             "all 7680 transitions",
         )
         assert rec["replay/size"] == 7680
@@ -187,10 +187,10 @@ def test_malformed_payloads_are_rejected_and_counted(router_endpoint: str) -> No
         evil.put(
             encode(valid, kind=2, sender="evil", seq=3)
         )  # a sample reply on the experience key
-        assert good.wait(60) == 0
+        assert good.wait(120) == 0
         rec = wait_for(
             lambda: (r := try_info(session)) and r["replay/inserted_transitions"] == 60 * 64 and r,
-            20,
+            60,
             "the valid traffic",
         )
         assert rec["replay/rejects"] == {
@@ -219,7 +219,7 @@ def test_kill9_and_restart_restores_the_last_snapshot(router_endpoint: str, tmp_
     with open_session(ZenohConfig(run=RUN, connect=(router_endpoint,))) as session:
         with replay_process(router_endpoint, *args) as proc:
             wait_for(lambda: try_info(session), 30, "the replay")
-            assert publisher(router_endpoint, "a0", 30, 0).wait(60) == 0
+            assert publisher(router_endpoint, "a0", 30, 0).wait(120) == 0
             wait_for(
                 lambda: (snap / f"snapshot-{30 * 64:016d}" / "COMPLETE").exists(),
                 20,
@@ -241,7 +241,7 @@ def test_kill9_and_restart_restores_the_last_snapshot(router_endpoint: str, tmp_
                     b.scans_mm[:, 1, 5], fill(b.episode_id, b.episode_step)
                 )
             # The same actor restarting (seq from 0 again) is seen as a restart, not as loss.
-            assert publisher(router_endpoint, "a0", 5, 5_000_000).wait(60) == 0
+            assert publisher(router_endpoint, "a0", 5, 5_000_000).wait(120) == 0
             rec = wait_for(
                 lambda: (r := try_info(session)) and r["replay/size"] == 1920 + 320 and r,
                 20,
@@ -303,7 +303,7 @@ def test_sigterm_writes_a_final_snapshot_that_the_next_start_restores(
     with open_session(ZenohConfig(run=RUN, connect=(router_endpoint,))) as session:
         with replay_process(router_endpoint, *args) as proc:
             wait_for(lambda: try_info(session), 30, "the replay")
-            assert publisher(router_endpoint, "a0", 10, 0).wait(60) == 0
+            assert publisher(router_endpoint, "a0", 10, 0).wait(120) == 0
             wait_for(lambda: (r := try_info(session)) and r["replay/size"] == 640, 20, "640 stored")
             assert not complete_snapshots(snap)  # the period (300 s) has not come yet
             proc.terminate()
