@@ -59,6 +59,29 @@ def _conv(in_ch: int, out_ch: int, groups: int = 1) -> nn.Conv1d:
     return nn.Conv1d(in_ch, out_ch, KERNEL, stride=STRIDE, padding=PADDING, groups=groups)
 
 
+def _planes(x: torch.Tensor) -> torch.Tensor:
+    """(B, C, L) -> (B, C, 1, L) in channels-last memory, the layout :func:`_run` wants."""
+    return x.unsqueeze(2).contiguous(memory_format=torch.channels_last)
+
+
+def _run(conv: nn.Conv1d, x: torch.Tensor) -> torch.Tensor:
+    """Apply a Conv1d's parameters as a 2-D convolution on channels-last (B, C, 1, L) input.
+
+    Measured here (2 threads, ``docs/models.md``): oneDNN's 1-D / NCHW path is 25% slower at
+    batch 32 and, for the grouped convolutions, 4-5x slower at batch 256 than the same
+    convolution as (1, 5) kernels on channels-last tensors. The parameters keep the Conv1d
+    layout (out, in, 5), so weights files and the state dict do not depend on this.
+    """
+    return F.conv2d(
+        x,
+        conv.weight.unsqueeze(2),
+        conv.bias,
+        stride=(1, STRIDE),
+        padding=(0, PADDING),
+        groups=conv.groups,
+    )
+
+
 class QNetwork(nn.Module):
     """Base of the seven: checks the inputs and owns the fc(256) > fc(7) head."""
 
@@ -106,9 +129,9 @@ class Single(QNetwork):
         self.conv2 = _conv(16, 32)
 
     def features(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
-        x = _zero_absent(scans[:, :1], present[:, :1])
-        h = F.relu(self.conv2(F.relu(self.conv1(x))))
-        return h.flatten(1)
+        x = _planes(_zero_absent(scans[:, :1], present[:, :1]))
+        h = F.relu(_run(self.conv2, F.relu(_run(self.conv1, x))))
+        return h.reshape(h.shape[0], -1)
 
 
 class Early(QNetwork):
@@ -120,9 +143,9 @@ class Early(QNetwork):
         self.conv2 = _conv(filters1, filters2)
 
     def features(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
-        x = _zero_absent(scans, present)
-        h = F.relu(self.conv2(F.relu(self.conv1(x))))
-        return h.flatten(1)
+        x = _planes(_zero_absent(scans, present))
+        h = F.relu(_run(self.conv2, F.relu(_run(self.conv1, x))))
+        return h.reshape(h.shape[0], -1)
 
 
 class EarlySmall(Early):
@@ -155,7 +178,8 @@ class Late(QNetwork):
 
     def paths(self, scans: torch.Tensor) -> torch.Tensor:
         """(B, 3, 128) -> (B, 96, 32): each sensor's second conv *before* its ReLU."""
-        return self.conv2(F.relu(self.conv1(scans)))
+        h = _run(self.conv2, F.relu(_run(self.conv1, _planes(scans))))
+        return h.reshape(h.shape[0], h.shape[1], FEATURE_LEN)
 
 
 class LateConcat(Late):
@@ -167,7 +191,7 @@ class LateConcat(Late):
         super().__init__(NUM_SENSORS * 32 * FEATURE_LEN)
 
     def features(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
-        return F.relu(self.paths(_zero_absent(scans, present))).flatten(1)
+        return F.relu(self.paths(_zero_absent(scans, present))).reshape(scans.shape[0], -1)
 
 
 class LateConv(Late):
@@ -185,7 +209,8 @@ class LateConv(Late):
         self.merge = nn.Conv1d(32 * NUM_SENSORS, 32, 1)
 
     def features(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
-        return F.relu(self.merge(self.paths(_zero_absent(scans, present)))).flatten(1)
+        maps = self.paths(_zero_absent(scans, present))
+        return F.relu(F.conv1d(maps, self.merge.weight, self.merge.bias)).reshape(maps.shape[0], -1)
 
 
 class LateAcc(Late):

@@ -1,0 +1,191 @@
+"""``fusion bench learner``: updates/s of the double-DQN step and inference samples/s.
+
+Honest by construction: every figure comes after a warm-up, from several timed rounds, and is
+reported as the best round with the median and all rounds beside it (the machine may be shared).
+One "update" is exactly what the learner does per minibatch: :func:`learner.rules.dqn_update`
+(online forward on s and s', target forward on s', pseudo-Huber loss, backward, RMSProp step)
+followed by :func:`learner.rules.soft_update`. The batch is synthetic (random ranges, all
+sensors present); the speed of these networks does not depend on the values.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+import torch
+
+from learner.rules import Batch, DQNConfig, dqn_update, make_optimizer, soft_update
+from models import ARCHITECTURES, make_q_network, parameter_count
+
+
+def synthetic_batch(batch_size: int, device: torch.device, seed: int = 0) -> Batch:
+    """A fixed random minibatch in metres (URG-04LX range 0.02-5.6 m), 10% terminated."""
+    g = torch.Generator().manual_seed(seed)
+    b = batch_size
+
+    def scans() -> torch.Tensor:
+        return (torch.rand(b, 3, 128, generator=g) * 5.58 + 0.02).to(device)
+
+    return Batch(
+        scans=scans(),
+        present=torch.ones(b, 3, dtype=torch.bool, device=device),
+        action=torch.randint(0, 7, (b,), generator=g).to(device),
+        reward=torch.randn(b, generator=g).to(device),
+        next_scans=scans(),
+        next_present=torch.ones(b, 3, dtype=torch.bool, device=device),
+        terminated=(torch.rand(b, generator=g) < 0.1).to(device),
+        truncated=torch.zeros(b, dtype=torch.bool, device=device),
+    )
+
+
+def _rounds(
+    fn: Callable[[], object], *, per_round: int, rounds: int, warmup: int, sync: Callable[[], None]
+) -> list[float]:
+    """Seconds per call of ``fn`` for each timed round, after ``warmup`` untimed calls."""
+    for _ in range(warmup):
+        fn()
+    sync()
+    out = []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for _ in range(per_round):
+            fn()
+        sync()
+        out.append((time.perf_counter() - t0) / per_round)
+    return out
+
+
+def _summary(seconds: list[float], per_call: int = 1) -> dict[str, Any]:
+    rates = sorted((per_call / s for s in seconds), reverse=True)
+    return {
+        "best": round(rates[0], 1),
+        "median": round(statistics.median(rates), 1),
+        "worst": round(rates[-1], 1),
+        "rounds": [round(r, 1) for r in rates],
+    }
+
+
+def update_flops(architecture: str, batch_size: int) -> int:
+    """Floating-point operations of one update, counted by torch's FlopCounterMode."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    cpu = torch.device("cpu")
+    online = make_q_network(architecture, seed=0)
+    target = copy.deepcopy(online)
+    opt = make_optimizer(online)
+    batch = synthetic_batch(batch_size, cpu)
+    with FlopCounterMode(display=False) as counter:
+        dqn_update(online, target, opt, batch)
+    return int(counter.get_total_flops())
+
+
+def bench_architecture(
+    architecture: str,
+    *,
+    batch_size: int,
+    device: torch.device,
+    rounds: int,
+    per_round: int,
+    warmup: int,
+    inference_batches: tuple[int, ...],
+    tau: float = 0.005,
+) -> dict[str, Any]:
+    """Time the full update and batched no-grad inference of one architecture."""
+
+    def sync() -> None:
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+
+    online = make_q_network(architecture, seed=0).to(device)
+    target = copy.deepcopy(online)
+    opt = make_optimizer(online)
+    batch = synthetic_batch(batch_size, device)
+    cfg = DQNConfig()
+
+    def update() -> None:
+        dqn_update(online, target, opt, batch, cfg)
+        soft_update(target, online, tau)
+
+    upd = _rounds(update, per_round=per_round, rounds=rounds, warmup=warmup, sync=sync)
+    flops = update_flops(architecture, batch_size)
+    result: dict[str, Any] = {
+        "parameters": parameter_count(online),
+        "updates_per_s": _summary(upd),
+        "ms_per_update_best": round(min(upd) * 1e3, 3),
+        "mflop_per_update": round(flops / 1e6, 1),
+        "gflop_per_s_best": round(flops / min(upd) / 1e9, 1),
+        "inference_samples_per_s": {},
+    }
+    net = online.eval()
+    for b in inference_batches:
+        x = synthetic_batch(b, device, seed=1)
+
+        def infer(x: Batch = x) -> None:
+            with torch.no_grad():
+                net(x.scans, x.present)
+
+        secs = _rounds(infer, per_round=per_round, rounds=rounds, warmup=warmup // 2, sync=sync)
+        result["inference_samples_per_s"][str(b)] = _summary(secs, per_call=b)
+    return result
+
+
+def run_bench(
+    *,
+    architectures: tuple[str, ...] = ARCHITECTURES,
+    threads: int = 2,
+    batch_size: int = 32,
+    device: str = "cpu",
+    rounds: int = 7,
+    per_round: int = 40,
+    warmup: int = 30,
+    inference_batches: tuple[int, ...] = (64, 256),
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Benchmark every architecture; returns one JSON-ready dict."""
+    torch.set_num_threads(threads)
+    dev = torch.device("cuda" if device == "auto" and torch.cuda.is_available() else device)
+    if device == "auto" and dev.type != "cuda":
+        dev = torch.device("cpu")
+    say = progress or (lambda _m: None)
+    out: dict[str, Any] = {
+        "bench": "learner",
+        "device": str(dev),
+        "threads": torch.get_num_threads(),
+        "batch_size": batch_size,
+        "rounds": rounds,
+        "updates_per_round": per_round,
+        "torch": torch.__version__,
+        "python": sys.version.split()[0],
+        "cpu": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "load_avg_1m_before": round(os.getloadavg()[0], 2),
+        "architectures": {},
+    }
+    for arch in architectures:
+        say(f"bench learner: {arch} ...")
+        r = bench_architecture(
+            arch,
+            batch_size=batch_size,
+            device=dev,
+            rounds=rounds,
+            per_round=per_round,
+            warmup=warmup,
+            inference_batches=inference_batches,
+        )
+        out["architectures"][arch] = r
+        say(
+            f"  {arch}: {r['updates_per_s']['best']:.0f} updates/s best "
+            f"(median {r['updates_per_s']['median']:.0f}), "
+            + ", ".join(
+                f"B={b}: {v['best']:.0f} samples/s" for b, v in r["inference_samples_per_s"].items()
+            )
+        )
+    out["load_avg_1m_after"] = round(os.getloadavg()[0], 2)
+    return out

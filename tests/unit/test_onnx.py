@@ -1,0 +1,75 @@
+"""ONNX export: onnxruntime gives the same Q-values as torch within 1e-5, for every network."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from models import ARCHITECTURES, make_q_network
+from models.export import export_onnx
+
+ort = pytest.importorskip("onnxruntime")
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> object:
+    """One intra-op thread: on a shared 2-core machine OpenMP's spinning threads stall."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def _session(data: bytes) -> object:
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    return ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
+
+
+def _inputs(b: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(b)
+    scans = (rng.random((b, 3, 128)) * 5.6).astype(np.float32)
+    present = rng.random((b, 3)) > 0.3
+    present[0] = [True, False, False]
+    return scans, present
+
+
+@pytest.mark.parametrize("name", ARCHITECTURES)
+def test_onnxruntime_matches_torch(name: str) -> None:
+    net = make_q_network(name, seed=0).eval()
+    sess = _session(export_onnx(net))
+    for b in (1, 7, 64):  # dynamic batch
+        scans, present = _inputs(b)
+        (q,) = sess.run(None, {"scans": scans, "present": present})
+        with torch.no_grad():
+            expected = net(torch.from_numpy(scans), torch.from_numpy(present)).numpy()
+        assert q.shape == (b, 7)
+        np.testing.assert_allclose(q, expected, rtol=0, atol=1e-5)
+
+
+def test_float_present_input(tmp_path: Path) -> None:
+    net = make_q_network("late-acc", seed=1).eval()
+    out = tmp_path / "late-acc.onnx"
+    export_onnx(net, out, present_dtype="float")
+    sess = _session(out.read_bytes())
+    inputs = {i.name: i.type for i in sess.get_inputs()}
+    assert inputs == {"scans": "tensor(float)", "present": "tensor(float)"}
+    scans, present = _inputs(5)
+    (q,) = sess.run(None, {"scans": scans, "present": present.astype(np.float32)})
+    with torch.no_grad():
+        expected = net(torch.from_numpy(scans), torch.from_numpy(present)).numpy()
+    np.testing.assert_allclose(q, expected, rtol=0, atol=1e-5)
+    assert net.training is False
+
+
+def test_bool_present_is_the_default_input_type() -> None:
+    sess = _session(export_onnx(make_q_network("single")))
+    assert [(i.name, i.type) for i in sess.get_inputs()] == [
+        ("scans", "tensor(float)"),
+        ("present", "tensor(bool)"),
+    ]
+    with pytest.raises(ValueError, match="present_dtype"):
+        export_onnx(make_q_network("single"), present_dtype="int")  # type: ignore[arg-type]
