@@ -81,6 +81,8 @@ class DQNConfig:
     gamma: float = 0.99
     huber_delta: float = 1.0
     double: bool = True  # double Q-learning (van Hasselt): online picks a', target values it
+    # the gradient norm costs one more pass over all parameters (~0.09 ms of ~4 ms here)
+    grad_norm: bool = False
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.gamma <= 1.0:
@@ -132,7 +134,8 @@ def dqn_update(
 
     Metrics: ``loss`` (mean pseudo-Huber TD loss), ``avg_max_q`` (mean over the batch of
     max_a Q_online(s, a), before the step), ``avg_q_taken`` (mean Q(s, a) of the taken
-    actions), ``avg_target`` (mean y), ``td_abs`` (mean |y - Q(s, a)|), ``grad_norm``.
+    actions), ``avg_target`` (mean y), ``td_abs`` (mean |y - Q(s, a)|), ``grad_norm`` (L2 norm
+    of the gradient before the step; NaN unless ``cfg.grad_norm``).
     """
     cfg = cfg or DQNConfig()
     q = online(batch.scans, batch.present)
@@ -153,7 +156,7 @@ def dqn_update(
 
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
-    grad_norm = _grad_norm(optimizer)
+    grad_norm = _grad_norm(optimizer) if cfg.grad_norm else torch.full((), float("nan"))
     optimizer.step()
 
     with torch.no_grad():

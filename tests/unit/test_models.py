@@ -109,8 +109,9 @@ def test_absent_sensor_path_left_out_of_the_sum(name: str) -> None:
     zero_scan[:, 1] = 0
     assert not torch.allclose(net(zero_scan, torch.ones_like(present)), q)
     # by hand: the sum of the two present paths' pre-activations, then ReLU and the head
-    maps = net.paths(scans).reshape(6, 3, 1024)
-    manual = net.head(torch.relu(maps[:, 0] + maps[:, 2]))
+    maps = net.paths(scans)  # (B, 96, 1, 32): sensor s owns channels [32s, 32s+32)
+    summed = torch.relu(maps[:, 0:32] + maps[:, 64:96])  # (B, 32, 1, 32)
+    manual = net.head(summed.reshape(6, 1024))  # channel-major features (o*32 + l)
     torch.testing.assert_close(q, manual)
 
 
@@ -136,4 +137,4 @@ def test_late_paths_are_separate_per_sensor() -> None:
 
 def test_feature_map_is_32_long() -> None:
     net = make_q_network("late-acc")
-    assert net.paths(torch.zeros(1, 3, 128)).shape == (1, 96, 32)
+    assert net.paths(torch.zeros(1, 3, 128)).shape == (1, 96, 1, 32)

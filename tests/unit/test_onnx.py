@@ -73,3 +73,28 @@ def test_bool_present_is_the_default_input_type() -> None:
     ]
     with pytest.raises(ValueError, match="present_dtype"):
         export_onnx(make_q_network("single"), present_dtype="int")  # type: ignore[arg-type]
+
+
+def test_fusion_export_cli(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from fusion.cli import app
+    from models.weights import save
+
+    net = make_q_network("late-conv", seed=2)
+    weights = save(
+        tmp_path / "w.safetensors", net, architecture="late-conv", version=4, learner_step=40
+    )
+    out = tmp_path / "late-conv.onnx"
+    result = CliRunner().invoke(app, ["export", str(weights), "--onnx", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "late-conv, version 4, learner step 40" in result.output
+    scans, present = _inputs(3)
+    (q,) = _session(out.read_bytes()).run(None, {"scans": scans, "present": present})
+    with torch.no_grad():
+        expected = net.eval()(torch.from_numpy(scans), torch.from_numpy(present)).numpy()
+    np.testing.assert_allclose(q, expected, rtol=0, atol=1e-5)
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"not weights at all")
+    result = CliRunner().invoke(app, ["export", str(bad), "--onnx", str(out)])
+    assert result.exit_code == 2 and "error:" in result.output

@@ -108,7 +108,9 @@ def test_dqn_update_loss_metrics_and_step_by_hand() -> None:
     batch = _batch(
         [0, 2, 1], [1, 0, 0], [1.0, 0.0, 2.0], [1, 2, 2], [False, True, False], [False, False, True]
     )
-    m = dqn_update(online, target, opt, batch, DQNConfig(gamma=0.5, huber_delta=1.0))
+    m = dqn_update(
+        online, target, opt, batch, DQNConfig(gamma=0.5, huber_delta=1.0, grad_norm=True)
+    )
     y = torch.tensor([1.0 + 0.5 * 10.0, 0.0, 2.0 + 0.5 * 6.0])
     q_taken = torch.tensor([2.0, 0.0, 3.0])
     td = y - q_taken
@@ -256,3 +258,73 @@ def test_batch_from_transitions_converts_mm_to_metres() -> None:
     assert b.present.dtype == torch.bool and b.terminated.tolist() == [True, False]
     assert b.truncated.tolist() == [False, True] and len(b) == 2
     assert np.allclose(b.reward.numpy(), [1.0, -0.5])
+
+
+def test_bench_learner_json_is_one_object() -> None:
+    import json
+
+    from typer.testing import CliRunner
+
+    from fusion.cli import app
+
+    before = torch.get_num_threads()
+    args = [
+        "bench",
+        "learner",
+        "--json",
+        "--arch",
+        "single",
+        "--rounds",
+        "1",
+        "--per-round",
+        "2",
+        "--warmup",
+        "1",
+        "--threads",
+        "1",
+    ]
+    result = CliRunner().invoke(app, args)
+    torch.set_num_threads(before)
+    assert result.exit_code == 0, result.output
+    lines = [ln for ln in result.stdout.splitlines() if ln.startswith("{")]
+    out = json.loads(lines[-1])
+    r = out["architectures"]["single"]
+    assert r["parameters"] == 266_887 and r["updates_per_s"]["best"] > 0
+    assert set(r["inference_samples_per_s"]) == {"64", "256"}
+    assert r["mflop_per_update"] > 50
+    bad = CliRunner().invoke(app, ["bench", "learner", "--arch", "late-sum"])
+    assert bad.exit_code == 2
+
+
+def test_flat_rmsprop_matches_torch_rmsprop() -> None:
+    """make_optimizer's flat RMSprop takes the same steps as torch.optim.RMSprop."""
+    from learner.rules import RMSPROP_ALPHA, RMSPROP_EPS
+
+    a = make_q_network("late-acc", seed=0)
+    b = make_q_network("late-acc", seed=0)
+    opt_a = make_optimizer(a, lr=1e-3)
+    opt_b = torch.optim.RMSprop(b.parameters(), lr=1e-3, alpha=RMSPROP_ALPHA, eps=RMSPROP_EPS)
+    g = torch.Generator().manual_seed(0)
+    x, p = torch.rand(8, 3, 128, generator=g) * 5, torch.ones(8, 3, dtype=torch.bool)
+    for i in range(4):
+        for net, opt in ((a, opt_a), (b, opt_b)):
+            if i == 2:
+                net.zero_grad(set_to_none=True)  # must not detach the flat gradient views
+            opt.zero_grad()
+            net(x, p).square().mean().backward()
+            opt.step()
+    for (name, pa), pb in zip(a.named_parameters(), b.parameters(), strict=True):
+        torch.testing.assert_close(pa, pb, rtol=1e-5, atol=1e-7, msg=name)
+    # the state dict has torch's layout and loads into a fresh flat optimizer
+    state = opt_a.state_dict()
+    assert set(state["state"][0]) == {"step", "square_avg"}
+    make_optimizer(make_q_network("late-acc"), lr=1e-3).load_state_dict(state)
+
+
+def test_flat_rmsprop_refuses_moved_parameters() -> None:
+    net = make_q_network("single")
+    opt = make_optimizer(net)
+    for p in net.parameters():
+        p.data = p.data.clone()  # what net.to(another device) does
+    with pytest.raises(RuntimeError, match="moved after make_optimizer"):
+        opt.step()
