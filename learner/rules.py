@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -55,8 +56,8 @@ class Batch:
         dev = torch.device(device)
         mm = torch.float32
 
-        def scans(a: object) -> torch.Tensor:
-            x = torch.from_numpy(a).to(device=dev, dtype=mm)  # type: ignore[arg-type]
+        def scans(a: np.ndarray) -> torch.Tensor:
+            x = torch.from_numpy(a).to(device=dev, dtype=mm)
             return x.mul_(0.001)  # mm -> m on the device (the copy is 2 bytes/ray)
 
         return cls(
@@ -240,8 +241,8 @@ def soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:
     if o_flat is not None and o_flat.shape == t_flat.shape:
         t_flat.lerp_(o_flat, tau)
         return
-    t_params = list(target.parameters())
-    o_params = list(online.parameters())
+    t_params: list[torch.Tensor] = list(target.parameters())
+    o_params: list[torch.Tensor] = list(online.parameters())
     if len(t_params) != len(o_params):
         raise ValueError("soft_update: target and online networks differ in their parameters")
     torch._foreach_lerp_(t_params, o_params, tau)
@@ -309,14 +310,15 @@ class FlatRMSprop(torch.optim.RMSprop):
             flat = pack_parameters(net)
         self._params = list(net.parameters())
         self._flat = nn.Parameter(flat)  # shares flat's storage
-        self._flat.grad = torch.zeros_like(flat)
+        self._grad = torch.zeros_like(flat)
+        self._flat.grad = self._grad
         self._denom = torch.empty_like(flat)  # reused every step: no 1 MB allocation
         self._views: list[tuple[torch.Tensor, int]] = []
         self._attach_grads()
         super().__init__([self._flat], lr=lr, alpha=alpha, eps=eps, foreach=False)
 
     def _attach_grads(self) -> None:
-        grad = self._flat.grad
+        grad = self._grad
         offset = 0
         for p in self._params:
             n = p.numel()
@@ -333,20 +335,19 @@ class FlatRMSprop(torch.optim.RMSprop):
                 "FlatRMSprop: the network's parameters moved after make_optimizer "
                 "(net.to(...) or load_state_dict(assign=True)); make the optimizer afterwards"
             )
-        grad = flat.grad
-        if grad is None:
-            raise RuntimeError("FlatRMSprop: the flat gradient was removed")
-        offset = 0
+        grad = self._grad
+        if flat.grad is not grad:
+            flat.grad = grad
+        offset, size = 0, grad.element_size()
         for p in self._params:
-            if p.grad is None or p.grad.data_ptr() != grad.data_ptr() + offset * 4:
+            if p.grad is None or p.grad.data_ptr() != grad.data_ptr() + offset * size:
                 self._attach_grads()
                 return
             offset += p.numel()
 
     def zero_grad(self, set_to_none: bool = True) -> None:
         """Zero the flat gradient in place (the views must stay; ``set_to_none`` is moot)."""
-        if self._flat.grad is not None:
-            self._flat.grad.zero_()
+        self._grad.zero_()
 
     @torch.no_grad()
     def step(self, closure: object = None) -> None:  # type: ignore[override]
@@ -357,7 +358,7 @@ class FlatRMSprop(torch.optim.RMSprop):
         if group["momentum"] or group["centered"] or group["weight_decay"]:
             super().step()
             return
-        p, g = self._flat, self._flat.grad
+        p, g = self._flat, self._grad
         state = self.state[p]
         if not state:
             state["step"] = torch.zeros((), dtype=torch.float32)

@@ -63,7 +63,7 @@ def export_onnx(
             torch.onnx.export(
                 module,
                 example,
-                buf,
+                buf,  # type: ignore[arg-type]  # a file object works: the bytes go to it
                 input_names=list(INPUT_NAMES),
                 output_names=list(OUTPUT_NAMES),
                 dynamic_axes={"scans": {0: "batch"}, "present": {0: "batch"}, "q": {0: "batch"}},

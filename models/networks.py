@@ -223,7 +223,7 @@ class LateConv(Late):
         # (B*32, 96) @ (96, 32), and its output is already position-major
         maps = self.paths(_zero_absent(scans, present)).permute(0, 2, 3, 1)
         rows = maps.reshape(b * FEATURE_LEN, 32 * NUM_SENSORS)
-        merged = torch.addmm(self.merge.bias, rows, self.merge.weight.view(32, -1).t())
+        merged = F.linear(rows, self.merge.weight.view(32, -1), self.merge.bias)
         return F.relu(merged).reshape(b, FEATURE_LEN * 32)
 
 
