@@ -14,6 +14,20 @@ Importing this package does not import torch; the submodules that need it do.
 
 from __future__ import annotations
 
-from learner.learner import POLICY_FILE, WeightsPublisher, pick_device, run_learner
+import importlib
+from typing import Any
+
+_EXPORTS = ("POLICY_FILE", "WeightsPublisher", "pick_device", "run_learner")
+
+
+def __getattr__(name: str) -> Any:
+    # PEP 562: ``learner.run_learner`` imports torch only when used, so `fusion replay` and the
+    # other torch-free commands do not pay for it when the CLI registers `fusion learner`.
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'learner' has no attribute {name!r}")
+    value = getattr(importlib.import_module("learner.learner"), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = ["POLICY_FILE", "WeightsPublisher", "pick_device", "run_learner"]

@@ -6,18 +6,39 @@ function is called; importing this package builds nothing.
 
 from __future__ import annotations
 
-from models.droppath import DropPath, RayDropout
-from models.networks import (
-    ARCHITECTURES,
-    NUM_ACTIONS,
-    NUM_BEAMS,
-    NUM_SENSORS,
-    PARAMETER_COUNTS,
-    QNetwork,
-    make_q_network,
-    parameter_count,
-    validate_architecture,
-)
+import importlib
+from typing import Any
+
+# Public name -> submodule. Resolved on first use (PEP 562), so that importing ``models`` (as
+# ``fusion``'s CLI does to register ``fusion export``) does not import torch.
+_EXPORTS = {
+    "DropPath": "models.droppath",
+    "RayDropout": "models.droppath",
+    **{
+        name: "models.networks"
+        for name in (
+            "ARCHITECTURES",
+            "NUM_ACTIONS",
+            "NUM_BEAMS",
+            "NUM_SENSORS",
+            "PARAMETER_COUNTS",
+            "QNetwork",
+            "make_q_network",
+            "parameter_count",
+            "validate_architecture",
+        )
+    },
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'models' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "ARCHITECTURES",
