@@ -57,62 +57,26 @@ def render(
     arena: Any,
 ) -> None:
     """Play one episode and write ``out/episode.gif`` and ``out/episode.png``; print where."""
-    import numpy as np
+    from actors.arena.render import greedy_policy, record_episode
 
-    from actors.arena.env import SearchPickEnv
-    from actors.arena.render import write_gif, write_png
-
+    policy = None
+    if weights is not None:
+        try:
+            policy = greedy_policy(weights)
+        except (OSError, ValueError) as exc:
+            typer.echo(f"error: cannot load weights {weights}: {exc}", err=True)
+            raise typer.Exit(2) from exc
     try:
-        env = SearchPickEnv(backend=backend, config=arena, render_mode="rgb_array")
+        ep = record_episode(policy, out, backend=backend, config=arena, seed=seed)
     except ValueError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from exc
-    policy = _policy(weights, env, seed)
-    obs, info = env.reset(seed=seed)
-    frames = [env.render()]
-    ret = 0.0
-    while True:
-        obs, reward, terminated, truncated, info = env.step(policy(obs))
-        ret += float(reward)
-        frames.append(env.render())
-        if terminated or truncated:
-            break
-    env.close()
-    gif = write_gif([f for f in frames if f is not None], out / "episode.gif")
-    png = write_png(np.asarray(frames[-1]), out / "episode.png")
     typer.echo(
-        f"episode: {len(frames) - 1} steps, return {ret:.3f}, success {info['success']}, "
-        f"final distance {info['distance']:.3f} m"
+        f"episode: {ep['steps']} steps, return {ep['return']:.3f}, success {ep['success']}, "
+        f"final distance {ep['distance_m']:.3f} m"
     )
-    typer.echo(f"wrote {gif}")
-    typer.echo(f"wrote {png}")
-
-
-def _policy(weights: Path | None, env: Any, seed: int) -> Any:
-    """A function obs -> action: uniformly random, or greedy on the given weights."""
-    if weights is None:
-        rng = __import__("numpy").random.default_rng(seed)
-        return lambda obs: int(rng.integers(env.action_space.n))
-    try:
-        import torch
-
-        from models import weights as weights_io
-    except ModuleNotFoundError as exc:
-        typer.echo(f"error: --weights needs the models package ({exc})", err=True)
-        raise typer.Exit(2) from exc
-    try:
-        net = weights_io.build(weights_io.load(weights))
-    except (OSError, ValueError) as exc:
-        typer.echo(f"error: cannot load weights {weights}: {exc}", err=True)
-        raise typer.Exit(2) from exc
-
-    def act(obs: dict[str, Any]) -> int:
-        with torch.no_grad():
-            scans = torch.as_tensor(obs["scans"]).unsqueeze(0)
-            present = torch.as_tensor(obs["present"], dtype=torch.bool).unsqueeze(0)
-            return int(net(scans, present).argmax(dim=1).item())
-
-    return act
+    typer.echo(f"wrote {ep['gif']}")
+    typer.echo(f"wrote {ep['png']}")
 
 
 def bench_env(*, json_out: bool, seconds: float, core: int | None) -> None:
@@ -127,14 +91,17 @@ def bench_env(*, json_out: bool, seconds: float, core: int | None) -> None:
         raise typer.Exit(2) from exc
     rows = run_bench(seconds=seconds, progress=lambda m: typer.echo(m, err=True))
     if json_out:
-        typer.echo(json.dumps({"bench": "env", "cpus": cpus, "seconds_per_case": seconds,
-                               "results": rows}))
+        typer.echo(
+            json.dumps({"bench": "env", "cpus": cpus, "seconds_per_case": seconds, "results": rows})
+        )
         return
     typer.echo(f"env steps/s on CPU {cpus[0]} ({seconds:.1f} s per case): per wall s, per CPU s")
     for r in rows:
         floor = r["floor_env_steps_per_s"]
-        verdict = "" if floor is None else (
-            f"  (floor {floor:,.0f}: {'ok' if r['meets_floor'] else 'BELOW'})"
+        verdict = (
+            ""
+            if floor is None
+            else (f"  (floor {floor:,.0f}: {'ok' if r['meets_floor'] else 'BELOW'})")
         )
         typer.echo(
             f"  {r['backend']:<14} K={r['num_envs']:<3} {r['env_steps_per_s']:>10,.0f} "

@@ -82,6 +82,21 @@ def _evaluate(settings: Settings, policy_path: Path) -> dict[str, Any]:
     return out
 
 
+def _record(
+    settings: Settings, policy_path: Path | None, out_dir: Path, console: Any
+) -> dict[str, Any] | None:
+    """A GIF of one greedy episode of the trained policy (the first evaluation start)."""
+    if policy_path is None:
+        return None
+    from actors.arena.render import greedy_policy, record_episode
+
+    try:
+        return record_episode(greedy_policy(policy_path), out_dir, config=settings.arena, seed=0)
+    except (OSError, ValueError) as exc:  # a render must not lose the run's summary
+        console.print(f"[yellow]no episode GIF: {exc}[/]")
+        return None
+
+
 def _plain(v: Any) -> Any:
     try:
         return float(v) if not isinstance(v, bool | int | str) else v
@@ -135,6 +150,7 @@ def finish_run(
             )
             evaluation = _evaluate(settings, result.policy_path)
     eval_s = time.monotonic() - t0
+    episode = _record(settings, result.policy_path, run_dir / "plots", console)
     series = learner_series(result.stats_path)
     plot_path = run_dir / "plots" / "training.png"
     write_plot(plot_path, series, evaluation)
@@ -159,6 +175,7 @@ def finish_run(
         "restarts": {k: v for k, v in result.restarts.items() if v},
         "policy": str(result.policy_path) if result.policy_path else None,
         "plot": str(plot_path),
+        "episode": episode,
         "evaluation": evaluation,
     }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -174,4 +191,6 @@ def finish_run(
             f"trained {p:.3f} {verdict} random {r:.3f}"
         )
     console.print(f"summary: {run_dir / 'summary.json'}   plot: {plot_path}")
+    if episode is not None:
+        console.print(f"episode of the trained policy: {episode['gif']}")
     return summary
