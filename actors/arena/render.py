@@ -126,7 +126,7 @@ def record_episode(
         rng = np.random.default_rng(seed)
 
         def policy(_obs: dict[str, Any]) -> int:
-            return int(rng.integers(env.action_space.n))
+            return int(rng.integers(world.NUM_ACTIONS))
 
     try:
         obs, info = env.reset(seed=seed)
