@@ -50,6 +50,17 @@ def zenoh_overrides(
     }
 
 
+def local_router_port(listen: list[str] | None) -> int | None:
+    """The port of ``--listen tcp/127.0.0.1:PORT`` for a local router (None: not given)."""
+    if not listen:
+        return None
+    port = listen[0].rsplit(":", 1)[-1]
+    if not port.isdigit():
+        typer.echo(f"error: --listen {listen[0]!r}: expected tcp/127.0.0.1:PORT", err=True)
+        raise typer.Exit(2)
+    return int(port)
+
+
 def settings_or_exit(
     config: Path | None,
     overrides: dict[str, dict[str, Any]] | None = None,

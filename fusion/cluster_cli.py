@@ -21,6 +21,7 @@ from fusion.cli import (
     JsonOpt,
     ListenOpt,
     RunOpt,
+    local_router_port,
     settings_or_exit,
     zenoh_overrides,
 )
@@ -106,12 +107,9 @@ def train(
             "evaluate": evaluate,
         },
     }
-    if listen:
-        port = listen[0].rsplit(":", 1)[-1]
-        if not port.isdigit():
-            typer.echo(f"error: --listen {listen[0]!r}: expected tcp/127.0.0.1:PORT", err=True)
-            raise typer.Exit(2)
-        overrides["cluster"]["router_port"] = int(port)
+    port = local_router_port(listen)
+    if port is not None:
+        overrides["cluster"]["router_port"] = port
     settings = settings_or_exit(config, overrides, preset=preset or DEFAULT_PRESET)
     run_dir = _run_dir(settings)
     if not resume:

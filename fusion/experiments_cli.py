@@ -14,20 +14,16 @@ from typing import Annotated, Any
 
 import typer
 
-__all__ = ["register"]
+from fusion.cli import (
+    ConfigOpt,
+    ConnectOpt,
+    JsonOpt,
+    ListenOpt,
+    RunOpt,
+    local_router_port,
+)
 
-# The common options of fusion.cli, restated: importing fusion.cli here at import time breaks
-# `python -m fusion.cli` (that runs the root as __main__; a second copy of it imports this
-# module while it is half-initialised). Keep them identical to fusion/cli.py.
-RunOpt = Annotated[str | None, typer.Option("--run", help="Run name (keys under fusion/<run>/).")]
-ConnectOpt = Annotated[
-    list[str] | None, typer.Option("--connect", help="Endpoint to connect to (repeatable).")
-]
-ListenOpt = Annotated[list[str] | None, typer.Option("--listen", help="Endpoint to listen on.")]
-ConfigOpt = Annotated[
-    Path | None, typer.Option("--config", help="TOML file with [section] tables of settings.")
-]
-JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
+__all__ = ["register"]
 
 SensorsOpt = Annotated[
     str,
@@ -264,12 +260,9 @@ def refine_command(
             "evaluate": evaluate,
         },
     }
-    if listen:
-        port = listen[0].rsplit(":", 1)[-1]
-        if not port.isdigit():
-            typer.echo(f"error: --listen {listen[0]!r}: expected tcp/127.0.0.1:PORT", err=True)
-            raise typer.Exit(2)
-        overrides["cluster"]["router_port"] = int(port)
+    port = local_router_port(listen)
+    if port is not None:
+        overrides["cluster"]["router_port"] = port
     settings = settings_or_exit(config, overrides, preset=preset or "local")
     code = _run_refine(settings, out=out, resume=resume, json_out=json_out)
     raise typer.Exit(code)
