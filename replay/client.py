@@ -73,7 +73,9 @@ class Inserter:
             "published_transitions": 0,
             "put_errors": 0,
             "back_pressure_timeouts": 0,
+            "waits_for_subscriber": 0,
         }
+        self._closing = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"inserter-{actor_id}", daemon=True)
         self._thread.start()
 
@@ -106,6 +108,7 @@ class Inserter:
                 return
             payload, n = item
             try:
+                self._wait_for_subscriber()
                 self._publisher.put(payload)
                 self._counts["published_messages"] += 1
                 self._counts["published_transitions"] += n
@@ -115,6 +118,23 @@ class Inserter:
                 with self._idle:
                     self._pending -= 1
                     self._idle.notify_all()
+
+    def _wait_for_subscriber(self) -> None:
+        """Hold the message until a replay subscribes (or the inserter closes).
+
+        zenoh drops a put that no subscriber matches, even with BLOCK and reliable delivery; a
+        fresh session may not have heard the replay's subscription yet (seen under load), and a
+        replay may be restarting. Waiting here keeps the message: the queue fills and
+        :meth:`insert` pushes back with :class:`BackPressureTimeout` if the replay stays away.
+        """
+        waited = False
+        while not self._publisher.matching_status.matching:
+            if self._closing.is_set():
+                return
+            if not waited:
+                self._counts["waits_for_subscriber"] += 1
+                waited = True
+            time.sleep(0.005)
 
     def flush(self, timeout_s: float = 10.0) -> bool:
         """Wait until every queued message is put; False if ``timeout_s`` ran out first."""
@@ -130,6 +150,7 @@ class Inserter:
             return
         self._closed = True
         self.flush(timeout_s)
+        self._closing.set()  # a thread still waiting for a subscriber gives up
         with contextlib.suppress(queue.Full):  # the thread is stuck in put(): it is a daemon
             self._queue.put(None, timeout=timeout_s)
         self._thread.join(timeout=timeout_s)

@@ -25,7 +25,7 @@ from fusion.config import ZenohConfig
 from fusion.keys import Keys
 from fusion.session import open_session
 from fusion.wire import KIND_EXPERIENCE, Transitions, encode
-from replay.client import InfoTimeout, Inserter, Sampler, info
+from replay.client import BackPressureTimeout, InfoTimeout, Inserter, Sampler, info
 from replay.snapshot import complete_snapshots
 
 pytestmark = pytest.mark.integration
@@ -251,17 +251,23 @@ def test_kill9_and_restart_restores_the_last_snapshot(router_endpoint: str, tmp_
 
 
 def test_inserter_pushes_back_when_nobody_listens(router_endpoint: str) -> None:
-    # Without a subscriber zenoh drops the puts at the source, so the queue drains; what we
-    # check is that insert never blocks past put_timeout_s and flush reports the state.
+    # zenoh drops a put that no subscriber matches, so the inserter holds its messages until a
+    # replay subscribes: the bounded queue fills and insert raises after put_timeout_s.
     with open_session(ZenohConfig(run=RUN, connect=(router_endpoint,))) as session:
         ins = Inserter(session, KEYS, actor_id="lonely", queue_size=2, put_timeout_s=0.5)
         t0 = time.monotonic()
-        for _ in range(10):
-            ins.insert(Transitions.empty(8))
-        assert ins.flush(5.0)
+        with pytest.raises(BackPressureTimeout, match="full for 0.5 s"):
+            for _ in range(10):
+                ins.insert(Transitions.empty(8))
         assert time.monotonic() - t0 < 5.0
-        assert ins.stats()["published_messages"] == 10
-        ins.close()
+        stats = ins.stats()
+        assert stats["published_messages"] == 0
+        assert stats["back_pressure_timeouts"] == 1
+        assert stats["waits_for_subscriber"] == 1
+        assert not ins.flush(0.2)  # still held: nothing was silently dropped
+        t1 = time.monotonic()
+        ins.close(timeout_s=0.5)
+        assert time.monotonic() - t1 < 3.0
     assert json.dumps(ins.stats())
 
 
