@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from actors.evaluation import WITHIN_M, EvalError, EvalResult
+from fusion.config.learner import ARCHITECTURES
 
 __all__ = [
     "MODEL_ORDER",
@@ -37,16 +38,7 @@ __all__ = [
 ]
 
 # Table I order, then the baseline.
-MODEL_ORDER = (
-    "single",
-    "early-small",
-    "early-large",
-    "late-concat",
-    "late-conv",
-    "late-acc",
-    "acc-dp",
-    "random",
-)
+MODEL_ORDER = (*ARCHITECTURES, "random")
 FIGURES = {
     "fig3": "fig3_avg_max_q.png",
     "fig4": "fig4_returns_box.png",

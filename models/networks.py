@@ -24,6 +24,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from fusion.config.learner import ARCHITECTURES
+
 NUM_SENSORS = 3
 NUM_BEAMS = 128
 NUM_ACTIONS = 7
@@ -33,15 +35,6 @@ PADDING = 2
 FEATURE_LEN = 32  # 128 -> 64 -> 32 after two stride-2 convolutions
 HIDDEN = 256
 
-ARCHITECTURES: tuple[str, ...] = (
-    "single",
-    "early-small",
-    "early-large",
-    "late-concat",
-    "late-conv",
-    "late-acc",
-    "acc-dp",
-)
 
 # Table I of the paper: the number of parameters of each model.
 PARAMETER_COUNTS: dict[str, int] = {

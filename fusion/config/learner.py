@@ -2,27 +2,21 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, get_args
 
 from pydantic import Field, model_validator
 
 from fusion.config.base import RoleConfig
 
-ARCHITECTURES = (
-    "single",
-    "early-small",
-    "early-large",
-    "late-concat",
-    "late-conv",
-    "late-acc",
-    "acc-dp",
-)
+# The seven Q-networks of Table I, in its order: the one list of names in the project.
+Architecture = Literal[
+    "single", "early-small", "early-large", "late-concat", "late-conv", "late-acc", "acc-dp"
+]
+ARCHITECTURES: tuple[str, ...] = get_args(Architecture)
 
 
 class LearnerConfig(RoleConfig):
-    architecture: Literal[
-        "single", "early-small", "early-large", "late-concat", "late-conv", "late-acc", "acc-dp"
-    ] = Field("late-acc", description="Q-network of Table I.")
+    architecture: Architecture = Field("late-acc", description="Q-network of Table I.")
     mode: Literal["dqn", "refine"] = Field(
         "dqn", description="dqn: Eq. 2 with double Q-learning; refine: Eq. 3 from a teacher."
     )
