@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
-from conftest import child_env, fusion_cmd
+from conftest import child_env, fusion_cmd, stop_process
 
 from fusion.config import ZenohConfig
 from fusion.keys import Keys
@@ -98,13 +98,7 @@ def replay_process(endpoint: str, *extra: str) -> Iterator[subprocess.Popen[byte
     try:
         yield proc
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_process(proc, 20.0)
 
 
 def publisher(endpoint: str, actor: str, messages: int, base: int) -> subprocess.Popen[bytes]:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import child_env, free_port, fusion_cmd, wait_port
+from conftest import child_env, free_port, fusion_cmd, stop_process, wait_port
 
 from fusion.config import ZenohConfig
 from fusion.keys import Keys
@@ -51,12 +51,7 @@ def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Pat
         wait_port(port)
         yield endpoint, certs
     finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_process(proc)
 
 
 def _cfg(
@@ -302,12 +297,7 @@ def test_compose_router_config_file_works_as_is(tmp_path: Path) -> None:
         with pytest.raises(zenoh.ZError), open_session(bad):
             pytest.fail("wrong password accepted")
     finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_process(proc)
 
 
 def test_mutual_tls_demands_a_client_certificate(tmp_path: Path) -> None:
@@ -338,9 +328,4 @@ def test_mutual_tls_demands_a_client_certificate(tmp_path: Path) -> None:
         with pytest.raises(zenoh.ZError), open_session(without):
             pytest.fail("mTLS router accepted a client without a certificate")
     finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_process(proc)

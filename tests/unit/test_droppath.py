@@ -10,15 +10,6 @@ import torch
 from models import DropPath, RayDropout
 
 
-@pytest.fixture(autouse=True)
-def _one_thread() -> object:
-    """One intra-op thread: on a shared 2-core machine OpenMP's spinning threads stall."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def test_never_drops_sensor_0_and_rate_is_p() -> None:
     torch.manual_seed(0)
     dp = DropPath(p=0.5).train()

@@ -24,15 +24,6 @@ TABLE_I = {
 }
 
 
-@pytest.fixture(autouse=True)
-def _one_thread() -> object:
-    """One intra-op thread: on a shared 2-core machine OpenMP's spinning threads stall."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def _inputs(b: int = 5, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
     return torch.rand(b, 3, 128, generator=g) * 5.6, torch.ones(b, 3, dtype=torch.bool)

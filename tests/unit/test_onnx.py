@@ -14,15 +14,6 @@ from models.export import export_onnx
 ort = pytest.importorskip("onnxruntime")
 
 
-@pytest.fixture(autouse=True)
-def _one_thread() -> object:
-    """One intra-op thread: on a shared 2-core machine OpenMP's spinning threads stall."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def _session(data: bytes) -> object:
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = 1

@@ -25,15 +25,6 @@ from learner.rules import (
 from models import DropPath, RayDropout, make_q_network
 
 
-@pytest.fixture(autouse=True)
-def _one_thread() -> object:
-    """One intra-op thread: on a shared 2-core machine OpenMP's spinning threads stall."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 class TableQ(nn.Module):
     """Q(s, .) = table[s] where the state index s is written in scans[:, 0, 0]."""
 

@@ -20,15 +20,6 @@ from models.weights import (
 )
 
 
-@pytest.fixture(autouse=True)
-def _one_thread() -> object:
-    """One intra-op thread: on a shared 2-core machine OpenMP's spinning threads stall."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.mark.parametrize("name", ARCHITECTURES)
 def test_round_trip_every_architecture(name: str) -> None:
     net = make_q_network(name, seed=5)
