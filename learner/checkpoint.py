@@ -29,6 +29,13 @@ from typing import Any
 import torch
 from safetensors.torch import load_file, save_file
 
+from models.weights import (
+    expected_shapes,
+    fc1_columns_to_position_major,
+    fc1_layout_changed,
+    upgrade_state_dict,
+)
+
 __all__ = [
     "CHECKPOINT_FORMAT",
     "Checkpoint",
@@ -41,7 +48,9 @@ __all__ = [
     "save_checkpoint",
 ]
 
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2
+# format 1 differs only in late-acc / acc-dp's fc1 column order (models.weights explains)
+_READABLE_FORMATS = (1, 2)
 _NAME = re.compile(r"^ckpt-(\d{12})$")
 _TENSORS = "tensors.safetensors"
 _META = "meta.json"
@@ -177,26 +186,53 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
         raise CheckpointError(f"checkpoint {path} cannot be read: {exc}") from exc
     except Exception as exc:  # safetensors raises its own error type on a corrupt file
         raise CheckpointError(f"checkpoint {path} cannot be read: {exc}") from exc
-    if meta.get("format") != CHECKPOINT_FORMAT:
+    fmt = meta.get("format")
+    if fmt not in _READABLE_FORMATS:
         raise CheckpointError(
-            f"checkpoint {path} has format {meta.get('format')!r}, expected {CHECKPOINT_FORMAT}"
+            f"checkpoint {path} has format {fmt!r}, expected one of {_READABLE_FORMATS}"
         )
 
     def part(prefix: str) -> dict[str, torch.Tensor]:
         n = len(prefix) + 1
         return {k[n:]: v for k, v in tensors.items() if k.startswith(prefix + "/")}
 
+    architecture = str(meta["architecture"])
+    optimizer = _join_optimizer(tensors, meta["optimizer"])
     return Checkpoint(
         path=path,
         learner_step=int(meta["learner_step"]),
-        architecture=str(meta["architecture"]),
+        architecture=architecture,
         counters=dict(meta.get("counters", {})),
-        online=part("online"),
-        target=part("target"),
-        optimizer=_join_optimizer(tensors, meta["optimizer"]),
+        online=upgrade_state_dict(architecture, part("online"), fmt),
+        target=upgrade_state_dict(architecture, part("target"), fmt),
+        optimizer=_upgrade_optimizer(architecture, optimizer, fmt),
         rng=part("rng"),
         created_s=float(meta.get("created_s", 0.0)),
     )
+
+
+def _upgrade_optimizer(architecture: str, state: dict[str, Any], fmt: int) -> dict[str, Any]:
+    """Reorder the optimiser's fc1 statistics as :func:`upgrade_state_dict` reorders fc1.
+
+    fc1.weight is the network's first parameter: torch's RMSprop keeps its statistics as
+    param 0, (256, 1024); the flat RMSprop as the first 262,144 entries of one flat tensor.
+    """
+    if not fc1_layout_changed(architecture, fmt):
+        return state
+    shape = tuple(expected_shapes(architecture)["fc1.weight"])
+    size = shape[0] * shape[1]
+    upgraded = dict(state)
+    upgraded["state"] = {}
+    for index, param_state in state.get("state", {}).items():
+        param_state = dict(param_state)
+        for name, value in param_state.items():
+            if int(index) != 0 or not isinstance(value, torch.Tensor) or value.numel() < size:
+                continue
+            flat = value.reshape(-1).clone()
+            flat[:size] = fc1_columns_to_position_major(flat[:size].view(shape)).reshape(-1)
+            param_state[name] = flat.view(value.shape)
+        upgraded["state"][index] = param_state
+    return upgraded
 
 
 def load_latest(directory: str | Path) -> Checkpoint | None:

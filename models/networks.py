@@ -14,6 +14,9 @@ a CPU. The second convolution's ReLU comes after the merge (Sec. IV-B).
 Missing sensors: *Late (acc)* and *Acc + DP* leave an absent sensor's path out of the sum (the
 mask multiplies the path, which is what DropPath trains for); every other model sees an
 absent sensor's scan as zeros, as the paper's robot did. ``docs/models.md`` adds the counts up.
+
+Every network flattens its last feature map position-major (index l*C + c, the channels-last
+memory order), and fc1's weight columns follow that order.
 """
 
 from __future__ import annotations
@@ -25,6 +28,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from fusion.config.learner import ARCHITECTURES
+from models import late_acc
+from models.layout import flat, planes
 
 NUM_SENSORS = 3
 NUM_BEAMS = 128
@@ -52,22 +57,10 @@ def _conv(in_ch: int, out_ch: int, groups: int = 1) -> nn.Conv1d:
     return nn.Conv1d(in_ch, out_ch, KERNEL, stride=STRIDE, padding=PADDING, groups=groups)
 
 
-def _planes(x: torch.Tensor) -> torch.Tensor:
-    """(B, C, L) -> (B, C, 1, L) in channels-last memory, the layout :func:`_run` wants."""
-    return x.unsqueeze(2).contiguous(memory_format=torch.channels_last)
-
-
-def _flat(h: torch.Tensor) -> torch.Tensor:
-    """Channels-last (B, C, 1, L) -> (B, L*C) features, position-major (index l*C + c).
-
-    This is the memory order channels-last already has, so it is a view, not a copy; fc1's
-    weight columns follow it.
-    """
-    return h.permute(0, 2, 3, 1).reshape(h.shape[0], -1)
-
-
 def _run(conv: nn.Conv1d, x: torch.Tensor) -> torch.Tensor:
     """Apply a Conv1d's parameters as a 2-D convolution on channels-last (B, C, 1, L) input.
+
+    The input comes from :func:`models.layout.planes`.
 
     Measured here (2 threads, ``docs/models.md``): oneDNN's 1-D / NCHW path is 25% slower at
     batch 32 and, for the grouped convolutions, 4-5x slower at batch 256 than the same
@@ -96,12 +89,16 @@ class QNetwork(nn.Module):
 
     def head(self, features: torch.Tensor) -> torch.Tensor:
         """(B, F) features, already through their ReLU -> (B, 7) Q-values."""
-        return self.fc2(F.relu(self.fc1(features)))
+        # F.linear, not self.fc1(...): the module call's hook machinery costs more than
+        # these small layers' arithmetic on a CPU learner
+        z = F.linear(features, self.fc1.weight, self.fc1.bias).relu_()
+        return F.linear(z, self.fc2.weight, self.fc2.bias)
 
     def features(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
 
-    def forward(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
+    def check_inputs(self, scans: torch.Tensor, present: torch.Tensor) -> None:
+        """Raise ValueError naming the network unless scans is (B, 3, 128) and present (B, 3)."""
         if scans.dim() != 3 or scans.shape[1:] != (NUM_SENSORS, NUM_BEAMS):
             raise ValueError(
                 f"{self.architecture}: scans must be (B, {NUM_SENSORS}, {NUM_BEAMS}), "
@@ -112,7 +109,27 @@ class QNetwork(nn.Module):
                 f"{self.architecture}: present must be ({scans.shape[0]}, {NUM_SENSORS}), "
                 f"got {tuple(present.shape)}"
             )
+
+    def forward(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
+        self.check_inputs(scans, present)
         return self.head(self.features(scans, present))
+
+    def q_pair(
+        self,
+        scans: torch.Tensor,
+        present: torch.Tensor,
+        next_scans: torch.Tensor,
+        next_present: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Q(s) with its gradient and Q(s') without, as a double-DQN step needs them.
+
+        Two forwards here; *Late (acc)* overrides it with one fused pass
+        (:class:`models.late_acc.PairForward`). Both give the same values as ``self(...)``.
+        """
+        q = self(scans, present)
+        with torch.no_grad():
+            q_next = self(next_scans, next_present)
+        return q, q_next
 
 
 def _zero_absent(scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
@@ -131,8 +148,8 @@ class Single(QNetwork):
         self.conv2 = _conv(16, 32)
 
     def features(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
-        x = _planes(_zero_absent(scans[:, :1], present[:, :1]))
-        return _flat(F.relu(_run(self.conv2, F.relu(_run(self.conv1, x)))))
+        x = planes(_zero_absent(scans[:, :1], present[:, :1]))
+        return flat(F.relu(_run(self.conv2, F.relu(_run(self.conv1, x)))))
 
 
 class Early(QNetwork):
@@ -144,8 +161,8 @@ class Early(QNetwork):
         self.conv2 = _conv(filters1, filters2)
 
     def features(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
-        x = _planes(_zero_absent(scans, present))
-        return _flat(F.relu(_run(self.conv2, F.relu(_run(self.conv1, x)))))
+        x = planes(_zero_absent(scans, present))
+        return flat(F.relu(_run(self.conv2, F.relu(_run(self.conv1, x)))))
 
 
 class EarlySmall(Early):
@@ -181,7 +198,7 @@ class Late(QNetwork):
 
         Channels [32s, 32s+32) belong to sensor s.
         """
-        return _run(self.conv2, F.relu(_run(self.conv1, _planes(scans))))
+        return _run(self.conv2, F.relu(_run(self.conv1, planes(scans))))
 
 
 class LateConcat(Late):
@@ -193,7 +210,7 @@ class LateConcat(Late):
         super().__init__(NUM_SENSORS * 32 * FEATURE_LEN)
 
     def features(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
-        return _flat(F.relu(self.paths(_zero_absent(scans, present))))
+        return flat(F.relu(self.paths(_zero_absent(scans, present))))
 
 
 class LateConv(Late):
@@ -221,7 +238,12 @@ class LateConv(Late):
 
 
 class LateAcc(Late):
-    """*Late (acc)*: sum the three sensors' maps (absent ones left out), then the ReLU."""
+    """*Late (acc)*: sum the three sensors' maps (absent ones left out), then the ReLU.
+
+    The masked sum of the three second convolutions is computed as one dense 48 -> 32
+    convolution on the masked first-layer maps (:mod:`models.late_acc` explains why that is
+    the same sum, and faster). Features flatten position-major, like every other network here.
+    """
 
     architecture = "late-acc"
 
@@ -229,14 +251,47 @@ class LateAcc(Late):
         super().__init__(32 * FEATURE_LEN)
 
     def features(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
-        b = scans.shape[0]
-        # one copy into sensor-major (B, 3, 32*32) order (index o*32 + l within a sensor),
-        # then the masked sum as one bmm: measured 10x faster than a broadcast matmul or
-        # mul+sum over the channels-last view at batch 32 and 256.
-        maps = self.paths(scans).reshape(b, NUM_SENSORS, 32 * FEATURE_LEN)
-        mask = present.to(maps.dtype).unsqueeze(1)  # (B, 1, 3)
-        # sum over the present sensors only: (B, 1, 3) @ (B, 3, 1024) -> (B, 1, 1024)
-        return F.relu(torch.bmm(mask, maps)).reshape(b, 32 * FEATURE_LEN)
+        _, h2 = late_acc.trunk(
+            planes(scans),
+            present.to(scans.dtype),
+            self.conv1.weight.unsqueeze(2),
+            self.conv1.bias,
+            late_acc.merged_conv2_weight(self.conv2.weight),
+            self.conv2.bias.view(NUM_SENSORS, 32),
+        )
+        return flat(h2)
+
+    def q_pair(
+        self,
+        scans: torch.Tensor,
+        present: torch.Tensor,
+        next_scans: torch.Tensor,
+        next_present: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One forward over [s; s'] and a backward over s only (:class:`late_acc.PairForward`)."""
+        self.check_inputs(scans, present)
+        self.check_inputs(next_scans, next_present)
+        if scans.shape[0] != next_scans.shape[0]:
+            raise ValueError(
+                f"{self.architecture}: s and s' batches differ "
+                f"({scans.shape[0]} and {next_scans.shape[0]} rows)"
+            )
+        x = planes(torch.cat((scans, next_scans)))
+        mask = torch.cat((present, next_present)).to(scans.dtype)
+        q, q_next = late_acc.PairForward.apply(
+            x,
+            mask,
+            scans.shape[0],
+            self.conv1.weight,
+            self.conv1.bias,
+            self.conv2.weight,
+            self.conv2.bias,
+            self.fc1.weight,
+            self.fc1.bias,
+            self.fc2.weight,
+            self.fc2.bias,
+        )
+        return q, q_next
 
 
 class AccDP(LateAcc):

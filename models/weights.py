@@ -4,7 +4,7 @@ The same bytes travel on ``fusion/<run>/weights`` and sit in checkpoint files. T
 header's ``__metadata__`` (string to string) carries::
 
     format          "fusionrl-weights"
-    format_version  "1"
+    format_version  "2" (format 1 files still load; see :func:`upgrade_state_dict`)
     architecture    one of models.ARCHITECTURES
     version         weights version (int, counts publications)
     learner_step    learner updates done when these weights were taken (int)
@@ -33,7 +33,13 @@ from torch import nn
 from models.networks import ARCHITECTURES, QNetwork, make_q_network
 
 FORMAT = "fusionrl-weights"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+# Format 1 (until 2026-12-13): late-acc and acc-dp flattened their merged 32x32 map
+# channel-major (fc1 column o*32 + l). Format 2: every network flattens position-major
+# (l*32 + o), the channels-last memory order, which saves a copy per forward and backward.
+_CHANNEL_MAJOR_IN_V1 = ("late-acc", "acc-dp")
+_MAP = 32  # late-acc's merged map: 32 filters x 32 positions
 MAX_HEADER_BYTES = 1 << 20  # our headers are ~2 kB; a bigger one is not ours
 
 
@@ -53,9 +59,35 @@ class LoadedWeights:
 
 
 @cache
-def _expected_shapes(architecture: str) -> dict[str, tuple[int, ...]]:
+def expected_shapes(architecture: str) -> dict[str, tuple[int, ...]]:
     net = make_q_network(architecture)
     return {k: tuple(v.shape) for k, v in net.state_dict().items()}
+
+
+def fc1_columns_to_position_major(weight: torch.Tensor) -> torch.Tensor:
+    """fc1 weight (256, 1024) with columns o*32 + l -> columns l*32 + o (same network)."""
+    rows = weight.shape[0]
+    return weight.reshape(rows, _MAP, _MAP).transpose(1, 2).reshape(rows, _MAP * _MAP)
+
+
+def fc1_layout_changed(architecture: str, format_version: int) -> bool:
+    """Whether fc1's columns of ``architecture`` were ordered differently in that format."""
+    return format_version < 2 and architecture in _CHANNEL_MAJOR_IN_V1
+
+
+def upgrade_state_dict(
+    architecture: str, state: dict[str, torch.Tensor], format_version: int
+) -> dict[str, torch.Tensor]:
+    """A state dict written under ``format_version`` in today's layout (a new dict if changed).
+
+    Format 1 late-acc / acc-dp weights get fc1's columns reordered to position-major; the
+    network computes the same Q-values (tested). Every other case is returned as it is.
+    """
+    if not fc1_layout_changed(architecture, format_version):
+        return state
+    upgraded = dict(state)
+    upgraded["fc1.weight"] = fc1_columns_to_position_major(state["fc1.weight"]).contiguous()
+    return upgraded
 
 
 def to_bytes(net: nn.Module, *, architecture: str, version: int, learner_step: int) -> bytes:
@@ -113,9 +145,9 @@ def from_bytes(data: bytes, *, expect_architecture: str | None = None) -> Loaded
     """Decode and validate safetensors bytes made by :func:`to_bytes`."""
     meta = _read_metadata(bytes(data))
     fmt_version = _int_field(meta, "format_version")
-    if fmt_version != FORMAT_VERSION:
+    if fmt_version not in READABLE_VERSIONS:
         raise WeightsError(
-            f"weights format_version: expected {FORMAT_VERSION}, found {fmt_version}"
+            f"weights format_version: expected one of {READABLE_VERSIONS}, found {fmt_version}"
         )
     arch = meta.get("architecture", "")
     if arch not in ARCHITECTURES:
@@ -128,7 +160,7 @@ def from_bytes(data: bytes, *, expect_architecture: str | None = None) -> Loaded
         state = _st_load(bytes(data))
     except Exception as exc:  # safetensors raises its own error types on bad bytes
         raise WeightsError(f"corrupt weights: {exc}") from exc
-    expected = _expected_shapes(arch)
+    expected = expected_shapes(arch)
     if set(state) != set(expected):
         missing = sorted(set(expected) - set(state))
         extra = sorted(set(state) - set(expected))
@@ -146,7 +178,7 @@ def from_bytes(data: bytes, *, expect_architecture: str | None = None) -> Loaded
         architecture=arch,
         version=_int_field(meta, "version"),
         learner_step=_int_field(meta, "learner_step"),
-        state_dict=state,
+        state_dict=upgrade_state_dict(arch, state, fmt_version),
         metadata=meta,
     )
 

@@ -142,3 +142,52 @@ def test_same_step_twice_and_architecture_mismatch(tmp_path: Path) -> None:
             optimizer=opt,
             keep=0,
         )
+
+
+def test_format_1_late_acc_checkpoint_is_upgraded(tmp_path: Path) -> None:
+    """Format 1 kept late-acc's fc1 columns (and their RMSProp statistics) channel-major."""
+    from safetensors.torch import load_file, save_file
+
+    from learner.bench import synthetic_batch
+    from learner.rules import dqn_update, make_optimizer
+    from models import make_q_network
+
+    online = make_q_network("late-acc", seed=0)
+    target = make_q_network("late-acc", seed=1)
+    opt = make_optimizer(online)
+    for _ in range(3):
+        dqn_update(online, target, opt, synthetic_batch(8, torch.device("cpu")))
+    path = save_checkpoint(
+        tmp_path,
+        learner_step=3,
+        architecture="late-acc",
+        online=online,
+        target=target,
+        optimizer=opt,
+        counters={},
+    )
+
+    def channel_major(t: torch.Tensor) -> torch.Tensor:  # the inverse of the upgrade
+        head = t.reshape(-1)[: 256 * 1024].view(256, 32, 32).transpose(1, 2).reshape(-1)
+        return torch.cat((head, t.reshape(-1)[256 * 1024 :])).view(t.shape).contiguous()
+
+    tensors = load_file(str(path / "tensors.safetensors"))
+    changed = [k for k in tensors if k.endswith("fc1.weight") or k.endswith("square_avg")]
+    assert len(changed) == 3
+    for key in changed:
+        tensors[key] = channel_major(tensors[key])
+    save_file(tensors, str(path / "tensors.safetensors"))
+    meta = json.loads((path / "meta.json").read_text())
+    meta["format"] = 1
+    (path / "meta.json").write_text(json.dumps(meta))
+
+    online2 = make_q_network("late-acc", seed=5)
+    target2 = make_q_network("late-acc", seed=6)
+    opt2 = make_optimizer(online2)
+    restore(load_checkpoint(path), online=online2, target=target2, optimizer=opt2)
+    for a, b in zip(online2.state_dict().values(), online.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+    for a, b in zip(target2.state_dict().values(), target.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+    sq = opt.state_dict()["state"][0]["square_avg"]
+    assert torch.equal(opt2.state_dict()["state"][0]["square_avg"], sq)

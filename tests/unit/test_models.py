@@ -102,8 +102,40 @@ def test_absent_sensor_path_left_out_of_the_sum(name: str) -> None:
     # by hand: the sum of the two present paths' pre-activations, then ReLU and the head
     maps = net.paths(scans)  # (B, 96, 1, 32): sensor s owns channels [32s, 32s+32)
     summed = torch.relu(maps[:, 0:32] + maps[:, 64:96])  # (B, 32, 1, 32)
-    manual = net.head(summed.reshape(6, 1024))  # channel-major features (o*32 + l)
+    manual = net.head(summed.permute(0, 2, 3, 1).reshape(6, 1024))  # position-major l*32 + o
     torch.testing.assert_close(q, manual)
+
+
+@pytest.mark.parametrize("name", ARCHITECTURES)
+def test_q_pair_equals_two_forwards_and_their_gradient(name: str) -> None:
+    """q_pair (fused for late-acc / acc-dp) gives net(s), net(s') and autograd's gradient."""
+    net = make_q_network(name, seed=4).double()
+    ref = make_q_network(name, seed=4).double()
+    scans, present = _inputs(5)
+    next_scans, next_present = _inputs(5)
+    present[1, 2] = next_present[3, 1] = False
+    scans, next_scans = scans.double(), next_scans.double()
+    q, q_next = net.q_pair(scans, present, next_scans, next_present)
+    assert not q_next.requires_grad and q.requires_grad
+    weights = torch.randn(5, 7, dtype=torch.float64)
+    (q * weights).sum().backward()
+    q_ref = ref(scans, present)
+    (q_ref * weights).sum().backward()
+    torch.testing.assert_close(q, q_ref)
+    with torch.no_grad():
+        torch.testing.assert_close(q_next, ref(next_scans, next_present))
+    for (pname, p), p_ref in zip(net.named_parameters(), ref.parameters(), strict=True):
+        assert p.grad is not None and bool(p.grad.abs().sum() > 0), pname
+        torch.testing.assert_close(p.grad, p_ref.grad, msg=pname)
+
+
+def test_q_pair_checks_its_inputs() -> None:
+    net = make_q_network("late-acc")
+    scans, present = _inputs(4)
+    with pytest.raises(ValueError, match="s and s' batches differ"):
+        net.q_pair(scans, present, scans[:3], present[:3])
+    with pytest.raises(ValueError, match=r"late-acc: scans must be \(B, 3, 128\)"):
+        net.q_pair(scans, present, scans[:, :2], present)
 
 
 def test_single_ignores_remote_sensors() -> None:

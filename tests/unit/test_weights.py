@@ -26,7 +26,7 @@ def test_round_trip_every_architecture(name: str) -> None:
     data = to_bytes(net, architecture=name, version=7, learner_step=12_345)
     loaded = from_bytes(data, expect_architecture=name)
     assert (loaded.architecture, loaded.version, loaded.learner_step) == (name, 7, 12_345)
-    assert loaded.metadata["format_version"] == "1"
+    assert loaded.metadata["format_version"] == "2"
     rebuilt = build(loaded)
     assert not rebuilt.training
     x, p = torch.rand(3, 3, 128) * 5, torch.tensor([[True, True, False]] * 3)
@@ -100,12 +100,12 @@ def test_bad_metadata_is_refused() -> None:
     tensors = {k: v.contiguous() for k, v in make_q_network("single").state_dict().items()}
     meta = {
         "format": "fusionrl-weights",
-        "format_version": "2",
+        "format_version": "3",
         "architecture": "single",
         "version": "0",
         "learner_step": "0",
     }
-    with pytest.raises(WeightsError, match="format_version: expected 1, found 2"):
+    with pytest.raises(WeightsError, match=r"format_version: expected one of \(1, 2\), found 3"):
         from_bytes(st_save(tensors, metadata=meta))
     meta.update(format_version="1", architecture="double")
     with pytest.raises(WeightsError, match="found 'double'"):
@@ -131,3 +131,51 @@ def test_save_is_atomic_and_load_names_the_file(tmp_path: Path) -> None:
     path.write_bytes(b"garbage!garbage!")
     with pytest.raises(WeightsError, match=str(path)):
         load(path)
+
+
+@pytest.mark.parametrize("name", ["late-acc", "acc-dp"])
+def test_format_1_late_acc_loads_into_todays_layout(name: str) -> None:
+    """A format 1 file (fc1 columns channel-major, o*32 + l) computes what it computed then."""
+    import torch.nn.functional as F
+    from safetensors.torch import save as st_save
+
+    torch.manual_seed(0)
+    old = {k: torch.randn_like(v) * 0.1 for k, v in make_q_network(name).state_dict().items()}
+    meta = {
+        "format": "fusionrl-weights",
+        "format_version": "1",
+        "architecture": name,
+        "version": "3",
+        "learner_step": "10",
+    }
+    loaded = from_bytes(st_save(old, metadata=meta), expect_architecture=name)
+    net = build(loaded)
+    scans = torch.rand(4, 3, 128) * 5
+    present = torch.tensor([[True, True, True], [True, False, True], [True, True, False]] * 2)[:4]
+    # the format 1 network, written out: per-sensor paths, sensor-major maps, masked sum
+    h = F.relu(
+        F.conv1d(scans, old["conv1.weight"], old["conv1.bias"], stride=2, padding=2, groups=3)
+    )
+    maps = F.conv1d(h, old["conv2.weight"], old["conv2.bias"], stride=2, padding=2, groups=3)
+    summed = (maps.reshape(4, 3, 1024) * present.float().unsqueeze(-1)).sum(dim=1)
+    z = F.relu(F.linear(F.relu(summed), old["fc1.weight"], old["fc1.bias"]))
+    expected = F.linear(z, old["fc2.weight"], old["fc2.bias"])
+    with torch.no_grad():
+        torch.testing.assert_close(net(scans, present), expected)
+    assert not torch.equal(loaded.state_dict["fc1.weight"], old["fc1.weight"])
+
+
+def test_format_1_other_architectures_load_unchanged() -> None:
+    from safetensors.torch import save as st_save
+
+    state = {k: v.contiguous() for k, v in make_q_network("late-conv", seed=1).state_dict().items()}
+    meta = {
+        "format": "fusionrl-weights",
+        "format_version": "1",
+        "architecture": "late-conv",
+        "version": "0",
+        "learner_step": "0",
+    }
+    loaded = from_bytes(st_save(state, metadata=meta))
+    for key, value in state.items():
+        assert torch.equal(loaded.state_dict[key], value), key
