@@ -12,8 +12,9 @@ read back in one ``tolist()``, and an in-place ``_foreach_lerp_`` for the soft t
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -124,6 +125,66 @@ def double_dqn_target(
     return reward + gamma * not_done * v_next
 
 
+class _PseudoHuberTD(torch.autograd.Function):
+    """Mean pseudo-Huber loss of y - Q(s, a), with its gradient written out (one node, not ~10).
+
+    dL_i/de = e / sqrt(1 + (e/delta)^2) for e = y - Q(s, a); so dL/dQ(s, a) = -(1/B) of that,
+    and 0 for the actions not taken. Returns (loss, q_taken, td); only loss is differentiable.
+    """
+
+    @staticmethod
+    def forward(  # type: ignore[override]
+        ctx: torch.autograd.function.FunctionCtx,
+        q: torch.Tensor,
+        action: torch.Tensor,
+        y: torch.Tensor,
+        delta: float,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        index = action.view(-1, 1)
+        q_taken = q.gather(1, index).squeeze(1)
+        td = y - q_taken
+        e2 = td * td
+        root = (e2 * (1.0 / (delta * delta))).add_(1.0).sqrt_()
+        loss = torch.div(e2, root + 1.0).mean()  # delta^2 (root - 1), without cancellation
+        ctx.save_for_backward(index, torch.div(td, root).neg_())  # dL_i/dQ(s, a) = -e / root
+        ctx.shape = q.shape  # type: ignore[attr-defined]
+        ctx.mark_non_differentiable(q_taken, td)
+        return loss, q_taken, td
+
+    @staticmethod
+    def backward(  # type: ignore[override]
+        ctx: torch.autograd.function.FunctionCtx,
+        grad_loss: torch.Tensor,
+        _grad_taken: torch.Tensor,
+        _grad_td: torch.Tensor,
+    ) -> tuple[torch.Tensor | None, ...]:
+        index, slope = ctx.saved_tensors  # type: ignore[attr-defined]
+        shape = ctx.shape  # type: ignore[attr-defined]
+        scaled = (slope * (grad_loss / shape[0])).unsqueeze(1)
+        grad_q = torch.zeros(shape, dtype=slope.dtype, device=slope.device)
+        return grad_q.scatter_(1, index, scaled), None, None, None
+
+
+def td_loss(
+    q: torch.Tensor, action: torch.Tensor, y: torch.Tensor, delta: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(mean pseudo-Huber loss of y - Q(s, a), Q(s, a), y - Q(s, a)); the loss carries the
+    gradient w.r.t. ``q``. Equal to ``pseudo_huber(y - q.gather(...), delta).mean()``."""
+    loss, q_taken, td = _PseudoHuberTD.apply(q, action, y, delta)
+    return loss, q_taken, td
+
+
+def _q_pair(net: nn.Module, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+    """Q(s) with gradient and Q(s') without; a QNetwork may fuse the two (``q_pair``)."""
+    pair = getattr(net, "q_pair", None)
+    if pair is not None:
+        return pair(batch.scans, batch.present, batch.next_scans, batch.next_present)
+    q = net(batch.scans, batch.present)
+    with torch.no_grad():
+        q_next = net(batch.next_scans, batch.next_present)
+    return q, q_next
+
+
 def dqn_update(
     online: nn.Module,
     target: nn.Module,
@@ -139,9 +200,8 @@ def dqn_update(
     of the gradient before the step; NaN unless ``cfg.grad_norm``).
     """
     cfg = cfg or DQNConfig()
-    q = online(batch.scans, batch.present)
+    q, q_next_online = _q_pair(online, batch)
     with torch.no_grad():
-        q_next_online = online(batch.next_scans, batch.next_present)
         q_next_target = target(batch.next_scans, batch.next_present)
         y = double_dqn_target(
             q_next_online,
@@ -151,9 +211,7 @@ def dqn_update(
             cfg.gamma,
             double=cfg.double,
         )
-    q_taken = q.gather(1, batch.action.view(-1, 1)).squeeze(1)
-    td = y - q_taken
-    loss = pseudo_huber(td, cfg.huber_delta).mean()
+    loss, q_taken, td = td_loss(q, batch.action, y, cfg.huber_delta)
 
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
@@ -161,17 +219,9 @@ def dqn_update(
     optimizer.step()
 
     with torch.no_grad():
-        stats = torch.stack(
-            (
-                loss.detach(),
-                q.detach().max(dim=1).values.mean(),
-                q_taken.detach().mean(),
-                y.mean(),
-                td.detach().abs().mean(),
-                grad_norm,
-            )
-        ).tolist()  # one device->host sync for all metrics
-    return dict(zip(DQN_METRICS, stats, strict=True))
+        per_sample = torch.stack((q.detach().amax(dim=1), q_taken, y, td.abs_())).mean(dim=1)
+        stats = torch.cat((loss.detach().view(1), per_sample, grad_norm.view(1))).tolist()
+    return dict(zip(DQN_METRICS, stats, strict=True))  # one device->host sync for all
 
 
 def refine_update(
@@ -218,7 +268,10 @@ def refine_update(
 
 
 def _grad_norm(optimizer: torch.optim.Optimizer) -> torch.Tensor:
-    grads = [p.grad for g in optimizer.param_groups for p in g["params"] if p.grad is not None]
+    if isinstance(optimizer, FlatRMSprop):
+        grads = optimizer.gradients()
+    else:
+        grads = [p.grad for g in optimizer.param_groups for p in g["params"] if p.grad is not None]
     if not grads:
         return torch.zeros(())
     return torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
@@ -256,6 +309,7 @@ def hard_update(target: nn.Module, online: nn.Module) -> None:
 
 _FLAT_ATTR = "_fusion_flat_params"
 _SQUARE_AVG_FLOOR = 1e-30  # a normal float32 (> 1.2e-38); its sqrt (1e-15) is << RMSPROP_EPS
+_SMALLEST_NORMAL = float(torch.finfo(torch.float32).tiny)  # 1.18e-38
 
 
 @torch.no_grad()
@@ -296,12 +350,16 @@ def _packed(net: nn.Module) -> torch.Tensor | None:
 
 
 class FlatRMSprop(torch.optim.RMSprop):
-    """``torch.optim.RMSprop`` over ONE flat tensor holding all parameters of a network.
+    """``torch.optim.RMSprop`` whose parameter and state are ONE flat tensor per network.
 
-    Made by :func:`make_optimizer`. The network's parameters and gradients are views of two
-    flat buffers, so a step is five elementwise kernels on 272k floats (about 0.13 ms here)
-    instead of ~45 small ones (about 0.6 ms). The state dict has torch's RMSprop layout (one
-    parameter), so checkpoints load into either class.
+    Made by :func:`make_optimizer`. The network's parameters are views of one flat buffer
+    (:func:`pack_parameters`), and so are the views of the mean square passed to the kernel:
+    a step is one call of torch's fused Adam kernel over the parameter list, set up to compute
+    RMSprop exactly (about 0.1 ms for 272k floats here, against about 0.6 ms for ~45 small
+    kernels). Gradients stay where autograd puts them: :meth:`zero_grad` sets them to None,
+    so a backward hands over its fresh gradient tensors instead of adding them into zeros.
+    The state dict has torch's RMSprop layout (one parameter), so checkpoints load into either
+    class. Momentum, centering and weight decay are not supported.
     """
 
     def __init__(self, net: nn.Module, *, lr: float, alpha: float, eps: float) -> None:
@@ -309,45 +367,48 @@ class FlatRMSprop(torch.optim.RMSprop):
         if flat is None:
             flat = pack_parameters(net)
         self._params = list(net.parameters())
-        self._flat = nn.Parameter(flat)  # shares flat's storage
-        self._grad = torch.zeros_like(flat)
-        self._flat.grad = self._grad
-        self._denom = torch.empty_like(flat)  # reused every step: no 1 MB allocation
-        self._views: list[tuple[torch.Tensor, int]] = []
-        self._attach_grads()
+        self._flat = nn.Parameter(flat)  # shares flat's storage: the parameter torch sees
+        # the fused kernel's first moment: with beta1 = 0 it is a copy of the gradient
+        self._first_moment = torch.zeros_like(flat)
+        self._host_step: int | None = None  # state["step"] mirrored on the host
+        self._views_of: torch.Tensor | None = None  # the square_avg that _views slice
+        self._views: tuple[list[torch.Tensor], list[torch.Tensor]] = ([], [])
         super().__init__([self._flat], lr=lr, alpha=alpha, eps=eps, foreach=False)
 
-    def _attach_grads(self) -> None:
-        grad = self._grad
-        offset = 0
+    def gradients(self) -> list[torch.Tensor]:
+        """The parameters' gradients (None ones left out), in parameter order."""
+        return [p.grad for p in self._params if p.grad is not None]
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
         for p in self._params:
-            n = p.numel()
-            view = grad[offset : offset + n].view_as(p)
-            if p.grad is not None and p.grad.data_ptr() != view.data_ptr():
-                view.copy_(p.grad)  # a gradient made elsewhere (set_to_none): keep it
-            p.grad = view
-            offset += n
+            if set_to_none or p.grad is None:
+                p.grad = None
+            else:
+                p.grad.zero_()
 
     def _check(self) -> None:
-        flat = self._flat
-        if self._params[0].data_ptr() != flat.data_ptr():
+        if self._params[0].data_ptr() != self._flat.data_ptr():
             raise RuntimeError(
                 "FlatRMSprop: the network's parameters moved after make_optimizer "
                 "(net.to(...) or load_state_dict(assign=True)); make the optimizer afterwards"
             )
-        grad = self._grad
-        if flat.grad is not grad:
-            flat.grad = grad
-        offset, size = 0, grad.element_size()
-        for p in self._params:
-            if p.grad is None or p.grad.data_ptr() != grad.data_ptr() + offset * size:
-                self._attach_grads()
-                return
-            offset += p.numel()
+        group = self.param_groups[0]
+        if group["momentum"] or group["centered"] or group["weight_decay"]:
+            raise ValueError("FlatRMSprop: momentum, centered and weight_decay must stay 0")
 
-    def zero_grad(self, set_to_none: bool = True) -> None:
-        """Zero the flat gradient in place (the views must stay; ``set_to_none`` is moot)."""
-        self._grad.zero_()
+    def _state_views(self, square_avg: torch.Tensor) -> tuple[list[torch.Tensor], ...]:
+        """Per-parameter views of (first moment, square_avg), cached per square_avg tensor."""
+        if self._views_of is not square_avg:
+            first: list[torch.Tensor] = []
+            square: list[torch.Tensor] = []
+            offset = 0
+            for p in self._params:
+                n = p.numel()
+                first.append(self._first_moment[offset : offset + n].view_as(p))
+                square.append(square_avg[offset : offset + n].view_as(p))
+                offset += n
+            self._views, self._views_of = (first, square), square_avg
+        return self._views
 
     @torch.no_grad()
     def step(self, closure: object = None) -> None:  # type: ignore[override]
@@ -355,27 +416,70 @@ class FlatRMSprop(torch.optim.RMSprop):
             raise ValueError("FlatRMSprop.step takes no closure")
         self._check()
         group = self.param_groups[0]
-        if group["momentum"] or group["centered"] or group["weight_decay"]:
-            super().step()
-            return
-        p, g = self._flat, self._grad
-        state = self.state[p]
+        state = self.state[self._flat]
         if not state:
             state["step"] = torch.zeros((), dtype=torch.float32)
-            state["square_avg"] = torch.zeros_like(p)
-        state["step"] += 1
-        alpha, lr, eps = group["alpha"], group["lr"], group["eps"]
+            state["square_avg"] = torch.zeros_like(self._flat)
         sq = state["square_avg"]
+        first, square = self._state_views(sq)
+        params, grads, firsts, squares = [], [], [], []
+        for param, m, v in zip(self._params, first, square, strict=True):
+            if param.grad is not None:  # torch's optimizers skip a parameter without gradient
+                params.append(param)
+                grads.append(param.grad)
+                firsts.append(m)
+                squares.append(v)
+        if not params:
+            return
+        alpha, lr, eps = group["alpha"], group["lr"], group["eps"]
+        fresh = self._host_step is None  # first step, or state loaded: read the count once
+        if self._host_step is None:
+            self._host_step = int(state["step"])
         # The floor keeps square_avg away from exact zeros and subnormals: on this CPU
         # (measured, 272k floats) torch's sqrt takes ~20 us on normal values but ~360 us on
         # zeros and ~1 ms on subnormals, and a multiply on subnormals ~650 us instead of 20.
-        # Parameters whose gradient stays 0 (dead ReLUs: a quarter of late-acc's) would
-        # otherwise decay by alpha each step into that range. sqrt(1e-30) = 1e-15 << eps, so
-        # the update equals torch's RMSprop to float precision.
-        sq.mul_(alpha).addcmul_(g, g, value=1.0 - alpha).clamp_min_(_SQUARE_AVG_FLOOR)
-        denom = self._denom
-        torch.sqrt(sq, out=denom).add_(eps)
-        p.addcdiv_(g, denom, value=-lr)
+        # Parameters whose gradient stays 0 (dead ReLUs: a quarter of late-acc's) decay by
+        # alpha each step towards that range. sqrt(1e-30) = 1e-15 << eps, so the update equals
+        # torch's RMSprop to float precision. A floored value stays a normal float for
+        # _floor_period(alpha) steps of pure decay, so the floor is laid that often.
+        if fresh or self._host_step % _floor_period(alpha) == 0:
+            sq.clamp_min_(_SQUARE_AVG_FLOOR)
+        self._host_step += 1
+        state["step"] += 1
+        # RMSprop as torch's fused Adam kernel (one pass over the buffers instead of five):
+        # with beta1 = 0 its first moment is the gradient and its bias correction 1; it
+        # divides sqrt(v) by c = sqrt(1 - alpha^t), so lr / c and eps / c give exactly
+        # RMSprop's p -= lr g / (sqrt(v) + eps) with v = alpha v + (1 - alpha) g^2.
+        c = math.sqrt(1.0 - alpha**self._host_step)
+        torch._fused_adam_(
+            params,
+            grads,
+            firsts,
+            squares,
+            [],
+            [state["step"]] * len(params),
+            lr=lr / c,
+            beta1=0.0,
+            beta2=alpha,
+            weight_decay=0.0,
+            eps=eps / c,
+            amsgrad=False,
+            maximize=False,
+        )
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        super().load_state_dict(state_dict)
+        self._host_step = None  # re-read the step count (and lay the floor) on the next step
+
+
+def _floor_period(alpha: float) -> int:
+    """Steps of pure decay (x alpha each) that keep _SQUARE_AVG_FLOOR a normal float32."""
+    if alpha <= 0.0:
+        return 1
+    if alpha >= 1.0:
+        return 1 << 30
+    steps = math.log(_SMALLEST_NORMAL / _SQUARE_AVG_FLOOR) / math.log(alpha)
+    return max(1, min(64, int(steps)))
 
 
 def make_optimizer(net: nn.Module, lr: float = 1e-4) -> torch.optim.RMSprop:

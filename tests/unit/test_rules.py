@@ -300,7 +300,7 @@ def test_flat_rmsprop_matches_torch_rmsprop() -> None:
     for i in range(4):
         for net, opt in ((a, opt_a), (b, opt_b)):
             if i == 2:
-                net.zero_grad(set_to_none=True)  # must not detach the flat gradient views
+                net.zero_grad(set_to_none=True)  # the module's own zero_grad is fine too
             opt.zero_grad()
             net(x, p).square().mean().backward()
             opt.step()
@@ -319,3 +319,56 @@ def test_flat_rmsprop_refuses_moved_parameters() -> None:
         p.data = p.data.clone()  # what net.to(another device) does
     with pytest.raises(RuntimeError, match="moved after make_optimizer"):
         opt.step()
+
+
+def test_td_loss_equals_pseudo_huber_and_autograd_gradient() -> None:
+    from learner.rules import td_loss
+
+    g = torch.Generator().manual_seed(3)
+    q = (torch.randn(16, 7, generator=g, dtype=torch.float64) * 3).requires_grad_(True)
+    action = torch.randint(0, 7, (16,), generator=g)
+    y = torch.randn(16, generator=g, dtype=torch.float64) * 3
+    for delta in (1.0, 2.5):
+        loss, q_taken, td = td_loss(q, action, y, delta)
+        (grad,) = torch.autograd.grad(loss * 1.7, q)
+        q_ref = q.detach().clone().requires_grad_(True)
+        taken_ref = q_ref.gather(1, action.view(-1, 1)).squeeze(1)
+        loss_ref = pseudo_huber(y - taken_ref, delta).mean()
+        (grad_ref,) = torch.autograd.grad(loss_ref * 1.7, q_ref)
+        torch.testing.assert_close(loss, loss_ref)
+        torch.testing.assert_close(grad, grad_ref)
+        torch.testing.assert_close(q_taken, taken_ref.detach())
+        torch.testing.assert_close(td, y - taken_ref.detach())
+        assert not q_taken.requires_grad and not td.requires_grad
+        assert int((grad != 0).sum()) == 16  # one taken action per row
+
+
+def test_flat_rmsprop_keeps_the_mean_square_normal() -> None:
+    """Entries whose gradient stays 0 decay by alpha a step; the floor keeps them normal."""
+    from learner.rules import FlatRMSprop
+
+    net = make_q_network("single", seed=0)
+    opt = make_optimizer(net)
+    assert isinstance(opt, FlatRMSprop)
+    tiny = torch.finfo(torch.float32).tiny
+    for step in range(300):
+        opt.zero_grad()
+        for p in net.parameters():
+            p.grad = torch.zeros_like(p)
+            if step == 0:
+                p.grad.view(-1)[::2] = 0.01  # half the entries get one gradient, then never
+        opt.step()
+        sq = opt.state_dict()["state"][0]["square_avg"]
+        assert bool((sq >= tiny).all()), f"subnormal or zero mean square after step {step}"
+    # a loaded state of zeros (torch's RMSprop starts there) is floored on the next step
+    state = opt.state_dict()
+    state["state"][0]["square_avg"] = torch.zeros_like(state["state"][0]["square_avg"])
+    opt.load_state_dict(state)
+    opt.step()
+    assert bool((opt.state_dict()["state"][0]["square_avg"] >= tiny).all())
+    # a parameter without gradient is skipped, as torch's optimizers do
+    before = [p.detach().clone() for p in net.parameters()]
+    opt.zero_grad()
+    opt.step()
+    for a, b in zip(net.parameters(), before, strict=True):
+        assert torch.equal(a.detach(), b)
