@@ -12,6 +12,7 @@ read back in one ``tolist()``, and an in-place ``_foreach_lerp_`` for the soft t
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, Any
@@ -125,44 +126,52 @@ def double_dqn_target(
     return reward + gamma * not_done * v_next
 
 
-class _PseudoHuberTD(torch.autograd.Function):
-    """Mean pseudo-Huber loss of y - Q(s, a), with its gradient written out (one node, not ~10).
+@torch.no_grad()
+def pseudo_huber_td(
+    q: torch.Tensor, action: torch.Tensor, y: torch.Tensor, delta: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The TD loss and its gradient, by hand: (loss, Q(s, a), td, dloss/dQ).
 
-    dL_i/de = e / sqrt(1 + (e/delta)^2) for e = y - Q(s, a); so dL/dQ(s, a) = -(1/B) of that,
-    and 0 for the actions not taken. Returns (loss, q_taken, td); only loss is differentiable.
+    loss = mean_i pseudo_huber(td_i), td = y - Q(s, a). dL_i/dtd = td / sqrt(1 + (td/delta)^2),
+    so dloss/dQ(s, a) is minus that over B, and 0 for the actions not taken. Equal to
+    ``pseudo_huber(y - q.gather(...), delta).mean()`` and its autograd gradient (tested).
     """
+    index = action.view(-1, 1)
+    q_taken = q.gather(1, index).squeeze(1)
+    td = y - q_taken
+    e2 = td * td
+    root = (e2 * (1.0 / (delta * delta))).add_(1.0).sqrt_()
+    loss = torch.div(e2, root + 1.0).mean()  # delta^2 (root - 1), without cancellation
+    slope = torch.div(td, root).div_(-q.shape[0])
+    grad_q = torch.zeros_like(q).scatter_(1, index, slope.unsqueeze(1))
+    return loss, q_taken, td, grad_q
+
+
+class _PseudoHuberTD(torch.autograd.Function):
+    """:func:`pseudo_huber_td` as one autograd node (not ~10); only the loss is differentiable."""
 
     @staticmethod
-    def forward(  # type: ignore[override]
+    def forward(
         ctx: torch.autograd.function.FunctionCtx,
         q: torch.Tensor,
         action: torch.Tensor,
         y: torch.Tensor,
         delta: float,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        index = action.view(-1, 1)
-        q_taken = q.gather(1, index).squeeze(1)
-        td = y - q_taken
-        e2 = td * td
-        root = (e2 * (1.0 / (delta * delta))).add_(1.0).sqrt_()
-        loss = torch.div(e2, root + 1.0).mean()  # delta^2 (root - 1), without cancellation
-        ctx.save_for_backward(index, torch.div(td, root).neg_())  # dL_i/dQ(s, a) = -e / root
-        ctx.shape = q.shape  # type: ignore[attr-defined]
+        loss, q_taken, td, grad_q = pseudo_huber_td(q, action, y, delta)
+        ctx.save_for_backward(grad_q)
         ctx.mark_non_differentiable(q_taken, td)
         return loss, q_taken, td
 
     @staticmethod
-    def backward(  # type: ignore[override]
+    def backward(
         ctx: torch.autograd.function.FunctionCtx,
         grad_loss: torch.Tensor,
         _grad_taken: torch.Tensor,
         _grad_td: torch.Tensor,
     ) -> tuple[torch.Tensor | None, ...]:
-        index, slope = ctx.saved_tensors  # type: ignore[attr-defined]
-        shape = ctx.shape  # type: ignore[attr-defined]
-        scaled = (slope * (grad_loss / shape[0])).unsqueeze(1)
-        grad_q = torch.zeros(shape, dtype=slope.dtype, device=slope.device)
-        return grad_q.scatter_(1, index, scaled), None, None, None
+        (grad_q,) = ctx.saved_tensors  # type: ignore[attr-defined]
+        return grad_q * grad_loss, None, None, None
 
 
 def td_loss(
@@ -198,9 +207,19 @@ def dqn_update(
     max_a Q_online(s, a), before the step), ``avg_q_taken`` (mean Q(s, a) of the taken
     actions), ``avg_target`` (mean y), ``td_abs`` (mean |y - Q(s, a)|), ``grad_norm`` (L2 norm
     of the gradient before the step; NaN unless ``cfg.grad_norm``).
+
+    A network with ``pair_forward`` / ``pair_backward`` (late-acc, acc-dp) is trained with its
+    hand-written gradient instead of autograd; the two give the same step (tested).
     """
     cfg = cfg or DQNConfig()
-    q, q_next_online = _q_pair(online, batch)
+    pair_forward = getattr(online, "pair_forward", None)
+    by_hand = pair_forward is not None
+    if pair_forward is not None:
+        q, q_next_online, tape = pair_forward(
+            batch.scans, batch.present, batch.next_scans, batch.next_present
+        )
+    else:
+        q, q_next_online = _q_pair(online, batch)
     with torch.no_grad():
         q_next_target = target(batch.next_scans, batch.next_present)
         y = double_dqn_target(
@@ -211,16 +230,25 @@ def dqn_update(
             cfg.gamma,
             double=cfg.double,
         )
-    loss, q_taken, td = td_loss(q, batch.action, y, cfg.huber_delta)
+    if by_hand:
+        loss, q_taken, td, grad_q = pseudo_huber_td(q, batch.action, y, cfg.huber_delta)
+    else:
+        loss, q_taken, td = td_loss(q, batch.action, y, cfg.huber_delta)
+    with torch.no_grad():
+        # the metrics are of the batch before the step; computed here, next to the loss's
+        # small ops, they run on warm caches (after the step's 7 MB of traffic they cost 4x)
+        means = torch.stack((q.detach().amax(dim=1), q_taken, y, td.abs_())).mean(dim=1)
+        before_step = torch.cat((loss.detach().view(1), means))
 
     optimizer.zero_grad(set_to_none=True)
-    loss.backward()
+    if by_hand:
+        online.pair_backward(tape, grad_q)  # type: ignore[operator]
+    else:
+        loss.backward()
     grad_norm = _grad_norm(optimizer) if cfg.grad_norm else torch.full((), float("nan"))
     optimizer.step()
 
-    with torch.no_grad():
-        per_sample = torch.stack((q.detach().amax(dim=1), q_taken, y, td.abs_())).mean(dim=1)
-        stats = torch.cat((loss.detach().view(1), per_sample, grad_norm.view(1))).tolist()
+    stats = torch.cat((before_step, grad_norm.view(1).to(before_step))).tolist()
     return dict(zip(DQN_METRICS, stats, strict=True))  # one device->host sync for all
 
 
@@ -368,11 +396,9 @@ class FlatRMSprop(torch.optim.RMSprop):
             flat = pack_parameters(net)
         self._params = list(net.parameters())
         self._flat = nn.Parameter(flat)  # shares flat's storage: the parameter torch sees
-        # the fused kernel's first moment: with beta1 = 0 it is a copy of the gradient
-        self._first_moment = torch.zeros_like(flat)
         self._host_step: int | None = None  # state["step"] mirrored on the host
         self._views_of: torch.Tensor | None = None  # the square_avg that _views slice
-        self._views: tuple[list[torch.Tensor], list[torch.Tensor]] = ([], [])
+        self._views: list[torch.Tensor] = []
         super().__init__([self._flat], lr=lr, alpha=alpha, eps=eps, foreach=False)
 
     def gradients(self) -> list[torch.Tensor]:
@@ -396,18 +422,16 @@ class FlatRMSprop(torch.optim.RMSprop):
         if group["momentum"] or group["centered"] or group["weight_decay"]:
             raise ValueError("FlatRMSprop: momentum, centered and weight_decay must stay 0")
 
-    def _state_views(self, square_avg: torch.Tensor) -> tuple[list[torch.Tensor], ...]:
-        """Per-parameter views of (first moment, square_avg), cached per square_avg tensor."""
+    def _square_views(self, square_avg: torch.Tensor) -> list[torch.Tensor]:
+        """Per-parameter views of square_avg, cached per square_avg tensor."""
         if self._views_of is not square_avg:
-            first: list[torch.Tensor] = []
-            square: list[torch.Tensor] = []
+            views: list[torch.Tensor] = []
             offset = 0
             for p in self._params:
                 n = p.numel()
-                first.append(self._first_moment[offset : offset + n].view_as(p))
-                square.append(square_avg[offset : offset + n].view_as(p))
+                views.append(square_avg[offset : offset + n].view_as(p))
                 offset += n
-            self._views, self._views_of = (first, square), square_avg
+            self._views, self._views_of = views, square_avg
         return self._views
 
     @torch.no_grad()
@@ -421,13 +445,13 @@ class FlatRMSprop(torch.optim.RMSprop):
             state["step"] = torch.zeros((), dtype=torch.float32)
             state["square_avg"] = torch.zeros_like(self._flat)
         sq = state["square_avg"]
-        first, square = self._state_views(sq)
-        params, grads, firsts, squares = [], [], [], []
-        for param, m, v in zip(self._params, first, square, strict=True):
+        params: list[torch.Tensor] = []
+        grads: list[torch.Tensor] = []
+        squares: list[torch.Tensor] = []
+        for param, v in zip(self._params, self._square_views(sq), strict=True):
             if param.grad is not None:  # torch's optimizers skip a parameter without gradient
                 params.append(param)
                 grads.append(param.grad)
-                firsts.append(m)
                 squares.append(v)
         if not params:
             return
@@ -447,14 +471,15 @@ class FlatRMSprop(torch.optim.RMSprop):
         self._host_step += 1
         state["step"] += 1
         # RMSprop as torch's fused Adam kernel (one pass over the buffers instead of five):
-        # with beta1 = 0 its first moment is the gradient and its bias correction 1; it
-        # divides sqrt(v) by c = sqrt(1 - alpha^t), so lr / c and eps / c give exactly
-        # RMSprop's p -= lr g / (sqrt(v) + eps) with v = alpha v + (1 - alpha) g^2.
+        # with beta1 = 0 its first moment is lerp(m, g, 1) = g exactly, so the gradient
+        # itself serves as that buffer (rewritten with its own values), and its bias
+        # correction is 1. It divides sqrt(v) by c = sqrt(1 - alpha^t), so lr / c and eps / c
+        # give exactly RMSprop's p -= lr g / (sqrt(v) + eps), v = alpha v + (1 - alpha) g^2.
         c = math.sqrt(1.0 - alpha**self._host_step)
         torch._fused_adam_(
             params,
             grads,
-            firsts,
+            grads,  # as the first moment (see above)
             squares,
             [],
             [state["step"]] * len(params),
@@ -472,6 +497,7 @@ class FlatRMSprop(torch.optim.RMSprop):
         self._host_step = None  # re-read the step count (and lay the floor) on the next step
 
 
+@functools.cache
 def _floor_period(alpha: float) -> int:
     """Steps of pure decay (x alpha each) that keep _SQUARE_AVG_FLOOR a normal float32."""
     if alpha <= 0.0:

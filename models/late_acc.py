@@ -17,6 +17,8 @@ On the 2-core machine of docs/models.md this saves about 0.35 ms of a 3.5 ms upd
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 import torch.nn.functional as F
 
@@ -71,95 +73,140 @@ def trunk(
     steps are on fresh convolution outputs, which no backward needs.
     """
     h1 = F.conv2d(x, w1, b1, stride=STRIDE, padding=PADDING, groups=NUM_SENSORS)
-    per_channel = mask.repeat_interleave(CONV1_FILTERS, dim=1)[:, :, None, None]
-    h1 = h1.mul_(per_channel).relu_()
+    b = mask.shape[0]
+    per_channel = mask[:, :, None].expand(b, NUM_SENSORS, CONV1_FILTERS)  # 16s+o -> sensor s
+    h1 = h1.mul_(per_channel.reshape(b, NUM_SENSORS * CONV1_FILTERS, 1, 1)).relu_()
     h2 = F.conv2d(h1, w2, None, stride=STRIDE, padding=PADDING)
     h2 = h2.add_((mask @ b2)[:, :, None, None]).relu_()
     return h1, h2
 
 
-class PairForward(torch.autograd.Function):
-    """Q-values on s (differentiable) and s' (not) from one forward over the 2B rows.
+class PairTape(NamedTuple):
+    """What :func:`pair_backward` needs from :func:`pair_forward`: the first B rows' maps."""
 
-    Inputs: ``x`` (2B, 3, 1, 128) channels-last, [s; s'] stacked; ``mask`` (2B, 3) float;
-    ``rows`` = B; then the eight parameters in :meth:`LateAcc.parameters` order. Outputs
-    ``(q, q_next)``, each (B, 7); only ``q`` carries a gradient. The backward is the chain rule
-    of :func:`trunk` and the fc(256) > fc(7) head, for the first B rows; the unit tests hold it
-    to autograd's gradients of the plain forward.
+    x: torch.Tensor  # (B, 3, 1, 128) channels-last input
+    mask: torch.Tensor  # (B, 3)
+    h1: torch.Tensor  # (B, 48, 1, 64) after mask and ReLU
+    h2: torch.Tensor  # (B, 32, 1, 32) after ReLU
+    z1: torch.Tensor  # (B, 256) after ReLU
+    w1: torch.Tensor  # conv1 weight as (48, 1, 1, 5)
+    w2: torch.Tensor  # merged conv2 weight (32, 48, 1, 5)
+    fc1_w: torch.Tensor
+    fc2_w: torch.Tensor
+
+
+class PairGrads(NamedTuple):
+    """Gradients of the eight parameters, each shaped like its parameter."""
+
+    conv1_w: torch.Tensor
+    conv1_b: torch.Tensor
+    conv2_w: torch.Tensor
+    conv2_b: torch.Tensor
+    fc1_w: torch.Tensor
+    fc1_b: torch.Tensor
+    fc2_w: torch.Tensor
+    fc2_b: torch.Tensor
+
+
+@torch.no_grad()
+def pair_forward(
+    x: torch.Tensor,
+    mask: torch.Tensor,
+    rows: int,
+    params: tuple[torch.Tensor, ...],
+) -> tuple[torch.Tensor, torch.Tensor, PairTape]:
+    """Q-values of the 2B rows [s; s'] in one pass: (Q(s), Q(s'), tape for Q(s)'s gradient).
+
+    ``x`` (2B, 3, 1, 128) channels-last; ``mask`` (2B, 3) float; ``rows`` = B; ``params`` the
+    eight tensors in :class:`PairGrads` order (conv2 in its grouped (96, 16, 5) layout).
+    Records no autograd graph: :func:`pair_backward` is the gradient.
+    """
+    w1, b1, w2, b2, fc1_w, fc1_b, fc2_w, fc2_b = params
+    w1u = w1.unsqueeze(2)
+    w2m = merged_conv2_weight(w2)
+    h1, h2 = trunk(x, mask, w1u, b1, w2m, b2.view(NUM_SENSORS, CONV2_FILTERS))
+    z1 = torch.addmm(fc1_b, flat(h2), fc1_w.t()).relu_()
+    q = torch.addmm(fc2_b, z1, fc2_w.t())
+    b = rows
+    tape = PairTape(x[:b], mask[:b], h1[:b], h2[:b], z1[:b], w1u, w2m, fc1_w, fc2_w)
+    return q[:b], q[b:], tape
+
+
+@torch.no_grad()
+def pair_backward(tape: PairTape, grad_q: torch.Tensor) -> PairGrads:
+    """The chain rule of :func:`trunk` and the fc(256) > fc(7) head, for the tape's B rows.
+
+    ``grad_q`` (B, 7) is dLoss/dQ(s). The unit tests hold the result to autograd's gradients
+    of the plain forward.
+    """
+    x, mask, h1, h2, z1, w1u, w2m, fc1_w, fc2_w = tape
+    b = x.shape[0]
+    grad_q = grad_q.contiguous()
+    # head: q = z1 fc2^T + b; z1 = relu(f fc1^T + b)
+    g_fc2_w = grad_q.t() @ z1
+    g_fc2_b = grad_q.sum(0)
+    d_z1 = _relu_backward(grad_q @ fc2_w, z1, 0.0)
+    g_fc1_w = d_z1.t() @ flat(h2)
+    g_fc1_b = d_z1.sum(0)
+    # (B, L*C) position-major is the channels-last memory of (B, C, 1, L): a view
+    d_h2 = (d_z1 @ fc1_w).view(b, 1, h2.shape[3], h2.shape[1]).permute(0, 3, 1, 2)
+    d_pre2 = _relu_backward(d_h2, h2, 0.0)
+    g_b2 = mask.t() @ d_pre2.sum(dim=(2, 3))  # (3, 32): sensor s's bias counts where present
+    d_h1, g_w2m, _ = _conv_backward(
+        d_pre2, h1, w2m, None, STRIDE, PADDING, DILATION, False, (0, 0), 1, (True, True, False)
+    )
+    # h1 = relu(mask * a): the gradient reaches a where h1 > 0 (an absent sensor's h1 is 0)
+    d_pre1 = _relu_backward(d_h1, h1, 0.0)
+    filters = w1u.shape[0]
+    _, g_w1, g_b1 = _conv_backward(
+        d_pre1,
+        x,
+        w1u,
+        [filters],
+        STRIDE,
+        PADDING,
+        DILATION,
+        False,
+        (0, 0),
+        NUM_SENSORS,
+        (False, True, True),
+    )
+    return PairGrads(
+        g_w1.view(filters, 1, KERNEL),
+        g_b1,
+        grouped_conv2_grad(g_w2m),
+        g_b2.reshape(-1),
+        g_fc1_w,
+        g_fc1_b,
+        g_fc2_w,
+        g_fc2_b,
+    )
+
+
+class PairForward(torch.autograd.Function):
+    """:func:`pair_forward` as an autograd function: Q(s) differentiable, Q(s') not.
+
+    Inputs: ``x``, ``mask``, ``rows`` as for :func:`pair_forward`, then the eight parameters
+    in :class:`PairGrads` order. Outputs ``(q, q_next)``, each (B, 7); the backward is
+    :func:`pair_backward`, over the first B rows only.
     """
 
     @staticmethod
-    def forward(  # type: ignore[override]
+    def forward(
         ctx: torch.autograd.function.FunctionCtx,
         x: torch.Tensor,
         mask: torch.Tensor,
         rows: int,
-        w1: torch.Tensor,
-        b1: torch.Tensor,
-        w2: torch.Tensor,
-        b2: torch.Tensor,
-        fc1_w: torch.Tensor,
-        fc1_b: torch.Tensor,
-        fc2_w: torch.Tensor,
-        fc2_b: torch.Tensor,
+        *params: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        w1u = w1.unsqueeze(2)
-        w2m = merged_conv2_weight(w2)
-        h1, h2 = trunk(x, mask, w1u, b1, w2m, b2.view(NUM_SENSORS, CONV2_FILTERS))
-        z1 = torch.addmm(fc1_b, flat(h2), fc1_w.t()).relu_()
-        q = torch.addmm(fc2_b, z1, fc2_w.t())
-        b = rows
-        ctx.save_for_backward(x[:b], mask[:b], h1[:b], h2[:b], z1[:b], w1u, w2m, fc1_w, fc2_w)
-        q_next = q[b:]
+        q, q_next, tape = pair_forward(x, mask, rows, params)
+        ctx.save_for_backward(*tape)
         ctx.mark_non_differentiable(q_next)
-        return q[:b], q_next
+        return q, q_next
 
     @staticmethod
-    def backward(  # type: ignore[override]
+    def backward(
         ctx: torch.autograd.function.FunctionCtx, grad_q: torch.Tensor, _grad_next: torch.Tensor
     ) -> tuple[torch.Tensor | None, ...]:
-        x, mask, h1, h2, z1, w1u, w2m, fc1_w, fc2_w = ctx.saved_tensors  # type: ignore[attr-defined]
-        b = x.shape[0]
-        grad_q = grad_q.contiguous()
-        # head: q = z1 fc2^T + b; z1 = relu(f fc1^T + b)
-        g_fc2_w = grad_q.t() @ z1
-        g_fc2_b = grad_q.sum(0)
-        d_z1 = _relu_backward(grad_q @ fc2_w, z1, 0.0)
-        f = flat(h2)
-        g_fc1_w = d_z1.t() @ f
-        g_fc1_b = d_z1.sum(0)
-        # (B, L*C) position-major is the channels-last memory of (B, C, 1, L): a view
-        d_h2 = (d_z1 @ fc1_w).view(b, 1, h2.shape[3], h2.shape[1]).permute(0, 3, 1, 2)
-        d_pre2 = _relu_backward(d_h2, h2, 0.0)
-        g_b2 = mask.t() @ d_pre2.sum(dim=(2, 3))  # (3, 32): sensor s's bias counts where present
-        d_h1, g_w2m, _ = _conv_backward(
-            d_pre2, h1, w2m, None, STRIDE, PADDING, DILATION, False, (0, 0), 1, (True, True, False)
-        )
-        # h1 = relu(mask * a): the gradient reaches a where h1 > 0 (an absent sensor's h1 is 0)
-        d_pre1 = _relu_backward(d_h1, h1, 0.0)
-        _, g_w1, g_b1 = _conv_backward(
-            d_pre1,
-            x,
-            w1u,
-            [w1u.shape[0]],
-            STRIDE,
-            PADDING,
-            DILATION,
-            False,
-            (0, 0),
-            NUM_SENSORS,
-            (False, True, True),
-        )
-        return (
-            None,
-            None,
-            None,
-            g_w1.view(w1u.shape[0], 1, KERNEL),
-            g_b1,
-            grouped_conv2_grad(g_w2m),
-            g_b2.reshape(-1),
-            g_fc1_w,
-            g_fc1_b,
-            g_fc2_w,
-            g_fc2_b,
-        )
+        tape = PairTape(*ctx.saved_tensors)  # type: ignore[attr-defined]
+        return (None, None, None, *pair_backward(tape, grad_q))

@@ -57,6 +57,13 @@ def _conv(in_ch: int, out_ch: int, groups: int = 1) -> nn.Conv1d:
     return nn.Conv1d(in_ch, out_ch, KERNEL, stride=STRIDE, padding=PADDING, groups=groups)
 
 
+def _bias(conv: nn.Conv1d) -> torch.Tensor:
+    """A convolution's bias (every convolution here has one)."""
+    if conv.bias is None:
+        raise ValueError("the Table I convolutions all have biases")
+    return conv.bias
+
+
 def _run(conv: nn.Conv1d, x: torch.Tensor) -> torch.Tensor:
     """Apply a Conv1d's parameters as a 2-D convolution on channels-last (B, C, 1, L) input.
 
@@ -255,11 +262,42 @@ class LateAcc(Late):
             planes(scans),
             present.to(scans.dtype),
             self.conv1.weight.unsqueeze(2),
-            self.conv1.bias,
+            _bias(self.conv1),
             late_acc.merged_conv2_weight(self.conv2.weight),
-            self.conv2.bias.view(NUM_SENSORS, 32),
+            _bias(self.conv2).view(NUM_SENSORS, 32),
         )
         return flat(h2)
+
+    def _pair_inputs(
+        self,
+        scans: torch.Tensor,
+        present: torch.Tensor,
+        next_scans: torch.Tensor,
+        next_present: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """[s; s'] as (2B, 3, 1, 128) channels-last planes and a (2B, 3) float mask."""
+        self.check_inputs(scans, present)
+        self.check_inputs(next_scans, next_present)
+        if scans.shape[0] != next_scans.shape[0]:
+            raise ValueError(
+                f"{self.architecture}: s and s' batches differ "
+                f"({scans.shape[0]} and {next_scans.shape[0]} rows)"
+            )
+        x = planes(torch.cat((scans, next_scans)))
+        return x, torch.cat((present, next_present)).to(scans.dtype)
+
+    def _pair_params(self) -> tuple[torch.Tensor, ...]:
+        """The parameters in :class:`models.late_acc.PairGrads` order."""
+        return (
+            self.conv1.weight,
+            _bias(self.conv1),
+            self.conv2.weight,
+            _bias(self.conv2),
+            self.fc1.weight,
+            self.fc1.bias,
+            self.fc2.weight,
+            self.fc2.bias,
+        )
 
     def q_pair(
         self,
@@ -269,29 +307,35 @@ class LateAcc(Late):
         next_present: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """One forward over [s; s'] and a backward over s only (:class:`late_acc.PairForward`)."""
-        self.check_inputs(scans, present)
-        self.check_inputs(next_scans, next_present)
-        if scans.shape[0] != next_scans.shape[0]:
-            raise ValueError(
-                f"{self.architecture}: s and s' batches differ "
-                f"({scans.shape[0]} and {next_scans.shape[0]} rows)"
-            )
-        x = planes(torch.cat((scans, next_scans)))
-        mask = torch.cat((present, next_present)).to(scans.dtype)
-        q, q_next = late_acc.PairForward.apply(
-            x,
-            mask,
-            scans.shape[0],
-            self.conv1.weight,
-            self.conv1.bias,
-            self.conv2.weight,
-            self.conv2.bias,
-            self.fc1.weight,
-            self.fc1.bias,
-            self.fc2.weight,
-            self.fc2.bias,
-        )
+        x, mask = self._pair_inputs(scans, present, next_scans, next_present)
+        rows = scans.shape[0]
+        q, q_next = late_acc.PairForward.apply(x, mask, rows, *self._pair_params())
         return q, q_next
+
+    def pair_forward(
+        self,
+        scans: torch.Tensor,
+        present: torch.Tensor,
+        next_scans: torch.Tensor,
+        next_present: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, late_acc.PairTape]:
+        """:meth:`q_pair` without autograd: (Q(s), Q(s'), tape for :meth:`pair_backward`).
+
+        The learner's hot path (``learner.rules.dqn_update``): it computes dLoss/dQ(s) by
+        hand and passes it to :meth:`pair_backward`, which skips autograd's bookkeeping
+        (about 10% of an update on the 2-core machine of docs/models.md).
+        """
+        x, mask = self._pair_inputs(scans, present, next_scans, next_present)
+        return late_acc.pair_forward(x, mask, scans.shape[0], self._pair_params())
+
+    def pair_backward(self, tape: late_acc.PairTape, grad_q: torch.Tensor) -> None:
+        """Accumulate dLoss/dparameters into ``.grad`` from dLoss/dQ(s), as backward() would."""
+        grads = late_acc.pair_backward(tape, grad_q)
+        for param, grad in zip(self._pair_params(), grads, strict=True):
+            if param.grad is None:
+                param.grad = grad
+            else:
+                param.grad.add_(grad)
 
 
 class AccDP(LateAcc):

@@ -11,7 +11,9 @@ import torch
 from torch import nn
 
 from fusion.wire import Transitions
+from learner.bench import synthetic_batch
 from learner.rules import (
+    DQN_METRICS,
     Batch,
     DQNConfig,
     double_dqn_target,
@@ -372,3 +374,47 @@ def test_flat_rmsprop_keeps_the_mean_square_normal() -> None:
     opt.step()
     for a, b in zip(net.parameters(), before, strict=True):
         assert torch.equal(a.detach(), b)
+
+
+def test_hand_written_step_equals_autograd_steps() -> None:
+    """late-acc's pair_forward/pair_backward step == its autograd q_pair step == two forwards."""
+    from models.networks import LateAcc, QNetwork
+
+    class ByAutograd(LateAcc):
+        pair_forward = None  # dqn_update falls back to q_pair + autograd
+
+    class ByTwoForwards(ByAutograd):
+        q_pair = QNetwork.q_pair  # the generic two forwards, no fused pass
+
+    nets = [cls() for cls in (LateAcc, ByAutograd, ByTwoForwards)]
+    for net in nets[1:]:
+        net.load_state_dict(nets[0].state_dict())
+    targets = [copy.deepcopy(net) for net in nets]
+    opts = [make_optimizer(net, lr=1e-3) for net in nets]
+    batch = synthetic_batch(16, torch.device("cpu"), seed=5)
+    batch.present[::3, 1] = False
+    batch.next_present[::4, 2] = False
+    cfg = DQNConfig(grad_norm=True)
+    for _ in range(3):
+        steps = zip(nets, targets, opts, strict=True)
+        metrics = [dqn_update(n, t, o, batch, cfg) for n, t, o in steps]
+        for m in metrics[1:]:
+            for key in DQN_METRICS:
+                assert m[key] == pytest.approx(metrics[0][key], rel=1e-5, abs=1e-7), key
+    for net in nets[1:]:
+        for (name, a), b in zip(nets[0].named_parameters(), net.parameters(), strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7, msg=name)
+
+
+def test_pair_backward_accumulates_like_backward() -> None:
+    net = make_q_network("acc-dp", seed=2)
+    batch = synthetic_batch(4, torch.device("cpu"), seed=1)
+    q, _, tape = net.pair_forward(batch.scans, batch.present, batch.next_scans, batch.next_present)
+    assert not q.requires_grad
+    grad_q = torch.randn(4, 7)
+    net.pair_backward(tape, grad_q)
+    once = [p.grad.clone() for p in net.parameters()]
+    net.pair_backward(tape, grad_q)
+    for p, g in zip(net.parameters(), once, strict=True):
+        torch.testing.assert_close(p.grad, 2 * g)
+    assert all(bool(g.abs().sum() > 0) for g in once)
