@@ -128,7 +128,8 @@ class Inserter:
         :meth:`insert` pushes back with :class:`BackPressureTimeout` if the replay stays away.
         """
         waited = False
-        while not self._publisher.matching_status.matching:
+        # zenoh's stubs type matching_status as bool; it is a MatchingStatus
+        while not self._publisher.matching_status.matching:  # type: ignore[attr-defined]
             if self._closing.is_set():
                 return
             if not waited:
