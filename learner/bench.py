@@ -86,6 +86,29 @@ def update_flops(architecture: str, batch_size: int) -> int:
     return int(counter.get_total_flops())
 
 
+def reference_gemm_gflops(device: torch.device, size: int = 1024, reps: int = 5) -> float:
+    """GFLOP/s of a size^3 float32 matrix product: what these cores reach on pure arithmetic.
+
+    An update's arithmetic limit is its FLOP count over this rate; the bench reports how close
+    each architecture gets to it.
+    """
+    g = torch.Generator().manual_seed(0)
+    a = torch.rand(size, size, generator=g).to(device)
+    b = torch.rand(size, size, generator=g).to(device)
+    out = torch.empty(size, size, device=device)
+    torch.mm(a, b, out=out)  # warm-up
+    best = float("inf")
+    for _ in range(reps):
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        t0 = time.perf_counter()
+        torch.mm(a, b, out=out)
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        best = min(best, time.perf_counter() - t0)
+    return 2.0 * size**3 / best / 1e9
+
+
 def bench_architecture(
     architecture: str,
     *,
@@ -166,6 +189,7 @@ def run_bench(
         "cpu": platform.processor() or platform.machine(),
         "cpu_count": os.cpu_count(),
         "load_avg_1m_before": round(os.getloadavg()[0], 2),
+        "reference_gemm_gflop_per_s": round(reference_gemm_gflops(dev), 1),
         "architectures": {},
     }
     for arch in architectures:
@@ -179,6 +203,10 @@ def run_bench(
             warmup=warmup,
             inference_batches=inference_batches,
         )
+        # the arithmetic limit: the update's FLOPs at the reference GEMM's rate
+        limit = out["reference_gemm_gflop_per_s"] * 1e9 / (r["mflop_per_update"] * 1e6)
+        r["arithmetic_limit_updates_per_s"] = round(limit, 1)
+        r["fraction_of_arithmetic_limit"] = round(r["updates_per_s"]["best"] / limit, 3)
         out["architectures"][arch] = r
         say(
             f"  {arch}: {r['updates_per_s']['best']:.0f} updates/s best "

@@ -149,8 +149,14 @@ def bench_learner(
         f"{result['load_avg_1m_after']} (best of {rounds} rounds; median in brackets)"
     )
     typer.echo(
+        f"reference: a 1024^3 float32 matrix product runs at "
+        f"{result['reference_gemm_gflop_per_s']:.0f} GFLOP/s; 'limit' is an update's FLOPs "
+        "at that rate"
+    )
+    typer.echo(
         f"{'architecture':12s} {'params':>8s} {'updates/s':>18s} {'ms/upd':>7s} "
-        f"{'MFLOP':>6s} {'GFLOP/s':>7s} {'infer B=64 /s':>14s} {'infer B=256 /s':>15s}"
+        f"{'MFLOP':>6s} {'GFLOP/s':>7s} {'limit':>6s} {'of it':>6s} "
+        f"{'infer B=64 /s':>14s} {'infer B=256 /s':>15s}"
     )
     for name, r in result["architectures"].items():
         u = r["updates_per_s"]
@@ -159,5 +165,6 @@ def bench_learner(
         typer.echo(
             f"{name:12s} {r['parameters']:8d} {u['best']:8.0f} ({u['median']:6.0f}) "
             f"{r['ms_per_update_best']:7.2f} {r['mflop_per_update']:6.0f} "
-            f"{r['gflop_per_s_best']:7.1f} " + " ".join(f"{c:>14s}" for c in cols)
+            f"{r['gflop_per_s_best']:7.1f} {r['arithmetic_limit_updates_per_s']:6.0f} "
+            f"{r['fraction_of_arithmetic_limit']:6.0%} " + " ".join(f"{c:>14s}" for c in cols)
         )

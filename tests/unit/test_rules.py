@@ -284,6 +284,13 @@ def test_bench_learner_json_is_one_object() -> None:
     r = out["architectures"]["single"]
     assert r["parameters"] == 266_887 and r["updates_per_s"]["best"] > 0
     assert set(r["inference_samples_per_s"]) == {"64", "256"}
+    # the arithmetic limit is the update's FLOPs at the measured GEMM rate
+    assert out["reference_gemm_gflop_per_s"] > 0
+    limit = out["reference_gemm_gflop_per_s"] * 1e3 / r["mflop_per_update"]
+    assert r["arithmetic_limit_updates_per_s"] == pytest.approx(limit, rel=0.01)
+    assert r["fraction_of_arithmetic_limit"] == pytest.approx(
+        r["updates_per_s"]["best"] / r["arithmetic_limit_updates_per_s"], abs=0.002
+    )
     assert r["mflop_per_update"] > 50
     bad = CliRunner().invoke(app, ["bench", "learner", "--arch", "late-sum"])
     assert bad.exit_code == 2
