@@ -59,8 +59,6 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         ] = "learner",
     ) -> None:
         """Sample from the replay, update the Q-network, publish weights, checkpoint."""
-        # Before torch loads OpenMP: idle threads sleep instead of spinning on shared cores.
-        os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
         settings = settings_or_exit(
             config,
             {
@@ -79,6 +77,12 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         logging.basicConfig(
             level=logging.INFO, format="%(asctime)s learner %(levelname)s %(message)s"
         )
+        # Before torch loads OpenMP. With one thread (the default, for cores shared with the
+        # actors) idle OpenMP threads sleep instead of spinning. With more (a learner given its
+        # own cores) they spin: sleeping workers made 2-thread updates 2x slower (158 against
+        # 327 updates/s for late-acc, docs/models.md).
+        if settings.learner.threads == 1:
+            os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
         from learner.learner import run_learner
 
         try:

@@ -444,6 +444,10 @@ class FlatRMSprop(torch.optim.RMSprop):
         if not state:
             state["step"] = torch.zeros((), dtype=torch.float32)
             state["square_avg"] = torch.zeros_like(self._flat)
+        if state["step"].device != self._flat.device:
+            # the fused kernel reads the step count on the parameters' device (CUDA); torch's
+            # RMSprop keeps it on the CPU, and a loaded state dict brings it there
+            state["step"] = state["step"].to(self._flat.device, torch.float32)
         sq = state["square_avg"]
         params: list[torch.Tensor] = []
         grads: list[torch.Tensor] = []
