@@ -183,8 +183,13 @@ class VectorArena(VectorEnv[ObsDict, npt.NDArray[np.int64], npt.NDArray[Any]]):
 
     def step(
         self, actions: npt.ArrayLike
-    ) -> tuple[ObsDict, npt.NDArray[np.float32], npt.NDArray[np.bool_], npt.NDArray[np.bool_],
-               dict[str, Any]]:
+    ) -> tuple[
+        ObsDict,
+        npt.NDArray[np.float32],
+        npt.NDArray[np.bool_],
+        npt.NDArray[np.bool_],
+        dict[str, Any],
+    ]:
         b = self._batch
         r = b.step(actions)
         info = self._info(r.distance, r.success, r.collision)

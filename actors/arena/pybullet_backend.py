@@ -58,8 +58,44 @@ def _prism(radius: float, height: float, sides: int) -> tuple[list[list[float]],
 def _box_mesh(hx: float, hy: float, height: float) -> tuple[list[list[float]], list[int]]:
     """A closed box mesh centred on (0, 0), base at z = 0."""
     verts = [[sx * hx, sy * hy, z] for sx in (-1, 1) for sy in (-1, 1) for z in (0.0, height)]
-    faces = [0, 2, 3, 0, 3, 1, 4, 5, 7, 4, 7, 6, 0, 1, 5, 0, 5, 4,
-             2, 6, 7, 2, 7, 3, 0, 4, 6, 0, 6, 2, 1, 3, 7, 1, 7, 5]
+    faces = [
+        0,
+        2,
+        3,
+        0,
+        3,
+        1,
+        4,
+        5,
+        7,
+        4,
+        7,
+        6,
+        0,
+        1,
+        5,
+        0,
+        5,
+        4,
+        2,
+        6,
+        7,
+        2,
+        7,
+        3,
+        0,
+        4,
+        6,
+        0,
+        6,
+        2,
+        1,
+        3,
+        7,
+        1,
+        7,
+        5,
+    ]
     return verts, faces
 
 
@@ -90,8 +126,11 @@ class PybulletBackend:
         p = self._p
         return int(
             p.createCollisionShape(
-                p.GEOM_MESH, vertices=mesh[0], indices=mesh[1],
-                flags=p.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=cid,
+                p.GEOM_MESH,
+                vertices=mesh[0],
+                indices=mesh[1],
+                flags=p.GEOM_FORCE_CONCAVE_TRIMESH,
+                physicsClientId=cid,
             )
         )
 

@@ -131,8 +131,13 @@ class VectorBackend:
         for own, other in ((0, 1), (1, 0)):
             h = world.HOUSING_CENTRES[other]
             t = ray_circle(
-                self._corner_ox[own], self._corner_oy[own], self._corner_dx[own],
-                self._corner_dy[own], h[0], h[1], self._housing_r,
+                self._corner_ox[own],
+                self._corner_oy[own],
+                self._corner_dx[own],
+                self._corner_dy[own],
+                h[0],
+                h[1],
+                self._housing_r,
             )
             static[own] = np.minimum(static[own], t)
         # Rays are cast in float32: half the memory traffic, twice the SIMD lanes (2-4x faster at

@@ -58,8 +58,9 @@ def test_render_greedy_on_a_weights_file(tmp_path: Path) -> None:
     from models import weights
 
     path = tmp_path / "w.safetensors"
-    weights.save(path, models.make_q_network("single"), architecture="single", version=3,
-                 learner_step=0)
+    weights.save(
+        path, models.make_q_network("single"), architecture="single", version=3, learner_step=0
+    )
     result = CliRunner().invoke(
         app,
         ["render", "--out", str(tmp_path / "r"), "--weights", str(path)],

@@ -33,14 +33,21 @@ def grip_pose(robot: np.ndarray, can: np.ndarray) -> tuple[int, np.ndarray]:
     for dk in [0] + [s * d for d in range(1, 19) for s in (1, -1)]:
         k = k0 + dk
         yaw = robot[2] + k * ROT
-        pose = np.array([can[0] - world.GRIP_OFFSET_M * math.cos(yaw),
-                         can[1] - world.GRIP_OFFSET_M * math.sin(yaw), yaw])
+        pose = np.array(
+            [
+                can[0] - world.GRIP_OFFSET_M * math.cos(yaw),
+                can[1] - world.GRIP_OFFSET_M * math.sin(yaw),
+                yaw,
+            ]
+        )
         c, s = math.cos(yaw), math.sin(yaw)
-        around = np.array([
-            [pose[0] + c * fx - s * fy, pose[1] + s * fx + c * fy, yaw]
-            for fx in (-HALF_STEP, 0.0, HALF_STEP)
-            for fy in (-HALF_STEP, 0.0, HALF_STEP)
-        ])
+        around = np.array(
+            [
+                [pose[0] + c * fx - s * fy, pose[1] + s * fx + c * fy, yaw]
+                for fx in (-HALF_STEP, 0.0, HALF_STEP)
+                for fy in (-HALF_STEP, 0.0, HALF_STEP)
+            ]
+        )
         free = ~backend.collides(around, np.tile(can, (9, 1)))
         if free[4] and (best is None or free.sum() > best[0]):
             best = (int(free.sum()), k, pose)
@@ -105,8 +112,11 @@ class Controller:
             if not self.free(robot, a):
                 continue
             x, y, _ = world.apply_actions(robot[None], np.array([a]))[0]
-            room = min(world.HALF_X - abs(x), world.HALF_Y - abs(y),
-                       math.hypot(x - self.can[0], y - self.can[1]))
+            room = min(
+                world.HALF_X - abs(x),
+                world.HALF_Y - abs(y),
+                math.hypot(x - self.can[0], y - self.can[1]),
+            )
             if room > score:
                 best, score = a, room
         return best
@@ -129,10 +139,9 @@ def test_scripted_controller_fetches_the_can_within_100_steps() -> None:
     done = np.zeros(k, dtype=bool)
     steps_used = np.full(k, -1)
     for step in range(1, world.MAX_EPISODE_STEPS + 1):
-        actions = np.array([
-            world.GRIP if done[i] else ctrl[i].act(batch.robot[i])
-            for i in range(k)
-        ])
+        actions = np.array(
+            [world.GRIP if done[i] else ctrl[i].act(batch.robot[i]) for i in range(k)]
+        )
         result = batch.step(actions)
         for i in range(k):
             if not done[i]:

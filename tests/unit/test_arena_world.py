@@ -13,7 +13,13 @@ from actors.arena.vector_backend import VectorBackend
 
 def test_action_names_and_counts() -> None:
     assert world.ACTIONS == (
-        "forward", "backward", "left", "right", "rotate_cw", "rotate_ccw", "grip",
+        "forward",
+        "backward",
+        "left",
+        "right",
+        "rotate_cw",
+        "rotate_ccw",
+        "grip",
     )
     assert (world.NUM_ACTIONS, world.NUM_SENSORS, world.NUM_BEAMS) == (7, 3, 128)
 
