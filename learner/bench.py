@@ -159,6 +159,48 @@ def bench_architecture(
     return result
 
 
+def profile_update(
+    architecture: str,
+    *,
+    batch_size: int = 32,
+    device: torch.device | None = None,
+    threads: int = 2,
+    updates: int = 50,
+    warmup: int = 100,
+    rows: int = 25,
+) -> str:
+    """torch.profiler's table of one architecture's update: aten calls by self time.
+
+    The same update as :func:`bench_architecture` (``dqn_update`` + ``soft_update``), after a
+    warm-up; the table's per-call times include the profiler's own overhead (a few us a call).
+    """
+    from torch.profiler import ProfilerActivity, profile
+
+    torch.set_num_threads(threads)
+    dev = device or torch.device("cpu")
+    online = make_q_network(architecture, seed=0).to(dev)
+    target = copy.deepcopy(online)
+    opt = make_optimizer(online)
+    batch = synthetic_batch(batch_size, dev)
+    cfg = DQNConfig()
+
+    def update() -> None:
+        dqn_update(online, target, opt, batch, cfg)
+        soft_update(target, online, 0.005)
+
+    for _ in range(warmup):
+        update()
+    activities = [ProfilerActivity.CPU]
+    if dev.type == "cuda":
+        activities.append(ProfilerActivity.CUDA)
+    with profile(activities=activities) as prof:
+        for _ in range(updates):
+            update()
+    sort = "self_cuda_time_total" if dev.type == "cuda" else "self_cpu_time_total"
+    table = prof.key_averages().table(sort_by=sort, row_limit=rows)
+    return f"{architecture}: {updates} updates, batch {batch_size}, {threads} threads\n{table}"
+
+
 def run_bench(
     *,
     architectures: tuple[str, ...] = ARCHITECTURES,

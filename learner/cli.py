@@ -110,6 +110,14 @@ def bench_learner(
     rounds: Annotated[int, typer.Option(help="Timed rounds per figure.")] = 7,
     per_round: Annotated[int, typer.Option(help="Updates (or forwards) per round.")] = 40,
     warmup: Annotated[int, typer.Option(help="Untimed updates before timing.")] = 30,
+    profile: Annotated[
+        bool,
+        typer.Option(
+            "--profile",
+            help="Instead of timing, print torch.profiler's table of 50 updates per "
+            "architecture (aten calls by self time).",
+        ),
+    ] = False,
 ) -> None:
     """Updates/s of the full double-DQN step and inference samples/s, per architecture."""
     from models import ARCHITECTURES
@@ -131,6 +139,19 @@ def bench_learner(
     if device not in ("cpu", "cuda", "auto"):
         typer.echo(f"error: --device must be cpu, cuda or auto, got {device!r}", err=True)
         raise typer.Exit(2)
+
+    if profile:
+        import torch
+
+        from learner.bench import profile_update
+
+        if device == "cuda" and not torch.cuda.is_available():
+            typer.echo("error: --device cuda, but torch sees no CUDA device", err=True)
+            raise typer.Exit(2)
+        dev = torch.device("cuda" if device != "cpu" and torch.cuda.is_available() else "cpu")
+        for name in names:
+            typer.echo(profile_update(name, batch_size=batch_size, device=dev, threads=threads))
+        return
 
     from learner.bench import run_bench  # the bench times learner.rules' update
 

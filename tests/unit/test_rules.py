@@ -425,3 +425,19 @@ def test_pair_backward_accumulates_like_backward() -> None:
     for p, g in zip(net.parameters(), once, strict=True):
         torch.testing.assert_close(p.grad, 2 * g)
     assert all(bool(g.abs().sum() > 0) for g in once)
+
+
+def test_bench_learner_profile_prints_the_aten_table() -> None:
+    from typer.testing import CliRunner
+
+    from fusion.cli import app
+
+    before = torch.get_num_threads()
+    args = ["bench", "learner", "--profile", "--arch", "acc-dp", "--threads", "1"]
+    result = CliRunner().invoke(app, args)
+    torch.set_num_threads(before)
+    assert result.exit_code == 0, result.output
+    assert "acc-dp: 50 updates, batch 32, 1 threads" in result.stdout
+    # the hand-written path's kernels, with 50 updates' worth of calls
+    for op in ("aten::convolution_backward", "aten::_fused_adam_", "aten::addmm"):
+        assert op in result.stdout, op
