@@ -86,7 +86,7 @@ def update_flops(architecture: str, batch_size: int) -> int:
     return int(counter.get_total_flops())
 
 
-def reference_gemm_gflops(device: torch.device, size: int = 1024, reps: int = 5) -> float:
+def reference_gemm_gflops(device: torch.device, size: int = 1024, reps: int = 10) -> float:
     """GFLOP/s of a size^3 float32 matrix product: what these cores reach on pure arithmetic.
 
     An update's arithmetic limit is its FLOP count over this rate; the bench reports how close
