@@ -37,18 +37,21 @@ _relu_backward = torch.ops.aten.threshold_backward.default
 
 
 def merged_conv2_weight(weight: torch.Tensor) -> torch.Tensor:
-    """Grouped conv2 weight (96, 16, 5), row 32s+o -> merged (32, 48, 1, 5), column 16s+i."""
-    return (
-        weight.view(NUM_SENSORS, CONV2_FILTERS, CONV1_FILTERS, KERNEL)
-        .permute(1, 0, 2, 3)
-        .reshape(CONV2_FILTERS, NUM_SENSORS * CONV1_FILTERS, 1, KERNEL)
-    )
+    """Grouped conv2 weight (96, 16, 5), row 32s+o -> merged (32, 48, 1, 5), column 16s+i.
+
+    Made in channels-last memory (o, k, 16s+i) with one copy: oneDNN would otherwise copy a
+    standard-layout weight into that order on every call.
+    """
+    by_tap = weight.view(NUM_SENSORS, CONV2_FILTERS, CONV1_FILTERS, KERNEL).permute(1, 3, 0, 2)
+    channels = NUM_SENSORS * CONV1_FILTERS
+    merged = by_tap.contiguous().view(CONV2_FILTERS, KERNEL, channels)  # (o, k, 16s+i)
+    return merged.permute(0, 2, 1).unsqueeze(2)  # (32, 48, 1, 5), channels-last strides
 
 
 def grouped_conv2_grad(grad: torch.Tensor) -> torch.Tensor:
     """The inverse of :func:`merged_conv2_weight`, for a gradient: (32, 48, 1, 5) -> (96, 16, 5)."""
     return (
-        grad.view(CONV2_FILTERS, NUM_SENSORS, CONV1_FILTERS, KERNEL)
+        grad.reshape(CONV2_FILTERS, NUM_SENSORS, CONV1_FILTERS, KERNEL)
         .permute(1, 0, 2, 3)
         .reshape(NUM_SENSORS * CONV2_FILTERS, CONV1_FILTERS, KERNEL)
     )
