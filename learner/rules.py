@@ -460,8 +460,7 @@ class FlatRMSprop(torch.optim.RMSprop):
         if not params:
             return
         alpha, lr, eps = group["alpha"], group["lr"], group["eps"]
-        fresh = self._host_step is None  # first step, or state loaded: read the count once
-        if self._host_step is None:
+        if self._host_step is None:  # first step, or state loaded: read the count once
             self._host_step = int(state["step"])
         # The floor keeps square_avg away from exact zeros and subnormals: on this CPU
         # (measured, 272k floats) torch's sqrt takes ~20 us on normal values but ~360 us on
@@ -469,8 +468,10 @@ class FlatRMSprop(torch.optim.RMSprop):
         # Parameters whose gradient stays 0 (dead ReLUs: a quarter of late-acc's) decay by
         # alpha each step towards that range. sqrt(1e-30) = 1e-15 << eps, so the update equals
         # torch's RMSprop to float precision. A floored value stays a normal float for
-        # _floor_period(alpha) steps of pure decay, so the floor is laid that often.
-        if fresh or self._host_step % _floor_period(alpha) == 0:
+        # _floor_period(alpha) steps of pure decay, so the floor is laid that often, on steps
+        # fixed by the step count: a run resumed from a checkpoint lays it on the same steps
+        # as one that never stopped, and takes bit-identical steps.
+        if self._host_step % _floor_period(alpha) == 0:
             sq.clamp_min_(_SQUARE_AVG_FLOOR)
         self._host_step += 1
         state["step"] += 1
@@ -498,7 +499,7 @@ class FlatRMSprop(torch.optim.RMSprop):
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         super().load_state_dict(state_dict)
-        self._host_step = None  # re-read the step count (and lay the floor) on the next step
+        self._host_step = None  # re-read the step count on the next step
 
 
 @functools.cache

@@ -369,11 +369,12 @@ def test_flat_rmsprop_keeps_the_mean_square_normal() -> None:
         opt.step()
         sq = opt.state_dict()["state"][0]["square_avg"]
         assert bool((sq >= tiny).all()), f"subnormal or zero mean square after step {step}"
-    # a loaded state of zeros (torch's RMSprop starts there) is floored on the next step
+    # a loaded state of zeros (torch's RMSprop starts there) is floored within 64 steps
     state = opt.state_dict()
     state["state"][0]["square_avg"] = torch.zeros_like(state["state"][0]["square_avg"])
     opt.load_state_dict(state)
-    opt.step()
+    for _ in range(64):
+        opt.step()
     assert bool((opt.state_dict()["state"][0]["square_avg"] >= tiny).all())
     # a parameter without gradient is skipped, as torch's optimizers do
     before = [p.detach().clone() for p in net.parameters()]
@@ -441,3 +442,36 @@ def test_bench_learner_profile_prints_the_aten_table() -> None:
     # the hand-written path's kernels, with 50 updates' worth of calls
     for op in ("aten::convolution_backward", "aten::_fused_adam_", "aten::addmm"):
         assert op in result.stdout, op
+
+
+def test_flat_rmsprop_resumes_bit_for_bit() -> None:
+    """A state dict saved mid-run and loaded into a fresh optimiser takes identical steps."""
+    batch = synthetic_batch(8, torch.device("cpu"), seed=2)
+    target = make_q_network("late-acc", seed=1)
+
+    def run(net: nn.Module, opt: torch.optim.Optimizer, steps: int) -> None:
+        for _ in range(steps):
+            dqn_update(net, target, opt, batch)
+
+    def same(
+        a: nn.Module, oa: torch.optim.Optimizer, b: nn.Module, ob: torch.optim.Optimizer
+    ) -> None:
+        for (name, pa), pb in zip(a.named_parameters(), b.parameters(), strict=True):
+            assert torch.equal(pa, pb), name
+        sa, sb = oa.state_dict()["state"][0], ob.state_dict()["state"][0]
+        assert torch.equal(sa["square_avg"], sb["square_avg"])
+        assert torch.equal(sa["step"], sb["step"])
+
+    net = make_q_network("late-acc", seed=0)
+    opt = make_optimizer(net)
+    run(net, opt, 70)  # past one floor (step 64), stopping between two
+    resumed = make_q_network("late-acc", seed=7)
+    resumed.load_state_dict(net.state_dict())
+    resumed_opt = make_optimizer(resumed)
+    resumed_opt.load_state_dict(copy.deepcopy(opt.state_dict()))
+    run(net, opt, 10)
+    run(resumed, resumed_opt, 10)
+    same(net, opt, resumed, resumed_opt)  # before the next floor: the mean squares too
+    run(net, opt, 60)
+    run(resumed, resumed_opt, 60)
+    same(net, opt, resumed, resumed_opt)  # and through it (step 128)
