@@ -109,6 +109,24 @@ def reference_gemm_gflops(device: torch.device, size: int = 1024, reps: int = 10
     return 2.0 * size**3 / best / 1e9
 
 
+def learner_step(
+    architecture: str, batch_size: int, device: torch.device, tau: float = 0.005
+) -> tuple[Callable[[], None], torch.nn.Module]:
+    """(one learner update as a call, its online network): ``dqn_update`` + ``soft_update``
+    on a fixed synthetic batch, what the bench times and ``--profile`` profiles."""
+    online = make_q_network(architecture, seed=0).to(device)
+    target = copy.deepcopy(online)
+    opt = make_optimizer(online)
+    batch = synthetic_batch(batch_size, device)
+    cfg = DQNConfig()
+
+    def update() -> None:
+        dqn_update(online, target, opt, batch, cfg)
+        soft_update(target, online, tau)
+
+    return update, online
+
+
 def bench_architecture(
     architecture: str,
     *,
@@ -126,16 +144,7 @@ def bench_architecture(
         if device.type == "cuda":
             torch.cuda.synchronize(device)
 
-    online = make_q_network(architecture, seed=0).to(device)
-    target = copy.deepcopy(online)
-    opt = make_optimizer(online)
-    batch = synthetic_batch(batch_size, device)
-    cfg = DQNConfig()
-
-    def update() -> None:
-        dqn_update(online, target, opt, batch, cfg)
-        soft_update(target, online, tau)
-
+    update, online = learner_step(architecture, batch_size, device, tau)
     upd = _rounds(update, per_round=per_round, rounds=rounds, warmup=warmup, sync=sync)
     flops = update_flops(architecture, batch_size)
     result: dict[str, Any] = {
@@ -178,16 +187,7 @@ def profile_update(
 
     torch.set_num_threads(threads)
     dev = device or torch.device("cpu")
-    online = make_q_network(architecture, seed=0).to(dev)
-    target = copy.deepcopy(online)
-    opt = make_optimizer(online)
-    batch = synthetic_batch(batch_size, dev)
-    cfg = DQNConfig()
-
-    def update() -> None:
-        dqn_update(online, target, opt, batch, cfg)
-        soft_update(target, online, 0.005)
-
+    update, _ = learner_step(architecture, batch_size, dev)
     for _ in range(warmup):
         update()
     activities = [ProfilerActivity.CPU]

@@ -57,6 +57,15 @@ def grouped_conv2_grad(grad: torch.Tensor) -> torch.Tensor:
     )
 
 
+class Trunk(NamedTuple):
+    """:func:`trunk`'s maps, and the two kernels in the layout the convolutions took."""
+
+    h1: torch.Tensor  # (B, 48, 1, 64), an absent sensor's 16 channels zeroed, after ReLU
+    h2: torch.Tensor  # (B, 32, 1, 32) channels-last, after the merge and its ReLU
+    w1: torch.Tensor  # conv1 weight as (48, 1, 1, 5)
+    w2: torch.Tensor  # merged conv2 weight (32, 48, 1, 5)
+
+
 def trunk(
     x: torch.Tensor,
     mask: torch.Tensor,
@@ -64,24 +73,25 @@ def trunk(
     b1: torch.Tensor,
     w2: torch.Tensor,
     b2: torch.Tensor,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Both convolutions and the masked merge; returns (h1, h2), each after its ReLU.
+) -> Trunk:
+    """Both convolutions and the masked merge, from the parameters in their stored layout.
 
-    x: (B, 3, 1, 128) channels-last scans; mask: (B, 3) float, 1 = present; w1: (48, 1, 1, 5)
-    grouped conv1; w2: merged (32, 48, 1, 5); b2: (3, 32) per-sensor conv2 biases.
-    h1: (B, 48, 1, 64), an absent sensor's 16 channels zeroed; h2: (B, 32, 1, 32) channels-last.
+    x: (B, 3, 1, 128) channels-last scans; mask: (B, 3) float, 1 = present; w1, b1: conv1's
+    (48, 1, 5) and (48,); w2, b2: the grouped conv2's (96, 16, 5) and (96,).
 
     An absent sensor's conv1 output is zeroed before the ReLU, so its path adds nothing to the
     merge, biases included: relu(mask * a) = mask * relu(a) for a mask of 0 or 1. The in-place
     steps are on fresh convolution outputs, which no backward needs.
     """
-    h1 = F.conv2d(x, w1, b1, stride=STRIDE, padding=PADDING, groups=NUM_SENSORS)
+    w1u = w1.unsqueeze(2)
+    w2m = merged_conv2_weight(w2)
+    h1 = F.conv2d(x, w1u, b1, stride=STRIDE, padding=PADDING, groups=NUM_SENSORS)
     b = mask.shape[0]
     per_channel = mask[:, :, None].expand(b, NUM_SENSORS, CONV1_FILTERS)  # 16s+o -> sensor s
     h1 = h1.mul_(per_channel.reshape(b, NUM_SENSORS * CONV1_FILTERS, 1, 1)).relu_()
-    h2 = F.conv2d(h1, w2, None, stride=STRIDE, padding=PADDING)
-    h2 = h2.add_((mask @ b2)[:, :, None, None]).relu_()
-    return h1, h2
+    h2 = F.conv2d(h1, w2m, None, stride=STRIDE, padding=PADDING)
+    h2 = h2.add_((mask @ b2.view(NUM_SENSORS, CONV2_FILTERS))[:, :, None, None]).relu_()
+    return Trunk(h1, h2, w1u, w2m)
 
 
 class PairTape(NamedTuple):
@@ -124,10 +134,8 @@ def pair_forward(
     eight tensors in :class:`PairGrads` order (conv2 in its grouped (96, 16, 5) layout).
     Records no autograd graph: :func:`pair_backward` is the gradient.
     """
-    w1, b1, w2, b2, fc1_w, fc1_b, fc2_w, fc2_b = params
-    w1u = w1.unsqueeze(2)
-    w2m = merged_conv2_weight(w2)
-    h1, h2 = trunk(x, mask, w1u, b1, w2m, b2.view(NUM_SENSORS, CONV2_FILTERS))
+    fc1_w, fc1_b, fc2_w, fc2_b = params[4:]
+    h1, h2, w1u, w2m = trunk(x, mask, *params[:4])
     z1 = torch.addmm(fc1_b, flat(h2), fc1_w.t()).relu_()
     q = torch.addmm(fc2_b, z1, fc2_w.t())
     b = rows

@@ -258,15 +258,8 @@ class LateAcc(Late):
         super().__init__(32 * FEATURE_LEN)
 
     def features(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
-        _, h2 = late_acc.trunk(
-            planes(scans),
-            present.to(scans.dtype),
-            self.conv1.weight.unsqueeze(2),
-            _bias(self.conv1),
-            late_acc.merged_conv2_weight(self.conv2.weight),
-            _bias(self.conv2).view(NUM_SENSORS, 32),
-        )
-        return flat(h2)
+        conv_params = self._pair_params()[:4]
+        return flat(late_acc.trunk(planes(scans), present.to(scans.dtype), *conv_params).h2)
 
     def _pair_inputs(
         self,
@@ -287,7 +280,8 @@ class LateAcc(Late):
         return x, torch.cat((present, next_present)).to(scans.dtype)
 
     def _pair_params(self) -> tuple[torch.Tensor, ...]:
-        """The parameters in :class:`models.late_acc.PairGrads` order."""
+        """The parameters in :class:`models.late_acc.PairGrads` order (the four of the
+        convolutions first, as :func:`models.late_acc.trunk` takes them)."""
         return (
             self.conv1.weight,
             _bias(self.conv1),

@@ -30,7 +30,7 @@ from safetensors.torch import load as _st_load
 from safetensors.torch import save as _st_save
 from torch import nn
 
-from models.networks import ARCHITECTURES, QNetwork, make_q_network
+from models.networks import ARCHITECTURES, FEATURE_LEN, QNetwork, make_q_network
 
 FORMAT = "fusionrl-weights"
 FORMAT_VERSION = 2
@@ -39,7 +39,6 @@ READABLE_VERSIONS = (1, 2)
 # channel-major (fc1 column o*32 + l). Format 2: every network flattens position-major
 # (l*32 + o), the channels-last memory order, which saves a copy per forward and backward.
 _CHANNEL_MAJOR_IN_V1 = ("late-acc", "acc-dp")
-_MAP = 32  # late-acc's merged map: 32 filters x 32 positions
 MAX_HEADER_BYTES = 1 << 20  # our headers are ~2 kB; a bigger one is not ours
 
 
@@ -67,7 +66,8 @@ def expected_shapes(architecture: str) -> dict[str, tuple[int, ...]]:
 def fc1_columns_to_position_major(weight: torch.Tensor) -> torch.Tensor:
     """fc1 weight (256, 1024) with columns o*32 + l -> columns l*32 + o (same network)."""
     rows = weight.shape[0]
-    return weight.reshape(rows, _MAP, _MAP).transpose(1, 2).reshape(rows, _MAP * _MAP)
+    side = FEATURE_LEN  # the merged map: 32 filters x 32 positions
+    return weight.reshape(rows, side, side).transpose(1, 2).reshape(rows, side * side)
 
 
 def fc1_layout_changed(architecture: str, format_version: int) -> bool:
