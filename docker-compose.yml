@@ -18,7 +18,7 @@
 #
 # Traffic: every role is a zenoh client of `router` over TLS (tls/router:7447), logs in with
 # its role's user and password, and may do only what deploy/zenoh/router-secure.json5 allows
-# it (fusion/security.py). Multicast scouting is off everywhere: roles connect by name.
+# it (app/security.py). Multicast scouting is off everywhere: roles connect by name.
 
 x-role: &role
   image: ${FUSION_IMAGE:-fusionrl:cpu}

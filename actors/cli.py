@@ -1,13 +1,24 @@
-"""Arena commands: ``fusion render`` (a GIF and a PNG of one episode) and ``fusion bench env``."""
+"""The actor role's commands: ``fusion actor`` (one actor process), ``fusion render`` (a GIF and a
+PNG of one episode), ``fusion bench env`` and ``fusion bench actor``."""
 
-# No `from __future__ import annotations`: typer evaluates the option types, and fusion.cli
-# (imported inside register(), as fusion.cli imports this module while it loads) provides them.
+# No `from __future__ import annotations`: typer evaluates the option types at registration.
 
 import json
+import logging
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+
+from fusion.options import (
+    ConfigOpt,
+    ConnectOpt,
+    JsonOpt,
+    ListenOpt,
+    RunOpt,
+    settings_or_exit,
+    zenoh_overrides,
+)
 
 OutOpt = Annotated[Path, typer.Option("--out", help="Folder for episode.gif and episode.png.")]
 Optional_Path = Path | None
@@ -16,8 +27,8 @@ Optional_Int = int | None
 
 
 def register(app: typer.Typer, bench_app: typer.Typer) -> None:
-    """Add ``render`` to the root and ``env`` to ``fusion bench``."""
-    from fusion.cli import ConfigOpt, JsonOpt, settings_or_exit
+    """Add ``actor`` and ``render`` to the root, ``env`` and ``actor`` to ``fusion bench``."""
+    _register_actor(app, bench_app)
 
     @app.command("render")
     def render_cmd(
@@ -57,7 +68,7 @@ def render(
     arena: Any,
 ) -> None:
     """Play one episode and write ``out/episode.gif`` and ``out/episode.png``; print where."""
-    from actors.arena.render import greedy_policy, record_episode
+    from actors.episode import greedy_policy, record_episode
 
     policy = None
     if weights is not None:
@@ -107,3 +118,96 @@ def bench_env(*, json_out: bool, seconds: float, core: int | None) -> None:
             f"  {r['backend']:<14} K={r['num_envs']:<3} {r['env_steps_per_s']:>10,.0f} "
             f"{r['env_steps_per_cpu_s']:>10,.0f}{verdict}"
         )
+
+
+def _register_actor(app: typer.Typer, bench_app: typer.Typer) -> None:
+    """``fusion actor`` (:func:`actors.actor.run_actor`) and ``fusion bench actor``."""
+
+    @app.command("actor")
+    def actor_command(
+        run: RunOpt = None,
+        connect: ConnectOpt = None,
+        listen: ListenOpt = None,
+        config: ConfigOpt = None,
+        index: Annotated[
+            int, typer.Option("--index", help="Actor index (seed, episode ids, Ape-X epsilon).")
+        ] = 0,
+        ident: Annotated[
+            str | None, typer.Option("--id", help="Actor id in keys (default actor-<index>).")
+        ] = None,
+        num_envs: Annotated[
+            int | None, typer.Option("--num-envs", help="Arenas stepped as one batch (K).")
+        ] = None,
+        policy: Annotated[
+            str | None,
+            typer.Option("--policy", help="epsilon-greedy (annealed) or greedy (fixed)."),
+        ] = None,
+        epsilon: Annotated[
+            float | None, typer.Option("--epsilon", help="Fixed epsilon of --policy greedy.")
+        ] = None,
+        weights: Annotated[
+            Path | None,
+            typer.Option("--weights", help="Act with this fixed weights file (teacher)."),
+        ] = None,
+        max_env_steps: Annotated[
+            int | None, typer.Option("--max-env-steps", help="Stop after this many env steps.")
+        ] = None,
+    ) -> None:
+        """Step K arenas with the newest weights and push experience to the replay."""
+        if index < 0:
+            typer.echo(f"error: --index must be >= 0, got {index}", err=True)
+            raise typer.Exit(2)
+        settings = settings_or_exit(
+            config,
+            {
+                "zenoh": zenoh_overrides(run, connect, listen),
+                "actor": {
+                    "num_envs": num_envs,
+                    "policy": policy,
+                    "greedy_epsilon": epsilon,
+                    "weights_path": str(weights) if weights else None,
+                    "max_env_steps": max_env_steps,
+                },
+            },
+        )
+        actor_id = ident or f"actor-{index}"
+        logging.basicConfig(
+            level=logging.INFO, format=f"%(asctime)s {actor_id} %(levelname)s %(message)s"
+        )
+        from actors.actor import run_actor
+
+        try:
+            record = run_actor(settings, actor_index=index, actor_id=actor_id)
+        except ValueError as exc:  # a bad id, a weights file of the wrong architecture
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from exc
+        typer.echo(
+            f"{actor_id} stopped after {record.get('actor/env_steps')} env steps, "
+            f"{record.get('actor/episodes')} episodes",
+            err=True,
+        )
+
+    @bench_app.command("actor")
+    def bench_actor_command(
+        json_out: JsonOpt = False,
+        seconds: Annotated[float, typer.Option("--seconds", help="Seconds per case.")] = 3.0,
+        num_envs: Annotated[
+            list[int] | None, typer.Option("--num-envs", help="K to measure (repeatable).")
+        ] = None,
+        architecture: Annotated[
+            str, typer.Option("--architecture", help="Q-network.")
+        ] = "late-acc",
+    ) -> None:
+        """Env steps/s of the actor loop without zenoh (env, inference, assembly, encoding)."""
+        from actors.actor import bench_actor_loop
+
+        cases = []
+        for k in num_envs or [8, 16, 32]:
+            case = bench_actor_loop(num_envs=k, seconds=seconds, architecture=architecture)
+            typer.echo(
+                f"K={k:3d}  {case['env_steps_per_s']:8.0f} env steps/s  share {case['share']}",
+                err=json_out,
+            )
+            cases.append(case)
+        if json_out:
+            typer.echo(json.dumps({"bench": "actor", "threads": 1, "cases": cases}))

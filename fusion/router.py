@@ -27,7 +27,7 @@ def run_router(
     """Serve until SIGTERM/SIGINT (or ``stop`` is set).
 
     ``overlay`` maps zenoh config paths to values set last, over ``cfg`` (the secured router
-    of :func:`fusion.security.router_overlay`: usrpwd dictionary, TLS, access control).
+    of :func:`app.security.router_overlay`: usrpwd dictionary, TLS, access control).
     """
     if not cfg.listen:
         raise ValueError("zenoh.listen: a router needs at least one --listen endpoint")

@@ -1,7 +1,6 @@
 """`fusion learner`: the learner process (learner/learner.py, :func:`run_learner`)."""
 
-# No `from __future__ import annotations`: typer evaluates the option types, which are
-# imported inside register() (fusion.cli imports this module while it loads).
+# No `from __future__ import annotations`: typer evaluates the option types at registration.
 
 import json
 import logging
@@ -11,19 +10,19 @@ from typing import Annotated
 
 import typer
 
-from fusion.cli import JsonOpt
+from fusion.options import (
+    ConfigOpt,
+    ConnectOpt,
+    JsonOpt,
+    ListenOpt,
+    RunOpt,
+    settings_or_exit,
+    zenoh_overrides,
+)
 
 
 def register(app: typer.Typer, bench_app: typer.Typer) -> None:
     """Add ``fusion learner`` to the CLI root and ``learner`` to ``fusion bench``."""
-    from fusion.cli import (
-        ConfigOpt,
-        ConnectOpt,
-        ListenOpt,
-        RunOpt,
-        settings_or_exit,
-        zenoh_overrides,
-    )
 
     @app.command("learner")
     def learner_command(

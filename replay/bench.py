@@ -138,7 +138,7 @@ def _info(session: Any, timeout_s: float = 60.0) -> dict[str, Any]:
 
 
 def _fusion_cli_baseline_bytes() -> int:
-    code = "import fusion.cli; from fusion.stats import resident_memory_bytes as r; print(r())"
+    code = "import app.cli; from fusion.stats import resident_memory_bytes as r; print(r())"
     out = subprocess.run([sys.executable, "-c", code], env=_env(), capture_output=True, timeout=120)
     try:
         return int(out.stdout.decode().strip().splitlines()[-1])
@@ -163,7 +163,7 @@ def run_bench(
     result: dict[str, Any] = {"publishers": publishers, "message_transitions": BATCH}
     try:
         router = subprocess.Popen(
-            [sys.executable, "-m", "fusion.cli", "router", "--listen", endpoint],
+            [sys.executable, "-m", "app", "router", "--listen", endpoint],
             env=_env(),
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,

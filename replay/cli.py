@@ -1,7 +1,6 @@
 """`fusion replay` and `fusion bench replay`."""
 
-# No `from __future__ import annotations`: typer evaluates the option types, which are
-# imported inside register() (fusion.cli imports this module while it loads).
+# No `from __future__ import annotations`: typer evaluates the option types at registration.
 
 import json
 from pathlib import Path
@@ -9,17 +8,18 @@ from typing import Annotated
 
 import typer
 
+from fusion.options import (
+    ConfigOpt,
+    ConnectOpt,
+    JsonOpt,
+    ListenOpt,
+    RunOpt,
+    settings_or_exit,
+    zenoh_overrides,
+)
+
 
 def register(app: typer.Typer, bench_app: typer.Typer) -> None:
-    from fusion.cli import (
-        ConfigOpt,
-        ConnectOpt,
-        JsonOpt,
-        ListenOpt,
-        RunOpt,
-        settings_or_exit,
-        zenoh_overrides,
-    )
 
     @app.command("replay")
     def replay_cmd(

@@ -45,7 +45,7 @@ def stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 10.0) -> None
 
 def fusion_cmd(*args: str) -> list[str]:
     """The `fusion` CLI of this checkout, run by this interpreter."""
-    return [sys.executable, "-m", "fusion.cli", *args]
+    return [sys.executable, "-m", "app", *args]
 
 
 def child_env() -> dict[str, str]:

@@ -22,12 +22,12 @@ from typing import Any
 import pytest
 from conftest import child_env, fusion_cmd
 
-from fusion.children import ClusterError, RoleCommands
+from app.children import ClusterError, RoleCommands
+from app.monitor import ClusterView
+from app.supervisor import request_actors, run_local
 from fusion.config import ZenohConfig, load_settings
 from fusion.keys import Keys
-from fusion.monitor import ClusterView
 from fusion.session import open_session
-from fusion.supervisor import request_actors, run_local
 
 pytestmark = pytest.mark.integration
 
@@ -372,8 +372,8 @@ def test_a_configuration_error_in_a_child_ends_the_run_at_once(tmp_path: Path) -
 def test_the_final_evaluation_compares_policy_and_random_on_the_same_starts(tmp_path: Path) -> None:
     from rich.console import Console
 
-    from fusion.summary import finish_run
-    from fusion.supervisor import RunResult
+    from app.summary import finish_run
+    from app.supervisor import RunResult
     from models import make_q_network
     from models import weights as model_weights
 

@@ -32,7 +32,7 @@ from typing import IO, Any
 import pytest
 from conftest import REPO, child_env
 
-from fusion.security import ROLE_USERS, make_dev_certificates, password_env
+from app.security import ROLE_USERS, make_dev_certificates, password_env
 
 pytestmark = [pytest.mark.integration, pytest.mark.netns]
 
@@ -309,7 +309,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
         procs.append(proc)
         return proc
 
-    fusion = ["-m", "fusion.cli"]
+    fusion = ["-m", "app"]
     common = ["--run", RUN, "--config", str(config)]
     try:
         lab.build()
@@ -411,7 +411,7 @@ def test_training_across_hosts_survives_an_actor_link_cut(cluster: Cluster) -> N
             [
                 sys.executable,
                 "-m",
-                "fusion.cli",
+                "app",
                 "monitor",
                 "--run",
                 RUN,

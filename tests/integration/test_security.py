@@ -16,9 +16,9 @@ import pytest
 import zenoh
 from conftest import child_env, free_port, fusion_cmd, stop_process, wait_port
 
+from app.security import ROLE_USERS, make_dev_certificates, password_env
 from fusion.config import ZenohConfig
 from fusion.keys import Keys
-from fusion.security import ROLE_USERS, make_dev_certificates, password_env
 from fusion.session import open_session
 from fusion.stats import Announcer
 
@@ -243,7 +243,7 @@ def test_monitor_only_reads(secured: tuple[str, Path]) -> None:
 def test_without_credentials_the_router_refuses_to_start(monkeypatch: pytest.MonkeyPatch) -> None:
     from typer.testing import CliRunner
 
-    from fusion.cli import app
+    from app.cli import app
 
     for role, pw in PASSWORDS.items():
         monkeypatch.setenv(password_env(role), pw)

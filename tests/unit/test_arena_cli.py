@@ -11,7 +11,7 @@ from conftest import child_env, fusion_cmd
 from PIL import Image
 from typer.testing import CliRunner
 
-from fusion.cli import app
+from app.cli import app
 
 
 def test_render_writes_gif_and_png(tmp_path: Path) -> None:

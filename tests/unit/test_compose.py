@@ -1,5 +1,5 @@
 """The compose deployment: docker-compose.yml validates, refuses to run without credentials,
-has the shape scaling needs; the router configs match fusion/security.py; the entry scripts
+has the shape scaling needs; the router configs match app/security.py; the entry scripts
 do what docker-compose.yml relies on; the scale command line."""
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from typing import Any
 import pytest
 import zenoh
 
-from fusion.compose import ComposeError, compose_scale_command, find_compose, run_compose_scale
-from fusion.security import ROLE_USERS, access_control, password_env, render_router_json5
+from app.compose import ComposeError, compose_scale_command, find_compose, run_compose_scale
+from app.security import ROLE_USERS, access_control, password_env, render_router_json5
 
 REPO = Path(__file__).resolve().parents[2]
 COMPOSE_FILE = REPO / "docker-compose.yml"
@@ -213,7 +213,7 @@ def test_find_compose_prefers_the_plugin(monkeypatch: pytest.MonkeyPatch) -> Non
 
 
 def test_passwords_come_from_env_and_a_missing_one_is_named() -> None:
-    from fusion.security import SecurityError, dictionary_text, passwords_from_env
+    from app.security import SecurityError, dictionary_text, passwords_from_env
 
     assert passwords_from_env(PASSWORDS)["actor"] == "actor-pw-0123456789"
     env = {k: v for k, v in PASSWORDS.items() if "MONITOR" not in k and "REPLAY" not in k}
@@ -248,7 +248,7 @@ def test_access_control_is_default_deny_with_one_subject_per_role() -> None:
 def test_dev_certificates_chain_to_the_ca(tmp_path: Path) -> None:
     from cryptography import x509
 
-    from fusion.security import SecurityError, make_dev_certificates
+    from app.security import SecurityError, make_dev_certificates
 
     paths = make_dev_certificates(tmp_path, hosts=["10.77.0.1", "gpu-box"])
     ca = x509.load_pem_x509_certificate(paths["ca"].read_bytes())

@@ -191,7 +191,7 @@ def test_configs_round_trip(tmp_path: Any) -> None:
 def test_eval_cli_writes_record_and_skips_existing(fake_arena: None, tmp_path: Any) -> None:
     from typer.testing import CliRunner
 
-    from fusion.cli import app
+    from app.cli import app
 
     cfg_file = tmp_path / "configs.json"
     ev.save_configs(cfg_file, _configs(5), seed=None)
@@ -281,7 +281,7 @@ def test_real_arena_random_baseline_reproducible() -> None:
 def test_eval_cli_each_sensor_set_into_a_folder(fake_arena: None, tmp_path: Any) -> None:
     from typer.testing import CliRunner
 
-    from fusion.cli import app
+    from app.cli import app
 
     cfg_file = tmp_path / "configs.json"
     ev.save_configs(cfg_file, _configs(3), seed=None)

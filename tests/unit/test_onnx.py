@@ -69,7 +69,7 @@ def test_bool_present_is_the_default_input_type() -> None:
 def test_fusion_export_cli(tmp_path: Path) -> None:
     from typer.testing import CliRunner
 
-    from fusion.cli import app
+    from app.cli import app
     from models.weights import save
 
     net = make_q_network("late-conv", seed=2)

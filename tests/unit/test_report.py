@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from actors.evaluation import EvalResult
-from learner import report
+from app import report
 
 
 def _record(
@@ -186,7 +186,7 @@ def test_report_without_runs_skips_fig3(evals_dir: Path, tmp_path: Path) -> None
 def test_report_cli(evals_dir: Path, runs_dir: Path, tmp_path: Path) -> None:
     from typer.testing import CliRunner
 
-    from fusion.cli import app
+    from app.cli import app
 
     out = tmp_path / "docs"
     args = ["report", "--evals", str(evals_dir), "--runs", str(runs_dir), "--out", str(out)]

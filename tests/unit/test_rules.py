@@ -258,7 +258,7 @@ def test_bench_learner_json_is_one_object() -> None:
 
     from typer.testing import CliRunner
 
-    from fusion.cli import app
+    from app.cli import app
 
     before = torch.get_num_threads()
     args = [
@@ -431,7 +431,7 @@ def test_pair_backward_accumulates_like_backward() -> None:
 def test_bench_learner_profile_prints_the_aten_table() -> None:
     from typer.testing import CliRunner
 
-    from fusion.cli import app
+    from app.cli import app
 
     before = torch.get_num_threads()
     args = ["bench", "learner", "--profile", "--arch", "acc-dp", "--threads", "1"]

@@ -14,7 +14,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from fusion.children import (
+from app.children import (
     Backoff,
     Child,
     ClusterError,
@@ -24,9 +24,9 @@ from fusion.children import (
     stop_children,
     write_settings,
 )
+from app.supervisor import ActorControl, StatsTracker, prepare_run
 from fusion.config import Settings, load_settings
 from fusion.keys import Keys
-from fusion.supervisor import ActorControl, StatsTracker, prepare_run
 
 SLEEPER = [sys.executable, "-c", "import time; time.sleep(60)"]
 # Ignores SIGTERM: only SIGKILL ends it.
@@ -252,7 +252,7 @@ def test_children_die_with_a_sigkilled_supervisor(tmp_path: Path) -> None:
     script = (
         "import sys, time\n"
         "from pathlib import Path\n"
-        "from fusion.children import Backoff, Child, child_env\n"
+        "from app.children import Backoff, Child, child_env\n"
         f"c = Child('a', 'actor', {SLEEPER!r}, Path({str(tmp_path / 'a.log')!r}),"
         " Backoff(1, 1, 1), child_env())\n"
         "c.start()\n"
@@ -285,7 +285,7 @@ def _live(key: str, kind: str) -> SimpleNamespace:
 
 
 def test_cluster_view_tracks_liveliness_and_stats() -> None:
-    from fusion.monitor import ClusterView
+    from app.monitor import ClusterView
 
     keys = Keys("r")
     view = ClusterView(keys)
@@ -307,7 +307,7 @@ def test_cluster_view_tracks_liveliness_and_stats() -> None:
 def test_render_fills_the_tables_from_the_real_keys() -> None:
     from rich.console import Console
 
-    from fusion.monitor import render
+    from app.monitor import render
 
     snap = {
         "roles": {
@@ -337,7 +337,7 @@ def test_render_fills_the_tables_from_the_real_keys() -> None:
 def test_train_rejects_a_bad_value_before_anything_starts(tmp_path: Path) -> None:
     from typer.testing import CliRunner
 
-    from fusion.cli import app
+    from app.cli import app
 
     res = CliRunner().invoke(app, ["train", "--envs", "0", "--runs-dir", str(tmp_path)])
     assert res.exit_code == 2
@@ -350,23 +350,23 @@ def test_scale_compose_without_the_compose_module_says_so(monkeypatch: pytest.Mo
 
     from typer.testing import CliRunner
 
-    from fusion.cli import app
+    from app.cli import app
 
     real_import = builtins.__import__
 
     def no_compose(name: str, *args: object, **kw: object) -> object:
-        if name == "fusion.compose":
+        if name == "app.compose":
             raise ModuleNotFoundError(name=name)
         return real_import(name, *args, **kw)
 
     monkeypatch.setattr(builtins, "__import__", no_compose)
     res = CliRunner().invoke(app, ["scale", "actors", "3", "--compose"])
     assert res.exit_code == 2
-    assert "fusion.compose" in res.output
+    assert "app.compose" in res.output
 
 
 def test_scale_and_monitor_find_the_run_through_its_endpoint_file(tmp_path: Path) -> None:
-    from fusion.cluster_cli import _connect_to_run
+    from app.cluster_cli import _connect_to_run
 
     settings = load_settings(None, {"zenoh": {"run": "r"}, "cluster": {"runs_dir": str(tmp_path)}})
     assert _connect_to_run(settings, None).connect == ("tcp/127.0.0.1:7447",)
@@ -378,7 +378,7 @@ def test_scale_and_monitor_find_the_run_through_its_endpoint_file(tmp_path: Path
 
 
 def test_an_earlier_run_folder_is_moved_aside_not_deleted(tmp_path: Path) -> None:
-    from fusion.cluster_cli import _archive
+    from app.cluster_cli import _archive
 
     run_dir = tmp_path / "default"
     assert _archive(run_dir) is None  # nothing there
@@ -390,7 +390,7 @@ def test_an_earlier_run_folder_is_moved_aside_not_deleted(tmp_path: Path) -> Non
 
 
 def test_toml_values_of_every_kind() -> None:
-    from fusion.children import _toml_value
+    from app.children import _toml_value
 
     assert _toml_value(True) == "true"
     assert _toml_value(3) == "3"
@@ -422,8 +422,8 @@ def test_stop_children_hurries_when_asked(tmp_path: Path) -> None:
 def test_finish_run_writes_summary_and_plot_from_the_recorded_stats(tmp_path: Path) -> None:
     from rich.console import Console
 
-    from fusion.summary import finish_run
-    from fusion.supervisor import RunResult
+    from app.summary import finish_run
+    from app.supervisor import RunResult
 
     stats = tmp_path / "stats.jsonl"
     with stats.open("w") as f:

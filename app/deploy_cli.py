@@ -18,15 +18,7 @@ import typer
 
 __all__ = ["register"]
 
-# The common options of fusion.cli, restated: importing fusion.cli at import time breaks
-# `python -m fusion.cli` (the root runs as __main__, and a second copy of it imports this
-# module half-initialised). Keep them identical to fusion/cli.py; settings_or_exit and
-# zenoh_overrides are imported inside the commands.
-RunOpt = Annotated[str | None, typer.Option("--run", help="Run name (keys under fusion/<run>/).")]
-ListenOpt = Annotated[list[str] | None, typer.Option("--listen", help="Endpoint to listen on.")]
-ConfigOpt = Annotated[
-    Path | None, typer.Option("--config", help="TOML file with [section] tables of settings.")
-]
+from fusion.options import ConfigOpt, ListenOpt, RunOpt, settings_or_exit, zenoh_overrides
 
 REPO_DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 
@@ -48,7 +40,7 @@ def certs(
     force: Annotated[bool, typer.Option(help="Replace existing files.")] = False,
 ) -> None:
     """Make a development CA and router/client certificates (keys mode 0600)."""
-    from fusion.security import SecurityError, make_dev_certificates
+    from app.security import SecurityError, make_dev_certificates
 
     try:
         paths = make_dev_certificates(out_dir, hosts=host or (), days=days, force=force)
@@ -76,10 +68,9 @@ def secure_router(
 
     Passwords come from FUSIONRL_<ROLE>_PASSWORD; a missing one stops it before it listens.
     """
-    from fusion.cli import settings_or_exit, zenoh_overrides
+    from app.security import SecurityError, TlsFiles, passwords_from_env, router_overlay
+    from app.security import write_dictionary_file as write_dict
     from fusion.router import run_router
-    from fusion.security import SecurityError, TlsFiles, passwords_from_env, router_overlay
-    from fusion.security import write_dictionary_file as write_dict
 
     settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, None, listen)})
     try:
@@ -109,7 +100,7 @@ def write_secrets(
 
     docker compose reads ``.env`` next to docker-compose.yml; keep the file out of git.
     """
-    from fusion.security import ROLE_USERS, password_env
+    from app.security import ROLE_USERS, password_env
 
     if env_file.exists() and not force:
         raise _fail(f"{env_file} exists; pass --force to replace it")
@@ -124,7 +115,7 @@ def write_secrets(
 @deploy_app.command("check-env")
 def check_env() -> None:
     """Exit 2 naming each missing FUSIONRL_<ROLE>_PASSWORD; 0 when all are set."""
-    from fusion.security import SecurityError, passwords_from_env
+    from app.security import SecurityError, passwords_from_env
 
     try:
         passwords_from_env()
@@ -138,13 +129,13 @@ def render_router_config(
     out_dir: Annotated[Path, typer.Option(help="Folder of the zenoh configs.")] = REPO_DEPLOY
     / "zenoh",
 ) -> None:
-    """Regenerate deploy/zenoh/router-secure.json5 and acl.json5 from fusion/security.py."""
-    from fusion.security import access_control, dump_json5, render_router_json5
+    """Regenerate deploy/zenoh/router-secure.json5 and acl.json5 from app/security.py."""
+    from app.security import access_control, dump_json5, render_router_json5
 
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "router-secure.json5").write_text(render_router_json5())
     acl = (
-        "// Access control per role for a zenoh router (GENERATED from fusion/security.py by\n"
+        "// Access control per role for a zenoh router (GENERATED from app/security.py by\n"
         "// `fusion deploy render-router-config`). Usable as FUSION_ZENOH__ZENOH_CONFIG_FILE\n"
         "// of `fusion router` together with a usrpwd dictionary file.\n"
         + dump_json5({"access_control": access_control()})

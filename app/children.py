@@ -1,6 +1,6 @@
 """Child processes of a local run: start, signal, stop, restart backoff, scaling plan, config file.
 
-The mechanics under :mod:`fusion.supervisor`, kept apart so each piece is unit-tested alone.
+The mechanics under :mod:`app.supervisor`, kept apart so each piece is unit-tested alone.
 
 Each child runs in its own session and process group (``killpg`` reaches its helpers too) with
 ``PR_SET_PDEATHSIG``, so even a SIGKILLed supervisor leaves no orphans; stopping is SIGTERM
@@ -173,7 +173,7 @@ def write_settings(settings: Settings, path: Path) -> None:
 
 @dataclass
 class RoleCommands:
-    """The argv of each role's child. The default runs ``python -m fusion.cli ROLE``; tests swap
+    """The argv of each role's child. The default runs ``python -m app ROLE``; tests swap
     in small fake commands."""
 
     config_path: Path
@@ -182,7 +182,7 @@ class RoleCommands:
     python: str = sys.executable
 
     def _fusion(self, *args: str) -> list[str]:
-        return [self.python, "-m", "fusion.cli", *args]
+        return [self.python, "-m", "app", *args]
 
     def router(self, endpoint: str) -> list[str]:
         return self._fusion("router", "--run", self.run, "--listen", endpoint)

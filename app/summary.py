@@ -13,8 +13,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from app.supervisor import RunResult
 from fusion.config import Settings
-from fusion.supervisor import RunResult
 
 __all__ = ["finish_run", "learner_series", "rates", "write_plot"]
 
@@ -88,7 +88,7 @@ def _record(
     """A GIF of one greedy episode of the trained policy (the first evaluation start)."""
     if policy_path is None:
         return None
-    from actors.arena.render import greedy_policy, record_episode
+    from actors.episode import greedy_policy, record_episode
 
     try:
         return record_episode(greedy_policy(policy_path), out_dir, config=settings.arena, seed=0)

@@ -14,7 +14,7 @@ from typing import Annotated, Any
 
 import typer
 
-from fusion.cli import (
+from fusion.options import (
     ConfigOpt,
     ConnectOpt,
     JsonOpt,
@@ -67,7 +67,7 @@ def eval_command(
     fault model is off, so only --sensors decides which sensors are missing.
     """
     from actors.evaluation import SENSOR_SETS, EvalError, evaluate, load_configs
-    from fusion.cli import settings_or_exit
+    from fusion.options import settings_or_exit
 
     arena = settings_or_exit(config).arena
 
@@ -168,7 +168,7 @@ def report_command(
 ) -> None:
     """Draw Figures 3-6 and write the results table and the claims check as markdown."""
     from actors.evaluation import EvalError
-    from learner.report import write_report
+    from app.report import write_report
 
     if not evals.is_dir():
         typer.echo(f"error: --evals {evals} is not a folder", err=True)
@@ -231,7 +231,7 @@ def refine_command(
     teacher's weights file greedily. The refined weights are copied to --out when the run ends by
     its budget or wall limit; a stopped run is continued with --resume.
     """
-    from fusion.cli import settings_or_exit
+    from fusion.options import settings_or_exit
 
     if connect:
         typer.echo("error: --connect: refine starts its own local router (use --listen)", err=True)
@@ -290,9 +290,9 @@ def _run_refine(settings: Any, *, out: Path, resume: bool, json_out: bool) -> in
 
     from rich.console import Console
 
-    from fusion.children import ClusterError
-    from fusion.summary import finish_run
-    from fusion.supervisor import ClusterStatus, run_local
+    from app.children import ClusterError
+    from app.summary import finish_run
+    from app.supervisor import ClusterStatus, run_local
 
     console = Console(stderr=True)
     run_dir = Path(settings.cluster.runs_dir) / settings.zenoh.run

@@ -9,7 +9,7 @@ learner keeps going, and ends when the learner reaches its budget, at the wall l
 SIGINT/SIGTERM. Whatever happens, the ``finally`` stops every child in :data:`STOP_ORDER`.
 
 Every child reads the same settings: the resolved :class:`Settings` are written once to
-``runs/<run>/config.toml`` and passed as ``--config`` (see :mod:`fusion.children`).
+``runs/<run>/config.toml`` and passed as ``--config`` (see :mod:`app.children`).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from fusion.children import (
+from app.children import (
     Backoff,
     Child,
     ClusterError,

@@ -2,7 +2,7 @@
 
 ``fusion train`` resolves the settings (defaults < preset < TOML < env < CLI; preset ``local``
 unless ``--preset`` names another), fails on a bad value before anything starts, and hands over
-to :func:`fusion.supervisor.run_local`; then :func:`fusion.summary.finish_run` evaluates and
+to :func:`app.supervisor.run_local`; then :func:`app.summary.finish_run` evaluates and
 writes ``summary.json`` and the plots.
 """
 
@@ -15,7 +15,8 @@ from typing import Annotated, Any
 
 import typer
 
-from fusion.cli import (
+from fusion.config import Settings, ZenohConfig
+from fusion.options import (
     ConfigOpt,
     ConnectOpt,
     JsonOpt,
@@ -25,7 +26,6 @@ from fusion.cli import (
     settings_or_exit,
     zenoh_overrides,
 )
-from fusion.config import Settings, ZenohConfig
 
 __all__ = ["register"]
 
@@ -132,8 +132,8 @@ def _train_with_progress(settings: Settings, *, run_dir: Path) -> int:
         TimeRemainingColumn,
     )
 
-    from fusion.children import ClusterError
-    from fusion.supervisor import ClusterStatus, run_local
+    from app.children import ClusterError
+    from app.supervisor import ClusterStatus, run_local
 
     console = Console(stderr=True)
     progress = Progress(
@@ -169,7 +169,7 @@ def _train_with_progress(settings: Settings, *, run_dir: Path) -> int:
         f"training ended ({result.reason}) after {result.wall_s:.0f} s: "
         f"{result.learner_steps:,} updates, {result.env_steps:,} env steps"
     )
-    from fusion.summary import finish_run
+    from app.summary import finish_run
 
     interrupted = result.reason == "interrupted"
     # Interrupted: write what there is (summary, plot) but skip the evaluation, to exit soon.
@@ -212,15 +212,15 @@ def scale_actors(
     """Change the number of actors of a running `fusion train` (its control/actors queryable)."""
     if compose:
         try:
-            from fusion.compose import run_compose_scale
+            from app.compose import run_compose_scale
         except ModuleNotFoundError as exc:
             typer.echo(
-                "error: --compose needs fusion.compose (the docker compose deployment), "
+                "error: --compose needs app.compose (the docker compose deployment), "
                 "which is not installed in this checkout",
                 err=True,
             )
             raise typer.Exit(2) from exc
-        from fusion.compose import ComposeError
+        from app.compose import ComposeError
 
         try:
             run_compose_scale(n)
@@ -230,7 +230,7 @@ def scale_actors(
         typer.echo(f"compose: actor service scaled to {n}")
         return
     settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
-    from fusion.supervisor import ControlError, request_actors
+    from app.supervisor import ControlError, request_actors
 
     zcfg = _connect_to_run(settings, connect)
     try:
@@ -257,7 +257,7 @@ def monitor(
     as_json: JsonOpt = False,
 ) -> None:
     """Live table of replay, learner and actors from stats/** and liveliness (any router)."""
-    from fusion import monitor as mon
+    from app import monitor as mon
 
     settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
     zcfg = _connect_to_run(settings, connect)

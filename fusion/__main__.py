@@ -1,5 +1,0 @@
-"""`python -m fusion` is the `fusion` command."""
-
-from fusion.cli import main
-
-main()
