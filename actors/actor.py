@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import collections
 import logging
-import signal
 import threading
 import time
 from collections.abc import Mapping
@@ -24,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from fusion.config import Settings
+from fusion.lifecycle import stop_on_signals
 from fusion.wire import Transitions, scans_to_mm
 
 __all__ = [
@@ -37,7 +37,8 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-# Episode ids are actor_index << 40 | counter, unique across actors (DESIGN.md "Message rules").
+# Episode ids are actor_index << 40 | counter, unique across actors (docs/architecture.md,
+# "Message rules").
 # The counter starts at a block derived from the wall clock, so a restarted actor with the same
 # index does not reuse its predecessor's ids (2**20 episodes per second of earlier runtime).
 _EPISODE_INDEX_SHIFT = 40
@@ -215,17 +216,13 @@ class _Policy:
     def act(
         self, obs: Mapping[str, np.ndarray], epsilon: float, rng: np.random.Generator
     ) -> np.ndarray:
-        import torch
-
         from actors.exploration import epsilon_greedy
+        from models.policy import q_values
 
         k = int(np.asarray(obs["scans"]).shape[0])
         if self.net is None:
             return rng.integers(0, self.num_actions, size=k, dtype=np.int64)
-        with torch.inference_mode():  # no autograd bookkeeping at all (measured ~5% faster)
-            scans = torch.from_numpy(np.ascontiguousarray(obs["scans"], dtype=np.float32))
-            present = torch.from_numpy(np.asarray(obs["present"]).astype(bool))
-            q = self.net(scans, present).numpy()
+        q = q_values(self.net, obs["scans"], obs["present"])
         return epsilon_greedy(q, epsilon, rng, num_actions=self.num_actions)
 
 
@@ -263,13 +260,6 @@ def _wait_for_replay(session: Any, keys: Any, timeout_s: float, stop: threading.
     return False
 
 
-def _install_signal_handlers(stop: threading.Event) -> None:
-    """SIGTERM/SIGINT set ``stop``: the loop ends after its step and flushes its experience."""
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, lambda *_: stop.set())
-
-
 def run_actor(
     settings: Settings,
     *,
@@ -300,7 +290,7 @@ def run_actor(
     cfg = settings.actor
     check_name(actor_id, what="actor id")
     stop = stop or threading.Event()
-    _install_signal_handlers(stop)
+    stop_on_signals(stop)
     # One thread: several processes share the cores; the speed comes from batching K arenas.
     torch.set_num_threads(1)
     seed = cfg.seed + actor_index

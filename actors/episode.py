@@ -64,16 +64,12 @@ def record_episode(
 
 def greedy_policy(weights_path: str | Path) -> Callable[[dict[str, Any]], int]:
     """obs -> argmax_a Q(obs, a) of a weights file (models.weights)."""
-    import torch
-
     from models import weights as weights_io
+    from models.policy import greedy
 
-    net = weights_io.build(weights_io.load(weights_path))
+    batch_act = greedy(weights_io.build(weights_io.load(weights_path)))
 
     def act(obs: dict[str, Any]) -> int:
-        with torch.no_grad():
-            scans = torch.as_tensor(obs["scans"]).unsqueeze(0)
-            present = torch.as_tensor(obs["present"], dtype=torch.bool).unsqueeze(0)
-            return int(net(scans, present).argmax(dim=1).item())
+        return int(batch_act(obs["scans"][None], np.asarray(obs["present"])[None])[0])
 
     return act

@@ -23,6 +23,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from fusion.spec import NUM_ACTIONS
+
 if TYPE_CHECKING:  # torch stays out of import time
     import torch
 
@@ -57,7 +59,6 @@ SENSOR_SETS: dict[str, tuple[bool, bool, bool]] = {
 # Fig. 6 and the text of Sec. V-C: "All methods end in a 10 cm radius ... in more than half".
 WITHIN_M = 0.10
 
-NUM_ACTIONS = 7  # actors.arena.world.NUM_ACTIONS; kept here so the random policy needs no arena
 
 # A policy is a weights path, a LoadedWeights, a torch module, "random", or a plain function
 # (scans (B,3,128) float32, present (B,3) bool) -> actions (B,) int.
@@ -273,19 +274,9 @@ def resolve_policy(
 
 
 def _greedy(net: torch.nn.Module, device: str) -> PolicyFn:
-    import torch
+    from models.policy import greedy
 
-    net = net.to(device).eval()
-
-    def act(scans: np.ndarray, present: np.ndarray) -> np.ndarray:
-        with torch.inference_mode():
-            q = net(
-                torch.as_tensor(scans, dtype=torch.float32, device=device),
-                torch.as_tensor(present, dtype=torch.bool, device=device),
-            )
-        return q.argmax(dim=1).cpu().numpy()  # ties: the lowest action index
-
-    return act
+    return greedy(net, device=device)
 
 
 # ----------------------------------------------------------------------------- rollouts

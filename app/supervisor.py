@@ -39,6 +39,7 @@ from app.children import (
 )
 from fusion.config import Settings, ZenohConfig
 from fusion.keys import Keys
+from fusion.spec import POLICY_FILE
 
 __all__ = [
     "ActorControl",
@@ -453,7 +454,7 @@ def run_local(
                         log(f"stopped {c.name} (exit {c.last_rc})")
             tracker.close()
     # The learner keeps its newest published weights there (learner/learner.py, POLICY_FILE).
-    policy = run_dir / "checkpoints" / "policy.safetensors"
+    policy = run_dir / "checkpoints" / POLICY_FILE
     policy_path = policy if policy.is_file() else None
     return RunResult(
         reason=reason,

@@ -6,7 +6,6 @@ In compose the official ``eclipse/zenoh`` image plays this part with the configs
 from __future__ import annotations
 
 import json
-import signal
 import threading
 from collections.abc import Mapping
 from typing import Any
@@ -14,6 +13,7 @@ from typing import Any
 import zenoh
 
 from fusion.config import ZenohConfig
+from fusion.lifecycle import stop_on_signals
 from fusion.session import zenoh_config
 
 
@@ -32,9 +32,7 @@ def run_router(
     if not cfg.listen:
         raise ValueError("zenoh.listen: a router needs at least one --listen endpoint")
     stop = stop or threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, lambda *_: stop.set())
+    stop_on_signals(stop)
     conf = zenoh_config(cfg, mode="router")
     for path, value in (overlay or {}).items():
         conf.insert_json5(path, json.dumps(value))

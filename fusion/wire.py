@@ -1,4 +1,4 @@
-"""The binary wire schema: one encode, one decode (DESIGN.md, "Message rules").
+"""The binary wire schema: one encode, one decode (docs/architecture.md, "Message rules").
 
 A message is a fixed little-endian header followed by the arrays of a :class:`Transitions`
 batch as raw bytes, always in the same order. The same layout carries experience from actors
@@ -18,15 +18,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fusion.spec import NUM_ACTIONS, NUM_BEAMS, NUM_SENSORS
+
 MAGIC = b"FUSN"
 SCHEMA_VERSION = 1
 KIND_EXPERIENCE = 1
 KIND_SAMPLE = 2
 KINDS = (KIND_EXPERIENCE, KIND_SAMPLE)
 
-NUM_SENSORS = 3
-NUM_BEAMS = 128
-NUM_ACTIONS = 7
 MAX_RANGE_MM = 5600
 MAX_SENDER_BYTES = 128
 MAX_COUNT = 1 << 20

@@ -18,20 +18,19 @@ actors never ignore a resumed learner's weights as "older".
 from __future__ import annotations
 
 import logging
-import os
-import signal
 import threading
 import time
 from pathlib import Path
 from typing import Any
 
 from fusion.config import LearnerConfig, Settings
+from fusion.fileio import atomic_write_bytes
+from fusion.lifecycle import stop_on_signals
+from fusion.spec import POLICY_FILE
 
 __all__ = ["POLICY_FILE", "WeightsPublisher", "pick_device", "run_learner"]
 
 log = logging.getLogger(__name__)
-
-POLICY_FILE = "policy.safetensors"
 
 
 def pick_device(name: str) -> Any:
@@ -74,9 +73,8 @@ class WeightsPublisher:
         self._publisher.put(data)
         self.published += 1
         if self._policy_file is not None:
-            tmp = self._policy_file.with_name(f".{self._policy_file.name}.tmp-{os.getpid()}")
-            tmp.write_bytes(data)
-            os.replace(tmp, self._policy_file)
+            # every publish (a few per second): atomic, but not fsynced each time
+            atomic_write_bytes(self._policy_file, data, durable=False)
 
     def close(self) -> None:
         self._queryable.undeclare()
@@ -143,12 +141,6 @@ def _build_networks(cfg: LearnerConfig, device: Any) -> tuple[Any, Any, Any, Any
     return online, target, rules.make_optimizer(online, cfg.lr), teacher
 
 
-def _install_signal_handlers(stop: threading.Event) -> None:
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, lambda *_: stop.set())
-
-
 def run_learner(
     settings: Settings, *, stop: threading.Event | None = None, ident: str = "learner"
 ) -> dict[str, Any]:
@@ -166,7 +158,7 @@ def run_learner(
 
     cfg = settings.learner
     stop = stop or threading.Event()
-    _install_signal_handlers(stop)
+    stop_on_signals(stop)
     device = pick_device(cfg.device)
     if device.type == "cpu":
         torch.set_num_threads(cfg.threads)

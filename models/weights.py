@@ -1,4 +1,4 @@
-"""Weights files and messages: safetensors with metadata, never pickle (DESIGN.md).
+"""Weights files and messages: safetensors with metadata, never pickle (docs/architecture.md).
 
 The same bytes travel on ``fusion/<run>/weights`` and sit in checkpoint files. The safetensors
 header's ``__metadata__`` (string to string) carries::
@@ -18,9 +18,7 @@ with a message naming what was expected and what was found.
 from __future__ import annotations
 
 import json
-import os
 import struct
-import tempfile
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -30,6 +28,7 @@ from safetensors.torch import load as _st_load
 from safetensors.torch import save as _st_save
 from torch import nn
 
+from fusion.fileio import atomic_write_bytes
 from models.networks import ARCHITECTURES, FEATURE_LEN, QNetwork, make_q_network
 
 FORMAT = "fusionrl-weights"
@@ -187,20 +186,8 @@ def save(
     path: str | Path, net: nn.Module, *, architecture: str, version: int, learner_step: int
 ) -> Path:
     """Write weights atomically (a temporary file in the same folder, then rename)."""
-    path = Path(path)
     data = to_bytes(net, architecture=architecture, version=version, learner_step=learner_step)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write_bytes(path, data)
 
 
 def load(path: str | Path, *, expect_architecture: str | None = None) -> LoadedWeights:

@@ -3,8 +3,9 @@
 Threads, and why:
 
 * zenoh's subscriber callback only copies each experience payload into a bounded queue
-  (ZENOH.md: callbacks must do minimal work). When the queue is full the callback waits, the
-  session stops reading, and actors publishing with BLOCK feel the back-pressure: no loss.
+  (docs/architecture.md, "Callbacks and queries": a busy callback stalls the session). When
+  the queue is full the callback waits, the session stops reading, and actors publishing with
+  BLOCK feel the back-pressure: no loss.
 * the main loop (:func:`serve`) drains that queue: decode + validate, then insert; it also
   publishes stats ~1 Hz and takes snapshots.
 * the ``replay/sample`` callback hands each query to a sample worker thread through a bounded
@@ -23,7 +24,6 @@ import ctypes
 import ctypes.util
 import json
 import queue
-import signal
 import sys
 import threading
 import time
@@ -33,6 +33,7 @@ import zenoh
 
 from fusion.config import ReplayConfig, Settings
 from fusion.keys import Keys
+from fusion.lifecycle import stop_on_signals
 from fusion.session import open_session
 from fusion.stats import Announcer, resident_memory_bytes
 from fusion.wire import KIND_EXPERIENCE, KIND_SAMPLE, WireError, decode, encode
@@ -46,9 +47,7 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
     cfg = settings.replay
     keys = Keys(settings.zenoh.run)
     stop = stop or threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, lambda *_: stop.set())
+    stop_on_signals(stop)
 
     malloc = _Malloc()
     table = Table(cfg)

@@ -1,12 +1,13 @@
 """Atomic snapshots of the table: raw ``.npy`` arrays plus a JSON header, never pickle.
 
-A snapshot is a directory ``snapshot-<tail:016d>`` holding one ``.npy`` file per array
-(``np.save``; loaded back with ``allow_pickle=False`` semantics by reading the raw bytes into
-the preallocated arrays), ``meta.json`` (counters and geometry) and, written last, the empty
-completion marker ``COMPLETE``. It is written under a ``.tmp-*`` name, fsynced, then renamed:
-a crash at any point leaves either the previous complete snapshot or a temporary folder that
-the next start deletes. :func:`restore_latest` takes the newest snapshot with its marker whose
-header matches the table's geometry, and falls back to older ones if a file is damaged.
+A snapshot is a directory ``snapshot-<tail:016d>`` holding one ``.npy`` file per array (``np.save``;
+loaded back with ``allow_pickle=False`` semantics by reading the raw bytes into the preallocated
+arrays), ``meta.json`` (counters and geometry) and, written last, the empty completion marker
+``COMPLETE``. It is written under a temporary name (``.<name>.tmp-<pid>``,
+:func:`fusion.fileio.temp_sibling`), fsynced, then renamed: a crash at any point leaves either the
+previous complete snapshot or a temporary folder that the next start deletes. :func:`restore_latest`
+takes the newest snapshot with its marker whose header matches the table's geometry, and falls back
+to older ones if a file is damaged.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from fusion.fileio import fsync_path, replace_folder, temp_sibling
 from replay.storage import TRANSITION_FIELDS, Storage
 
 SNAPSHOT_FORMAT = 1
@@ -50,14 +52,6 @@ def _arrays(storage: Storage) -> dict[str, np.ndarray]:
     return out
 
 
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def write_snapshot(
     storage: Storage, directory: str | Path, *, extra: dict[str, Any] | None = None, keep: int = 2
 ) -> tuple[Path, float]:
@@ -66,7 +60,7 @@ def write_snapshot(
     root = Path(directory)
     root.mkdir(parents=True, exist_ok=True)
     final = root / f"{_PREFIX}{storage.tail:016d}"
-    tmp = root / f".tmp-{final.name}-{os.getpid()}"
+    tmp = temp_sibling(final)
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir()
@@ -95,11 +89,8 @@ def write_snapshot(
     (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
     with open(tmp / MARKER, "wb") as f:
         os.fsync(f.fileno())
-    _fsync_dir(tmp)
-    if final.exists():  # the same tail snapshotted twice: replace it
-        shutil.rmtree(final)
-    os.rename(tmp, final)
-    _fsync_dir(root)
+    fsync_path(tmp)
+    replace_folder(tmp, final)  # the same tail snapshotted twice: the newer one wins
     _prune(root, keep)
     return final, time.perf_counter() - t0
 
@@ -122,13 +113,14 @@ def _prune(root: Path, keep: int) -> None:
 
 
 def clean_temporaries(directory: str | Path) -> int:
-    """Delete ``.tmp-*`` folders left by a writer that crashed; returns how many."""
+    """Delete temporary folders (``.<name>.tmp-<pid>``) left by a writer that crashed; returns
+    how many."""
     root = Path(directory)
     if not root.is_dir():
         return 0
     gone = 0
     for p in root.iterdir():
-        if p.name.startswith(".tmp-"):
+        if p.name.startswith(".") and ".tmp-" in p.name:
             shutil.rmtree(p, ignore_errors=True)
             gone += 1
     return gone

@@ -22,6 +22,12 @@ from typing import Any, Final, Protocol
 import numpy as np
 import numpy.typing as npt
 
+# Re-exported: the arena speaks these numbers of the task.
+from fusion.spec import ACTIONS as ACTIONS
+from fusion.spec import NUM_ACTIONS as NUM_ACTIONS
+from fusion.spec import NUM_BEAMS as NUM_BEAMS
+from fusion.spec import NUM_SENSORS as NUM_SENSORS
+
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 IntArray = npt.NDArray[np.int64]
@@ -46,8 +52,7 @@ CAN_RADIUS_M: Final = 0.033
 CAN_HEIGHT_M: Final = 0.12
 
 # --- the lidars: Hokuyo URG-04LX-UG01 as configured in the paper (Sec. III, V) --------------------
-NUM_SENSORS: Final = 3  # 0 = robot, 1 = corner 1, 2 = corner 2
-NUM_BEAMS: Final = 128  # Sec. V: "limit the resolution ... to 128 scan points"
+# NUM_SENSORS (0 = robot, 1 = corner 1, 2 = corner 2) and NUM_BEAMS: fusion.spec
 FOV_RAD: Final = math.pi  # 180 degrees
 MIN_RANGE_M: Final = 0.02
 MAX_RANGE_M: Final = 5.6
@@ -76,8 +81,7 @@ HOUSING_RADIUS_M: Final = 0.035
 HOUSING_CENTRES: Final = CORNER_SENSOR_POSES[:, :2].copy()
 
 # --- actions and the step (paper Sec. IV-V) -------------------------------------------------
-ACTIONS: Final = ("forward", "backward", "left", "right", "rotate_cw", "rotate_ccw", "grip")
-NUM_ACTIONS: Final = len(ACTIONS)
+# ACTIONS and NUM_ACTIONS: fusion.spec (the networks' output order)
 FORWARD, BACKWARD, LEFT, RIGHT, ROTATE_CW, ROTATE_CCW, GRIP = range(NUM_ACTIONS)
 STEP_S: Final = 0.1  # Sec. V: "The simulator steps at 100ms", the lidar's update rate
 # 0.6 m/s of the 0.8 m/s top speed: the translation lattice then puts the can within

@@ -2,17 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Literal, get_args
+from typing import Literal
 
 from pydantic import Field, model_validator
 
 from fusion.config.base import RoleConfig
+from fusion.spec import ARCHITECTURES, Architecture
 
-# The seven Q-networks of Table I, in its order: the one list of names in the project.
-Architecture = Literal[
-    "single", "early-small", "early-large", "late-concat", "late-conv", "late-acc", "acc-dp"
-]
-ARCHITECTURES: tuple[str, ...] = get_args(Architecture)
+__all__ = ["ARCHITECTURES", "Architecture", "LearnerConfig"]
 
 
 class LearnerConfig(RoleConfig):

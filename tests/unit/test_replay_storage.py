@@ -181,7 +181,7 @@ def test_snapshot_round_trip_restores_newest_complete(tmp_path: Path) -> None:
     second, seconds = write_snapshot(st, tmp_path, extra={"inserted_transitions": 22})
     assert seconds >= 0 and complete_snapshots(tmp_path) == [second, first]
     # A crashed writer's leftovers: a temporary folder and a snapshot without its marker.
-    (tmp_path / ".tmp-snapshot-9-1").mkdir()
+    (tmp_path / ".snapshot-9.tmp-1").mkdir()
     broken = tmp_path / "snapshot-9999999999999999"
     broken.mkdir()
     (broken / "meta.json").write_text("{}")
@@ -189,7 +189,7 @@ def test_snapshot_round_trip_restores_newest_complete(tmp_path: Path) -> None:
     fresh = Storage(16, sensors=1, beams=4)
     path, meta, problems = restore_latest(tmp_path, fresh)
     assert path == second and problems == [] and meta["extra"]["inserted_transitions"] == 22
-    assert not (tmp_path / ".tmp-snapshot-9-1").exists()
+    assert not (tmp_path / ".snapshot-9.tmp-1").exists()
     assert (fresh.head, fresh.tail, fresh.size) == (st.head, st.tail, st.size)
     eps.check(fresh)
     before = st.all()

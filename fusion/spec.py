@@ -1,0 +1,41 @@
+"""The task's fixed numbers (paper Sec. III and V, Table I), one definition each.
+
+Every role reads them from here: the arena (actions, sensors, beams), the wire (shapes it
+checks), the networks (input and output sizes), evaluation and the learner (the published
+weights file's name).
+"""
+
+from __future__ import annotations
+
+from typing import Final, Literal, get_args
+
+__all__ = [
+    "ACTIONS",
+    "ARCHITECTURES",
+    "Architecture",
+    "GRIP",
+    "NUM_ACTIONS",
+    "NUM_BEAMS",
+    "NUM_SENSORS",
+    "POLICY_FILE",
+    "SENSORS",
+]
+
+# Sensors in the observation's order: the robot's own lidar, then the two corner lidars.
+SENSORS: Final = ("robot", "corner1", "corner2")
+NUM_SENSORS: Final = len(SENSORS)
+NUM_BEAMS: Final = 128  # Sec. V: "limit the resolution ... to 128 scan points"
+
+# The seven discrete actions of Sec. V, in the networks' output order.
+ACTIONS: Final = ("forward", "backward", "left", "right", "rotate_cw", "rotate_ccw", "grip")
+NUM_ACTIONS: Final = len(ACTIONS)
+GRIP: Final = ACTIONS.index("grip")
+
+# The seven Q-networks of Table I, in its order: the one list of names in the project.
+Architecture = Literal[
+    "single", "early-small", "early-large", "late-concat", "late-conv", "late-acc", "acc-dp"
+]
+ARCHITECTURES: Final[tuple[str, ...]] = get_args(Architecture)
+
+# The newest published weights of a run, in its checkpoint folder (safetensors).
+POLICY_FILE: Final = "policy.safetensors"
