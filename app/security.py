@@ -18,7 +18,7 @@ actor's ingress ``put`` and the replay's egress ``put``; a query needs the asker
 ``query`` and the answerer's egress ``query``, and the reply the answerer's ingress ``reply``
 and the asker's egress ``reply``. A rule matches only keys *included* in its key expression:
 a subscriber on ``fusion/<run>/**`` is denied even where ``fusion/<run>/stats/**`` is allowed.
-Denied traffic is dropped silently (ZENOH.md).
+Denied traffic is dropped silently (docs/architecture.md, "Security").
 """
 
 from __future__ import annotations
@@ -266,7 +266,8 @@ def router_overlay(
 ) -> dict[str, Any]:
     """The zenoh keys a secured router sets over its plain configuration.
 
-    With TLS, shared memory is off: its payloads bypass the TLS encryption (ZENOH.md).
+    With TLS, shared memory is off: its payloads bypass the TLS encryption (docs/architecture.md,
+    "Security").
     """
     overlay: dict[str, Any] = {
         "transport/auth/usrpwd/dictionary_file": dictionary_file,

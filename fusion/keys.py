@@ -1,4 +1,4 @@
-"""Key expressions of the wire contract (DESIGN.md, "Key expressions").
+"""Key expressions of the wire contract (docs/architecture.md, "Key expressions").
 
 Every key lives under ``fusion/<run>/``. Build keys here, never by hand elsewhere, so that a
 rename is one edit and a typo is impossible.

@@ -1,8 +1,8 @@
 """The one place that builds a zenoh session from :class:`ZenohConfig`.
 
-Multicast scouting is always off (ZENOH.md: unrelated sessions find each other otherwise);
-processes connect to explicit endpoints. Use :func:`open_session` as a context manager: a zenoh
-session that is not closed can hang the process at exit.
+Multicast scouting is always off (docs/architecture.md, "Sessions and scouting": unrelated sessions
+find each other otherwise); processes connect to explicit endpoints. Use :func:`open_session` as a
+context manager: a zenoh session that is not closed can hang the process at exit.
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ def zenoh_config(cfg: ZenohConfig, *, mode: str | None = None) -> zenoh.Config:
     if cfg.listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
     if chosen == "client":
-        # Keep retrying the router instead of failing at once (ZENOH.md: open() fails
-        # immediately while the router is down unless a timeout is given).
+        # Keep retrying the router instead of failing at once (docs/architecture.md, "Sessions
+        # and scouting": open() fails at once while the router is down unless a timeout is set).
         conf.insert_json5("connect/timeout_ms", json.dumps(int(cfg.open_timeout_s * 1000)))
     conf.insert_json5("transport/shared_memory/enabled", json.dumps(bool(cfg.shared_memory)))
     if cfg.user is not None or cfg.password is not None:
@@ -66,7 +66,8 @@ def _insert_security(conf: zenoh.Config, cfg: ZenohConfig) -> None:
             "transport/auth/usrpwd/dictionary_file", json.dumps(cfg.usrpwd_dictionary_file)
         )
     if any(ep.startswith(("tls/", "quic/")) for ep in (*cfg.connect, *cfg.listen)):
-        # ZENOH.md: shared-memory payloads bypass TLS between processes of one host.
+        # docs/architecture.md, "Security": shared-memory payloads bypass TLS between processes
+        # of one host.
         conf.insert_json5("transport/shared_memory/enabled", "false")
 
 

@@ -38,10 +38,10 @@ class InfoTimeout(TimeoutError):
 class Inserter:
     """Publishes experience batches on ``experience/<actor_id>`` from a background thread.
 
-    ``insert`` encodes at once (the caller may reuse its arrays) and queues the message; a
-    thread puts it with CongestionControl.BLOCK and reliable delivery (DESIGN.md: a slow replay
-    pushes back instead of losing data). Messages carry per-sender sequence numbers from 0, so
-    the replay counts lost batches and sees a restart.
+    ``insert`` encodes at once (the caller may reuse its arrays) and queues the message; a thread
+    puts it with CongestionControl.BLOCK and reliable delivery (docs/architecture.md, "Delivery": a
+    slow replay pushes back instead of losing data). Messages carry per-sender sequence numbers from
+    0, so the replay counts lost batches and sees a restart.
     """
 
     def __init__(

@@ -17,7 +17,8 @@ from replay.storage import Storage
 
 @dataclass
 class SenderTrack:
-    """Per-actor sequence numbers: gaps are lost batches (ZENOH.md: rare loss under load)."""
+    """Per-actor sequence numbers: gaps are lost batches (docs/architecture.md: rare loss under
+    load)."""
 
     last_seq: int = -1
     lost_batches: int = 0

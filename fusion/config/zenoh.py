@@ -21,7 +21,7 @@ class ZenohConfig(RoleConfig):
     shared_memory: bool = Field(
         False,
         description="zenoh shared-memory transport between processes of one host. Off by "
-        "default (ZENOH.md: rare loss/duplication under load; it bypasses TLS).",
+        "default (docs/architecture.md: rare loss/duplication under load; it bypasses TLS).",
     )
     user: str | None = Field(None, description="User name for the router's authentication.")
     password: str | None = Field(
@@ -68,7 +68,8 @@ class ZenohConfig(RoleConfig):
     @field_validator("shared_memory")
     @classmethod
     def _no_shared_memory_with_tls(cls, v: bool, info: ValidationInfo) -> bool:
-        # ZENOH.md: shared-memory payloads bypass TLS between processes of one host.
+        # docs/architecture.md, "Security": shared-memory payloads bypass TLS between processes
+        # of one host.
         endpoints = (*info.data.get("connect", ()), *info.data.get("listen", ()))
         tls = [ep for ep in endpoints if ep.startswith(("tls/", "quic/"))]
         if v and tls:

@@ -69,7 +69,8 @@ publish_batch = 64
 weights_poll_s = 1.0
 """
 
-# zenoh leases: a cut link is noticed after 3 s instead of the default 10 s (ZENOH.md).
+# zenoh leases: a cut link is noticed after 3 s instead of the default 10 s (docs/architecture.md,
+# "Reconnects and liveliness").
 LEASE_JSON5 = "{ transport: { link: { tx: { lease: 3000, keep_alive: 4 } } } }"
 
 OBSERVER = r"""

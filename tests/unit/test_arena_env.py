@@ -272,7 +272,8 @@ def test_render_rgb_array() -> None:
 
 
 def test_importing_actors_pulls_neither_zenoh_nor_pybullet() -> None:
-    """DESIGN.md: the arena does not import zenoh; pybullet loads only with its backend."""
+    """docs/architecture.md, "Layers": the arena does not import zenoh; pybullet loads only with
+    its backend."""
     import subprocess
     import sys
 

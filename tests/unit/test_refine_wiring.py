@@ -137,8 +137,8 @@ def test_fusion_refine_wires_learner_and_actors(tmp_path, monkeypatch) -> None:
     acc-dp from the teacher) and actors acting greedily with the teacher's weights file."""
     from typer.testing import CliRunner
 
-    from app.cli import app
     from app import experiments_cli
+    from app.cli import app
     from models import weights
 
     teacher = tmp_path / "late-acc.safetensors"
