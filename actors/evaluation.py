@@ -31,6 +31,7 @@ if TYPE_CHECKING:  # torch stays out of import time
     from fusion.config import ArenaConfig
 
 __all__ = [
+    "REFERENCES",
     "CONFIG_COLUMNS",
     "DEFAULT_CONFIGS",
     "SENSOR_SETS",
@@ -38,6 +39,9 @@ __all__ = [
     "EvalResult",
     "draw_configs",
     "evaluate",
+    "quality",
+    "references",
+    "stand_still_returns",
     "load_configs",
     "save_configs",
 ]
@@ -60,8 +64,13 @@ SENSOR_SETS: dict[str, tuple[bool, bool, bool]] = {
 WITHIN_M = 0.10
 
 
-# A policy is a weights path, a LoadedWeights, a torch module, "random", or a plain function
-# (scans (B,3,128) float32, present (B,3) bool) -> actions (B,) int.
+# The reference policies every evaluation is shown beside, on the same starts: uniform random
+# actions, the scripted controller that knows the true poses (actors/scripted.py), and standing
+# still (the start's reward for every step: what a policy that never moves would collect).
+REFERENCES = ("random", "scripted", "stand-still")
+
+# A policy is a weights path, a LoadedWeights, a torch module, "random", "scripted", or a plain
+# function (scans (B,3,128) float32, present (B,3) bool) -> actions (B,) int.
 PolicyFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
@@ -231,6 +240,8 @@ def resolve_policy(
     policy: Any, *, device: str = "cpu", seed: int = 0
 ) -> tuple[PolicyFn, dict[str, Any]]:
     """Turn what the caller gave into ``fn(scans, present) -> actions`` plus metadata."""
+    if isinstance(policy, str) and policy == "scripted":
+        return _no_observation_policy, {"policy_kind": "scripted", "architecture": None}
     if isinstance(policy, str) and policy == "random":
         rng = np.random.default_rng(seed)
 
@@ -271,6 +282,10 @@ def resolve_policy(
         f"policy {policy!r}: expected a weights path, LoadedWeights, torch module, function "
         "or 'random'"
     )
+
+
+def _no_observation_policy(scans: np.ndarray, present: np.ndarray) -> np.ndarray:
+    raise EvalError("the scripted controller acts from the true poses, not from observations")
 
 
 def _greedy(net: torch.nn.Module, device: str) -> PolicyFn:
@@ -330,6 +345,11 @@ def evaluate(
     mask = sensor_mask(sensors)
     act, meta = resolve_policy(policy, device=device, seed=seed)
     random_policy = meta["policy_kind"] == "random"
+    scripted = None
+    if meta["policy_kind"] == "scripted":
+        from actors.scripted import ScriptedDriver
+
+        scripted = ScriptedDriver(len(configs))
     # The fault model is always off: the sensor set alone decides what is missing.
     cfg = (arena or ArenaConfig()).model_copy(
         update={
@@ -350,6 +370,9 @@ def evaluate(
         obs, info = env.reset(
             seed=seed, options={"robot": configs[:, :3].copy(), "can": configs[:, 3:].copy()}
         )
+        if scripted is not None:
+            for i in range(n):
+                scripted.start(i, configs[i, :3], configs[i, 3:])
         # A guard against an env that never ends: the time limit plus slack.
         for _ in range(cfg.max_episode_steps + 1):
             if done.all():
@@ -357,11 +380,19 @@ def evaluate(
             scans, present = apply_sensor_set(
                 np.asarray(obs["scans"], dtype=np.float32), obs["present"], sensors
             )
-            actions = np.asarray(act(scans, present)).astype(np.int64).reshape(n)
+            if scripted is None:
+                actions = np.asarray(act(scans, present)).astype(np.int64).reshape(n)
+            else:  # the true poses of this step (info of the last step or of the reset)
+                actions = np.array(
+                    [scripted.act(i, info["robot"][i]) if not done[i] else 0 for i in range(n)]
+                )
             # Envs already finished keep stepping in their next (autoreset) episode; harmless
             # and ignored, so the batch keeps one shape.
             obs, reward, terminated, truncated, info = env.step(actions)
             live = ~done
+            if scripted is not None:
+                for i in np.flatnonzero(live):
+                    scripted.done(i, int(actions[i]), bool(info["collision"][i]))
             returns[live] += np.asarray(reward, dtype=np.float64)[live]
             lengths[live] += 1
             ended = live & (np.asarray(terminated, bool) | np.asarray(truncated, bool))
@@ -389,6 +420,8 @@ def evaluate(
     label = (
         "random"
         if random_policy
+        else "scripted"
+        if scripted is not None
         else str(meta.get("weights", meta.get("architecture") or "policy"))
     )
     return EvalResult(
@@ -408,3 +441,70 @@ def _final_values(info: dict[str, Any], n: int) -> tuple[np.ndarray, np.ndarray]
     dist = np.asarray(src["distance"], dtype=np.float64).reshape(n)
     succ = np.asarray(src["success"], dtype=bool).reshape(n)
     return dist, succ
+
+
+# ----------------------------------------------------------------------------- references
+
+
+def stand_still_returns(configs: np.ndarray, arena: ArenaConfig | None = None) -> np.ndarray:
+    """(N,) return of never moving from each start: the start's reward for every step."""
+    from actors.arena import world
+    from fusion.config import ArenaConfig
+
+    configs = _check_configs(configs, where="configs")
+    cfg = arena or ArenaConfig()
+    per_step = world.distance_rewards(_start_distances(configs)).astype(np.float64)
+    return per_step * cfg.max_episode_steps
+
+
+def _start_distances(configs: np.ndarray) -> np.ndarray:
+    from actors.arena import world
+
+    return world.can_distances(configs[:, :3], configs[:, 3:])
+
+
+def references(
+    configs: np.ndarray, *, seed: int = 0, arena: ArenaConfig | None = None
+) -> dict[str, Any]:
+    """The three references on ``configs``: random and scripted :class:`EvalResult` records and
+    the stand-still returns, as ``{"random": ..., "scripted": ..., "stand-still": ndarray}``."""
+    return {
+        "random": evaluate("random", configs=configs, seed=seed, arena=arena),
+        "scripted": evaluate("scripted", configs=configs, seed=seed, arena=arena),
+        "stand-still": stand_still_returns(configs, arena),
+        "stand-still-within": float(np.mean(_start_distances(configs) <= WITHIN_M)),
+    }
+
+
+def quality(result: EvalResult, refs: dict[str, Any]) -> dict[str, float]:
+    """How good a policy is, beside the references on the same starts.
+
+    ``normalised_score``: per start (return - random) / (scripted - random), median over the
+    starts: 0 is the random policy, 1 the scripted controller. Also the policy's median return,
+    share within 10 cm, success rate, and each reference's median return (and the random and
+    scripted success rates and shares within 10 cm).
+    """
+    rand, script = refs["random"], refs["scripted"]
+    if not (len(rand.returns) == len(script.returns) == len(result.returns)):
+        raise EvalError("quality: the references were run on other starts (counts differ)")
+    gap = script.returns - rand.returns
+    # a start where the scripted controller is no better than random carries no scale
+    usable = np.abs(gap) > 1e-9
+    score = (result.returns[usable] - rand.returns[usable]) / gap[usable]
+    s = result.summary()
+    out = {
+        "median_return": s["median_return"],
+        "within_10cm": s["within_10cm"],
+        "success_rate": s["success_rate"],
+        "median_final_distance_m": s["median_final_distance_m"],
+        "normalised_score": float(np.median(score)) if score.size else float("nan"),
+        "stand_still_median_return": float(np.median(refs["stand-still"])),
+        "stand_still_within_10cm": float(refs.get("stand-still-within", float("nan"))),
+        "stand_still_success_rate": 0.0,  # a grip that is never tried never succeeds
+    }
+    for name, ref in (("random", rand), ("scripted", script)):
+        rs = ref.summary()
+        out[f"{name}_median_return"] = rs["median_return"]
+        out[f"{name}_within_10cm"] = rs["within_10cm"]
+        out[f"{name}_success_rate"] = rs["success_rate"]
+    return out

@@ -36,7 +36,13 @@ SensorsOpt = Annotated[
 
 
 def eval_command(
-    policy: Annotated[str, typer.Argument(help="A weights file (safetensors), or 'random'.")],
+    policy: Annotated[
+        str,
+        typer.Argument(
+            help="A weights file (safetensors), 'random', or 'scripted' (the controller that "
+            "knows the true poses)."
+        ),
+    ],
     sensors: SensorsOpt = "all",
     episodes: Annotated[
         int | None, typer.Option("--episodes", min=1, help="The first N configurations (all).")
@@ -58,21 +64,31 @@ def eval_command(
         bool, typer.Option("--skip-existing", help="Skip a sensor set whose record exists.")
     ] = False,
     device: Annotated[str, typer.Option("--device", help="torch device.")] = "cpu",
+    no_references: Annotated[
+        bool,
+        typer.Option(
+            "--no-references", help="Skip the random, scripted and stand-still references."
+        ),
+    ] = False,
     config: ConfigOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
-    """Run a policy greedily from the fixed start configurations (Sec. V-B).
+    """Run a policy greedily from the fixed start configurations (Sec. V-B), beside the
+    references on the same starts: random actions, the scripted controller and standing still,
+    with the normalised score (0: random, 1: scripted).
 
     The arena's rules come from the settings ([arena] of --config, FUSION_ARENA__*); its
     fault model is off, so only --sensors decides which sensors are missing.
     """
-    from actors.evaluation import SENSOR_SETS, EvalError, evaluate, load_configs
+    from actors.evaluation import SENSOR_SETS, EvalError, evaluate, load_configs, quality
+    from actors.evaluation import references as reference_runs
+    from fusion.fileio import atomic_write_text
     from fusion.options import settings_or_exit
 
     arena = settings_or_exit(config).arena
 
     sets = list(SENSOR_SETS) if sensors == "each" else [x.strip() for x in sensors.split(",")]
-    model = label or ("random" if policy == "random" else Path(policy).stem)
+    model = label or (policy if policy in ("random", "scripted") else Path(policy).stem)
     if out is not None and (out_dir is not None or len(sets) > 1):
         typer.echo("error: --out takes one sensor set; use --out-dir for several", err=True)
         raise typer.Exit(2)
@@ -86,6 +102,7 @@ def eval_command(
                     f"{configs or 'the shipped file'}"
                 )
             cfgs = cfgs[:episodes]
+        refs = None if no_references else reference_runs(cfgs, seed=seed, arena=arena)
         for sensor_set in sets:
             dest = out if out_dir is None else out_dir / f"{model}__{sensor_set}.json"
             if dest is not None and skip_existing and dest.exists():
@@ -98,11 +115,11 @@ def eval_command(
             result.meta["model"] = model
             result.meta["command"] = _eval_line(policy, sensor_set, episodes, configs, seed, label)
             record = result.to_dict()
+            if refs is not None:  # the references always run with every sensor (they see all)
+                record["quality"] = quality(result, refs)
             if dest is not None:
-                dest.parent.mkdir(parents=True, exist_ok=True)
-                tmp = dest.with_name(dest.name + ".tmp")
-                tmp.write_text(json.dumps(record) + "\n")
-                tmp.replace(dest)  # atomic: a stopped reproduction never leaves half a record
+                # atomic: a stopped reproduction never leaves half a record
+                atomic_write_text(dest, json.dumps(record) + "\n", durable=False)
                 typer.echo(f"wrote {dest}", err=True)
             records.append(record)
     except EvalError as exc:
@@ -141,17 +158,33 @@ def _print_summary(record: dict[str, Any]) -> None:
     from rich.table import Table
 
     s = record["summary"]
-    table = Table(title=f"{record['model']} · sensors {record['sensors']}")
-    for col in ("episodes", "median return", "IQR", "mean return", "success", "within 10 cm"):
+    q = record.get("quality")
+    title = f"{record['model']} · sensors {record['sensors']} · {int(s['episodes'])} starts"
+    if q is not None:
+        title += f" · normalised score {q['normalised_score']:.2f} (0 random, 1 scripted)"
+    table = Table(title=title)
+    for col in ("policy", "median return", "IQR", "mean return", "grips", "within 10 cm"):
         table.add_column(col, justify="right")
     table.add_row(
-        f"{int(s['episodes'])}",
+        str(record["model"]),
         f"{s['median_return']:.2f}",
         f"{s['iqr_return']:.2f}",
         f"{s['mean_return']:.2f}",
         f"{100 * s['success_rate']:.0f}%",
         f"{100 * s['within_10cm']:.0f}%",
     )
+    if q is not None:
+        for name in ("stand_still", "random", "scripted"):
+            grips = q.get(f"{name}_success_rate")
+            near = q.get(f"{name}_within_10cm")
+            table.add_row(
+                name.replace("_", "-"),
+                f"{q[f'{name}_median_return']:.2f}",
+                "",
+                "",
+                "" if grips is None else f"{100 * grips:.0f}%",
+                "" if near is None else f"{100 * near:.0f}%",
+            )
     Console().print(table)
 
 

@@ -13,6 +13,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from app.supervisor import RunResult
 from fusion.config import Settings
 
@@ -67,18 +69,33 @@ def rates(stats_path: Path, *, learner_steps: int, env_steps: int) -> dict[str, 
 
 
 def _evaluate(settings: Settings, policy_path: Path) -> dict[str, Any]:
-    from actors.evaluation import evaluate, load_configs
+    """The trained policy, random actions and the scripted controller on the same starts, the
+    stand-still returns, and :func:`actors.evaluation.quality` (normalised score and friends)."""
+    from actors.evaluation import evaluate, load_configs, quality, stand_still_returns
 
     configs = load_configs()[: settings.cluster.eval_episodes]
     out: dict[str, Any] = {"episodes": int(len(configs)), "sensors": "all"}
-    for name, policy in (("policy", str(policy_path)), ("random", "random")):
+    results = {}
+    for name, policy in (
+        ("policy", str(policy_path)),
+        ("random", "random"),
+        ("scripted", "scripted"),
+    ):
         t0 = time.monotonic()
-        result = evaluate(policy, configs=configs, sensors="all", seed=0)
+        results[name] = result = evaluate(
+            policy, configs=configs, sensors="all", seed=0, arena=settings.arena
+        )
         out[name] = {
             **{k: _plain(v) for k, v in result.summary().items()},
             "returns": [float(r) for r in result.returns],
             "eval_s": round(time.monotonic() - t0, 2),
         }
+    still = stand_still_returns(configs, settings.arena)
+    out["stand_still"] = {"median_return": float(np.median(still))}
+    out["quality"] = quality(
+        results["policy"],
+        {"random": results["random"], "scripted": results["scripted"], "stand-still": still},
+    )
     return out
 
 
@@ -95,6 +112,34 @@ def _record(
     except (OSError, ValueError) as exc:  # a render must not lose the run's summary
         console.print(f"[yellow]no episode GIF: {exc}[/]")
         return None
+
+
+def _print_quality(console: Any, evaluation: dict[str, Any]) -> None:
+    """The trained policy beside stand-still, random and scripted, on the same starts."""
+    from rich.table import Table
+
+    q = evaluation["quality"]
+    table = Table(
+        title=f"greedy evaluation on {evaluation['episodes']} fixed starts · normalised score "
+        f"{q['normalised_score']:.2f} (0: random, 1: scripted)"
+    )
+    for col in ("policy", "median return", "within 10 cm", "grips the can"):
+        table.add_column(col, justify="right")
+    table.add_row(
+        "trained",
+        f"{q['median_return']:.2f}",
+        f"{100 * q['within_10cm']:.0f}%",
+        f"{100 * q['success_rate']:.0f}%",
+    )
+    for name in ("stand_still", "random", "scripted"):
+        near = q.get(f"{name}_within_10cm")
+        table.add_row(
+            name.replace("_", "-"),
+            f"{q[f'{name}_median_return']:.2f}",
+            "" if near is None or near != near else f"{100 * near:.0f}%",
+            f"{100 * q[f'{name}_success_rate']:.0f}%",
+        )
+    console.print(table)
 
 
 def _plain(v: Any) -> Any:
@@ -122,9 +167,13 @@ def write_plot(
         title="loss (pseudo-Huber)", xlabel="learner steps", yscale="log" if steps else "linear"
     )
     if evaluation is not None:
-        data = [evaluation["policy"]["returns"], evaluation["random"]["returns"]]
-        axes[2].boxplot(data, showmeans=True)
-        axes[2].set_xticks([1, 2], ["trained (greedy)", "random"])
+        names = [n for n in ("policy", "random", "scripted") if n in evaluation]
+        axes[2].boxplot([evaluation[n]["returns"] for n in names], showmeans=True)
+        axes[2].set_xticks(range(1, len(names) + 1), ["trained (greedy)", *names[1:]])
+        if "stand_still" in evaluation:
+            still = evaluation["stand_still"]["median_return"]
+            axes[2].axhline(still, ls="--", lw=1, color="grey", label="stand-still (median)")
+            axes[2].legend(loc="lower right")
         axes[2].set(title=f"returns on {evaluation['episodes']} fixed starts", ylabel="return")
     else:
         axes[2].set_axis_off()
@@ -184,12 +233,7 @@ def finish_run(
         f"{summary['env_steps_per_s']} env steps/s"
     )
     if evaluation is not None:
-        p, r = evaluation["policy"]["mean_return"], evaluation["random"]["mean_return"]
-        verdict = "[green]beats[/]" if p > r else "[red]does not beat[/]"
-        console.print(
-            f"mean return on {evaluation['episodes']} fixed starts: "
-            f"trained {p:.3f} {verdict} random {r:.3f}"
-        )
+        _print_quality(console, evaluation)
     console.print(f"summary: {run_dir / 'summary.json'}   plot: {plot_path}")
     if episode is not None:
         console.print(f"episode of the trained policy: {episode['gif']}")

@@ -197,6 +197,7 @@ def test_eval_cli_writes_record_and_skips_existing(fake_arena: None, tmp_path: A
     ev.save_configs(cfg_file, _configs(5), seed=None)
     out = tmp_path / "evals" / "random__robot.json"
     args = ["eval", "random", "--sensors", "robot", "--configs", str(cfg_file), "--episodes", "4"]
+    args.append("--no-references")  # the fake arena has no poses for the scripted controller
     res = CliRunner().invoke(app, [*args, "--out", str(out), "--json"])
     assert res.exit_code == 0, res.output
     record = json.loads(res.stdout)
@@ -205,7 +206,7 @@ def test_eval_cli_writes_record_and_skips_existing(fake_arena: None, tmp_path: A
     assert json.loads(out.read_text()) == record
     again = CliRunner().invoke(app, [*args, "--out", str(out), "--skip-existing"])
     assert again.exit_code == 0 and "skipped" in again.output
-    bad = CliRunner().invoke(app, [*args[:-1], "9"])
+    bad = CliRunner().invoke(app, [*args[:-2], "9"])
     assert bad.exit_code == 2 and "--episodes 9 exceeds the 5" in bad.output
 
 
@@ -286,7 +287,7 @@ def test_eval_cli_each_sensor_set_into_a_folder(fake_arena: None, tmp_path: Any)
     cfg_file = tmp_path / "configs.json"
     ev.save_configs(cfg_file, _configs(3), seed=None)
     out_dir = tmp_path / "evals"
-    args = ["eval", "random", "--sensors", "each", "--configs", str(cfg_file)]
+    args = ["eval", "random", "--sensors", "each", "--configs", str(cfg_file), "--no-references"]
     res = CliRunner().invoke(app, [*args, "--out-dir", str(out_dir), "--json"])
     assert res.exit_code == 0, res.output
     records = json.loads(res.stdout)["evaluations"]
@@ -312,3 +313,49 @@ def test_arena_fault_model_is_off_in_evaluation() -> None:
     res = ev.evaluate(record, configs=ev.load_configs()[:3], arena=faulty)
     assert all(p.all() for p in seen)  # sensors="all": every sensor present despite p = 1
     assert res.meta["grip_tolerance_m"] == faulty.grip_tolerance_m
+
+
+# --------------------------------------------------------------------------- references
+
+
+def test_references_rank_scripted_over_random_and_score_them_0_and_1() -> None:
+    configs = ev.draw_configs(40, seed=77)
+    refs = ev.references(configs, seed=3)
+    scripted, rand = refs["scripted"], refs["random"]
+    assert scripted.summary()["success_rate"] >= 0.95  # it knows the true poses
+    assert scripted.summary()["within_10cm"] >= 0.95
+    assert np.median(scripted.returns) > np.median(refs["stand-still"]) > np.median(rand.returns)
+    q_scripted = ev.quality(scripted, refs)
+    q_random = ev.quality(rand, refs)
+    assert q_scripted["normalised_score"] == pytest.approx(1.0)
+    assert q_random["normalised_score"] == pytest.approx(0.0)
+    # standing still: the start's reward every step, computed from the start alone
+    from actors.arena import world
+
+    d0 = world.can_distances(configs[:, :3], configs[:, 3:])
+    np.testing.assert_allclose(refs["stand-still"], world.distance_rewards(d0) * 100)
+    assert q_random["stand_still_median_return"] == pytest.approx(np.median(refs["stand-still"]))
+
+
+def test_quality_refuses_references_of_other_starts() -> None:
+    configs = ev.draw_configs(6, seed=5)
+    refs = ev.references(configs[:4])
+    with pytest.raises(ev.EvalError, match="other starts"):
+        ev.quality(ev.evaluate("random", configs=configs), refs)
+
+
+def test_eval_cli_scripted_prints_the_references(tmp_path: Any) -> None:
+    from typer.testing import CliRunner
+
+    from app.cli import app
+
+    cfg_file = tmp_path / "configs.json"
+    ev.save_configs(cfg_file, ev.draw_configs(12, seed=8), seed=8)
+    res = CliRunner().invoke(app, ["eval", "scripted", "--configs", str(cfg_file), "--json"])
+    assert res.exit_code == 0, res.output
+    record = json.loads(res.stdout)
+    assert record["model"] == "scripted"
+    q = record["quality"]
+    assert q["normalised_score"] == pytest.approx(1.0)
+    assert q["scripted_success_rate"] == record["summary"]["success_rate"] >= 0.9
+    assert q["random_median_return"] < q["stand_still_median_return"]
