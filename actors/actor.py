@@ -113,6 +113,7 @@ def assemble_transitions(
         weights_version=np.full(k, weights_version, dtype=np.uint32),
         episode_id=np.asarray(episode_ids, dtype=np.uint64).copy(),
         episode_step=np.asarray(episode_steps, dtype=np.uint16).copy(),
+        bootstrap_steps=np.ones(k, dtype=np.uint8),
     )
 
 
@@ -280,6 +281,7 @@ def run_actor(
     from actors.arena import VectorArena
     from actors.arena.world import NUM_ACTIONS
     from actors.exploration import schedule_from_config
+    from actors.nstep import NStepReturns
     from actors.weights_client import WeightsClient
     from fusion.keys import Keys, check_name
     from fusion.session import open_session
@@ -299,6 +301,7 @@ def run_actor(
     keys = Keys(settings.zenoh.run)
     env = VectorArena(cfg.num_envs, config=settings.arena, seed=seed)
     book = EpisodeBook(cfg.num_envs, actor_index=actor_index)
+    returns = NStepReturns(cfg.num_envs, n=cfg.n_step, gamma=settings.learner.gamma)
     stats = ActorStats()
     policy = _Policy(NUM_ACTIONS)
     record: dict[str, Any] = {}
@@ -360,20 +363,20 @@ def run_actor(
                 # 3. Step K arenas; ended ones have already reset (SAME_STEP).
                 next_obs, reward, terminated, truncated, info = env.step(actions)
                 ended = np.asarray(terminated, bool) | np.asarray(truncated, bool)
-                pending.append(
-                    assemble_transitions(
-                        obs,
-                        actions,
-                        reward,
-                        successor_obs(next_obs, info),
-                        terminated,
-                        truncated,
-                        weights_version=policy.version,
-                        episode_ids=book.ids,
-                        episode_steps=book.steps,
-                    )
+                one_step = assemble_transitions(
+                    obs,
+                    actions,
+                    reward,
+                    successor_obs(next_obs, info),
+                    terminated,
+                    truncated,
+                    weights_version=policy.version,
+                    episode_ids=book.ids,
+                    episode_steps=book.steps,
                 )
-                pending_n += len(actions)
+                if (complete := returns.push(one_step)) is not None:  # n-step rows now complete
+                    pending.append(complete)
+                    pending_n += len(complete)
                 successes = ended_values(info, "success", ended)
                 for (ret, _length), i in zip(
                     book.advance(reward, ended), np.flatnonzero(ended), strict=True
@@ -393,6 +396,8 @@ def run_actor(
                     break
                 if pace_s > 0.0:  # throttle: leave the cores to the learner
                     next_step_s = _pace(next_step_s + pace_s, stop)
+            if (rest := returns.flush()) is not None:  # shorter returns, nothing acted is lost
+                pending.append(rest)
             if pending:
                 insert(Transitions.concat(pending))
             record = _stats_record(stats, policy, client, epsilon, inserter)

@@ -21,7 +21,8 @@ import numpy as np
 from fusion.spec import NUM_ACTIONS, NUM_BEAMS, NUM_SENSORS
 
 MAGIC = b"FUSN"
-SCHEMA_VERSION = 1
+# 2: bootstrap_steps (n-step returns) after episode_step
+SCHEMA_VERSION = 2
 KIND_EXPERIENCE = 1
 KIND_SAMPLE = 2
 KINDS = (KIND_EXPERIENCE, KIND_SAMPLE)
@@ -29,6 +30,8 @@ KINDS = (KIND_EXPERIENCE, KIND_SAMPLE)
 MAX_RANGE_MM = 5600
 MAX_SENDER_BYTES = 128
 MAX_COUNT = 1 << 20
+# Longest n of an n-step return (the steps between s and s'; bootstrap with gamma**k).
+MAX_BOOTSTRAP_STEPS = 100
 
 # magic, schema version, kind, flags, sensors, beams, count, seq, sender length
 _HEADER = struct.Struct("<4sHBBHHIQH")
@@ -47,6 +50,7 @@ _FIELDS: tuple[tuple[str, np.dtype, str], ...] = (
     ("weights_version", np.dtype("<u4"), ""),
     ("episode_id", np.dtype("<u8"), ""),
     ("episode_step", np.dtype("<u2"), ""),
+    ("bootstrap_steps", np.dtype("u1"), ""),
 )
 _BOOL_FIELDS = ("present", "next_present", "terminated", "truncated")
 
@@ -66,6 +70,8 @@ class Transitions:
 
     ``present`` masks are bool; scans are uint16 millimetres. ``terminated`` (the episode ended:
     do not bootstrap) and ``truncated`` (the time limit cut it: bootstrap) stay separate.
+    ``reward`` is the discounted sum of the ``bootstrap_steps`` = k rewards between s and s'
+    (k = 1: the plain one-step transition); the learner bootstraps with gamma**k.
     """
 
     scans_mm: np.ndarray  # (N, S, B) uint16
@@ -79,6 +85,7 @@ class Transitions:
     weights_version: np.ndarray  # (N,) uint32
     episode_id: np.ndarray  # (N,) uint64
     episode_step: np.ndarray  # (N,) uint16
+    bootstrap_steps: np.ndarray  # (N,) uint8, k >= 1: s' is k env steps after s
     _len: int = field(init=False, repr=False, default=0)
 
     def __post_init__(self) -> None:
@@ -94,6 +101,7 @@ class Transitions:
             shape = (n, *_dims(dims, sensors, beams))
             out_dtype = np.bool_ if name in _BOOL_FIELDS else dtype.newbyteorder("=")
             arrays[name] = np.zeros(shape, dtype=out_dtype)
+        arrays["bootstrap_steps"][:] = 1  # a one-step transition unless told otherwise
         return cls(**arrays)
 
     @classmethod
@@ -227,6 +235,12 @@ def _validate(a: dict[str, np.ndarray]) -> None:
     if a["action"].max(initial=0) >= NUM_ACTIONS:
         raise WireError(
             "bad_action", f"action {int(a['action'].max())} outside 0..{NUM_ACTIONS - 1}"
+        )
+    k = a["bootstrap_steps"]
+    if k.size and (k.min() < 1 or k.max() > MAX_BOOTSTRAP_STEPS):
+        raise WireError(
+            "bad_bootstrap_steps",
+            f"bootstrap_steps {int(k.min())}..{int(k.max())} outside 1..{MAX_BOOTSTRAP_STEPS}",
         )
     if not np.isfinite(a["reward"]).all():
         raise WireError("bad_reward", "reward is NaN or infinite")

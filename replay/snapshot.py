@@ -24,7 +24,9 @@ import numpy as np
 from fusion.fileio import fsync_path, replace_folder, temp_sibling
 from replay.storage import TRANSITION_FIELDS, Storage
 
-SNAPSHOT_FORMAT = 1
+# 2: the bootstrap_steps field; a format-1 snapshot (one-step transitions) loads with k = 1.
+SNAPSHOT_FORMAT = 2
+_READABLE_FORMATS = (1, 2)
 MARKER = "COMPLETE"
 _PREFIX = "snapshot-"
 
@@ -153,9 +155,9 @@ def load_snapshot(path: str | Path, storage: Storage) -> dict[str, Any]:
     except (OSError, ValueError) as exc:
         raise SnapshotError(f"{path}/meta.json unreadable: {exc}") from exc
     geometry = ("capacity", "obs_rows", "link_window_rows", "sensors", "beams")
-    if meta.get("format") != SNAPSHOT_FORMAT:
+    if meta.get("format") not in _READABLE_FORMATS:
         raise SnapshotError(
-            f"{path}: format {meta.get('format')}, this build reads {SNAPSHOT_FORMAT}"
+            f"{path}: format {meta.get('format')}, this build reads {_READABLE_FORMATS}"
         )
     mismatch = [
         f"{k}={meta.get(k)} (table: {getattr(storage, k)})"
@@ -165,6 +167,9 @@ def load_snapshot(path: str | Path, storage: Storage) -> dict[str, Any]:
     if mismatch:
         raise SnapshotMismatch(f"{path} has another table geometry: {', '.join(mismatch)}")
     for name, arr in _arrays_full(storage).items():
+        if name == "bootstrap_steps" and meta["format"] == 1:
+            arr.fill(1)  # format 1 held one-step transitions only
+            continue
         n = int(meta["lengths"][name])
         _read_into(path / f"{name}.npy", arr[:n])
     storage.head = int(meta["head"])

@@ -39,6 +39,7 @@ TRANSITION_FIELDS: tuple[tuple[str, type], ...] = (
     ("weights_version", np.uint32),
     ("episode_id", np.uint64),
     ("episode_step", np.uint16),
+    ("bootstrap_steps", np.uint8),
 )
 
 # Most episode chains remembered per table; older ones are pruned (they can no longer link).

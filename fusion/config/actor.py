@@ -62,6 +62,13 @@ class ActorConfig(RoleConfig):
     max_env_steps: int | None = Field(
         None, ge=1, description="Stop after this many env steps (None: run until stopped)."
     )
+    n_step: int = Field(
+        1,
+        ge=1,
+        le=100,
+        description="n of the n-step returns the actor computes (discounted with learner.gamma, "
+        "cut at a grip, bootstrapped with gamma^k at the time limit); 1: the paper's rule.",
+    )
     seed: int = Field(0, description="Base seed; each actor adds its index.")
 
     @field_validator("architecture")

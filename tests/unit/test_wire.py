@@ -67,6 +67,8 @@ def _corrupt(field: str, value: object) -> bytes:
         (_corrupt("reward", np.nan), "bad_reward"),
         (_corrupt("reward", np.inf), "bad_reward"),
         (_corrupt("scans_mm", 6000), "bad_range"),
+        (_corrupt("bootstrap_steps", 0), "bad_bootstrap_steps"),
+        (_corrupt("bootstrap_steps", 101), "bad_bootstrap_steps"),
         (encode(random_batch(3), kind=KIND_EXPERIENCE, sender="a", seq=0)[:-1], "bad_size"),
         (encode(random_batch(3), kind=KIND_SAMPLE, sender="a", seq=0), "bad_kind"),
     ],
