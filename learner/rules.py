@@ -21,6 +21,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from models.networks import PairPath
+
 if TYPE_CHECKING:
     from fusion.wire import Transitions
 
@@ -48,6 +50,8 @@ class Batch:
     next_present: torch.Tensor  # (B, 3) bool
     terminated: torch.Tensor  # (B,) bool: the episode ended, do not bootstrap
     truncated: torch.Tensor  # (B,) bool: the time limit cut it, still bootstrap
+    # (B,) float32 bootstrap discount per sample (gamma^k for k-step returns); None: cfg.gamma
+    discount: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.action.shape[0])
@@ -74,7 +78,8 @@ class Batch:
         )
 
     def to(self, device: torch.device | str) -> Batch:
-        return Batch(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        return Batch(**{k: None if v is None else v.to(device) for k, v in values.items()})
 
 
 @dataclass(frozen=True)
@@ -112,10 +117,13 @@ def double_dqn_target(
     gamma: float,
     *,
     double: bool = True,
+    discount: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """y = r + gamma (1 - terminated) Q_target(s', argmax_a' Q_online(s', a')).
 
-    ``truncated`` does not appear: a time-limit cut still bootstraps (the state had a future).
+    ``discount`` (B,), if given, replaces the scalar ``gamma`` per sample (gamma^k for a
+    k-step return): y = r + discount (1 - terminated) V(s'). ``truncated`` does not appear: a
+    time-limit cut still bootstraps (the state had a future).
     """
     if double:
         a_next = q_next_online.argmax(dim=1, keepdim=True)
@@ -123,6 +131,8 @@ def double_dqn_target(
     else:
         v_next = q_next_target.max(dim=1).values
     not_done = (~terminated).to(v_next.dtype)
+    if discount is not None:
+        return reward + discount.to(v_next.dtype) * not_done * v_next
     return reward + gamma * not_done * v_next
 
 
@@ -183,19 +193,8 @@ def td_loss(
     return loss, q_taken, td
 
 
-def _q_pair(net: nn.Module, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
-    """Q(s) with gradient and Q(s') without; a QNetwork may fuse the two (``q_pair``)."""
-    pair = getattr(net, "q_pair", None)
-    if pair is not None:
-        return pair(batch.scans, batch.present, batch.next_scans, batch.next_present)
-    q = net(batch.scans, batch.present)
-    with torch.no_grad():
-        q_next = net(batch.next_scans, batch.next_present)
-    return q, q_next
-
-
 def dqn_update(
-    online: nn.Module,
+    online: PairPath,
     target: nn.Module,
     optimizer: torch.optim.Optimizer,
     batch: Batch,
@@ -208,18 +207,16 @@ def dqn_update(
     actions), ``avg_target`` (mean y), ``td_abs`` (mean |y - Q(s, a)|), ``grad_norm`` (L2 norm
     of the gradient before the step; NaN unless ``cfg.grad_norm``).
 
-    A network with ``pair_forward`` / ``pair_backward`` (late-acc, acc-dp) is trained with its
-    hand-written gradient instead of autograd; the two give the same step (tested).
+    The online network is trained through its declared gradient path (every Q-network has
+    it, :class:`models.networks.PairPath`): ``pair_forward`` gives Q(s), Q(s') and a tape,
+    dLoss/dQ(s) is written down by hand (:func:`pseudo_huber_td`), and ``pair_backward`` puts
+    dLoss/dparameters into ``.grad``. It equals the plain autograd step (tested, all seven).
+    ``batch.discount``, if set, replaces ``cfg.gamma`` per sample.
     """
     cfg = cfg or DQNConfig()
-    pair_forward = getattr(online, "pair_forward", None)
-    by_hand = pair_forward is not None
-    if pair_forward is not None:
-        q, q_next_online, tape = pair_forward(
-            batch.scans, batch.present, batch.next_scans, batch.next_present
-        )
-    else:
-        q, q_next_online = _q_pair(online, batch)
+    q, q_next_online, tape = online.pair_forward(
+        batch.scans, batch.present, batch.next_scans, batch.next_present
+    )
     with torch.no_grad():
         q_next_target = target(batch.next_scans, batch.next_present)
         y = double_dqn_target(
@@ -229,11 +226,9 @@ def dqn_update(
             batch.terminated,
             cfg.gamma,
             double=cfg.double,
+            discount=batch.discount,
         )
-    if by_hand:
-        loss, q_taken, td, grad_q = pseudo_huber_td(q, batch.action, y, cfg.huber_delta)
-    else:
-        loss, q_taken, td = td_loss(q, batch.action, y, cfg.huber_delta)
+    loss, q_taken, td, grad_q = pseudo_huber_td(q, batch.action, y, cfg.huber_delta)
     with torch.no_grad():
         # the metrics are of the batch before the step; computed here, next to the loss's
         # small ops, they run on warm caches (after the step's 7 MB of traffic they cost 4x)
@@ -241,10 +236,7 @@ def dqn_update(
         before_step = torch.cat((loss.detach().view(1), means))
 
     optimizer.zero_grad(set_to_none=True)
-    if by_hand:
-        online.pair_backward(tape, grad_q)  # type: ignore[operator]
-    else:
-        loss.backward()
+    online.pair_backward(tape, grad_q)
     grad_norm = _grad_norm(optimizer) if cfg.grad_norm else torch.full((), float("nan"))
     optimizer.step()
 

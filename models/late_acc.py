@@ -6,9 +6,10 @@ sensors, sum_s (W2_s * h1_s + b2_s) = W * (mask . h1) + sum_s mask_s b2_s, where
 merge costs one dense 48 -> 32 convolution instead of a grouped 48 -> 96 one, a copy into
 sensor-major order and a ``bmm`` (measured below, and in docs/models.md). The parameters keep
 their per-sensor Conv1d layout; :func:`merged_conv2_weight` builds W on every call (7,680
-floats), and autograd (or :class:`PairForward`) maps its gradient back.
+floats), and autograd (or :func:`pair_backward`) maps its gradient back.
 
-:class:`PairForward` is the learner's hot path (:meth:`models.networks.LateAcc.q_pair`). A
+:func:`pair_forward` / :func:`pair_backward` are the learner's hot path, behind the one
+declared gradient path of every network (:meth:`models.networks.LateAcc.pair_forward`). A
 double-DQN step needs the online network on s (with gradient) and on s' (without). They share
 weights, so one forward runs on the 2B rows of [s; s'], and the backward, written out by hand,
 runs on the first B rows only. Autograd cannot do that: a 2B-row graph would carry 2B rows back.
@@ -192,32 +193,3 @@ def pair_backward(tape: PairTape, grad_q: torch.Tensor) -> PairGrads:
         g_fc2_w,
         g_fc2_b,
     )
-
-
-class PairForward(torch.autograd.Function):
-    """:func:`pair_forward` as an autograd function: Q(s) differentiable, Q(s') not.
-
-    Inputs: ``x``, ``mask``, ``rows`` as for :func:`pair_forward`, then the eight parameters
-    in :class:`PairGrads` order. Outputs ``(q, q_next)``, each (B, 7); the backward is
-    :func:`pair_backward`, over the first B rows only.
-    """
-
-    @staticmethod
-    def forward(
-        ctx: torch.autograd.function.FunctionCtx,
-        x: torch.Tensor,
-        mask: torch.Tensor,
-        rows: int,
-        *params: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        q, q_next, tape = pair_forward(x, mask, rows, params)
-        ctx.save_for_backward(*tape)
-        ctx.mark_non_differentiable(q_next)
-        return q, q_next
-
-    @staticmethod
-    def backward(
-        ctx: torch.autograd.function.FunctionCtx, grad_q: torch.Tensor, _grad_next: torch.Tensor
-    ) -> tuple[torch.Tensor | None, ...]:
-        tape = PairTape(*ctx.saved_tensors)  # type: ignore[attr-defined]
-        return (None, None, None, *pair_backward(tape, grad_q))

@@ -15,6 +15,11 @@ Missing sensors: *Late (acc)* and *Acc + DP* leave an absent sensor's path out o
 mask multiplies the path, which is what DropPath trains for); every other model sees an
 absent sensor's scan as zeros, as the paper's robot did. ``docs/models.md`` adds the counts up.
 
+Every network is trained through ONE declared gradient path, :class:`PairPath`'s
+``pair_forward`` / ``pair_backward`` (what ``learner.rules.dqn_update`` calls): autograd over
+``forward`` by default; *Late (acc)* and *Acc + DP* override it with a fused hand-written pass
+(:mod:`models.late_acc`) that falls back to the default when a subclass changes the network.
+
 Every network flattens its last feature map position-major (index l*C + c, the channels-last
 memory order), and fc1's weight columns follow that order.
 """
@@ -22,6 +27,7 @@ memory order), and fc1's weight columns follow that order.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -84,7 +90,40 @@ def _run(conv: nn.Conv1d, x: torch.Tensor) -> torch.Tensor:
     )
 
 
-class QNetwork(nn.Module):
+class PairPath(nn.Module):
+    """The gradient path of a double-DQN step: Q(s) with a tape for its gradient, Q(s') without.
+
+    ``pair_forward(s, present, s', present') -> (q, q_next, tape)``: Q(s) and Q(s'), both
+    (B, 7) and without autograd history, and the tape that ``pair_backward(tape, grad_q)``
+    needs to accumulate dLoss/dparameters into each parameter's ``.grad`` (as ``backward()``
+    would) from ``grad_q`` = dLoss/dQ(s). This default runs ``self(s, present)`` under
+    autograd (the tape is its graph) and ``self(s', present')`` under ``no_grad``; a subclass
+    may override the pair with a faster pass that gives the same values and gradients.
+    """
+
+    def pair_forward(
+        self,
+        scans: torch.Tensor,
+        present: torch.Tensor,
+        next_scans: torch.Tensor,
+        next_present: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, Any]:
+        with torch.enable_grad():
+            q = self(scans, present)
+        with torch.no_grad():
+            q_next = self(next_scans, next_present)
+        return q.detach(), q_next, q
+
+    def pair_backward(self, tape: Any, grad_q: torch.Tensor) -> None:
+        if not isinstance(tape, torch.Tensor):
+            raise TypeError(
+                f"{type(self).__name__}.pair_backward: the tape comes from another pass "
+                f"({type(tape).__name__})"
+            )
+        tape.backward(grad_q)
+
+
+class QNetwork(PairPath):
     """Base of the seven: checks the inputs and owns the fc(256) > fc(7) head."""
 
     architecture: str = ""
@@ -120,23 +159,6 @@ class QNetwork(nn.Module):
     def forward(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
         self.check_inputs(scans, present)
         return self.head(self.features(scans, present))
-
-    def q_pair(
-        self,
-        scans: torch.Tensor,
-        present: torch.Tensor,
-        next_scans: torch.Tensor,
-        next_present: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Q(s) with its gradient and Q(s') without, as a double-DQN step needs them.
-
-        Two forwards here; *Late (acc)* overrides it with one fused pass
-        (:class:`models.late_acc.PairForward`). Both give the same values as ``self(...)``.
-        """
-        q = self(scans, present)
-        with torch.no_grad():
-            q_next = self(next_scans, next_present)
-        return q, q_next
 
 
 def _zero_absent(scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
@@ -293,18 +315,20 @@ class LateAcc(Late):
             self.fc2.bias,
         )
 
-    def q_pair(
-        self,
-        scans: torch.Tensor,
-        present: torch.Tensor,
-        next_scans: torch.Tensor,
-        next_present: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """One forward over [s; s'] and a backward over s only (:class:`late_acc.PairForward`)."""
-        x, mask = self._pair_inputs(scans, present, next_scans, next_present)
-        rows = scans.shape[0]
-        q, q_next = late_acc.PairForward.apply(x, mask, rows, *self._pair_params())
-        return q, q_next
+    def _fused_pass_fits(self) -> bool:
+        """Whether the fused pass computes this network: its class changes nothing it reads.
+
+        The pass reads the parameters, not ``features`` / ``head`` / ``forward``; a subclass
+        overriding one of them trains through the generic autograd path instead, so it never
+        silently trains the *Late (acc)* trunk in place of its own.
+        """
+        cls = type(self)
+        return (
+            cls.features is LateAcc.features
+            and cls.head is QNetwork.head
+            and cls.forward is QNetwork.forward
+            and cls._pair_params is LateAcc._pair_params
+        )
 
     def pair_forward(
         self,
@@ -312,18 +336,24 @@ class LateAcc(Late):
         present: torch.Tensor,
         next_scans: torch.Tensor,
         next_present: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor, late_acc.PairTape]:
-        """:meth:`q_pair` without autograd: (Q(s), Q(s'), tape for :meth:`pair_backward`).
+    ) -> tuple[torch.Tensor, torch.Tensor, Any]:
+        """One forward over the 2B rows of [s; s'], no autograd: (Q(s), Q(s'), tape).
 
-        The learner's hot path (``learner.rules.dqn_update``): it computes dLoss/dQ(s) by
-        hand and passes it to :meth:`pair_backward`, which skips autograd's bookkeeping
-        (about 10% of an update on the 2-core machine of docs/models.md).
+        The learner's hot path (``learner.rules.dqn_update``): :meth:`pair_backward` applies
+        the chain rule by hand over the first B rows only (autograd would carry a 2B-row graph
+        back) and skips autograd's bookkeeping (docs/models.md). Falls back to
+        :meth:`PairPath.pair_forward` when :meth:`_fused_pass_fits` says no.
         """
+        if not self._fused_pass_fits():
+            return super().pair_forward(scans, present, next_scans, next_present)
         x, mask = self._pair_inputs(scans, present, next_scans, next_present)
         return late_acc.pair_forward(x, mask, scans.shape[0], self._pair_params())
 
-    def pair_backward(self, tape: late_acc.PairTape, grad_q: torch.Tensor) -> None:
+    def pair_backward(self, tape: Any, grad_q: torch.Tensor) -> None:
         """Accumulate dLoss/dparameters into ``.grad`` from dLoss/dQ(s), as backward() would."""
+        if not isinstance(tape, late_acc.PairTape):
+            super().pair_backward(tape, grad_q)
+            return
         grads = late_acc.pair_backward(tape, grad_q)
         for param, grad in zip(self._pair_params(), grads, strict=True):
             if param.grad is None:

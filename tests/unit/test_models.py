@@ -107,21 +107,22 @@ def test_absent_sensor_path_left_out_of_the_sum(name: str) -> None:
 
 
 @pytest.mark.parametrize("name", ARCHITECTURES)
-def test_q_pair_equals_two_forwards_and_their_gradient(name: str) -> None:
-    """q_pair (fused for late-acc / acc-dp) gives net(s), net(s') and autograd's gradient."""
+def test_pair_path_equals_two_forwards_and_their_gradient(name: str) -> None:
+    """pair_forward / pair_backward (fused for late-acc / acc-dp) give net(s), net(s') and
+    autograd's gradient of net(s), accumulated into .grad as backward() does."""
     net = make_q_network(name, seed=4).double()
     ref = make_q_network(name, seed=4).double()
     scans, present = _inputs(5)
-    next_scans, next_present = _inputs(5)
+    next_scans, next_present = _inputs(5, seed=1)
     present[1, 2] = next_present[3, 1] = False
     scans, next_scans = scans.double(), next_scans.double()
-    q, q_next = net.q_pair(scans, present, next_scans, next_present)
-    assert not q_next.requires_grad and q.requires_grad
+    q, q_next, tape = net.pair_forward(scans, present, next_scans, next_present)
+    assert not q_next.requires_grad and not q.requires_grad
     weights = torch.randn(5, 7, dtype=torch.float64)
-    (q * weights).sum().backward()
+    net.pair_backward(tape, weights)
     q_ref = ref(scans, present)
     (q_ref * weights).sum().backward()
-    torch.testing.assert_close(q, q_ref)
+    torch.testing.assert_close(q, q_ref.detach())
     with torch.no_grad():
         torch.testing.assert_close(q_next, ref(next_scans, next_present))
     for (pname, p), p_ref in zip(net.named_parameters(), ref.parameters(), strict=True):
@@ -129,13 +130,13 @@ def test_q_pair_equals_two_forwards_and_their_gradient(name: str) -> None:
         torch.testing.assert_close(p.grad, p_ref.grad, msg=pname)
 
 
-def test_q_pair_checks_its_inputs() -> None:
+def test_pair_forward_checks_its_inputs() -> None:
     net = make_q_network("late-acc")
     scans, present = _inputs(4)
     with pytest.raises(ValueError, match="s and s' batches differ"):
-        net.q_pair(scans, present, scans[:3], present[:3])
+        net.pair_forward(scans, present, scans[:3], present[:3])
     with pytest.raises(ValueError, match=r"late-acc: scans must be \(B, 3, 128\)"):
-        net.q_pair(scans, present, scans[:, :2], present)
+        net.pair_forward(scans, present, scans[:, :2], present)
 
 
 def test_single_ignores_remote_sensors() -> None:

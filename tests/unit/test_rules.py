@@ -13,7 +13,6 @@ from torch import nn
 from fusion.wire import Transitions
 from learner.bench import synthetic_batch
 from learner.rules import (
-    DQN_METRICS,
     Batch,
     DQNConfig,
     double_dqn_target,
@@ -25,9 +24,10 @@ from learner.rules import (
     soft_update,
 )
 from models import DropPath, RayDropout, make_q_network
+from models.networks import PairPath
 
 
-class TableQ(nn.Module):
+class TableQ(PairPath):
     """Q(s, .) = table[s] where the state index s is written in scans[:, 0, 0]."""
 
     def __init__(self, table: list[list[float]]) -> None:
@@ -124,6 +124,32 @@ def test_dqn_update_loss_metrics_and_step_by_hand() -> None:
     # the target network is untouched by the update
     before = torch.tensor([[0.5, 0.5], [10.0, 20.0], [-2.0, 6.0]])
     torch.testing.assert_close(target.table.detach(), before)
+
+
+def test_per_sample_discount_replaces_gamma() -> None:
+    q_online = torch.tensor([[1.0, 5.0], [9.0, 0.0], [0.0, 3.0]])
+    q_target = torch.tensor([[7.0, 2.0], [1.0, 8.0], [5.0, -1.0]])
+    r = torch.tensor([1.0, 0.5, -1.0])
+    term = torch.tensor([False, False, True])
+    discount = torch.tensor([0.5, 0.25, 0.9])  # e.g. gamma^k of k-step returns
+    y = double_dqn_target(q_online, q_target, r, term, 0.99, discount=discount)
+    # online picks a' = 1, 0, 1; the target values them 2, 1, (terminated: no bootstrap)
+    torch.testing.assert_close(y, torch.tensor([1.0 + 0.5 * 2.0, 0.5 + 0.25 * 1.0, -1.0]))
+    # dqn_update passes batch.discount on: its targets are those y; None means cfg.gamma
+    online = TableQ([[1.0, 2.0], [3.0, 0.0], [0.0, 4.0]])
+    target = TableQ([[0.5, 0.5], [10.0, 20.0], [-2.0, 6.0]])
+    batch = _batch([0, 2, 1], [1, 0, 0], [1.0, 0.0, 2.0], [1, 2, 2], [False, False, False])
+    cfg = DQNConfig(gamma=0.5)
+    sgd = torch.optim.SGD(online.parameters(), lr=0.0)
+    plain = dqn_update(online, target, sgd, batch, cfg)["avg_target"]
+    # online picks a' = 0, 1, 1 on s' = 1, 2, 2 -> the target values 10, 6, 6
+    assert plain == pytest.approx((1.0 + 0.5 * 10 + 0.0 + 0.5 * 6 + 2.0 + 0.5 * 6) / 3)
+    batch.discount = torch.tensor([0.1, 0.2, 0.3])
+    discounted = dqn_update(online, target, sgd, batch, cfg)["avg_target"]
+    assert discounted == pytest.approx((1.0 + 0.1 * 10 + 0.0 + 0.2 * 6 + 2.0 + 0.3 * 6) / 3)
+    assert batch.to("cpu").discount is not None
+    batch.discount = None
+    assert batch.to("cpu").discount is None
 
 
 def test_dqn_update_learns_a_fixed_batch() -> None:
@@ -382,36 +408,6 @@ def test_flat_rmsprop_keeps_the_mean_square_normal() -> None:
     opt.step()
     for a, b in zip(net.parameters(), before, strict=True):
         assert torch.equal(a.detach(), b)
-
-
-def test_hand_written_step_equals_autograd_steps() -> None:
-    """late-acc's pair_forward/pair_backward step == its autograd q_pair step == two forwards."""
-    from models.networks import LateAcc, QNetwork
-
-    class ByAutograd(LateAcc):
-        pair_forward = None  # dqn_update falls back to q_pair + autograd
-
-    class ByTwoForwards(ByAutograd):
-        q_pair = QNetwork.q_pair  # the generic two forwards, no fused pass
-
-    nets = [cls() for cls in (LateAcc, ByAutograd, ByTwoForwards)]
-    for net in nets[1:]:
-        net.load_state_dict(nets[0].state_dict())
-    targets = [copy.deepcopy(net) for net in nets]
-    opts = [make_optimizer(net, lr=1e-3) for net in nets]
-    batch = synthetic_batch(16, torch.device("cpu"), seed=5)
-    batch.present[::3, 1] = False
-    batch.next_present[::4, 2] = False
-    cfg = DQNConfig(grad_norm=True)
-    for _ in range(3):
-        steps = zip(nets, targets, opts, strict=True)
-        metrics = [dqn_update(n, t, o, batch, cfg) for n, t, o in steps]
-        for m in metrics[1:]:
-            for key in DQN_METRICS:
-                assert m[key] == pytest.approx(metrics[0][key], rel=1e-5, abs=1e-7), key
-    for net in nets[1:]:
-        for (name, a), b in zip(nets[0].named_parameters(), net.parameters(), strict=True):
-            torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7, msg=name)
 
 
 def test_pair_backward_accumulates_like_backward() -> None:
