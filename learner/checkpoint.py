@@ -3,7 +3,8 @@
 A checkpoint is a folder ``ckpt-<learner_step, 12 digits>/`` holding
 
 - ``tensors.safetensors``: ``online/<name>`` and ``target/<name>`` (the two networks),
-  ``optimizer/<param index>/<state name>`` (RMSProp's running averages and step counts),
+  ``optimizer/<param index>/<state name>`` (torch's ``Optimizer.state_dict()``, whatever the
+  optimiser keeps per parameter: this module knows no optimiser's layout),
   ``rng/torch`` and ``rng/cuda/<device>`` (generator states);
 - ``meta.json``: format version, learner step, architecture, the learner's counters
   (weights version, ...), the optimiser's param groups (lr, alpha, eps, ...) and any
@@ -29,13 +30,6 @@ from typing import Any
 import torch
 from safetensors.torch import load_file, save_file
 
-from models.weights import (
-    expected_shapes,
-    fc1_columns_to_position_major,
-    fc1_layout_changed,
-    upgrade_state_dict,
-)
-
 __all__ = [
     "CHECKPOINT_FORMAT",
     "Checkpoint",
@@ -48,9 +42,12 @@ __all__ = [
     "save_checkpoint",
 ]
 
-CHECKPOINT_FORMAT = 2
-# format 1 differs only in late-acc / acc-dp's fc1 column order (models.weights explains)
-_READABLE_FORMATS = (1, 2)
+CHECKPOINT_FORMAT = 3
+# Format 3: the learner's optimiser keeps its state per network parameter (learner.optimizer).
+# Format 2 held the former FlatRMSprop's state (one flat tensor); the optimiser's own
+# load_state_dict reads that layout, so format 2 still loads. Format 1 (late-acc / acc-dp's
+# fc1 columns channel-major, and their optimiser statistics with them) is refused.
+_READABLE_FORMATS = (2, 3)
 _NAME = re.compile(r"^ckpt-(\d{12})$")
 _TENSORS = "tensors.safetensors"
 _META = "meta.json"
@@ -187,6 +184,12 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     except Exception as exc:  # safetensors raises its own error type on a corrupt file
         raise CheckpointError(f"checkpoint {path} cannot be read: {exc}") from exc
     fmt = meta.get("format")
+    if fmt == 1:
+        raise CheckpointError(
+            f"checkpoint {path} has format 1 (fc1 columns channel-major, the optimiser's state "
+            f"in the old flat layout), which this version no longer reads; readable formats: "
+            f"{_READABLE_FORMATS}. Start from its weights file instead (format 1 weights load)"
+        )
     if fmt not in _READABLE_FORMATS:
         raise CheckpointError(
             f"checkpoint {path} has format {fmt!r}, expected one of {_READABLE_FORMATS}"
@@ -203,36 +206,12 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
         learner_step=int(meta["learner_step"]),
         architecture=architecture,
         counters=dict(meta.get("counters", {})),
-        online=upgrade_state_dict(architecture, part("online"), fmt),
-        target=upgrade_state_dict(architecture, part("target"), fmt),
-        optimizer=_upgrade_optimizer(architecture, optimizer, fmt),
+        online=part("online"),
+        target=part("target"),
+        optimizer=optimizer,
         rng=part("rng"),
         created_s=float(meta.get("created_s", 0.0)),
     )
-
-
-def _upgrade_optimizer(architecture: str, state: dict[str, Any], fmt: int) -> dict[str, Any]:
-    """Reorder the optimiser's fc1 statistics as :func:`upgrade_state_dict` reorders fc1.
-
-    fc1.weight is the network's first parameter: torch's RMSprop keeps its statistics as
-    param 0, (256, 1024); the flat RMSprop as the first 262,144 entries of one flat tensor.
-    """
-    if not fc1_layout_changed(architecture, fmt):
-        return state
-    shape = tuple(expected_shapes(architecture)["fc1.weight"])
-    size = shape[0] * shape[1]
-    upgraded = dict(state)
-    upgraded["state"] = {}
-    for index, param_state in state.get("state", {}).items():
-        param_state = dict(param_state)
-        for name, value in param_state.items():
-            if int(index) != 0 or not isinstance(value, torch.Tensor) or value.numel() < size:
-                continue
-            flat = value.reshape(-1).clone()
-            flat[:size] = fc1_columns_to_position_major(flat[:size].view(shape)).reshape(-1)
-            param_state[name] = flat.view(value.shape)
-        upgraded["state"][index] = param_state
-    return upgraded
 
 
 def load_latest(directory: str | Path) -> Checkpoint | None:

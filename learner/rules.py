@@ -5,34 +5,56 @@ loss, RMSProp lr 1e-4, batch 32); :func:`refine_update` is one DropPath refineme
 Both return a dict of float metrics. The target network's slow update is a separate call
 (:func:`soft_update` or :func:`hard_update`), so the caller picks the schedule.
 
+Every network trains through ONE declared gradient path, ``pair_forward`` / ``pair_backward``
+of :class:`models.networks.PairPath` (autograd by default; late-acc's fused pass over [s; s']).
+The optimiser is :mod:`learner.optimizer` (re-exported here: :func:`make_optimizer`).
+
 Speed (``fusion bench learner``, docs/models.md): one forward of the online network on s and s'
-together, no gradient graph for anything but the loss, a fused foreach RMSProp, the metrics
-read back in one ``tolist()``, and an in-place ``_foreach_lerp_`` for the soft target update.
+together (late-acc), the loss's gradient by hand, a fused RMSProp step, the metrics read back
+in one ``tolist()``, and one in-place ``lerp_`` over a flat buffer for the soft target update.
 """
 
 from __future__ import annotations
 
-import functools
-import math
 from dataclasses import dataclass, fields
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 from torch import nn
 
+from learner.optimizer import (
+    RMSPROP_ALPHA,
+    RMSPROP_EPS,
+    FusedRMSprop,
+    make_optimizer,
+    pack_parameters,
+    packed,
+)
 from models.networks import PairPath
 
 if TYPE_CHECKING:
     from fusion.wire import Transitions
 
-# RMSProp (Sec. V-A: "RMSProp with a learning rate of 0.0001"). The paper's DIANNE and TF's
-# RMSProp use a decay of 0.9; torch's default alpha 0.99 averages over ~100 steps instead of
-# ~10. TF adds epsilon inside the square root (1e-10 -> a floor of 1e-5 on the denominator);
-# torch adds it outside, so eps=1e-5 gives about the same floor. TF1 also starts the mean
-# square at 1 where torch starts it at 0, so torch's first few steps are larger (~lr/sqrt(1-a)).
-RMSPROP_ALPHA = 0.9
-RMSPROP_EPS = 1e-5
+__all__ = [
+    "DQN_METRICS",
+    "REFINE_METRICS",
+    "RMSPROP_ALPHA",
+    "RMSPROP_EPS",
+    "Batch",
+    "DQNConfig",
+    "FusedRMSprop",
+    "double_dqn_target",
+    "dqn_update",
+    "hard_update",
+    "make_optimizer",
+    "pack_parameters",
+    "pseudo_huber",
+    "pseudo_huber_td",
+    "refine_update",
+    "soft_update",
+    "td_loss",
+]
 
 DQN_METRICS = ("loss", "avg_max_q", "avg_q_taken", "avg_target", "td_abs", "grad_norm")
 REFINE_METRICS = ("loss", "avg_max_q", "teacher_avg_max_q", "kept_remote_frac")
@@ -288,13 +310,11 @@ def refine_update(
 
 
 def _grad_norm(optimizer: torch.optim.Optimizer) -> torch.Tensor:
-    if isinstance(optimizer, FlatRMSprop):
-        grads = optimizer.gradients()
-    else:
-        grads = [p.grad for g in optimizer.param_groups for p in g["params"] if p.grad is not None]
+    grads = [p.grad for g in optimizer.param_groups for p in g["params"] if p.grad is not None]
     if not grads:
         return torch.zeros(())
-    return torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+    norms = torch.stack([torch.linalg.vector_norm(g) for g in grads])
+    return torch.linalg.vector_norm(norms)
 
 
 @torch.no_grad()
@@ -303,14 +323,14 @@ def soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:
 
     Where both networks' parameters live in one flat buffer (:func:`pack_parameters`; the
     target is packed here on first use) this is one ``lerp_`` over 272k floats; otherwise one
-    ``_foreach_lerp_`` over the parameter list.
+    ``lerp_`` per parameter.
     """
     if not 0.0 < tau <= 1.0:
         raise ValueError(f"soft_update: tau must lie in (0, 1], got {tau}")
-    t_flat = _packed(target)
+    t_flat = packed(target)
     if t_flat is None:
         t_flat = pack_parameters(target)
-    o_flat = _packed(online)
+    o_flat = packed(online)
     if o_flat is not None and o_flat.shape == t_flat.shape:
         t_flat.lerp_(o_flat, tau)
         return
@@ -318,199 +338,11 @@ def soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:
     o_params: list[torch.Tensor] = list(online.parameters())
     if len(t_params) != len(o_params):
         raise ValueError("soft_update: target and online networks differ in their parameters")
-    torch._foreach_lerp_(t_params, o_params, tau)
+    for t, o in zip(t_params, o_params, strict=True):
+        t.lerp_(o, tau)
 
 
 @torch.no_grad()
 def hard_update(target: nn.Module, online: nn.Module) -> None:
     """Copy the online weights into the target (the every-N-updates schedule), in place."""
     target.load_state_dict(online.state_dict())
-
-
-_FLAT_ATTR = "_fusion_flat_params"
-_SQUARE_AVG_FLOOR = 1e-30  # a normal float32 (> 1.2e-38); its sqrt (1e-15) is << RMSPROP_EPS
-_SMALLEST_NORMAL = float(torch.finfo(torch.float32).tiny)  # 1.18e-38
-
-
-@torch.no_grad()
-def pack_parameters(net: nn.Module) -> torch.Tensor:
-    """Move ``net``'s parameters into one contiguous buffer (values unchanged); return it.
-
-    Every parameter becomes a view of the buffer, so a whole-network operation (optimiser
-    step, soft update, zeroing, gradient norm) is one kernel instead of one per tensor: on a
-    2-core CPU that saves ~0.5 ms of a ~3 ms update (docs/models.md). Moving the network
-    afterwards (``net.to``) undoes the packing; :func:`_packed` notices that.
-    """
-    params = [p for p in net.parameters()]
-    if not params:
-        raise ValueError("pack_parameters: the network has no parameters")
-    first = params[0]
-    flat = torch.empty(sum(p.numel() for p in params), dtype=first.dtype, device=first.device)
-    offset = 0
-    for p in params:
-        n = p.numel()
-        flat[offset : offset + n].copy_(p.reshape(-1))
-        p.data = flat[offset : offset + n].view_as(p)
-        offset += n
-    setattr(net, _FLAT_ATTR, flat)
-    return flat
-
-
-def _packed(net: nn.Module) -> torch.Tensor | None:
-    """The flat buffer of a packed network, or None if it was never packed or was moved."""
-    flat = getattr(net, _FLAT_ATTR, None)
-    if flat is None:
-        return None
-    params = list(net.parameters())
-    first, last = params[0], params[-1]
-    end = flat.data_ptr() + (flat.numel() - last.numel()) * flat.element_size()
-    if first.data_ptr() != flat.data_ptr() or last.data_ptr() != end:
-        return None
-    return flat
-
-
-class FlatRMSprop(torch.optim.RMSprop):
-    """``torch.optim.RMSprop`` whose parameter and state are ONE flat tensor per network.
-
-    Made by :func:`make_optimizer`. The network's parameters are views of one flat buffer
-    (:func:`pack_parameters`), and so are the views of the mean square passed to the kernel:
-    a step is one call of torch's fused Adam kernel over the parameter list, set up to compute
-    RMSprop exactly (about 0.1 ms for 272k floats here, against about 0.6 ms for ~45 small
-    kernels). Gradients stay where autograd puts them: :meth:`zero_grad` sets them to None,
-    so a backward hands over its fresh gradient tensors instead of adding them into zeros.
-    The state dict has torch's RMSprop layout (one parameter), so checkpoints load into either
-    class. Momentum, centering and weight decay are not supported.
-    """
-
-    def __init__(self, net: nn.Module, *, lr: float, alpha: float, eps: float) -> None:
-        flat = _packed(net)
-        if flat is None:
-            flat = pack_parameters(net)
-        self._params = list(net.parameters())
-        self._flat = nn.Parameter(flat)  # shares flat's storage: the parameter torch sees
-        self._host_step: int | None = None  # state["step"] mirrored on the host
-        self._views_of: torch.Tensor | None = None  # the square_avg that _views slice
-        self._views: list[torch.Tensor] = []
-        super().__init__([self._flat], lr=lr, alpha=alpha, eps=eps, foreach=False)
-
-    def gradients(self) -> list[torch.Tensor]:
-        """The parameters' gradients (None ones left out), in parameter order."""
-        return [p.grad for p in self._params if p.grad is not None]
-
-    def zero_grad(self, set_to_none: bool = True) -> None:
-        for p in self._params:
-            if set_to_none or p.grad is None:
-                p.grad = None
-            else:
-                p.grad.zero_()
-
-    def _check(self) -> None:
-        if self._params[0].data_ptr() != self._flat.data_ptr():
-            raise RuntimeError(
-                "FlatRMSprop: the network's parameters moved after make_optimizer "
-                "(net.to(...) or load_state_dict(assign=True)); make the optimizer afterwards"
-            )
-        group = self.param_groups[0]
-        if group["momentum"] or group["centered"] or group["weight_decay"]:
-            raise ValueError("FlatRMSprop: momentum, centered and weight_decay must stay 0")
-
-    def _square_views(self, square_avg: torch.Tensor) -> list[torch.Tensor]:
-        """Per-parameter views of square_avg, cached per square_avg tensor."""
-        if self._views_of is not square_avg:
-            views: list[torch.Tensor] = []
-            offset = 0
-            for p in self._params:
-                n = p.numel()
-                views.append(square_avg[offset : offset + n].view_as(p))
-                offset += n
-            self._views, self._views_of = views, square_avg
-        return self._views
-
-    @torch.no_grad()
-    def step(self, closure: object = None) -> None:  # type: ignore[override]
-        if closure is not None:
-            raise ValueError("FlatRMSprop.step takes no closure")
-        self._check()
-        group = self.param_groups[0]
-        state = self.state[self._flat]
-        if not state:
-            state["step"] = torch.zeros((), dtype=torch.float32)
-            state["square_avg"] = torch.zeros_like(self._flat)
-        if state["step"].device != self._flat.device:
-            # the fused kernel reads the step count on the parameters' device (CUDA); torch's
-            # RMSprop keeps it on the CPU, and a loaded state dict brings it there
-            state["step"] = state["step"].to(self._flat.device, torch.float32)
-        sq = state["square_avg"]
-        params: list[torch.Tensor] = []
-        grads: list[torch.Tensor] = []
-        squares: list[torch.Tensor] = []
-        for param, v in zip(self._params, self._square_views(sq), strict=True):
-            if param.grad is not None:  # torch's optimizers skip a parameter without gradient
-                params.append(param)
-                grads.append(param.grad)
-                squares.append(v)
-        if not params:
-            return
-        alpha, lr, eps = group["alpha"], group["lr"], group["eps"]
-        if self._host_step is None:  # first step, or state loaded: read the count once
-            self._host_step = int(state["step"])
-        # The floor keeps square_avg away from exact zeros and subnormals: on this CPU
-        # (measured, 272k floats) torch's sqrt takes ~20 us on normal values but ~360 us on
-        # zeros and ~1 ms on subnormals, and a multiply on subnormals ~650 us instead of 20.
-        # Parameters whose gradient stays 0 (dead ReLUs: a quarter of late-acc's) decay by
-        # alpha each step towards that range. sqrt(1e-30) = 1e-15 << eps, so the update equals
-        # torch's RMSprop to float precision. A floored value stays a normal float for
-        # _floor_period(alpha) steps of pure decay, so the floor is laid that often, on steps
-        # fixed by the step count: a run resumed from a checkpoint lays it on the same steps
-        # as one that never stopped, and takes bit-identical steps.
-        if self._host_step % _floor_period(alpha) == 0:
-            sq.clamp_min_(_SQUARE_AVG_FLOOR)
-        self._host_step += 1
-        state["step"] += 1
-        # RMSprop as torch's fused Adam kernel (one pass over the buffers instead of five):
-        # with beta1 = 0 its first moment is lerp(m, g, 1) = g exactly, so the gradient
-        # itself serves as that buffer (rewritten with its own values), and its bias
-        # correction is 1. It divides sqrt(v) by c = sqrt(1 - alpha^t), so lr / c and eps / c
-        # give exactly RMSprop's p -= lr g / (sqrt(v) + eps), v = alpha v + (1 - alpha) g^2.
-        c = math.sqrt(1.0 - alpha**self._host_step)
-        torch._fused_adam_(
-            params,
-            grads,
-            grads,  # as the first moment (see above)
-            squares,
-            [],
-            [state["step"]] * len(params),
-            lr=lr / c,
-            beta1=0.0,
-            beta2=alpha,
-            weight_decay=0.0,
-            eps=eps / c,
-            amsgrad=False,
-            maximize=False,
-        )
-
-    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        super().load_state_dict(state_dict)
-        self._host_step = None  # re-read the step count on the next step
-
-
-@functools.cache
-def _floor_period(alpha: float) -> int:
-    """Steps of pure decay (x alpha each) that keep _SQUARE_AVG_FLOOR a normal float32."""
-    if alpha <= 0.0:
-        return 1
-    if alpha >= 1.0:
-        return 1 << 30
-    steps = math.log(_SMALLEST_NORMAL / _SQUARE_AVG_FLOOR) / math.log(alpha)
-    return max(1, min(64, int(steps)))
-
-
-def make_optimizer(net: nn.Module, lr: float = 1e-4) -> torch.optim.RMSprop:
-    """RMSProp of Sec. V-A (lr 1e-4, TF/DIANNE-like decay) as a :class:`FlatRMSprop`.
-
-    Packs ``net``'s parameters into one buffer first (:func:`pack_parameters`); build the
-    optimizer after moving the network to its device.
-    """
-    if not lr > 0.0:
-        raise ValueError(f"make_optimizer: lr must be > 0, got {lr}")
-    return FlatRMSprop(net, lr=lr, alpha=RMSPROP_ALPHA, eps=RMSPROP_EPS)

@@ -144,10 +144,7 @@ def test_same_step_twice_and_architecture_mismatch(tmp_path: Path) -> None:
         )
 
 
-def test_format_1_late_acc_checkpoint_is_upgraded(tmp_path: Path) -> None:
-    """Format 1 kept late-acc's fc1 columns (and their RMSProp statistics) channel-major."""
-    from safetensors.torch import load_file, save_file
-
+def _late_acc_run(tmp_path: Path) -> tuple[Path, list[torch.nn.Module], torch.optim.Optimizer]:
     from learner.bench import synthetic_batch
     from learner.rules import dqn_update, make_optimizer
     from models import make_q_network
@@ -166,19 +163,53 @@ def test_format_1_late_acc_checkpoint_is_upgraded(tmp_path: Path) -> None:
         optimizer=opt,
         counters={},
     )
+    return path, [online, target], opt
 
-    def channel_major(t: torch.Tensor) -> torch.Tensor:  # the inverse of the upgrade
-        head = t.reshape(-1)[: 256 * 1024].view(256, 32, 32).transpose(1, 2).reshape(-1)
-        return torch.cat((head, t.reshape(-1)[256 * 1024 :])).view(t.shape).contiguous()
 
+def test_optimizer_state_is_stored_per_parameter(tmp_path: Path) -> None:
+    from safetensors.torch import load_file
+
+    path, (online, _), _ = _late_acc_run(tmp_path)
     tensors = load_file(str(path / "tensors.safetensors"))
-    changed = [k for k in tensors if k.endswith("fc1.weight") or k.endswith("square_avg")]
-    assert len(changed) == 3
-    for key in changed:
-        tensors[key] = channel_major(tensors[key])
+    meta = json.loads((path / "meta.json").read_text())
+    assert meta["format"] == 3
+    for i, (name, p) in enumerate(online.named_parameters()):
+        assert tensors[f"optimizer/{i}/square_avg"].shape == p.shape, name
+
+
+def test_format_2_flat_optimizer_state_is_upgraded(tmp_path: Path) -> None:
+    """Format 2 held the former FlatRMSprop's state: one flat mean square for the network."""
+    from safetensors.torch import load_file, save_file
+
+    from learner.rules import make_optimizer
+    from models import make_q_network
+
+    path, (online, target), opt = _late_acc_run(tmp_path)
+    tensors = load_file(str(path / "tensors.safetensors"))
+    n = len(list(online.parameters()))
+    squares = [tensors.pop(f"optimizer/{i}/square_avg").reshape(-1) for i in range(n)]
+    steps = [tensors.pop(f"optimizer/{i}/step") for i in range(n)]
+    tensors["optimizer/0/square_avg"] = torch.cat(squares)
+    tensors["optimizer/0/step"] = steps[0]
     save_file(tensors, str(path / "tensors.safetensors"))
     meta = json.loads((path / "meta.json").read_text())
-    meta["format"] = 1
+    meta["format"] = 2
+    lr = meta["optimizer"]["param_groups"][0]["lr"]
+    meta["optimizer"]["param_groups"] = [
+        {
+            "lr": lr,
+            "alpha": 0.9,
+            "eps": 1e-5,
+            "weight_decay": 0,
+            "momentum": 0,
+            "centered": False,
+            "capturable": False,
+            "foreach": False,
+            "maximize": False,
+            "differentiable": False,
+            "params": [0],
+        }
+    ]
     (path / "meta.json").write_text(json.dumps(meta))
 
     online2 = make_q_network("late-acc", seed=5)
@@ -189,5 +220,15 @@ def test_format_1_late_acc_checkpoint_is_upgraded(tmp_path: Path) -> None:
         assert torch.equal(a, b)
     for a, b in zip(target2.state_dict().values(), target.state_dict().values(), strict=True):
         assert torch.equal(a, b)
-    sq = opt.state_dict()["state"][0]["square_avg"]
-    assert torch.equal(opt2.state_dict()["state"][0]["square_avg"], sq)
+    for pa, pb in zip(online.parameters(), online2.parameters(), strict=True):
+        assert torch.equal(opt.state[pa]["square_avg"], opt2.state[pb]["square_avg"])
+        assert int(opt2.state[pb]["step"]) == 3
+
+
+def test_format_1_checkpoint_is_refused_naming_the_format(tmp_path: Path) -> None:
+    path, _, _ = _late_acc_run(tmp_path)
+    meta = json.loads((path / "meta.json").read_text())
+    meta["format"] = 1
+    (path / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="has format 1"):
+        load_checkpoint(path)

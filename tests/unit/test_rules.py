@@ -246,9 +246,15 @@ def test_soft_and_hard_update() -> None:
 
 
 def test_make_optimizer_is_rmsprop_lr_1e4() -> None:
+    from learner.optimizer import FusedRMSprop
+    from learner.rules import RMSPROP_ALPHA, RMSPROP_EPS
+    from learner.rules import FusedRMSprop as reexported
+
     opt = make_optimizer(make_q_network("single"))
-    assert isinstance(opt, torch.optim.RMSprop)
-    assert opt.param_groups[0]["lr"] == 1e-4
+    assert isinstance(opt, FusedRMSprop) and reexported is FusedRMSprop
+    group = opt.param_groups[0]
+    assert group["lr"] == 1e-4 and group["eps"] == RMSPROP_EPS == 1e-5
+    assert group["alpha"] == RMSPROP_ALPHA == 0.9
     with pytest.raises(ValueError, match="lr must be > 0"):
         make_optimizer(make_q_network("single"), lr=0.0)
 
@@ -322,40 +328,6 @@ def test_bench_learner_json_is_one_object() -> None:
     assert bad.exit_code == 2
 
 
-def test_flat_rmsprop_matches_torch_rmsprop() -> None:
-    """make_optimizer's flat RMSprop takes the same steps as torch.optim.RMSprop."""
-    from learner.rules import RMSPROP_ALPHA, RMSPROP_EPS
-
-    a = make_q_network("late-acc", seed=0)
-    b = make_q_network("late-acc", seed=0)
-    opt_a = make_optimizer(a, lr=1e-3)
-    opt_b = torch.optim.RMSprop(b.parameters(), lr=1e-3, alpha=RMSPROP_ALPHA, eps=RMSPROP_EPS)
-    g = torch.Generator().manual_seed(0)
-    x, p = torch.rand(8, 3, 128, generator=g) * 5, torch.ones(8, 3, dtype=torch.bool)
-    for i in range(4):
-        for net, opt in ((a, opt_a), (b, opt_b)):
-            if i == 2:
-                net.zero_grad(set_to_none=True)  # the module's own zero_grad is fine too
-            opt.zero_grad()
-            net(x, p).square().mean().backward()
-            opt.step()
-    for (name, pa), pb in zip(a.named_parameters(), b.parameters(), strict=True):
-        torch.testing.assert_close(pa, pb, rtol=1e-5, atol=1e-7, msg=name)
-    # the state dict has torch's layout and loads into a fresh flat optimizer
-    state = opt_a.state_dict()
-    assert set(state["state"][0]) == {"step", "square_avg"}
-    make_optimizer(make_q_network("late-acc"), lr=1e-3).load_state_dict(state)
-
-
-def test_flat_rmsprop_refuses_moved_parameters() -> None:
-    net = make_q_network("single")
-    opt = make_optimizer(net)
-    for p in net.parameters():
-        p.data = p.data.clone()  # what net.to(another device) does
-    with pytest.raises(RuntimeError, match="moved after make_optimizer"):
-        opt.step()
-
-
 def test_td_loss_equals_pseudo_huber_and_autograd_gradient() -> None:
     from learner.rules import td_loss
 
@@ -376,38 +348,6 @@ def test_td_loss_equals_pseudo_huber_and_autograd_gradient() -> None:
         torch.testing.assert_close(td, y - taken_ref.detach())
         assert not q_taken.requires_grad and not td.requires_grad
         assert int((grad != 0).sum()) == 16  # one taken action per row
-
-
-def test_flat_rmsprop_keeps_the_mean_square_normal() -> None:
-    """Entries whose gradient stays 0 decay by alpha a step; the floor keeps them normal."""
-    from learner.rules import FlatRMSprop
-
-    net = make_q_network("single", seed=0)
-    opt = make_optimizer(net)
-    assert isinstance(opt, FlatRMSprop)
-    tiny = torch.finfo(torch.float32).tiny
-    for step in range(300):
-        opt.zero_grad()
-        for p in net.parameters():
-            p.grad = torch.zeros_like(p)
-            if step == 0:
-                p.grad.view(-1)[::2] = 0.01  # half the entries get one gradient, then never
-        opt.step()
-        sq = opt.state_dict()["state"][0]["square_avg"]
-        assert bool((sq >= tiny).all()), f"subnormal or zero mean square after step {step}"
-    # a loaded state of zeros (torch's RMSprop starts there) is floored within 64 steps
-    state = opt.state_dict()
-    state["state"][0]["square_avg"] = torch.zeros_like(state["state"][0]["square_avg"])
-    opt.load_state_dict(state)
-    for _ in range(64):
-        opt.step()
-    assert bool((opt.state_dict()["state"][0]["square_avg"] >= tiny).all())
-    # a parameter without gradient is skipped, as torch's optimizers do
-    before = [p.detach().clone() for p in net.parameters()]
-    opt.zero_grad()
-    opt.step()
-    for a, b in zip(net.parameters(), before, strict=True):
-        assert torch.equal(a.detach(), b)
 
 
 def test_pair_backward_accumulates_like_backward() -> None:
@@ -438,36 +378,3 @@ def test_bench_learner_profile_prints_the_aten_table() -> None:
     # the hand-written path's kernels, with 50 updates' worth of calls
     for op in ("aten::convolution_backward", "aten::_fused_adam_", "aten::addmm"):
         assert op in result.stdout, op
-
-
-def test_flat_rmsprop_resumes_bit_for_bit() -> None:
-    """A state dict saved mid-run and loaded into a fresh optimiser takes identical steps."""
-    batch = synthetic_batch(8, torch.device("cpu"), seed=2)
-    target = make_q_network("late-acc", seed=1)
-
-    def run(net: nn.Module, opt: torch.optim.Optimizer, steps: int) -> None:
-        for _ in range(steps):
-            dqn_update(net, target, opt, batch)
-
-    def same(
-        a: nn.Module, oa: torch.optim.Optimizer, b: nn.Module, ob: torch.optim.Optimizer
-    ) -> None:
-        for (name, pa), pb in zip(a.named_parameters(), b.parameters(), strict=True):
-            assert torch.equal(pa, pb), name
-        sa, sb = oa.state_dict()["state"][0], ob.state_dict()["state"][0]
-        assert torch.equal(sa["square_avg"], sb["square_avg"])
-        assert torch.equal(sa["step"], sb["step"])
-
-    net = make_q_network("late-acc", seed=0)
-    opt = make_optimizer(net)
-    run(net, opt, 70)  # past one floor (step 64), stopping between two
-    resumed = make_q_network("late-acc", seed=7)
-    resumed.load_state_dict(net.state_dict())
-    resumed_opt = make_optimizer(resumed)
-    resumed_opt.load_state_dict(copy.deepcopy(opt.state_dict()))
-    run(net, opt, 10)
-    run(resumed, resumed_opt, 10)
-    same(net, opt, resumed, resumed_opt)  # before the next floor: the mean squares too
-    run(net, opt, 60)
-    run(resumed, resumed_opt, 60)
-    same(net, opt, resumed, resumed_opt)  # and through it (step 128)
