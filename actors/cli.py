@@ -187,6 +187,43 @@ def _register_actor(app: typer.Typer, bench_app: typer.Typer) -> None:
             err=True,
         )
 
+    @app.command("evaluator")
+    def evaluator_command(
+        run: RunOpt = None,
+        connect: ConnectOpt = None,
+        listen: ListenOpt = None,
+        config: ConfigOpt = None,
+        period: Annotated[
+            int | None,
+            typer.Option("--period", help="Evaluate at every multiple of this learner step."),
+        ] = None,
+        episodes: Annotated[
+            int | None, typer.Option("--episodes", help="Fixed starts of each evaluation.")
+        ] = None,
+        tensorboard_dir: Annotated[
+            Path | None, typer.Option("--tensorboard-dir", help="TensorBoard folder.")
+        ] = None,
+    ) -> None:
+        """Learning curves: evaluate the learner's newest weights greedily every N updates."""
+        settings = settings_or_exit(
+            config,
+            {
+                "zenoh": zenoh_overrides(run, connect, listen),
+                "evaluator": {
+                    "period_updates": period,
+                    "episodes": episodes,
+                    "tensorboard_dir": str(tensorboard_dir) if tensorboard_dir else None,
+                },
+            },
+        )
+        logging.basicConfig(
+            level=logging.INFO, format="%(asctime)s evaluator %(levelname)s %(message)s"
+        )
+        from actors.evaluator import run_evaluator
+
+        record = run_evaluator(settings)
+        typer.echo(f"evaluator stopped; last: {record or 'no evaluation'}", err=True)
+
     @bench_app.command("actor")
     def bench_actor_command(
         json_out: JsonOpt = False,

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from fusion.config import Settings
+from fusion.fileio import atomic_write_text
 
 __all__ = [
     "Backoff",
@@ -163,9 +164,7 @@ def write_settings(settings: Settings, path: Path) -> None:
         raise ClusterError(
             "the resolved settings do not survive TOML (a field set to None whose default is not?)"
         )
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    atomic_write_text(path, text)
 
 
 # --------------------------------------------------------------------------- children
@@ -198,6 +197,12 @@ class RoleCommands:
             "learner", "--run", self.run, "--connect", endpoint, "--config", str(self.config_path),
             "--checkpoint-dir", str(self.run_dir / "checkpoints"),
             "--tensorboard-dir", str(self.run_dir / "tensorboard"),
+        )  # fmt: skip
+
+    def evaluator(self, endpoint: str) -> list[str]:
+        return self._fusion(
+            "evaluator", "--run", self.run, "--connect", endpoint, "--config",
+            str(self.config_path), "--tensorboard-dir", str(self.run_dir / "tensorboard" / "eval"),
         )  # fmt: skip
 
     def actor(self, endpoint: str, index: int) -> list[str]:

@@ -54,6 +54,14 @@ ACTOR_COLUMNS: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("lag", ("actor/policy_lag",), "{:.0f}"),
     ("sensors%", ("actor/sensor_present",), "sensors"),
 )
+EVALUATOR_COLUMNS: tuple[tuple[str, tuple[str, ...], str], ...] = (
+    ("at step", ("evaluator/learner_step",), "{:,.0f}"),
+    ("grips", ("evaluator/success_rate",), "{:.0%}"),
+    ("within 10 cm", ("evaluator/within_10cm",), "{:.0%}"),
+    ("median return", ("evaluator/median_return",), "{:.1f}"),
+    ("score", ("evaluator/normalised_score",), "{:.2f}"),
+    ("starts", ("evaluator/episodes",), "{:.0f}"),
+)
 
 
 class ClusterView:
@@ -181,7 +189,9 @@ def render(snapshot: dict[str, Any]) -> Group:
         _table("learner", roles.get("learner", {}), LEARNER_COLUMNS),
         _table("actors", roles.get("actor", {}), ACTOR_COLUMNS),
     ]
-    others = sorted(r for r in roles if r not in ("replay", "learner", "actor"))
+    if roles.get("evaluator"):  # learning curve: the newest greedy evaluation
+        parts.append(_table("evaluator", roles["evaluator"], EVALUATOR_COLUMNS))
+    others = sorted(r for r in roles if r not in ("replay", "learner", "actor", "evaluator"))
     if others:
         parts.append(
             "other members: " + ", ".join(f"{r}/{i}" for r in others for i in sorted(roles[r]))

@@ -21,6 +21,29 @@ from fusion.config import Settings
 __all__ = ["finish_run", "learner_series", "rates", "write_plot"]
 
 
+def evaluator_series(stats_path: Path) -> dict[str, list[float]]:
+    """The learning curve: the evaluator's records (learner step, grips, within 10 cm, ...)."""
+    out: dict[str, list[float]] = {
+        k: [] for k in ("learner_step", "success_rate", "within_10cm", "median_return",
+                        "normalised_score")
+    }  # fmt: skip
+    if not stats_path.is_file():
+        return out
+    seen: set[int] = set()
+    for line in stats_path.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            continue
+        step = rec.get("evaluator/learner_step")
+        if rec.get("role") != "evaluator" or step is None or step in seen:
+            continue
+        seen.add(step)
+        for k in out:
+            out[k].append(float(rec[f"evaluator/{k}"]))
+    return out
+
+
 def learner_series(stats_path: Path) -> dict[str, list[float]]:
     """``time_s``, ``learner_steps``, ``loss``, ``avg_max_q`` of every learner record."""
     out: dict[str, list[float]] = {"time_s": [], "learner_steps": [], "loss": [], "avg_max_q": []}
@@ -71,31 +94,23 @@ def rates(stats_path: Path, *, learner_steps: int, env_steps: int) -> dict[str, 
 def _evaluate(settings: Settings, policy_path: Path) -> dict[str, Any]:
     """The trained policy, random actions and the scripted controller on the same starts, the
     stand-still returns, and :func:`actors.evaluation.quality` (normalised score and friends)."""
-    from actors.evaluation import evaluate, load_configs, quality, stand_still_returns
+    from actors.evaluation import evaluate, load_configs, quality, references
 
     configs = load_configs()[: settings.cluster.eval_episodes]
     out: dict[str, Any] = {"episodes": int(len(configs)), "sensors": "all"}
-    results = {}
-    for name, policy in (
-        ("policy", str(policy_path)),
-        ("random", "random"),
-        ("scripted", "scripted"),
-    ):
-        t0 = time.monotonic()
-        results[name] = result = evaluate(
-            policy, configs=configs, sensors="all", seed=0, arena=settings.arena
-        )
+    t0 = time.monotonic()
+    policy = evaluate(str(policy_path), configs=configs, sensors="all", arena=settings.arena)
+    policy_s = time.monotonic() - t0
+    refs = references(configs, seed=0, arena=settings.arena)
+    for name, result in (("policy", policy), ("random", refs["random"]),
+                         ("scripted", refs["scripted"])):  # fmt: skip
         out[name] = {
             **{k: _plain(v) for k, v in result.summary().items()},
             "returns": [float(r) for r in result.returns],
-            "eval_s": round(time.monotonic() - t0, 2),
         }
-    still = stand_still_returns(configs, settings.arena)
-    out["stand_still"] = {"median_return": float(np.median(still))}
-    out["quality"] = quality(
-        results["policy"],
-        {"random": results["random"], "scripted": results["scripted"], "stand-still": still},
-    )
+    out["policy"]["eval_s"] = round(policy_s, 2)
+    out["stand_still"] = {"median_return": float(np.median(refs["stand-still"]))}
+    out["quality"] = quality(policy, refs)
     return out
 
 
@@ -158,7 +173,18 @@ def write_plot(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    curve = evaluator_series(path.parent.parent / "stats.jsonl")
+    fig, axes = plt.subplots(1, 4, figsize=(20, 4))
+    if curve["learner_step"]:
+        ax = axes[3]
+        ax.plot(curve["learner_step"], curve["within_10cm"], marker="o", label="within 10 cm")
+        ax.plot(curve["learner_step"], curve["success_rate"], marker="o", label="grips the can")
+        ax.plot(curve["learner_step"], curve["normalised_score"], marker=".", ls="--",
+                label="normalised score")  # fmt: skip
+        ax.set(title="learning curve (evaluator, greedy)", xlabel="learner steps", ylim=(-0.05, 1))
+        ax.legend(loc="upper left")
+    else:
+        axes[3].set_axis_off()
     steps = series["learner_steps"]
     axes[0].plot(steps, series["avg_max_q"], lw=1)
     axes[0].set(title="average max_a Q per minibatch", xlabel="learner steps", ylabel="Q")

@@ -54,7 +54,7 @@ __all__ = [
 
 # Actors first (nothing more to insert), then the learner (checkpoint), the replay (snapshot),
 # and the router last so nobody loses its link while shutting down.
-STOP_ORDER = ("actor", "learner", "replay", "router")
+STOP_ORDER = ("actor", "evaluator", "learner", "replay", "router")
 CRITICAL_ROLES = ("router", "replay", "learner")
 TICK_S = 0.2
 # Typer's (and our CLIs') exit status for a bad option or setting.
@@ -381,6 +381,8 @@ def run_local(
             make("learner", "learner", cmds.learner(endpoint))
             for i in range(cfg.actors):
                 make(f"actor-{i}", "actor", cmds.actor(endpoint, i), i)
+            if cfg.evaluator:
+                make("evaluator", "evaluator", cmds.evaluator(endpoint))
             budget_seen_at: float | None = None
             while not stop.wait(TICK_S):
                 now = time.monotonic()

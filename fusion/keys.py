@@ -9,7 +9,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-ROLES = ("router", "replay", "learner", "actor", "monitor", "supervisor")
+ROLES = ("router", "replay", "learner", "actor", "evaluator", "monitor", "supervisor")
 
 _NAME = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 

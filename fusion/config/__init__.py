@@ -18,6 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from fusion.config.actor import ActorConfig
 from fusion.config.arena import ArenaConfig
 from fusion.config.cluster import LOCAL_PRESET, ClusterConfig
+from fusion.config.evaluator import EvaluatorConfig
 from fusion.config.learner import ARCHITECTURES, LearnerConfig
 from fusion.config.replay import ReplayConfig
 from fusion.config.zenoh import ZenohConfig
@@ -28,6 +29,7 @@ __all__ = [
     "ArenaConfig",
     "ClusterConfig",
     "ConfigError",
+    "EvaluatorConfig",
     "LearnerConfig",
     "ReplayConfig",
     "Settings",
@@ -51,6 +53,7 @@ class Settings(BaseModel):
     replay: ReplayConfig = Field(default_factory=ReplayConfig)
     learner: LearnerConfig = Field(default_factory=LearnerConfig)
     cluster: ClusterConfig = Field(default_factory=ClusterConfig)
+    evaluator: EvaluatorConfig = Field(default_factory=EvaluatorConfig)
 
 
 PRESETS: dict[str, dict[str, Any]] = {

@@ -74,3 +74,6 @@ class ClusterConfig(RoleConfig):
         100, ge=1, description="Start configurations of the final evaluation."
     )
     wall_limit_s: float | None = Field(None, gt=0, description="Stop training after this long.")
+    evaluator: bool = Field(
+        True, description="Start an evaluator process (learning curves, stats/evaluator/*)."
+    )

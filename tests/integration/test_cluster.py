@@ -329,6 +329,9 @@ def test_run_local_ends_at_the_learner_budget(tmp_path: Path) -> None:
         def actor(self, endpoint: str, index: int) -> list[str]:
             return self._fake("actor", f"actor-{index}")
 
+        def evaluator(self, endpoint: str) -> list[str]:
+            return self._fake("evaluator", "evaluator")
+
     settings = load_settings(
         None,
         {
@@ -343,6 +346,7 @@ def test_run_local_ends_at_the_learner_budget(tmp_path: Path) -> None:
     assert result.learner_steps >= 500
     assert result.env_steps > 0
     assert all(rc == 0 for rc in result.exit_codes.values()), result.exit_codes
+    assert "evaluator" in result.exit_codes  # the learning-curve process ran beside them
     # Nobody answers control/actors once the run is over.
     zcfg = ZenohConfig(run=settings.zenoh.run, connect=(result.endpoint,), open_timeout_s=1.0)
     with pytest.raises(Exception):  # noqa: B017 - no router any more: open or get fails
@@ -359,6 +363,8 @@ def test_a_configuration_error_in_a_child_ends_the_run_at_once(tmp_path: Path) -
 
         def actor(self, endpoint: str, index: int) -> list[str]:
             return [sys.executable, "-c", "import time; time.sleep(60)"]
+
+        evaluator = learner
 
     settings = load_settings(
         None, {"zenoh": {"run": f"bad-{uuid.uuid4().hex[:6]}"}, "cluster": {"router_port": 0}}
@@ -389,7 +395,13 @@ def test_the_final_evaluation_compares_policy_and_random_on_the_same_starts(tmp_
     summary = finish_run(settings, result, run_dir=tmp_path, console=console)
     evaluation = summary["evaluation"]
     assert evaluation["episodes"] == 4
-    for name in ("policy", "random"):
+    for name in ("policy", "random", "scripted"):
         assert len(evaluation[name]["returns"]) == 4
-        assert isinstance(evaluation[name]["mean_return"], float)
-    assert "mean return on 4 fixed starts" in console.export_text()
+    # the same starts: the scripted controller fetches the can, random and stand-still do not
+    assert evaluation["scripted"]["success_rate"] == 1.0
+    q = evaluation["quality"]
+    assert q["scripted_median_return"] > q["stand_still_median_return"] > q["random_median_return"]
+    assert -1.0 < q["normalised_score"] < 1.0  # an untrained network is not the scripted one
+    assert q["median_return"] == pytest.approx(evaluation["policy"]["median_return"])
+    text = console.export_text()
+    assert "greedy evaluation on 4 fixed starts" in text and "stand-still" in text

@@ -1,0 +1,104 @@
+"""The evaluator process: learning curves while training (``fusion evaluator``).
+
+It takes the learner's newest weights (``weights`` and ``weights/latest``, as an actor does)
+and, each time the learner's step passes a multiple of ``evaluator.period_updates``, runs them
+greedily from a fixed set of ``evaluator.episodes`` starts drawn once with
+``evaluator.seed``. Each result (success rate, share within 10 cm, median return, the
+normalised score against random and the scripted controller on the same starts) is published
+on ``stats/evaluator/<id>`` (``fusion monitor``, ``stats.jsonl``) and written to TensorBoard.
+It never slows the learner: it runs in its own process and skips checkpoints it was too slow for.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import threading
+import time
+from typing import Any
+
+from fusion.config import Settings
+from fusion.lifecycle import stop_on_signals
+
+__all__ = ["run_evaluator"]
+
+log = logging.getLogger(__name__)
+
+
+def run_evaluator(settings: Settings, *, stop: threading.Event | None = None) -> dict[str, Any]:
+    """Evaluate the newest weights at every ``period_updates`` until stopped; returns the last
+    record (or ``{}`` when no evaluation ran)."""
+    import torch
+
+    from actors.evaluation import draw_configs, evaluate, quality, references
+    from actors.weights_client import WeightsClient
+    from fusion.keys import Keys
+    from fusion.session import open_session
+    from fusion.stats import Announcer
+    from models import weights as model_weights
+
+    cfg = settings.evaluator
+    stop = stop or threading.Event()
+    stop_on_signals(stop)
+    torch.set_num_threads(1)
+    keys = Keys(settings.zenoh.run)
+    configs = draw_configs(cfg.episodes, cfg.seed)
+    refs = references(configs, seed=cfg.seed, arena=settings.arena)
+    writer = None
+    if cfg.tensorboard_dir:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(log_dir=cfg.tensorboard_dir)
+    record: dict[str, Any] = {}
+    last_due = -1
+    with open_session(settings.zenoh) as session:
+        announcer = Announcer(session, keys, role="evaluator", ident=cfg.ident)
+        decode = functools.partial(
+            model_weights.from_bytes, expect_architecture=settings.learner.architecture
+        )
+        client = WeightsClient(session, keys, decode=decode, poll_period_s=2.0)
+        newest: Any = None
+        try:
+            while not stop.is_set():
+                if (got := client.take()) is not None:
+                    newest = got[0]
+                due = -1 if newest is None else int(newest.learner_step) // cfg.period_updates
+                if newest is None or due <= last_due or newest.learner_step == 0:
+                    if announcer.due(5.0) and record:
+                        announcer.publish(record)  # the newest result stays visible
+                    stop.wait(0.2)
+                    continue
+                last_due = due
+                t0 = time.monotonic()
+                result = evaluate(newest, configs=configs, sensors="all", arena=settings.arena)
+                q = quality(result, refs)
+                record = {
+                    "evaluator/learner_step": int(newest.learner_step),
+                    "evaluator/weights_version": int(newest.version),
+                    "evaluator/episodes": cfg.episodes,
+                    "evaluator/success_rate": q["success_rate"],
+                    "evaluator/within_10cm": q["within_10cm"],
+                    "evaluator/median_return": q["median_return"],
+                    "evaluator/normalised_score": q["normalised_score"],
+                    "evaluator/median_final_distance_m": q["median_final_distance_m"],
+                    "evaluator/random_median_return": q["random_median_return"],
+                    "evaluator/scripted_median_return": q["scripted_median_return"],
+                    "evaluator/stand_still_median_return": q["stand_still_median_return"],
+                    "evaluator/eval_s": round(time.monotonic() - t0, 2),
+                }
+                announcer.publish(record)
+                log.info(
+                    "step %d: success %.0f%%, within 10 cm %.0f%%, median return %.2f, score %.2f",
+                    newest.learner_step, 100 * q["success_rate"], 100 * q["within_10cm"],
+                    q["median_return"], q["normalised_score"],
+                )  # fmt: skip
+                if writer is not None:
+                    for k, v in record.items():
+                        writer.add_scalar(k, v, int(newest.learner_step))
+                    writer.flush()
+        finally:
+            client.close()
+            announcer.close()
+            if writer is not None:
+                writer.close()
+    return record

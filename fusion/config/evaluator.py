@@ -1,0 +1,25 @@
+"""The evaluator: greedy learning-curve checkpoints of the newest weights during training."""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from fusion.config.base import RoleConfig
+
+
+class EvaluatorConfig(RoleConfig):
+    period_updates: int = Field(
+        5_000,
+        ge=1,
+        description="Evaluate the newest weights each time the learner passes a multiple of this.",
+    )
+    episodes: int = Field(
+        50, ge=1, le=1000, description="Start configurations of each evaluation (fixed per run)."
+    )
+    seed: int = Field(
+        7,
+        description="Seed the evaluator's starts are drawn with (not the shipped 100 of the "
+        "final evaluation, so a run is never tuned on those).",
+    )
+    tensorboard_dir: str | None = Field(None, description="TensorBoard folder; None: none.")
+    ident: str = Field("evaluator", description="Id in stats/evaluator/<id>.")
