@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import math
 import threading
 import time
 from collections.abc import Mapping
@@ -150,6 +151,7 @@ class ActorStats:
     def __init__(self, num_sensors: int = 3, window: int = 100) -> None:
         self.env_steps = 0
         self.episodes = 0
+        self.paused_s = 0.0  # waiting for the learner (pacing), in total
         self.returns: collections.deque[float] = collections.deque(maxlen=window)
         self.successes: collections.deque[float] = collections.deque(maxlen=window)
         self._present_sum = np.zeros(num_sensors, dtype=np.float64)
@@ -176,6 +178,7 @@ class ActorStats:
         rec = {
             "actor/env_steps": self.env_steps,
             "actor/env_steps_per_s": self._period_env_steps / elapsed,
+            "actor/paused_s": round(self.paused_s, 2),
             "actor/episodes": self.episodes,
             "actor/mean_return": float(np.mean(self.returns)) if self.returns else None,
             "actor/success_rate": float(np.mean(self.successes)) if self.successes else None,
@@ -225,6 +228,15 @@ class _Policy:
             return rng.integers(0, self.num_actions, size=k, dtype=np.int64)
         q = q_values(self.net, obs["scans"], obs["present"])
         return epsilon_greedy(q, epsilon, rng, num_actions=self.num_actions)
+
+
+def env_step_allowance(
+    *, learner_step: int, env_steps_per_update: float | None, warmup_env_steps: int
+) -> float:
+    """How many env steps a paced actor may have taken by ``learner_step`` (inf: no pacing)."""
+    if env_steps_per_update is None:
+        return math.inf
+    return warmup_env_steps + env_steps_per_update * max(0, learner_step)
 
 
 def _pace(due_s: float, stop: threading.Event, max_debt_s: float = 1.0) -> float:
@@ -354,9 +366,24 @@ def run_actor(
             next_step_s = time.monotonic()
             epsilon = 1.0
             while not stop.is_set():
-                # 1. Newest weights, if any arrived since the last step (never waits).
+                # 1. Newest weights, if any arrived since the last step (never waits). Paced
+                # to learning, the actor waits here for the learner (at most max_pause_s).
                 if client is not None and (new := client.take()) is not None:
                     policy.load(new[0], source=new[1])
+                paused_s = 0.0
+                while client is not None and not stop.is_set() and paused_s < cfg.max_pause_s:
+                    allowed = env_step_allowance(
+                        learner_step=policy.learner_step,
+                        env_steps_per_update=cfg.env_steps_per_update,
+                        warmup_env_steps=cfg.warmup_env_steps,
+                    )
+                    if stats.env_steps + cfg.num_envs <= allowed:
+                        break
+                    stop.wait(0.01)
+                    paused_s += 0.01
+                    stats.paused_s += 0.01
+                    if (new := client.take()) is not None:
+                        policy.load(new[0], source=new[1])
                 # 2. One batched forward pass, epsilon from the learner's step (Sec. V).
                 epsilon = schedule(policy.learner_step) if policy.net is not None else 1.0
                 actions = policy.act(obs, epsilon, rng)

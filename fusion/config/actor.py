@@ -59,6 +59,23 @@ class ActorConfig(RoleConfig):
     max_env_steps_per_s: float | None = Field(
         None, gt=0, description="Throttle (None: as fast as possible)."
     )
+    env_steps_per_update: float | None = Field(
+        None,
+        gt=0,
+        description="Pace acting to learning: this actor takes at most warmup_env_steps + "
+        "env_steps_per_update x (the learner's step, read from the newest weights) env steps, "
+        "so every run gets the same data per update whatever the machine's speed; the replay's "
+        "samples_per_insert limits the other side. None: no pacing.",
+    )
+    warmup_env_steps: int = Field(
+        0, ge=0, description="Env steps allowed before the learner's first update (pacing)."
+    )
+    max_pause_s: float = Field(
+        2.0,
+        gt=0,
+        description="Longest a paced actor waits for the learner without acting: a stalled "
+        "learner (or a replay short of its min size) never deadlocks the run.",
+    )
     max_env_steps: int | None = Field(
         None, ge=1, description="Stop after this many env steps (None: run until stopped)."
     )
