@@ -254,7 +254,8 @@ def run_learner(
                     sampled = None
                 meter.sample_wait_s += time.monotonic() - t0
                 if sampled is not None:
-                    batch = rules.Batch.from_transitions(sampled, device)
+                    # gamma^k of n-step transitions (actor.n_step); Eq. 2's gamma for k = 1
+                    batch = rules.Batch.from_transitions(sampled, device, gamma=cfg.gamma)
                     # 2. One update: Eq. 2 (double DQN) or Eq. 3 (refinement).
                     if teacher is None:
                         metrics = rules.dqn_update(online, target, optimizer, batch, dqn_cfg)

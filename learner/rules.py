@@ -79,9 +79,20 @@ class Batch:
         return int(self.action.shape[0])
 
     @classmethod
-    def from_transitions(cls, t: Transitions, device: torch.device | str = "cpu") -> Batch:
-        """Wire batch (uint16 mm) -> tensors (float32 metres) on ``device``."""
+    def from_transitions(
+        cls, t: Transitions, device: torch.device | str = "cpu", *, gamma: float | None = None
+    ) -> Batch:
+        """Wire batch (uint16 mm) -> tensors (float32 metres) on ``device``.
+
+        With ``gamma``, ``discount`` is gamma^k of each transition's ``bootstrap_steps`` k
+        (n-step returns); where every k is 1 it stays None (the scalar gamma, Eq. 2 as is).
+        """
         dev = torch.device(device)
+        discount = None
+        k = t.bootstrap_steps
+        if gamma is not None and k.size and (k.min() != 1 or k.max() != 1):
+            powers = np.power(np.float64(gamma), k.astype(np.float64)).astype(np.float32)
+            discount = torch.from_numpy(powers).to(dev)
         mm = torch.float32
 
         def scans(a: np.ndarray) -> torch.Tensor:
@@ -97,6 +108,7 @@ class Batch:
             next_present=torch.from_numpy(t.next_present).to(dev, torch.bool),
             terminated=torch.from_numpy(t.terminated).to(dev, torch.bool),
             truncated=torch.from_numpy(t.truncated).to(dev, torch.bool),
+            discount=discount,
         )
 
     def to(self, device: torch.device | str) -> Batch:

@@ -123,3 +123,25 @@ def test_bad_arguments_fail_naming_them() -> None:
         NStepReturns(1, n=2, gamma=1.5)
     with pytest.raises(ValueError, match="one per arena"):
         NStepReturns(2, n=2, gamma=G).push(step(0, [-0.1]))
+
+
+def test_the_learner_discounts_each_transition_by_gamma_to_its_k() -> None:
+    from learner.rules import Batch, DQNConfig, double_dqn_target
+
+    acc = NStepReturns(1, n=3, gamma=G)
+    rows = [acc.push(step(t, [-0.1])) for t in range(3)]
+    rows.append(acc.flush())
+    t = Transitions.concat([r for r in rows if r is not None])
+    assert sorted(t.bootstrap_steps.tolist()) == [1, 2, 3]
+    batch = Batch.from_transitions(t, gamma=G)
+    assert batch.discount is not None
+    np.testing.assert_allclose(batch.discount.numpy(), G ** t.bootstrap_steps.astype(float))
+    # y = R + gamma^k V(s'): with V = 1 everywhere the target is R + gamma^k
+    import torch
+
+    v = torch.ones(len(t), 7)
+    y = double_dqn_target(v, v, batch.reward, batch.terminated, DQNConfig(gamma=G).gamma,
+                          discount=batch.discount)  # fmt: skip
+    np.testing.assert_allclose(y.numpy(), t.reward + G**t.bootstrap_steps, rtol=1e-6)
+    # one-step batches keep the scalar gamma (the paper's Eq. 2 exactly)
+    assert Batch.from_transitions(step(0, [-0.1]), gamma=G).discount is None
