@@ -293,6 +293,7 @@ def run_actor(
     from actors.arena import VectorArena
     from actors.arena.world import NUM_ACTIONS
     from actors.exploration import schedule_from_config
+    from actors.guide import Guide
     from actors.nstep import NStepReturns
     from actors.weights_client import WeightsClient
     from fusion.keys import Keys, check_name
@@ -314,6 +315,8 @@ def run_actor(
     env = VectorArena(cfg.num_envs, config=settings.arena, seed=seed)
     book = EpisodeBook(cfg.num_envs, actor_index=actor_index)
     returns = NStepReturns(cfg.num_envs, n=cfg.n_step, gamma=settings.learner.gamma)
+    guide = Guide(cfg.num_envs, episode_p=cfg.guided_episode_p, epsilon=cfg.guided_epsilon,
+                  until_updates=cfg.guided_until_updates, rng=rng)  # fmt: skip
     stats = ActorStats()
     policy = _Policy(NUM_ACTIONS)
     record: dict[str, Any] = {}
@@ -358,6 +361,7 @@ def run_actor(
 
         try:
             obs, _info = env.reset(seed=seed)
+            guide.new_episodes(np.arange(cfg.num_envs), *env.poses(), learner_step=0)
             pending: list[Transitions] = []
             pending_n = 0
             # Seconds per vector step under actor.max_env_steps_per_s (0: unthrottled).
@@ -387,9 +391,17 @@ def run_actor(
                 # 2. One batched forward pass, epsilon from the learner's step (Sec. V).
                 epsilon = schedule(policy.learner_step) if policy.net is not None else 1.0
                 actions = policy.act(obs, epsilon, rng)
+                if guide.enabled:  # guided episodes: the scripted controller's actions
+                    actions = guide.override(actions, env.poses()[0])
                 # 3. Step K arenas; ended ones have already reset (SAME_STEP).
                 next_obs, reward, terminated, truncated, info = env.step(actions)
                 ended = np.asarray(terminated, bool) | np.asarray(truncated, bool)
+                if guide.enabled:
+                    guide.observe(actions, info["collision"])
+                    if ended.any():
+                        guide.new_episodes(
+                            np.flatnonzero(ended), *env.poses(), learner_step=policy.learner_step
+                        )
                 one_step = assemble_transitions(
                     obs,
                     actions,
@@ -418,6 +430,7 @@ def run_actor(
                 # 5. Stats about once a second.
                 if announcer.due(cfg.stats_period_s):
                     record = _stats_record(stats, policy, client, epsilon, inserter)
+                    record["actor/guided_share"] = round(guide.share(), 4)
                     announcer.publish(record)
                 if cfg.max_env_steps is not None and stats.env_steps >= cfg.max_env_steps:
                     break

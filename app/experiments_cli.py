@@ -376,7 +376,58 @@ def _run_refine(settings: Any, *, out: Path, resume: bool, json_out: bool) -> in
     return 0 if copied else 1
 
 
+def probe_command(
+    preset: Annotated[
+        str | None, typer.Option("--preset", help="Settings preset (default: local).")
+    ] = None,
+    updates: Annotated[
+        int | None, typer.Option("--updates", min=1, help="Learner updates (learner budget).")
+    ] = None,
+    eval_every: Annotated[
+        int, typer.Option("--eval-every", min=1, help="Evaluate every N updates.")
+    ] = 5_000,
+    eval_episodes: Annotated[
+        int, typer.Option("--eval-episodes", min=1, help="Starts of each evaluation.")
+    ] = 100,
+    eval_seed: Annotated[
+        int, typer.Option("--eval-seed", help="Seed the evaluation starts are drawn with.")
+    ] = 101,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of networks, arenas, sampling.")] = 0,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Append each record to this JSON-lines file.")
+    ] = None,
+    save: Annotated[
+        Path | None, typer.Option("--save", help="Write the trained weights here.")
+    ] = None,
+    config: ConfigOpt = None,
+) -> None:
+    """A learning probe: train in one process (no zenoh) with an exact ratio of acting to
+    learning, and print a learning-curve record every --eval-every updates."""
+    from app.probe import ProbeResult, probe
+    from fusion.options import settings_or_exit
+
+    settings = settings_or_exit(config, preset=preset or "local")
+    done: list[ProbeResult] = []
+    for record in probe(
+        settings, updates=updates, eval_every=eval_every, eval_episodes=eval_episodes,
+        eval_seed=eval_seed, seed=seed, result=done,
+    ):  # fmt: skip
+        line = json.dumps(record)
+        typer.echo(line)
+        if out is not None:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            with open(out, "a") as f:
+                f.write(line + "\n")
+    if save is not None and done:
+        from models import weights
+
+        weights.save(save, done[0].net, architecture=settings.learner.architecture,
+                     version=1, learner_step=int(done[0].record.get("update", 0)))  # fmt: skip
+        typer.echo(f"wrote {save}", err=True)
+
+
 def register(app: typer.Typer, bench_app: typer.Typer) -> None:
+    app.command("probe")(probe_command)
     app.command("eval")(eval_command)
     app.command("report")(report_command)
     app.command("refine")(refine_command)

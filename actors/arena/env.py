@@ -219,6 +219,11 @@ class VectorArena(VectorEnv[ObsDict, npt.NDArray[np.int64], npt.NDArray[Any]]):
             "elapsed_steps": b.elapsed_steps.copy(),
         }
 
+    def poses(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """The true (robot (K, 3), can (K, 2)) poses now, after any autoreset (for the scripted
+        controller; a policy sees only the scans)."""
+        return self._batch.robot.copy(), self._batch.can.copy()
+
     def render(self) -> tuple[npt.NDArray[np.uint8], ...] | None:
         """One top-down frame per arena (only with render_mode="rgb_array")."""
         if self.render_mode != "rgb_array":

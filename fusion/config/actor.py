@@ -79,6 +79,19 @@ class ActorConfig(RoleConfig):
     max_env_steps: int | None = Field(
         None, ge=1, description="Stop after this many env steps (None: run until stopped)."
     )
+    guided_episode_p: float = Field(
+        0.0,
+        ge=0,
+        le=1,
+        description="Share of episodes driven by the scripted controller, which reads the true "
+        "poses (guided exploration, simulation only; actors/guide.py). 0: none, as the paper.",
+    )
+    guided_epsilon: float = Field(
+        0.1, ge=0, le=1, description="Random actions mixed into a guided episode."
+    )
+    guided_until_updates: int | None = Field(
+        None, ge=0, description="No new guided episode after this learner step (None: never)."
+    )
     n_step: int = Field(
         1,
         ge=1,
