@@ -426,8 +426,39 @@ def probe_command(
         typer.echo(f"wrote {save}", err=True)
 
 
+def curves_command(
+    files: Annotated[list[Path], typer.Argument(help="Probe record files (JSON lines).")],
+    out: Annotated[Path, typer.Option("--out", help="The PNG to write.")] = Path("curves.png"),
+    json_out: JsonOpt = False,
+) -> None:
+    """Plot probe learning curves (seeds of one recipe: RECIPE__seedN.jsonl) and print each
+    recipe's final figures and its updates / seconds to 25% and 50% within 10 cm and grips."""
+    from app.curves import load_curves, plot_curves, summarise
+
+    missing = [str(f) for f in files if not f.is_file()]
+    if missing:
+        typer.echo(f"error: no such file: {', '.join(missing)}", err=True)
+        raise typer.Exit(2)
+    curves = load_curves(files)
+    table = summarise(curves)
+    plot_curves(curves, out)
+    if json_out:
+        typer.echo(json.dumps({"plot": str(out), "recipes": table}))
+        return
+    for row in table:
+        typer.echo(
+            f"{row['recipe']:<28} seeds {row['seeds']} updates {row['updates']:>7,}  within "
+            f"{100 * row['within_10cm']:5.1f}%  grips {100 * row['success_rate']:5.1f}%  "
+            f"median {row['median_return']:7.2f}  updates to 50% within "
+            f"{row['update_to_50pct_within_10cm']}  to 50% grips "
+            f"{row['update_to_50pct_success_rate']}"
+        )
+    typer.echo(f"wrote {out}", err=True)
+
+
 def register(app: typer.Typer, bench_app: typer.Typer) -> None:
     app.command("probe")(probe_command)
+    app.command("curves")(curves_command)
     app.command("eval")(eval_command)
     app.command("report")(report_command)
     app.command("refine")(refine_command)
