@@ -318,7 +318,6 @@ def _check_teacher(teacher: Path) -> Path:
 
 def _run_refine(settings: Any, *, out: Path, resume: bool, json_out: bool) -> int:
     """The refinement run under the local supervisor; returns the exit code."""
-    import shutil
     import time
 
     from rich.console import Console
@@ -363,10 +362,9 @@ def _run_refine(settings: Any, *, out: Path, resume: bool, json_out: bool) -> in
     summary["teacher"] = lc.teacher
     copied = None
     if result.policy_path is not None and result.reason in ("budget", "wall-limit"):
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(out.name + ".tmp")
-        shutil.copyfile(result.policy_path, tmp)
-        tmp.replace(out)
+        from fusion.fileio import atomic_write_bytes
+
+        atomic_write_bytes(out, result.policy_path.read_bytes())
         copied = str(out)
         console.print(f"refined weights: {out}")
     summary["refined_weights"] = copied

@@ -19,7 +19,6 @@ checkpoints are kept.
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
 import time
@@ -29,6 +28,8 @@ from typing import Any
 
 import torch
 from safetensors.torch import load_file, save_file
+
+from fusion.fileio import fsync_path, replace_folder, temp_sibling
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -96,14 +97,6 @@ def _join_optimizer(tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> d
     return {"state": state, "param_groups": meta["param_groups"]}
 
 
-def _fsync_file(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def save_checkpoint(
     directory: str | Path,
     *,
@@ -139,21 +132,15 @@ def save_checkpoint(
         "created_s": time.time(),
     }
     final = directory / f"ckpt-{int(learner_step):012d}"
-    tmp = directory / f".{final.name}.tmp-{os.getpid()}"
+    tmp = temp_sibling(final)
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     save_file(tensors, str(tmp / _TENSORS))
-    _fsync_file(tmp / _TENSORS)
+    fsync_path(tmp / _TENSORS)
     (tmp / _META).write_text(json.dumps(meta, indent=1))  # last: marks the folder complete
-    _fsync_file(tmp / _META)
-    if final.exists():  # the same step saved twice (e.g. SIGTERM right after a periodic save)
-        shutil.rmtree(final)
-    os.rename(tmp, final)
-    dir_fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
+    fsync_path(tmp / _META)
+    # the same step saved twice (e.g. SIGTERM right after a periodic save): the newer one wins
+    replace_folder(tmp, final)
     for old in list_checkpoints(directory)[:-keep]:
         shutil.rmtree(old, ignore_errors=True)
     return final
