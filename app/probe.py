@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from fusion.config import Settings
+from fusion.spec import NUM_ACTIONS
 
 __all__ = ["ProbeResult", "probe"]
 
@@ -97,7 +98,7 @@ def probe(
         nonlocal obs, env_steps
         eps = schedule(learner_step) if learner_step > 0 else 1.0
         actions = epsilon_greedy(
-            q_values(online, obs["scans"], obs["present"]), eps, rng, num_actions=7
+            q_values(online, obs["scans"], obs["present"]), eps, rng, num_actions=NUM_ACTIONS
         )
         robot, _can = env.poses()
         actions = guide.override(actions, robot)

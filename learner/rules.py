@@ -31,7 +31,7 @@ from learner.optimizer import (
     pack_parameters,
     packed,
 )
-from models.networks import PairPath
+from models import PairPath
 
 if TYPE_CHECKING:
     from fusion.wire import Transitions

@@ -33,13 +33,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from fusion.config.learner import ARCHITECTURES
+from fusion.spec import ARCHITECTURES, NUM_ACTIONS, NUM_BEAMS, NUM_SENSORS
 from models import late_acc
 from models.layout import flat, planes
 
-NUM_SENSORS = 3
-NUM_BEAMS = 128
-NUM_ACTIONS = 7
 KERNEL = 5
 STRIDE = 2
 PADDING = 2
