@@ -230,7 +230,7 @@ def scale_actors(
         typer.echo(f"compose: actor service scaled to {n}")
         return
     settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
-    from app.supervisor import ControlError, request_actors
+    from app.control import ControlError, request_actors
 
     zcfg = _connect_to_run(settings, connect)
     try:

@@ -37,18 +37,16 @@ from app.children import (
     wait_port,
     write_settings,
 )
-from fusion.config import Settings, ZenohConfig
+from app.control import ActorControl
+from fusion.config import Settings
 from fusion.keys import Keys
 from fusion.spec import POLICY_FILE
 
 __all__ = [
-    "ActorControl",
     "ClusterStatus",
-    "ControlError",
     "RunResult",
     "StatsTracker",
     "prepare_run",
-    "request_actors",
     "run_local",
 ]
 
@@ -144,117 +142,6 @@ class StatsTracker:
     def close(self) -> None:
         with self._lock:
             self._file.close()
-
-
-class ActorControl:
-    """The ``control/actors`` queryable: a ``get`` reads ``{target, running, alive, ids}``; the
-    selector parameter ``n=3`` sets the target. The main loop applies it (children start only
-    from the main thread: PR_SET_PDEATHSIG follows the thread that forked). ``running`` counts
-    actor processes, ``alive`` the actors' liveliness tokens (joined the run)."""
-
-    def __init__(self, initial: int, keys: Keys | None = None, *, max_actors: int = 256) -> None:
-        self._lock = threading.Lock()
-        self._keys = keys
-        self.target = initial
-        self.max_actors = max_actors
-        self.running_ids: list[str] = []
-        self.alive_ids: set[str] = set()
-
-    def describe(self) -> dict[str, Any]:
-        with self._lock:
-            return {
-                "target": self.target,
-                "running": len(self.running_ids),
-                "alive": len(self.alive_ids),
-                "ids": list(self.running_ids),
-            }
-
-    def set_running(self, ids: list[str]) -> None:
-        with self._lock:
-            self.running_ids = ids
-
-    def request(self, raw: str | None) -> dict[str, Any]:
-        """Apply ``n`` (a string from the selector); raises ValueError naming the bad value."""
-        if raw is not None:
-            try:
-                n = int(raw)
-            except ValueError:
-                raise ValueError(f"n={raw!r} is not an integer number of actors") from None
-            if not 0 <= n <= self.max_actors:
-                raise ValueError(f"n={n} is outside 0..{self.max_actors} (cluster.actors)")
-            with self._lock:
-                self.target = n
-        return self.describe()
-
-    def on_query(self, query: Any) -> None:
-        try:
-            body = self.request(query.parameters.get("n"))
-        except ValueError as exc:
-            query.reply_err(json.dumps({"error": str(exc)}))
-            return
-        query.reply(query.key_expr, json.dumps(body))
-
-    def on_alive(self, sample: Any) -> None:
-        """Liveliness of ``alive/actor/*``: who has joined the run."""
-        import zenoh
-
-        if self._keys is None:
-            return
-        try:
-            role, ident = self._keys.parse_role_id(str(sample.key_expr))
-        except ValueError:
-            return
-        if role != "actor":
-            return
-        with self._lock:
-            if sample.kind == zenoh.SampleKind.DELETE:
-                self.alive_ids.discard(ident)
-            else:
-                self.alive_ids.add(ident)
-
-
-class ControlError(RuntimeError):
-    """``control/actors`` refused a request, or no supervisor answered it."""
-
-
-def request_actors(
-    zcfg: ZenohConfig, n: int | None, *, wait_s: float = 0.0, timeout_s: float = 5.0
-) -> dict[str, Any]:
-    """Ask the supervisor of run ``zcfg.run`` for ``n`` actors (None: just read); with
-    ``wait_s``, wait until that many actor processes run and hold liveliness tokens."""
-    from fusion.session import open_session
-
-    keys = Keys(zcfg.run)
-    with open_session(zcfg) as session:
-        where = ", ".join(zcfg.connect)
-        body = _control_get(session, keys, n, timeout_s, where)
-        deadline = time.monotonic() + wait_s
-        while (
-            n is not None
-            and time.monotonic() < deadline
-            and not (body["running"] == n and body["alive"] == n)
-        ):
-            time.sleep(0.25)
-            body = _control_get(session, keys, None, timeout_s, where)
-    return body
-
-
-def _control_get(
-    session: Any, keys: Keys, n: int | None, timeout_s: float, where: str = "the router"
-) -> dict[str, Any]:
-    selector = keys.control_actors + (f"?n={n}" if n is not None else "")
-    for reply in session.get(selector, timeout=timeout_s):
-        if reply.ok is not None:
-            return dict(json.loads(reply.ok.payload.to_bytes()))
-        try:
-            message = json.loads(reply.err.payload.to_bytes()).get("error", "refused")
-        except (ValueError, AttributeError):
-            message = "refused"
-        raise ControlError(f"{keys.control_actors}: {message}")
-    raise ControlError(
-        f"no supervisor answered {keys.control_actors} within {timeout_s} s: is a `fusion train "
-        f"--run {keys.run}` running behind {where}?"
-    )
 
 
 def prepare_run(settings: Settings, *, run_dir: Path, endpoint: str) -> tuple[Settings, Path]:
@@ -391,31 +278,11 @@ def run_local(
                     steps = tracker.learner_steps()
                     reason = "budget" if steps >= settings.learner.total_updates else "learner-exit"
                     break
-                for child in list(children.values()):
-                    if (
-                        child.restart_at is not None
-                        and child.restart_at <= now
-                        and not child.running()
-                    ):
-                        child.restarts += 1
-                        child.start()
-                        log(f"restarted {child.name} (pid {child.pid}, restart #{child.restarts})")
-                to_start, to_stop = plan_scaling(actors(), control.describe()["target"])
-                for i in to_stop:
-                    child = actors()[i]
-                    child.retiring = True
-                    if child.running():
-                        child.signal_group(signal.SIGTERM)
-                        log(f"retiring {child.name}")
-                    else:  # crashed and waiting for its restart: just forget it
-                        child.close_log()
-                        del children[child.name]
-                for i in to_start:
-                    name = f"actor-{i}"
-                    old = children.get(name)
-                    if old is not None and old.running():
-                        continue  # still retiring; start it once it is gone
-                    make(name, "actor", cmds.actor(endpoint, i), i)
+                _restart_due(children, now, log)
+                _apply_scaling(
+                    children, actors, control.describe()["target"], log,
+                    start=lambda i: make(f"actor-{i}", "actor", cmds.actor(endpoint, i), i),
+                )  # fmt: skip
                 control.set_running(sorted(c.name for c in actors().values()))
                 if tracker.learner_steps() >= settings.learner.total_updates:
                     budget_seen_at = budget_seen_at or now
@@ -469,6 +336,41 @@ def run_local(
         stats_path=run_dir / "stats.jsonl",
         endpoint=endpoint,
     )
+
+
+def _restart_due(children: dict[str, Child], now: float, log: Callable[[str], None]) -> None:
+    """Start again every crashed child whose backoff has passed."""
+    for child in list(children.values()):
+        if child.restart_at is not None and child.restart_at <= now and not child.running():
+            child.restarts += 1
+            child.start()
+            log(f"restarted {child.name} (pid {child.pid}, restart #{child.restarts})")
+
+
+def _apply_scaling(
+    children: dict[str, Child],
+    actors: Callable[[], dict[int, Child]],
+    target: int,
+    log: Callable[[str], None],
+    *,
+    start: Callable[[int], Child],
+) -> None:
+    """Retire and start actors until ``target`` run (``fusion scale actors N``)."""
+    to_start, to_stop = plan_scaling(actors(), target)
+    for i in to_stop:
+        child = actors()[i]
+        child.retiring = True
+        if child.running():
+            child.signal_group(signal.SIGTERM)
+            log(f"retiring {child.name}")
+        else:  # crashed and waiting for its restart: just forget it
+            child.close_log()
+            del children[child.name]
+    for i in to_start:
+        old = children.get(f"actor-{i}")
+        if old is not None and old.running():
+            continue  # still retiring; start it once it is gone
+        start(i)
 
 
 def _reap(children: dict[str, Child], max_crashes: int, log: Callable[[str], None]) -> set[str]:

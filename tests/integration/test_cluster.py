@@ -23,8 +23,9 @@ import pytest
 from conftest import child_env, fusion_cmd
 
 from app.children import ClusterError, RoleCommands
+from app.control import request_actors
 from app.monitor import ClusterView
-from app.supervisor import request_actors, run_local
+from app.supervisor import run_local
 from fusion.config import ZenohConfig, load_settings
 from fusion.keys import Keys
 from fusion.session import open_session

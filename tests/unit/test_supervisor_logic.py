@@ -24,7 +24,8 @@ from app.children import (
     stop_children,
     write_settings,
 )
-from app.supervisor import ActorControl, StatsTracker, prepare_run
+from app.control import ActorControl
+from app.supervisor import StatsTracker, prepare_run
 from fusion.config import Settings, load_settings
 from fusion.keys import Keys
 

@@ -1,0 +1,129 @@
+"""The control server of `fusion train` and its client: ``control/actors``.
+
+:class:`ActorControl` answers ``control/actors`` for the supervisor (a ``get`` reads the actor
+target and who runs; ``?n=3`` sets the target, which the supervisor's loop applies);
+:func:`request_actors` is what ``fusion scale actors N`` calls.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from typing import Any
+
+from fusion.config import ZenohConfig
+from fusion.keys import Keys
+
+__all__ = ["ActorControl", "ControlError", "request_actors"]
+
+
+class ActorControl:
+    """The ``control/actors`` queryable: a ``get`` reads ``{target, running, alive, ids}``; the
+    selector parameter ``n=3`` sets the target. The main loop applies it (children start only
+    from the main thread: PR_SET_PDEATHSIG follows the thread that forked). ``running`` counts
+    actor processes, ``alive`` the actors' liveliness tokens (joined the run)."""
+
+    def __init__(self, initial: int, keys: Keys | None = None, *, max_actors: int = 256) -> None:
+        self._lock = threading.Lock()
+        self._keys = keys
+        self.target = initial
+        self.max_actors = max_actors
+        self.running_ids: list[str] = []
+        self.alive_ids: set[str] = set()
+
+    def describe(self) -> dict[str, Any]:
+        with self._lock:
+            return {
+                "target": self.target,
+                "running": len(self.running_ids),
+                "alive": len(self.alive_ids),
+                "ids": list(self.running_ids),
+            }
+
+    def set_running(self, ids: list[str]) -> None:
+        with self._lock:
+            self.running_ids = ids
+
+    def request(self, raw: str | None) -> dict[str, Any]:
+        """Apply ``n`` (a string from the selector); raises ValueError naming the bad value."""
+        if raw is not None:
+            try:
+                n = int(raw)
+            except ValueError:
+                raise ValueError(f"n={raw!r} is not an integer number of actors") from None
+            if not 0 <= n <= self.max_actors:
+                raise ValueError(f"n={n} is outside 0..{self.max_actors} (cluster.actors)")
+            with self._lock:
+                self.target = n
+        return self.describe()
+
+    def on_query(self, query: Any) -> None:
+        try:
+            body = self.request(query.parameters.get("n"))
+        except ValueError as exc:
+            query.reply_err(json.dumps({"error": str(exc)}))
+            return
+        query.reply(query.key_expr, json.dumps(body))
+
+    def on_alive(self, sample: Any) -> None:
+        """Liveliness of ``alive/actor/*``: who has joined the run."""
+        import zenoh
+
+        if self._keys is None:
+            return
+        try:
+            role, ident = self._keys.parse_role_id(str(sample.key_expr))
+        except ValueError:
+            return
+        if role != "actor":
+            return
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self.alive_ids.discard(ident)
+            else:
+                self.alive_ids.add(ident)
+
+
+class ControlError(RuntimeError):
+    """``control/actors`` refused a request, or no supervisor answered it."""
+
+
+def request_actors(
+    zcfg: ZenohConfig, n: int | None, *, wait_s: float = 0.0, timeout_s: float = 5.0
+) -> dict[str, Any]:
+    """Ask the supervisor of run ``zcfg.run`` for ``n`` actors (None: just read); with
+    ``wait_s``, wait until that many actor processes run and hold liveliness tokens."""
+    from fusion.session import open_session
+
+    keys = Keys(zcfg.run)
+    with open_session(zcfg) as session:
+        where = ", ".join(zcfg.connect)
+        body = _control_get(session, keys, n, timeout_s, where)
+        deadline = time.monotonic() + wait_s
+        while (
+            n is not None
+            and time.monotonic() < deadline
+            and not (body["running"] == n and body["alive"] == n)
+        ):
+            time.sleep(0.25)
+            body = _control_get(session, keys, None, timeout_s, where)
+    return body
+
+
+def _control_get(
+    session: Any, keys: Keys, n: int | None, timeout_s: float, where: str = "the router"
+) -> dict[str, Any]:
+    selector = keys.control_actors + (f"?n={n}" if n is not None else "")
+    for reply in session.get(selector, timeout=timeout_s):
+        if reply.ok is not None:
+            return dict(json.loads(reply.ok.payload.to_bytes()))
+        try:
+            message = json.loads(reply.err.payload.to_bytes()).get("error", "refused")
+        except (ValueError, AttributeError):
+            message = "refused"
+        raise ControlError(f"{keys.control_actors}: {message}")
+    raise ControlError(
+        f"no supervisor answered {keys.control_actors} within {timeout_s} s: is a `fusion train "
+        f"--run {keys.run}` running behind {where}?"
+    )
