@@ -250,22 +250,64 @@ def _order(keys: Iterable[Key]) -> list[Key]:
     return sorted(keys, key=rank)
 
 
-def summary_rows(evals: dict[Key, EvalResult]) -> list[dict[str, Any]]:
-    """One row per (model, sensors): the figures of ``EvalResult.summary()``."""
-    return [{"model": m, "sensors": s, **evals[(m, s)].summary()} for m, s in _order(evals)]
+def reference_results(evals: dict[Key, EvalResult]) -> dict[str, Any] | None:
+    """The references (random, scripted, stand-still) on the starts the records were run on:
+    the shipped configurations, when every record's digest says so (None otherwise)."""
+    from actors.evaluation import configs_digest, load_configs, references
+
+    configs = load_configs()
+    digests = {r.meta.get("configs_sha256") for r in evals.values()}
+    if not evals or digests != {configs_digest(configs[: len(next(iter(evals.values())).returns)])}:
+        return None
+    n = len(next(iter(evals.values())).returns)
+    return references(configs[:n])
+
+
+def summary_rows(
+    evals: dict[Key, EvalResult], refs: dict[str, Any] | None = None
+) -> list[dict[str, Any]]:
+    """One row per (model, sensors): the figures of ``EvalResult.summary()``, the normalised
+    score against the references, then the scripted and stand-still references themselves."""
+    from actors.evaluation import quality
+
+    rows = []
+    for m, s in _order(evals):
+        row: dict[str, Any] = {"model": m, "sensors": s, **evals[(m, s)].summary()}
+        if refs is not None:
+            row["normalised_score"] = quality(evals[(m, s)], refs)["normalised_score"]
+        rows.append(row)
+    if refs is not None:
+        scripted = refs["scripted"]
+        rows.append({"model": "scripted (true poses)", "sensors": "all", **scripted.summary(),
+                     "normalised_score": 1.0})  # fmt: skip
+        still = refs["stand-still"]
+        rows.append({
+            "model": "stand-still", "sensors": "-", "episodes": float(len(still)),
+            "median_return": float(np.median(still)),
+            "iqr_return": float(np.subtract(*np.quantile(still, [0.75, 0.25]))),
+            "within_10cm": float(refs.get("stand-still-within", float("nan"))),
+            "success_rate": 0.0, "mean_return": float(np.mean(still)),
+            "normalised_score": float(np.median(
+                (still - refs["random"].returns) / (scripted.returns - refs["random"].returns)
+            )),
+        })  # fmt: skip
+    return rows
 
 
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     head = (
         "| model | sensors | episodes | median return | IQR | within 10 cm | success rate "
-        "| mean return |\n| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |"
+        "| mean return | normalised score |\n"
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
     )
     lines = [head]
     for r in rows:
+        score = r.get("normalised_score")
         lines.append(
             f"| {r['model']} | {r['sensors']} | {int(r['episodes'])} | {r['median_return']:.2f} "
             f"| {r['iqr_return']:.2f} | {100 * r['within_10cm']:.0f}% "
-            f"| {100 * r['success_rate']:.0f}% | {r['mean_return']:.2f} |"
+            f"| {100 * r['success_rate']:.0f}% | {r['mean_return']:.2f} "
+            f"| {'' if score is None else f'{score:.2f}'} |"
         )
     return "\n".join(lines)
 
@@ -488,7 +530,7 @@ def write_report(
         ):
             fn(evals, figdir / FIGURES[fig])
             written[fig] = str(figdir / FIGURES[fig])
-    rows = summary_rows(evals)
+    rows = summary_rows(evals, reference_results(evals))
     claims = check_claims(evals)
     runs = load_runs(runs_dir)
     page = _page(rows, claims, evals, curves, written, runs)
@@ -521,7 +563,11 @@ def _page(
         "",
         "Greedy roll-outs from the fixed start configurations of `actors/data/eval_configs.json`"
         " (paper Sec. V-B); rebuilt from the evaluation records and training logs, so rerunning"
-        " `fusion report` overwrites this page.",
+        " `fusion report` overwrites this page. Beside the models, on the same starts: the"
+        " scripted controller (it reads the true poses: what the task allows) and standing still"
+        " (the start's reward every step). The normalised score is, per start, (return - random)"
+        " / (scripted - random), median over the starts: 0 is random actions, 1 the scripted"
+        " controller.",
         "",
         "## Table",
         "",

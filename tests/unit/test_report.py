@@ -195,3 +195,26 @@ def test_report_cli(evals_dir: Path, runs_dir: Path, tmp_path: Path) -> None:
     assert len(json.loads(res.stdout)["figures"]) == 4
     missing = CliRunner().invoke(app, ["report", "--evals", str(tmp_path / "none")])
     assert missing.exit_code == 2 and "is not a folder" in missing.output
+
+
+def test_the_table_shows_the_references_on_the_shipped_starts(tmp_path: Path) -> None:
+    """Records of the shipped starts get the scripted and stand-still rows and a score."""
+    from actors.evaluation import evaluate, load_configs
+    from app.report import markdown_table, reference_results, summary_rows
+
+    configs = load_configs()[:12]
+    rec = evaluate("random", configs=configs, seed=4)
+    rec.meta["model"] = "random"
+    evals = {("random", "all"): rec}
+    refs = reference_results(evals)
+    assert refs is not None and len(refs["scripted"].returns) == 12
+    rows = summary_rows(evals, refs)
+    by_model = {r["model"]: r for r in rows}
+    assert by_model["scripted (true poses)"]["success_rate"] == 1.0
+    assert by_model["stand-still"]["success_rate"] == 0.0
+    assert by_model["random"]["normalised_score"] < by_model["stand-still"]["normalised_score"] < 1
+    table = markdown_table(rows)
+    assert "| stand-still |" in table and "normalised score" in table
+    # records of other starts get no references (their scale would be another one)
+    other = evaluate("random", configs=configs[::-1].copy(), seed=4)
+    assert reference_results({("random", "all"): other}) is None
