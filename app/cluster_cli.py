@@ -61,7 +61,12 @@ def _archive(run_dir: Path) -> Path | None:
 
 def train(
     preset: Annotated[
-        str | None, typer.Option("--preset", help="local (default: the quick run) or paper.")
+        str | None,
+        typer.Option(
+            "--preset",
+            help="local (default: the quick run), quality (the paper's quality in under an "
+            "hour) or paper.",
+        ),
     ] = None,
     actors: Annotated[int | None, typer.Option("--actors", help="Actor processes.")] = None,
     updates: Annotated[

@@ -17,9 +17,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from fusion.config.actor import ActorConfig
 from fusion.config.arena import ArenaConfig
-from fusion.config.cluster import LOCAL_PRESET, ClusterConfig
+from fusion.config.cluster import ClusterConfig
 from fusion.config.evaluator import EvaluatorConfig
 from fusion.config.learner import ARCHITECTURES, LearnerConfig
+from fusion.config.presets import PRESETS
 from fusion.config.replay import ReplayConfig
 from fusion.config.zenoh import ZenohConfig
 
@@ -54,17 +55,6 @@ class Settings(BaseModel):
     learner: LearnerConfig = Field(default_factory=LearnerConfig)
     cluster: ClusterConfig = Field(default_factory=ClusterConfig)
     evaluator: EvaluatorConfig = Field(default_factory=EvaluatorConfig)
-
-
-PRESETS: dict[str, dict[str, Any]] = {
-    # The paper's setup, Sec. V: 1M pool, batch 32, 1.5M batches, RMSProp 1e-4.
-    "paper": {
-        "replay": {"capacity": 1_000_000},
-        "learner": {"batch_size": 32, "total_updates": 1_500_000, "lr": 1e-4},
-    },
-    # The quick run of `fusion train` / `make run` (fusion/config/cluster.py).
-    "local": LOCAL_PRESET,
-}
 
 
 def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:

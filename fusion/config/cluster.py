@@ -1,38 +1,13 @@
-"""The local supervisor of `fusion train`: its processes, where a run writes, the default budget.
+"""The local supervisor of `fusion train`: its processes, where a run writes, when it stops.
 
-``LOCAL_PRESET`` is the embedded default of ``fusion train`` / ``make run`` (preset ``local``):
-the one place to change the quick run's budget. It must finish, evaluation included, within
-15 minutes on a 2-core machine (issue 5), so it is far below the paper's 1.5M batches (Sec. V).
+The quick run's budget and recipe are the ``local`` preset (:mod:`fusion.config.presets`).
 """
 
 from __future__ import annotations
 
-from typing import Any
-
 from pydantic import Field
 
 from fusion.config.base import RoleConfig
-
-# The quick local run (preset "local", what `fusion train` uses without --preset). Tuned on the
-# 2-core development machine: see docs/training.md for the measured wall time and returns.
-LOCAL_PRESET: dict[str, dict[str, Any]] = {
-    "learner": {
-        # ~190 updates/s on a quiet 2-core machine: about 5 minutes; the wall limit below
-        # caps a slower machine (the evaluation still runs on what was learned by then).
-        "total_updates": 60_000,
-        "publish_period_updates": 100,
-        "checkpoint_period_s": 30.0,
-        # One torch thread: on 2 busy cores two intra-op threads ran 20x slower (OpenMP spinning).
-        "threads": 1,
-    },
-    "replay": {"capacity": 100_000, "min_size_to_sample": 2_000, "snapshot_period_s": 120.0},
-    # Sec. V anneals epsilon 1 -> 0.1; over a short budget the e-folding must be short too.
-    # max_env_steps_per_s keeps actors from starving the learner of CPU on 2 cores.
-    # e-folding = total_updates / 5: epsilon reaches 0.1 at ~45% of the budget.
-    "actor": {"num_envs": 8, "epsilon_decay_updates": 12_000.0, "max_env_steps_per_s": 250.0},
-    # 540 s of training + install + evaluation stays inside the 15 minutes of `make run`.
-    "cluster": {"actors": 2, "wall_limit_s": 540.0, "eval_episodes": 100},
-}
 
 
 class ClusterConfig(RoleConfig):

@@ -1,0 +1,92 @@
+"""The named presets of ``--preset``: the paper's setup, the quick local run, the quality run.
+
+``local`` is the embedded default of ``fusion train`` / ``make run``: it must finish, install and
+evaluation included, within 15 minutes on a 2-core machine. ``quality`` is the same recipe with
+the budget to reach the paper's quality (within 10 cm and a grip in at least half the episodes)
+in at most an hour on that machine. ``paper`` is Sec. V exactly. docs/learning.md measures every
+choice of the recipe below, one lever at a time, with its learning curve.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["LOCAL_PRESET", "PAPER_PRESET", "PRESETS", "QUALITY_PRESET", "RECIPE"]
+
+# The paper's setup, Sec. V: 1M pool, batch 32, 1.5M batches, RMSProp 1e-4, one-step targets,
+# epsilon annealed 1 -> 0.1, no guidance.
+PAPER_PRESET: dict[str, dict[str, Any]] = {
+    "replay": {"capacity": 1_000_000},
+    "learner": {"batch_size": 32, "total_updates": 1_500_000, "lr": 1e-4},
+}
+
+# The learning recipe (docs/learning.md): what makes late-acc fetch the can within a short budget.
+RECIPE: dict[str, dict[str, Any]] = {
+    "learner": {
+        "gamma": 0.95,  # a horizon of ~20 steps: the distance reward's signal is not drowned
+        "lr": 3e-4,  # RMSProp as Sec. V, 3x the paper's step
+    },
+    "actor": {
+        "n_step": 3,  # 3-step returns, cut at a grip, bootstrapped with gamma^k at the limit
+        "guided_episode_p": 0.25,  # a quarter of the episodes driven by the scripted controller
+        "guided_epsilon": 0.1,
+        # pacing: 4 env steps per update per actor (2 actors: 8 env steps per minibatch of 32,
+        # 4 samples per inserted transition), whatever the machine's speed
+        "env_steps_per_update": 4.0,
+        "warmup_env_steps": 1_500,
+        "epsilon_decay_updates": 12_000.0,
+    },
+    "replay": {
+        # the other side of the ratio: 32 / (2 actors x 4) = 4 sampled per inserted transition
+        "samples_per_insert": 4.0,
+        "samples_per_insert_tolerance": 20_000.0,
+        # n-step transitions do not share observation rows: two rows each
+        "obs_rows_per_transition": 2.0,
+    },
+}
+
+
+def _merge(*parts: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    for part in parts:
+        for section, values in part.items():
+            out.setdefault(section, {}).update(values)
+    return out
+
+
+# The quick local run (what `fusion train` uses without --preset). Measured on the 2-core
+# development machine: README and docs/training.md give the wall time and the policy's figures.
+LOCAL_PRESET: dict[str, dict[str, Any]] = _merge(
+    RECIPE,
+    {
+        "learner": {
+            "total_updates": 60_000,
+            "publish_period_updates": 100,
+            "checkpoint_period_s": 30.0,
+            # One torch thread: on 2 busy cores two intra-op threads ran 20x slower.
+            "threads": 1,
+        },
+        "replay": {"capacity": 100_000, "min_size_to_sample": 2_000, "snapshot_period_s": 120.0},
+        "actor": {"num_envs": 8},
+        "evaluator": {"period_updates": 5_000, "episodes": 50},
+        # the wall limit keeps a slower machine inside the 15 minutes of `make run`
+        "cluster": {"actors": 2, "wall_limit_s": 600.0, "eval_episodes": 100},
+    },
+)
+
+# The quality run: the same recipe, the budget to reach the paper's quality in under an hour.
+QUALITY_PRESET: dict[str, dict[str, Any]] = _merge(
+    LOCAL_PRESET,
+    {
+        "learner": {"total_updates": 300_000},
+        "replay": {"capacity": 300_000},
+        "evaluator": {"period_updates": 10_000, "episodes": 100},
+        "cluster": {"wall_limit_s": 3_300.0},
+    },
+)
+
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "paper": PAPER_PRESET,
+    "local": LOCAL_PRESET,
+    "quality": QUALITY_PRESET,
+}
