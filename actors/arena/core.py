@@ -63,6 +63,7 @@ class ArenaBatch:
         self.num_envs = num_envs
         self.config = config
         self.grip_tolerance_m = config.grip_tolerance_m
+        self.failed_grip_penalty = config.failed_grip_penalty
         self.max_episode_steps = config.max_episode_steps
         self.robot = np.zeros((num_envs, 3))
         self.can = np.zeros((num_envs, 2))
@@ -156,7 +157,7 @@ class ArenaBatch:
         distance = world.can_distances(self.robot, self.can)
         grip = ~moving
         success = grip & (distance <= self.grip_tolerance_m)
-        penalty = collision | (grip & ~success)
+        penalty = collision | (grip & ~success) if self.failed_grip_penalty else collision
         reward = np.where(penalty, world.COLLISION_REWARD, world.distance_rewards(distance))
         self.elapsed_steps += 1
         truncated = ~success & (self.elapsed_steps >= self.max_episode_steps)

@@ -27,6 +27,12 @@ class ArenaConfig(RoleConfig):
         description="A grip succeeds with the can's centre this close to the grip spot (our "
         "choice, docs/arena.md: above the 4.2 cm the 6 cm translation lattice guarantees).",
     )
+    failed_grip_penalty: bool = Field(
+        True,
+        description="A grip away from the grip spot costs -1, as a collision does (our choice: "
+        "the paper names -1 for collisions only). False: it is a step that changes nothing and "
+        "earns the distance reward.",
+    )
     ray_dropout_p: float = Field(
         0.0, ge=0, le=1, description="Probability a single ray reads 0 (no echo)."
     )

@@ -167,6 +167,19 @@ def test_grip_elsewhere_gives_minus_one_and_goes_on(env: SearchPickEnv) -> None:
     assert not terminated and reward == pytest.approx(-0.01 / world.MAX_DISTANCE_M, abs=1e-6)
 
 
+def test_without_the_grip_penalty_a_failed_grip_is_a_step_that_changes_nothing() -> None:
+    from fusion.config import ArenaConfig
+
+    free = SearchPickEnv(backend="vector", config=ArenaConfig(failed_grip_penalty=False))
+    pose = (0.0, 0.0, 0.0)
+    place(free, pose, (world.GRIP_OFFSET_M + 0.07, 0.0))
+    _, reward, terminated, _, info = free.step(world.GRIP)
+    assert not terminated and not info["success"] and not info["collision"]
+    assert reward == pytest.approx(-0.07 / world.MAX_DISTANCE_M, abs=1e-6)
+    np.testing.assert_allclose(info["robot"], pose, atol=1e-12)
+    free.close()
+
+
 def test_reward_minus_one_at_the_extreme(env: SearchPickEnv) -> None:
     x = -world.HALF_X + world.ROBOT_HALF_LENGTH + world.TRANSLATION_STEP_M
     y = world.HALF_Y - world.ROBOT_HALF_WIDTH
