@@ -203,6 +203,9 @@ def _register_actor(app: typer.Typer, bench_app: typer.Typer) -> None:
         tensorboard_dir: Annotated[
             Path | None, typer.Option("--tensorboard-dir", help="TensorBoard folder.")
         ] = None,
+        best: Annotated[
+            Path | None, typer.Option("--best", help="Keep the best-scoring weights here.")
+        ] = None,
     ) -> None:
         """Learning curves: evaluate the learner's newest weights greedily every N updates."""
         settings = settings_or_exit(
@@ -213,6 +216,7 @@ def _register_actor(app: typer.Typer, bench_app: typer.Typer) -> None:
                     "period_updates": period,
                     "episodes": episodes,
                     "tensorboard_dir": str(tensorboard_dir) if tensorboard_dir else None,
+                    "best_path": str(best) if best else None,
                 },
             },
         )

@@ -6,6 +6,9 @@ greedily from a fixed set of ``evaluator.episodes`` starts drawn once with
 ``evaluator.seed``. Each result (success rate, share within 10 cm, median return, the
 normalised score against random and the scripted controller on the same starts) is published
 on ``stats/evaluator/<id>`` (``fusion monitor``, ``stats.jsonl``) and written to TensorBoard.
+With ``evaluator.best_path`` it keeps the weights that scored best (grips plus share within
+10 cm): DQN's greedy policy swings between evaluations, and this is the run's policy, chosen on
+the evaluator's starts and judged on others (``fusion train``'s final evaluation).
 It never slows the learner: it runs in its own process and skips checkpoints it was too slow for.
 """
 
@@ -51,6 +54,8 @@ def run_evaluator(settings: Settings, *, stop: threading.Event | None = None) ->
         writer = SummaryWriter(log_dir=cfg.tensorboard_dir)
     record: dict[str, Any] = {}
     last_due = -1
+    best: tuple[float, float] | None = None
+    best_step: int | None = None
     with open_session(settings.zenoh) as session:
         announcer = Announcer(session, keys, role="evaluator", ident=cfg.ident)
         decode = functools.partial(
@@ -86,6 +91,18 @@ def run_evaluator(settings: Settings, *, stop: threading.Event | None = None) ->
                     "evaluator/stand_still_median_return": q["stand_still_median_return"],
                     "evaluator/eval_s": round(time.monotonic() - t0, 2),
                 }
+                score = (q["success_rate"] + q["within_10cm"], q["median_return"])
+                if cfg.best_path and (best is None or score > best):
+                    best = score
+                    model_weights.save(
+                        cfg.best_path, model_weights.build(newest),
+                        architecture=newest.architecture, version=int(newest.version),
+                        learner_step=int(newest.learner_step),
+                    )  # fmt: skip
+                    record["evaluator/best_learner_step"] = int(newest.learner_step)
+                elif best_step is not None:
+                    record["evaluator/best_learner_step"] = best_step
+                best_step = record.get("evaluator/best_learner_step")
                 announcer.publish(record)
                 log.info(
                     "step %d: success %.0f%%, within 10 cm %.0f%%, median return %.2f, score %.2f",

@@ -26,6 +26,7 @@ from typing import IO, Any
 
 from fusion.config import Settings
 from fusion.fileio import atomic_write_text
+from fusion.spec import BEST_POLICY_FILE
 
 __all__ = [
     "Backoff",
@@ -203,6 +204,7 @@ class RoleCommands:
         return self._fusion(
             "evaluator", "--run", self.run, "--connect", endpoint, "--config",
             str(self.config_path), "--tensorboard-dir", str(self.run_dir / "tensorboard" / "eval"),
+            "--best", str(self.run_dir / "checkpoints" / BEST_POLICY_FILE),
         )  # fmt: skip
 
     def actor(self, endpoint: str, index: int) -> list[str]:

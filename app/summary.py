@@ -129,6 +129,16 @@ def _record(
         return None
 
 
+def _summary_of(settings: Settings, path: Path) -> dict[str, Any]:
+    """The evaluation summary of another weights file on the same starts (the final weights
+    beside the delivered best ones)."""
+    from actors.evaluation import evaluate, load_configs
+
+    configs = load_configs()[: settings.cluster.eval_episodes]
+    result = evaluate(str(path), configs=configs, sensors="all", arena=settings.arena)
+    return {k: _plain(v) for k, v in result.summary().items()}
+
+
 def _print_quality(console: Any, evaluation: dict[str, Any]) -> None:
     """The trained policy beside stand-still, random and scripted, on the same starts."""
     from rich.table import Table
@@ -136,16 +146,31 @@ def _print_quality(console: Any, evaluation: dict[str, Any]) -> None:
     q = evaluation["quality"]
     table = Table(
         title=f"greedy evaluation on {evaluation['episodes']} fixed starts · normalised score "
-        f"{q['normalised_score']:.2f} (0: random, 1: scripted)"
+        f"{q['normalised_score']:.2f} (0: random, 1: scripted)",
+        caption="best: the weights the evaluator scored best on its own starts (the run's "
+        "policy); final: the last weights"
+        if evaluation.get("choice") == "best"
+        else None,
     )
     for col in ("policy", "median return", "within 10 cm", "grips the can"):
         table.add_column(col, justify="right")
+
     table.add_row(
-        "trained",
+        "trained (best on the evaluator's starts)"
+        if evaluation.get("choice") == "best"
+        else "trained",
         f"{q['median_return']:.2f}",
         f"{100 * q['within_10cm']:.0f}%",
         f"{100 * q['success_rate']:.0f}%",
     )
+    if "final" in evaluation:
+        f = evaluation["final"]
+        table.add_row(
+            "trained (final)",
+            f"{f['median_return']:.2f}",
+            f"{100 * f['within_10cm']:.0f}%",
+            f"{100 * f['success_rate']:.0f}%",
+        )
     for name in ("stand_still", "random", "scripted"):
         near = q.get(f"{name}_within_10cm")
         table.add_row(
@@ -216,16 +241,22 @@ def finish_run(
     and the plot."""
     evaluation: dict[str, Any] | None = None
     t0 = time.monotonic()
+    # The run's policy: the weights the evaluator scored best on its own starts, else the last.
+    delivered = result.best_path or result.policy_path
     if settings.cluster.evaluate and evaluate:
-        if result.policy_path is None:
+        if delivered is None:
             console.print("[yellow]no weights were received from the learner: no evaluation[/]")
         else:
             console.print(
-                f"evaluating {settings.learner.architecture} greedily and a random policy..."
+                f"evaluating {settings.learner.architecture} greedily beside stand-still, random "
+                "and the scripted controller..."
             )
-            evaluation = _evaluate(settings, result.policy_path)
+            evaluation = _evaluate(settings, delivered)
+            evaluation["choice"] = "best" if result.best_path else "final"
+            if result.best_path is not None and result.policy_path is not None:
+                evaluation["final"] = _summary_of(settings, result.policy_path)
     eval_s = time.monotonic() - t0
-    episode = _record(settings, result.policy_path, run_dir / "plots", console)
+    episode = _record(settings, delivered, run_dir / "plots", console)
     series = learner_series(result.stats_path)
     plot_path = run_dir / "plots" / "training.png"
     write_plot(plot_path, series, evaluation)
@@ -248,7 +279,8 @@ def finish_run(
         "env_steps": result.env_steps,
         **rates(result.stats_path, learner_steps=result.learner_steps, env_steps=result.env_steps),
         "restarts": {k: v for k, v in result.restarts.items() if v},
-        "policy": str(result.policy_path) if result.policy_path else None,
+        "policy": str(delivered) if delivered else None,
+        "final_policy": str(result.policy_path) if result.policy_path else None,
         "plot": str(plot_path),
         "episode": episode,
         "evaluation": evaluation,

@@ -40,7 +40,7 @@ from app.children import (
 from app.control import ActorControl
 from fusion.config import Settings
 from fusion.keys import Keys
-from fusion.spec import POLICY_FILE
+from fusion.spec import BEST_POLICY_FILE, POLICY_FILE
 
 __all__ = [
     "ClusterStatus",
@@ -96,6 +96,8 @@ class RunResult:
     policy_path: Path | None
     stats_path: Path
     endpoint: str
+    # the weights the evaluator scored best on its own starts (the run's policy), if it ran
+    best_path: Path | None = None
 
 
 class StatsTracker:
@@ -325,7 +327,9 @@ def run_local(
     # The learner keeps its newest published weights there (learner/learner.py, POLICY_FILE).
     policy = run_dir / "checkpoints" / POLICY_FILE
     policy_path = policy if policy.is_file() else None
+    best = run_dir / "checkpoints" / BEST_POLICY_FILE
     return RunResult(
+        best_path=best if best.is_file() else None,
         reason=reason,
         wall_s=time.monotonic() - t0,
         learner_steps=tracker.learner_steps(),

@@ -13,6 +13,7 @@ __all__ = [
     "ACTIONS",
     "ARCHITECTURES",
     "Architecture",
+    "BEST_POLICY_FILE",
     "GRIP",
     "NUM_ACTIONS",
     "NUM_BEAMS",
@@ -37,5 +38,7 @@ Architecture = Literal[
 ]
 ARCHITECTURES: Final[tuple[str, ...]] = get_args(Architecture)
 
-# The newest published weights of a run, in its checkpoint folder (safetensors).
+# The newest published weights of a run, in its checkpoint folder (safetensors), and the weights
+# the evaluator scored best (the run's policy when an evaluator ran).
 POLICY_FILE: Final = "policy.safetensors"
+BEST_POLICY_FILE: Final = "best.safetensors"

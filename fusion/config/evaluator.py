@@ -22,4 +22,10 @@ class EvaluatorConfig(RoleConfig):
         "final evaluation, so a run is never tuned on those).",
     )
     tensorboard_dir: str | None = Field(None, description="TensorBoard folder; None: none.")
+    best_path: str | None = Field(
+        None,
+        description="Keep the weights that scored best here (grips + share within 10 cm on the "
+        "evaluator's starts, then median return): the run's policy, chosen on starts that the "
+        "final evaluation never uses. None: keep nothing.",
+    )
     ident: str = Field("evaluator", description="Id in stats/evaluator/<id>.")
