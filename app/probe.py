@@ -128,6 +128,10 @@ def probe(
         while credit >= k:
             act_and_store(step)
             credit -= k
+        if lc.lr_final is not None:
+            rules.set_learning_rate(optimizer, rules.learning_rate(
+                step - 1, lr=lc.lr, lr_final=lc.lr_final, total_updates=total
+            ))  # fmt: skip
         sampled = storage.gather(sampler.offsets(storage.size, lc.batch_size))
         batch = rules.Batch.from_transitions(sampled, gamma=lc.gamma)
         metrics = rules.dqn_update(online, target, optimizer, batch, dqn_cfg)

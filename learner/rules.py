@@ -329,6 +329,19 @@ def _grad_norm(optimizer: torch.optim.Optimizer) -> torch.Tensor:
     return torch.linalg.vector_norm(norms)
 
 
+def learning_rate(step: int, *, lr: float, lr_final: float | None, total_updates: int) -> float:
+    """The learning rate at update ``step``: ``lr``, or linear from ``lr`` to ``lr_final``."""
+    if lr_final is None:
+        return lr
+    frac = min(1.0, max(0.0, step / max(1, total_updates)))
+    return lr + (lr_final - lr) * frac
+
+
+def set_learning_rate(optimizer: torch.optim.Optimizer, lr: float) -> None:
+    for group in optimizer.param_groups:
+        group["lr"] = lr
+
+
 @torch.no_grad()
 def soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:
     """Polyak step theta_bar <- theta_bar + tau (theta - theta_bar), in place.

@@ -21,6 +21,12 @@ class LearnerConfig(RoleConfig):
     total_updates: int = Field(1_500_000, ge=1, description="Budget in minibatches (paper: 1.5M).")
     batch_size: int = Field(32, ge=1, description="Minibatch size (paper: 32).")
     lr: float = Field(1e-4, gt=0, description="RMSProp learning rate (paper: 1e-4).")
+    lr_final: float | None = Field(
+        None,
+        gt=0,
+        description="Anneal the learning rate linearly from lr to this over total_updates "
+        "(None: a constant lr, as the paper).",
+    )
     gamma: float = Field(0.99, ge=0, le=1, description="Discount factor.")
     huber_delta: float = Field(1.0, gt=0, description="Pseudo-Huber delta.")
     target_update: Literal["soft", "hard"] = Field("soft", description="Slow-moving target kind.")

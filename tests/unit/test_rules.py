@@ -378,3 +378,16 @@ def test_bench_learner_profile_prints_the_aten_table() -> None:
     # the hand-written path's kernels, with 50 updates' worth of calls
     for op in ("aten::convolution_backward", "aten::_fused_adam_", "aten::addmm"):
         assert op in result.stdout, op
+
+
+def test_the_learning_rate_anneals_linearly_to_its_final_value() -> None:
+    from learner.rules import learning_rate, set_learning_rate
+
+    assert learning_rate(500, lr=3e-4, lr_final=None, total_updates=1000) == 3e-4
+    assert learning_rate(0, lr=3e-4, lr_final=1e-4, total_updates=1000) == pytest.approx(3e-4)
+    assert learning_rate(500, lr=3e-4, lr_final=1e-4, total_updates=1000) == pytest.approx(2e-4)
+    assert learning_rate(2000, lr=3e-4, lr_final=1e-4, total_updates=1000) == pytest.approx(1e-4)
+    net = torch.nn.Linear(2, 2)
+    opt = torch.optim.RMSprop(net.parameters(), lr=1.0)
+    set_learning_rate(opt, 0.25)
+    assert [g["lr"] for g in opt.param_groups] == [0.25]
