@@ -391,7 +391,7 @@ def evaluate(
             obs, reward, terminated, truncated, info = env.step(actions)
             live = ~done
             if scripted is not None:
-                for i in np.flatnonzero(live):
+                for i in np.flatnonzero(live).tolist():
                     scripted.done(i, int(actions[i]), bool(info["collision"][i]))
             returns[live] += np.asarray(reward, dtype=np.float64)[live]
             lengths[live] += 1

@@ -172,8 +172,8 @@ class FusedRMSprop(torch.optim.RMSprop):
         c = math.sqrt(1.0 - alpha ** (done + 1))  # Adam's sqrt(bias_correction2) this step
         functional_adam(
             params,
-            grads,  # type: ignore[arg-type]
-            grads,  # type: ignore[arg-type]  # as the first moment (see the module doc)
+            grads,
+            grads,  # as the first moment (see the module doc)
             squares,
             [],
             [state["step"] for state in states],

@@ -113,7 +113,7 @@ class Batch:
 
     def to(self, device: torch.device | str) -> Batch:
         values = {f.name: getattr(self, f.name) for f in fields(self)}
-        return Batch(**{k: None if v is None else v.to(device) for k, v in values.items()})
+        return Batch(**{k: None if v is None else v.to(device) for k, v in values.items()})  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
