@@ -50,6 +50,9 @@ def probe(
 ) -> Iterator[dict[str, Any]]:
     """Train in-process; yield an evaluation record every ``eval_every`` updates (and at the end).
 
+    ``updates`` (default ``learner.total_updates``) may stop the run early; the schedules
+    (epsilon, the learning rate's annealing) are those of the configured run either way.
+
     ``result``, if given, receives the trained network and last record when the loop ends.
     """
     import torch
@@ -129,8 +132,10 @@ def probe(
             act_and_store(step)
             credit -= k
         if lc.lr_final is not None:
+            # the schedule of the configured run (learner.total_updates), even when the probe
+            # stops earlier: a short probe is the start of that run
             rules.set_learning_rate(optimizer, rules.learning_rate(
-                step - 1, lr=lc.lr, lr_final=lc.lr_final, total_updates=total
+                step - 1, lr=lc.lr, lr_final=lc.lr_final, total_updates=lc.total_updates
             ))  # fmt: skip
         sampled = storage.gather(sampler.offsets(storage.size, lc.batch_size))
         batch = rules.Batch.from_transitions(sampled, gamma=lc.gamma)

@@ -24,7 +24,8 @@ PAPER_PRESET: dict[str, dict[str, Any]] = {
 RECIPE: dict[str, dict[str, Any]] = {
     "learner": {
         "gamma": 0.95,  # a horizon of ~20 steps: the distance reward's signal is not drowned
-        "lr": 3e-4,  # RMSProp as Sec. V, 3x the paper's step
+        "lr": 3e-4,  # RMSProp as Sec. V, 3x the paper's step at first,
+        "lr_final": 5e-5,  # annealed linearly over the budget: the greedy policy swings less
     },
     "actor": {
         "n_step": 3,  # 3-step returns, cut at a grip, bootstrapped with gamma^k at the limit
@@ -78,8 +79,8 @@ LOCAL_PRESET: dict[str, dict[str, Any]] = _merge(
 QUALITY_PRESET: dict[str, dict[str, Any]] = _merge(
     LOCAL_PRESET,
     {
-        "learner": {"total_updates": 300_000},
-        "replay": {"capacity": 300_000},
+        "learner": {"total_updates": 150_000},
+        "replay": {"capacity": 200_000},
         "evaluator": {"period_updates": 10_000, "episodes": 100},
         "cluster": {"wall_limit_s": 3_300.0},
     },

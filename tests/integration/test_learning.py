@@ -3,7 +3,8 @@ cannot.
 
 The recipe is the ``local`` preset's (the one ``make run`` trains with), in ``fusion probe``'s
 single process with its exact acting/learning ratio, so the result depends on the code and the
-seed, not on the machine's speed: 10,000 updates of late-acc, about a minute on one core. It is
+seed, not on the machine's speed: the first 10,000 updates of that run's 60,000 (its epsilon
+and learning-rate schedules), about a minute on one core. It is
 judged on 50 fixed starts drawn for this test (not the shipped 100), beside standing still on the
 same starts: the final distance from the can to the grip spot (Fig. 6's measure), the share of
 episodes that end within 10 cm, and grips. Returns are not the criterion at this budget: the
@@ -45,7 +46,7 @@ def test_a_short_training_fetches_the_can_where_standing_still_does_not() -> Non
     still_within = float(np.mean(start_distance <= 0.10))
     # standing still ends where it started (its within-10-cm share is the starts' own); the
     # trained policy ends closer, within 10 cm in a quarter of the episodes at least, and grips
-    # (at this budget, measured: 40% within, 14% grips, median final distance 0.73 m against
+    # (at this budget, measured: 38% within, 32% grips, median final distance 0.80 m against
     # 1.24 m at the start; random actions: about 2% within and 1.5% grips)
     assert final["median_final_distance_m"] < 0.8 * float(np.median(start_distance)), final
     assert final["within_10cm"] >= still_within + 0.25, final
