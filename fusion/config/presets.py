@@ -79,8 +79,8 @@ LOCAL_PRESET: dict[str, dict[str, Any]] = _merge(
 QUALITY_PRESET: dict[str, dict[str, Any]] = _merge(
     LOCAL_PRESET,
     {
-        "learner": {"total_updates": 150_000},
-        "replay": {"capacity": 200_000},
+        "learner": {"total_updates": 300_000},
+        "replay": {"capacity": 300_000},
         "evaluator": {"period_updates": 10_000, "episodes": 100},
         "cluster": {"wall_limit_s": 3_300.0},
     },
