@@ -2,8 +2,9 @@
 
 ``local`` is the embedded default of ``fusion train`` / ``make run``: it must finish, install and
 evaluation included, within 15 minutes on a 2-core machine. ``quality`` is the same recipe with
-the budget to reach the paper's quality (within 10 cm and a grip in at least half the episodes)
-in at most an hour on that machine. ``paper`` is Sec. V exactly. docs/learning.md measures every
+the budget meant to reach the paper's quality (within 10 cm and a grip in at least half the
+episodes) in at most an hour on that machine: measured, 25.5 minutes, 61% within 10 cm and 41%
+grips for the run's policy (65% / 51% for the final weights), docs/learning.md. ``paper`` is Sec. V exactly. docs/learning.md measures every
 choice of the recipe below, one lever at a time, with its learning curve.
 """
 
@@ -75,7 +76,7 @@ LOCAL_PRESET: dict[str, dict[str, Any]] = _merge(
     },
 )
 
-# The quality run: the same recipe, the budget to reach the paper's quality in under an hour.
+# The quality run: the same recipe with a longer budget (docs/learning.md: 25.5 min here).
 QUALITY_PRESET: dict[str, dict[str, Any]] = _merge(
     LOCAL_PRESET,
     {
