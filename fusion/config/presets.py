@@ -4,8 +4,9 @@
 evaluation included, within 15 minutes on a 2-core machine. ``quality`` is the same recipe with
 the budget meant to reach the paper's quality (within 10 cm and a grip in at least half the
 episodes) in at most an hour on that machine: measured, 25.5 minutes, 61% within 10 cm and 41%
-grips for the run's policy (65% / 51% for the final weights), docs/learning.md. ``paper`` is Sec. V exactly. docs/learning.md measures every
-choice of the recipe below, one lever at a time, with its learning curve.
+grips for the run's policy (65% / 51% for the final weights). ``paper`` is Sec. V exactly.
+docs/learning.md measures every choice of the recipe below, one lever at a time, with its
+learning curve.
 """
 
 from __future__ import annotations
