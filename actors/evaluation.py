@@ -39,6 +39,7 @@ __all__ = [
     "EvalResult",
     "draw_configs",
     "evaluate",
+    "normalised_score",
     "quality",
     "references",
     "stand_still_returns",
@@ -476,6 +477,20 @@ def references(
     }
 
 
+def normalised_score(returns: np.ndarray, refs: dict[str, Any]) -> float:
+    """Per start (return - random) / (scripted - random), median over the starts: 0 is the
+    random policy, 1 the scripted controller. A start where scripted is no better than random
+    carries no scale and is left out."""
+    rand, script = refs["random"].returns, refs["scripted"].returns
+    returns = np.asarray(returns, dtype=np.float64)
+    if not (len(rand) == len(script) == len(returns)):
+        raise EvalError("quality: the references were run on other starts (counts differ)")
+    gap = script - rand
+    usable = np.abs(gap) > 1e-9
+    score = (returns[usable] - rand[usable]) / gap[usable]
+    return float(np.median(score)) if score.size else float("nan")
+
+
 def quality(result: EvalResult, refs: dict[str, Any]) -> dict[str, float]:
     """How good a policy is, beside the references on the same starts.
 
@@ -485,19 +500,14 @@ def quality(result: EvalResult, refs: dict[str, Any]) -> dict[str, float]:
     scripted success rates and shares within 10 cm).
     """
     rand, script = refs["random"], refs["scripted"]
-    if not (len(rand.returns) == len(script.returns) == len(result.returns)):
-        raise EvalError("quality: the references were run on other starts (counts differ)")
-    gap = script.returns - rand.returns
-    # a start where the scripted controller is no better than random carries no scale
-    usable = np.abs(gap) > 1e-9
-    score = (result.returns[usable] - rand.returns[usable]) / gap[usable]
+    score = normalised_score(result.returns, refs)
     s = result.summary()
     out = {
         "median_return": s["median_return"],
         "within_10cm": s["within_10cm"],
         "success_rate": s["success_rate"],
         "median_final_distance_m": s["median_final_distance_m"],
-        "normalised_score": float(np.median(score)) if score.size else float("nan"),
+        "normalised_score": score,
         "stand_still_median_return": float(np.median(refs["stand-still"])),
         "stand_still_within_10cm": float(refs.get("stand-still-within", float("nan"))),
         "stand_still_success_rate": 0.0,  # a grip that is never tried never succeeds

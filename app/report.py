@@ -268,7 +268,7 @@ def summary_rows(
 ) -> list[dict[str, Any]]:
     """One row per (model, sensors): the figures of ``EvalResult.summary()``, the normalised
     score against the references, then the scripted and stand-still references themselves."""
-    from actors.evaluation import quality
+    from actors.evaluation import normalised_score, quality
 
     rows = []
     for m, s in _order(evals):
@@ -287,9 +287,7 @@ def summary_rows(
             "iqr_return": float(np.subtract(*np.quantile(still, [0.75, 0.25]))),
             "within_10cm": float(refs.get("stand-still-within", float("nan"))),
             "success_rate": 0.0, "mean_return": float(np.mean(still)),
-            "normalised_score": float(np.median(
-                (still - refs["random"].returns) / (scripted.returns - refs["random"].returns)
-            )),
+            "normalised_score": normalised_score(still, refs),
         })  # fmt: skip
     return rows
 

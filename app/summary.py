@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -21,20 +22,25 @@ from fusion.config import Settings
 __all__ = ["finish_run", "learner_series", "rates", "write_plot"]
 
 
+def _records(stats_path: Path) -> Iterator[Any]:
+    """Every stats record of ``stats.jsonl`` (none if it is missing; unreadable lines skipped)."""
+    if not stats_path.is_file():
+        return
+    for line in stats_path.read_text().splitlines():
+        try:
+            yield json.loads(line)
+        except ValueError:
+            continue
+
+
 def evaluator_series(stats_path: Path) -> dict[str, list[float]]:
     """The learning curve: the evaluator's records (learner step, grips, within 10 cm, ...)."""
     out: dict[str, list[float]] = {
         k: [] for k in ("learner_step", "success_rate", "within_10cm", "median_return",
                         "normalised_score")
     }  # fmt: skip
-    if not stats_path.is_file():
-        return out
     seen: set[int] = set()
-    for line in stats_path.read_text().splitlines():
-        try:
-            rec = json.loads(line)
-        except ValueError:
-            continue
+    for rec in _records(stats_path):
         step = rec.get("evaluator/learner_step")
         if rec.get("role") != "evaluator" or step is None or step in seen:
             continue
@@ -47,13 +53,7 @@ def evaluator_series(stats_path: Path) -> dict[str, list[float]]:
 def learner_series(stats_path: Path) -> dict[str, list[float]]:
     """``time_s``, ``learner_steps``, ``loss``, ``avg_max_q`` of every learner record."""
     out: dict[str, list[float]] = {"time_s": [], "learner_steps": [], "loss": [], "avg_max_q": []}
-    if not stats_path.exists():
-        return out
-    for line in stats_path.read_text().splitlines():
-        try:
-            rec = json.loads(line)
-        except ValueError:
-            continue
+    for rec in _records(stats_path):
         if rec.get("role") != "learner":
             continue
         values = [
@@ -71,15 +71,10 @@ def rates(stats_path: Path, *, learner_steps: int, env_steps: int) -> dict[str, 
     acted (first to last record with a non-zero counter): start-up and evaluation excluded."""
     spans: dict[str, list[float]] = {"learner": [], "actor": []}
     counter = {"learner": "learner/learner_steps", "actor": "actor/env_steps"}
-    if stats_path.exists():
-        for line in stats_path.read_text().splitlines():
-            try:
-                rec = json.loads(line)
-            except ValueError:
-                continue
-            role = rec.get("role")
-            if role in spans and (rec.get(counter[role]) or 0) > 0 and "time_s" in rec:
-                spans[role].append(float(rec["time_s"]))
+    for rec in _records(stats_path):
+        role = rec.get("role")
+        if role in spans and (rec.get(counter[role]) or 0) > 0 and "time_s" in rec:
+            spans[role].append(float(rec["time_s"]))
 
     def per_s(count: int, times: list[float]) -> float | None:
         span = max(times) - min(times) if len(times) > 1 else 0.0
@@ -190,15 +185,19 @@ def _plain(v: Any) -> Any:
 
 
 def write_plot(
-    path: Path, series: dict[str, list[float]], evaluation: dict[str, Any] | None
+    path: Path,
+    series: dict[str, list[float]],
+    evaluation: dict[str, Any] | None,
+    curve: dict[str, list[float]] | None = None,
 ) -> None:
-    """One PNG: avg max Q and loss over learner steps, and the evaluation returns."""
+    """One PNG: avg max Q and loss over learner steps, the evaluation returns, and the
+    evaluator's learning curve (``evaluator_series``) when there is one."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    curve = evaluator_series(path.parent.parent / "stats.jsonl")
+    curve = curve or {"learner_step": []}
     fig, axes = plt.subplots(1, 4, figsize=(20, 4))
     if curve["learner_step"]:
         ax = axes[3]
@@ -259,7 +258,7 @@ def finish_run(
     episode = _record(settings, delivered, run_dir / "plots", console)
     series = learner_series(result.stats_path)
     plot_path = run_dir / "plots" / "training.png"
-    write_plot(plot_path, series, evaluation)
+    write_plot(plot_path, series, evaluation, evaluator_series(result.stats_path))
     summary: dict[str, Any] = {
         "run": settings.zenoh.run,
         "architecture": settings.learner.architecture,
