@@ -182,6 +182,15 @@ def test_new_weights_reach_the_actors(cluster: Cluster) -> None:
 
 
 def test_monitor_once_json_reports_every_role(cluster: Cluster) -> None:
+    # `--once` reports the members alive at that moment: wait until every role has joined
+    # (the learner imports torch and builds its networks after the others are up)
+    roles = ("replay", "learner", "actor", "supervisor")
+
+    def joined() -> bool:
+        snap = cluster.view.snapshot()["roles"]
+        return all(any(m["alive"] and m["stats"] for m in snap.get(r, {}).values()) for r in roles)
+
+    _wait("every role's first stats record", joined, 90)
     res = subprocess.run(
         fusion_cmd(
             "monitor",
@@ -200,7 +209,7 @@ def test_monitor_once_json_reports_every_role(cluster: Cluster) -> None:
     )
     assert res.returncode == 0, res.stderr.decode()
     snap = json.loads(res.stdout)
-    for role in ("replay", "learner", "actor", "supervisor"):
+    for role in roles:
         members = snap["roles"].get(role, {})
         assert any(m["alive"] and m["stats"] for m in members.values()), (role, snap)
 
