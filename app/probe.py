@@ -89,7 +89,7 @@ def probe(
     target = make_q_network(lc.architecture, seed=lc.seed + seed)
     target.load_state_dict(online.state_dict())
     optimizer = make_optimizer(online, lr=lc.lr)
-    dqn_cfg = rules.DQNConfig(gamma=lc.gamma, huber_delta=lc.huber_delta)
+    dqn_cfg = rules.DQNConfig.from_settings(lc)
     storage = Storage(rc.capacity, obs_rows=rc.obs_rows)
     sampler = UniformSampler(rc.seed + seed)
     configs = draw_configs(eval_episodes, eval_seed)

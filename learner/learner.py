@@ -163,7 +163,7 @@ def run_learner(
     if device.type == "cpu":
         torch.set_num_threads(cfg.threads)
     online, target, optimizer, teacher = _build_networks(cfg, device)
-    dqn_cfg = rules.DQNConfig(gamma=cfg.gamma, huber_delta=cfg.huber_delta)
+    dqn_cfg = rules.DQNConfig.from_settings(cfg)
     droppath = DropPath(p=cfg.droppath_p).train()
     ray_dropout = RayDropout(p=cfg.ray_dropout_p).train()
     ckpt_dir = Path(cfg.checkpoint_dir) if cfg.checkpoint_dir else None

@@ -34,6 +34,7 @@ from learner.optimizer import (
 from models import PairPath
 
 if TYPE_CHECKING:
+    from fusion.config.learner import LearnerConfig
     from fusion.wire import Transitions
 
 __all__ = [
@@ -44,6 +45,7 @@ __all__ = [
     "Batch",
     "DQNConfig",
     "FusedRMSprop",
+    "advantage_learning_target",
     "double_dqn_target",
     "dqn_update",
     "hard_update",
@@ -125,12 +127,27 @@ class DQNConfig:
     double: bool = True  # double Q-learning (van Hasselt): online picks a', target values it
     # the gradient norm costs one more pass over all parameters (~0.09 ms of ~4 ms here)
     grad_norm: bool = False
+    # advantage learning (Bellemare et al. 2016): y - alpha (max_b Q'(s, b) - Q'(s, a)); 0: off
+    advantage_alpha: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"DQNConfig.gamma must lie in [0, 1], got {self.gamma}")
         if not self.huber_delta > 0.0:
             raise ValueError(f"DQNConfig.huber_delta must be > 0, got {self.huber_delta}")
+        if not 0.0 <= self.advantage_alpha < 1.0:
+            raise ValueError(
+                f"DQNConfig.advantage_alpha must lie in [0, 1), got {self.advantage_alpha}"
+            )
+
+    @classmethod
+    def from_settings(cls, learner: LearnerConfig) -> DQNConfig:
+        """The rule's constants from the ``[learner]`` settings (the learner and the probe)."""
+        return cls(
+            gamma=learner.gamma,
+            huber_delta=learner.huber_delta,
+            advantage_alpha=learner.advantage_alpha,
+        )
 
 
 def pseudo_huber(error: torch.Tensor, delta: float) -> torch.Tensor:
@@ -168,6 +185,20 @@ def double_dqn_target(
     if discount is not None:
         return reward + discount.to(v_next.dtype) * not_done * v_next
     return reward + gamma * not_done * v_next
+
+
+def advantage_learning_target(
+    y: torch.Tensor, q_target: torch.Tensor, action: torch.Tensor, alpha: float
+) -> torch.Tensor:
+    """Advantage learning's target: y - alpha (max_b Q'(s, b) - Q'(s, a)).
+
+    Bellemare et al., "Increasing the action gap" (AAAI 2016): the operator keeps the optimal
+    policy (the greedy action's target is y itself) and widens the gap between the best action
+    and the others by a factor 1 / (1 - alpha), so that errors in the approximation flip fewer
+    greedy choices. ``q_target`` is the target network's Q(s, .) of the batch's states.
+    """
+    q_taken = q_target.gather(1, action.view(-1, 1)).squeeze(1)
+    return y - alpha * (q_target.max(dim=1).values - q_taken)
 
 
 @torch.no_grad()
@@ -245,14 +276,22 @@ def dqn_update(
     it, :class:`models.networks.PairPath`): ``pair_forward`` gives Q(s), Q(s') and a tape,
     dLoss/dQ(s) is written down by hand (:func:`pseudo_huber_td`), and ``pair_backward`` puts
     dLoss/dparameters into ``.grad``. It equals the plain autograd step (tested, all seven).
-    ``batch.discount``, if set, replaces ``cfg.gamma`` per sample.
+    ``batch.discount``, if set, replaces ``cfg.gamma`` per sample. With
+    ``cfg.advantage_alpha`` the target is :func:`advantage_learning_target` of it (the target
+    network then runs on s and s' in one pass).
     """
     cfg = cfg or DQNConfig()
     q, q_next_online, tape = online.pair_forward(
         batch.scans, batch.present, batch.next_scans, batch.next_present
     )
     with torch.no_grad():
-        q_next_target = target(batch.next_scans, batch.next_present)
+        if cfg.advantage_alpha:
+            q_target_now, q_next_target = target(
+                torch.cat((batch.scans, batch.next_scans)),
+                torch.cat((batch.present, batch.next_present)),
+            ).split(len(batch))
+        else:
+            q_next_target = target(batch.next_scans, batch.next_present)
         y = double_dqn_target(
             q_next_online,
             q_next_target,
@@ -262,6 +301,8 @@ def dqn_update(
             double=cfg.double,
             discount=batch.discount,
         )
+        if cfg.advantage_alpha:
+            y = advantage_learning_target(y, q_target_now, batch.action, cfg.advantage_alpha)
     loss, q_taken, td, grad_q = pseudo_huber_td(q, batch.action, y, cfg.huber_delta)
     with torch.no_grad():
         # the metrics are of the batch before the step; computed here, next to the loss's

@@ -29,6 +29,14 @@ class LearnerConfig(RoleConfig):
     )
     gamma: float = Field(0.99, ge=0, le=1, description="Discount factor.")
     huber_delta: float = Field(1.0, gt=0, description="Pseudo-Huber delta.")
+    advantage_alpha: float = Field(
+        0.0,
+        ge=0,
+        lt=1,
+        description="Advantage learning (Bellemare et al. 2016): the target less alpha times "
+        "the target network's action gap at s; it keeps the optimal policy and widens the gap "
+        "between the best action and the rest. 0: Eq. 2 as the paper.",
+    )
     target_update: Literal["soft", "hard"] = Field("soft", description="Slow-moving target kind.")
     target_tau: float = Field(0.005, gt=0, le=1, description="Soft target update rate per update.")
     target_period_updates: int = Field(2_000, ge=1, description="Hard target copy period.")

@@ -15,6 +15,7 @@ from learner.bench import synthetic_batch
 from learner.rules import (
     Batch,
     DQNConfig,
+    advantage_learning_target,
     double_dqn_target,
     dqn_update,
     hard_update,
@@ -150,6 +151,33 @@ def test_per_sample_discount_replaces_gamma() -> None:
     assert batch.to("cpu").discount is not None
     batch.discount = None
     assert batch.to("cpu").discount is None
+
+
+def test_advantage_learning_target_by_hand() -> None:
+    y = torch.tensor([1.0, 2.0, -0.5])
+    q_target = torch.tensor([[0.5, 0.2, 0.0], [0.1, 0.4, 0.3], [-1.0, -3.0, -2.0]])
+    action = torch.tensor([1, 1, 2])
+    got = advantage_learning_target(y, q_target, action, 0.5)
+    # the taken action's gap to the best: 0.3, 0 (it is the best), 1.0
+    torch.testing.assert_close(got, torch.tensor([1.0 - 0.15, 2.0, -0.5 - 0.5]))
+    torch.testing.assert_close(advantage_learning_target(y, q_target, action, 0.0), y)
+
+
+def test_dqn_update_with_advantage_learning_uses_the_targets_gap_at_s() -> None:
+    online = TableQ([[1.0, 2.0], [3.0, 0.0], [0.0, 4.0]])
+    target = TableQ([[0.5, 1.5], [10.0, 20.0], [-2.0, 6.0]])
+    sgd = torch.optim.SGD(online.parameters(), lr=0.0)
+    # s=0 a=0 (target's gap at s: 1.5 - 0.5 = 1); s=2 a=1 (the target's best: gap 0);
+    # s=1 a=0 (gap 10)
+    batch = _batch([0, 2, 1], [0, 1, 0], [1.0, 0.0, 2.0], [1, 2, 2], [False, True, False])
+    plain = dqn_update(online, target, sgd, batch, DQNConfig(gamma=0.5))["avg_target"]
+    # online picks a' = 0 on s'=1 (target 10), s'=2 is terminal, a' = 1 on s'=2 (target 6)
+    y = [1.0 + 0.5 * 10, 0.0, 2.0 + 0.5 * 6]
+    assert plain == pytest.approx(sum(y) / 3)
+    al = dqn_update(online, target, sgd, batch, DQNConfig(gamma=0.5, advantage_alpha=0.25))
+    assert al["avg_target"] == pytest.approx((y[0] - 0.25 * 1 + y[1] + y[2] - 0.25 * 10) / 3)
+    with pytest.raises(ValueError, match="advantage_alpha"):
+        DQNConfig(advantage_alpha=1.0)
 
 
 def test_dqn_update_learns_a_fixed_batch() -> None:
