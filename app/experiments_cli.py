@@ -284,6 +284,8 @@ def refine_command(
             "architecture": "late-acc",
             "greedy_epsilon": epsilon,
             "num_envs": envs,
+            # the pool is the teacher's own experience (Sec. V-C), no scripted episodes
+            "guided_episode_p": 0.0,
         },
         "replay": {"capacity": samples, "min_size_to_sample": min_size},
         "cluster": {
