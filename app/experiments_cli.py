@@ -197,15 +197,29 @@ def report_command(
         "docs"
     ),
     name: Annotated[str, typer.Option("--name", help="File name of the page.")] = "results.md",
+    export_from: Annotated[
+        Path | None,
+        typer.Option(
+            "--export-from",
+            help="First copy every finished run under this folder (full run folders) into "
+            "--runs, keeping only its summary, config and scalars (small, to commit).",
+        ),
+    ] = None,
     json_out: JsonOpt = False,
 ) -> None:
     """Draw Figures 3-6 and write the results table and the claims check as markdown."""
     from actors.evaluation import EvalError
-    from app.report import write_report
+    from app.report import export_run, write_report
 
     if not evals.is_dir():
         typer.echo(f"error: --evals {evals} is not a folder", err=True)
         raise typer.Exit(2)
+    if export_from is not None:
+        if runs is None or not export_from.is_dir():
+            typer.echo("error: --export-from needs a folder of runs and --runs", err=True)
+            raise typer.Exit(2)
+        for run in sorted(p for p in export_from.iterdir() if (p / "summary.json").is_file()):
+            typer.echo(f"exported {export_run(run, runs)}", err=True)
     try:
         written = write_report(evals, runs, out, name=name)
     except EvalError as exc:

@@ -30,6 +30,7 @@ __all__ = [
     "MODEL_ORDER",
     "Curve",
     "check_claims",
+    "export_run",
     "load_curves",
     "load_evals",
     "markdown_table",
@@ -41,12 +42,16 @@ __all__ = [
 MODEL_ORDER = (*ARCHITECTURES, "random")
 FIGURES = {
     "fig3": "fig3_avg_max_q.png",
+    "curves": "training_curves.png",
     "fig4": "fig4_returns_box.png",
     "fig5": "fig5_droppath.png",
     "fig6": "fig6_final_distance_cdf.png",
 }
 _STEP_KEYS = ("learner_steps", "learner/learner_steps", "learner_step", "step")
 _Q_KEYS = ("avg_max_q", "learner/avg_max_q")
+
+# The hand-written discussion beside the page: the report links it and never writes it.
+DISCUSSION = "results_discussion.md"
 
 Key = tuple[str, str]  # (model, sensors)
 DP_ROBOT: Key = ("acc-dp", "robot")
@@ -180,6 +185,97 @@ def _jsonl_curve(run: Path) -> tuple[np.ndarray, np.ndarray]:
                 steps.append(float(step))
                 values.append(float(q))
     return np.asarray(steps, dtype=np.float64), np.asarray(values, dtype=np.float64)
+
+
+# What an exported run keeps of its stats: the learner's Fig. 3 series and the evaluator's curve.
+_EXPORTED = {
+    "learner": ("learner/learner_steps", "learner/avg_max_q", "learner/loss", "learner/lr"),
+    "evaluator": (
+        "evaluator/learner_step",
+        "evaluator/success_rate",
+        "evaluator/within_10cm",
+        "evaluator/median_return",
+        "evaluator/normalised_score",
+        "evaluator/best_learner_step",
+    ),
+}
+
+
+def export_run(run: str | Path, dest_root: str | Path) -> Path:
+    """Copy what the report needs of a run folder into ``dest_root/<run name>/``: small enough
+    to commit, so that `fusion report --runs dest_root` rebuilds the training table and Fig. 3
+    from the repository alone.
+
+    Kept: ``summary.json`` and ``config.toml`` as they are, and ``scalars.jsonl``: the stats
+    records of the learner (step, avg max Q, loss, learning rate) and of the evaluator (its
+    learning curve), each with only those fields and only when they changed. Checkpoints,
+    replay snapshots, logs and TensorBoard files stay behind.
+    """
+    from fusion.fileio import atomic_write_text
+
+    src = Path(run)
+    if not (src / "summary.json").is_file():
+        raise FileNotFoundError(f"{src}: no summary.json (not a finished `fusion train` run)")
+    dest = Path(dest_root) / src.name
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in ("summary.json", "config.toml"):
+        if (src / name).is_file():
+            atomic_write_text(dest / name, (src / name).read_text())
+    lines: list[str] = []
+    last: dict[str, tuple[Any, ...]] = {}
+    stats = src / "stats.jsonl"
+    for line in stats.read_text().splitlines() if stats.is_file() else []:
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # a line cut by a crash
+        fields_ = _EXPORTED.get(rec.get("role")) if isinstance(rec, dict) else None
+        if not fields_ or fields_[0] not in rec:
+            continue
+        kept = {
+            k: round(v, 6) if isinstance(v, float) else v for k, v in rec.items() if k in fields_
+        }
+        key = tuple(kept.values())
+        if last.get(rec["role"]) == key:
+            continue  # the same figures republished each stats period
+        last[rec["role"]] = key
+        lines.append(json.dumps({"role": rec["role"], **kept}))
+    atomic_write_text(dest / "scalars.jsonl", "\n".join(lines) + ("\n" if lines else ""))
+    return dest
+
+
+def load_eval_curves(runs_dir: str | Path) -> dict[str, dict[str, np.ndarray]]:
+    """The evaluator's learning curve of every DQN run under ``runs_dir``: per run label,
+    ``step``, ``success_rate`` and ``within_10cm`` on the evaluator's own starts."""
+    root = Path(runs_dir)
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for run in sorted(p for p in root.iterdir() if p.is_dir()) if root.is_dir() else []:
+        label, mode = _run_identity(run)
+        if mode != "dqn":
+            continue
+        rows: dict[int, tuple[float, float]] = {}
+        for path in sorted(run.glob("*.jsonl")):
+            for line in path.read_text().splitlines():
+                try:
+                    rec = json.loads(line)
+                except json.JSONDecodeError:
+                    continue
+                if not isinstance(rec, dict) or "evaluator/success_rate" not in rec:
+                    continue
+                step = rec.get("evaluator/learner_step")
+                if isinstance(step, int | float):
+                    rows[int(step)] = (
+                        float(rec["evaluator/success_rate"]),
+                        float(rec.get("evaluator/within_10cm", np.nan)),
+                    )
+        if rows:
+            steps = np.array(sorted(rows))
+            out[label] = {
+                "step": steps,
+                "success_rate": np.array([rows[k][0] for k in steps]),
+                "within_10cm": np.array([rows[k][1] for k in steps]),
+            }
+    return out
 
 
 # The paper's budgets (Sec. V): 1.5M minibatches of DQN training, 1M of refinement.
@@ -441,6 +537,24 @@ def fig3_avg_max_q(curves: list[Curve], path: Path) -> None:
     fig.savefig(path)
 
 
+def fig_training_curves(curves: dict[str, dict[str, np.ndarray]], path: Path) -> None:
+    """Grips and the share within 10 cm on the evaluator's starts over training, per run."""
+    fig = _figure(9.0, 3.8)
+    axes = fig.subplots(1, 2, sharey=True)
+    for label in sorted(curves, key=lambda k: _curve_rank(k)):
+        c = curves[label]
+        for ax, key in zip(axes, ("success_rate", "within_10cm"), strict=True):
+            ax.plot(c["step"], 100 * c[key], lw=1.2, marker=".", label=label)
+    for ax, title in zip(axes, ("grips (success rate)", "within 10 cm"), strict=True):
+        ax.set_title(title)
+        ax.set_xlabel("learner steps")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("% of the evaluator's starts")
+    axes[1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
 def _boxes(keys: list[Key], evals: dict[Key, EvalResult], path: Path, title: str) -> None:
     fig = _figure(max(5.0, 1.0 + 0.9 * len(keys)), 4.2)
     ax = fig.add_subplot()
@@ -520,6 +634,9 @@ def write_report(
     if curves:
         fig3_avg_max_q(curves, figdir / FIGURES["fig3"])
         written["fig3"] = str(figdir / FIGURES["fig3"])
+    if runs_dir is not None and (eval_curves := load_eval_curves(runs_dir)):
+        fig_training_curves(eval_curves, figdir / FIGURES["curves"])
+        written["curves"] = str(figdir / FIGURES["curves"])
     if evals:
         for fig, fn in (
             ("fig4", fig4_returns),
@@ -531,7 +648,8 @@ def write_report(
     rows = summary_rows(evals, reference_results(evals))
     claims = check_claims(evals)
     runs = load_runs(runs_dir)
-    page = _page(rows, claims, evals, curves, written, runs)
+    discussion = out / DISCUSSION if (out / DISCUSSION).is_file() else None
+    page = _page(rows, claims, evals, curves, written, runs, discussion)
     (out / name).write_text(page)
     summary = {
         "rows": rows,
@@ -555,6 +673,7 @@ def _page(
     curves: list[Curve],
     written: dict[str, str],
     runs: list[dict[str, Any]],
+    discussion: Path | None = None,
 ) -> str:
     parts = [
         "# Results (generated by `fusion report`)",
@@ -567,6 +686,15 @@ def _page(
         " / (scripted - random), median over the starts: 0 is random actions, 1 the scripted"
         " controller.",
         "",
+        *(
+            [
+                f"What these numbers mean, how they compare with the paper and what is doubtful:"
+                f" [{discussion.name}]({discussion.name}) (hand-written, not regenerated).",
+                "",
+            ]
+            if discussion is not None
+            else []
+        ),
         "## Table",
         "",
         markdown_table(rows) if rows else "_No evaluation records found._",
@@ -587,6 +715,8 @@ def _page(
     captions = {
         "fig3": "Fig. 3: average max Q per minibatch during training"
         + (f" ({', '.join(c.label for c in curves)})" if curves else ""),
+        "curves": "Learning curves: grips and share within 10 cm on the evaluator's starts "
+        "(not the table's) during training",
         "fig4": "Fig. 4: box plots of the returns per model (all sensors) and random",
         "fig5": "Fig. 5: late-acc and acc-dp, all sensors and robot only, beside single and random",
         "fig6": "Fig. 6: cumulative distribution of the final distance can to grip spot",

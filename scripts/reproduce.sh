@@ -1,16 +1,18 @@
 #!/usr/bin/env bash
 # Reproduce the experiments of the paper's Sec. V on this machine, resumably:
-#   1. train the six DQN architectures of Table I with one budget (`fusion train`),
+#   1. train the six DQN architectures of Table I (`fusion train`, the recipe of
+#      docs/learning.md), late-acc with the quality preset as the delivered model and teacher,
 #   2. refine acc-dp from the trained late-acc (Eq. 3, `fusion refine`),
 #   3. evaluate every model on every sensor set, and the random baseline (`fusion eval`),
-#   4. draw the figures and write the results page (`fusion report`).
+#   4. export each run's summary and scalars to results/runs/ (small, committed), then draw
+#      the figures and write the results page from results/ alone (`fusion report`).
 #
 # Every step skips what already exists (results/<model>.safetensors, results/evals/*.json), and
 # a stopped training run resumes from its checkpoint (--resume), so the script can be stopped
 # and started again at any point without losing a run. Settings come from the environment:
 #
-#   UPDATES=10000 ACTORS=2 ENVS=8 scripts/reproduce.sh        # the default budget
-#   ARCHS="single late-acc" UPDATES=5000 scripts/reproduce.sh  # a subset
+#   scripts/reproduce.sh                                      # the recipe's budgets
+#   ARCHS="single late-acc" UPDATES=20000 scripts/reproduce.sh  # a subset, another budget
 #
 # The paper trained 1.5M minibatches of 32 per model (Sec. V) and refined for 1M more on 5M
 # teacher samples; docs/experiments.md says which budget fits this machine.
@@ -18,16 +20,18 @@ set -euo pipefail
 
 cd "$(dirname "$0")/.."
 
-UPDATES=${UPDATES:-10000}                     # minibatches per DQN run (paper: 1,500,000)
-REFINE_UPDATES=${REFINE_UPDATES:-$((UPDATES / 2))}  # refinement minibatches (paper: 1,000,000)
+UPDATES=${UPDATES:-}                          # minibatches per DQN run; empty: the preset's
+REFINE_UPDATES=${REFINE_UPDATES:-30000}       # refinement minibatches (paper: 1,000,000)
 REFINE_SAMPLES=${REFINE_SAMPLES:-100000}      # teacher experience pool (paper: 5,000,000)
-ACTORS=${ACTORS:-2}                           # actor processes per run
-ENVS=${ENVS:-8}                               # arenas per actor
+ACTORS=${ACTORS:-}                            # actor processes per run; empty: the preset's
+ENVS=${ENVS:-}                                # arenas per actor; empty: the preset's
 WALL=${WALL:-86400}                           # per-run wall limit, s (the budget should end it)
 PRESET=${PRESET:-local}                       # base settings of fusion train / refine
-# Sec. V anneals epsilon 1 -> 0.1 exponentially; over a short budget the e-folding must shrink
-# with it (the local preset's 4,000 for its 20,000 updates): UPDATES / 5 reaches 0.1 at ~44%.
-export FUSION_ACTOR__EPSILON_DECAY_UPDATES=${EPSILON_DECAY_UPDATES:-$((UPDATES / 5))}
+LATE_ACC_PRESET=${LATE_ACC_PRESET:-quality}   # the delivered late-acc (and acc-dp's teacher)
+# Optional override of the recipe's exploration schedule (e-folding in learner updates).
+if [[ -n "${EPSILON_DECAY_UPDATES:-}" ]]; then
+    export FUSION_ACTOR__EPSILON_DECAY_UPDATES=$EPSILON_DECAY_UPDATES
+fi
 ARCHS=${ARCHS:-"single early-small early-large late-concat late-conv late-acc"}
 SENSOR_SETS=${SENSOR_SETS:-"all robot robot+corner1 robot+corner2"}
 RESULTS=${RESULTS:-results}
@@ -39,6 +43,11 @@ fi
 PY=${PY:-.venv/bin/python}
 [[ -x "$PY" ]] || PY=python3
 
+# Options passed only where set, so that the preset decides otherwise.
+opts=()
+[[ -n "$UPDATES" ]] && opts+=(--updates "$UPDATES")
+[[ -n "$ACTORS" ]] && opts+=(--actors "$ACTORS")
+[[ -n "$ENVS" ]] && opts+=(--envs "$ENVS")
 mkdir -p "$RESULTS/evals" "$RUNS"
 log() { printf '[reproduce %s] %s\n' "$(date -u +%H:%M:%S)" "$*" >&2; }
 
@@ -64,10 +73,11 @@ EOF
 for arch in $ARCHS; do
     dest="$RESULTS/$arch.safetensors"
     if [[ -f "$dest" ]]; then log "$arch: $dest exists, skipped"; continue; fi
-    log "$arch: training $UPDATES updates"
-    "$FUSION" train --preset "$PRESET" --run "repro-$arch" --runs-dir "$RUNS" --resume \
-        --architecture "$arch" --updates "$UPDATES" --actors "$ACTORS" --envs "$ENVS" \
-        --wall-limit "$WALL" --no-eval
+    preset=$PRESET
+    [[ "$arch" == late-acc ]] && preset=$LATE_ACC_PRESET
+    log "$arch: training, preset $preset ${UPDATES:+$UPDATES updates}"
+    "$FUSION" train --preset "$preset" --run "repro-$arch" --runs-dir "$RUNS" --resume \
+        --architecture "$arch" ${opts[@]+"${opts[@]}"} --wall-limit "$WALL"
     collect "$RUNS/repro-$arch" "$dest"
 done
 
@@ -78,8 +88,8 @@ elif [[ -f "$RESULTS/late-acc.safetensors" ]]; then
     log "acc-dp: refining $REFINE_UPDATES updates on $REFINE_SAMPLES teacher samples"
     "$FUSION" refine --preset "$PRESET" --teacher "$RESULTS/late-acc.safetensors" \
         --out "$RESULTS/acc-dp.safetensors" --run repro-acc-dp --runs-dir "$RUNS" --resume \
-        --updates "$REFINE_UPDATES" --samples "$REFINE_SAMPLES" --actors "$ACTORS" \
-        --envs "$ENVS" --wall-limit "$WALL" --no-eval
+        --updates "$REFINE_UPDATES" --samples "$REFINE_SAMPLES" \
+        ${ACTORS:+--actors "$ACTORS"} ${ENVS:+--envs "$ENVS"} --wall-limit "$WALL" --no-eval
 else
     log "acc-dp: no $RESULTS/late-acc.safetensors to refine from, skipped"
 fi
@@ -97,5 +107,7 @@ for model in $ARCHS acc-dp; do
 done
 
 # 4. Figures 3-6, the table and the claims check.
-"$FUSION" report --evals "$RESULTS/evals" --runs "$RUNS" --out "$DOCS"
+# The runs' summaries and scalars go to $RESULTS/runs (committed): the page rebuilds from them.
+"$FUSION" report --evals "$RESULTS/evals" --runs "$RESULTS/runs" --export-from "$RUNS" \
+    --out "$DOCS"
 log "done: $DOCS/results.md"

@@ -71,6 +71,11 @@ def runs_dir(tmp_path: Path) -> Path:
     }
     (jl / "summary.json").write_text(json.dumps(summary))
     lines = [json.dumps({"learner_steps": s, "learner/avg_max_q": 0.01 * s}) for s in range(50)]
+    lines += [
+        json.dumps({"role": "evaluator", "evaluator/learner_step": step,
+                    "evaluator/success_rate": rate, "evaluator/within_10cm": 2 * rate})
+        for step, rate in ((10_000, 0.1), (20_000, 0.3), (30_000, 0.25))
+    ]  # fmt: skip
     (jl / "metrics.jsonl").write_text("\n".join(lines) + '\n{"learner_st')
     # A run that logged TensorBoard scalars.
     from tensorboard.compat.proto import event_pb2, summary_pb2
@@ -192,7 +197,14 @@ def test_report_cli(evals_dir: Path, runs_dir: Path, tmp_path: Path) -> None:
     args = ["report", "--evals", str(evals_dir), "--runs", str(runs_dir), "--out", str(out)]
     res = CliRunner().invoke(app, [*args, "--json"])
     assert res.exit_code == 0, res.output
-    assert len(json.loads(res.stdout)["figures"]) == 4
+    assert len(json.loads(res.stdout)["figures"]) == 5
+    exported = tmp_path / "exported"
+    args = ["report", "--evals", str(evals_dir), "--runs", str(exported), "--out", str(out)]
+    res = CliRunner().invoke(app, [*args, "--export-from", str(runs_dir)])
+    assert res.exit_code == 0, res.output
+    # the runs with a summary.json are exported, and the page's training table reads them
+    assert sorted(p.name for p in exported.iterdir()) == ["repro-single"]
+    assert "| repro-single | single | 30,000 |" in (out / "results.md").read_text()
     missing = CliRunner().invoke(app, ["report", "--evals", str(tmp_path / "none")])
     assert missing.exit_code == 2 and "is not a folder" in missing.output
 
@@ -218,3 +230,59 @@ def test_the_table_shows_the_references_on_the_shipped_starts(tmp_path: Path) ->
     # records of other starts get no references (their scale would be another one)
     other = evaluate("random", configs=configs[::-1].copy(), seed=4)
     assert reference_results({("random", "all"): other}) is None
+
+
+def test_the_evaluators_learning_curves_per_dqn_run(runs_dir: Path) -> None:
+    curves = report.load_eval_curves(runs_dir)
+    assert set(curves) == {"single"}  # the only run that logged evaluator records
+    assert curves["single"]["step"].tolist() == [10_000, 20_000, 30_000]
+    assert curves["single"]["success_rate"].tolist() == [0.1, 0.3, 0.25]
+    assert curves["single"]["within_10cm"].tolist() == [0.2, 0.6, 0.5]
+
+
+def test_export_run_keeps_what_the_report_needs_and_nothing_else(tmp_path: Path) -> None:
+    run = tmp_path / "runs" / "repro-late-acc"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "policy.safetensors").write_bytes(b"weights")
+    summary = {"architecture": "late-acc", "learner_steps": 20, "env_steps": 160,
+               "ended_by": "budget", "train_wall_s": 1.5}  # fmt: skip
+    (run / "summary.json").write_text(json.dumps(summary))
+    (run / "config.toml").write_text('[learner]\narchitecture = "late-acc"\n')
+    records = [{"role": "supervisor", "supervisor/uptime_s": 1.0}]
+    for step in (1, 10, 10, 20):  # the step-10 record is republished unchanged
+        records.append({"role": "learner", "learner/learner_steps": step,
+                        "learner/avg_max_q": step / 3, "learner/updates_per_s": 9.0})  # fmt: skip
+    records.append({"role": "evaluator", "evaluator/learner_step": 10,
+                    "evaluator/success_rate": 0.5, "evaluator/episodes": 50})  # fmt: skip
+    (run / "stats.jsonl").write_text("\n".join(json.dumps(r) for r in records) + '\n{"role": "lear')
+    dest = report.export_run(run, tmp_path / "results" / "runs")
+    assert dest == tmp_path / "results" / "runs" / "repro-late-acc"
+    assert sorted(p.name for p in dest.iterdir()) == [
+        "config.toml",
+        "scalars.jsonl",
+        "summary.json",
+    ]
+    kept = [json.loads(line) for line in (dest / "scalars.jsonl").read_text().splitlines()]
+    assert [r.get("learner/learner_steps") for r in kept] == [1, 10, 20, None]
+    assert kept[1] == {"role": "learner", "learner/learner_steps": 10,
+                       "learner/avg_max_q": round(10 / 3, 6)}  # fmt: skip
+    assert kept[3] == {"role": "evaluator", "evaluator/learner_step": 10,
+                       "evaluator/success_rate": 0.5}  # fmt: skip
+    # the report reads the export as it reads the run
+    assert report.load_runs(dest.parent) == report.load_runs(run.parent)
+    (exported,) = report.load_curves(dest.parent)
+    assert exported.label == "late-acc" and exported.steps.tolist() == [1, 10, 20]
+    with pytest.raises(FileNotFoundError, match="summary.json"):
+        report.export_run(tmp_path / "runs", tmp_path / "elsewhere")
+
+
+def test_the_page_links_the_hand_written_discussion_and_leaves_it_alone(
+    evals_dir: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "docs"
+    report.write_report(evals_dir, None, out)
+    assert report.DISCUSSION not in (out / "results.md").read_text()
+    (out / report.DISCUSSION).write_text("# Discussion\nby hand\n")
+    report.write_report(evals_dir, None, out)
+    assert f"]({report.DISCUSSION})" in (out / "results.md").read_text()
+    assert (out / report.DISCUSSION).read_text() == "# Discussion\nby hand\n"
