@@ -29,27 +29,50 @@ def test_make_vec_gives_a_vector_arena() -> None:
     env.close()
 
 
+def _scans_at(robot: np.ndarray, can: np.ndarray) -> np.ndarray:
+    """What the three lidars read at these poses (no faults): the observation they must give."""
+    from actors.arena.vector_backend import VectorBackend
+
+    return world.ranges_to_readings(VectorBackend().scan(robot, can))
+
+
 def test_steps_match_the_single_env() -> None:
-    """K arenas placed like K single envs give the same scans, rewards and flags, step by step."""
+    """K arenas placed like K single envs give the same scans, rewards and flags, step by step,
+    across episode ends: ``final_obs`` is the single env's last observation and ``obs`` the
+    first one of the episode that starts where the vector env reset to."""
     k = 6
+    cfg = ArenaConfig(max_episode_steps=7)  # 30 steps: every arena ends at least four times
     rng = np.random.default_rng(1)
-    singles = [SearchPickEnv(backend="vector") for _ in range(k)]
+    singles = [SearchPickEnv(backend="vector", config=cfg) for _ in range(k)]
     starts = [e.reset(seed=i)[1] for i, e in enumerate(singles)]
-    vec = VectorArena(k, seed=0)
-    vec.reset(options={"robot": [s["robot"] for s in starts], "can": [s["can"] for s in starts]})
-    for _ in range(30):
+    robot = np.array([s["robot"] for s in starts])
+    can = np.array([s["can"] for s in starts])
+    can[0] = world.grip_spots(robot[:1])[0]  # arena 0 grips the can at its first step
+    singles[0].reset(options={"robot": robot[0], "can": can[0]})
+    vec = VectorArena(k, config=cfg, seed=0)
+    vec.reset(options={"robot": robot, "can": can})
+    ends = {"terminated": 0, "truncated": 0}
+    for step in range(30):
         actions = rng.integers(0, world.NUM_ACTIONS, k)
+        if step == 0:
+            actions[0] = world.GRIP
         obs, reward, terminated, truncated, info = vec.step(actions)
+        robot_now, can_now = vec.poses()  # after the autoreset
         for i, e in enumerate(singles):
             o, r, te, tr, inf = e.step(int(actions[i]))
-            if te or tr:
-                e.reset(options={"robot": tuple(info["robot"][i]), "can": tuple(info["can"][i])})
-                np.testing.assert_array_equal(info["final_obs"]["scans"][i], o["scans"])
-                continue
-            np.testing.assert_array_equal(obs["scans"][i], o["scans"])
             assert reward[i] == pytest.approx(r) and terminated[i] == te and truncated[i] == tr
             assert info["collision"][i] == inf["collision"]
-            np.testing.assert_allclose(info["robot"][i], inf["robot"])
+            np.testing.assert_allclose(info["robot"][i], inf["robot"])  # the step's outcome
+            if te or tr:
+                ends["terminated" if te else "truncated"] += 1
+                assert info["_final_obs"][i]
+                np.testing.assert_array_equal(info["final_obs"]["scans"][i], o["scans"])
+                np.testing.assert_array_equal(info["final_obs"]["present"][i], o["present"])
+                o, _ = e.reset(options={"robot": robot_now[i], "can": can_now[i]})
+            else:
+                assert "_final_obs" not in info or not info["_final_obs"][i]
+            np.testing.assert_array_equal(obs["scans"][i], o["scans"])
+    assert ends["terminated"] >= 1 and ends["truncated"] >= 3 * k
 
 
 def test_same_step_autoreset() -> None:
@@ -63,8 +86,13 @@ def test_same_step_autoreset() -> None:
     assert info["_final_obs"].all()
     assert info["final_obs"]["scans"].shape == (4, 3, 128)
     assert info["elapsed_steps"].tolist() == [3, 3, 3, 3]
-    # obs already is the first observation of the next episode; final_obs the last of the old.
-    assert not np.array_equal(obs["scans"], info["final_obs"]["scans"])
+    # final_obs is what the lidars read at the poses the episode ended in (info["robot"] and
+    # info["can"] describe the step, before the reset); obs what they read at the new starts.
+    np.testing.assert_array_equal(info["final_obs"]["scans"], _scans_at(info["robot"], info["can"]))
+    assert info["final_obs"]["present"].all()
+    robot, can = env.poses()
+    assert not np.allclose(robot, info["robot"])  # the arenas did reset
+    np.testing.assert_array_equal(obs["scans"], _scans_at(robot, can))
     _, _, _, _, info = env.step(np.full(4, world.GRIP))
     assert info["elapsed_steps"].tolist() == [1, 1, 1, 1]
 
