@@ -54,13 +54,10 @@ def test_bench_env_json_is_one_object() -> None:
 
 @pytest.mark.integration
 def test_render_greedy_on_a_weights_file(tmp_path: Path) -> None:
-    models = pytest.importorskip("models")
-    from models import weights
+    from models import make_q_network, weights
 
     path = tmp_path / "w.safetensors"
-    weights.save(
-        path, models.make_q_network("single"), architecture="single", version=3, learner_step=0
-    )
+    weights.save(path, make_q_network("single"), architecture="single", version=3, learner_step=0)
     result = CliRunner().invoke(
         app,
         ["render", "--out", str(tmp_path / "r"), "--weights", str(path)],

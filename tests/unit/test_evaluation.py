@@ -12,10 +12,10 @@ from typing import Any
 
 import numpy as np
 import pytest
+import torch
 
 from actors import evaluation as ev
-
-torch = pytest.importorskip("torch")
+from models import make_q_network
 
 
 class FakeVectorArena:
@@ -242,12 +242,9 @@ def one_thread() -> Any:
 
 def test_real_arena_greedy_network_matches_single_env_rollouts(one_thread: None) -> None:
     """Batched evaluation equals stepping each configuration alone in the single env."""
-    models = pytest.importorskip("models")
-    if not hasattr(models, "make_q_network"):
-        pytest.skip("models.make_q_network has not landed")
     from actors.arena import SearchPickEnv
 
-    net = models.make_q_network("late-acc", seed=0).eval()
+    net = make_q_network("late-acc", seed=0).eval()
     configs = ev.load_configs()[:4]
     batched = ev.evaluate(net, configs=configs, sensors="robot+corner2")
     again = ev.evaluate(net, configs=configs, sensors="robot+corner2")

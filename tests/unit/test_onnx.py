@@ -5,13 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import onnxruntime as ort
 import pytest
 import torch
 
 from models import ARCHITECTURES, make_q_network
 from models.export import export_onnx
-
-ort = pytest.importorskip("onnxruntime")
 
 
 def _session(data: bytes) -> object:

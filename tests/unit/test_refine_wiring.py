@@ -9,13 +9,10 @@ the loss is positive; the teacher never changes.
 from __future__ import annotations
 
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-try:
-    from learner.rules import Batch, make_optimizer, refine_update
-    from models import DropPath, RayDropout, make_q_network
-except ImportError as exc:  # the models and rules land separately
-    pytest.skip(f"models / learner.rules not available: {exc}", allow_module_level=True)
+from learner.rules import Batch, make_optimizer, refine_update
+from models import DropPath, RayDropout, make_q_network
 
 
 def _batch(n: int = 64, seed: int = 0) -> Batch:
