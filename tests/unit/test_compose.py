@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 import zenoh
 
 from app.compose import ComposeError, compose_scale_command, find_compose, run_compose_scale
@@ -23,13 +24,22 @@ COMPOSE_FILE = REPO / "docker-compose.yml"
 PASSWORDS = {password_env(role): f"{role}-pw-0123456789" for role in ROLE_USERS}
 
 
+def _compose_cli() -> list[str]:
+    """The compose CLI the project runs (app.compose.find_compose): the Docker plugin
+    (`docker compose`, v2) where it answers, else Debian's `docker-compose` (v1.29). Only a
+    machine with neither skips (docs/developers.md, "Skips")."""
+    try:
+        return find_compose()
+    except ComposeError as exc:
+        pytest.skip(f"no compose CLI: {exc}")
+
+
 def _compose_config(env: dict[str, str], tmp_path: Path) -> subprocess.CompletedProcess[str]:
-    if shutil.which("docker-compose") is None:
-        pytest.skip("docker-compose is not installed (apt-get install docker-compose)")
+    cli = _compose_cli()
     empty = tmp_path / "empty.env"  # a developer's .env must not fill in what the test omits
     empty.write_text("")
     return subprocess.run(
-        ["docker-compose", "-f", str(COMPOSE_FILE), "--env-file", str(empty), "config", "-q"],
+        [*cli, "-f", str(COMPOSE_FILE), "--env-file", str(empty), "config", "-q"],
         env={"PATH": os.environ["PATH"], **env},
         capture_output=True,
         text=True,
@@ -51,7 +61,6 @@ def test_compose_config_fails_naming_a_missing_credential(tmp_path: Path, role: 
 
 
 def _services() -> dict[str, Any]:
-    yaml = pytest.importorskip("yaml")
     return yaml.safe_load(COMPOSE_FILE.read_text())["services"]
 
 
