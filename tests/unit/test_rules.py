@@ -273,6 +273,39 @@ def test_soft_and_hard_update() -> None:
         soft_update(target, online, 0.0)
 
 
+def test_soft_update_of_packed_networks_moves_every_parameter_the_network_uses() -> None:
+    """The learner's case: make_optimizer packs the online network into one flat buffer, and
+    soft_update packs the target on first use and takes one lerp_ over the two buffers."""
+    from learner.optimizer import packed
+
+    online = make_q_network("late-acc", seed=0)
+    target = make_q_network("late-acc", seed=1)
+    make_optimizer(online)
+    assert packed(online) is not None and packed(target) is None
+    online_before = copy.deepcopy(online.state_dict())
+    expected = copy.deepcopy(target.state_dict())
+    scans = torch.rand(4, 3, 128) * 3.0
+    present = torch.ones(4, 3, dtype=torch.bool)
+    buffers = []
+    for tau in (0.25, 0.5):
+        soft_update(target, online, tau)
+        buffers.append(packed(target))
+        assert buffers[-1] is not None  # the flat path ran: the target is packed now
+        for name, value in online.state_dict().items():
+            expected[name] = torch.lerp(expected[name], value, tau)
+        got = target.state_dict()
+        for name in expected:
+            torch.testing.assert_close(got[name], expected[name], rtol=0, atol=1e-7)
+        # what the target computes is what its weights say (the parameters view the buffer)
+        reference = make_q_network("late-acc", seed=2)
+        reference.load_state_dict(expected)
+        with torch.no_grad():
+            torch.testing.assert_close(target(scans, present), reference(scans, present))
+    assert buffers[0] is buffers[1]  # the second update reused the buffer
+    for name, value in online.state_dict().items():
+        assert torch.equal(value, online_before[name])  # the online network is not touched
+
+
 def test_make_optimizer_is_rmsprop_lr_1e4() -> None:
     from learner.optimizer import FusedRMSprop
     from learner.rules import RMSPROP_ALPHA, RMSPROP_EPS
