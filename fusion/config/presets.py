@@ -28,6 +28,9 @@ RECIPE: dict[str, dict[str, Any]] = {
         "gamma": 0.95,  # a horizon of ~20 steps: the distance reward's signal is not drowned
         "lr": 3e-4,  # RMSProp as Sec. V, 3x the paper's step at first,
         "lr_final": 5e-5,  # annealed linearly over the budget: the greedy policy swings less
+        # advantage learning: the target less 0.9 x the target net's action gap at s; the
+        # optimal policy is the same, the gap between gripping and hovering 10x wider
+        "advantage_alpha": 0.9,
     },
     "actor": {
         "n_step": 3,  # 3-step returns, cut at a grip, bootstrapped with gamma^k at the limit
@@ -77,11 +80,11 @@ LOCAL_PRESET: dict[str, dict[str, Any]] = _merge(
     },
 )
 
-# The quality run: the same recipe with a longer budget (docs/learning.md: 25.5 min here).
+# The quality run: the same recipe with 2.5x the budget (docs/learning.md measures it).
 QUALITY_PRESET: dict[str, dict[str, Any]] = _merge(
     LOCAL_PRESET,
     {
-        "learner": {"total_updates": 300_000},
+        "learner": {"total_updates": 150_000},
         "replay": {"capacity": 300_000},
         "evaluator": {"period_updates": 10_000, "episodes": 100},
         "cluster": {"wall_limit_s": 3_300.0},
