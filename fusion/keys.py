@@ -52,6 +52,11 @@ class Keys:
         return f"{self.prefix}/replay/info"
 
     @property
+    def replay_priorities(self) -> str:
+        """Learner -> prioritized replay: new |TD| of sampled transitions (KIND_PRIORITIES)."""
+        return f"{self.prefix}/replay/priorities"
+
+    @property
     def weights(self) -> str:
         return f"{self.prefix}/weights"
 

@@ -5,6 +5,15 @@ batch as raw bytes, always in the same order. The same layout carries experience
 (``KIND_EXPERIENCE``) and sampled batches from the replay (``KIND_SAMPLE``). Ranges are uint16
 millimetres (a URG-04LX reads 20-5600 mm; 0 means no echo).
 
+A sample reply of a prioritized replay sets the header flag :data:`FLAG_SAMPLE_INFO` and appends,
+per transition, ``sample_index`` (u64: the transition's insert index in the replay) and
+``sample_weight`` (f32: its importance-sampling weight). A uniform replay's replies are unchanged
+(flags 0), so the schema version stays 2; a decoder from before the flag rejects a prioritized
+reply as ``bad_flags``. The learner answers with a ``KIND_PRIORITIES`` message
+(:func:`encode_priorities`, :func:`decode_priorities`): the same header, then the learner's step
+and budget (the replay anneals beta on them) and, per sampled transition, its insert index and
+new |TD|.
+
 :func:`decode` validates everything (magic, schema version, kind, sizes, shapes, action range,
 finite rewards, 0/1 flags, range limits) before it returns, and raises :class:`WireError`
 with a short machine-readable ``reason`` that services count rejects under. Nothing here ever
@@ -25,7 +34,10 @@ MAGIC = b"FUSN"
 SCHEMA_VERSION = 2
 KIND_EXPERIENCE = 1
 KIND_SAMPLE = 2
-KINDS = (KIND_EXPERIENCE, KIND_SAMPLE)
+KINDS = (KIND_EXPERIENCE, KIND_SAMPLE)  # the kinds that carry a Transitions batch
+KIND_PRIORITIES = 3  # learner -> replay: new |TD| of sampled transitions (replay/priorities)
+# Header flag of a KIND_SAMPLE message: sample_index and sample_weight follow the 12 fields.
+FLAG_SAMPLE_INFO = 0x01
 
 MAX_RANGE_MM = 5600
 MAX_SENDER_BYTES = 128
@@ -53,6 +65,13 @@ _FIELDS: tuple[tuple[str, np.dtype, str], ...] = (
     ("bootstrap_steps", np.dtype("u1"), ""),
 )
 _BOOL_FIELDS = ("present", "next_present", "terminated", "truncated")
+# After the fields when FLAG_SAMPLE_INFO is set (prioritized replay, Schaul et al. 2016).
+_SAMPLE_INFO: tuple[tuple[str, np.dtype], ...] = (
+    ("sample_index", np.dtype("<u8")),
+    ("sample_weight", np.dtype("<f4")),
+)
+# A priorities message's body: learner step and budget, then (index, td_abs) per transition.
+_PROGRESS = struct.Struct("<QQ")
 
 
 class WireError(ValueError):
@@ -86,6 +105,10 @@ class Transitions:
     episode_id: np.ndarray  # (N,) uint64
     episode_step: np.ndarray  # (N,) uint16
     bootstrap_steps: np.ndarray  # (N,) uint8, k >= 1: s' is k env steps after s
+    # Prioritized replay only (None otherwise): the insert index that names the transition in
+    # the replay, and its importance-sampling weight in (0, 1].
+    sample_index: np.ndarray | None = None  # (N,) uint64
+    sample_weight: np.ndarray | None = None  # (N,) float32
     _len: int = field(init=False, repr=False, default=0)
 
     def __post_init__(self) -> None:
@@ -106,12 +129,37 @@ class Transitions:
 
     @classmethod
     def concat(cls, parts: list[Transitions]) -> Transitions:
-        return cls(
-            **{name: np.concatenate([getattr(p, name) for p in parts]) for name, _, _ in _FIELDS}
-        )
+        arrays = {name: np.concatenate([getattr(p, name) for p in parts]) for name in _ALL}
+        for name, _ in _SAMPLE_INFO:
+            got = [getattr(p, name) for p in parts]
+            if all(a is not None for a in got):
+                arrays[name] = np.concatenate(got)
+        return cls(**arrays)
 
     def select(self, index: np.ndarray | slice) -> Transitions:
-        return Transitions(**{name: getattr(self, name)[index] for name, _, _ in _FIELDS})
+        arrays = {name: getattr(self, name)[index] for name in _ALL}
+        for name, _ in _SAMPLE_INFO:
+            if (a := getattr(self, name)) is not None:
+                arrays[name] = a[index]
+        return Transitions(**arrays)
+
+
+_ALL = tuple(name for name, _, _ in _FIELDS)
+
+
+@dataclass(frozen=True)
+class Priorities:
+    """New priorities for sampled transitions (learner -> replay, ``replay/priorities``).
+
+    ``index`` names each transition as the sample reply did (its insert index); ``td_abs`` is
+    its new |TD| (the replay turns it into (|TD| + eps)^alpha). ``learner_step`` of
+    ``total_updates`` is the learner's progress, on which the replay anneals beta.
+    """
+
+    index: np.ndarray  # (N,) uint64
+    td_abs: np.ndarray  # (N,) float32, finite and >= 0
+    learner_step: int
+    total_updates: int
 
 
 @dataclass(frozen=True)
@@ -144,36 +192,73 @@ def mm_to_scans(scans_mm: np.ndarray) -> np.ndarray:
 
 
 def message_bytes(
-    count: int, *, sender: str, sensors: int = NUM_SENSORS, beams: int = NUM_BEAMS
+    count: int,
+    *,
+    sender: str,
+    sensors: int = NUM_SENSORS,
+    beams: int = NUM_BEAMS,
+    sample_info: bool = False,
 ) -> int:
     per = sum(
         dt.itemsize * int(np.prod(_dims(d, sensors, beams), dtype=np.int64)) for _, dt, d in _FIELDS
     )
+    if sample_info:
+        per += sum(dt.itemsize for _, dt in _SAMPLE_INFO)
     return HEADER_BYTES + len(sender.encode()) + per * count
+
+
+def _sender_bytes(sender: str) -> bytes:
+    sender_b = sender.encode("utf-8")
+    if len(sender_b) > MAX_SENDER_BYTES:
+        raise ValueError(f"sender id longer than {MAX_SENDER_BYTES} bytes: {sender!r}")
+    return sender_b
 
 
 def encode(batch: Transitions, *, kind: int, sender: str, seq: int) -> bytes:
     """Serialise ``batch``; the inverse of :func:`decode`."""
     if kind not in KINDS:
         raise ValueError(f"unknown message kind {kind}")
-    sender_b = sender.encode("utf-8")
-    if len(sender_b) > MAX_SENDER_BYTES:
-        raise ValueError(f"sender id longer than {MAX_SENDER_BYTES} bytes: {sender!r}")
+    sender_b = _sender_bytes(sender)
     n = len(batch)
     sensors, beams = (
         batch.scans_mm.shape[1:] if batch.scans_mm.ndim == 3 else (NUM_SENSORS, NUM_BEAMS)
     )
+    info = [getattr(batch, name) is not None for name, _ in _SAMPLE_INFO]
+    if any(info) and not (all(info) and kind == KIND_SAMPLE):
+        raise ValueError("sample_index and sample_weight go together, on sample replies only")
+    flags = FLAG_SAMPLE_INFO if all(info) else 0
     parts = [
-        _HEADER.pack(MAGIC, SCHEMA_VERSION, kind, 0, sensors, beams, n, seq, len(sender_b)),
+        _HEADER.pack(MAGIC, SCHEMA_VERSION, kind, flags, sensors, beams, n, seq, len(sender_b)),
         sender_b,
     ]
-    for name, dtype, dims in _FIELDS:
+    columns = [(name, dtype, _dims(dims, sensors, beams)) for name, dtype, dims in _FIELDS]
+    if flags:
+        columns += [(name, dtype, ()) for name, dtype in _SAMPLE_INFO]
+    for name, dtype, dims_ in columns:
         arr = np.ascontiguousarray(getattr(batch, name), dtype=dtype)
-        expected = (n, *_dims(dims, sensors, beams))
+        expected = (n, *dims_)
         if arr.shape != expected:
             raise ValueError(f"field {name} has shape {arr.shape}, expected {expected}")
         parts.append(arr.tobytes())
     return b"".join(parts)
+
+
+def encode_priorities(p: Priorities, *, sender: str, seq: int) -> bytes:
+    """Serialise ``p`` (kind ``KIND_PRIORITIES``, sensors and beams 0); the inverse of
+    :func:`decode_priorities`."""
+    sender_b = _sender_bytes(sender)
+    index = np.ascontiguousarray(p.index, dtype="<u8")
+    td_abs = np.ascontiguousarray(p.td_abs, dtype="<f4")
+    n = index.shape[0]
+    if index.shape != (n,) or td_abs.shape != (n,):
+        raise ValueError(f"index {index.shape} and td_abs {td_abs.shape} must be (N,) alike")
+    return b"".join((
+        _HEADER.pack(MAGIC, SCHEMA_VERSION, KIND_PRIORITIES, 0, 0, 0, n, seq, len(sender_b)),
+        sender_b,
+        _PROGRESS.pack(p.learner_step, p.total_updates),
+        index.tobytes(),
+        td_abs.tobytes(),
+    ))  # fmt: skip
 
 
 def decode(
@@ -185,6 +270,65 @@ def decode(
 ) -> tuple[Header, Transitions]:
     """Parse and validate a message. Raises :class:`WireError` naming the reason."""
     buf = memoryview(data).cast("B") if not isinstance(data, bytes) else data
+    kind, flags, s, b, count, seq, sender, offset = _header(buf)
+    if kind not in KINDS or (expect_kind is not None and kind != expect_kind):
+        raise WireError("bad_kind", f"message kind {kind}, expected {expect_kind or KINDS}")
+    if flags & ~FLAG_SAMPLE_INFO or (flags and kind != KIND_SAMPLE):
+        raise WireError("bad_flags", f"header flags {flags:#x} on a message of kind {kind}")
+    if (s, b) != (sensors, beams):
+        raise WireError("bad_shape", f"{s} sensors x {b} beams, expected {sensors} x {beams}")
+    _check_count(count)
+    info = bool(flags & FLAG_SAMPLE_INFO)
+    expected = message_bytes(count, sender=sender, sensors=s, beams=b, sample_info=info)
+    if len(buf) != expected:
+        raise WireError("bad_size", f"{len(buf)} bytes, header implies {expected}")
+    arrays: dict[str, np.ndarray] = {}
+    columns = [(name, dtype, (count, *_dims(dims, s, b))) for name, dtype, dims in _FIELDS]
+    if info:
+        columns += [(name, dtype, (count,)) for name, dtype in _SAMPLE_INFO]
+    for name, dtype, shape in columns:
+        n_items = int(np.prod(shape))
+        arr = np.frombuffer(buf, dtype=dtype, count=n_items, offset=offset).reshape(shape)
+        offset += n_items * dtype.itemsize
+        arrays[name] = arr
+    _validate(arrays)
+    for name in _BOOL_FIELDS:
+        arrays[name] = arrays[name].view(np.bool_)
+    return Header(kind, sender, seq, count, s, b), Transitions(**arrays)
+
+
+def decode_priorities(data: bytes | bytearray | memoryview) -> tuple[Header, Priorities]:
+    """Parse and validate a ``KIND_PRIORITIES`` message; :class:`WireError` names the reason.
+
+    Reasons beyond the header's: ``bad_progress`` (a budget of 0 updates) and ``bad_priority``
+    (a |TD| that is negative, NaN or infinite).
+    """
+    buf = memoryview(data).cast("B") if not isinstance(data, bytes) else data
+    kind, flags, s, b, count, seq, sender, offset = _header(buf)
+    if kind != KIND_PRIORITIES:
+        raise WireError("bad_kind", f"message kind {kind}, expected {KIND_PRIORITIES}")
+    if flags != 0:
+        raise WireError("bad_flags", f"header flags {flags:#x}, expected 0")
+    if (s, b) != (0, 0):
+        raise WireError("bad_shape", f"{s} sensors x {b} beams, expected 0 x 0")
+    _check_count(count)
+    expected = offset + _PROGRESS.size + count * (8 + 4)
+    if len(buf) != expected:
+        raise WireError("bad_size", f"{len(buf)} bytes, header implies {expected}")
+    learner_step, total_updates = _PROGRESS.unpack_from(buf, offset)
+    offset += _PROGRESS.size
+    if total_updates < 1:
+        raise WireError("bad_progress", f"total_updates {total_updates} < 1")
+    index = np.frombuffer(buf, dtype="<u8", count=count, offset=offset)
+    td_abs = np.frombuffer(buf, dtype="<f4", count=count, offset=offset + 8 * count)
+    if not np.isfinite(td_abs).all() or td_abs.min() < 0:
+        raise WireError("bad_priority", "a |TD| is negative, NaN or infinite")
+    header = Header(kind, sender, seq, count, s, b)
+    return header, Priorities(index, td_abs, int(learner_step), int(total_updates))
+
+
+def _header(buf: bytes | memoryview) -> tuple[int, int, int, int, int, int, str, int]:
+    """The checks every kind shares; (kind, flags, sensors, beams, count, seq, sender, offset)."""
     if len(buf) < HEADER_BYTES:
         raise WireError(
             "truncated", f"{len(buf)} bytes is shorter than the {HEADER_BYTES}-byte header"
@@ -196,36 +340,20 @@ def decode(
         raise WireError(
             "bad_version", f"schema version {version}, this build speaks {SCHEMA_VERSION}"
         )
-    if kind not in KINDS or (expect_kind is not None and kind != expect_kind):
-        raise WireError("bad_kind", f"message kind {kind}, expected {expect_kind or KINDS}")
-    if flags != 0:
-        raise WireError("bad_flags", f"header flags {flags:#x}, expected 0")
-    if (s, b) != (sensors, beams):
-        raise WireError("bad_shape", f"{s} sensors x {b} beams, expected {sensors} x {beams}")
-    if count == 0 or count > MAX_COUNT:
-        raise WireError("bad_count", f"count {count} outside 1..{MAX_COUNT}")
     if sender_len > MAX_SENDER_BYTES:
         raise WireError("bad_sender", f"sender id of {sender_len} bytes")
-    offset = HEADER_BYTES
     try:
-        sender = bytes(buf[offset : offset + sender_len]).decode("utf-8")
+        sender = bytes(buf[HEADER_BYTES : HEADER_BYTES + sender_len]).decode("utf-8")
     except UnicodeDecodeError as exc:
         raise WireError("bad_sender", "sender id is not UTF-8") from exc
-    offset += sender_len
-    expected = message_bytes(count, sender="x" * sender_len, sensors=s, beams=b)
-    if len(buf) != expected:
-        raise WireError("bad_size", f"{len(buf)} bytes, header implies {expected}")
-    arrays: dict[str, np.ndarray] = {}
-    for name, dtype, dims in _FIELDS:
-        shape = (count, *_dims(dims, s, b))
-        n_items = int(np.prod(shape))
-        arr = np.frombuffer(buf, dtype=dtype, count=n_items, offset=offset).reshape(shape)
-        offset += n_items * dtype.itemsize
-        arrays[name] = arr
-    _validate(arrays)
-    for name in _BOOL_FIELDS:
-        arrays[name] = arrays[name].view(np.bool_)
-    return Header(kind, sender, seq, count, s, b), Transitions(**arrays)
+    if len(sender.encode()) != sender_len:
+        raise WireError("bad_size", f"{len(buf)} bytes, cut inside the sender id")
+    return kind, flags, s, b, count, seq, sender, HEADER_BYTES + sender_len
+
+
+def _check_count(count: int) -> None:
+    if count == 0 or count > MAX_COUNT:
+        raise WireError("bad_count", f"count {count} outside 1..{MAX_COUNT}")
 
 
 def _validate(a: dict[str, np.ndarray]) -> None:
@@ -244,6 +372,8 @@ def _validate(a: dict[str, np.ndarray]) -> None:
         )
     if not np.isfinite(a["reward"]).all():
         raise WireError("bad_reward", "reward is NaN or infinite")
+    if (w := a.get("sample_weight")) is not None and not ((w > 0) & (w <= 1)).all():
+        raise WireError("bad_weight", "an importance-sampling weight outside (0, 1]")
     for name in ("scans_mm", "next_scans_mm"):
         if a[name].max(initial=0) > MAX_RANGE_MM:
             raise WireError(

@@ -122,3 +122,106 @@ def test_fuzz_single_byte_flips_either_decode_or_raise_wire_error(pos: int, valu
     else:
         assert int(out.action.max()) < wire.NUM_ACTIONS
         assert np.isfinite(out.reward).all()
+
+
+# ---- prioritized replay: sample info on replies, priorities back ---------------------------
+def _with_sample_info(n: int) -> Transitions:
+    b = random_batch(n, seed=5)
+    b.sample_index = np.arange(n, dtype=np.uint64) + 2**40
+    b.sample_weight = np.linspace(0.1, 1.0, n, dtype=np.float32)
+    return b
+
+
+def test_a_prioritized_sample_reply_round_trips_its_index_and_weight() -> None:
+    batch = _with_sample_info(9)
+    data = encode(batch, kind=KIND_SAMPLE, sender="replay", seq=4)
+    assert data[7] == wire.FLAG_SAMPLE_INFO  # the flags byte: magic 4, version 2, kind 1
+    assert len(data) == wire.message_bytes(9, sender="replay", sample_info=True)
+    assert len(data) == wire.message_bytes(9, sender="replay") + 9 * 12
+    _, out = decode(data, expect_kind=KIND_SAMPLE)
+    assert out.sample_index is not None and out.sample_weight is not None
+    np.testing.assert_array_equal(out.sample_index, batch.sample_index)
+    np.testing.assert_array_equal(out.sample_weight, batch.sample_weight)
+    part = out.select(slice(3, 6))  # the client cuts replies into minibatches
+    assert part.sample_index is not None and part.sample_index.tolist() == [
+        2**40 + k for k in (3, 4, 5)
+    ]
+    both = Transitions.concat([part, part])
+    assert both.sample_weight is not None and len(both.sample_weight) == 6
+    # a uniform reply is what it always was: flags 0, no extra bytes, no sample info
+    plain = encode(random_batch(9, seed=5), kind=KIND_SAMPLE, sender="replay", seq=4)
+    assert len(plain) == wire.message_bytes(9, sender="replay")
+    assert decode(plain)[1].sample_index is None
+
+
+def test_sample_info_is_refused_where_it_does_not_belong() -> None:
+    with pytest.raises(ValueError, match="sample replies only"):
+        encode(_with_sample_info(2), kind=KIND_EXPERIENCE, sender="a", seq=0)
+    half = random_batch(2)
+    half.sample_weight = np.ones(2, np.float32)
+    with pytest.raises(ValueError, match="go together"):
+        encode(half, kind=KIND_SAMPLE, sender="a", seq=0)
+    # the flag on an experience message, and a weight outside (0, 1]
+    data = bytearray(encode(random_batch(2), kind=KIND_EXPERIENCE, sender="a", seq=0))
+    data[7] = wire.FLAG_SAMPLE_INFO
+    with pytest.raises(WireError) as info:
+        decode(bytes(data) + b"\0" * 24)
+    assert info.value.reason == "bad_flags"
+    bad = _with_sample_info(2)
+    bad.sample_weight[1] = 1.5  # type: ignore[index]
+    with pytest.raises(WireError) as info:
+        decode(encode(bad, kind=KIND_SAMPLE, sender="r", seq=0))
+    assert info.value.reason == "bad_weight"
+
+
+def test_priorities_round_trip() -> None:
+    p = wire.Priorities(
+        np.array([7, 2**40, 3], dtype=np.uint64), np.array([0.5, 0.0, 12.0], np.float32), 42, 1000
+    )
+    data = wire.encode_priorities(p, sender="learner", seq=9)
+    header, out = wire.decode_priorities(data)
+    assert (header.kind, header.sender, header.seq, header.count) == (3, "learner", 9, 3)
+    assert (out.learner_step, out.total_updates) == (42, 1000)
+    np.testing.assert_array_equal(out.index, p.index)
+    np.testing.assert_array_equal(out.td_abs, p.td_abs)
+    assert len(data) == wire.HEADER_BYTES + len("learner") + 16 + 3 * 12
+
+
+def _priorities(td: float = 1.0, total: int = 10) -> bytes:
+    p = wire.Priorities(np.arange(4, dtype=np.uint64), np.full(4, td, np.float32), 1, total)
+    return wire.encode_priorities(p, sender="learner", seq=0)
+
+
+@pytest.mark.parametrize(
+    ("data", "reason"),
+    [
+        (b"FUSN", "truncated"),
+        (_priorities()[:-1], "bad_size"),
+        (_priorities() + b"\0", "bad_size"),
+        (_priorities(td=np.nan), "bad_priority"),
+        (_priorities(td=-1.0), "bad_priority"),
+        (_priorities(td=np.inf), "bad_priority"),
+        (_priorities(total=0), "bad_progress"),
+        (encode(random_batch(2), kind=KIND_SAMPLE, sender="r", seq=0), "bad_kind"),
+    ],
+)
+def test_malformed_priorities_name_their_reason(data: bytes, reason: str) -> None:
+    with pytest.raises(WireError) as info:
+        wire.decode_priorities(data)
+    assert info.value.reason == reason
+    # and the other way round: a priorities message is no Transitions batch
+    with pytest.raises(WireError, match="bad_kind"):
+        decode(_priorities())
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 120), st.integers(0, 255))
+def test_fuzz_priorities_byte_flips_decode_or_raise_wire_error(pos: int, value: int) -> None:
+    data = bytearray(_priorities())
+    data[pos % len(data)] = value
+    try:
+        _, out = wire.decode_priorities(bytes(data))
+    except WireError as exc:
+        assert exc.reason
+    else:
+        assert np.isfinite(out.td_abs).all() and out.td_abs.min() >= 0 and out.total_updates >= 1
