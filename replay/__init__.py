@@ -1,9 +1,10 @@
 """The replay service and its client library (issue 4; docs/replay.md).
 
 Public names: the client side that actors and the learner import (:class:`Inserter`,
-:class:`Sampler`, :func:`info` and their timeouts) and the service entry point :func:`serve`.
-The pure parts (:class:`Storage`, :class:`UniformSampler`, :class:`RateLimiter`) are importable
-for tests and tools. Imports are lazy so ``import replay`` pulls in neither zenoh nor numpy.
+:class:`Sampler`, :class:`PrioritySender`, :func:`info` and their timeouts) and the service entry
+point :func:`serve`. The pure parts (:class:`Storage`, :class:`UniformSampler`,
+:class:`PrioritizedSampler`, :class:`SumTree`, :class:`RateLimiter`) are importable for tests and
+tools. Imports are lazy so ``import replay`` pulls in neither zenoh nor numpy.
 """
 
 from __future__ import annotations
@@ -15,10 +16,13 @@ __all__ = [
     "BackPressureTimeout",
     "InfoTimeout",
     "Inserter",
+    "PrioritizedSampler",
+    "PrioritySender",
     "RateLimiter",
     "SampleTimeout",
     "Sampler",
     "Storage",
+    "SumTree",
     "UniformSampler",
     "info",
     "serve",
@@ -30,10 +34,13 @@ _WHERE = {
     "Inserter": "replay.client",
     "SampleTimeout": "replay.client",
     "Sampler": "replay.client",
+    "PrioritySender": "replay.client",
     "info": "replay.client",
     "serve": "replay.service",
     "Storage": "replay.storage",
     "UniformSampler": "replay.sampling",
+    "PrioritizedSampler": "replay.sampling",
+    "SumTree": "replay.sumtree",
     "RateLimiter": "replay.sampling",
 }
 

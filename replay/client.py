@@ -1,4 +1,5 @@
-"""What actors and the learner import: :class:`Inserter`, :class:`Sampler` and :func:`info`.
+"""What actors and the learner import: :class:`Inserter`, :class:`Sampler`,
+:class:`PrioritySender` and :func:`info`.
 
 Neither side grows without bound when the other is slow or gone: the inserter's queue holds at
 most ``queue_size`` messages and then pushes back (:class:`BackPressureTimeout`); the sampler
@@ -17,10 +18,20 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from fusion.keys import Keys
-from fusion.wire import KIND_EXPERIENCE, KIND_SAMPLE, Transitions, WireError, decode, encode
+from fusion.wire import (
+    KIND_EXPERIENCE,
+    KIND_SAMPLE,
+    Priorities,
+    Transitions,
+    WireError,
+    decode,
+    encode,
+    encode_priorities,
+)
 
 
 class BackPressureTimeout(TimeoutError):
@@ -289,6 +300,43 @@ class Sampler:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class PrioritySender:
+    """Sends new |TD| of sampled transitions to a prioritized replay on ``replay/priorities``.
+
+    Put with congestion control DROP: the learner is the bottleneck and must never wait on the
+    replay. A message lost on the way leaves those transitions at their old priority until they
+    are drawn again; the replay counts the gaps in ``seq`` (``replay/priority_messages_lost``).
+    """
+
+    def __init__(self, session: zenoh.Session, keys: Keys, *, sender: str) -> None:
+        self.sender = sender
+        self._publisher = session.declare_publisher(
+            keys.replay_priorities, congestion_control=zenoh.CongestionControl.DROP
+        )
+        self.sent_messages = 0
+        self.put_errors = 0
+
+    def send(
+        self, index: np.ndarray, td_abs: np.ndarray, *, learner_step: int, total_updates: int
+    ) -> None:
+        """One message: the ``index`` of each sampled transition (as the reply named it), its
+        new ``td_abs``, and the learner's progress (the replay anneals beta on it)."""
+        payload = encode_priorities(
+            Priorities(index, td_abs, learner_step, total_updates),
+            sender=self.sender,
+            seq=self.sent_messages,
+        )
+        try:
+            self._publisher.put(payload)
+        except zenoh.ZError:
+            self.put_errors += 1
+            return
+        self.sent_messages += 1
+
+    def close(self) -> None:
+        self._publisher.undeclare()
 
 
 def info(session: zenoh.Session, keys: Keys, *, timeout_s: float = 2.0) -> dict[str, Any]:

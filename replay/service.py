@@ -16,6 +16,9 @@ Threads, and why:
   ``"<reason>: <detail>"`` with reason ``not_ready``, ``rate_limited``, ``bad_parameters`` or
   ``busy``.
 * ``replay/info`` is answered in its callback (a JSON dict, the same keys as the stats record).
+* with ``sampling = "prioritized"`` only: the ``replay/priorities`` subscriber copies each
+  learner message into a bounded queue without waiting (a full queue drops it, counted: the
+  learner must never be slowed by the replay), and the main loop applies them between ingests.
 """
 
 from __future__ import annotations
@@ -36,10 +39,20 @@ from fusion.keys import Keys
 from fusion.lifecycle import stop_on_signals
 from fusion.session import open_session
 from fusion.stats import Announcer, resident_memory_bytes
-from fusion.wire import KIND_EXPERIENCE, KIND_SAMPLE, WireError, decode, encode
+from fusion.wire import (
+    KIND_EXPERIENCE,
+    KIND_SAMPLE,
+    WireError,
+    decode,
+    decode_priorities,
+    encode,
+)
 from replay.sampling import Admission
 from replay.snapshot import restore_latest, write_snapshot
 from replay.table import Table
+
+# Priority messages held before they are applied (each is ~6 KB: 8 updates x 32 draws).
+PRIORITY_QUEUE_MESSAGES = 64
 
 
 def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
@@ -59,6 +72,7 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
 
     inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=cfg.ingest_queue_messages)
     queries: queue.Queue[zenoh.Query] = queue.Queue(maxsize=64)
+    updates: queue.Queue[bytes] = queue.Queue(maxsize=PRIORITY_QUEUE_MESSAGES)
     rates = _Rates()
 
     with open_session(settings.zenoh) as session:
@@ -73,6 +87,11 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
             keys.replay_info,
             lambda q: _answer_info(q, keys, _record(table, cfg, rates, status, inbox)),
         )
+        prioritized = None
+        if table.priorities is not None:
+            prioritized = session.declare_subscriber(
+                keys.replay_priorities, lambda s: _offer(updates, s.payload.to_bytes(), status)
+            )
         worker = threading.Thread(
             target=_sample_worker,
             args=(table, cfg, keys, queries, stop),
@@ -83,12 +102,14 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
         announcer = Announcer(session, keys, role="replay", ident=cfg.ident)
         print(
             f"replay {cfg.ident}: run {keys.run}, capacity {cfg.capacity}, "
-            f"size {table.storage.size}, min_size_to_sample {cfg.min_size_to_sample}",
+            f"size {table.storage.size}, min_size_to_sample {cfg.min_size_to_sample}, "
+            f"sampling {cfg.sampling}",
             flush=True,
         )
         try:
             while not stop.is_set():
                 _drain(inbox, table, keys, timeout_s=0.05)
+                _apply_priorities(updates, table)
                 if announcer.due(cfg.stats_period_s):
                     malloc.trim()
                     announcer.publish(_record(table, cfg, rates, status, inbox, advance=True))
@@ -99,6 +120,8 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
         finally:
             stop.set()
             subscriber.undeclare()
+            if prioritized is not None:
+                prioritized.undeclare()
             while _drain(inbox, table, keys, timeout_s=0.0):  # what was received is kept
                 pass
             if cfg.snapshot_dir and table.storage.tail != last_snapshot_tail:
@@ -184,6 +207,30 @@ def _ingest(table: Table, keys: Keys, key: str, payload: bytes) -> None:
     table.insert(header, batch)
 
 
+# ---- priorities (prioritized sampling) ----------------------------------------------------
+def _offer(updates: queue.Queue[bytes], payload: bytes, status: dict[str, Any]) -> None:
+    """Subscriber callback: queue a priorities message, or drop it (counted) when full."""
+    try:
+        updates.put_nowait(payload)
+    except queue.Full:
+        status["priority_messages_dropped"] = status.get("priority_messages_dropped", 0) + 1
+
+
+def _apply_priorities(updates: queue.Queue[bytes], table: Table) -> None:
+    """Validate and apply every queued priorities message; a bad one is a counted reject."""
+    while True:
+        try:
+            payload = updates.get_nowait()
+        except queue.Empty:
+            return
+        try:
+            header, priorities = decode_priorities(payload)
+        except WireError as exc:
+            table.reject(f"priorities_{exc.reason}")
+            continue
+        table.update_priorities(header, priorities)
+
+
 # ---- sampling ----------------------------------------------------------------------------
 def _accept_query(queries: queue.Queue[zenoh.Query], query: zenoh.Query) -> None:
     try:
@@ -227,7 +274,7 @@ def _sample_worker(
                 query.reply_err(f"bad_parameters: {exc}".encode())
                 continue
             wait_s = 0.0 if stop.is_set() else cfg.sample_wait_s
-            got = table.sample(batch_size * num_batches, wait_s=wait_s)
+            got = table.sample(batch_size * num_batches, wait_s=wait_s, batch_size=batch_size)
             if isinstance(got, Admission):
                 query.reply_err(f"{got.reason}: {got.detail}".encode())
                 continue
@@ -275,7 +322,7 @@ def _record(
             rates.advance(c.inserted_transitions, c.sampled_transitions)
         s = table.storage
         written = status.get("snapshot_unix_s")
-        return {
+        record = {
             "replay/size": s.size,
             "replay/capacity": s.capacity,
             "replay/min_size_to_sample": cfg.min_size_to_sample,
@@ -300,7 +347,18 @@ def _record(
             "replay/snapshot_write_s": status.get("snapshot_s"),
             "replay/restore_s": status.get("restore_s"),
             "replay/restored_from": status.get("restored_from"),
+            "replay/sampling": cfg.sampling,
         }
+        if table.priorities is not None:
+            record.update({f"replay/{k}": v for k, v in table.priorities.stats(s.size).items()})
+            record.update({
+                "replay/priority_messages": c.priority_messages,
+                "replay/priority_messages_lost": c.priority_messages_lost,
+                "replay/priority_messages_dropped": status.get("priority_messages_dropped", 0),
+                "replay/priority_updates_applied": c.priority_updates_applied,
+                "replay/priority_updates_stale": c.priority_updates_stale,
+            })  # fmt: skip
+        return record
 
 
 def _answer_info(query: zenoh.Query, keys: Keys, record: dict[str, Any]) -> None:
@@ -319,7 +377,7 @@ def _restore(table: Table, cfg: ReplayConfig, status: dict[str, Any]) -> None:
         print(f"replay: skipped snapshot: {p}", file=sys.stderr, flush=True)
     if path is None:
         return
-    table.restore_counters(meta.get("extra", {}))
+    table.restored(meta.get("extra", {}))
     status["restore_s"] = time.perf_counter() - t0
     status["restored_from"] = str(path)
     status["snapshot_unix_s"] = meta.get("written_unix_s")

@@ -1,7 +1,8 @@
 """The replay table: storage, sampler and rate limiter behind one lock, plus ingest bookkeeping.
 
-Reverb describes a table by what to sample (uniform), what to evict (FIFO), its size and its
-rate limiter; this class is that description. Zenoh lives in ``service.py``; this is pure.
+Reverb describes a table by what to sample (uniform, or prioritized), what to evict (FIFO), its
+size and its rate limiter; this class is that description. Zenoh lives in ``service.py``; this
+is pure.
 """
 
 from __future__ import annotations
@@ -9,9 +10,11 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from fusion.config import ReplayConfig
-from fusion.wire import Header, Transitions
-from replay.sampling import Admission, RateLimiter, UniformSampler
+from fusion.wire import Header, Priorities, Transitions
+from replay.sampling import Admission, PrioritizedSampler, RateLimiter, UniformSampler
 from replay.storage import Storage
 
 
@@ -36,15 +39,25 @@ class Counters:
     sample_queries: int = 0
     refused_queries: dict[str, int] = field(default_factory=dict)
     rejects: dict[str, int] = field(default_factory=dict)
+    # prioritized sampling only: messages on replay/priorities and what became of their entries
+    priority_messages: int = 0
+    priority_messages_lost: int = 0  # gaps in the learner's sequence numbers
+    priority_updates_applied: int = 0
+    priority_updates_stale: int = 0  # for a transition evicted (or never stored): ignored
+    last_priority_seq: int = -1
 
 
 class Table:
-    """FIFO storage, uniform sampling, and the min-size gate / samples-per-insert limiter."""
+    """FIFO storage, uniform or prioritized sampling, and the min-size gate / samples-per-insert
+    limiter."""
 
     def __init__(self, cfg: ReplayConfig) -> None:
         self.cfg = cfg
         self.storage = Storage(cfg.capacity, obs_rows=cfg.obs_rows)
         self.sampler = UniformSampler(cfg.seed)
+        self.priorities = (
+            PrioritizedSampler.from_config(cfg) if cfg.sampling == "prioritized" else None
+        )
         self.limiter = RateLimiter(
             min_size_to_sample=cfg.min_size_to_sample,
             samples_per_insert=cfg.samples_per_insert,
@@ -84,7 +97,11 @@ class Table:
             if seq >= track.last_seq or seq == 0:
                 track.last_seq = seq
             n = len(batch)
-            self.storage.insert(batch, sender=header.sender)
+            s = self.storage
+            head, tail = s.head, s.tail
+            s.insert(batch, sender=header.sender)
+            if self.priorities is not None:
+                self.priorities.track(head_before=head, tail_before=tail, head=s.head, tail=s.tail)
             self.limiter.on_insert(n)
             track.inserted_transitions += n
             self.counters.inserted_transitions += n
@@ -93,8 +110,14 @@ class Table:
             return True
 
     # ---- sample --------------------------------------------------------------------------
-    def sample(self, n: int, *, wait_s: float) -> Transitions | Admission:
-        """``n`` uniformly drawn transitions, waiting up to ``wait_s`` for the gate and limiter."""
+    def sample(
+        self, n: int, *, wait_s: float, batch_size: int | None = None
+    ) -> Transitions | Admission:
+        """``n`` drawn transitions, waiting up to ``wait_s`` for the gate and limiter.
+
+        Prioritized, the batch carries each draw's insert index and importance weight, the
+        weights normalised per minibatch of ``batch_size`` (default ``n``).
+        """
         with self.changed:
             verdict = self.limiter.check(size=self.storage.size, n=n)
             if not verdict.ok:
@@ -106,18 +129,47 @@ class Table:
                 refused = self.counters.refused_queries
                 refused[verdict.reason] = refused.get(verdict.reason, 0) + 1
                 return verdict
-            batch = self.storage.gather(self.sampler.offsets(self.storage.size, n))
+            s = self.storage
+            if self.priorities is None:
+                batch = s.gather(self.sampler.offsets(s.size, n))
+            else:
+                index, weight = self.priorities.sample(
+                    n, head=s.head, tail=s.tail, batch_size=batch_size
+                )
+                batch = s.gather(index - s.head)
+                batch.sample_index = index.astype(np.uint64)
+                batch.sample_weight = weight
             self.limiter.on_sample(n)
             self.counters.sampled_transitions += n
             self.counters.sample_queries += 1
             return batch
 
+    def update_priorities(self, header: Header, p: Priorities) -> None:
+        """Apply a learner's new |TD| (prioritized only); stale entries are ignored, counted."""
+        if self.priorities is None:
+            return
+        with self.lock:
+            c = self.counters
+            c.priority_messages += 1
+            if c.last_priority_seq >= 0 and header.seq > c.last_priority_seq + 1:
+                c.priority_messages_lost += header.seq - c.last_priority_seq - 1
+            c.last_priority_seq = header.seq
+            s = self.storage
+            applied, stale = self.priorities.update(p.index, p.td_abs, head=s.head, tail=s.tail)
+            self.priorities.set_progress(p.learner_step, p.total_updates)
+            c.priority_updates_applied += applied
+            c.priority_updates_stale += stale
+
     # ---- state for snapshots and info ----------------------------------------------------
-    def restore_counters(self, extra: dict[str, int]) -> None:
+    def restored(self, extra: dict[str, int]) -> None:
+        """After a snapshot restore: the totals, and (prioritized) every live transition at
+        priority 1, since priorities are not in the snapshot (docs/replay.md)."""
         self.counters.inserted_transitions = int(extra.get("inserted_transitions", 0))
         self.counters.sampled_transitions = int(extra.get("sampled_transitions", 0))
         self.limiter.inserted = int(extra.get("limiter_inserted", self.storage.size))
         self.limiter.sampled = int(extra.get("limiter_sampled", 0))
+        if self.priorities is not None:
+            self.priorities.reset(head=self.storage.head, tail=self.storage.tail)
 
     def snapshot_extra(self) -> dict[str, int]:
         return {

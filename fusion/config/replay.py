@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field, model_validator
 
 from fusion.config.base import RoleConfig
@@ -43,6 +45,37 @@ class ReplayConfig(RoleConfig):
         32, ge=1, description="Experience messages buffered before back-pressure on the actors."
     )
     seed: int = Field(0, description="Seed of the sampler.")
+    sampling: Literal["uniform", "prioritized"] = Field(
+        "uniform",
+        description="uniform: every stored transition equally likely (paper Sec. V); "
+        "prioritized: proportional prioritized replay (Schaul et al. 2016), the learner sends "
+        "new |TD| priorities back on replay/priorities (docs/replay.md).",
+    )
+    priority_alpha: float = Field(
+        0.6,
+        ge=0,
+        le=1,
+        description="Prioritized: P(i) ~ (|TD_i| + eps)^alpha; 0 is uniform (Schaul et al.: 0.6).",
+    )
+    priority_beta: float = Field(
+        0.4,
+        ge=0,
+        le=1,
+        description="Prioritized: importance-sampling exponent at the learner's first update "
+        "(Schaul et al.: 0.4).",
+    )
+    priority_beta_final: float = Field(
+        1.0,
+        ge=0,
+        le=1,
+        description="Prioritized: beta reached at the learner's last update, linearly over "
+        "learner.total_updates (the learner sends its step; 1 corrects the bias fully).",
+    )
+    priority_eps: float = Field(
+        1e-6,
+        gt=0,
+        description="Prioritized: added to |TD| so that a transition of TD 0 is still drawn.",
+    )
 
     @property
     def obs_rows(self) -> int:
@@ -65,6 +98,11 @@ class ReplayConfig(RoleConfig):
                 f"min_size_to_sample={self.min_size_to_sample} exceeds half the capacity "
                 f"({self.guaranteed_size} of capacity={self.capacity}): with one-step episodes "
                 "every transition stores two observations and the table would never reach it"
+            )
+        if self.priority_beta_final < self.priority_beta:
+            raise ValueError(
+                f"priority_beta_final={self.priority_beta_final} is below priority_beta="
+                f"{self.priority_beta}: beta is annealed upwards, towards 1"
             )
         spi = self.samples_per_insert
         if spi is not None and self.samples_per_insert_tolerance < max(1.0, spi):
