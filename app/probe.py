@@ -1,10 +1,11 @@
 """``fusion probe``: a learning probe, the whole training loop in one process without zenoh.
 
 It runs the same parts as ``fusion train`` (the actor's transitions and n-step returns, the
-guided exploration, the replay's storage and uniform sampling, the learner's double-DQN rule,
-optimiser and target update) on the same settings, but in one loop with an exact ratio of
-acting to learning: ``cluster.actors x actor.env_steps_per_update`` env steps per update
-(one actor of ``cluster.actors x actor.num_envs`` arenas). So a recipe's learning curve is a
+guided exploration, the replay's storage and its sampling, uniform or prioritized as
+``replay.sampling`` says, the learner's double-DQN rule, optimiser and target update) on the
+same settings, but in one loop with an exact ratio of acting to learning:
+``cluster.actors x actor.env_steps_per_update`` env steps per update (one actor of
+``cluster.actors x actor.num_envs`` arenas). So a recipe's learning curve is a
 function of its settings and seed alone, not of the machine's speed, and two probes can run
 side by side on two cores. Learning research (docs/learning.md) compares recipes with it; the
 recipe that wins is then checked with ``fusion train``.
@@ -67,7 +68,7 @@ def probe(
     from learner.optimizer import make_optimizer
     from models import make_q_network
     from models.policy import q_values
-    from replay.sampling import UniformSampler
+    from replay.sampling import PrioritizedSampler, UniformSampler
     from replay.storage import Storage
 
     lc, ac, rc = settings.learner, settings.actor, settings.replay
@@ -92,6 +93,13 @@ def probe(
     dqn_cfg = rules.DQNConfig.from_settings(lc)
     storage = Storage(rc.capacity, obs_rows=rc.obs_rows)
     sampler = UniformSampler(rc.seed + seed)
+    # prioritized: the replay's sum tree, updated after every update (no network in between)
+    per = (
+        PrioritizedSampler.from_config(rc, seed=rc.seed + seed)
+        if rc.sampling == "prioritized"
+        else None
+    )
+    td_abs = torch.empty(lc.batch_size) if per is not None else None
     configs = draw_configs(eval_episodes, eval_seed)
     refs = references(configs, seed=eval_seed, arena=settings.arena)
     env_steps = 0
@@ -112,7 +120,10 @@ def probe(
             weights_version=0, episode_ids=book.ids, episode_steps=book.steps,
         )  # fmt: skip
         if (done := returns.push(one)) is not None:
+            head, tail = storage.head, storage.tail
             storage.insert(done, sender="probe")
+            if per is not None:
+                per.track(head_before=head, tail_before=tail, head=storage.head, tail=storage.tail)
         ended = np.asarray(terminated, bool) | np.asarray(truncated, bool)
         book.advance(reward, ended)
         if ended.any():
@@ -137,9 +148,17 @@ def probe(
             rules.set_learning_rate(optimizer, rules.learning_rate(
                 step - 1, lr=lc.lr, lr_final=lc.lr_final, total_updates=lc.total_updates
             ))  # fmt: skip
-        sampled = storage.gather(sampler.offsets(storage.size, lc.batch_size))
+        if per is None:
+            sampled = storage.gather(sampler.offsets(storage.size, lc.batch_size))
+        else:  # beta anneals over the configured run's budget, as the learner sends it
+            per.set_progress(step - 1, lc.total_updates)
+            index, weight = per.sample(lc.batch_size, head=storage.head, tail=storage.tail)
+            sampled = storage.gather(index - storage.head)
+            sampled.sample_weight = weight
         batch = rules.Batch.from_transitions(sampled, gamma=lc.gamma)
-        metrics = rules.dqn_update(online, target, optimizer, batch, dqn_cfg)
+        metrics = rules.dqn_update(online, target, optimizer, batch, dqn_cfg, td_abs_out=td_abs)
+        if per is not None and td_abs is not None:
+            per.update(index, td_abs.numpy(), head=storage.head, tail=storage.tail)
         if lc.target_update == "soft":
             rules.soft_update(target, online, lc.target_tau)
         elif step % lc.target_period_updates == 0:

@@ -6,6 +6,11 @@ Eq. 3), move the slow target, every ``publish_period_updates`` broadcast the wei
 ``checkpoint_period_s`` write a checkpoint, about once a second publish stats (and TensorBoard
 scalars). It stops at ``total_updates`` or on SIGTERM/SIGINT, writing a last checkpoint.
 
+A prioritized replay (``replay.sampling = "prioritized"``) is seen in its replies: a minibatch
+that carries insert indices and importance weights is trained with the weights, and its new
+|TD| go back on ``replay/priorities`` every ``priority_period_updates`` updates
+(:class:`_PriorityReturns`). A uniform replay's minibatches take the paper's path unchanged.
+
 Weights on the wire (docs/actor-learner.md): ``models.weights.to_bytes`` (safetensors whose
 metadata holds architecture, version, learner step) is put on ``weights`` with congestion
 control DROP (a slow actor must not throttle the others) and the same bytes answer
@@ -109,6 +114,63 @@ class _Meter:
         return out
 
 
+class _PriorityReturns:
+    """Collects the new |TD| of prioritized minibatches; one message every ``period`` updates.
+
+    ``dqn_update`` writes each minibatch's |TD| into a slice of one buffer on the learner's
+    device, so sending costs one copy to the host per ``period`` updates, not one per update.
+    The sender is declared on the first prioritized minibatch: a uniform run declares nothing.
+    """
+
+    def __init__(self, session: Any, keys: Any, *, ident: str, period: int, device: Any) -> None:
+        self._session, self._keys, self._ident = session, keys, ident
+        self._period = period
+        self._device = device
+        self._sender: Any = None
+        self._td: Any = None
+        self._index: list[Any] = []
+        self._filled = 0
+
+    @property
+    def sent_messages(self) -> int:
+        return 0 if self._sender is None else int(self._sender.sent_messages)
+
+    def slot(self, index: Any) -> Any:
+        """Where the |TD| of the minibatch named by ``index`` (insert indices) goes."""
+        import torch
+
+        from replay.client import PrioritySender
+
+        n = len(index)
+        if self._sender is None:
+            self._sender = PrioritySender(self._session, self._keys, sender=self._ident)
+        if self._td is None or self._td.shape[0] < self._filled + n:
+            grown = torch.empty(max(self._period * n, self._filled + n), device=self._device)
+            if self._td is not None:
+                grown[: self._filled] = self._td[: self._filled]
+            self._td = grown
+        out = self._td[self._filled : self._filled + n]
+        self._index.append(index)
+        self._filled += n
+        return out
+
+    def after_update(self, learner_step: int, total_updates: int) -> None:
+        """Send once ``period`` minibatches are collected, with the learner's progress."""
+        import numpy as np
+
+        if len(self._index) < self._period:
+            return
+        td_abs = self._td[: self._filled].cpu().numpy()
+        self._sender.send(np.concatenate(self._index), td_abs,
+                          learner_step=learner_step, total_updates=total_updates)  # fmt: skip
+        self._index.clear()
+        self._filled = 0
+
+    def close(self) -> None:
+        if self._sender is not None:
+            self._sender.close()
+
+
 def _build_networks(cfg: LearnerConfig, device: Any) -> tuple[Any, Any, Any, Any]:
     """(online, target, optimizer, teacher or None) for the configured mode."""
     import torch
@@ -199,6 +261,9 @@ def run_learner(
         sampler = Sampler(session, keys, batch_size=cfg.batch_size,
                           batches_per_fetch=cfg.batches_per_fetch, prefetch=cfg.prefetch_fetches,
                           timeout_s=max(cfg.sample_timeout_s, 2.0))  # fmt: skip
+        priorities = _PriorityReturns(
+            session, keys, ident=ident, period=cfg.priority_period_updates, device=device
+        )
 
         def publish_weights() -> None:
             nonlocal version
@@ -232,6 +297,7 @@ def run_learner(
                 "learner/mode": cfg.mode,
                 "learner/architecture": cfg.architecture,
                 "learner/device": str(device),
+                "learner/priority_messages_sent": priorities.sent_messages,
                 "learner/done": learner_step >= cfg.total_updates,
             })  # fmt: skip
             if writer is not None:
@@ -262,8 +328,12 @@ def run_learner(
                             learner_step, lr=cfg.lr, lr_final=cfg.lr_final,
                             total_updates=cfg.total_updates,
                         ))  # fmt: skip
+                    td_abs = None
                     if teacher is None:
-                        metrics = rules.dqn_update(online, target, optimizer, batch, dqn_cfg)
+                        if sampled.sample_index is not None:  # prioritized: |TD| goes back
+                            td_abs = priorities.slot(sampled.sample_index)
+                        metrics = rules.dqn_update(online, target, optimizer, batch, dqn_cfg,
+                                                   td_abs_out=td_abs)  # fmt: skip
                         if cfg.target_update == "soft":
                             rules.soft_update(target, online, cfg.target_tau)
                         elif (learner_step + 1) % cfg.target_period_updates == 0:
@@ -275,6 +345,8 @@ def run_learner(
                         )  # fmt: skip
                     learner_step += 1
                     meter.add(metrics)
+                    if td_abs is not None:
+                        priorities.after_update(learner_step, cfg.total_updates)
                     # 3. Weights to the actors every N updates.
                     if learner_step % cfg.publish_period_updates == 0:
                         publish_weights()
@@ -292,6 +364,7 @@ def run_learner(
             announcer.publish(record)
         finally:
             sampler.close()
+            priorities.close()
             publisher.close()
             announcer.close()
             if writer is not None:

@@ -76,6 +76,8 @@ class Batch:
     truncated: torch.Tensor  # (B,) bool: the time limit cut it, still bootstrap
     # (B,) float32 bootstrap discount per sample (gamma^k for k-step returns); None: cfg.gamma
     discount: torch.Tensor | None = None
+    # (B,) float32 importance-sampling weights of a prioritized replay; None: uniform, all 1
+    weight: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.action.shape[0])
@@ -88,6 +90,8 @@ class Batch:
 
         With ``gamma``, ``discount`` is gamma^k of each transition's ``bootstrap_steps`` k
         (n-step returns); where every k is 1 it stays None (the scalar gamma, Eq. 2 as is).
+        ``weight`` is the batch's importance-sampling weights when a prioritized replay sent
+        them, else None.
         """
         dev = torch.device(device)
         discount = None
@@ -95,6 +99,9 @@ class Batch:
         if gamma is not None and k.size and (k.min() != 1 or k.max() != 1):
             powers = np.power(np.float64(gamma), k.astype(np.float64)).astype(np.float32)
             discount = torch.from_numpy(powers).to(dev)
+        weight = None
+        if t.sample_weight is not None:
+            weight = torch.from_numpy(np.asarray(t.sample_weight, np.float32)).to(dev)
         mm = torch.float32
 
         def scans(a: np.ndarray) -> torch.Tensor:
@@ -111,6 +118,7 @@ class Batch:
             terminated=torch.from_numpy(t.terminated).to(dev, torch.bool),
             truncated=torch.from_numpy(t.truncated).to(dev, torch.bool),
             discount=discount,
+            weight=weight,
         )
 
     def to(self, device: torch.device | str) -> Batch:
@@ -203,21 +211,32 @@ def advantage_learning_target(
 
 @torch.no_grad()
 def pseudo_huber_td(
-    q: torch.Tensor, action: torch.Tensor, y: torch.Tensor, delta: float
+    q: torch.Tensor,
+    action: torch.Tensor,
+    y: torch.Tensor,
+    delta: float,
+    weight: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """The TD loss and its gradient, by hand: (loss, Q(s, a), td, dloss/dQ).
 
-    loss = mean_i pseudo_huber(td_i), td = y - Q(s, a). dL_i/dtd = td / sqrt(1 + (td/delta)^2),
-    so dloss/dQ(s, a) is minus that over B, and 0 for the actions not taken. Equal to
-    ``pseudo_huber(y - q.gather(...), delta).mean()`` and its autograd gradient (tested).
+    loss = mean_i w_i pseudo_huber(td_i), td = y - Q(s, a), w_i = 1 unless ``weight`` (the
+    importance-sampling weights of prioritized replay, Schaul et al. 2016, Algorithm 1 line 12)
+    is given. dL_i/dtd = w_i td / sqrt(1 + (td/delta)^2), so dloss/dQ(s, a) is minus that over
+    B, and 0 for the actions not taken. Equal to ``(w * pseudo_huber(y - q.gather(...),
+    delta)).mean()`` and its autograd gradient (tested).
     """
     index = action.view(-1, 1)
     q_taken = q.gather(1, index).squeeze(1)
     td = y - q_taken
     e2 = td * td
     root = (e2 * (1.0 / (delta * delta))).add_(1.0).sqrt_()
-    loss = torch.div(e2, root + 1.0).mean()  # delta^2 (root - 1), without cancellation
-    slope = torch.div(td, root).div_(-q.shape[0])
+    per_sample = torch.div(e2, root + 1.0)  # delta^2 (root - 1), without cancellation
+    slope = torch.div(td, root)
+    if weight is not None:
+        per_sample.mul_(weight)
+        slope.mul_(weight)
+    loss = per_sample.mean()
+    slope.div_(-q.shape[0])
     grad_q = torch.zeros_like(q).scatter_(1, index, slope.unsqueeze(1))
     return loss, q_taken, td, grad_q
 
@@ -232,8 +251,9 @@ class _PseudoHuberTD(torch.autograd.Function):
         action: torch.Tensor,
         y: torch.Tensor,
         delta: float,
+        weight: torch.Tensor | None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        loss, q_taken, td, grad_q = pseudo_huber_td(q, action, y, delta)
+        loss, q_taken, td, grad_q = pseudo_huber_td(q, action, y, delta, weight)
         ctx.save_for_backward(grad_q)
         ctx.mark_non_differentiable(q_taken, td)
         return loss, q_taken, td
@@ -246,15 +266,20 @@ class _PseudoHuberTD(torch.autograd.Function):
         _grad_td: torch.Tensor,
     ) -> tuple[torch.Tensor | None, ...]:
         (grad_q,) = ctx.saved_tensors  # type: ignore[attr-defined]
-        return grad_q * grad_loss, None, None, None
+        return grad_q * grad_loss, None, None, None, None
 
 
 def td_loss(
-    q: torch.Tensor, action: torch.Tensor, y: torch.Tensor, delta: float
+    q: torch.Tensor,
+    action: torch.Tensor,
+    y: torch.Tensor,
+    delta: float,
+    weight: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(mean pseudo-Huber loss of y - Q(s, a), Q(s, a), y - Q(s, a)); the loss carries the
-    gradient w.r.t. ``q``. Equal to ``pseudo_huber(y - q.gather(...), delta).mean()``."""
-    loss, q_taken, td = _PseudoHuberTD.apply(q, action, y, delta)
+    """(mean pseudo-Huber loss of y - Q(s, a), weighted by ``weight`` if given, Q(s, a),
+    y - Q(s, a)); the loss carries the gradient w.r.t. ``q``. Equal to
+    ``(weight * pseudo_huber(y - q.gather(...), delta)).mean()``."""
+    loss, q_taken, td = _PseudoHuberTD.apply(q, action, y, delta, weight)
     return loss, q_taken, td
 
 
@@ -264,13 +289,16 @@ def dqn_update(
     optimizer: torch.optim.Optimizer,
     batch: Batch,
     cfg: DQNConfig | None = None,
+    *,
+    td_abs_out: torch.Tensor | None = None,
 ) -> dict[str, float]:
     """One double-DQN gradient step on ``batch``; returns loss and Fig. 3's ``avg_max_q``.
 
-    Metrics: ``loss`` (mean pseudo-Huber TD loss), ``avg_max_q`` (mean over the batch of
-    max_a Q_online(s, a), before the step), ``avg_q_taken`` (mean Q(s, a) of the taken
-    actions), ``avg_target`` (mean y), ``td_abs`` (mean |y - Q(s, a)|), ``grad_norm`` (L2 norm
-    of the gradient before the step; NaN unless ``cfg.grad_norm``).
+    Metrics: ``loss`` (mean pseudo-Huber TD loss, importance-weighted with ``batch.weight``),
+    ``avg_max_q`` (mean over the batch of max_a Q_online(s, a), before the step),
+    ``avg_q_taken`` (mean Q(s, a) of the taken actions), ``avg_target`` (mean y), ``td_abs``
+    (mean |y - Q(s, a)|), ``grad_norm`` (L2 norm of the gradient before the step; NaN unless
+    ``cfg.grad_norm``).
 
     The online network is trained through its declared gradient path (every Q-network has
     it, :class:`models.networks.PairPath`): ``pair_forward`` gives Q(s), Q(s') and a tape,
@@ -279,6 +307,11 @@ def dqn_update(
     ``batch.discount``, if set, replaces ``cfg.gamma`` per sample. With
     ``cfg.advantage_alpha`` the target is :func:`advantage_learning_target` of it (the target
     network then runs on s and s' in one pass).
+
+    Prioritized replay: ``batch.weight`` (importance-sampling weights) weights each sample's
+    loss and gradient, and ``td_abs_out``, a (B,) tensor on the batch's device, receives each
+    sample's |y - Q(s, a)| before the step, the new priorities. It is written on the device
+    (no extra device->host copy here); the caller reads it when it sends priorities.
     """
     cfg = cfg or DQNConfig()
     q, q_next_online, tape = online.pair_forward(
@@ -303,12 +336,14 @@ def dqn_update(
         )
         if cfg.advantage_alpha:
             y = advantage_learning_target(y, q_target_now, batch.action, cfg.advantage_alpha)
-    loss, q_taken, td, grad_q = pseudo_huber_td(q, batch.action, y, cfg.huber_delta)
+    loss, q_taken, td, grad_q = pseudo_huber_td(q, batch.action, y, cfg.huber_delta, batch.weight)
     with torch.no_grad():
         # the metrics are of the batch before the step; computed here, next to the loss's
         # small ops, they run on warm caches (after the step's 7 MB of traffic they cost 4x)
         means = torch.stack((q.detach().amax(dim=1), q_taken, y, td.abs_())).mean(dim=1)
         before_step = torch.cat((loss.detach().view(1), means))
+        if td_abs_out is not None:
+            td_abs_out.copy_(td)  # |td| now: abs_ above was in place
 
     optimizer.zero_grad(set_to_none=True)
     online.pair_backward(tape, grad_q)

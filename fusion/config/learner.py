@@ -60,6 +60,12 @@ class LearnerConfig(RoleConfig):
     sample_timeout_s: float = Field(
         1.0, gt=0, description="Longest one wait for a sampled batch before stats are refreshed."
     )
+    priority_period_updates: int = Field(
+        8,
+        ge=1,
+        description="With a prioritized replay: the new |TD| of this many updates' minibatches "
+        "go back in one message on replay/priorities (one put, not one per update).",
+    )
     stats_period_s: float = Field(1.0, gt=0, description="Seconds between stats records.")
     device: str = Field("auto", description="auto (CUDA when present), cpu or cuda.")
     threads: int = Field(

@@ -452,3 +452,78 @@ def test_the_learning_rate_anneals_linearly_to_its_final_value() -> None:
     opt = torch.optim.RMSprop(net.parameters(), lr=1.0)
     set_learning_rate(opt, 0.25)
     assert [g["lr"] for g in opt.param_groups] == [0.25]
+
+
+def test_importance_weights_scale_loss_and_gradient_by_hand() -> None:
+    # the by-hand step of test_dqn_update_loss_metrics_and_step_by_hand, with IS weights
+    online = TableQ([[1.0, 2.0], [3.0, 0.0], [0.0, 4.0]])
+    target = TableQ([[0.5, 0.5], [10.0, 20.0], [-2.0, 6.0]])
+    opt = torch.optim.SGD(online.parameters(), lr=0.1)
+    batch = _batch(
+        [0, 2, 1], [1, 0, 0], [1.0, 0.0, 2.0], [1, 2, 2], [False, True, False], [False, False, True]
+    )
+    w = torch.tensor([1.0, 0.25, 0.5])
+    batch.weight = w
+    td_abs = torch.full((3,), -1.0)
+    m = dqn_update(online, target, opt, batch, DQNConfig(gamma=0.5), td_abs_out=td_abs)
+    y = torch.tensor([1.0 + 0.5 * 10.0, 0.0, 2.0 + 0.5 * 6.0])
+    td = y - torch.tensor([2.0, 0.0, 3.0])
+    assert m["loss"] == pytest.approx((w * (torch.sqrt(1 + td**2) - 1)).mean().item(), rel=1e-6)
+    assert m["td_abs"] == pytest.approx(td.abs().mean().item())  # unweighted, as before
+    torch.testing.assert_close(td_abs, td.abs())  # the new priorities, before the step
+    grad = -w * (td / torch.sqrt(1 + td**2)) / 3
+    expected = torch.tensor([[1.0, 2.0], [3.0, 0.0], [0.0, 4.0]])
+    expected[0, 1] -= 0.1 * grad[0]
+    expected[2, 0] -= 0.1 * grad[1]
+    expected[1, 0] -= 0.1 * grad[2]
+    torch.testing.assert_close(online.table.detach(), expected)
+
+
+def test_weighted_td_loss_equals_autograd_and_unit_weights_change_nothing() -> None:
+    from learner.rules import pseudo_huber_td, td_loss
+
+    g = torch.Generator().manual_seed(4)
+    q = (torch.randn(16, 7, generator=g, dtype=torch.float64) * 3).requires_grad_(True)
+    action = torch.randint(0, 7, (16,), generator=g)
+    y = torch.randn(16, generator=g, dtype=torch.float64) * 3
+    w = torch.rand(16, generator=g, dtype=torch.float64)
+    for delta in (1.0, 2.5):
+        loss, _, _ = td_loss(q, action, y, delta, w)
+        (grad,) = torch.autograd.grad(loss * 1.7, q)
+        q_ref = q.detach().clone().requires_grad_(True)
+        taken_ref = q_ref.gather(1, action.view(-1, 1)).squeeze(1)
+        loss_ref = (w * pseudo_huber(y - taken_ref, delta)).mean()
+        (grad_ref,) = torch.autograd.grad(loss_ref * 1.7, q_ref)
+        torch.testing.assert_close(loss, loss_ref)
+        torch.testing.assert_close(grad, grad_ref)
+        # weights of 1 are the uniform path exactly
+        plain = pseudo_huber_td(q.detach(), action, y, delta)
+        ones = pseudo_huber_td(q.detach(), action, y, delta, torch.ones(16, dtype=torch.float64))
+        for a, b in zip(plain, ones, strict=True):
+            torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_weights_work_with_advantage_learning() -> None:
+    online = TableQ([[1.0, 2.0], [3.0, 0.0], [0.0, 4.0]])
+    target = TableQ([[0.5, 1.5], [10.0, 20.0], [-2.0, 6.0]])
+    sgd = torch.optim.SGD(online.parameters(), lr=0.0)
+    batch = _batch([0, 2, 1], [0, 1, 0], [1.0, 0.0, 2.0], [1, 2, 2], [False, True, False])
+    batch.weight = torch.tensor([0.5, 1.0, 0.25])
+    td_abs = torch.empty(3)
+    cfg = DQNConfig(gamma=0.5, advantage_alpha=0.25)
+    m = dqn_update(online, target, sgd, batch, cfg, td_abs_out=td_abs)
+    y = torch.tensor([1.0 + 0.5 * 10 - 0.25 * 1, 0.0, 2.0 + 0.5 * 6 - 0.25 * 10])
+    td = y - torch.tensor([1.0, 4.0, 3.0])
+    torch.testing.assert_close(td_abs, td.abs())
+    loss = (batch.weight * (torch.sqrt(1 + td**2) - 1)).mean()
+    assert m["loss"] == pytest.approx(loss.item(), rel=1e-6)
+
+
+def test_batch_takes_the_replays_importance_weights() -> None:
+    t = Transitions.empty(3)
+    assert Batch.from_transitions(t).weight is None
+    t.sample_index = np.arange(3, dtype=np.uint64)
+    t.sample_weight = np.array([1.0, 0.5, 0.25], np.float32)
+    b = Batch.from_transitions(t)
+    assert b.weight is not None and b.weight.tolist() == [1.0, 0.5, 0.25]
+    assert b.to("cpu").weight is not None
