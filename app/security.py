@@ -120,17 +120,18 @@ ROLE_GRANTS: dict[str, list[Grant]] = {
         *_announcer("actor"),
         *_TELEMETRY_READER,
     ],
-    # Only the learner puts weights and answers weights/latest; it samples the replay.
+    # Only the learner puts weights and answers weights/latest; it samples the replay and
+    # sends a prioritized replay new priorities.
     "learner": [
-        *_sender("weights"),
+        *_sender("weights", "replay/priorities"),
         *_answerer("weights/latest"),
         *_asker("replay/sample", "replay/info"),
         *_announcer("learner"),
         *_TELEMETRY_READER,
     ],
-    # Only the replay hears experience and answers replay/sample and replay/info.
+    # Only the replay hears experience (and priorities) and answers replay/sample and info.
     "replay": [
-        *_receiver("experience/**"),
+        *_receiver("experience/**", "replay/priorities"),
         *_answerer("replay/sample", "replay/info"),
         *_announcer("replay"),
         *_TELEMETRY_READER,

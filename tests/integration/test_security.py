@@ -119,8 +119,10 @@ def test_refused(secured: tuple[str, Path], case: str, overrides: dict[str, obje
 
 
 def test_training_traffic_flows(secured: tuple[str, Path]) -> None:
-    """Experience, weights (put and latest), samples, info, stats and liveliness all pass."""
+    """Experience, weights (put and latest), samples, priorities, info, stats and liveliness
+    all pass."""
     experience: list[bytes] = []
+    priorities: list[bytes] = []
     weights: list[bytes] = []
     stats: list[str] = []
     alive: list[str] = []
@@ -135,6 +137,9 @@ def test_training_traffic_flows(secured: tuple[str, Path]) -> None:
                 KEYS.experience_all, lambda s: experience.append(s.payload.to_bytes())
             ),
             actor.declare_subscriber(KEYS.weights, lambda s: weights.append(s.payload.to_bytes())),
+            replay.declare_subscriber(
+                KEYS.replay_priorities, lambda s: priorities.append(s.payload.to_bytes())
+            ),
             monitor.declare_subscriber(KEYS.stats_all, lambda s: stats.append(str(s.key_expr))),
             monitor.liveliness().declare_subscriber(
                 KEYS.alive_all, lambda s: alive.append(str(s.key_expr)), history=True
@@ -155,15 +160,19 @@ def test_training_traffic_flows(secured: tuple[str, Path]) -> None:
                 KEYS.experience("a1"), b"exp", congestion_control=zenoh.CongestionControl.BLOCK
             )
             learner.put(KEYS.weights, b"w1")
+            learner.put(KEYS.replay_priorities, b"p1")
+            actor.put(KEYS.replay_priorities, b"forged")  # only the learner may send priorities
             for a in announcers:
                 a.publish({"ok": 1})
             assert _wait(lambda: experience == [b"exp"]), experience
             assert _wait(lambda: weights == [b"w1"]), weights
+            assert _wait(lambda: priorities == [b"p1"]), priorities
             assert _get(actor, KEYS.weights_latest) == [b"w1"]
             assert _get(learner, KEYS.replay_sample + "?batch_size=32;num_batches=16") == [b"batch"]
             assert _get(monitor, KEYS.replay_info) == [b'{"size": 1}']
             assert _wait(lambda: len(stats) == 3), stats
             assert _wait(lambda: len(set(alive)) == 3), alive
+            assert priorities == [b"p1"]  # the actor's never arrived
         finally:
             for a in announcers:
                 a.close()
