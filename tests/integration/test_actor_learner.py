@@ -20,6 +20,7 @@ from typing import Any
 import pytest
 from conftest import child_env, fusion_cmd
 
+from actors.exploration import annealed_epsilon
 from fusion.config import ZenohConfig
 from fusion.session import open_session
 from learner.checkpoint import list_checkpoints
@@ -44,7 +45,9 @@ stats_period_s = 0.5
 num_envs = 8
 stats_period_s = 0.5
 publish_batch = 64
-epsilon_decay_updates = 200.0
+# Slow enough that epsilon stays off its floor (0.1) for the whole test, so the value an actor
+# reports says which learner step it was computed from.
+epsilon_decay_updates = 20000.0
 # Leave CPU to the learner on a 2-core machine.
 max_env_steps_per_s = 600.0
 # Start acting (randomly) soon if the learner is still importing torch.
@@ -145,7 +148,13 @@ def test_replay_fills_learner_advances_actor_follows_and_resume(
         )
         assert actor("actor/acting_randomly") is False
         assert actor("actor/env_steps") > 0 and actor("actor/episodes") > 0
-        assert 0.1 <= actor("actor/epsilon") <= 1.0
+        # One record: the epsilon the actor acts with is the schedule's at its weights' step.
+        rec = watch.get("actor", "actor-0")
+        assert rec["actor/learner_step"] > 0
+        assert rec["actor/epsilon"] == pytest.approx(
+            annealed_epsilon(rec["actor/learner_step"], start=1.0, end=0.1, decay_updates=20000.0),
+            rel=1e-9,
+        )
 
         # SIGKILL: no chance to checkpoint on the way out; the newest periodic one counts.
         watch.wait("a checkpoint", lambda: len(list_checkpoints(ckpt_dir)) > 0, 20)
