@@ -2,9 +2,9 @@
 
 ``local`` is the embedded default of ``fusion train`` / ``make run``: it must finish, install and
 evaluation included, within 15 minutes on a 2-core machine. ``quality`` is the same recipe with
-the budget meant to reach the paper's quality (within 10 cm and a grip in at least half the
-episodes) in at most an hour on that machine: measured, 25.5 minutes, 61% within 10 cm and 41%
-grips for the run's policy (65% / 51% for the final weights). ``paper`` is Sec. V exactly.
+2.5 times the budget, meant to reach the paper's quality (within 10 cm and a grip in at least
+half of the episodes) in well under an hour on that machine. ``paper`` is Sec. V exactly.
+README and docs/learning.md give what each measured.
 docs/learning.md measures every choice of the recipe below, one lever at a time, with its
 learning curve.
 """
