@@ -386,15 +386,19 @@ def test_a_configuration_error_in_a_child_ends_the_run_at_once(tmp_path: Path) -
 
 
 def test_the_final_evaluation_compares_policy_and_random_on_the_same_starts(tmp_path: Path) -> None:
+    import numpy as np
     from rich.console import Console
 
+    from actors.arena import SearchPickEnv, world
+    from actors.evaluation import load_configs, references
     from app.summary import finish_run
     from app.supervisor import RunResult
     from models import make_q_network
     from models import weights as model_weights
+    from models.policy import q_values
 
     policy = tmp_path / "policy.safetensors"
-    net = make_q_network("late-acc")
+    net = make_q_network("late-acc").eval()
     model_weights.save(policy, net, architecture="late-acc", version=1, learner_step=0)
     settings = load_settings(None, {"cluster": {"eval_episodes": 4}})
     result = RunResult(
@@ -405,13 +409,35 @@ def test_the_final_evaluation_compares_policy_and_random_on_the_same_starts(tmp_
     summary = finish_run(settings, result, run_dir=tmp_path, console=console)
     evaluation = summary["evaluation"]
     assert evaluation["episodes"] == 4
-    for name in ("policy", "random", "scripted"):
-        assert len(evaluation[name]["returns"]) == 4
-    # the same starts: the scripted controller fetches the can, random and stand-still do not
+    starts = load_configs()[:4]  # the first shipped starts, in order
+    returns = {n: np.array(evaluation[n]["returns"]) for n in ("policy", "random", "scripted")}
+    # the policy's returns are this network's greedy episodes from those starts, each one
+    # stepped alone in the single env
+    env = SearchPickEnv(backend="vector", config=settings.arena)
+    for i, start in enumerate(starts):
+        obs, _ = env.reset(options={"robot": start[:3], "can": start[3:]})
+        total, done = 0.0, False
+        while not done:
+            action = int(q_values(net, obs["scans"][None], obs["present"][None]).argmax())
+            obs, reward, terminated, truncated, _ = env.step(action)
+            total += float(reward)
+            done = terminated or truncated
+        assert returns["policy"][i] == pytest.approx(total, abs=1e-4), i
+    # the references ran on the same starts: standing still earns the start's reward every
+    # step; random (seed 0) and scripted are those starts' episodes; the controller grips
+    steps = settings.arena.max_episode_steps
+    stand_still = world.distance_rewards(world.can_distances(starts[:, :3], starts[:, 3:])) * steps
+    assert evaluation["stand_still"]["median_return"] == pytest.approx(np.median(stand_still))
+    refs = references(starts, seed=0)
+    np.testing.assert_allclose(returns["random"], refs["random"].returns, atol=1e-9)
+    np.testing.assert_allclose(returns["scripted"], refs["scripted"].returns, atol=1e-9)
     assert evaluation["scripted"]["success_rate"] == 1.0
+    # the score is the median over the starts of (policy - random) / (scripted - random)
     q = evaluation["quality"]
+    gap = returns["scripted"] - returns["random"]
+    score = np.median((returns["policy"] - returns["random"]) / gap)
+    assert np.abs(gap).min() > 1e-9 and q["normalised_score"] == pytest.approx(score)
     assert q["scripted_median_return"] > q["stand_still_median_return"] > q["random_median_return"]
-    assert -1.0 < q["normalised_score"] < 1.0  # an untrained network is not the scripted one
-    assert q["median_return"] == pytest.approx(evaluation["policy"]["median_return"])
+    assert q["median_return"] == pytest.approx(np.median(returns["policy"]))
     text = console.export_text()
     assert "greedy evaluation on 4 fixed starts" in text and "stand-still" in text
