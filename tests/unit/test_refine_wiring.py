@@ -130,8 +130,10 @@ def test_refinement_moves_robot_only_outputs_towards_the_teacher() -> None:
 
 
 def test_fusion_refine_wires_learner_and_actors(tmp_path, monkeypatch) -> None:
-    """`fusion refine` runs the training machinery with the learner in mode refine (student
-    acc-dp from the teacher) and actors acting greedily with the teacher's weights file."""
+    """What `fusion refine` asks of the run, option by option: the learner in mode refine
+    (student acc-dp from the teacher) and actors acting greedily with the teacher's weights
+    file. Only the mapping is checked here (the run itself stands in); the real command runs
+    end to end in tests/integration/test_refine.py."""
     from typer.testing import CliRunner
 
     from app import experiments_cli
