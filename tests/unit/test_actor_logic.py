@@ -1,4 +1,8 @@
-"""The actor's pure logic: SAME_STEP transitions, episode bookkeeping, stats, weights client."""
+"""The actor's pure logic: SAME_STEP transitions, episode bookkeeping, stats, weights client.
+
+The successor logic is checked here against a fake env; with the real VectorArena and the real
+actor loop (what actors put into a real replay) in tests/integration/test_actor_experience.py.
+"""
 
 from __future__ import annotations
 
