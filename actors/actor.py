@@ -7,8 +7,9 @@ about once a second. The helpers above it are pure (numpy only) and unit-tested.
 
 The vector env autoresets in SAME_STEP mode: when arena i ends at a step, ``obs[i]`` is already
 the first observation of its next episode, so the successor s' of that transition is
-``info["final_obs"][i]``, never ``obs[i]``. ``terminated`` (can reached or collision: no
-bootstrap) and ``truncated`` (the 100-step limit of Sec. V: bootstrap) travel separately.
+``info["final_obs"][i]``, never ``obs[i]``. ``terminated`` (a successful grip: no bootstrap; a
+collision costs -1 but does not end the episode) and ``truncated`` (the 100-step limit of
+Sec. V: bootstrap) travel separately.
 """
 
 from __future__ import annotations
