@@ -81,7 +81,7 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
             lambda s: _enqueue(inbox, (str(s.key_expr), s.payload.to_bytes()), stop),
         )
         sampleable = session.declare_queryable(
-            keys.replay_sample, lambda q: _accept_query(queries, q)
+            keys.replay_sample, lambda q: _accept_query(queries, q, table)
         )
         infoable = session.declare_queryable(
             keys.replay_info,
@@ -232,10 +232,11 @@ def _apply_priorities(updates: queue.Queue[bytes], table: Table) -> None:
 
 
 # ---- sampling ----------------------------------------------------------------------------
-def _accept_query(queries: queue.Queue[zenoh.Query], query: zenoh.Query) -> None:
+def _accept_query(queries: queue.Queue[zenoh.Query], query: zenoh.Query, table: Table) -> None:
     try:
         queries.put_nowait(query)
     except queue.Full:
+        table.refuse("busy")
         query.reply_err(b"busy: too many sample queries waiting")
         query.drop()
 
@@ -271,6 +272,7 @@ def _sample_worker(
             try:
                 batch_size, num_batches = _parse(query, cfg)
             except ValueError as exc:
+                table.refuse("bad_parameters")
                 query.reply_err(f"bad_parameters: {exc}".encode())
                 continue
             wait_s = 0.0 if stop.is_set() else cfg.sample_wait_s

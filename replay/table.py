@@ -73,6 +73,13 @@ class Table:
         with self.lock:
             self.counters.rejects[reason] = self.counters.rejects.get(reason, 0) + 1
 
+    def refuse(self, reason: str) -> None:
+        """Count a sample query answered with an error (``bad_parameters``, ``busy``); the gate's
+        ``not_ready`` and ``rate_limited`` are counted in :meth:`sample`."""
+        with self.lock:
+            refused = self.counters.refused_queries
+            refused[reason] = refused.get(reason, 0) + 1
+
     def insert(self, header: Header, batch: Transitions) -> bool:
         """Store a decoded message; False (and counted) for a duplicate."""
         with self.changed:
