@@ -47,6 +47,7 @@ from fusion.wire import (
     decode_priorities,
     encode,
 )
+from replay.plausible import Plausibility
 from replay.sampling import Admission
 from replay.snapshot import restore_latest, write_snapshot
 from replay.table import Table
@@ -74,6 +75,11 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
     queries: queue.Queue[zenoh.Query] = queue.Queue(maxsize=64)
     updates: queue.Queue[bytes] = queue.Queue(maxsize=PRIORITY_QUEUE_MESSAGES)
     rates = _Rates()
+    plausible = Plausibility(
+        reward_min_per_step=cfg.reward_min_per_step,
+        reward_max_per_step=cfg.reward_max_per_step,
+        max_episode_steps=settings.arena.max_episode_steps,
+    )
 
     with open_session(settings.zenoh) as session:
         subscriber = session.declare_subscriber(
@@ -108,7 +114,7 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
         )
         try:
             while not stop.is_set():
-                _drain(inbox, table, keys, timeout_s=0.05)
+                _drain(inbox, table, keys, plausible, timeout_s=0.05)
                 _apply_priorities(updates, table)
                 if announcer.due(cfg.stats_period_s):
                     malloc.trim()
@@ -122,7 +128,7 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
             subscriber.undeclare()
             if prioritized is not None:
                 prioritized.undeclare()
-            while _drain(inbox, table, keys, timeout_s=0.0):  # what was received is kept
+            while _drain(inbox, table, keys, plausible, timeout_s=0.0):  # what was received is kept
                 pass
             if cfg.snapshot_dir and table.storage.tail != last_snapshot_tail:
                 _snapshot(table, cfg, status)
@@ -172,7 +178,12 @@ def _enqueue(
 
 
 def _drain(
-    inbox: queue.Queue[tuple[str, bytes]], table: Table, keys: Keys, *, timeout_s: float
+    inbox: queue.Queue[tuple[str, bytes]],
+    table: Table,
+    keys: Keys,
+    plausible: Plausibility,
+    *,
+    timeout_s: float,
 ) -> int:
     """Decode, validate and insert queued messages (waiting ``timeout_s`` for the first).
 
@@ -185,7 +196,7 @@ def _drain(
         return 0
     done = 0
     while True:
-        _ingest(table, keys, *item)
+        _ingest(table, keys, plausible, *item)
         done += 1
         if done >= inbox.maxsize:
             return done
@@ -195,9 +206,10 @@ def _drain(
             return done
 
 
-def _ingest(table: Table, keys: Keys, key: str, payload: bytes) -> None:
+def _ingest(table: Table, keys: Keys, plausible: Plausibility, key: str, payload: bytes) -> None:
     try:
         header, batch = decode(payload, expect_kind=KIND_EXPERIENCE)
+        plausible.check(batch)  # the schema holds; now the task's numbers (replay/plausible.py)
     except WireError as exc:
         table.reject(exc.reason)
         return

@@ -45,6 +45,17 @@ class ReplayConfig(RoleConfig):
         32, ge=1, description="Experience messages buffered before back-pressure on the actors."
     )
     seed: int = Field(0, description="Seed of the sampler.")
+    reward_min_per_step: float = Field(
+        -1.0,
+        description="Lowest reward of one arena step (actors/arena/world.py: a collision or a "
+        "failed grip, and the distance reward at its farthest); a k-step return below k times "
+        "this is refused as bad_reward_range.",
+    )
+    reward_max_per_step: float = Field(
+        0.0,
+        description="Highest reward of one arena step (0: the can at the grip spot); a k-step "
+        "return above max(this, k times this) is refused as bad_reward_range.",
+    )
     sampling: Literal["uniform", "prioritized"] = Field(
         "uniform",
         description="uniform: every stored transition equally likely (paper Sec. V); "
@@ -88,6 +99,11 @@ class ReplayConfig(RoleConfig):
 
     @model_validator(mode="after")
     def _no_deadlock(self) -> ReplayConfig:
+        if self.reward_min_per_step > self.reward_max_per_step:
+            raise ValueError(
+                f"reward_min_per_step={self.reward_min_per_step} exceeds reward_max_per_step="
+                f"{self.reward_max_per_step}: every experience message would be refused"
+            )
         if self.min_size_to_sample > self.capacity:
             raise ValueError(
                 f"min_size_to_sample={self.min_size_to_sample} exceeds capacity={self.capacity}: "

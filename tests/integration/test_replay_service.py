@@ -59,7 +59,7 @@ with open_session(ZenohConfig(run="itest-replay", connect=(endpoint,))) as s:
         t.present[:] = True
         t.next_present[:] = True
         t.action[:] = i % 7
-        t.reward[:] = 0.5
+        t.reward[:] = -0.5
         ins.insert(t)
     assert ins.flush(20.0)
     ins.close()
@@ -171,6 +171,8 @@ def test_malformed_payloads_are_rejected_and_counted(router_endpoint: str) -> No
         valid = Transitions.empty(4)
         bad_action = Transitions.empty(4)
         bad_action.action[:] = 9
+        absurd = Transitions.empty(4)
+        absurd.reward[:] = 3e38  # finite, so the schema passes; no arena pays that (issue 13)
         evil = session.declare_publisher(
             KEYS.experience("evil"), congestion_control=zenoh.CongestionControl.BLOCK
         )
@@ -181,6 +183,7 @@ def test_malformed_payloads_are_rejected_and_counted(router_endpoint: str) -> No
         evil.put(
             encode(valid, kind=2, sender="evil", seq=3)
         )  # a sample reply on the experience key
+        evil.put(encode(absurd, kind=KIND_EXPERIENCE, sender="evil", seq=4))
         assert good.wait(120) == 0
         rec = wait_for(
             lambda: (r := try_info(session)) and r["replay/inserted_transitions"] == 60 * 64 and r,
@@ -193,6 +196,7 @@ def test_malformed_payloads_are_rejected_and_counted(router_endpoint: str) -> No
             "bad_action": 1,
             "sender_mismatch": 1,
             "bad_kind": 1,
+            "bad_reward_range": 1,
         }
         assert rec["replay/lost_batches"] == {"good": 0}
         evil.undeclare()
