@@ -8,8 +8,8 @@ millimetres (a URG-04LX reads 20-5600 mm; 0 means no echo).
 A sample reply of a prioritized replay sets the header flag :data:`FLAG_SAMPLE_INFO` and appends,
 per transition, ``sample_index`` (u64: the transition's insert index in the replay) and
 ``sample_weight`` (f32: its importance-sampling weight). A uniform replay's replies are unchanged
-(flags 0), so the schema version stays 2; a decoder from before the flag rejects a prioritized
-reply as ``bad_flags``. The learner answers with a ``KIND_PRIORITIES`` message
+(flags 0), so the flag changed no schema version; a decoder from before the flag rejects a
+prioritized reply as ``bad_flags``. The learner answers with a ``KIND_PRIORITIES`` message
 (:func:`encode_priorities`, :func:`decode_priorities`): the same header, then the learner's step
 and budget (the replay anneals beta on them) and, per sampled transition, its insert index and
 new |TD|.
@@ -31,7 +31,14 @@ from fusion.spec import NUM_ACTIONS, NUM_BEAMS, NUM_SENSORS
 
 MAGIC = b"FUSN"
 # 2: bootstrap_steps (n-step returns) after episode_step
-SCHEMA_VERSION = 2
+# 3: the sender's epoch (u64, after seq): a random id per sender process, so the replay tells a
+#    restart by a new epoch instead of by seq 0 (replay/sequence.py)
+SCHEMA_VERSION = 3
+# What an older build's message gets told, by version.
+_OLD_VERSIONS = {
+    1: "before n-step returns and the sender epoch",
+    2: "before the sender epoch (u64 after seq)",
+}
 KIND_EXPERIENCE = 1
 KIND_SAMPLE = 2
 KINDS = (KIND_EXPERIENCE, KIND_SAMPLE)  # the kinds that carry a Transitions batch
@@ -45,8 +52,8 @@ MAX_COUNT = 1 << 20
 # Longest n of an n-step return (the steps between s and s'; bootstrap with gamma**k).
 MAX_BOOTSTRAP_STEPS = 100
 
-# magic, schema version, kind, flags, sensors, beams, count, seq, sender length
-_HEADER = struct.Struct("<4sHBBHHIQH")
+# magic, schema version, kind, flags, sensors, beams, count, seq, epoch, sender length
+_HEADER = struct.Struct("<4sHBBHHIQQH")
 HEADER_BYTES = _HEADER.size
 
 # (name, dtype, per-transition shape as a function of (sensors, beams))
@@ -170,6 +177,8 @@ class Header:
     count: int
     sensors: int
     beams: int
+    # A random id the sender chose at process start (0: none, e.g. the replay's replies).
+    epoch: int = 0
 
 
 def field_names() -> tuple[str, ...]:
@@ -214,8 +223,9 @@ def _sender_bytes(sender: str) -> bytes:
     return sender_b
 
 
-def encode(batch: Transitions, *, kind: int, sender: str, seq: int) -> bytes:
-    """Serialise ``batch``; the inverse of :func:`decode`."""
+def encode(batch: Transitions, *, kind: int, sender: str, seq: int, epoch: int = 0) -> bytes:
+    """Serialise ``batch``; the inverse of :func:`decode`. ``epoch``: the sender process's
+    random id (experience: :class:`replay.client.Inserter` picks one per process)."""
     if kind not in KINDS:
         raise ValueError(f"unknown message kind {kind}")
     sender_b = _sender_bytes(sender)
@@ -228,7 +238,9 @@ def encode(batch: Transitions, *, kind: int, sender: str, seq: int) -> bytes:
         raise ValueError("sample_index and sample_weight go together, on sample replies only")
     flags = FLAG_SAMPLE_INFO if all(info) else 0
     parts = [
-        _HEADER.pack(MAGIC, SCHEMA_VERSION, kind, flags, sensors, beams, n, seq, len(sender_b)),
+        _HEADER.pack(
+            MAGIC, SCHEMA_VERSION, kind, flags, sensors, beams, n, seq, epoch, len(sender_b)
+        ),
         sender_b,
     ]
     columns = [(name, dtype, _dims(dims, sensors, beams)) for name, dtype, dims in _FIELDS]
@@ -253,7 +265,7 @@ def encode_priorities(p: Priorities, *, sender: str, seq: int) -> bytes:
     if index.shape != (n,) or td_abs.shape != (n,):
         raise ValueError(f"index {index.shape} and td_abs {td_abs.shape} must be (N,) alike")
     return b"".join((
-        _HEADER.pack(MAGIC, SCHEMA_VERSION, KIND_PRIORITIES, 0, 0, 0, n, seq, len(sender_b)),
+        _HEADER.pack(MAGIC, SCHEMA_VERSION, KIND_PRIORITIES, 0, 0, 0, n, seq, 0, len(sender_b)),
         sender_b,
         _PROGRESS.pack(p.learner_step, p.total_updates),
         index.tobytes(),
@@ -270,7 +282,7 @@ def decode(
 ) -> tuple[Header, Transitions]:
     """Parse and validate a message. Raises :class:`WireError` naming the reason."""
     buf = memoryview(data).cast("B") if not isinstance(data, bytes) else data
-    kind, flags, s, b, count, seq, sender, offset = _header(buf)
+    kind, flags, s, b, count, seq, epoch, sender, offset = _header(buf)
     if kind not in KINDS or (expect_kind is not None and kind != expect_kind):
         raise WireError("bad_kind", f"message kind {kind}, expected {expect_kind or KINDS}")
     if flags & ~FLAG_SAMPLE_INFO or (flags and kind != KIND_SAMPLE):
@@ -294,7 +306,7 @@ def decode(
     _validate(arrays)
     for name in _BOOL_FIELDS:
         arrays[name] = arrays[name].view(np.bool_)
-    return Header(kind, sender, seq, count, s, b), Transitions(**arrays)
+    return Header(kind, sender, seq, count, s, b, epoch), Transitions(**arrays)
 
 
 def decode_priorities(data: bytes | bytearray | memoryview) -> tuple[Header, Priorities]:
@@ -304,7 +316,7 @@ def decode_priorities(data: bytes | bytearray | memoryview) -> tuple[Header, Pri
     (a |TD| that is negative, NaN or infinite).
     """
     buf = memoryview(data).cast("B") if not isinstance(data, bytes) else data
-    kind, flags, s, b, count, seq, sender, offset = _header(buf)
+    kind, flags, s, b, count, seq, epoch, sender, offset = _header(buf)
     if kind != KIND_PRIORITIES:
         raise WireError("bad_kind", f"message kind {kind}, expected {KIND_PRIORITIES}")
     if flags != 0:
@@ -323,23 +335,29 @@ def decode_priorities(data: bytes | bytearray | memoryview) -> tuple[Header, Pri
     td_abs = np.frombuffer(buf, dtype="<f4", count=count, offset=offset + 8 * count)
     if not np.isfinite(td_abs).all() or td_abs.min() < 0:
         raise WireError("bad_priority", "a |TD| is negative, NaN or infinite")
-    header = Header(kind, sender, seq, count, s, b)
+    header = Header(kind, sender, seq, count, s, b, epoch)
     return header, Priorities(index, td_abs, int(learner_step), int(total_updates))
 
 
-def _header(buf: bytes | memoryview) -> tuple[int, int, int, int, int, int, str, int]:
-    """The checks every kind shares; (kind, flags, sensors, beams, count, seq, sender, offset)."""
+def _header(buf: bytes | memoryview) -> tuple[int, int, int, int, int, int, int, str, int]:
+    """The checks every kind shares;
+    (kind, flags, sensors, beams, count, seq, epoch, sender, offset)."""
+    if len(buf) >= 6 and bytes(buf[:4]) == MAGIC:  # the version first: older headers are shorter
+        (version,) = struct.unpack_from("<H", buf, 4)
+        if version != SCHEMA_VERSION:
+            why = _OLD_VERSIONS.get(version, "unknown")
+            raise WireError(
+                "bad_version",
+                f"schema version {version} ({why}), this build speaks {SCHEMA_VERSION}: "
+                "run every actor, learner and replay from the same build",
+            )
     if len(buf) < HEADER_BYTES:
         raise WireError(
             "truncated", f"{len(buf)} bytes is shorter than the {HEADER_BYTES}-byte header"
         )
-    magic, version, kind, flags, s, b, count, seq, sender_len = _HEADER.unpack_from(buf, 0)
+    magic, version, kind, flags, s, b, count, seq, epoch, sender_len = _HEADER.unpack_from(buf, 0)
     if magic != MAGIC:
         raise WireError("bad_magic", f"magic {bytes(magic)!r} is not {MAGIC!r}")
-    if version != SCHEMA_VERSION:
-        raise WireError(
-            "bad_version", f"schema version {version}, this build speaks {SCHEMA_VERSION}"
-        )
     if sender_len > MAX_SENDER_BYTES:
         raise WireError("bad_sender", f"sender id of {sender_len} bytes")
     try:
@@ -348,7 +366,7 @@ def _header(buf: bytes | memoryview) -> tuple[int, int, int, int, int, int, str,
         raise WireError("bad_sender", "sender id is not UTF-8") from exc
     if len(sender.encode()) != sender_len:
         raise WireError("bad_size", f"{len(buf)} bytes, cut inside the sender id")
-    return kind, flags, s, b, count, seq, sender, HEADER_BYTES + sender_len
+    return kind, flags, s, b, count, seq, epoch, sender, HEADER_BYTES + sender_len
 
 
 def _check_count(count: int) -> None:

@@ -13,6 +13,7 @@ import contextlib
 import functools
 import json
 import queue
+import secrets
 import threading
 import time
 from dataclasses import dataclass, field
@@ -52,7 +53,8 @@ class Inserter:
     ``insert`` encodes at once (the caller may reuse its arrays) and queues the message; a thread
     puts it with CongestionControl.BLOCK and reliable delivery (docs/architecture.md, "Delivery": a
     slow replay pushes back instead of losing data). Messages carry per-sender sequence numbers from
-    0, so the replay counts lost batches and sees a restart.
+    0 and a random ``epoch`` chosen here, once per inserter, so the replay counts lost batches and
+    tells a restart by the new epoch.
     """
 
     def __init__(
@@ -78,6 +80,8 @@ class Inserter:
         self._idle = threading.Condition()
         self._pending = 0
         self._seq = 0
+        # This process's epoch: a restart shows as a new epoch, not as seq 0 (replay/sequence.py)
+        self.epoch = secrets.randbits(64) or 1
         self._closed = False
         self._counts = {
             "published_messages": 0,
@@ -97,7 +101,9 @@ class Inserter:
         if len(t) == 0:
             return
         with self._lock:
-            payload = encode(t, kind=KIND_EXPERIENCE, sender=self.actor_id, seq=self._seq)
+            payload = encode(
+                t, kind=KIND_EXPERIENCE, sender=self.actor_id, seq=self._seq, epoch=self.epoch
+            )
             with self._idle:
                 self._pending += 1
             try:

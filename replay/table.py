@@ -9,26 +9,15 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from fusion.config import ReplayConfig
 from fusion.wire import Header, Priorities, Transitions
 from replay.sampling import Admission, PrioritizedSampler, RateLimiter, UniformSampler
+from replay.sequence import REJECTED, SenderTrack
 from replay.storage import Storage
-
-
-@dataclass
-class SenderTrack:
-    """Per-actor sequence numbers: gaps are lost batches (docs/architecture.md: rare loss under
-    load)."""
-
-    last_seq: int = -1
-    lost_batches: int = 0
-    duplicate_batches: int = 0
-    late_batches: int = 0
-    restarts: int = 0
-    inserted_transitions: int = 0
 
 
 @dataclass
@@ -81,28 +70,17 @@ class Table:
             refused[reason] = refused.get(reason, 0) + 1
 
     def insert(self, header: Header, batch: Transitions) -> bool:
-        """Store a decoded message; False (and counted) for a duplicate."""
+        """Store a decoded message; False (and counted) for a duplicate, a seq older than the
+        window or a suspect jump (replay/sequence.py)."""
         with self.changed:
             track = self.senders.setdefault(header.sender, SenderTrack())
-            seq = header.seq
-            if track.last_seq >= 0:
-                if seq == 0 and track.last_seq > 0:
-                    track.restarts += 1  # the actor restarted: a new sequence
-                    self.storage.forget_chains(header.sender)
-                elif seq == track.last_seq:
-                    track.duplicate_batches += 1
-                    self.counters.rejects["duplicate"] = (
-                        self.counters.rejects.get("duplicate", 0) + 1
-                    )
-                    return False
-                elif seq < track.last_seq:
-                    track.late_batches += 1  # counted as lost when its gap was seen
-                    track.lost_batches = max(0, track.lost_batches - 1)
-                elif seq > track.last_seq + 1:
-                    track.lost_batches += seq - track.last_seq - 1
-                    self.storage.forget_chains(header.sender)
-            if seq >= track.last_seq or seq == 0:
-                track.last_seq = seq
+            verdict = track.admit(header.epoch, header.seq, window=self.cfg.seq_window)
+            if verdict in REJECTED:
+                reason = REJECTED[verdict]
+                self.counters.rejects[reason] = self.counters.rejects.get(reason, 0) + 1
+                return False
+            if verdict in ("new", "gap", "resync"):  # a restart or a loss: no predecessor
+                self.storage.forget_chains(header.sender)
             n = len(batch)
             s = self.storage
             head, tail = s.head, s.tail
@@ -168,9 +146,14 @@ class Table:
             c.priority_updates_stale += stale
 
     # ---- state for snapshots and info ----------------------------------------------------
-    def restored(self, extra: dict[str, int]) -> None:
-        """After a snapshot restore: the totals, and (prioritized) every live transition at
-        priority 1, since priorities are not in the snapshot (docs/replay.md)."""
+    def restored(self, extra: dict[str, Any]) -> None:
+        """After a snapshot restore: the totals, every sender's sequence baseline, and
+        (prioritized) every live transition at priority 1, since priorities are not in the
+        snapshot (docs/replay.md)."""
+        self.senders = {
+            name: SenderTrack.from_json(d) for name, d in extra.get("senders", {}).items()
+        }
+        self.counters.inserted_messages = int(extra.get("inserted_messages", 0))
         self.counters.inserted_transitions = int(extra.get("inserted_transitions", 0))
         self.counters.sampled_transitions = int(extra.get("sampled_transitions", 0))
         self.limiter.inserted = int(extra.get("limiter_inserted", self.storage.size))
@@ -178,8 +161,10 @@ class Table:
         if self.priorities is not None:
             self.priorities.reset(head=self.storage.head, tail=self.storage.tail)
 
-    def snapshot_extra(self) -> dict[str, int]:
+    def snapshot_extra(self) -> dict[str, Any]:
         return {
+            "senders": {name: t.to_json() for name, t in self.senders.items()},
+            "inserted_messages": self.counters.inserted_messages,
             "inserted_transitions": self.counters.inserted_transitions,
             "sampled_transitions": self.counters.sampled_transitions,
             "limiter_inserted": self.limiter.inserted,

@@ -45,6 +45,14 @@ class ReplayConfig(RoleConfig):
         32, ge=1, description="Experience messages buffered before back-pressure on the actors."
     )
     seed: int = Field(0, description="Seed of the sampler.")
+    seq_window: int = Field(
+        1024,
+        ge=1,
+        le=1 << 20,
+        description="Sequence numbers remembered per sender (replay/sequence.py): a repeat "
+        "inside it is a duplicate, a jump beyond it a suspect message, not that many lost "
+        "batches.",
+    )
     reward_min_per_step: float = Field(
         -1.0,
         description="Lowest reward of one arena step (actors/arena/world.py: a collision or a "

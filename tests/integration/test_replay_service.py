@@ -184,9 +184,17 @@ def test_malformed_payloads_are_rejected_and_counted(router_endpoint: str) -> No
             encode(valid, kind=2, sender="evil", seq=3)
         )  # a sample reply on the experience key
         evil.put(encode(absurd, kind=KIND_EXPERIENCE, sender="evil", seq=4))
+        # Sequence numbers a plain client can forge (issue 13): 3 repeated though not the newest,
+        # and 2^63, which once counted 10^19 lost batches.
+        for seq in (11, 15, 13, 2**63, 13):
+            evil.put(encode(valid, kind=KIND_EXPERIENCE, sender="evil", seq=seq, epoch=77))
         assert good.wait(120) == 0
         rec = wait_for(
-            lambda: (r := try_info(session)) and r["replay/inserted_transitions"] == 60 * 64 and r,
+            lambda: (
+                (r := try_info(session))
+                and r["replay/inserted_transitions"] == 60 * 64 + 3 * 4
+                and r
+            ),
             60,
             "the valid traffic",
         )
@@ -197,8 +205,10 @@ def test_malformed_payloads_are_rejected_and_counted(router_endpoint: str) -> No
             "sender_mismatch": 1,
             "bad_kind": 1,
             "bad_reward_range": 1,
+            "suspect_seq": 1,
+            "duplicate": 1,
         }
-        assert rec["replay/lost_batches"] == {"good": 0}
+        assert rec["replay/lost_batches"] == {"good": 0, "evil": 2}  # 12 and 14: 13 came late
         evil.undeclare()
 
 

@@ -83,8 +83,8 @@ def _table(**kw: object) -> Table:
     return Table(ReplayConfig(**{"capacity": 1000, "min_size_to_sample": 10, **kw}))
 
 
-def _header(sender: str, seq: int, n: int = 4) -> Header:
-    return Header(kind=1, sender=sender, seq=seq, count=n, sensors=3, beams=128)
+def _header(sender: str, seq: int, n: int = 4, epoch: int = 7) -> Header:
+    return Header(kind=1, sender=sender, seq=seq, count=n, sensors=3, beams=128, epoch=epoch)
 
 
 def test_table_counts_lost_duplicate_late_and_restarted_batches() -> None:
@@ -95,9 +95,9 @@ def test_table_counts_lost_duplicate_late_and_restarted_batches() -> None:
     assert (track.lost_batches, track.duplicate_batches, track.late_batches) == (1, 1, 1)
     assert table.counters.rejects == {"duplicate": 1}
     assert table.storage.size == 5 * 4
-    table.insert(_header("a", 0), Transitions.empty(4))  # the actor process restarted
+    table.insert(_header("a", 0, epoch=8), Transitions.empty(4))  # the actor process restarted
     assert (track.restarts, track.lost_batches) == (1, 1)
-    table.insert(_header("a", 1), Transitions.empty(4))
+    table.insert(_header("a", 1, epoch=8), Transitions.empty(4))
     assert track.lost_batches == 1
 
 

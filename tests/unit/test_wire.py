@@ -225,3 +225,13 @@ def test_fuzz_priorities_byte_flips_decode_or_raise_wire_error(pos: int, value: 
         assert exc.reason
     else:
         assert np.isfinite(out.td_abs).all() and out.td_abs.min() >= 0 and out.total_updates >= 1
+
+
+def test_the_epoch_round_trips_and_a_version_2_message_is_told_why() -> None:
+    data = encode(random_batch(2), kind=KIND_EXPERIENCE, sender="a", seq=3, epoch=2**64 - 5)
+    header, _ = decode(data)
+    assert (header.seq, header.epoch) == (3, 2**64 - 5)
+    old = bytearray(data[:26])  # a version-2 header: 26 bytes, no epoch
+    struct.pack_into("<H", old, 4, 2)
+    with pytest.raises(WireError, match=r"schema version 2 \(before the sender epoch.*speaks 3"):
+        decode(bytes(old) + data[34:])
