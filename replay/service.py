@@ -47,9 +47,10 @@ from fusion.wire import (
     decode_priorities,
     encode,
 )
+from replay.log import IngestLog
 from replay.plausible import Plausibility
 from replay.sampling import Admission
-from replay.snapshot import restore_latest, write_snapshot
+from replay.snapshot import complete_snapshots, restore_latest, write_snapshot
 from replay.table import Table
 
 # Priority messages held before they are applied (each is ~6 KB: 8 updates x 32 draws).
@@ -66,8 +67,13 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
     malloc = _Malloc()
     table = Table(cfg)
     status: dict[str, Any] = {"restore_s": None, "restored_from": None, "snapshot_s": None}
+    log = None
     if cfg.snapshot_dir:
         _restore(table, cfg, status)
+        if cfg.log:
+            log = IngestLog(cfg.snapshot_dir, fsync_period_s=cfg.log_fsync_period_s)
+            _replay_log(table, log, status)
+            log.start_segment(table.storage.tail)
     last_snapshot = time.monotonic()
     last_snapshot_tail = table.storage.tail
 
@@ -91,7 +97,7 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
         )
         infoable = session.declare_queryable(
             keys.replay_info,
-            lambda q: _answer_info(q, keys, _record(table, cfg, rates, status, inbox)),
+            lambda q: _answer_info(q, keys, _record(table, cfg, rates, status, inbox, log)),
         )
         prioritized = None
         if table.priorities is not None:
@@ -114,24 +120,28 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
         )
         try:
             while not stop.is_set():
-                _drain(inbox, table, keys, plausible, timeout_s=0.05)
+                _drain(inbox, table, keys, plausible, log, status, timeout_s=0.05)
+                if log is not None:
+                    log.sync_if_due()
                 _apply_priorities(updates, table)
                 if announcer.due(cfg.stats_period_s):
                     malloc.trim()
-                    announcer.publish(_record(table, cfg, rates, status, inbox, advance=True))
+                    announcer.publish(_record(table, cfg, rates, status, inbox, log, advance=True))
                 due = time.monotonic() - last_snapshot >= cfg.snapshot_period_s
                 if cfg.snapshot_dir and due and table.storage.tail != last_snapshot_tail:
-                    _snapshot(table, cfg, status)
+                    _snapshot(table, cfg, status, log)
                     last_snapshot, last_snapshot_tail = time.monotonic(), table.storage.tail
         finally:
             stop.set()
             subscriber.undeclare()
             if prioritized is not None:
                 prioritized.undeclare()
-            while _drain(inbox, table, keys, plausible, timeout_s=0.0):  # what was received is kept
-                pass
+            while _drain(inbox, table, keys, plausible, log, status, timeout_s=0.0):
+                pass  # what was received is kept
             if cfg.snapshot_dir and table.storage.tail != last_snapshot_tail:
-                _snapshot(table, cfg, status)
+                _snapshot(table, cfg, status, log)
+            if log is not None:
+                log.close()
             worker.join(timeout=cfg.sample_wait_s + 1.0)
             sampleable.undeclare()
             infoable.undeclare()
@@ -182,6 +192,8 @@ def _drain(
     table: Table,
     keys: Keys,
     plausible: Plausibility,
+    log: IngestLog | None,
+    status: dict[str, Any],
     *,
     timeout_s: float,
 ) -> int:
@@ -196,7 +208,7 @@ def _drain(
         return 0
     done = 0
     while True:
-        _ingest(table, keys, plausible, *item)
+        _ingest(table, keys, plausible, *item, log=log, status=status)
         done += 1
         if done >= inbox.maxsize:
             return done
@@ -206,7 +218,16 @@ def _drain(
             return done
 
 
-def _ingest(table: Table, keys: Keys, plausible: Plausibility, key: str, payload: bytes) -> None:
+def _ingest(
+    table: Table,
+    keys: Keys,
+    plausible: Plausibility,
+    key: str,
+    payload: bytes,
+    *,
+    log: IngestLog | None = None,
+    status: dict[str, Any] | None = None,
+) -> None:
     try:
         header, batch = decode(payload, expect_kind=KIND_EXPERIENCE)
         plausible.check(batch)  # the schema holds; now the task's numbers (replay/plausible.py)
@@ -216,7 +237,19 @@ def _ingest(table: Table, keys: Keys, plausible: Plausibility, key: str, payload
     if key.rsplit("/", 1)[-1] != header.sender:
         table.reject("sender_mismatch")  # experience/<actor_id> must match the header's sender
         return
-    table.insert(header, batch)
+    if log is None:
+        table.insert(header, batch)
+        return
+
+    def journal() -> None:  # accepted: into the log before the table (replay/log.py)
+        try:
+            log.append(payload)
+        except OSError as exc:  # a full disk must not end the service: stored, not durable
+            if status is not None:
+                status["log_write_errors"] = status.get("log_write_errors", 0) + 1
+            print(f"replay: log append failed: {exc}", file=sys.stderr, flush=True)
+
+    table.insert(header, batch, journal=journal)
 
 
 # ---- priorities (prioritized sampling) ----------------------------------------------------
@@ -327,6 +360,7 @@ def _record(
     rates: _Rates,
     status: dict[str, Any],
     inbox: queue.Queue[tuple[str, bytes]],
+    log: IngestLog | None = None,
     *,
     advance: bool = False,
 ) -> dict[str, Any]:
@@ -362,6 +396,13 @@ def _record(
             "replay/restore_s": status.get("restore_s"),
             "replay/restored_from": status.get("restored_from"),
             "replay/sampling": cfg.sampling,
+            "replay/log_fsync_period_s": None if log is None else log.fsync_period_s,
+            "replay/log_appended_messages": 0 if log is None else log.appended_messages,
+            "replay/log_unsynced_messages": 0 if log is None else log.unsynced_messages,
+            "replay/log_replayed_messages": 0 if log is None else log.replayed_messages,
+            "replay/log_torn_records": 0 if log is None else log.torn_records,
+            "replay/log_write_errors": status.get("log_write_errors", 0),
+            "replay/log_replay_s": status.get("log_replay_s"),
         }
         if table.priorities is not None:
             record.update({f"replay/{k}": v for k, v in table.priorities.stats(s.size).items()})
@@ -402,10 +443,38 @@ def _restore(table: Table, cfg: ReplayConfig, status: dict[str, Any]) -> None:
     )
 
 
-def _snapshot(table: Table, cfg: ReplayConfig, status: dict[str, Any]) -> None:
-    """Only the main loop mutates the storage, so it reads it here without the lock."""
+def _replay_log(table: Table, log: IngestLog, status: dict[str, Any]) -> None:
+    """Re-insert what the log holds after the restored snapshot; the table's own accounting
+    (sequence windows, counters) replays with it, so the result is the table before the crash."""
+    t0 = time.perf_counter()
+    for payload in log.recover(since_tail=table.storage.tail):
+        try:
+            header, batch = decode(payload, expect_kind=KIND_EXPERIENCE)
+        except WireError as exc:  # written by this build after validation: only a bad disk
+            table.reject(f"log_{exc.reason}")
+            continue
+        table.insert(header, batch)
+    status["log_replay_s"] = time.perf_counter() - t0
+    if log.replayed_messages or log.torn_records:
+        print(
+            f"replay: replayed {log.replayed_messages} logged messages "
+            f"({log.torn_records} torn records dropped), size {table.storage.size}, in "
+            f"{status['log_replay_s']:.2f} s",
+            flush=True,
+        )
+
+
+def _snapshot(
+    table: Table, cfg: ReplayConfig, status: dict[str, Any], log: IngestLog | None = None
+) -> None:
+    """Only the main loop mutates the storage, so it reads it here without the lock.
+
+    The log begins a new segment at this tail first, so the snapshot plus the segments from its
+    tail on hold everything; segments older than every kept snapshot are deleted after it."""
     if not cfg.snapshot_dir:
         return
+    if log is not None:
+        log.start_segment(table.storage.tail)
     with table.lock:
         extra = table.snapshot_extra()
     try:
@@ -415,6 +484,10 @@ def _snapshot(table: Table, cfg: ReplayConfig, status: dict[str, Any]) -> None:
     except OSError as exc:  # a full disk must not end the service; the next period retries
         print(f"replay: snapshot to {cfg.snapshot_dir} failed: {exc}", file=sys.stderr, flush=True)
     else:
+        if log is not None:
+            kept = complete_snapshots(cfg.snapshot_dir)
+            if kept:
+                log.prune(keep_from_tail=min(int(p.name.rsplit("-", 1)[1]) for p in kept))
         status["snapshot_s"] = seconds
         status["snapshot_unix_s"] = time.time()
         print(

@@ -8,6 +8,7 @@ is pure.
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -69,9 +70,12 @@ class Table:
             refused = self.counters.refused_queries
             refused[reason] = refused.get(reason, 0) + 1
 
-    def insert(self, header: Header, batch: Transitions) -> bool:
+    def insert(
+        self, header: Header, batch: Transitions, *, journal: Callable[[], None] | None = None
+    ) -> bool:
         """Store a decoded message; False (and counted) for a duplicate, a seq older than the
-        window or a suspect jump (replay/sequence.py)."""
+        window or a suspect jump (replay/sequence.py). ``journal`` is called once the message
+        is accepted and before it is stored (the service appends it to its log, replay/log.py)."""
         with self.changed:
             track = self.senders.setdefault(header.sender, SenderTrack())
             verdict = track.admit(header.epoch, header.seq, window=self.cfg.seq_window)
@@ -81,6 +85,8 @@ class Table:
                 return False
             if verdict in ("new", "gap", "resync"):  # a restart or a loss: no predecessor
                 self.storage.forget_chains(header.sender)
+            if journal is not None:
+                journal()
             n = len(batch)
             s = self.storage
             head, tail = s.head, s.tail

@@ -40,6 +40,18 @@ class ReplayConfig(RoleConfig):
     snapshot_dir: str | None = Field(None, description="Where snapshots go; None: no snapshots.")
     snapshot_period_s: float = Field(300.0, gt=0, description="Seconds between periodic snapshots.")
     snapshots_kept: int = Field(2, ge=1, description="Complete snapshots kept on disk.")
+    log: bool = Field(
+        True,
+        description="With snapshot_dir: append every accepted message to a log between "
+        "snapshots, replayed at start (replay/log.py), so a killed replay loses nothing it "
+        "accepted.",
+    )
+    log_fsync_period_s: float = Field(
+        1.0,
+        ge=0,
+        description="Longest time between fsyncs of the log (Redis' appendfsync everysec); a "
+        "power cut loses at most this much, a killed process nothing; 0: fsync every message.",
+    )
     stats_period_s: float = Field(1.0, gt=0, description="Seconds between stats records.")
     ingest_queue_messages: int = Field(
         32, ge=1, description="Experience messages buffered before back-pressure on the actors."

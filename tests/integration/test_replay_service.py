@@ -21,12 +21,14 @@ import pytest
 import zenoh
 from conftest import child_env, fusion_cmd, stop_process
 
-from fusion.config import ZenohConfig
+from fusion.config import ReplayConfig, ZenohConfig
 from fusion.keys import Keys
 from fusion.session import open_session
-from fusion.wire import KIND_EXPERIENCE, Transitions, encode
+from fusion.wire import KIND_EXPERIENCE, Transitions, decode, encode
 from replay.client import BackPressureTimeout, InfoTimeout, Inserter, Sampler, info
-from replay.snapshot import complete_snapshots
+from replay.log import IngestLog
+from replay.snapshot import complete_snapshots, restore_latest
+from replay.table import Table
 
 pytestmark = pytest.mark.integration
 
@@ -46,7 +48,7 @@ endpoint, actor, messages, base = sys.argv[1], sys.argv[2], int(sys.argv[3]), in
 def fill(eid, step):
     return (eid * 37 + step * 11) % 5600
 with open_session(ZenohConfig(run="itest-replay", connect=(endpoint,))) as s:
-    ins = Inserter(s, Keys("itest-replay"), actor_id=actor)
+    ins = Inserter(s, Keys("itest-replay"), actor_id=actor, put_timeout_s=60.0)
     for m in range(messages):
         t = Transitions.empty(64)
         i = np.arange(64)
@@ -61,7 +63,7 @@ with open_session(ZenohConfig(run="itest-replay", connect=(endpoint,))) as s:
         t.action[:] = i % 7
         t.reward[:] = -0.5
         ins.insert(t)
-    assert ins.flush(20.0)
+    assert ins.flush(60.0)
     ins.close()
 """
 
@@ -256,6 +258,94 @@ def test_kill9_and_restart_restores_the_last_snapshot(router_endpoint: str, tmp_
                 "the new inserts",
             )
             assert rec["replay/lost_batches"] == {"a0": 0}
+
+
+def published(messages: int, base: int) -> set[tuple[int, int]]:
+    """The (episode_id, episode_step) pairs PUBLISHER sends: each once."""
+    i = np.arange(64)
+    out = set()
+    for m in range(messages):
+        g = m * 16 + i // 4
+        out.update(zip((base + (i % 4) * 1000 + g // 10).tolist(), (g % 10).tolist(), strict=True))
+    return out
+
+
+def test_kill9_loses_nothing_accepted_thanks_to_the_log(
+    router_endpoint: str, tmp_path: Path
+) -> None:
+    # No periodic snapshot in the test's time: everything after the start is in the log only.
+    snap = tmp_path / "snapshots"
+    args = ("--capacity", "50000", "--min-size", "100", "--snapshot-dir", str(snap))
+    args += ("--snapshot-period-s", "3600")
+    with open_session(ZenohConfig(run=RUN, connect=(router_endpoint,))) as session:
+        with replay_process(router_endpoint, *args) as proc:
+            wait_for(lambda: try_info(session), 30, "the replay")
+            assert publisher(router_endpoint, "a0", 30, 0).wait(120) == 0
+            wait_for(
+                lambda: (r := try_info(session)) and r["replay/inserted_transitions"] == 1920,
+                30,
+                "1920 transitions",
+            )
+            os.kill(proc.pid, 9)
+            proc.wait(10)
+        assert not complete_snapshots(snap)
+        with replay_process(router_endpoint, *args) as proc:
+            rec = wait_for(lambda: try_info(session), 30, "the restarted replay")
+            assert rec["replay/restored_from"] is None  # no snapshot: all from the log
+            assert rec["replay/log_replayed_messages"] == 30
+            assert (rec["replay/size"], rec["replay/inserted_transitions"]) == (1920, 1920)
+            assert rec["replay/lost_batches"] == {"a0": 0}
+            pool = published(30, 0)
+            with Sampler(session, KEYS, batch_size=32, batches_per_fetch=16) as sampler:
+                for _ in range(64):
+                    b = sampler.sample(timeout_s=10)
+                    got = zip(b.episode_id.tolist(), b.episode_step.tolist(), strict=True)
+                    assert set(got) <= pool
+                    np.testing.assert_array_equal(
+                        b.scans_mm[:, 0, 0], fill(b.episode_id, b.episode_step)
+                    )
+            # Now kill -9 in the middle of a stream: everything the replay had accepted (at
+            # least what its last answer counted) comes back from the log.
+            streaming = publisher(router_endpoint, "a1", 200, 10_000_000)
+            seen = wait_for(
+                lambda: (
+                    (r := try_info(session))
+                    and r["replay/inserted_transitions"] >= 1920 + 20 * 64
+                    and r
+                ),
+                60,
+                "a stream under way",
+            )
+            os.kill(proc.pid, 9)
+            proc.wait(10)
+        with replay_process(router_endpoint, *args):
+            rec = wait_for(lambda: try_info(session), 30, "the replay, restarted again")
+            assert 64 * rec["replay/log_replayed_messages"] >= seen["replay/inserted_transitions"]
+            assert rec["replay/lost_batches"]["a0"] == 0
+            # What the publisher put while no replay listened is not stored (zenoh drops a put
+            # that matches no subscriber; the publisher's view of the match lags): the loss of
+            # messages never accepted, which only an acknowledged insert could count.
+            assert streaming.wait(120) == 0
+            time.sleep(1.0)
+            rec = info(session, KEYS)
+            assert rec["replay/size"] == rec["replay/inserted_transitions"] <= 64 * 230
+            assert rec["replay/actor_restarts"] == {}
+            assert rec["replay/rejects"] == {}
+    # And the files alone rebuild that same pool: every pair stored is one that was sent, once.
+    table = Table(ReplayConfig(capacity=50000, min_size_to_sample=100, snapshot_dir=str(snap)))
+    path, meta, _ = restore_latest(snap, table.storage)
+    if path is not None:
+        table.restored(meta["extra"])
+    log = IngestLog(snap, fsync_period_s=1.0)
+    for payload in log.recover(since_tail=table.storage.tail):
+        table.insert(*decode(payload, expect_kind=KIND_EXPERIENCE))
+    s = table.storage
+    got = s.gather(np.arange(s.size))
+    pairs = list(zip(got.episode_id.tolist(), got.episode_step.tolist(), strict=True))
+    assert s.size == rec["replay/size"] and len(set(pairs)) == len(pairs)
+    assert set(pairs) <= published(30, 0) | published(200, 10_000_000)
+    assert published(30, 0) <= set(pairs)
+    np.testing.assert_array_equal(got.scans_mm[:, 1, 3], fill(got.episode_id, got.episode_step))
 
 
 def test_inserter_pushes_back_when_nobody_listens(router_endpoint: str) -> None:

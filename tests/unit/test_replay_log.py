@@ -1,0 +1,112 @@
+"""The replay's append-only log (replay/log.py): records round-trip, a torn tail is dropped and
+counted, and a table rebuilt from its last snapshot plus the log equals the table that was never
+stopped: every accepted transition, the totals and the sequence baselines."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fusion.config import ReplayConfig
+from fusion.keys import Keys
+from fusion.wire import KIND_EXPERIENCE, Transitions, decode, encode, field_names
+from replay.log import IngestLog, read_segment, segments
+from replay.plausible import Plausibility
+from replay.service import _ingest, _replay_log, _restore, _snapshot
+from replay.table import Table
+
+KEYS = Keys("t")
+CHECK = Plausibility(reward_min_per_step=-1.0, reward_max_per_step=0.0, max_episode_steps=100)
+
+
+def message(seq: int, *, n: int = 8, epoch: int = 5) -> bytes:
+    t = Transitions.empty(n)
+    t.episode_id[:] = seq
+    t.episode_step[:] = np.arange(n)
+    t.reward[:] = -np.arange(n) / n
+    t.scans_mm[:] = (seq * 13 + np.arange(n))[:, None, None] % 5600
+    return encode(t, kind=KIND_EXPERIENCE, sender="a", seq=seq, epoch=epoch)
+
+
+def test_records_round_trip_and_a_torn_tail_is_dropped_counted_and_cut(tmp_path: Path) -> None:
+    log = IngestLog(tmp_path, fsync_period_s=1.0)
+    log.start_segment(0)
+    payloads = [message(s) for s in range(3)]
+    for p in payloads:
+        log.append(p)
+    assert log.unsynced_messages == 3
+    log.sync()
+    assert log.unsynced_messages == 0
+    log.close()
+    ((_, path),) = segments(tmp_path)
+    whole = path.stat().st_size
+    with open(path, "ab") as f:
+        f.write(b"\x10\x00\x00\x00junk")  # a record cut by a crash
+    again = IngestLog(tmp_path, fsync_period_s=1.0)
+    assert list(again.recover(since_tail=0)) == payloads
+    assert (again.replayed_messages, again.torn_records) == (3, 1)
+    assert path.stat().st_size == whole
+    assert read_segment(path) == (payloads, whole, False)
+
+
+def _decoded(payload: bytes) -> tuple[Any, Transitions]:
+    return decode(payload, expect_kind=KIND_EXPERIENCE)
+
+
+def _cfg(tmp_path: Path) -> ReplayConfig:
+    return ReplayConfig(
+        capacity=1000, min_size_to_sample=10, snapshot_dir=str(tmp_path), log_fsync_period_s=0
+    )
+
+
+def _start(cfg: ReplayConfig) -> tuple[Table, IngestLog, dict[str, Any]]:
+    """What serve does at start: restore, replay the log, begin a segment."""
+    table, status = Table(cfg), {}
+    _restore(table, cfg, status)
+    log = IngestLog(str(cfg.snapshot_dir), fsync_period_s=cfg.log_fsync_period_s)
+    _replay_log(table, log, status)
+    log.start_segment(table.storage.tail)
+    return table, log, status
+
+
+def test_snapshot_plus_log_restores_everything_accepted(tmp_path: Path) -> None:
+    cfg = _cfg(tmp_path)
+    table, log, status = _start(cfg)
+    for seq in (0, 1, 2, 4):  # 3 is lost on the way
+        _ingest(table, KEYS, CHECK, "x/a", message(seq), log=log, status=status)
+    _snapshot(table, cfg, status, log)  # snapshot at tail 32, a new segment begins
+    for seq in (5, 3, 3, 6):  # 3 late, then a duplicate
+        _ingest(table, KEYS, CHECK, "x/a", message(seq), log=log, status=status)
+    # SIGKILL here: no close, no final snapshot; the log's records are in the kernel already.
+    rebuilt, relog, _ = _start(cfg)
+    assert relog.replayed_messages == 3  # the three accepted since the snapshot
+    assert rebuilt.storage.size == table.storage.size == 7 * 8
+    assert rebuilt.counters.inserted_transitions == table.counters.inserted_transitions == 56
+    # The baselines: the window (so a repeat is still a duplicate) and the loss, exactly. Only
+    # rejected messages are not logged, so the duplicate seen after the snapshot is not counted.
+    before, after = table.senders["a"].to_json(), rebuilt.senders["a"].to_json()
+    for k in ("epochs", "lost_batches", "late_batches", "inserted_transitions"):
+        assert after[k] == before[k], k
+    assert not rebuilt.insert(*_decoded(message(6)))
+    got = rebuilt.storage.gather(np.arange(56))
+    want = table.storage.gather(np.arange(56))
+    for name in field_names():
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+    # And the next start after that finds the same again (the log is not replayed twice).
+    relog.close()
+    third, _, _ = _start(cfg)
+    assert third.counters.inserted_transitions == 56
+
+
+def test_segments_older_than_every_kept_snapshot_are_deleted(tmp_path: Path) -> None:
+    cfg = _cfg(tmp_path).model_copy(update={"snapshots_kept": 1})
+    table, log, status = _start(cfg)
+    for seq in range(6):
+        _ingest(table, KEYS, CHECK, "x/a", message(seq), log=log, status=status)
+        _snapshot(table, cfg, status, log)
+    assert [base for base, _ in segments(tmp_path)] == [48]
+    log.close()
+    again, _, _ = _start(cfg)
+    assert again.counters.inserted_transitions == 48
