@@ -1,6 +1,6 @@
 """Break learning on purpose, one way at a time, and show the learning test's criteria fail.
 
-    python scripts/learning_mutants.py sign|action|cut
+    python scripts/learning_mutants.py none|sign|action|cut
 
 Each case monkeypatches one function, then trains the `local` recipe for the learning test's
 10,000 updates (tests/integration/test_learning.py) and prints the test's three criteria.
@@ -20,6 +20,8 @@ from fusion.config import load_settings
 
 
 def break_learning(which: str) -> None:
+    if which == "none":  # the figures of the unbroken code, for comparison
+        return
     if which == "sign":  # y = r - gamma V(s') instead of r + gamma V(s')
         import learner.rules as rules
 
@@ -51,7 +53,7 @@ def break_learning(which: str) -> None:
 
         nstep.NStepReturns.push = no_cut  # type: ignore[method-assign]
     else:
-        raise SystemExit(f"unknown case {which!r}: sign, action or cut")
+        raise SystemExit(f"unknown case {which!r}: none, sign, action or cut")
 
 
 def main() -> None:

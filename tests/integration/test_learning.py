@@ -46,7 +46,7 @@ def test_a_short_training_fetches_the_can_where_standing_still_does_not() -> Non
     still_within = float(np.mean(start_distance <= 0.10))
     # standing still ends where it started (its within-10-cm share is the starts' own); the
     # trained policy ends closer, within 10 cm in a quarter of the episodes at least, and grips
-    # (at this budget, measured: 38% within, 32% grips, median final distance 0.80 m against
+    # (at this budget, measured: 46% within, 30% grips, median final distance 0.53 m against
     # 1.24 m at the start; random actions: about 2% within and 1.5% grips)
     assert final["median_final_distance_m"] < 0.8 * float(np.median(start_distance)), final
     assert final["within_10cm"] >= still_within + 0.25, final
