@@ -21,7 +21,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 UPDATES=${UPDATES:-}                          # minibatches per DQN run; empty: the preset's
-REFINE_UPDATES=${REFINE_UPDATES:-250000}      # refinement minibatches (paper: 1,000,000)
+REFINE_UPDATES=${REFINE_UPDATES:-400000}      # refinement minibatches (paper: 1,000,000)
 REFINE_SAMPLES=${REFINE_SAMPLES:-300000}      # teacher experience pool (paper: 5,000,000)
 ACTORS=${ACTORS:-}                            # actor processes per run; empty: the preset's
 ENVS=${ENVS:-}                                # arenas per actor; empty: the preset's
