@@ -10,14 +10,13 @@ and finds its priorities applied there.
 from __future__ import annotations
 
 import subprocess
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 import zenoh
-from conftest import child_env, fusion_cmd, stop_process
+from conftest import child_env, fusion_cmd, stop_process, wait_for
 
 from fusion.config import ZenohConfig
 from fusion.keys import Keys
@@ -31,15 +30,6 @@ RUN = "itest-per"
 KEYS = Keys(RUN)
 N = 200
 HOT = np.arange(10)  # the transitions given a large |TD|
-
-
-def wait_for(pred: Any, timeout_s: float, what: str) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if got := pred():
-            return got
-        time.sleep(0.1)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def try_info(session: zenoh.Session) -> dict[str, Any] | None:

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
-from conftest import child_env, fusion_cmd, stop_process
+from conftest import child_env, fusion_cmd, stop_process, wait_for
 
 from fusion.config import ReplayConfig, ZenohConfig
 from fusion.keys import Keys
@@ -70,16 +70,6 @@ with open_session(ZenohConfig(run="itest-replay", connect=(endpoint,))) as s:
 
 def fill(eid: np.ndarray, step: np.ndarray) -> np.ndarray:
     return (eid.astype(np.int64) * 37 + step.astype(np.int64) * 11) % 5600
-
-
-def wait_for(pred: Any, timeout_s: float, what: str) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        got = pred()
-        if got:
-            return got
-        time.sleep(0.1)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def try_info(session: zenoh.Session) -> dict[str, Any] | None:
