@@ -156,14 +156,17 @@ class ActorStats:
         self.returns: collections.deque[float] = collections.deque(maxlen=window)
         self.successes: collections.deque[float] = collections.deque(maxlen=window)
         self._present_sum = np.zeros(num_sensors, dtype=np.float64)
+        self._seen_sum = np.zeros(num_sensors, dtype=np.float64)
         self._present_n = 0
         self._period_start_s = time.monotonic()
         self._period_env_steps = 0
 
-    def step(self, present: np.ndarray) -> None:
+    def step(self, present: np.ndarray, seen: np.ndarray | None = None) -> None:
+        """One vector step: ``present`` as the arena gave it, ``seen`` as the policy got it."""
         self.env_steps += present.shape[0]
         self._period_env_steps += present.shape[0]
         self._present_sum += present.sum(axis=0)
+        self._seen_sum += (present if seen is None else seen).sum(axis=0)
         self._present_n += present.shape[0]
 
     def episode(self, ret: float, success: bool) -> None:
@@ -176,6 +179,7 @@ class ActorStats:
         now = time.monotonic()
         elapsed = max(now - self._period_start_s, 1e-9)
         present = self._present_sum / max(self._present_n, 1)
+        seen = self._seen_sum / max(self._present_n, 1)
         rec = {
             "actor/env_steps": self.env_steps,
             "actor/env_steps_per_s": self._period_env_steps / elapsed,
@@ -184,9 +188,11 @@ class ActorStats:
             "actor/mean_return": float(np.mean(self.returns)) if self.returns else None,
             "actor/success_rate": float(np.mean(self.successes)) if self.successes else None,
             "actor/sensor_present": [round(float(p), 4) for p in present],
+            "actor/sensor_seen": [round(float(p), 4) for p in seen],
         }
         self._period_start_s, self._period_env_steps = now, 0
         self._present_sum[:] = 0.0
+        self._seen_sum[:] = 0.0
         self._present_n = 0
         return rec
 
@@ -293,7 +299,7 @@ def run_actor(
 
     from actors.arena import VectorArena
     from actors.arena.world import NUM_ACTIONS
-    from actors.exploration import schedule_from_config
+    from actors.exploration import SensorHiding, schedule_from_config
     from actors.guide import Guide
     from actors.nstep import NStepReturns
     from actors.weights_client import WeightsClient
@@ -318,6 +324,7 @@ def run_actor(
     returns = NStepReturns(cfg.num_envs, n=cfg.n_step, gamma=settings.learner.gamma)
     guide = Guide(cfg.num_envs, episode_p=cfg.guided_episode_p, epsilon=cfg.guided_epsilon,
                   until_updates=cfg.guided_until_updates, rng=rng)  # fmt: skip
+    hiding = SensorHiding(cfg.num_envs, p=cfg.hide_remote_p, rng=rng)
     stats = ActorStats()
     policy = _Policy(NUM_ACTIONS)
     record: dict[str, Any] = {}
@@ -391,12 +398,14 @@ def run_actor(
                         policy.load(new[0], source=new[1])
                 # 2. One batched forward pass, epsilon from the learner's step (Sec. V).
                 epsilon = schedule(policy.learner_step) if policy.net is not None else 1.0
-                actions = policy.act(obs, epsilon, rng)
+                seen = {**obs, "present": hiding.apply(obs["present"])} if hiding.enabled else obs
+                actions = policy.act(seen, epsilon, rng)
                 if guide.enabled:  # guided episodes: the scripted controller's actions
                     actions = guide.override(actions, env.poses()[0])
                 # 3. Step K arenas; ended ones have already reset (SAME_STEP).
                 next_obs, reward, terminated, truncated, info = env.step(actions)
                 ended = np.asarray(terminated, bool) | np.asarray(truncated, bool)
+                hiding.new_episodes(np.flatnonzero(ended))
                 if guide.enabled:
                     guide.observe(actions, info["collision"])
                     if ended.any():
@@ -422,7 +431,7 @@ def run_actor(
                     book.advance(reward, ended), np.flatnonzero(ended), strict=True
                 ):
                     stats.episode(ret, bool(successes[i]))
-                stats.step(np.asarray(obs["present"]).astype(bool))
+                stats.step(np.asarray(obs["present"]).astype(bool), np.asarray(seen["present"]))
                 obs = next_obs
                 # 4. Full batches to the replay.
                 if pending_n >= cfg.publish_batch:

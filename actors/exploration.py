@@ -7,6 +7,10 @@ that joins late or restarts, explores at the same rate at the same point of trai
 
 Ape-X (Horgan et al. 2018) instead gives actor i of N a fixed epsilon
 ``0.4 ** (1 + i / (N - 1) * alpha)``, alpha = 7; it is offered as an option.
+
+:class:`SensorHiding` hides remote sensors from the policy's input for whole episodes: with it a
+refinement student gathers its own experience the way it will be used, on the robot's lidar
+alone or with one corner (``fusion refine --data student``, docs/learning.md, round 4).
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from fusion.config import ActorConfig
 
 __all__ = [
     "EpsilonSchedule",
+    "SensorHiding",
     "annealed_epsilon",
     "apex_epsilon",
     "epsilon_greedy",
@@ -100,3 +105,40 @@ def epsilon_greedy(
     explore = rng.random(q.shape[0]) < epsilon
     random_actions = rng.integers(0, num_actions, size=q.shape[0], dtype=np.int64)
     return np.where(explore, random_actions, greedy)
+
+
+class SensorHiding:
+    """Per arena and per episode, which remote sensors the *policy* does not see.
+
+    Each remote sensor (1 and 2, the corners; never 0, the robot's own lidar) is hidden for a
+    whole episode with probability ``p``, drawn again when that arena's episode ends. Only what
+    the policy acts on changes: the experience keeps every sensor as recorded, so a teacher can
+    still label it with all of them (Eq. 3). ``p = 0`` hides nothing and draws no numbers.
+    """
+
+    def __init__(self, num_envs: int, *, p: float, rng: np.random.Generator, num_sensors: int = 3):
+        if not 0.0 <= p <= 1.0:
+            raise ValueError(f"p must be in [0, 1], got {p}")
+        if num_envs < 1 or num_sensors < 1:
+            raise ValueError(
+                f"need num_envs >= 1 and num_sensors >= 1, got {num_envs}, {num_sensors}"
+            )
+        self.p = p
+        self._rng = rng
+        self.shown = np.ones((num_envs, num_sensors), dtype=bool)
+        self.new_episodes(np.arange(num_envs))
+
+    @property
+    def enabled(self) -> bool:
+        return self.p > 0.0
+
+    def new_episodes(self, envs: np.ndarray) -> None:
+        """Draw the hidden sensors of the arenas ``envs`` (indices) for their new episodes."""
+        envs = np.asarray(envs, dtype=np.int64)
+        if not self.enabled or envs.size == 0:
+            return
+        self.shown[envs, 1:] = self._rng.random((envs.size, self.shown.shape[1] - 1)) >= self.p
+
+    def apply(self, present: np.ndarray) -> np.ndarray:
+        """``present`` (K, S) with the hidden sensors off: what the policy is given."""
+        return np.asarray(present, dtype=bool) & self.shown

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import shlex
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -231,6 +232,20 @@ def report_command(
         typer.echo(f"wrote {written['markdown']} and {len(written['figures'])} figures")
 
 
+class RefineData(StrEnum):
+    """Who fills the refinement pool (``fusion refine --data``)."""
+
+    teacher = "teacher"
+    student = "student"
+
+
+def _refine_acting(data: RefineData, teacher: Path, hide_p: float) -> dict[str, Any]:
+    """The actor settings of ``--data``: the teacher's fixed file, or the student as it learns."""
+    if data is RefineData.teacher:
+        return {"weights_path": str(teacher), "architecture": "late-acc", "hide_remote_p": 0.0}
+    return {"weights_path": None, "architecture": "acc-dp", "hide_remote_p": hide_p}
+
+
 def refine_command(
     teacher: Annotated[Path, typer.Option("--teacher", help="Trained late-acc weights file.")],
     out: Annotated[
@@ -244,8 +259,30 @@ def refine_command(
         typer.Option("--samples", min=1, help="Experience pool of teacher samples (paper: 5M)."),
     ] = None,
     epsilon: Annotated[
-        float, typer.Option("--epsilon", min=0.0, max=1.0, help="Teacher's epsilon (0: greedy).")
+        float,
+        typer.Option(
+            "--epsilon", min=0.0, max=1.0, help="The acting policy's epsilon (0: greedy)."
+        ),
     ] = 0.0,
+    data: Annotated[
+        RefineData,
+        typer.Option(
+            "--data",
+            help="Who acts to fill the pool: teacher (the paper: the teacher's weights file, all "
+            "sensors) or student (the refined weights as they learn, with corner sensors hidden "
+            "per episode; the teacher still labels every state with all sensors).",
+        ),
+    ] = RefineData.teacher,
+    hide_p: Annotated[
+        float,
+        typer.Option(
+            "--hide-p",
+            min=0.0,
+            max=1.0,
+            help="With --data student: the chance per episode that each corner sensor is hidden "
+            "from the student (0.5, as DropPath's rate).",
+        ),
+    ] = 0.5,
     actors: Annotated[int | None, typer.Option("--actors", min=0, help="Actor processes.")] = None,
     envs: Annotated[int | None, typer.Option("--envs", min=1, help="Arenas per actor (K).")] = None,
     min_size: Annotated[
@@ -270,13 +307,16 @@ def refine_command(
     config: ConfigOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
-    """Eq. 3: refine acc-dp from a late-acc teacher on the teacher's own experience (Sec. V-C).
+    """Eq. 3: refine acc-dp from a late-acc teacher (Sec. V-C).
 
     The same distributed run as `fusion train` (router, replay, learner, actors under the local
     supervisor), with the learner in mode refine (student acc-dp initialised from the teacher,
-    DropPath 0.5 on each remote sensor, ray dropout 0.025) and the actors acting with the
-    teacher's weights file greedily. The refined weights are copied to --out when the run ends by
-    its budget or wall limit; a stopped run is continued with --resume.
+    DropPath 0.5 on each remote sensor, ray dropout 0.025). With --data teacher (the paper) the
+    actors act with the teacher's weights file greedily; with --data student they act with the
+    student's newest weights, each corner sensor hidden from it per episode with --hide-p, so
+    the pool holds the states the student reaches when sensors are missing (DAgger, Ross et al.
+    2011). The refined weights are copied to --out when the run ends by its budget or wall
+    limit; a stopped run is continued with --resume.
     """
     from fusion.options import settings_or_exit
 
@@ -294,12 +334,11 @@ def refine_command(
         },
         "actor": {
             "policy": "greedy",
-            "weights_path": str(teacher_path),
-            "architecture": "late-acc",
             "greedy_epsilon": epsilon,
             "num_envs": envs,
-            # the pool is the teacher's own experience (Sec. V-C), no scripted episodes
+            # the pool is the acting policy's own experience (Sec. V-C), no scripted episodes
             "guided_episode_p": 0.0,
+            **_refine_acting(data, teacher_path, hide_p),
         },
         "replay": {"capacity": samples, "min_size_to_sample": min_size},
         "cluster": {

@@ -38,6 +38,14 @@ class ActorConfig(RoleConfig):
         None,
         description="Act with this fixed weights file (a teacher), not the learner's weights.",
     )
+    hide_remote_p: float = Field(
+        0.0,
+        ge=0,
+        le=1,
+        description="Per episode, the chance that each corner sensor is hidden from the policy's "
+        "input (not from the experience it records): a refinement student acting as it will be "
+        "used (fusion refine --data student). 0: the policy sees what the arena gives.",
+    )
     weights_wait_s: float = Field(
         10.0,
         ge=0,

@@ -2,7 +2,8 @@
 
 The command starts its own router (on a free loopback port given with --listen), a replay, a
 learner in mode refine and one actor acting greedily with the teacher's weights file, all as
-real processes; nothing is replaced. Afterwards the refined acc-dp weights must answer with the
+real processes; nothing is replaced. With ``--data student`` the actor acts instead with the
+student's own newest weights, the corner sensors hidden from it per episode. Afterwards the refined acc-dp weights must answer with the
 robot's lidar alone much closer to what the teacher answers with every sensor than the teacher
 itself (the student's starting point) does: DropPath taught the student the missing sensors.
 """
@@ -49,7 +50,8 @@ def _distance(a: torch.nn.Module, b: torch.nn.Module) -> float:
 
 
 @pytest.mark.timeout(240)
-def test_fusion_refine_moves_the_student_towards_the_teacher(tmp_path: Path) -> None:
+@pytest.mark.parametrize("data", ["teacher", "student"])
+def test_fusion_refine_moves_the_student_towards_the_teacher(tmp_path: Path, data: str) -> None:
     teacher_path = tmp_path / "late-acc.safetensors"
     # seed 11: not the learner's own initialisation (seed 0), which a student that failed to
     # start from the teacher would have
@@ -63,7 +65,7 @@ def test_fusion_refine_moves_the_student_towards_the_teacher(tmp_path: Path) -> 
     options = {
         "--teacher": teacher_path, "--out": out, "--updates": UPDATES, "--samples": 4000,
         "--min-size": 256, "--actors": 1, "--envs": 8, "--runs-dir": runs, "--run": "itest-refine",
-        "--listen": f"tcp/127.0.0.1:{free_port()}", "--config": config,
+        "--listen": f"tcp/127.0.0.1:{free_port()}", "--config": config, "--data": data,
     }  # fmt: skip
     args = [part for name, value in options.items() for part in (name, str(value))]
     done = subprocess.run(
@@ -82,11 +84,24 @@ def test_fusion_refine_moves_the_student_towards_the_teacher(tmp_path: Path) -> 
     refined = model_weights.load(out, expect_architecture="acc-dp")
     assert refined.learner_step >= UPDATES
     student = model_weights.build(refined)
-    # The pool was the teacher's own experience: the actor acted with the teacher's file.
     records = [json.loads(line) for line in (runs / "itest-refine" / "stats.jsonl").open()]
     actors = [r for r in records if r.get("role") == "actor" and r.get("actor/env_steps")]
-    assert actors and all(r["actor/weights_source"] == "file" for r in actors)
-    assert {r["actor/weights_version"] for r in actors} == {TEACHER_VERSION}
+    assert actors
+    if data == "teacher":
+        # The pool was the teacher's own experience: the actor acted with the teacher's file,
+        # seeing every sensor the arena gave it.
+        assert all(r["actor/weights_source"] == "file" for r in actors)
+        assert {r["actor/weights_version"] for r in actors} == {TEACHER_VERSION}
+        assert all(r["actor/sensor_seen"] == r["actor/sensor_present"] for r in actors)
+    else:
+        # The student acted: the learner's weights, not the file, with corners hidden from it
+        # (about half the steps each, the robot's lidar never).
+        assert {r["actor/weights_source"] for r in actors} <= {"broadcast", "latest"}
+        last = actors[-1]
+        assert last["actor/sensor_seen"][0] == last["actor/sensor_present"][0]
+        seen = sum(r["actor/sensor_seen"][1] + r["actor/sensor_seen"][2] for r in actors)
+        present = sum(r["actor/sensor_present"][1] + r["actor/sensor_present"][2] for r in actors)
+        assert 0.2 * present < seen < 0.8 * present, (seen, present)
     learner = [r for r in records if r.get("role") == "learner"]
     assert {r["learner/mode"] for r in learner} == {"refine"}
 

@@ -77,3 +77,49 @@ def test_epsilon_greedy_extremes_and_rate() -> None:
     # P(action != 3) = 0.5 * 6/7.
     assert abs((half != 3).mean() - 0.5 * 6 / 7) < 0.03
     assert half.dtype == np.int64 and half.shape == (4000,)
+
+
+# --- SensorHiding: which corner sensors the acting policy does not see, per episode ---
+
+
+def test_sensor_hiding_never_hides_the_robot_lidar_and_hides_corners_at_rate_p() -> None:
+    from actors.exploration import SensorHiding
+
+    hiding = SensorHiding(4000, p=0.5, rng=np.random.default_rng(0))
+    assert hiding.shown[:, 0].all()
+    hidden = ~hiding.shown[:, 1:]
+    assert abs(hidden.mean() - 0.5) < 0.03
+    # each corner drawn on its own: both hidden (robot alone) about a quarter of the episodes
+    assert abs(hidden.all(axis=1).mean() - 0.25) < 0.03
+
+
+def test_sensor_hiding_masks_only_what_the_policy_sees_and_keeps_it_for_the_episode() -> None:
+    from actors.exploration import SensorHiding
+
+    hiding = SensorHiding(64, p=0.5, rng=np.random.default_rng(1))
+    shown = hiding.shown.copy()
+    present = np.ones((64, 3), dtype=bool)
+    present[::2, 2] = False  # a sensor the arena itself lost stays lost
+    seen = hiding.apply(present)
+    assert np.array_equal(seen, present & shown)
+    assert present.all(axis=0)[0] and not present[0, 2]  # the input is not modified
+    # no episode ended: the same mask at the next step
+    hiding.new_episodes(np.array([], dtype=np.int64))
+    assert np.array_equal(hiding.shown, shown)
+    # only the ended arenas draw again
+    for _ in range(20):
+        hiding.new_episodes(np.array([3, 7]))
+    keep = np.setdiff1d(np.arange(64), [3, 7])
+    assert np.array_equal(hiding.shown[keep], shown[keep])
+
+
+def test_sensor_hiding_off_shows_everything_and_draws_nothing() -> None:
+    from actors.exploration import SensorHiding
+
+    rng = np.random.default_rng(5)
+    hiding = SensorHiding(8, p=0.0, rng=rng)
+    hiding.new_episodes(np.arange(8))
+    assert not hiding.enabled and hiding.shown.all()
+    assert rng.random() == np.random.default_rng(5).random()  # the actor's stream is untouched
+    with pytest.raises(ValueError, match="p must be in"):
+        SensorHiding(8, p=1.5, rng=rng)
