@@ -56,6 +56,11 @@ class Keys:
         """Learner -> prioritized replay: new |TD| of sampled transitions (KIND_PRIORITIES)."""
         return f"{self.prefix}/replay/priorities"
 
+    def replay_ack(self, actor_id: str) -> str:
+        """Replay -> actor: which of its experience messages the replay holds (KIND_ACK).
+        Not under ``experience/``: the replay subscribes to ``experience/**``."""
+        return f"{self.prefix}/replay/ack/{check_name(actor_id, what='actor id')}"
+
     @property
     def weights(self) -> str:
         return f"{self.prefix}/weights"

@@ -12,7 +12,9 @@ per transition, ``sample_index`` (u64: the transition's insert index in the repl
 prioritized reply as ``bad_flags``. The learner answers with a ``KIND_PRIORITIES`` message
 (:func:`encode_priorities`, :func:`decode_priorities`): the same header, then the learner's step
 and budget (the replay anneals beta on them) and, per sampled transition, its insert index and
-new |TD|.
+new |TD|. The replay acknowledges experience with a ``KIND_ACK`` message (:func:`encode_ack`,
+:func:`decode_ack`): the header (``epoch`` the actor process's), then per acknowledged message its
+``seq`` and what became of it (``ACK_*``).
 
 :func:`decode` validates everything (magic, schema version, kind, sizes, shapes, action range,
 finite rewards, 0/1 flags, range limits) before it returns, and raises :class:`WireError`
@@ -43,6 +45,13 @@ KIND_EXPERIENCE = 1
 KIND_SAMPLE = 2
 KINDS = (KIND_EXPERIENCE, KIND_SAMPLE)  # the kinds that carry a Transitions batch
 KIND_PRIORITIES = 3  # learner -> replay: new |TD| of sampled transitions (replay/priorities)
+KIND_ACK = 4  # replay -> actor: which experience messages it holds (replay/ack/<actor_id>)
+# What an ack says of each acknowledged message (docs/replay.md, "Acknowledged inserts").
+ACK_LOGGED = 1  # accepted and in the replay's log: survives a kill of the replay process
+ACK_STORED = 2  # accepted, in memory only (no log, or its write failed): a crash loses it
+ACK_HELD = 3  # a repeat of a message the replay already holds (a resend whose ack was lost)
+ACK_REFUSED = 4  # will never be stored (older than the sequence window, or a suspect jump)
+ACK_STATUSES = (ACK_LOGGED, ACK_STORED, ACK_HELD, ACK_REFUSED)
 # Header flag of a KIND_SAMPLE message: sample_index and sample_weight follow the 12 fields.
 FLAG_SAMPLE_INFO = 0x01
 
@@ -169,6 +178,16 @@ class Priorities:
     total_updates: int
 
 
+@dataclass
+class Acks:
+    """The replay's answer to one actor process: for each experience ``seq`` of that process
+    (the header's ``epoch``), its ``status`` (``ACK_LOGGED``, ``ACK_STORED``, ``ACK_HELD`` or
+    ``ACK_REFUSED``)."""
+
+    seq: np.ndarray  # (N,) uint64
+    status: np.ndarray  # (N,) uint8
+
+
 @dataclass(frozen=True)
 class Header:
     kind: int
@@ -271,6 +290,45 @@ def encode_priorities(p: Priorities, *, sender: str, seq: int) -> bytes:
         index.tobytes(),
         td_abs.tobytes(),
     ))  # fmt: skip
+
+
+def encode_ack(acks: Acks, *, sender: str, seq: int, epoch: int) -> bytes:
+    """Serialise ``acks`` (kind ``KIND_ACK``, sensors and beams 0, ``epoch`` the acknowledged
+    actor process's); the inverse of :func:`decode_ack`."""
+    sender_b = _sender_bytes(sender)
+    seqs = np.ascontiguousarray(acks.seq, dtype="<u8")
+    status = np.ascontiguousarray(acks.status, dtype="u1")
+    n = seqs.shape[0]
+    if seqs.shape != (n,) or status.shape != (n,):
+        raise ValueError(f"seq {seqs.shape} and status {status.shape} must be (N,) alike")
+    return b"".join((
+        _HEADER.pack(MAGIC, SCHEMA_VERSION, KIND_ACK, 0, 0, 0, n, seq, epoch, len(sender_b)),
+        sender_b,
+        seqs.tobytes(),
+        status.tobytes(),
+    ))  # fmt: skip
+
+
+def decode_ack(data: bytes | bytearray | memoryview) -> tuple[Header, Acks]:
+    """Parse and validate a ``KIND_ACK`` message; :class:`WireError` names the reason
+    (beyond the header's: ``bad_status``, a status outside ``ACK_STATUSES``)."""
+    buf = memoryview(data).cast("B") if not isinstance(data, bytes) else data
+    kind, flags, s, b, count, seq, epoch, sender, offset = _header(buf)
+    if kind != KIND_ACK:
+        raise WireError("bad_kind", f"message kind {kind}, expected {KIND_ACK}")
+    if flags != 0:
+        raise WireError("bad_flags", f"header flags {flags:#x}, expected 0")
+    if (s, b) != (0, 0):
+        raise WireError("bad_shape", f"{s} sensors x {b} beams, expected 0 x 0")
+    _check_count(count)
+    expected = offset + count * (8 + 1)
+    if len(buf) != expected:
+        raise WireError("bad_size", f"{len(buf)} bytes, header implies {expected}")
+    seqs = np.frombuffer(buf, dtype="<u8", count=count, offset=offset)
+    status = np.frombuffer(buf, dtype="u1", count=count, offset=offset + 8 * count)
+    if not np.isin(status, ACK_STATUSES).all():
+        raise WireError("bad_status", f"ack status outside {ACK_STATUSES}")
+    return Header(kind, sender, seq, count, s, b, epoch), Acks(seqs, status)
 
 
 def decode(
