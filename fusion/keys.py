@@ -9,7 +9,10 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-ROLES = ("router", "replay", "learner", "actor", "evaluator", "monitor", "supervisor")
+ROLES = (
+    "router", "replay", "learner", "actor", "evaluator", "monitor", "supervisor",
+    "sensor", "policy", "plant",  # the robot side (robot/, docs/robot.md)
+)  # fmt: skip
 
 _NAME = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 
@@ -86,6 +89,38 @@ class Keys:
     @property
     def control_actors(self) -> str:
         return f"{self.prefix}/control/actors"
+
+    # --- the robot side (robot/, docs/robot.md) ------------------------------------------------
+    def robot_frame(self, sensor: str) -> str:
+        """Plant -> sensor node: the raw frames of one lidar (the simulator's stand-in for the
+        device's USB port; a node on real hardware reads its Hokuyo instead)."""
+        return f"{self.prefix}/robot/frame/{check_name(sensor, what='sensor')}"
+
+    def robot_scan(self, sensor: str) -> str:
+        """Sensor node -> policy node: one lidar's scans, after the link (robot.scan format)."""
+        return f"{self.prefix}/robot/scan/{check_name(sensor, what='sensor')}"
+
+    @property
+    def robot_scan_all(self) -> str:
+        return f"{self.prefix}/robot/scan/*"
+
+    def robot_clock(self, sensor: str) -> str:
+        """Lock-step mode only: a sensor node's mark that it has handled tick t."""
+        return f"{self.prefix}/robot/clock/{check_name(sensor, what='sensor')}"
+
+    @property
+    def robot_clock_all(self) -> str:
+        return f"{self.prefix}/robot/clock/*"
+
+    @property
+    def robot_action(self) -> str:
+        """Policy node -> plant: the action chosen at each tick."""
+        return f"{self.prefix}/robot/action"
+
+    @property
+    def robot_episode(self) -> str:
+        """Plant -> anyone: one JSON report per finished episode."""
+        return f"{self.prefix}/robot/episode"
 
     def parse_role_id(self, key: str) -> tuple[str, str]:
         """``fusion/<run>/stats/<role>/<id>`` (or ``alive/...``) -> ``(role, id)``."""
