@@ -34,7 +34,7 @@ bench: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/mypy fusion actors learner replay models
+	$(BIN)/mypy fusion actors learner replay models robot
 
 clean:
 	rm -rf $(VENV) build *.egg-info

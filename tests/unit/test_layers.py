@@ -1,8 +1,8 @@
 """The layering rule, read from every module's imports (docs/architecture.md, "Layers").
 
 - the core (``fusion``) imports no role and not the application;
-- a role (``actors``, ``learner``, ``replay``, ``models``) imports the core, itself, and of
-  another role only its public client surface (:data:`PUBLIC`); never the application;
+- a role (``actors``, ``learner``, ``replay``, ``models``, ``robot``) imports the core, itself,
+  and of another role only its public client surface (:data:`PUBLIC`); never the application;
 - nothing imports the application (``app``) but the application itself (and the tests).
 
 Every import counts, also those inside functions: a lazy import crosses the layer all the same.
@@ -19,7 +19,7 @@ from fusion.seams import BatchSource, ExperienceSink, WeightsSink, WeightsSource
 
 REPO = Path(__file__).resolve().parents[2]
 CORE = "fusion"
-ROLES = ("actors", "learner", "replay", "models")
+ROLES = ("actors", "learner", "replay", "models", "robot")
 APP = "app"
 # What one role may import of another: its client surface, nothing else.
 PUBLIC = {
@@ -27,6 +27,8 @@ PUBLIC = {
     "models",  # the package's lazy public names (networks, DropPath)
     "models.weights",  # weights files and messages
     "models.policy",  # a network as a policy
+    "actors.arena",  # the simulator, behind the robot side's plant (robot.plant)
+    "actors.evaluation",  # the shipped start configurations and the summary of fusion eval
 }
 
 
