@@ -75,22 +75,25 @@ def run_evaluator(settings: Settings, *, stop: threading.Event | None = None) ->
                     continue
                 last_due = due
                 t0 = time.monotonic()
-                result = evaluate(newest, configs=configs, sensors="all", arena=settings.arena)
-                q = quality(result, refs)
+                first, *others = cfg.sensors
+                q = quality(
+                    evaluate(newest, configs=configs, sensors=first, arena=settings.arena), refs
+                )
                 record = {
                     "evaluator/learner_step": int(newest.learner_step),
                     "evaluator/weights_version": int(newest.version),
                     "evaluator/episodes": cfg.episodes,
-                    "evaluator/success_rate": q["success_rate"],
-                    "evaluator/within_10cm": q["within_10cm"],
-                    "evaluator/median_return": q["median_return"],
-                    "evaluator/normalised_score": q["normalised_score"],
-                    "evaluator/median_final_distance_m": q["median_final_distance_m"],
+                    **_figures("evaluator", q),
                     "evaluator/random_median_return": q["random_median_return"],
                     "evaluator/scripted_median_return": q["scripted_median_return"],
                     "evaluator/stand_still_median_return": q["stand_still_median_return"],
-                    "evaluator/eval_s": round(time.monotonic() - t0, 2),
                 }
+                for sensors in others:  # e.g. a refined student on the robot's lidar alone
+                    result = evaluate(
+                        newest, configs=configs, sensors=sensors, arena=settings.arena
+                    )
+                    record.update(_figures(f"evaluator/{sensors}", quality(result, refs)))
+                record["evaluator/eval_s"] = round(time.monotonic() - t0, 2)
                 score = (q["success_rate"] + q["within_10cm"], q["median_return"])
                 if cfg.best_path and (best is None or score > best):
                     best = score
@@ -119,3 +122,10 @@ def run_evaluator(settings: Settings, *, stop: threading.Event | None = None) ->
             if writer is not None:
                 writer.close()
     return record
+
+
+def _figures(prefix: str, q: dict[str, Any]) -> dict[str, Any]:
+    """One sensor set's learning-curve figures under ``prefix`` (docs/stats.md, evaluator)."""
+    names = ("success_rate", "within_10cm", "median_return", "normalised_score",
+             "median_final_distance_m")  # fmt: skip
+    return {f"{prefix}/{name}": q[name] for name in names}

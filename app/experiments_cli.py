@@ -341,6 +341,8 @@ def refine_command(
             **_refine_acting(data, teacher_path, hide_p),
         },
         "replay": {"capacity": samples, "min_size_to_sample": min_size},
+        # the learning curve on every sensor and on the robot's lidar alone (Fig. 5)
+        "evaluator": {"sensors": ["all", "robot"]},
         "cluster": {
             "actors": actors,
             "wall_limit_s": wall_limit,

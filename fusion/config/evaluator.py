@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 
 from fusion.config.base import RoleConfig
+
+# The sensor sets of Fig. 5 (actors.evaluation.SENSOR_SETS has their masks).
+SensorSet = Literal["all", "robot", "robot+corner1", "robot+corner2"]
 
 
 class EvaluatorConfig(RoleConfig):
@@ -20,6 +25,13 @@ class EvaluatorConfig(RoleConfig):
         7,
         description="Seed the evaluator's starts are drawn with (not the shipped 100 of the "
         "final evaluation, so a run is never tuned on those).",
+    )
+    sensors: tuple[SensorSet, ...] = Field(
+        ("all",),
+        min_length=1,
+        description="Sensor sets each evaluation runs (Fig. 5): the first gives the plain "
+        "evaluator/* figures and picks the best weights, every further set its own "
+        "evaluator/<set>/* figures (fusion refine adds robot: the robot's lidar alone).",
     )
     tensorboard_dir: str | None = Field(None, description="TensorBoard folder; None: none.")
     best_path: str | None = Field(

@@ -33,7 +33,12 @@ def test_the_evaluator_scores_each_period_and_keeps_the_best(
         None,
         {
             "zenoh": {"run": run, "connect": (router_endpoint,)},
-            "evaluator": {"period_updates": 1000, "episodes": 6, "best_path": str(best)},
+            "evaluator": {
+                "period_updates": 1000,
+                "episodes": 6,
+                "best_path": str(best),
+                "sensors": ["all", "robot"],
+            },  # fmt: skip
         },
     )
     keys = Keys(run)
@@ -75,6 +80,10 @@ def test_the_evaluator_scores_each_period_and_keeps_the_best(
     last = [r for r in records if r["evaluator/learner_step"] == 2300][-1]
     for key in ("success_rate", "within_10cm", "median_return", "normalised_score"):
         assert isinstance(last[f"evaluator/{key}"], float)
+        # the further sensor set, the robot's lidar alone, has its own figures
+        assert isinstance(last[f"evaluator/robot/{key}"], float)
+    assert 0.0 <= last["evaluator/robot/within_10cm"] <= 1.0
+    assert not any(k.startswith("evaluator/robot+") for k in last)
     assert last["evaluator/episodes"] == 6
     assert last["evaluator/scripted_median_return"] > last["evaluator/random_median_return"]
     # the same network every time: the first evaluation stays the best, and its file is kept
