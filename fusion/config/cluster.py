@@ -5,13 +5,20 @@ The quick run's budget and recipe are the ``local`` preset (:mod:`fusion.config.
 
 from __future__ import annotations
 
-from pydantic import Field
+from pydantic import Field, ValidationInfo, field_validator
 
 from fusion.config.base import RoleConfig
 
 
 class ClusterConfig(RoleConfig):
     actors: int = Field(2, ge=0, le=256, description="Actor processes to start.")
+    max_actors: int = Field(
+        64,
+        ge=0,
+        le=256,
+        description="Most actors `fusion scale actors N` may ask for; a larger N gets an error "
+        "reply naming this field (the local router takes requests from anyone on the host).",
+    )
     runs_dir: str = Field("runs", description="Everything a run writes goes under runs_dir/<run>/.")
     router_port: int = Field(
         7447,
@@ -52,3 +59,11 @@ class ClusterConfig(RoleConfig):
     evaluator: bool = Field(
         True, description="Start an evaluator process (learning curves, stats/evaluator/*)."
     )
+
+    @field_validator("max_actors")
+    @classmethod
+    def _actors_within_max(cls, v: int, info: ValidationInfo) -> int:
+        actors = info.data.get("actors")
+        if actors is not None and actors > v:
+            raise ValueError(f"cluster.actors={actors} exceeds cluster.max_actors={v}")
+        return v
