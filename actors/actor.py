@@ -336,6 +336,8 @@ def run_actor(
             actor_id=actor_id,
             queue_size=cfg.insert_queue,
             put_timeout_s=cfg.insert_timeout_s,
+            unacked_messages=cfg.unacked_messages,
+            ack_timeout_s=cfg.ack_timeout_s,
         )
         if not _wait_for_replay(session, keys, cfg.replay_wait_s, stop):
             log.warning("no replay alive after %.1f s: experience may be lost", cfg.replay_wait_s)

@@ -2,7 +2,8 @@
 :class:`PrioritySender` and :func:`info`.
 
 Neither side grows without bound when the other is slow or gone: the inserter's queue holds at
-most ``queue_size`` messages and then pushes back (:class:`BackPressureTimeout`); the sampler
+most ``queue_size`` messages and then pushes back (:class:`BackPressureTimeout`), and it keeps
+at most ``unacked_messages`` put but not yet acknowledged; the sampler
 keeps at most ``prefetch`` fetches of ``batches_per_fetch`` batches, queued or in flight.
 """
 
@@ -24,12 +25,16 @@ import zenoh
 
 from fusion.keys import Keys
 from fusion.wire import (
+    ACK_HELD,
+    ACK_REFUSED,
+    ACK_STORED,
     KIND_EXPERIENCE,
     KIND_SAMPLE,
     Priorities,
     Transitions,
     WireError,
     decode,
+    decode_ack,
     encode,
     encode_priorities,
 )
@@ -47,14 +52,39 @@ class InfoTimeout(TimeoutError):
     """No replay answered ``replay/info`` in time."""
 
 
+@dataclass
+class _Unacked:
+    """A message put (or about to be) that the replay has not acknowledged yet."""
+
+    payload: bytes
+    transitions: int
+    sent_s: float = 0.0  # monotonic time of the last put
+    puts: int = 0
+
+
+# How often the publishing thread looks at its unacknowledged messages while idle.
+_TICK_S = 0.05
+
+
 class Inserter:
-    """Publishes experience batches on ``experience/<actor_id>`` from a background thread.
+    """Publishes experience batches on ``experience/<actor_id>`` from a background thread and
+    keeps each one until the replay acknowledges it.
 
     ``insert`` encodes at once (the caller may reuse its arrays) and queues the message; a thread
     puts it with CongestionControl.BLOCK and reliable delivery (docs/architecture.md, "Delivery": a
     slow replay pushes back instead of losing data). Messages carry per-sender sequence numbers from
     0 and a random ``epoch`` chosen here, once per inserter, so the replay counts lost batches and
     tells a restart by the new epoch.
+
+    Acknowledged inserts (docs/replay.md): the replay answers on ``replay/ack/<actor_id>`` once a
+    message is in its log (replay/acks.py). Until then the message stays in a buffer of at most
+    ``unacked_messages``; it is put again when its last put is ``ack_timeout_s`` old, and at once
+    when a replay subscribes again after none did (a restart). A resend of a message the replay
+    already holds is a duplicate to its sequence window: acknowledged as held, not stored twice.
+    What can still be lost is counted here: the oldest unacknowledged message when the buffer
+    overflows (``dropped_unacked_*``), a message the replay refuses for good (``refused_*``), and
+    what is still unacknowledged at :meth:`close` (``abandoned_unacked_messages``) or at a kill
+    (the last stats record's ``unacked_messages``).
     """
 
     def __init__(
@@ -65,20 +95,31 @@ class Inserter:
         actor_id: str,
         queue_size: int = 64,
         put_timeout_s: float = 10.0,
+        unacked_messages: int = 64,
+        ack_timeout_s: float = 5.0,
     ) -> None:
-        if queue_size < 1:
-            raise ValueError(f"queue_size={queue_size} must be >= 1")
+        if queue_size < 1 or unacked_messages < 1:
+            raise ValueError(
+                f"queue_size={queue_size} and unacked_messages={unacked_messages} must be >= 1"
+            )
+        if ack_timeout_s <= 0:
+            raise ValueError(f"ack_timeout_s={ack_timeout_s} must be > 0")
         self.actor_id = actor_id
         self.put_timeout_s = put_timeout_s
+        self.unacked_limit = unacked_messages
+        self.ack_timeout_s = ack_timeout_s
         self._publisher = session.declare_publisher(
             keys.experience(actor_id),
             congestion_control=zenoh.CongestionControl.BLOCK,
             reliability=zenoh.Reliability.RELIABLE,
         )
-        self._queue: queue.Queue[tuple[bytes, int] | None] = queue.Queue(maxsize=queue_size)
+        self._queue: queue.Queue[tuple[int, bytes, int] | None] = queue.Queue(maxsize=queue_size)
         self._lock = threading.Lock()
+        # Guards _pending, _unacked and the ack counters (the ack callback runs on zenoh's thread).
         self._idle = threading.Condition()
         self._pending = 0
+        self._unacked: collections.OrderedDict[int, _Unacked] = collections.OrderedDict()
+        self._matched = False  # did a replay's subscription match at the last look?
         self._seq = 0
         # This process's epoch: a restart shows as a new epoch, not as seq 0 (replay/sequence.py)
         self.epoch = secrets.randbits(64) or 1
@@ -89,8 +130,21 @@ class Inserter:
             "put_errors": 0,
             "back_pressure_timeouts": 0,
             "waits_for_subscriber": 0,
+            "acked_messages": 0,
+            "acked_transitions": 0,
+            "acked_volatile_messages": 0,
+            "acked_held_messages": 0,
+            "resent_messages": 0,
+            "dropped_unacked_messages": 0,
+            "dropped_unacked_transitions": 0,
+            "refused_messages": 0,
+            "refused_transitions": 0,
+            "abandoned_unacked_messages": 0,
+            "bad_acks": 0,
+            "stray_acks": 0,
         }
         self._closing = threading.Event()
+        self._acks = session.declare_subscriber(keys.replay_ack(actor_id), self._on_ack)
         self._thread = threading.Thread(target=self._run, name=f"inserter-{actor_id}", daemon=True)
         self._thread.start()
 
@@ -101,13 +155,14 @@ class Inserter:
         if len(t) == 0:
             return
         with self._lock:
+            seq = self._seq
             payload = encode(
-                t, kind=KIND_EXPERIENCE, sender=self.actor_id, seq=self._seq, epoch=self.epoch
+                t, kind=KIND_EXPERIENCE, sender=self.actor_id, seq=seq, epoch=self.epoch
             )
             with self._idle:
                 self._pending += 1
             try:
-                self._queue.put((payload, len(t)), timeout=self.put_timeout_s)
+                self._queue.put((seq, payload, len(t)), timeout=self.put_timeout_s)
             except queue.Full:
                 with self._idle:
                     self._pending -= 1
@@ -120,21 +175,89 @@ class Inserter:
 
     def _run(self) -> None:
         while True:
-            item = self._queue.get()
+            try:
+                item = self._queue.get(timeout=_TICK_S)
+            except queue.Empty:
+                self._resend_due()
+                continue
             if item is None:
                 return
-            payload, n = item
+            seq, payload, n = item
             try:
                 self._wait_for_subscriber()
+                self._resend_due()  # after a replay restart: what it may have lost goes first
+                self._remember(seq, payload, n)  # before the put: the ack may be quicker
                 self._publisher.put(payload)
                 self._counts["published_messages"] += 1
                 self._counts["published_transitions"] += n
             except zenoh.ZError:
-                self._counts["put_errors"] += 1
+                self._counts["put_errors"] += 1  # kept unacknowledged: resent on the timeout
             finally:
                 with self._idle:
                     self._pending -= 1
                     self._idle.notify_all()
+
+    def _remember(self, seq: int, payload: bytes, n: int) -> None:
+        """Keep the message until acknowledged; a full buffer gives up its oldest (counted)."""
+        with self._idle:
+            while len(self._unacked) >= self.unacked_limit:
+                _, oldest = self._unacked.popitem(last=False)
+                self._counts["dropped_unacked_messages"] += 1
+                self._counts["dropped_unacked_transitions"] += oldest.transitions
+            self._unacked[seq] = _Unacked(payload, n, sent_s=time.monotonic(), puts=1)
+
+    def _resend_due(self) -> None:
+        """Put again every unacknowledged message whose last put is ``ack_timeout_s`` old, or all
+        of them when a replay subscribes again after none did (it may have lost them)."""
+        # zenoh's stubs type matching_status as bool; it is a MatchingStatus
+        matched = bool(self._publisher.matching_status.matching)  # type: ignore[attr-defined]
+        reappeared, self._matched = matched and not self._matched, matched
+        if not matched:
+            return
+        now = time.monotonic()
+        with self._idle:
+            due = [
+                (seq, u)
+                for seq, u in self._unacked.items()
+                if reappeared or now - u.sent_s >= self.ack_timeout_s
+            ]
+        for _seq, u in due:
+            if self._closing.is_set():
+                return
+            try:
+                self._publisher.put(u.payload)
+            except zenoh.ZError:
+                self._counts["put_errors"] += 1
+                continue
+            u.sent_s, u.puts = time.monotonic(), u.puts + 1
+            self._counts["resent_messages"] += 1
+
+    def _on_ack(self, sample: zenoh.Sample) -> None:
+        """zenoh's callback: forget what the replay holds (or refuses for good)."""
+        try:
+            header, acks = decode_ack(sample.payload.to_bytes())
+        except WireError:
+            with self._idle:
+                self._counts["bad_acks"] += 1
+            return
+        with self._idle:
+            if header.epoch != self.epoch:  # for an earlier process of this actor id
+                self._counts["stray_acks"] += 1
+                return
+            c = self._counts
+            for seq, status in zip(acks.seq.tolist(), acks.status.tolist(), strict=True):
+                u = self._unacked.pop(seq, None)
+                if u is None:
+                    continue  # acknowledged already (a resend's second ack), or dropped
+                if status == ACK_REFUSED:
+                    c["refused_messages"] += 1
+                    c["refused_transitions"] += u.transitions
+                    continue
+                c["acked_messages"] += 1
+                c["acked_transitions"] += u.transitions
+                c["acked_volatile_messages"] += status == ACK_STORED
+                c["acked_held_messages"] += status == ACK_HELD
+            self._idle.notify_all()
 
     def _wait_for_subscriber(self) -> None:
         """Hold the message until a replay subscribes (or the inserter closes).
@@ -147,6 +270,7 @@ class Inserter:
         waited = False
         # zenoh's stubs type matching_status as bool; it is a MatchingStatus
         while not self._publisher.matching_status.matching:  # type: ignore[attr-defined]
+            self._matched = False
             if self._closing.is_set():
                 return
             if not waited:
@@ -155,15 +279,30 @@ class Inserter:
             time.sleep(0.005)
 
     def flush(self, timeout_s: float = 10.0) -> bool:
-        """Wait until every queued message is put; False if ``timeout_s`` ran out first."""
+        """Wait until every queued message is put and acknowledged; False if ``timeout_s`` ran
+        out first."""
         with self._idle:
-            return self._idle.wait_for(lambda: self._pending == 0, timeout=timeout_s)
+            return self._idle.wait_for(
+                lambda: self._pending == 0 and not self._unacked, timeout=timeout_s
+            )
 
     def stats(self) -> dict[str, int]:
-        return {**self._counts, "queue_messages": self._queue.qsize(), "next_seq": self._seq}
+        with self._idle:
+            unacked = len(self._unacked)
+            unacked_n = sum(u.transitions for u in self._unacked.values())
+            counts = dict(self._counts)
+        return {
+            **counts,
+            "queue_messages": self._queue.qsize(),
+            "unacked_messages": unacked,
+            "unacked_transitions": unacked_n,
+            "next_seq": self._seq,
+        }
 
     def close(self, timeout_s: float = 5.0) -> None:
-        """Flush up to ``timeout_s``, stop the thread, undeclare the publisher."""
+        """Flush up to ``timeout_s`` (acknowledgements included), stop the thread, undeclare the
+        publisher and the ack subscriber. What is still unacknowledged then is counted as
+        ``abandoned_unacked_messages``."""
         if self._closed:
             return
         self._closed = True
@@ -172,7 +311,10 @@ class Inserter:
         with contextlib.suppress(queue.Full):  # the thread is stuck in put(): it is a daemon
             self._queue.put(None, timeout=timeout_s)
         self._thread.join(timeout=timeout_s)
+        self._acks.undeclare()
         self._publisher.undeclare()
+        with self._idle:
+            self._counts["abandoned_unacked_messages"] = len(self._unacked)
 
     def __enter__(self) -> Inserter:
         return self

@@ -28,7 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-__all__ = ["EPOCHS_KEPT", "EpochTrack", "SenderTrack", "Verdict"]
+__all__ = ["EPOCHS_KEPT", "REJECTED", "EpochTrack", "SenderTrack", "Verdict"]
 
 EPOCHS_KEPT = 4
 Verdict = Literal["new", "next", "gap", "late", "duplicate", "stale", "suspect", "resync"]

@@ -15,6 +15,10 @@ Threads, and why:
   ``batch_size * num_batches`` transitions (the client splits it), or an error
   ``"<reason>: <detail>"`` with reason ``not_ready``, ``rate_limited``, ``bad_parameters`` or
   ``busy``.
+* after each round of ingest the main loop acknowledges what it took, one ``KIND_ACK``
+  message per actor process on ``replay/ack/<actor_id>`` (replay/acks.py; put with DROP: a lost
+  ack costs a resend, which the sequence window answers as already held), so that an actor
+  keeps every batch until the replay holds it and resends what a crash or an outage lost.
 * ``replay/info`` is answered in its callback (a JSON dict, the same keys as the stats record).
 * with ``sampling = "prioritized"`` only: the ``replay/priorities`` subscriber copies each
   learner message into a bounded queue without waiting (a full queue drops it, counted: the
@@ -46,7 +50,9 @@ from fusion.wire import (
     decode,
     decode_priorities,
     encode,
+    encode_ack,
 )
+from replay.acks import AckBook, ack_status
 from replay.log import IngestLog
 from replay.plausible import Plausibility
 from replay.sampling import Admission
@@ -81,6 +87,7 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
     queries: queue.Queue[zenoh.Query] = queue.Queue(maxsize=64)
     updates: queue.Queue[bytes] = queue.Queue(maxsize=PRIORITY_QUEUE_MESSAGES)
     rates = _Rates()
+    acks = AckBook()
     plausible = Plausibility(
         reward_min_per_step=cfg.reward_min_per_step,
         reward_max_per_step=cfg.reward_max_per_step,
@@ -97,7 +104,9 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
         )
         infoable = session.declare_queryable(
             keys.replay_info,
-            lambda q: _answer_info(q, keys, _record(table, cfg, rates, status, inbox, log)),
+            lambda q: _answer_info(
+                q, keys, _record(table, cfg, rates, status, inbox, log, acks=acks)
+            ),
         )
         prioritized = None
         if table.priorities is not None:
@@ -120,13 +129,15 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
         )
         try:
             while not stop.is_set():
-                _drain(inbox, table, keys, plausible, log, status, timeout_s=0.05)
+                _drain(inbox, table, keys, plausible, log, status, acks, timeout_s=0.05)
+                _send_acks(session, keys, acks, sender=cfg.ident)
                 if log is not None:
                     log.sync_if_due()
                 _apply_priorities(updates, table)
                 if announcer.due(cfg.stats_period_s):
                     malloc.trim()
-                    announcer.publish(_record(table, cfg, rates, status, inbox, log, advance=True))
+                    record = _record(table, cfg, rates, status, inbox, log, acks=acks, advance=True)
+                    announcer.publish(record)
                 due = time.monotonic() - last_snapshot >= cfg.snapshot_period_s
                 if cfg.snapshot_dir and due and table.storage.tail != last_snapshot_tail:
                     _snapshot(table, cfg, status, log)
@@ -136,8 +147,9 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
             subscriber.undeclare()
             if prioritized is not None:
                 prioritized.undeclare()
-            while _drain(inbox, table, keys, plausible, log, status, timeout_s=0.0):
+            while _drain(inbox, table, keys, plausible, log, status, acks, timeout_s=0.0):
                 pass  # what was received is kept
+            _send_acks(session, keys, acks, sender=cfg.ident)
             if cfg.snapshot_dir and table.storage.tail != last_snapshot_tail:
                 _snapshot(table, cfg, status, log)
             if log is not None:
@@ -194,6 +206,7 @@ def _drain(
     plausible: Plausibility,
     log: IngestLog | None,
     status: dict[str, Any],
+    acks: AckBook | None = None,
     *,
     timeout_s: float,
 ) -> int:
@@ -208,7 +221,7 @@ def _drain(
         return 0
     done = 0
     while True:
-        _ingest(table, keys, plausible, *item, log=log, status=status)
+        _ingest(table, keys, plausible, *item, log=log, status=status, acks=acks)
         done += 1
         if done >= inbox.maxsize:
             return done
@@ -227,7 +240,10 @@ def _ingest(
     *,
     log: IngestLog | None = None,
     status: dict[str, Any] | None = None,
+    acks: AckBook | None = None,
 ) -> None:
+    """Validate one experience message, store it if the sequence window admits it, and note
+    its ack (replay/acks.py): only after the log holds it is it acknowledged as logged."""
     try:
         header, batch = decode(payload, expect_kind=KIND_EXPERIENCE)
         plausible.check(batch)  # the schema holds; now the task's numbers (replay/plausible.py)
@@ -237,19 +253,39 @@ def _ingest(
     if key.rsplit("/", 1)[-1] != header.sender:
         table.reject("sender_mismatch")  # experience/<actor_id> must match the header's sender
         return
-    if log is None:
-        table.insert(header, batch)
-        return
+    logged = False
 
     def journal() -> None:  # accepted: into the log before the table (replay/log.py)
+        nonlocal logged
+        if log is None:
+            return
         try:
             log.append(payload)
+            logged = True
         except OSError as exc:  # a full disk must not end the service: stored, not durable
             if status is not None:
                 status["log_write_errors"] = status.get("log_write_errors", 0) + 1
             print(f"replay: log append failed: {exc}", file=sys.stderr, flush=True)
 
-    table.insert(header, batch, journal=journal)
+    verdict = table.insert(header, batch, journal=journal)
+    if acks is not None:
+        status_ = ack_status(verdict, logged=logged)
+        acks.add(header.sender, header.epoch, header.seq, status_, transitions=len(batch))
+
+
+def _send_acks(session: zenoh.Session, keys: Keys, acks: AckBook, *, sender: str) -> None:
+    """Put the acks of the last round, one message per actor process, with DROP: the replay
+    never waits on an actor, and a lost ack only costs the actor a resend."""
+    for actor_id, epoch, body in acks.take():
+        try:
+            session.put(
+                keys.replay_ack(actor_id),
+                encode_ack(body, sender=sender, seq=acks.messages_sent, epoch=epoch),
+                congestion_control=zenoh.CongestionControl.DROP,
+            )
+            acks.messages_sent += 1
+        except (zenoh.ZError, ValueError):  # ValueError: an id no key may carry
+            acks.send_errors += 1
 
 
 # ---- priorities (prioritized sampling) ----------------------------------------------------
@@ -362,6 +398,7 @@ def _record(
     inbox: queue.Queue[tuple[str, bytes]],
     log: IngestLog | None = None,
     *,
+    acks: AckBook | None = None,
     advance: bool = False,
 ) -> dict[str, Any]:
     with table.lock:
@@ -403,6 +440,7 @@ def _record(
             "replay/log_torn_records": 0 if log is None else log.torn_records,
             "replay/log_write_errors": status.get("log_write_errors", 0),
             "replay/log_replay_s": status.get("log_replay_s"),
+            **(acks.stats() if acks is not None else {}),
         }
         if table.priorities is not None:
             record.update({f"replay/{k}": v for k, v in table.priorities.stats(s.size).items()})

@@ -17,7 +17,7 @@ import numpy as np
 from fusion.config import ReplayConfig
 from fusion.wire import Header, Priorities, Transitions
 from replay.sampling import Admission, PrioritizedSampler, RateLimiter, UniformSampler
-from replay.sequence import REJECTED, SenderTrack
+from replay.sequence import REJECTED, SenderTrack, Verdict
 from replay.storage import Storage
 
 
@@ -72,17 +72,18 @@ class Table:
 
     def insert(
         self, header: Header, batch: Transitions, *, journal: Callable[[], None] | None = None
-    ) -> bool:
-        """Store a decoded message; False (and counted) for a duplicate, a seq older than the
-        window or a suspect jump (replay/sequence.py). ``journal`` is called once the message
-        is accepted and before it is stored (the service appends it to its log, replay/log.py)."""
+    ) -> Verdict:
+        """Store a decoded message and return the sequence window's verdict (replay/sequence.py):
+        a verdict in ``REJECTED`` (a duplicate, a seq older than the window, a suspect jump) is
+        counted and not stored. ``journal`` is called once the message is accepted and before
+        it is stored (the service appends it to its log, replay/log.py)."""
         with self.changed:
             track = self.senders.setdefault(header.sender, SenderTrack())
             verdict = track.admit(header.epoch, header.seq, window=self.cfg.seq_window)
             if verdict in REJECTED:
                 reason = REJECTED[verdict]
                 self.counters.rejects[reason] = self.counters.rejects.get(reason, 0) + 1
-                return False
+                return verdict
             if verdict in ("new", "gap", "resync"):  # a restart or a loss: no predecessor
                 self.storage.forget_chains(header.sender)
             if journal is not None:
@@ -98,7 +99,7 @@ class Table:
             self.counters.inserted_transitions += n
             self.counters.inserted_messages += 1
             self.changed.notify_all()
-            return True
+            return verdict
 
     # ---- sample --------------------------------------------------------------------------
     def sample(

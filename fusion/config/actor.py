@@ -63,6 +63,18 @@ class ActorConfig(RoleConfig):
     insert_timeout_s: float = Field(
         10.0, gt=0, description="Longest one insert waits on a full queue before it is retried."
     )
+    unacked_messages: int = Field(
+        64,
+        ge=1,
+        description="Experience messages kept until the replay acknowledges them (resent after "
+        "a timeout or a replay restart); beyond it the oldest is given up, counted as "
+        "insert_dropped_unacked_messages. Keep it below replay.seq_window.",
+    )
+    ack_timeout_s: float = Field(
+        5.0,
+        gt=0,
+        description="An unacknowledged message is put again this long after its last put.",
+    )
     stats_period_s: float = Field(1.0, gt=0, description="Seconds between stats records.")
     max_env_steps_per_s: float | None = Field(
         None, gt=0, description="Throttle (None: as fast as possible)."

@@ -89,7 +89,7 @@ def test_snapshot_plus_log_restores_everything_accepted(tmp_path: Path) -> None:
     before, after = table.senders["a"].to_json(), rebuilt.senders["a"].to_json()
     for k in ("epochs", "lost_batches", "late_batches", "inserted_transitions"):
         assert after[k] == before[k], k
-    assert not rebuilt.insert(*_decoded(message(6)))
+    assert rebuilt.insert(*_decoded(message(6))) == "duplicate"
     got = rebuilt.storage.gather(np.arange(56))
     want = table.storage.gather(np.arange(56))
     for name in field_names():

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from fusion.config import ReplayConfig
 from fusion.wire import Header, Transitions
-from replay.sequence import EPOCHS_KEPT, SenderTrack
+from replay.sequence import EPOCHS_KEPT, REJECTED, SenderTrack
 from replay.snapshot import restore_latest, write_snapshot
 from replay.table import Table
 
@@ -22,7 +22,7 @@ def _table(**kw: object) -> Table:
 
 def put(table: Table, seq: int, *, sender: str = "a", epoch: int = E) -> bool:
     h = Header(kind=1, sender=sender, seq=seq, count=2, sensors=3, beams=128, epoch=epoch)
-    return table.insert(h, Transitions.empty(2))
+    return table.insert(h, Transitions.empty(2)) not in REJECTED
 
 
 def test_a_repeat_that_is_not_the_newest_is_a_duplicate() -> None:

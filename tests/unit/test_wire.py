@@ -235,3 +235,49 @@ def test_the_epoch_round_trips_and_a_version_2_message_is_told_why() -> None:
     struct.pack_into("<H", old, 4, 2)
     with pytest.raises(WireError, match=r"schema version 2 \(before the sender epoch.*speaks 3"):
         decode(bytes(old) + data[34:])
+
+
+def _acks(status: int = wire.ACK_LOGGED) -> bytes:
+    acks = wire.Acks(np.array([0, 5, 2**63], np.uint64), np.array([status, 3, 4], np.uint8))
+    return wire.encode_ack(acks, sender="replay", seq=4, epoch=2**64 - 1)
+
+
+def test_acks_round_trip() -> None:
+    header, acks = wire.decode_ack(_acks())
+    assert (header.kind, header.sender, header.seq, header.epoch) == (4, "replay", 4, 2**64 - 1)
+    assert acks.seq.tolist() == [0, 5, 2**63]
+    assert acks.status.tolist() == [wire.ACK_LOGGED, wire.ACK_HELD, wire.ACK_REFUSED]
+    assert len(_acks()) == wire.HEADER_BYTES + len("replay") + 3 * 9
+
+
+@pytest.mark.parametrize(
+    ("data", "reason"),
+    [
+        (b"FUSN\x03\x00", "truncated"),
+        (_acks()[:-1], "bad_size"),
+        (_acks() + b"\0", "bad_size"),
+        (_acks(status=0), "bad_status"),
+        (_acks(status=9), "bad_status"),
+        (_priorities(), "bad_kind"),
+        (encode(random_batch(2), kind=KIND_EXPERIENCE, sender="a", seq=0), "bad_kind"),
+    ],
+)
+def test_malformed_acks_name_their_reason(data: bytes, reason: str) -> None:
+    with pytest.raises(WireError) as info:
+        wire.decode_ack(data)
+    assert info.value.reason == reason
+    with pytest.raises(WireError, match="bad_kind"):
+        decode(_acks())  # an ack is no Transitions batch
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 80), st.integers(0, 255))
+def test_fuzz_ack_byte_flips_decode_or_raise_wire_error(pos: int, value: int) -> None:
+    data = bytearray(_acks())
+    data[pos % len(data)] = value
+    try:
+        _, acks = wire.decode_ack(bytes(data))
+    except WireError as exc:
+        assert exc.reason
+    else:
+        assert np.isin(acks.status, wire.ACK_STATUSES).all() and len(acks.seq) == len(acks.status)
