@@ -9,7 +9,7 @@
 #
 # Everything is configured by environment variables. Required, without defaults (compose
 # refuses to start and names the variable): FUSIONRL_<ROLE>_PASSWORD for actor, learner,
-# replay, monitor and supervisor. Optional: FUSION_RUN (run name, default "default"),
+# replay, monitor, supervisor and operator. Optional: FUSION_RUN (run name, default "default"),
 # FUSION_CERTS_DIR (default ./deploy/certs), FUSION_ROUTER_BIND (host address the router's
 # port is published on, default 127.0.0.1; 0.0.0.0 lets actors on other machines connect),
 # FUSION_ROUTER_PORT (default 7447), FUSION_IMAGE (default fusionrl:cpu). Any role setting
@@ -60,6 +60,7 @@ services:
       FUSIONRL_REPLAY_PASSWORD: "${FUSIONRL_REPLAY_PASSWORD:?set FUSIONRL_REPLAY_PASSWORD (fusion deploy secrets writes .env)}"
       FUSIONRL_MONITOR_PASSWORD: "${FUSIONRL_MONITOR_PASSWORD:?set FUSIONRL_MONITOR_PASSWORD (fusion deploy secrets writes .env)}"
       FUSIONRL_SUPERVISOR_PASSWORD: "${FUSIONRL_SUPERVISOR_PASSWORD:?set FUSIONRL_SUPERVISOR_PASSWORD (fusion deploy secrets writes .env)}"
+      FUSIONRL_OPERATOR_PASSWORD: "${FUSIONRL_OPERATOR_PASSWORD:?set FUSIONRL_OPERATOR_PASSWORD (fusion deploy secrets writes .env)}"
       RUST_LOG: ${FUSION_ROUTER_LOG:-info}
     volumes:
       - type: bind

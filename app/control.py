@@ -24,7 +24,7 @@ class ActorControl:
     from the main thread: PR_SET_PDEATHSIG follows the thread that forked). ``running`` counts
     actor processes, ``alive`` the actors' liveliness tokens (joined the run)."""
 
-    def __init__(self, initial: int, keys: Keys | None = None, *, max_actors: int = 256) -> None:
+    def __init__(self, initial: int, keys: Keys | None = None, *, max_actors: int) -> None:
         self._lock = threading.Lock()
         self._keys = keys
         self.target = initial
@@ -52,8 +52,13 @@ class ActorControl:
                 n = int(raw)
             except ValueError:
                 raise ValueError(f"n={raw!r} is not an integer number of actors") from None
-            if not 0 <= n <= self.max_actors:
-                raise ValueError(f"n={n} is outside 0..{self.max_actors} (cluster.actors)")
+            if n < 0:
+                raise ValueError(f"n={n}: the number of actors cannot be negative")
+            if n > self.max_actors:
+                raise ValueError(
+                    f"n={n} is above cluster.max_actors={self.max_actors}: this run refuses "
+                    "more actors (raise cluster.max_actors in the run's config to allow more)"
+                )
             with self._lock:
                 self.target = n
         return self.describe()

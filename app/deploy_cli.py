@@ -63,6 +63,14 @@ def secure_router(
     ready_file: Annotated[
         Path | None, typer.Option(help="Write the router id here once it listens.")
     ] = None,
+    actors: Annotated[
+        int,
+        typer.Option(
+            "--actors",
+            help="Per-actor users actor-0..actor-<N-1> (FUSIONRL_ACTOR_<i>_PASSWORD), each "
+            "allowed its own experience/<id> only; 0: all actors share the actor user.",
+        ),
+    ] = 0,
 ) -> None:
     """The secured router in Python: a password per role, TLS, access control per role.
 
@@ -74,7 +82,7 @@ def secure_router(
 
     settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, None, listen)})
     try:
-        passwords = passwords_from_env()
+        passwords = passwords_from_env(actors=actors)
         tls = TlsFiles.from_dir(certs_dir) if certs_dir else None
         if tls is None and any(ep.startswith("tls/") for ep in settings.zenoh.listen):
             raise SecurityError("a tls/ endpoint needs --certs DIR (make one with fusion certs)")
@@ -82,7 +90,9 @@ def secure_router(
         raise _fail(str(exc)) from exc
     with tempfile.TemporaryDirectory(prefix="fusion-router-") as tmp:
         dictionary = write_dict(Path(tmp) / "usrpwd.txt", passwords)
-        overlay = router_overlay(dictionary_file=str(dictionary), tls=tls, mtls=mtls)
+        overlay = router_overlay(
+            dictionary_file=str(dictionary), tls=tls, mtls=mtls, actors=actors
+        )
         try:
             run_router(
                 settings.zenoh, ready_file=str(ready_file) if ready_file else None, overlay=overlay
@@ -95,16 +105,28 @@ def secure_router(
 def write_secrets(
     env_file: Annotated[Path, typer.Option(help="Where to write the variables.")] = Path(".env"),
     force: Annotated[bool, typer.Option(help="Replace an existing file.")] = False,
+    actors: Annotated[
+        int,
+        typer.Option(
+            "--actors",
+            help="Per-actor passwords FUSIONRL_ACTOR_<i>_PASSWORD for actor-0..actor-<N-1> "
+            "(for `fusion deploy router --actors N`) instead of the shared actor one.",
+        ),
+    ] = 0,
 ) -> None:
     """Write a random password per role (FUSIONRL_<ROLE>_PASSWORD) to an env file, mode 0600.
 
     docker compose reads ``.env`` next to docker-compose.yml; keep the file out of git.
     """
-    from app.security import ROLE_USERS, password_env
+    from app.security import SecurityError, password_env, users_for
 
     if env_file.exists() and not force:
         raise _fail(f"{env_file} exists; pass --force to replace it")
-    lines = [f"{password_env(role)}={secrets.token_urlsafe(24)}\n" for role in ROLE_USERS]
+    try:
+        users = users_for(actors=actors)
+    except SecurityError as exc:
+        raise _fail(f"--actors: {exc}") from exc
+    lines = [f"{password_env(user)}={secrets.token_urlsafe(24)}\n" for user in users]
     fd = os.open(env_file, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     with os.fdopen(fd, "w") as f:
         f.write("# fusionrl cluster credentials (fusion deploy secrets). Never commit.\n")
@@ -113,12 +135,16 @@ def write_secrets(
 
 
 @deploy_app.command("check-env")
-def check_env() -> None:
+def check_env(
+    actors: Annotated[
+        int, typer.Option("--actors", help="Check per-actor passwords for N actors instead.")
+    ] = 0,
+) -> None:
     """Exit 2 naming each missing FUSIONRL_<ROLE>_PASSWORD; 0 when all are set."""
     from app.security import SecurityError, passwords_from_env
 
     try:
-        passwords_from_env()
+        passwords_from_env(actors=actors)
     except SecurityError as exc:
         raise _fail(str(exc)) from exc
     typer.echo("credentials: every role has a password")

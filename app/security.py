@@ -6,10 +6,24 @@ The same function renders ``deploy/zenoh/router-secure.json5`` for the official 
 image and configures ``fusion deploy router`` (the Python router), so the file that compose
 runs is the file the tests exercise (tests/unit/test_compose.py checks they agree).
 
+Actors have two ways to log in. By default every actor shares the ``actor`` user, which may put
+on any ``experience/<id>``: fine for replicas of one compose service, but one actor can then
+speak for another. With ``actors=N`` (``fusion deploy router --actors N``, ``fusion deploy
+secrets --actors N``) each actor ``actor-<i>`` is a user of its own whose rules name its own
+keys only: ``experience/actor-<i>``, ``stats/actor/actor-<i>``, ``alive/actor/actor-<i>`` and
+``replay/ack/actor-<i>``; the shared ``actor`` user is then not accepted at all. The replay
+refuses a message whose header names another sender than its key (``sender_mismatch``), so
+under per-actor users the sender id of every stored transition is the authenticated one.
+
+``control/actors`` (``fusion scale actors N``) is answered only by the ``supervisor`` user and
+asked only by the ``supervisor`` and ``operator`` users: no actor, learner, replay or monitor
+credential can change the number of actors.
+
 Passwords never live in a file of the repository: each role's password comes from the
-environment variable ``FUSIONRL_<ROLE>_PASSWORD`` (not ``FUSION_...``: that prefix is the
-settings' namespace, ``FUSION_<SECTION>__<FIELD>``), and the router's ``user:password``
-dictionary is written from them at start.
+environment variable ``FUSIONRL_<ROLE>_PASSWORD``, a per-actor user's from
+``FUSIONRL_ACTOR_<i>_PASSWORD`` (not ``FUSION_...``: that prefix is the settings' namespace,
+``FUSION_<SECTION>__<FIELD>``), and the router's ``user:password`` dictionary is written from
+them at start.
 
 How zenoh's access control decides (zenoh 1.x manual, "Access Control"): a router checks a
 message when it comes in (``ingress``, against the sender's subject) and when it goes out
@@ -35,6 +49,8 @@ __all__ = [
     "ROLE_GRANTS",
     "ROLE_USERS",
     "Grant",
+    "actor_grants",
+    "actor_user",
     "SecurityError",
     "TlsFiles",
     "access_control",
@@ -45,13 +61,18 @@ __all__ = [
     "passwords_from_env",
     "render_router_json5",
     "router_overlay",
+    "users_for",
     "write_dictionary_file",
 ]
 
 Flow = Literal["ingress", "egress"]
 
-# One zenoh user per role; every actor of a cluster shares the "actor" user.
-ROLE_USERS = ("actor", "learner", "replay", "monitor", "supervisor")
+# One zenoh user per role; by default every actor of a cluster shares the "actor" user (per-actor
+# users instead: actors=N below). "operator" is the person who runs `fusion scale`.
+ROLE_USERS = ("actor", "learner", "replay", "monitor", "supervisor", "operator")
+SHARED_ACTOR = "actor"
+# The most per-actor users a router config holds (cluster.actors' own bound).
+MAX_ACTOR_USERS = 256
 
 
 class SecurityError(ValueError):
@@ -111,15 +132,32 @@ _TELEMETRY_READER = [
     Grant("egress", ("liveliness_token", "reply"), ("alive/**",)),
 ]
 
-ROLE_GRANTS: dict[str, list[Grant]] = {
-    # Actors put experience, read weights (the DROP stream and the late-joiner query).
-    "actor": [
-        *_sender("experience/**"),
-        *_receiver("weights"),
+
+def actor_grants(ident: str = "*") -> list[Grant]:
+    """An actor's rules: put ``experience/<ident>``, receive weights and its acks, ask
+    ``weights/latest`` and ``replay/info``, announce itself as ``actor/<ident>``.
+
+    ``"*"``: the shared ``actor`` user, any id (one key segment); an id: that actor only.
+    """
+    return [
+        *_sender(f"experience/{ident}"),
+        *_receiver("weights", f"replay/ack/{ident}"),
         *_asker("weights/latest", "replay/info"),
-        *_announcer("actor"),
+        *_sender(f"stats/actor/{ident}"),
+        Grant("ingress", ("liveliness_token",), (f"alive/actor/{ident}",)),
         *_TELEMETRY_READER,
-    ],
+    ]
+
+
+def actor_user(index: int) -> str:
+    """The user name, and the actor id, of per-actor credentials: ``actor-<index>``."""
+    return f"actor-{index}"
+
+
+ROLE_GRANTS: dict[str, list[Grant]] = {
+    # Actors put experience, read weights (the DROP stream and the late-joiner query) and the
+    # replay's acknowledgements of their own inserts.
+    "actor": actor_grants(),
     # Only the learner puts weights and answers weights/latest; it samples the replay and
     # sends a prioritized replay new priorities.
     "learner": [
@@ -132,38 +170,62 @@ ROLE_GRANTS: dict[str, list[Grant]] = {
     # Only the replay hears experience (and priorities) and answers replay/sample and info.
     "replay": [
         *_receiver("experience/**", "replay/priorities"),
+        *_sender("replay/ack/*"),
         *_answerer("replay/sample", "replay/info"),
         *_announcer("replay"),
         *_TELEMETRY_READER,
     ],
     # The monitor only reads: telemetry and the replay's info.
     "monitor": [*_asker("replay/info"), *_TELEMETRY_READER],
-    # The supervisor answers control/actors; `fusion scale` asks it with the same user.
+    # The supervisor answers control/actors (and may ask it, as `fusion scale` on its host).
     "supervisor": [
         *_answerer("control/actors"),
         *_asker("control/actors", "replay/info"),
         *_announcer("supervisor"),
         *_TELEMETRY_READER,
     ],
+    # The operator runs `fusion scale` and `fusion monitor`: asks control/actors, reads telemetry.
+    "operator": [*_asker("control/actors", "replay/info"), *_TELEMETRY_READER],
 }
 
 
+def _check_actors(actors: int) -> int:
+    if (
+        isinstance(actors, bool)
+        or not isinstance(actors, int)
+        or not 0 <= actors <= MAX_ACTOR_USERS
+    ):
+        raise SecurityError(f"actors={actors!r}: per-actor users need 0..{MAX_ACTOR_USERS}")
+    return actors
+
+
 def access_control(
-    *, run: str = "*", roles: Sequence[str] = ROLE_USERS, users: Mapping[str, str] | None = None
+    *,
+    run: str = "*",
+    roles: Sequence[str] = ROLE_USERS,
+    users: Mapping[str, str] | None = None,
+    actors: int = 0,
 ) -> dict[str, Any]:
     """zenoh's ``access_control`` section: default deny, one subject per role's user.
 
     ``run="*"`` covers every run name (one router per cluster); a run name narrows the keys.
-    ``users`` maps a role to its zenoh user name (default: the role's own name).
+    ``users`` maps a role to its zenoh user name (default: the role's own name). ``actors=N``
+    replaces the shared ``actor`` user by N users ``actor-0`` .. ``actor-<N-1>``, each allowed
+    its own keys only.
     """
+    grants = {role: ROLE_GRANTS[role] for role in roles if role in ROLE_GRANTS}
+    unknown = [role for role in roles if role not in ROLE_GRANTS]
+    if unknown:
+        raise SecurityError(f"role {unknown[0]!r} has no grants; known: {', '.join(ROLE_GRANTS)}")
+    if _check_actors(actors):
+        grants.pop(SHARED_ACTOR, None)
+        grants.update({actor_user(i): actor_grants(actor_user(i)) for i in range(actors)})
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
-    for role in roles:
-        if role not in ROLE_GRANTS:
-            raise SecurityError(f"role {role!r} has no grants; known: {', '.join(ROLE_GRANTS)}")
+    for role, role_grants in grants.items():
         ids = []
-        for i, grant in enumerate(ROLE_GRANTS[role]):
+        for i, grant in enumerate(role_grants):
             rule_id = f"{role}-{i:02d}-{grant.flow}-{'-'.join(grant.messages)}"
             rules.append(
                 {
@@ -188,21 +250,33 @@ def access_control(
 
 
 def password_env(role: str) -> str:
-    """The environment variable that holds a role's password."""
-    return f"FUSIONRL_{role.upper()}_PASSWORD"
+    """The environment variable that holds a role's (or user's) password:
+    ``FUSIONRL_LEARNER_PASSWORD``, ``FUSIONRL_ACTOR_3_PASSWORD`` for the user ``actor-3``."""
+    return f"FUSIONRL_{role.upper().replace('-', '_')}_PASSWORD"
+
+
+def users_for(*, actors: int = 0, roles: Sequence[str] = ROLE_USERS) -> list[str]:
+    """The zenoh users of a router: the roles', the shared ``actor`` replaced by N per-actor
+    users when ``actors`` is N > 0."""
+    if not _check_actors(actors):
+        return list(roles)
+    return [r for r in roles if r != SHARED_ACTOR] + [actor_user(i) for i in range(actors)]
 
 
 _SECRET = re.compile(r"^[^\s:]{12,256}$")
 
 
 def passwords_from_env(
-    env: Mapping[str, str] | None = None, *, roles: Sequence[str] = ROLE_USERS
+    env: Mapping[str, str] | None = None, *, roles: Sequence[str] = ROLE_USERS, actors: int = 0
 ) -> dict[str, str]:
-    """Each role's password from ``FUSIONRL_<ROLE>_PASSWORD``; refuse, naming what is missing.
+    """Each user's password from ``FUSIONRL_<ROLE>_PASSWORD``; refuse, naming what is missing.
 
-    No defaults: a deployment without credentials must not start (issue 7).
+    With ``actors=N`` the users are :func:`users_for` (``actor-<i>`` from
+    ``FUSIONRL_ACTOR_<i>_PASSWORD``). No defaults: a deployment without credentials must not
+    start (issue 7).
     """
     env = os.environ if env is None else env
+    roles = users_for(actors=actors, roles=roles)
     missing = [password_env(r) for r in roles if not env.get(password_env(r))]
     if missing:
         raise SecurityError(
@@ -264,15 +338,17 @@ def router_overlay(
     tls: TlsFiles | None = None,
     mtls: bool = False,
     run: str = "*",
+    actors: int = 0,
 ) -> dict[str, Any]:
-    """The zenoh keys a secured router sets over its plain configuration.
+    """The zenoh keys a secured router sets over its plain configuration (``actors``: per-actor
+    users, :func:`access_control`).
 
     With TLS, shared memory is off: its payloads bypass the TLS encryption (docs/architecture.md,
     "Security").
     """
     overlay: dict[str, Any] = {
         "transport/auth/usrpwd/dictionary_file": dictionary_file,
-        "access_control": access_control(run=run),
+        "access_control": access_control(run=run, actors=actors),
     }
     if tls is not None:
         overlay["transport/link/tls/root_ca_certificate"] = tls.root_ca

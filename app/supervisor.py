@@ -231,7 +231,7 @@ def run_local(
     port = int(endpoint.rsplit(":", 1)[1])
     logs = run_dir / "logs"
     children: dict[str, Child] = {}
-    control = ActorControl(cfg.actors, keys)
+    control = ActorControl(cfg.actors, keys, max_actors=cfg.max_actors)
     tracker = StatsTracker(keys, run_dir / "stats.jsonl")
     reason = "interrupted"
 

@@ -7,7 +7,7 @@ set -eu
 umask 077
 
 missing=""
-for role in ACTOR LEARNER REPLAY MONITOR SUPERVISOR; do
+for role in ACTOR LEARNER REPLAY MONITOR SUPERVISOR OPERATOR; do
   eval "value=\${FUSIONRL_${role}_PASSWORD:-}"
   if [ -z "$value" ]; then
     missing="$missing FUSIONRL_${role}_PASSWORD"
@@ -37,8 +37,9 @@ mkdir -p "$(dirname "$dict")"
   echo "replay:${FUSIONRL_REPLAY_PASSWORD}"
   echo "monitor:${FUSIONRL_MONITOR_PASSWORD}"
   echo "supervisor:${FUSIONRL_SUPERVISOR_PASSWORD}"
+  echo "operator:${FUSIONRL_OPERATOR_PASSWORD}"
 } > "$dict"
 unset FUSIONRL_ACTOR_PASSWORD FUSIONRL_LEARNER_PASSWORD FUSIONRL_REPLAY_PASSWORD \
-  FUSIONRL_MONITOR_PASSWORD FUSIONRL_SUPERVISOR_PASSWORD
+  FUSIONRL_MONITOR_PASSWORD FUSIONRL_SUPERVISOR_PASSWORD FUSIONRL_OPERATOR_PASSWORD
 
 exec "${ZENOHD:-/zenohd}" -c "${FUSION_ROUTER_CONFIG:-/etc/fusion/router-secure.json5}" "$@"

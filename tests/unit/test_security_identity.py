@@ -1,0 +1,83 @@
+"""Per-actor users and the operator in the access rules (app/security.py; issue 13)."""
+
+from __future__ import annotations
+
+import stat
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from app.security import (
+    SecurityError,
+    access_control,
+    password_env,
+    passwords_from_env,
+    users_for,
+)
+
+
+def _grants(acl: dict, user: str) -> set[tuple[str, str, str]]:
+    rules = {rule["id"]: rule for rule in acl["rules"]}
+    subject = next(s["id"] for s in acl["subjects"] if s["usernames"] == [user])
+    policy = next(p for p in acl["policies"] if p["subjects"] == [subject])
+    return {
+        (rules[r]["flows"][0], m, k)
+        for r in policy["rules"]
+        for m in rules[r]["messages"]
+        for k in rules[r]["key_exprs"]
+    }
+
+
+def test_per_actor_users_replace_the_shared_one_and_name_their_own_keys() -> None:
+    acl = access_control(run="r", actors=3)
+    users = [s["usernames"][0] for s in acl["subjects"]]
+    assert "actor" not in users
+    assert users[-3:] == ["actor-0", "actor-1", "actor-2"]
+    mine = _grants(acl, "actor-1")
+    puts = {k for flow, m, k in mine if flow == "ingress" and m == "put"}
+    assert puts == {"fusion/r/experience/actor-1", "fusion/r/stats/actor/actor-1"}
+    assert ("ingress", "liveliness_token", "fusion/r/alive/actor/actor-1") in mine
+    assert ("ingress", "declare_subscriber", "fusion/r/replay/ack/actor-1") in mine
+    assert not any("actor-0" in k or "actor-2" in k for _, _, k in mine)
+    # the shared user, by default, may put on any one experience/<id>
+    assert ("ingress", "put", "fusion/r/experience/*") in _grants(access_control(run="r"), "actor")
+
+
+def test_only_supervisor_and_operator_reach_control_actors() -> None:
+    acl = access_control(run="r", actors=1)
+    key = "fusion/r/control/actors"
+    ask = [u for u in users_for(actors=1) if ("ingress", "query", key) in _grants(acl, u)]
+    answer = [
+        u for u in users_for(actors=1) if ("ingress", "declare_queryable", key) in _grants(acl, u)
+    ]
+    assert ask == ["supervisor", "operator"]
+    assert answer == ["supervisor"]
+
+
+def test_per_actor_passwords_are_required_and_named() -> None:
+    env = {password_env(u): f"{u}-pw-0123456789" for u in users_for(actors=2)}
+    assert password_env("actor-1") == "FUSIONRL_ACTOR_1_PASSWORD"
+    assert passwords_from_env(env, actors=2)["actor-1"] == "actor-1-pw-0123456789"
+    del env["FUSIONRL_ACTOR_1_PASSWORD"]
+    with pytest.raises(SecurityError, match=r"FUSIONRL_ACTOR_1_PASSWORD$|ACTOR_1_PASSWORD \("):
+        passwords_from_env(env, actors=2)
+    for bad in (-1, 257):
+        with pytest.raises(SecurityError, match="per-actor users need 0..256"):
+            users_for(actors=bad)
+
+
+def test_deploy_secrets_writes_one_password_per_actor(tmp_path: Path) -> None:
+    from app.cli import app
+
+    out = tmp_path / ".env"
+    result = CliRunner().invoke(app, ["deploy", "secrets", "--env-file", str(out), "--actors", "3"])
+    assert result.exit_code == 0, result.output
+    names = [line.split("=")[0] for line in out.read_text().splitlines() if "=" in line]
+    assert names == [password_env(u) for u in users_for(actors=3)]
+    assert "FUSIONRL_ACTOR_PASSWORD" not in names and "FUSIONRL_ACTOR_2_PASSWORD" in names
+    assert stat.S_IMODE(out.stat().st_mode) == 0o600
+    result = CliRunner().invoke(
+        app, ["deploy", "secrets", "--env-file", str(tmp_path / "x"), "--actors", "-2"]
+    )
+    assert result.exit_code == 2 and "--actors" in result.output
