@@ -77,7 +77,10 @@ class ActorConfig(RoleConfig):
     )
     stats_period_s: float = Field(1.0, gt=0, description="Seconds between stats records.")
     max_env_steps_per_s: float | None = Field(
-        None, gt=0, description="Throttle (None: as fast as possible)."
+        None,
+        gt=0,
+        description="Throttle of this actor (shared like the pacing when budget_actors is set; "
+        "None: as fast as possible).",
     )
     env_steps_per_update: float | None = Field(
         None,
@@ -89,6 +92,15 @@ class ActorConfig(RoleConfig):
     )
     warmup_env_steps: int = Field(
         0, ge=0, description="Env steps allowed before the learner's first update (pacing)."
+    )
+    budget_actors: int | None = Field(
+        None,
+        ge=1,
+        description="One experience budget for the whole run, sized for this many actors: with "
+        "more actors alive (their liveliness tokens), each one's warmup_env_steps, "
+        "env_steps_per_update and max_env_steps_per_s are scaled by budget_actors / alive, so "
+        "the run takes at most budget_actors x env_steps_per_update env steps per update "
+        "whatever its number of actors (actors/pacing.py). None: every rate is per actor.",
     )
     max_pause_s: float = Field(
         2.0,

@@ -40,6 +40,9 @@ RECIPE: dict[str, dict[str, Any]] = {
         # 4 samples per inserted transition), whatever the machine's speed
         "env_steps_per_update": 4.0,
         "warmup_env_steps": 1_500,
+        # ... as one budget for the run, sized for 2 actors: with 40 actors each takes 1/20 of
+        # it and the learner keeps its share of the cores (issue 13; docs/reliability.md)
+        "budget_actors": 2,
         "epsilon_decay_updates": 12_000.0,
     },
     "replay": {
