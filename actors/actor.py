@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import collections
 import logging
-import math
 import threading
 import time
 from collections.abc import Mapping
@@ -237,15 +236,6 @@ class _Policy:
         return epsilon_greedy(q, epsilon, rng, num_actions=self.num_actions)
 
 
-def env_step_allowance(
-    *, learner_step: int, env_steps_per_update: float | None, warmup_env_steps: int
-) -> float:
-    """How many env steps a paced actor may have taken by ``learner_step`` (inf: no pacing)."""
-    if env_steps_per_update is None:
-        return math.inf
-    return warmup_env_steps + env_steps_per_update * max(0, learner_step)
-
-
 def _pace(due_s: float, stop: threading.Event, max_debt_s: float = 1.0) -> float:
     """Sleep until ``due_s``; returns the next step's base. A loop that fell behind (a stall on
     back-pressure) catches up at most ``max_debt_s`` in a burst, never the whole stall."""
@@ -295,41 +285,54 @@ def run_actor(
     """
     import functools
 
-    import torch
-
-    from actors.arena import VectorArena
-    from actors.arena.world import NUM_ACTIONS
-    from actors.exploration import SensorHiding, schedule_from_config
-    from actors.guide import Guide
-    from actors.nstep import NStepReturns
-    from actors.weights_client import WeightsClient
+    from actors.pacing import ActorCount, ExperienceBudget, share_of
     from fusion.keys import Keys, check_name
     from fusion.session import open_session
     from fusion.stats import Announcer
-    from models import weights as model_weights
-    from replay.client import BackPressureTimeout, Inserter
 
     cfg = settings.actor
     check_name(actor_id, what="actor id")
+    user = settings.zenoh.user
+    if user is not None and user.startswith("actor-") and user != actor_id:
+        # a per-actor user may put on its own experience/<id> only (app/security.py): under any
+        # other id the router would drop every message silently
+        raise ValueError(f"actor id {actor_id!r} differs from its zenoh user {user!r}")
     stop = stop or threading.Event()
     stop_on_signals(stop)
-    # One thread: several processes share the cores; the speed comes from batching K arenas.
-    torch.set_num_threads(1)
-    seed = cfg.seed + actor_index
-    rng = np.random.default_rng(seed)
-    schedule = schedule_from_config(cfg, actor_index=actor_index)
     keys = Keys(settings.zenoh.run)
-    env = VectorArena(cfg.num_envs, config=settings.arena, seed=seed)
-    book = EpisodeBook(cfg.num_envs, actor_index=actor_index)
-    returns = NStepReturns(cfg.num_envs, n=cfg.n_step, gamma=settings.learner.gamma)
-    guide = Guide(cfg.num_envs, episode_p=cfg.guided_episode_p, epsilon=cfg.guided_epsilon,
-                  until_updates=cfg.guided_until_updates, rng=rng)  # fmt: skip
-    hiding = SensorHiding(cfg.num_envs, p=cfg.hide_remote_p, rng=rng)
-    stats = ActorStats()
-    policy = _Policy(NUM_ACTIONS)
     record: dict[str, Any] = {}
     with open_session(settings.zenoh) as session:
+        # The token first, torch after: under load (40 actors on 2 cores) importing torch takes
+        # many seconds, and `fusion scale` waits for the tokens.
         announcer = Announcer(session, keys, role="actor", ident=actor_id)
+        peers = ActorCount(session, keys)
+        import torch
+
+        from actors.arena import VectorArena
+        from actors.arena.world import NUM_ACTIONS
+        from actors.exploration import SensorHiding, schedule_from_config
+        from actors.guide import Guide
+        from actors.nstep import NStepReturns
+        from actors.weights_client import WeightsClient
+        from models import weights as model_weights
+        from replay.client import BackPressureTimeout, Inserter
+
+        # One thread: several processes share the cores; the speed comes from batching K arenas.
+        torch.set_num_threads(1)
+        seed = cfg.seed + actor_index
+        rng = np.random.default_rng(seed)
+        schedule = schedule_from_config(cfg, actor_index=actor_index)
+        env = VectorArena(cfg.num_envs, config=settings.arena, seed=seed)
+        book = EpisodeBook(cfg.num_envs, actor_index=actor_index)
+        returns = NStepReturns(cfg.num_envs, n=cfg.n_step, gamma=settings.learner.gamma)
+        guide = Guide(cfg.num_envs, episode_p=cfg.guided_episode_p, epsilon=cfg.guided_epsilon,
+                      until_updates=cfg.guided_until_updates, rng=rng)  # fmt: skip
+        hiding = SensorHiding(cfg.num_envs, p=cfg.hide_remote_p, rng=rng)
+        stats = ActorStats()
+        policy = _Policy(NUM_ACTIONS)
+        budget = ExperienceBudget(
+            env_steps_per_update=cfg.env_steps_per_update, warmup_env_steps=cfg.warmup_env_steps
+        )
         inserter = Inserter(
             session,
             keys,
@@ -374,30 +377,28 @@ def run_actor(
             guide.new_episodes(np.arange(cfg.num_envs), *env.poses(), learner_step=0)
             pending: list[Transitions] = []
             pending_n = 0
-            # Seconds per vector step under actor.max_env_steps_per_s (0: unthrottled).
-            rate = cfg.max_env_steps_per_s
-            pace_s = cfg.num_envs / rate if rate else 0.0
             next_step_s = time.monotonic()
             epsilon = 1.0
             while not stop.is_set():
                 # 1. Newest weights, if any arrived since the last step (never waits). Paced
-                # to learning, the actor waits here for the learner (at most max_pause_s).
+                # to learning, the actor sleeps here until the learner's progress earns it
+                # credit, at most max_pause_s; with budget_actors its share of the run's budget
+                # shrinks as actors join (actors/pacing.py).
+                share = share_of(cfg.budget_actors, peers.count())
                 if client is not None and (new := client.take()) is not None:
                     policy.load(new[0], source=new[1])
                 paused_s = 0.0
                 while client is not None and not stop.is_set() and paused_s < cfg.max_pause_s:
-                    allowed = env_step_allowance(
-                        learner_step=policy.learner_step,
-                        env_steps_per_update=cfg.env_steps_per_update,
-                        warmup_env_steps=cfg.warmup_env_steps,
-                    )
-                    if stats.env_steps + cfg.num_envs <= allowed:
+                    budget.advance(policy.learner_step if policy.version else None, share)
+                    if budget.allows(cfg.num_envs):
                         break
-                    stop.wait(0.01)
-                    paused_s += 0.01
-                    stats.paused_s += 0.01
+                    t_wait = time.monotonic()
+                    client.wait_fresh(min(0.25, cfg.max_pause_s - paused_s))
+                    paused_s += time.monotonic() - t_wait
                     if (new := client.take()) is not None:
                         policy.load(new[0], source=new[1])
+                stats.paused_s += paused_s
+                budget.spend(cfg.num_envs)
                 # 2. One batched forward pass, epsilon from the learner's step (Sec. V).
                 epsilon = schedule(policy.learner_step) if policy.net is not None else 1.0
                 seen = {**obs, "present": hiding.apply(obs["present"])} if hiding.enabled else obs
@@ -443,10 +444,12 @@ def run_actor(
                 if announcer.due(cfg.stats_period_s):
                     record = _stats_record(stats, policy, client, epsilon, inserter)
                     record["actor/guided_share"] = round(guide.share(), 4)
+                    record["actor/budget_share"] = round(share, 4)
                     announcer.publish(record)
                 if cfg.max_env_steps is not None and stats.env_steps >= cfg.max_env_steps:
                     break
-                if pace_s > 0.0:  # throttle: leave the cores to the learner
+                if cfg.max_env_steps_per_s:  # throttle: leave the cores to the learner
+                    pace_s = cfg.num_envs / (cfg.max_env_steps_per_s * share)
                     next_step_s = _pace(next_step_s + pace_s, stop)
             if (rest := returns.flush()) is not None:  # shorter returns, nothing acted is lost
                 pending.append(rest)
@@ -459,6 +462,7 @@ def run_actor(
             inserter.close()
             if client is not None:
                 client.close()
+            peers.close()
             announcer.close()
             env.close()
     return record

@@ -63,6 +63,7 @@ class WeightsClient:
         self._newest: Any = None  # newest decoded weights seen
         self._taken_version = 0  # version of the newest weights handed to the loop
         self._arrived = threading.Event()
+        self._fresh = threading.Event()  # set while a version newer than the taken one waits
         self._stop = threading.Event()
         self.received = 0
         self.rejected = 0
@@ -92,6 +93,7 @@ class WeightsClient:
                 return False
             self._newest = loaded
             self.newest_source = source
+            self._fresh.set()
         self._arrived.set()
         return True
 
@@ -128,10 +130,17 @@ class WeightsClient:
         """
         with self._lock:
             newest = self._newest
+            self._fresh.clear()
             if newest is None or newest.version <= self._taken_version:
                 return None
             self._taken_version = newest.version
             return newest, self.newest_source
+
+    def wait_fresh(self, timeout_s: float) -> bool:
+        """Sleep until weights newer than the last taken arrive, at most ``timeout_s``: a paced
+        actor waits here for the learner without waking up to poll (issue 13: 40 actors polling
+        every 10 ms took the learner's cores). True when some are waiting to be taken."""
+        return self._fresh.wait(max(0.0, timeout_s))
 
     @property
     def newest_version(self) -> int:

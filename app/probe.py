@@ -4,7 +4,8 @@ It runs the same parts as ``fusion train`` (the actor's transitions and n-step r
 guided exploration, the replay's storage and its sampling, uniform or prioritized as
 ``replay.sampling`` says, the learner's double-DQN rule, optimiser and target update) on the
 same settings, but in one loop with an exact ratio of acting to learning:
-``cluster.actors x actor.env_steps_per_update`` env steps per update (one actor of
+``cluster.actors x actor.env_steps_per_update`` env steps per update (at most
+``actor.budget_actors x``, the run's budget shared among its actors; one actor of
 ``cluster.actors x actor.num_envs`` arenas). So a recipe's learning curve is a
 function of its settings and seed alone, not of the machine's speed, and two probes can run
 side by side on two cores. Learning research (docs/learning.md) compares recipes with it; the
@@ -77,7 +78,10 @@ def probe(
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     k = ac.num_envs * max(1, settings.cluster.actors)
-    per_update = (ac.env_steps_per_update or 1.0) * max(1, settings.cluster.actors)
+    paced_actors = max(1, settings.cluster.actors)
+    if ac.budget_actors is not None:  # actors/pacing.py: one budget, shared by the actors
+        paced_actors = min(paced_actors, ac.budget_actors)
+    per_update = (ac.env_steps_per_update or 1.0) * paced_actors
     env = VectorArena(k, config=settings.arena, seed=seed)
     obs, _ = env.reset(seed=seed)
     book = EpisodeBook(k, actor_index=0, block=0)

@@ -2,26 +2,68 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
-from actors.actor import env_step_allowance
 from actors.arena import VectorArena, world
 from actors.guide import Guide
+from actors.pacing import ExperienceBudget, share_of
+
+
+def _spend_all(budget: ExperienceBudget, k: int = 1) -> int:
+    taken = 0
+    while budget.allows(k):
+        budget.spend(k)
+        taken += k
+    return taken
 
 
 def test_pacing_allows_warmup_then_a_fixed_ratio_per_update() -> None:
-    def allowed(step: int, rate: float | None, warmup: int) -> float:
-        return env_step_allowance(
-            learner_step=step, env_steps_per_update=rate, warmup_env_steps=warmup
-        )
+    assert ExperienceBudget(env_steps_per_update=None, warmup_env_steps=0).allows(10**9)
+    budget = ExperienceBudget(env_steps_per_update=4.0, warmup_env_steps=1500)
+    budget.advance(None)  # no weights yet: the warm-up only
+    assert _spend_all(budget) == 1500
+    budget.advance(0)  # first weights: the baseline
+    assert _spend_all(budget) == 0
+    budget.advance(250)  # then 4 env steps per update
+    assert _spend_all(budget) == 1000
+    budget.advance(-5)  # a new learner from 0: a new baseline, no credit taken back
+    budget.advance(10)
+    assert _spend_all(budget) == 40
 
-    assert allowed(0, None, 0) == math.inf  # no pacing
-    assert allowed(0, 4.0, 1500) == 1500  # the warm-up before the first update
-    assert allowed(250, 4.0, 1500) == 2500  # then 4 env steps per update
-    assert allowed(-5, 4.0, 10) == 10
+
+def test_a_late_joiner_gets_no_burst_of_the_updates_before_it() -> None:
+    """An actor whose first weights come at step 50,000 may take its warm-up, then 4 per update,
+    not 1500 + 4 x 50,000 at once (the cumulative rule before issue 13)."""
+    budget = ExperienceBudget(env_steps_per_update=4.0, warmup_env_steps=1500)
+    budget.advance(50_000)
+    assert _spend_all(budget) == 1500
+    budget.advance(50_010)
+    assert _spend_all(budget) == 40
+
+
+def test_forty_actors_share_the_budget_of_two() -> None:
+    """budget_actors = 2 with 40 actors alive: the run's total per update is what 2 actors take,
+    8 per update, not 40 x 4 = 160 (issue 13: 40 actors starved the learner)."""
+    assert share_of(None, 40) == 1.0
+    assert share_of(2, 1) == share_of(2, 2) == 1.0
+    assert share_of(2, 40) == pytest.approx(0.05)
+    budgets = [ExperienceBudget(env_steps_per_update=4.0, warmup_env_steps=1500) for _ in range(40)]
+    share = share_of(2, 40)
+    total = 0
+    for b in budgets:
+        b.advance(1000, share)  # baseline at the actors' first weights
+        total += _spend_all(b)
+    assert total == pytest.approx(2 * 1500, abs=40)  # the warm-up of 2 actors
+    total = 0
+    for b in budgets:
+        b.advance(2000, share)
+        total += _spend_all(b)
+    assert total == pytest.approx(2 * 4.0 * 1000, abs=40)
+    # Scaling down to 2 actors: their share is whole again, from then on.
+    for b in budgets[:2]:
+        b.advance(3000, share_of(2, 2))
+    assert sum(_spend_all(b) for b in budgets[:2]) == pytest.approx(8000, abs=2)
 
 
 def test_no_guidance_leaves_every_action_alone() -> None:

@@ -1,0 +1,126 @@
+"""Acting paced to learning, with one experience budget shared by all the run's actors.
+
+An actor may take ``warmup_env_steps`` env steps before its first weights, then
+``env_steps_per_update`` per learner update (the learner's step comes with every weights
+message); it waits for the learner otherwise, at most ``actor.max_pause_s`` at a time so a stalled
+learner never deadlocks the run. That is a per-actor ratio: with N actors the run takes N times
+as much experience per update, and on a machine of few cores N actors that act flat out starve
+the learner (issue 13: 40 actors, 5-7 updates/s against 168 with 2).
+
+``actor.budget_actors`` = B turns the ratio into a budget for the whole run: each actor's rates
+(warm-up, env steps per update, ``max_env_steps_per_s``) are scaled by ``min(1, B / alive)``,
+where ``alive`` is the number of actors holding a liveliness token (:class:`ActorCount`). The run
+then takes at most B x ``env_steps_per_update`` env steps per update whatever its number of
+actors; more actors only spread the same experience over more arenas. The actors agree without a
+coordinator: each counts the tokens itself, so it works the same under ``fusion train`` and
+compose.
+
+:class:`ExperienceBudget` is a token bucket in env steps: credit grows with the learner's
+progress at the share of the moment, so an actor that joins late, or a run that grows from 2 to
+40 actors, changes only the rate from then on (no burst of the steps the newcomer "missed").
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+from typing import Any
+
+__all__ = ["ActorCount", "ExperienceBudget", "share_of"]
+
+
+def share_of(budget_actors: int | None, alive: int) -> float:
+    """The factor on one actor's rates: ``min(1, budget_actors / alive)``; 1 without a budget."""
+    if budget_actors is None:
+        return 1.0
+    return min(1.0, budget_actors / max(1, alive))
+
+
+class ExperienceBudget:
+    """Env steps one actor may still take: ``warmup x share`` at first, then ``rate x share`` per
+    learner update seen. ``rate`` None: unpaced (always allows)."""
+
+    def __init__(self, *, env_steps_per_update: float | None, warmup_env_steps: int) -> None:
+        if env_steps_per_update is not None and env_steps_per_update <= 0:
+            raise ValueError(f"env_steps_per_update must be > 0, got {env_steps_per_update}")
+        if warmup_env_steps < 0:
+            raise ValueError(f"warmup_env_steps must be >= 0, got {warmup_env_steps}")
+        self._rate = env_steps_per_update
+        self._warmup = warmup_env_steps
+        self._credit: float | None = None
+        self._base_step: int | None = None
+
+    @property
+    def paced(self) -> bool:
+        return self._rate is not None
+
+    @property
+    def credit(self) -> float:
+        return float("inf") if self._credit is None and not self.paced else (self._credit or 0.0)
+
+    def advance(self, learner_step: int | None, share: float = 1.0) -> None:
+        """Account the learner's progress. ``learner_step`` None: no weights yet (warm-up only).
+        The first step seen is the baseline: only updates after it earn credit."""
+        if self._rate is None:
+            return
+        if self._credit is None:
+            self._credit = self._warmup * share
+        if learner_step is None:
+            return
+        step = max(0, int(learner_step))
+        if self._base_step is None or step < self._base_step:  # first weights, or a new learner
+            self._base_step = step
+            return
+        self._credit += (step - self._base_step) * self._rate * share
+        self._base_step = step
+
+    def allows(self, env_steps: int) -> bool:
+        """May the actor take ``env_steps`` more now?"""
+        if self._rate is None:
+            return True
+        if self._credit is None:
+            self.advance(None)
+        return (self._credit or 0.0) >= env_steps
+
+    def spend(self, env_steps: int) -> None:
+        if self._rate is not None:
+            if self._credit is None:
+                self.advance(None)
+            self._credit = (self._credit or 0.0) - env_steps
+
+
+class ActorCount:
+    """How many actors hold a liveliness token (``alive/actor/<id>``), this one included once its
+    own token is out; at least 1. A liveliness subscriber with history, so members that joined
+    before this one count."""
+
+    def __init__(self, session: Any, keys: Any) -> None:
+        self._lock = threading.Lock()
+        self._ids: set[str] = set()
+        self._keys = keys
+        self._sub = session.liveliness().declare_subscriber(
+            keys.alive_all, self._on_alive, history=True
+        )
+
+    def _on_alive(self, sample: Any) -> None:
+        import zenoh
+
+        try:
+            role, ident = self._keys.parse_role_id(str(sample.key_expr))
+        except ValueError:
+            return
+        if role != "actor":
+            return
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self._ids.discard(ident)
+            else:
+                self._ids.add(ident)
+
+    def count(self) -> int:
+        with self._lock:
+            return max(1, len(self._ids))
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):  # the session may already be closed
+            self._sub.undeclare()
