@@ -1,0 +1,328 @@
+"""The robot side's commands: ``fusion robot`` (everything on one machine) and its parts,
+``fusion robot sensor``, ``fusion robot policy`` and ``fusion robot plant``, one per process.
+
+Every part takes the same timing and link options, so that the same processes run on separate
+hosts (``--connect`` to a shared router). A bad value fails at start naming the field.
+"""
+
+# No `from __future__ import annotations`: typer evaluates the option types at registration.
+
+import json
+import logging
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from fusion.options import ConfigOpt, ConnectOpt, RunOpt, settings_or_exit, zenoh_overrides
+
+Optional_Float = float | None
+Optional_Int = int | None
+Optional_Path = Path | None
+Optional_Str = str | None
+Optional_Bool = bool | None
+Strs = list[str] | None
+
+TickOpt = Annotated[Optional_Float, typer.Option("--tick-s", help="Control period (s), 0.1.")]
+WaitOpt = Annotated[
+    Optional_Float,
+    typer.Option("--wait-s", help="Policy: how long a tick waits for its scans (s), 0.05."),
+]
+MaxAgeOpt = Annotated[
+    Optional_Float,
+    typer.Option("--max-age-s", help="Policy: a scan older than this is absent (s), 0.1."),
+]
+LockstepOpt = Annotated[
+    Optional_Bool,
+    typer.Option(
+        "--lockstep/--realtime",
+        help="Lock-step on a virtual clock (the plant waits for each action, no sleeping) or "
+        "real time on the wall clock (default).",
+    ),
+]
+SeedOpt = Annotated[Optional_Int, typer.Option("--seed", help="Seed of the link models.")]
+LossOpt = Annotated[
+    Strs,
+    typer.Option("--loss", help="SENSOR=P: independent scan loss (corner1, corner2, corners)."),
+]
+BurstOpt = Annotated[
+    Strs,
+    typer.Option(
+        "--burst", help="SENSOR=ENTER:EXIT: Gilbert-Elliott bursts, per-scan probabilities of "
+        "entering and leaving the bad state (which loses every scan)."
+    ),
+]  # fmt: skip
+DelayOpt = Annotated[Strs, typer.Option("--delay", help="SENSOR=S: fixed link delay (s).")]
+JitterOpt = Annotated[
+    Strs, typer.Option("--jitter", help="SENSOR=S: mean exponential extra delay (s).")
+]
+OutageOpt = Annotated[
+    Strs,
+    typer.Option(
+        "--outage", help="SENSOR=EVERY:LENGTH: outages of LENGTH s starting on average every "
+        "EVERY s."
+    ),
+]  # fmt: skip
+StatsOpt = Annotated[
+    Optional_Float, typer.Option("--stats-period-s", help="Period of stats records (s).")
+]
+
+
+def _robot_config(
+    *, tick_s: Any, wait_s: Any, max_age_s: Any, lockstep: Any, seed: Any, stats_period_s: Any,
+    loss: Any, burst: Any, delay: Any, jitter: Any, outage: Any,
+) -> Any:  # fmt: skip
+    from fusion.config import ConfigError
+    from robot.config import build_config, parse_links
+
+    try:
+        links = parse_links({
+            "loss": loss or [], "burst": burst or [], "delay": delay or [],
+            "jitter": jitter or [], "outage": outage or [],
+        })  # fmt: skip
+        return build_config(
+            {
+                "tick_s": tick_s, "wait_s": wait_s, "max_age_s": max_age_s, "lockstep": lockstep,
+                "seed": seed, "stats_period_s": stats_period_s,
+            },
+            links,
+        )  # fmt: skip
+    except ConfigError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from exc
+
+
+def _forward(**values: Any) -> list[str]:
+    """Options as a child's argv (the launcher passes them on verbatim)."""
+    argv: list[str] = []
+    for name, value in values.items():
+        flag = "--" + name.replace("_", "-")
+        if value is None:
+            continue
+        if name == "lockstep":
+            argv.append("--lockstep" if value else "--realtime")
+        elif isinstance(value, list):
+            for item in value:
+                argv += [flag, str(item)]
+        else:
+            argv += [flag, str(value)]
+    return argv
+
+
+def _logging() -> None:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+
+
+def register(app: typer.Typer, bench_app: typer.Typer) -> None:
+    """Add the ``robot`` group: the one-machine launcher and its three parts."""
+    robot_app = typer.Typer(
+        help="The robot side (docs/robot.md): sensor nodes, a lossy link, the policy node and "
+        "the plant over zenoh. Without a subcommand: all of them on this machine.",
+        invoke_without_command=True,
+        no_args_is_help=False,
+    )
+    app.add_typer(robot_app, name="robot")
+
+    @robot_app.callback()
+    def robot_all(
+        ctx: typer.Context,
+        weights: Annotated[
+            Optional_Path, typer.Option("--weights", help="Policy: .onnx or .safetensors.")
+        ] = None,
+        episodes: Annotated[
+            Optional_Int, typer.Option("--episodes", min=1, help="The first N starts (all).")
+        ] = None,
+        configs: Annotated[
+            Optional_Path, typer.Option("--configs", help="Start configurations (shipped 100).")
+        ] = None,
+        out: Annotated[Optional_Path, typer.Option("--out", help="Write the record here.")] = None,
+        log_dir: Annotated[
+            Path, typer.Option("--log-dir", help="Each process's output, <name>.log.")
+        ] = Path("runs/robot"),
+        timeout_s: Annotated[
+            Optional_Float, typer.Option("--timeout-s", help="Stop everything after this.")
+        ] = None,
+        run: RunOpt = None, connect: ConnectOpt = None, config: ConfigOpt = None,
+        tick_s: TickOpt = None, wait_s: WaitOpt = None, max_age_s: MaxAgeOpt = None,
+        lockstep: LockstepOpt = None, seed: SeedOpt = None, stats_period_s: StatsOpt = None,
+        loss: LossOpt = None, burst: BurstOpt = None, delay: DelayOpt = None,
+        jitter: JitterOpt = None, outage: OutageOpt = None,
+        json_out: Annotated[bool, typer.Option("--json", help="Print the record as JSON.")] = False,
+    ) -> None:  # fmt: skip
+        """Start the router, the three sensor nodes, the policy node and the plant; run the
+        episodes; stop everything; print the outcome."""
+        if ctx.invoked_subcommand is not None:
+            return
+        if weights is None:
+            typer.echo("error: --weights: give a policy (.onnx or .safetensors)", err=True)
+            raise typer.Exit(2)
+        _robot_config(
+            tick_s=tick_s,
+            wait_s=wait_s,
+            max_age_s=max_age_s,
+            lockstep=lockstep,
+            seed=seed,
+            stats_period_s=stats_period_s,
+            loss=loss,
+            burst=burst,
+            delay=delay,
+            jitter=jitter,
+            outage=outage,
+        )  # fmt: skip  (fail here, before any process starts)
+        settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
+        from robot.inference import load_policy
+        from robot.launch import run_robot
+
+        try:
+            load_policy(weights)
+        except ValueError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from exc
+        record_path = out or log_dir / "record.json"
+        common = _forward(
+            run=run, config=config, tick_s=tick_s, wait_s=wait_s, max_age_s=max_age_s,
+            lockstep=lockstep, seed=seed, stats_period_s=stats_period_s, loss=loss,
+            burst=burst, delay=delay, jitter=jitter, outage=outage,
+        )  # fmt: skip
+        plant_args = _forward(episodes=episodes, configs=configs, out=record_path)
+        plant_args += ["--label", Path(weights).stem]
+        rc = run_robot(
+            common=common, weights=str(weights), plant_args=plant_args, connect=connect,
+            log_dir=log_dir, timeout_s=timeout_s,
+        )  # fmt: skip
+        if rc != 0:
+            typer.echo(f"error: the plant exited with {rc} (logs in {log_dir})", err=True)
+            raise typer.Exit(rc if 0 < rc < 256 else 1)
+        record = json.loads(record_path.read_text())
+        if json_out:
+            typer.echo(json.dumps(record))
+        else:
+            _print_record(record, record_path)
+
+    @robot_app.command("sensor")
+    def sensor_cmd(
+        sensor: Annotated[str, typer.Option("--sensor", help="robot, corner1 or corner2.")],
+        run: RunOpt = None, connect: ConnectOpt = None, config: ConfigOpt = None,
+        tick_s: TickOpt = None, wait_s: WaitOpt = None, max_age_s: MaxAgeOpt = None,
+        lockstep: LockstepOpt = None, seed: SeedOpt = None, stats_period_s: StatsOpt = None,
+        loss: LossOpt = None, burst: BurstOpt = None, delay: DelayOpt = None,
+        jitter: JitterOpt = None, outage: OutageOpt = None,
+    ) -> None:  # fmt: skip
+        """One lidar's node: frames in, scans out at 10 Hz (a corner one through its link)."""
+        from fusion.spec import SENSORS
+        from robot.sensor_node import run_sensor_node
+
+        if sensor not in SENSORS:
+            typer.echo(f"error: --sensor {sensor!r}: choose one of {', '.join(SENSORS)}", err=True)
+            raise typer.Exit(2)
+        cfg = _robot_config(
+            tick_s=tick_s, wait_s=wait_s, max_age_s=max_age_s, lockstep=lockstep, seed=seed,
+            stats_period_s=stats_period_s, loss=loss, burst=burst, delay=delay, jitter=jitter,
+            outage=outage,
+        )  # fmt: skip
+        settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
+        _logging()
+        run_sensor_node(settings.zenoh, cfg, sensor=sensor)
+
+    @robot_app.command("policy")
+    def policy_cmd(
+        weights: Annotated[Path, typer.Option("--weights", help="Policy: .onnx or .safetensors.")],
+        run: RunOpt = None, connect: ConnectOpt = None, config: ConfigOpt = None,
+        tick_s: TickOpt = None, wait_s: WaitOpt = None, max_age_s: MaxAgeOpt = None,
+        lockstep: LockstepOpt = None, seed: SeedOpt = None, stats_period_s: StatsOpt = None,
+        loss: LossOpt = None, burst: BurstOpt = None, delay: DelayOpt = None,
+        jitter: JitterOpt = None, outage: OutageOpt = None,
+    ) -> None:  # fmt: skip
+        """The onboard computer: fuse what arrived each tick, run the network, publish."""
+        from robot.policy_node import run_policy_node
+
+        cfg = _robot_config(
+            tick_s=tick_s, wait_s=wait_s, max_age_s=max_age_s, lockstep=lockstep, seed=seed,
+            stats_period_s=stats_period_s, loss=loss, burst=burst, delay=delay, jitter=jitter,
+            outage=outage,
+        )  # fmt: skip
+        settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
+        _logging()
+        try:
+            run_policy_node(settings.zenoh, cfg, weights=str(weights))
+        except ValueError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from exc
+
+    @robot_app.command("plant")
+    def plant_cmd(
+        episodes: Annotated[
+            Optional_Int, typer.Option("--episodes", min=1, help="The first N starts (all).")
+        ] = None,
+        configs: Annotated[
+            Optional_Path, typer.Option("--configs", help="Start configurations (shipped 100).")
+        ] = None,
+        out: Annotated[Optional_Path, typer.Option("--out", help="Write the record here.")] = None,
+        label: Annotated[str, typer.Option("--label", help="Policy name in the record.")] = "",
+        require: Annotated[
+            Strs, typer.Option("--require", help="Sensor nodes to wait for (default: all three).")
+        ] = None,
+        run: RunOpt = None, connect: ConnectOpt = None, config: ConfigOpt = None,
+        tick_s: TickOpt = None, wait_s: WaitOpt = None, max_age_s: MaxAgeOpt = None,
+        lockstep: LockstepOpt = None, seed: SeedOpt = None, stats_period_s: StatsOpt = None,
+        loss: LossOpt = None, burst: BurstOpt = None, delay: DelayOpt = None,
+        jitter: JitterOpt = None, outage: OutageOpt = None,
+    ) -> None:  # fmt: skip
+        """The arena applying actions at 10 Hz from the starts of ``fusion eval``."""
+        from actors.evaluation import EvalError, load_configs
+        from fusion.spec import SENSORS
+        from robot.plant import PlantError, run_plant
+
+        cfg = _robot_config(
+            tick_s=tick_s, wait_s=wait_s, max_age_s=max_age_s, lockstep=lockstep, seed=seed,
+            stats_period_s=stats_period_s, loss=loss, burst=burst, delay=delay, jitter=jitter,
+            outage=outage,
+        )  # fmt: skip
+        settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
+        bad = [s for s in require or [] if s not in SENSORS]
+        if bad:
+            typer.echo(f"error: --require {bad}: choose from {', '.join(SENSORS)}", err=True)
+            raise typer.Exit(2)
+        try:
+            starts = load_configs(configs)
+        except EvalError as exc:
+            typer.echo(f"error: --configs: {exc}", err=True)
+            raise typer.Exit(2) from exc
+        if episodes is not None:
+            if episodes > len(starts):
+                typer.echo(f"error: --episodes {episodes} exceeds {len(starts)} starts", err=True)
+                raise typer.Exit(2)
+            starts = starts[:episodes]
+        _logging()
+        try:
+            record = run_plant(
+                settings.zenoh, settings.arena, cfg, configs=starts, out=out, label=label,
+                require=tuple(require) if require else SENSORS,
+            )  # fmt: skip
+        except PlantError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(3) from exc
+        if record.get("episodes", 0) < len(starts):
+            raise typer.Exit(1)  # stopped before the end
+
+
+def _print_record(record: dict[str, Any], path: Path) -> None:
+    s = record["summary"]
+    rb = record["robot"]
+    lat, inf = rb["latency_s"], rb["inference_s"]
+
+    def ms(v: Any) -> str:
+        return "-" if v is None else f"{1000 * v:.1f} ms"
+
+    typer.echo(
+        f"{record['policy']} · {rb['mode']} · {int(s['episodes'])} starts: success "
+        f"{s['success_rate']:.0%}, within 10 cm {s['within_10cm']:.0%}, median return "
+        f"{s['median_return']:.2f}"
+    )
+    typer.echo(
+        f"capture -> action at the plant p50 {ms(lat['p50'])}, p99 {ms(lat['p99'])}; "
+        f"inference p50 {ms(inf['p50'])}, p99 {ms(inf['p99'])}; missed actions "
+        f"{rb['missed_actions']}, stalled episodes {rb['stalled_episodes']}; sensors present "
+        + ", ".join(f"{p:.0%}" for p in rb["present_share"] if p is not None)
+    )
+    typer.echo(f"record: {path}")

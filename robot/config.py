@@ -1,0 +1,167 @@
+"""The robot side's settings: the loop's timing and one link model per corner lidar.
+
+One frozen model, :class:`RobotConfig`, built inside each command from its options
+(:func:`parse_links` turns ``--loss corner1=0.3`` and friends into :class:`LinkConfig`). A bad
+value fails at start with :class:`fusion.config.ConfigError` naming the field
+(``robot.links.corner1.loss``) and the option it came from.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+from pydantic import Field, ValidationError, model_validator
+
+from fusion.config import ConfigError
+from fusion.config.base import RoleConfig
+from fusion.spec import SENSORS
+
+__all__ = ["CORNERS", "LINK_OPTIONS", "LinkConfig", "RobotConfig", "build_config", "parse_links"]
+
+# The lidars that reach the robot over WiFi (Sec. III: each on a Raspberry Pi); the robot's
+# own lidar is wired to the onboard computer and has no link.
+CORNERS = SENSORS[1:]
+
+
+class LinkConfig(RoleConfig):
+    """One corner lidar's WiFi link (robot.link.Link): loss, bursts, delay, jitter, outages."""
+
+    loss: float = Field(
+        0.0, ge=0.0, le=1.0, description="Probability that a scan is lost (independent, the "
+        "Gilbert-Elliott model's good state)."
+    )  # fmt: skip
+    burst_enter_p: float = Field(
+        0.0, ge=0.0, le=1.0,
+        description="Gilbert-Elliott: per scan, probability of going from the good state to "
+        "the bad one (0: no bursts).",
+    )  # fmt: skip
+    burst_exit_p: float = Field(
+        0.25, gt=0.0, le=1.0,
+        description="Gilbert-Elliott: per scan, probability of leaving the bad state (mean "
+        "burst 1/p scans).",
+    )  # fmt: skip
+    burst_loss: float = Field(
+        1.0, ge=0.0, le=1.0, description="Probability that a scan is lost in the bad state."
+    )
+    delay_s: float = Field(0.0, ge=0.0, le=5.0, description="Fixed one-way delay (s).")
+    jitter_s: float = Field(
+        0.0, ge=0.0, le=5.0, description="Mean of an exponential extra delay per scan (s)."
+    )
+    outage_every_s: float = Field(
+        0.0, ge=0.0, description="Mean time between outage starts (s, exponential); 0: none."
+    )
+    outage_s: float = Field(0.0, ge=0.0, description="Length of each outage (s).")
+
+    @model_validator(mode="after")
+    def _outage_pair(self) -> LinkConfig:
+        if (self.outage_every_s > 0) != (self.outage_s > 0):
+            raise ValueError("outage_every_s and outage_s must be given together (both > 0)")
+        return self
+
+    @property
+    def perfect(self) -> bool:
+        return self == LinkConfig()
+
+
+class RobotConfig(RoleConfig):
+    """Timing of the loop (Sec. V: the lidars and the simulator run at 100 ms) and the links."""
+
+    tick_s: float = Field(0.1, gt=0.0, le=10.0, description="Control period (s): 10 Hz.")
+    wait_s: float = Field(
+        0.05,
+        ge=0.0,
+        description="How long after a tick opens the policy node waits for that tick's scans "
+        "before it decides with what it has (s).",
+    )
+    max_age_s: float = Field(
+        0.1,
+        gt=0.0,
+        description="A scan captured longer ago than this when the policy decides is absent "
+        "(present = False, zeros).",
+    )
+    lockstep: bool = Field(
+        False,
+        description="Lock-step: the plant steps when the action of tick t arrives, on a virtual "
+        "clock (t x tick_s), without sleeping; otherwise every process keeps wall-clock time.",
+    )
+    seed: int = Field(0, ge=0, description="Seed of the link models (each sensor its own).")
+    action_timeout_s: float = Field(
+        10.0, gt=0.0, description="The plant stops an episode as stalled after this long "
+        "without an action (s)."
+    )  # fmt: skip
+    stats_period_s: float = Field(1.0, gt=0.0, description="Period of stats records (s).")
+    links: dict[str, LinkConfig] = Field(
+        default_factory=lambda: {c: LinkConfig() for c in CORNERS},
+        description="The link model of each corner lidar.",
+    )
+
+    @model_validator(mode="after")
+    def _consistent(self) -> RobotConfig:
+        if self.wait_s >= self.tick_s:
+            raise ValueError(f"wait_s ({self.wait_s}) must be shorter than tick_s ({self.tick_s})")
+        if set(self.links) != set(CORNERS):
+            raise ValueError(f"links: need exactly {CORNERS}, got {sorted(self.links)}")
+        return self
+
+
+# option name -> the LinkConfig fields its value sets, in order (VALUE or A:B)
+LINK_OPTIONS: dict[str, tuple[str, ...]] = {
+    "loss": ("loss",),
+    "burst": ("burst_enter_p", "burst_exit_p"),
+    "delay": ("delay_s",),
+    "jitter": ("jitter_s",),
+    "outage": ("outage_every_s", "outage_s"),
+}
+
+
+def parse_links(options: dict[str, Iterable[str]]) -> dict[str, dict[str, Any]]:
+    """``{"loss": ["corner1=0.3"], "outage": ["corners=7:3"]}`` -> ``{corner: {field: value}}``.
+
+    ``corners`` names both corner lidars; the robot's lidar is wired and has no link.
+    """
+    out: dict[str, dict[str, Any]] = {c: {} for c in CORNERS}
+    for option, items in options.items():
+        fields = LINK_OPTIONS[option]
+        for item in items:
+            name, sep, value = item.partition("=")
+            if not sep:
+                raise ConfigError(f"--{option} {item!r}: expected SENSOR=VALUE, e.g. corner1=0.3")
+            if name == SENSORS[0]:
+                raise ConfigError(
+                    f"--{option} {item!r}: the robot's lidar is wired, it has no link"
+                )
+            if name not in (*CORNERS, "corners"):
+                raise ConfigError(
+                    f"--{option} {item!r}: sensor must be one of {', '.join(CORNERS)} or corners"
+                )
+            parts = value.split(":")
+            if len(parts) != len(fields):
+                shape = ":".join(f.upper() for f in fields)
+                raise ConfigError(f"--{option} {item!r}: expected {name}={shape}")
+            try:
+                numbers = [float(p) for p in parts]
+            except ValueError:
+                raise ConfigError(f"--{option} {item!r}: {value!r} is not a number") from None
+            for corner in CORNERS if name == "corners" else (name,):
+                out[corner].update(zip(fields, numbers, strict=True))
+    return out
+
+
+def build_config(
+    values: dict[str, Any], links: dict[str, dict[str, Any]] | None = None
+) -> RobotConfig:
+    """Validate into :class:`RobotConfig`; a bad value raises ConfigError naming the field."""
+    body = {k: v for k, v in values.items() if v is not None}
+    if links is not None:
+        body["links"] = links
+    try:
+        return RobotConfig(**body)
+    except ValidationError as exc:
+        lines = []
+        for err in exc.errors():
+            loc = ".".join(["robot", *(str(p) for p in err["loc"])])
+            msg = str(err["msg"]).removeprefix("Value error, ")
+            shown = err.get("input")
+            lines.append(f"{loc}: {msg}" + ("" if isinstance(shown, dict) else f" (got {shown!r})"))
+        raise ConfigError("invalid configuration:\n  " + "\n  ".join(lines)) from exc

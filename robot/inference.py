@@ -1,0 +1,91 @@
+"""The policy node's network, from an ONNX file (onnxruntime, what a Jetson would run) or a
+safetensors weights file (torch): one observation in, the greedy action out.
+
+Both take ``scans`` (1, 3, 128) float32 metres and ``present`` (1, 3) and act on argmax Q, ties
+to the lowest action (as ``models.policy.greedy`` and ``fusion eval`` do). Each runs on one
+thread: the robot's computer also runs the nodes, and on this 2-core machine more threads only
+contend (measured in docs/robot.md).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["OnnxPolicy", "Policy", "TorchPolicy", "load_policy"]
+
+
+class Policy(Protocol):
+    kind: str
+
+    def __call__(self, scans: npt.NDArray[np.float32], present: npt.NDArray[np.bool_]) -> int:
+        """The greedy action for one observation (scans (3, 128), present (3,))."""
+        ...
+
+
+class OnnxPolicy:
+    """An ONNX graph of ``models.export`` (inputs scans, present; output q)."""
+
+    kind = "onnx"
+
+    def __init__(self, path: str | Path) -> None:
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = 1
+        opts.inter_op_num_threads = 1
+        try:
+            self._session = ort.InferenceSession(
+                str(path), opts, providers=["CPUExecutionProvider"]
+            )
+        except Exception as exc:  # onnxruntime raises its own types on a bad file
+            raise ValueError(f"{path}: not an ONNX model onnxruntime can load ({exc})") from exc
+        inputs = {i.name: i.type for i in self._session.get_inputs()}
+        if set(inputs) != {"scans", "present"}:
+            raise ValueError(f"{path}: inputs {sorted(inputs)}, expected scans and present")
+        self._float_mask = inputs["present"] == "tensor(float)"
+
+    def __call__(self, scans: npt.NDArray[np.float32], present: npt.NDArray[np.bool_]) -> int:
+        mask: Any = present.reshape(1, -1)
+        if self._float_mask:
+            mask = mask.astype(np.float32)
+        (q,) = self._session.run(
+            None, {"scans": scans.reshape(1, *scans.shape).astype(np.float32), "present": mask}
+        )
+        return int(np.argmax(q[0]))
+
+
+class TorchPolicy:
+    """A fusionrl weights file (``models.weights``), on the CPU with one thread."""
+
+    kind = "torch"
+
+    def __init__(self, path: str | Path) -> None:
+        import torch
+
+        from models import weights
+
+        torch.set_num_threads(1)
+        self.loaded = weights.load(path)  # WeightsError (a ValueError) names the problem
+        self._net = weights.build(self.loaded)
+
+    def __call__(self, scans: npt.NDArray[np.float32], present: npt.NDArray[np.bool_]) -> int:
+        from models.policy import q_values
+
+        q = q_values(self._net, scans.reshape(1, *scans.shape), present.reshape(1, -1))
+        return int(np.argmax(q[0]))
+
+
+def load_policy(path: str | Path) -> Policy:
+    """By suffix: ``.onnx`` -> onnxruntime, ``.safetensors`` -> torch."""
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"--weights {p}: no such file")
+    if p.suffix == ".onnx":
+        return OnnxPolicy(p)
+    if p.suffix == ".safetensors":
+        return TorchPolicy(p)
+    raise ValueError(f"--weights {p}: expected a .onnx or .safetensors file")

@@ -1,0 +1,117 @@
+"""``fusion robot``: the whole robot side on one machine, each part its own process.
+
+It starts a ``fusion router`` on a free loopback port (unless ``--connect`` names one), the three
+sensor nodes, the policy node and the plant, with the same options each would take on its own
+host; waits for the plant to finish its episodes; then stops everything (SIGTERM, then SIGKILL
+after 10 s) and returns the plant's exit status. Each child's output goes to
+``<log_dir>/<name>.log``.
+"""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from fusion.spec import SENSORS
+
+__all__ = ["fusion_cmd", "free_port", "run_robot"]
+
+
+def fusion_cmd(*args: str) -> list[str]:
+    """The ``fusion`` CLI of this installation, by this interpreter."""
+    return [sys.executable, "-m", "app", *args]
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait_port(port: int, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return True
+        time.sleep(0.05)
+    return False
+
+
+def _stop(proc: subprocess.Popen[bytes], timeout_s: float = 10.0) -> None:
+    if proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+def run_robot(
+    *,
+    common: list[str],
+    weights: str,
+    plant_args: list[str],
+    connect: list[str] | None,
+    log_dir: Path,
+    timeout_s: float | None = None,
+) -> int:
+    """Start router (if needed), nodes, policy and plant; wait for the plant; stop all.
+
+    ``common`` are the options every robot process takes (run, timing, links, --config);
+    ``plant_args`` the plant's own (episodes, starts, --out).
+    """
+    log_dir.mkdir(parents=True, exist_ok=True)
+    procs: list[tuple[str, subprocess.Popen[bytes]]] = []
+    files = []
+
+    def start(name: str, argv: list[str]) -> subprocess.Popen[bytes]:
+        log = open(log_dir / f"{name}.log", "wb")  # noqa: SIM115 (closed in the finally)
+        files.append(log)
+        proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
+        procs.append((name, proc))
+        return proc
+
+    try:
+        if connect:
+            endpoints = [a for ep in connect for a in ("--connect", ep)]
+        else:
+            port = free_port()
+            endpoint = f"tcp/127.0.0.1:{port}"
+            start("router", fusion_cmd("router", "--listen", endpoint))
+            if not _wait_port(port, 20.0):
+                raise RuntimeError(f"the router did not listen on {endpoint} within 20 s")
+            endpoints = ["--connect", endpoint]
+        for sensor in SENSORS:
+            start(f"sensor-{sensor}", fusion_cmd(
+                "robot", "sensor", "--sensor", sensor, *endpoints, *common
+            ))  # fmt: skip
+        start("policy", fusion_cmd("robot", "policy", "--weights", weights, *endpoints, *common))
+        plant = start("plant", fusion_cmd("robot", "plant", *endpoints, *common, *plant_args))
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while plant.poll() is None:
+            for name, proc in procs:
+                if proc is not plant and proc.poll() is not None and name != "router":
+                    # a node that died is the plant's problem to notice (absent sensor); the
+                    # launcher only reports it
+                    print(f"fusion robot: {name} exited with {proc.returncode}", file=sys.stderr)
+                    procs.remove((name, proc))
+                    break
+            if deadline is not None and time.monotonic() > deadline:
+                print(f"fusion robot: timed out after {timeout_s} s", file=sys.stderr)
+                return 124
+            time.sleep(0.2)
+        return int(plant.returncode)
+    finally:
+        for _, proc in reversed(procs):
+            if proc.poll() is None:
+                proc.terminate()
+        for _, proc in reversed(procs):
+            _stop(proc)
+        for f in files:
+            f.close()

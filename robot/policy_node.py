@@ -1,0 +1,285 @@
+"""The policy node: the robot's onboard computer (``fusion robot policy``).
+
+It subscribes to the three lidars' scans (``robot/scan/*``) and, at every 100 ms tick, fuses
+what it has (:class:`robot.fuse.SensorTable`: a scan at most ``max_age_s`` old is present, an
+older or missing one absent), runs the network (:mod:`robot.inference`) and publishes the
+action on ``robot/action``. It never waits on a sensor for longer than the tick's fusion window.
+
+**Real-time mode.** Ticks open on the shared wall clock's 100 ms grid (tick k at k x tick_s,
+the same grid the plant captures on). The node waits until every lidar has a scan of this tick
+or until ``wait_s`` after the tick opened, whichever comes first, and decides with what it has:
+a dead, silent or lossy sensor costs at most ``wait_s`` of latency and is absent, never a stall.
+A decision that overruns into the next tick's window skips that tick (counted as missed).
+
+**Lock-step mode.** Time is virtual. Tick t is decided when every sensor node that holds a
+liveliness token has marked tick t on ``robot/clock/<sensor>`` and the scans it sent by then
+have arrived; a node that dies loses its token within milliseconds (docs/architecture.md,
+Reconnects and liveliness) and is no longer waited for; a node alive but silent is waited for
+at most ``clock_guard_s`` of wall time (counted). Ages are taken at t x tick_s + wait_s.
+
+Malformed scans (:class:`robot.scan.ScanError`: wrong shape, NaN, out of range, ...) are
+counted per sensor and reason and never used. Stats on ``stats/policy/<id>`` (docs/robot.md).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from fusion.config import ZenohConfig
+from fusion.keys import Keys
+from fusion.lifecycle import stop_on_signals
+from fusion.spec import SENSORS
+from robot.bus import Alive, declare_publisher
+from robot.config import RobotConfig
+from robot.fuse import Fused, SensorTable
+from robot.inference import Policy, load_policy
+from robot.scan import NO_SEQ, ActionMessage, ScanError, decode_clock, decode_scan, encode_action
+
+__all__ = ["run_policy_node"]
+
+log = logging.getLogger(__name__)
+
+CLOCK_GUARD_S = 2.0  # lock-step: the longest wall-clock wait for a live but silent node
+
+
+class _Inbox:
+    """What the subscriber callbacks hand over, under one condition variable."""
+
+    def __init__(self, max_age_s: float) -> None:
+        self.cond = threading.Condition()
+        self.table = SensorTable(max_age_s=max_age_s)
+        self.received: dict[int, tuple[int, int]] = {}  # sensor -> (epoch, newest seq)
+        self.clocks: dict[int, tuple[int, int, int]] = {}  # sensor -> (tick, epoch, last seq)
+        self.unknown_keys = 0
+
+    def _sensor(self, sample: Any) -> int | None:
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        if name not in SENSORS:
+            with self.cond:
+                self.unknown_keys += 1
+            return None
+        return SENSORS.index(name)
+
+    def on_scan(self, sample: Any) -> None:
+        index = self._sensor(sample)
+        if index is None:
+            return
+        try:
+            scan = decode_scan(sample.payload.to_bytes(), expect_sensor=index)
+        except ScanError as exc:
+            with self.cond:
+                self.table.reject(index, exc.reason)
+            return
+        with self.cond:
+            self.table.offer(scan)
+            epoch, newest = self.received.get(index, (scan.epoch, -1))
+            newest = scan.seq if epoch != scan.epoch else max(newest, scan.seq)
+            self.received[index] = (scan.epoch, newest)
+            self.cond.notify_all()
+
+    def on_clock(self, sample: Any) -> None:
+        index = self._sensor(sample)
+        if index is None:
+            return
+        try:
+            mark = decode_clock(sample.payload.to_bytes())
+        except ScanError:
+            return
+        with self.cond:
+            self.clocks[index] = mark
+            self.cond.notify_all()
+
+    def tick_passed(self, index: int, tick: int) -> bool:
+        """Lock-step: node ``index`` has marked ``tick`` and what it sent by then is here."""
+        mark = self.clocks.get(index)
+        if mark is None or mark[0] < tick:
+            return False
+        _, epoch, last_seq = mark
+        if last_seq == NO_SEQ:
+            return True
+        got = self.received.get(index)
+        return got is not None and got[0] == epoch and got[1] >= last_seq
+
+
+class _Stats:
+    def __init__(self) -> None:
+        self.ticks = 0
+        self.missed_ticks = 0
+        self.clock_timeouts = 0
+        self.inference_s: list[float] = []
+        self.present_ticks = np.zeros(len(SENSORS), dtype=np.int64)
+        self.period_ticks = 0
+        self.last: Fused | None = None
+
+    def add(self, fused: Fused, inference_s: float) -> None:
+        self.ticks += 1
+        self.period_ticks += 1
+        self.present_ticks += fused.present
+        self.inference_s.append(inference_s)
+        self.last = fused
+
+    def record(self, inbox: _Inbox, kind: str) -> dict[str, Any]:
+        inf = np.asarray(self.inference_s or [math.nan])
+        rec: dict[str, Any] = {
+            "policy/kind": kind,
+            "policy/ticks": self.ticks,
+            "policy/missed_ticks": self.missed_ticks,
+            "policy/clock_timeouts": self.clock_timeouts,
+            "policy/inference_s_p50": float(np.quantile(inf, 0.5)),
+            "policy/inference_s_p99": float(np.quantile(inf, 0.99)),
+            "policy/inference_s_max": float(inf.max()),
+            "policy/unknown_keys": inbox.unknown_keys,
+        }
+        t = inbox.table
+        for i, name in enumerate(SENSORS):
+            age = None if self.last is None else float(self.last.ages_s[i])
+            rec[f"policy/age_s[{name}]"] = age if age is not None and math.isfinite(age) else None
+            rec[f"policy/present[{name}]"] = bool(self.last is not None and self.last.present[i])
+            share = self.present_ticks[i] / self.period_ticks if self.period_ticks else None
+            rec[f"policy/present_share[{name}]"] = None if share is None else float(share)
+            rec[f"policy/accepted[{name}]"] = t.accepted[i]
+            rec[f"policy/overtaken[{name}]"] = t.overtaken[i]
+            rec[f"policy/restarts[{name}]"] = t.restarts[i]
+        for key, n in sorted(t.rejected.items()):
+            rec[f"policy/rejected[{key}]"] = n
+        rec["policy/rejected"] = sum(t.rejected.values())
+        self.inference_s.clear()
+        self.present_ticks[:] = 0
+        self.period_ticks = 0
+        return rec
+
+
+def run_policy_node(
+    zenoh_cfg: ZenohConfig,
+    config: RobotConfig,
+    *,
+    weights: str,
+    ident: str = "policy",
+    stop: threading.Event | None = None,
+) -> dict[str, Any]:
+    """Decide every tick until stopped; returns the last stats record."""
+    from fusion.session import open_session
+    from fusion.stats import Announcer
+
+    policy = load_policy(weights)  # ValueError names the file: before any session opens
+    stop = stop or threading.Event()
+    stop_on_signals(stop)
+    keys = Keys(zenoh_cfg.run)
+    inbox = _Inbox(config.max_age_s)
+    stats = _Stats()
+    record: dict[str, Any] = {}
+    with open_session(zenoh_cfg) as session:
+        action_pub = declare_publisher(session, keys.robot_action, lockstep=config.lockstep)
+        subs = [session.declare_subscriber(keys.robot_scan_all, inbox.on_scan)]
+        alive = None
+        if config.lockstep:
+            subs.append(session.declare_subscriber(keys.robot_clock_all, inbox.on_clock))
+            alive = Alive(session, keys)
+        announcer = Announcer(session, keys, role="policy", ident=ident)
+
+        def decide(tick: int, fused: Fused) -> None:
+            t0 = time.perf_counter()
+            action = policy(fused.scans, fused.present)
+            inference_s = time.perf_counter() - t0
+            capture = float(fused.capture_s[0]) if fused.present[0] else 0.0
+            action_pub.put(encode_action(ActionMessage(
+                action=action, present=tuple(bool(p) for p in fused.present),  # type: ignore[arg-type]
+                tick=tick, capture_time_s=capture, decided_time_s=time.time(),
+                inference_s=inference_s,
+            )))  # fmt: skip
+            stats.add(fused, inference_s)
+
+        try:
+            if config.lockstep:
+                assert alive is not None
+                _lockstep_loop(config, inbox, alive, stats, decide, stop, announcer, policy)
+            else:
+                _realtime_loop(config, inbox, stats, decide, stop, announcer, policy)
+        finally:
+            with inbox.cond:
+                record = stats.record(inbox, policy.kind)
+            announcer.close()
+            if alive is not None:
+                alive.close()
+            for sub in subs:
+                sub.undeclare()
+            action_pub.undeclare()
+    return record
+
+
+def _publish_due(
+    announcer: Any, config: RobotConfig, stats: _Stats, inbox: _Inbox, kind: str
+) -> None:
+    if announcer.due(config.stats_period_s):
+        with inbox.cond:
+            rec = stats.record(inbox, kind)
+        announcer.publish(rec)
+
+
+def _realtime_loop(
+    config: RobotConfig, inbox: _Inbox, stats: _Stats, decide: Any, stop: threading.Event,
+    announcer: Any, policy: Policy,
+) -> None:  # fmt: skip
+    tick_s = config.tick_s
+    k = math.floor(time.time() / tick_s) + 1
+    while not stop.is_set():
+        open_s = k * tick_s
+        if stop.wait(max(0.0, open_s - time.time())):
+            break
+        deadline = open_s + config.wait_s
+        since = open_s - tick_s / 2  # a scan of this tick (captured on the grid point)
+        with inbox.cond:
+            while not inbox.table.complete(since) and not stop.is_set():
+                left = deadline - time.time()
+                if left <= 0:
+                    break
+                inbox.cond.wait(timeout=left)
+            fused = inbox.table.fuse(time.time())
+        decide(k, fused)
+        _publish_due(announcer, config, stats, inbox, policy.kind)
+        k += 1
+        late = math.floor((time.time() - config.wait_s) / tick_s) + 1  # first window still open
+        if late > k:
+            stats.missed_ticks += late - k
+            k = late
+
+
+def _lockstep_loop(
+    config: RobotConfig, inbox: _Inbox, alive: Alive, stats: _Stats, decide: Any,
+    stop: threading.Event, announcer: Any, policy: Policy,
+) -> None:  # fmt: skip
+    decided = -1
+    while not stop.is_set():
+        with inbox.cond:
+            ticks = [m[0] for m in inbox.clocks.values() if m[0] > decided]
+            if not ticks:
+                inbox.cond.wait(timeout=0.1)
+                continue
+            tick = min(ticks)
+
+            def ready(tick: int = tick) -> bool:
+                return stop.is_set() or all(
+                    inbox.tick_passed(i, tick)
+                    for i, name in enumerate(SENSORS)
+                    if alive.has("sensor", name)
+                )
+
+            # in slices: a node's token leaving does not notify the condition
+            guard = time.monotonic() + CLOCK_GUARD_S
+            while not ready():
+                if time.monotonic() > guard:
+                    stats.clock_timeouts += 1
+                    break
+                inbox.cond.wait(timeout=0.02)
+            if stop.is_set():
+                break
+            fused = inbox.table.fuse(tick * config.tick_s + config.wait_s)
+        decide(tick, fused)
+        decided = tick
+        _publish_due(announcer, config, stats, inbox, policy.kind)
