@@ -36,6 +36,7 @@ COMMAND_MODULES = (
     "models.cli",
     "replay.cli",
     "learner.cli",
+    "robot.cli",
     "app.cluster_cli",
     "app.deploy_cli",
     "app.experiments_cli",
