@@ -81,10 +81,14 @@ class Inserter:
     ``unacked_messages``; it is put again when its last put is ``ack_timeout_s`` old, and at once
     when a replay subscribes again after none did (a restart). A resend of a message the replay
     already holds is a duplicate to its sequence window: acknowledged as held, not stored twice.
-    What can still be lost is counted here: the oldest unacknowledged message when the buffer
-    overflows (``dropped_unacked_*``), a message the replay refuses for good (``refused_*``), and
-    what is still unacknowledged at :meth:`close` (``abandoned_unacked_messages``) or at a kill
-    (the last stats record's ``unacked_messages``).
+    A full buffer is a window, not a ring: the thread waits for acks (``waits_for_acks``), the
+    queue fills and :meth:`insert` pushes back. zenoh's BLOCK alone does not bound what is in
+    flight: its queues and the router's took 220 messages of 100 KB while the replay had stored
+    74 (measured on loopback), so a buffer that gave up its oldest would lose most of a burst.
+    What can still be lost is counted here: a message the replay refuses
+    for good (``refused_*``), what is still unacknowledged or queued at :meth:`close`
+    (``abandoned_unacked_messages``), and at a kill what the last stats record showed as
+    ``unacked_messages`` and ``queue_messages``.
     """
 
     def __init__(
@@ -135,8 +139,7 @@ class Inserter:
             "acked_volatile_messages": 0,
             "acked_held_messages": 0,
             "resent_messages": 0,
-            "dropped_unacked_messages": 0,
-            "dropped_unacked_transitions": 0,
+            "waits_for_acks": 0,
             "refused_messages": 0,
             "refused_transitions": 0,
             "abandoned_unacked_messages": 0,
@@ -174,7 +177,7 @@ class Inserter:
             self._seq += 1
 
     def _run(self) -> None:
-        while True:
+        while not self._closing.is_set():
             try:
                 item = self._queue.get(timeout=_TICK_S)
             except queue.Empty:
@@ -186,6 +189,7 @@ class Inserter:
             try:
                 self._wait_for_subscriber()
                 self._resend_due()  # after a replay restart: what it may have lost goes first
+                self._wait_for_room()
                 self._remember(seq, payload, n)  # before the put: the ack may be quicker
                 self._publisher.put(payload)
                 self._counts["published_messages"] += 1
@@ -197,13 +201,22 @@ class Inserter:
                     self._pending -= 1
                     self._idle.notify_all()
 
+    def _wait_for_room(self) -> None:
+        """While ``unacked_messages`` wait for their acks, wait too (resending what is due)."""
+        waited = False
+        while True:
+            with self._idle:
+                if len(self._unacked) < self.unacked_limit or self._closing.is_set():
+                    return
+                if not waited:
+                    self._counts["waits_for_acks"] += 1
+                    waited = True
+                self._idle.wait(_TICK_S)
+            self._resend_due()
+
     def _remember(self, seq: int, payload: bytes, n: int) -> None:
-        """Keep the message until acknowledged; a full buffer gives up its oldest (counted)."""
+        """Keep the message until acknowledged."""
         with self._idle:
-            while len(self._unacked) >= self.unacked_limit:
-                _, oldest = self._unacked.popitem(last=False)
-                self._counts["dropped_unacked_messages"] += 1
-                self._counts["dropped_unacked_transitions"] += oldest.transitions
             self._unacked[seq] = _Unacked(payload, n, sent_s=time.monotonic(), puts=1)
 
     def _resend_due(self) -> None:
@@ -248,7 +261,7 @@ class Inserter:
             for seq, status in zip(acks.seq.tolist(), acks.status.tolist(), strict=True):
                 u = self._unacked.pop(seq, None)
                 if u is None:
-                    continue  # acknowledged already (a resend's second ack), or dropped
+                    continue  # acknowledged already (a resend's second ack)
                 if status == ACK_REFUSED:
                     c["refused_messages"] += 1
                     c["refused_transitions"] += u.transitions
@@ -313,8 +326,12 @@ class Inserter:
         self._thread.join(timeout=timeout_s)
         self._acks.undeclare()
         self._publisher.undeclare()
+        never_put = 0
+        with contextlib.suppress(queue.Empty):
+            while True:
+                never_put += self._queue.get_nowait() is not None
         with self._idle:
-            self._counts["abandoned_unacked_messages"] = len(self._unacked)
+            self._counts["abandoned_unacked_messages"] = len(self._unacked) + never_put
 
     def __enter__(self) -> Inserter:
         return self

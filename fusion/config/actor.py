@@ -66,9 +66,9 @@ class ActorConfig(RoleConfig):
     unacked_messages: int = Field(
         64,
         ge=1,
-        description="Experience messages kept until the replay acknowledges them (resent after "
-        "a timeout or a replay restart); beyond it the oldest is given up, counted as "
-        "insert_dropped_unacked_messages. Keep it below replay.seq_window.",
+        description="Experience messages put and kept until the replay acknowledges them "
+        "(resent after a timeout or a replay restart); when that many wait, the actor waits "
+        "too (back-pressure). Keep it below replay.seq_window.",
     )
     ack_timeout_s: float = Field(
         5.0,

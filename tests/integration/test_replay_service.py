@@ -312,15 +312,19 @@ def test_kill9_loses_nothing_accepted_thanks_to_the_log(
             rec = wait_for(lambda: try_info(session), 30, "the replay, restarted again")
             assert 64 * rec["replay/log_replayed_messages"] >= seen["replay/inserted_transitions"]
             assert rec["replay/lost_batches"]["a0"] == 0
-            # What the publisher put while no replay listened is not stored (zenoh drops a put
-            # that matches no subscriber; the publisher's view of the match lags): the loss of
-            # messages never accepted, which only an acknowledged insert could count.
-            assert streaming.wait(120) == 0
-            time.sleep(1.0)
-            rec = info(session, KEYS)
-            assert rec["replay/size"] == rec["replay/inserted_transitions"] <= 64 * 230
+            # What the publisher put while no replay listened (zenoh drops a put that matches
+            # no subscriber) was never acknowledged, so its Inserter resent it: the pool ends
+            # with every message once, the resends of what the log held counted as duplicates
+            # (tests/integration/test_acked_inserts.py checks the counts on both sides).
+            assert streaming.wait(120) == 0  # its flush() saw every message acknowledged
+            rec = wait_for(
+                lambda: (r := try_info(session)) and r["replay/size"] == 64 * 230 and r,
+                20,
+                "every message",
+            )
+            assert rec["replay/inserted_transitions"] == 64 * 230
             assert rec["replay/actor_restarts"] == {}
-            assert rec["replay/rejects"] == {}
+            assert set(rec["replay/rejects"]) <= {"duplicate"}
     # And the files alone rebuild that same pool: every pair stored is one that was sent, once.
     table = Table(ReplayConfig(capacity=50000, min_size_to_sample=100, snapshot_dir=str(snap)))
     path, meta, _ = restore_latest(snap, table.storage)
@@ -333,8 +337,7 @@ def test_kill9_loses_nothing_accepted_thanks_to_the_log(
     got = s.gather(np.arange(s.size))
     pairs = list(zip(got.episode_id.tolist(), got.episode_step.tolist(), strict=True))
     assert s.size == rec["replay/size"] and len(set(pairs)) == len(pairs)
-    assert set(pairs) <= published(30, 0) | published(200, 10_000_000)
-    assert published(30, 0) <= set(pairs)
+    assert set(pairs) == published(30, 0) | published(200, 10_000_000)
     np.testing.assert_array_equal(got.scans_mm[:, 1, 3], fill(got.episode_id, got.episode_step))
 
 
