@@ -372,6 +372,13 @@ def run_actor(
                     if stop.is_set():
                         return
 
+        def announce(share: float) -> dict[str, Any]:
+            rec = _stats_record(stats, policy, client, epsilon, inserter)
+            rec["actor/guided_share"] = round(guide.share(), 4)
+            rec["actor/budget_share"] = round(share, 4)
+            announcer.publish(rec)
+            return rec
+
         try:
             obs, _info = env.reset(seed=seed)
             guide.new_episodes(np.arange(cfg.num_envs), *env.poses(), learner_step=0)
@@ -395,9 +402,13 @@ def run_actor(
                     t_wait = time.monotonic()
                     client.wait_fresh(min(0.25, cfg.max_pause_s - paused_s))
                     paused_s += time.monotonic() - t_wait
+                    stats.paused_s += time.monotonic() - t_wait
                     if (new := client.take()) is not None:
                         policy.load(new[0], source=new[1])
-                stats.paused_s += paused_s
+                    if announcer.due(cfg.stats_period_s):  # waiting is no reason to go silent
+                        record = announce(share)
+                if stop.is_set():  # stopped while waiting: no step beyond the budget
+                    break
                 budget.spend(cfg.num_envs)
                 # 2. One batched forward pass, epsilon from the learner's step (Sec. V).
                 epsilon = schedule(policy.learner_step) if policy.net is not None else 1.0
@@ -442,10 +453,7 @@ def run_actor(
                     pending, pending_n = [], 0
                 # 5. Stats about once a second.
                 if announcer.due(cfg.stats_period_s):
-                    record = _stats_record(stats, policy, client, epsilon, inserter)
-                    record["actor/guided_share"] = round(guide.share(), 4)
-                    record["actor/budget_share"] = round(share, 4)
-                    announcer.publish(record)
+                    record = announce(share)
                 if cfg.max_env_steps is not None and stats.env_steps >= cfg.max_env_steps:
                     break
                 if cfg.max_env_steps_per_s:  # throttle: leave the cores to the learner
