@@ -122,6 +122,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         no_args_is_help=False,
     )
     app.add_typer(robot_app, name="robot")
+    _register_table(robot_app)
 
     @robot_app.callback()
     def robot_all(
@@ -304,6 +305,43 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             raise typer.Exit(3) from exc
         if record.get("episodes", 0) < len(starts):
             raise typer.Exit(1)  # stopped before the end
+
+
+def _register_table(robot_app: typer.Typer) -> None:
+    @robot_app.command("table")
+    def table_cmd(
+        weights: Annotated[list[Path], typer.Argument(help="Policies (.onnx or .safetensors).")],
+        out_dir: Annotated[Path, typer.Option("--out-dir", help="Records and table.md.")],
+        conditions: Annotated[
+            Optional_Str,
+            typer.Option("--conditions", help="Comma-separated link conditions (all)."),
+        ] = None,
+        episodes: Annotated[
+            Optional_Int, typer.Option("--episodes", min=1, help="The first N starts (all).")
+        ] = None,
+        lockstep: Annotated[
+            bool, typer.Option("--lockstep/--realtime", help="Mode of every run.")
+        ] = True,
+        seed: Annotated[int, typer.Option("--seed", help="Seed of the link models.")] = 0,
+        log_dir: Annotated[Path, typer.Option("--log-dir")] = Path("runs/robot/table"),
+    ) -> None:
+        """Policies x corner-link conditions through the robot side; writes table.md."""
+        from robot.table import CONDITIONS, run_table
+
+        conds = list(CONDITIONS) if conditions is None else conditions.split(",")
+        bad = [c for c in conds if c not in CONDITIONS]
+        if bad:
+            typer.echo(f"error: --conditions {bad}: known {', '.join(CONDITIONS)}", err=True)
+            raise typer.Exit(2)
+        missing = [str(w) for w in weights if not w.is_file()]
+        if missing:
+            typer.echo(f"error: weights: no such file {missing}", err=True)
+            raise typer.Exit(2)
+        table = run_table(
+            weights=weights, conditions=conds, episodes=episodes, out_dir=out_dir,
+            lockstep=lockstep, seed=seed, log_dir=log_dir,
+        )  # fmt: skip
+        typer.echo(table.read_text())
 
 
 def _print_record(record: dict[str, Any], path: Path) -> None:

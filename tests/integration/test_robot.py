@@ -1,0 +1,162 @@
+"""The robot side with real processes and real zenoh over loopback TCP (docs/robot.md).
+
+- ``fusion robot --lockstep`` runs whole episodes end to end (router, three sensor nodes, the
+  policy node, the plant), with the outcomes of ``fusion eval`` on the same starts;
+- in real time, with a corner node killed (SIGKILL) the policy node goes on deciding every tick
+  on what it has and marks the sensor absent within the deadline; restarted, it is present
+  again; scans with the wrong shape or NaNs are rejected, counted, and never used.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import REPO, child_env, fusion_cmd, stop_process, wait_for
+
+from fusion.config import load_settings
+from fusion.keys import Keys
+from fusion.session import open_session
+from robot.scan import Scan, decode_action, encode_scan
+
+pytestmark = pytest.mark.integration
+
+WEIGHTS = REPO / "results" / "acc-dp.safetensors"
+
+
+def test_fusion_robot_lockstep_runs_episodes_like_fusion_eval(tmp_path: Path) -> None:
+    from actors.evaluation import evaluate, load_configs
+
+    out = tmp_path / "record.json"
+    done = subprocess.run(
+        fusion_cmd(
+            "robot", "--weights", str(WEIGHTS), "--lockstep", "--episodes", "3",
+            "--out", str(out), "--log-dir", str(tmp_path / "logs"), "--timeout-s", "90",
+            "--run", f"rb-{uuid.uuid4().hex[:6]}",
+        ),
+        env=child_env(), capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    logs = {p.name: p.read_text()[-2000:] for p in (tmp_path / "logs").glob("*.log")}
+    assert done.returncode == 0, (done.stderr, logs)
+    assert "acc-dp · lockstep · 3 starts" in done.stdout
+    record = json.loads(out.read_text())
+    assert record["episodes"] == 3 and record["robot"]["mode"] == "lockstep"
+    assert record["robot"]["stalled_episodes"] == 0
+    assert record["robot"]["present_share"] == [1.0, 1.0, 1.0]
+    ref = evaluate(WEIGHTS, configs=load_configs()[:3], sensors="all")
+    np.testing.assert_allclose(record["returns"], ref.returns, rtol=0, atol=1e-9)
+    assert record["successes"] == ref.successes.tolist()
+    assert record["lengths"] == ref.lengths.tolist()
+
+
+class _Watch:
+    """The test's own view: every action (arrival time, message) and the policy's stats."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.actions: list[tuple[float, Any]] = []
+        self.stats: dict[str, Any] = {}
+
+    def on_action(self, sample: Any) -> None:
+        msg = decode_action(sample.payload.to_bytes())
+        with self.lock:
+            self.actions.append((time.time(), msg))
+
+    def on_stats(self, sample: Any) -> None:
+        with self.lock:
+            self.stats = json.loads(sample.payload.to_bytes())
+
+    def since(self, t: float) -> list[Any]:
+        with self.lock:
+            return [m for arrival, m in self.actions if arrival >= t]
+
+
+def test_the_policy_node_survives_a_dead_corner_and_drops_malformed_scans(
+    router_endpoint: str,
+) -> None:
+    run = f"rb-{uuid.uuid4().hex[:6]}"
+    common = ["--run", run, "--connect", router_endpoint, "--stats-period-s", "0.2"]
+    keys = Keys(run)
+    settings = load_settings(None, {"zenoh": {"run": run, "connect": (router_endpoint,)}})
+    watch = _Watch()
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+
+    def start(name: str, *args: str) -> None:
+        procs[name] = subprocess.Popen(
+            fusion_cmd("robot", *args, *common), env=child_env(),
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )  # fmt: skip
+
+    with open_session(settings.zenoh) as session:
+        subs = [
+            session.declare_subscriber(keys.robot_action, watch.on_action),
+            session.declare_subscriber(keys.stats("policy", "policy"), watch.on_stats),
+        ]
+        try:
+            # corner 2 has no node: only the test's malformed scans arrive on its key
+            start("policy", "policy", "--weights", str(WEIGHTS))
+            start("robot", "sensor", "--sensor", "robot")
+            start("corner1", "sensor", "--sensor", "corner1")
+            start("plant", "plant", "--require", "robot", "--require", "corner1")
+            wait_for(
+                lambda: sum(m.present == (True, True, False) for m in watch.since(0)) >= 5,
+                60, "actions fused from the robot lidar and corner 1",
+            )  # fmt: skip
+
+            # malformed scans on corner 2's key: counted by reason, never used
+            for i in range(3):
+                bad = encode_scan(Scan(2, i, 1, time.time(), np.ones(64, np.float32)))
+                session.put(keys.robot_scan("corner2"), bad)
+            nan = np.ones(128, np.float32)
+            nan[5] = np.nan
+            for i in range(2):
+                session.put(
+                    keys.robot_scan("corner2"), encode_scan(Scan(2, 3 + i, 1, time.time(), nan))
+                )
+            wait_for(
+                lambda: watch.stats.get("policy/rejected[corner2.bad_shape]") == 3
+                and watch.stats.get("policy/rejected[corner2.bad_value]") == 2,
+                10, "the policy's count of corner 2's malformed scans",
+            )  # fmt: skip
+            assert not any(m.present[2] for m in watch.since(0))
+
+            # corner 1's node dies: every tick goes on, on the robot's lidar alone
+            procs["corner1"].kill()
+            procs["corner1"].wait()
+            t_kill = time.time()
+            time.sleep(1.5)
+            after = watch.since(t_kill)
+            assert len(after) >= 12, len(after)  # 10 Hz, never stalled
+            ticks = np.diff([m.tick for m in after])
+            # one decision per tick, in order; a loaded machine may make it skip one now and then
+            assert (ticks >= 1).all() and (ticks > 1).sum() <= 2, ticks
+            assert all(m.present[0] for m in after)
+            # absent within the deadline: once max_age_s (0.1 s) and a tick have passed
+            late = [m for m in after if m.decided_time_s > t_kill + 0.1 + 0.1 + 0.05]
+            assert late and not any(m.present[1] for m in late)
+            first_absent = next(m for m in after if not m.present[1])
+            assert first_absent.decided_time_s - t_kill < 0.25
+            assert watch.stats["policy/present[corner1]"] is False
+
+            # restarted: present again, and counted as a restart (a new epoch)
+            t_restart = time.time()
+            start("corner1", "sensor", "--sensor", "corner1")
+            wait_for(
+                lambda: any(m.present[1] for m in watch.since(t_restart)), 60,
+                "corner 1 present again after its restart",
+            )  # fmt: skip
+            wait_for(lambda: watch.stats.get("policy/restarts[corner1]") == 1, 5, "a restart")
+            assert watch.stats["policy/missed_ticks"] <= 2
+            assert procs["plant"].poll() is None and procs["policy"].poll() is None
+        finally:
+            for proc in procs.values():
+                stop_process(proc)
+            for sub in subs:
+                sub.undeclare()
