@@ -30,6 +30,7 @@ COPY actors ./actors
 COPY models ./models
 COPY replay ./replay
 COPY learner ./learner
+COPY robot ./robot
 COPY app ./app
 # torch==2.13.0 is already satisfied (a local version such as 2.13.0+cpu matches the pin).
 RUN pip install . && python -c "import torch, zenoh, pybullet; print('torch', torch.__version__)"
