@@ -5,7 +5,11 @@ router`; ingest is the slope of the replay's own ``inserted_transitions`` counte
 and 90 % of the fill. (2) Resident memory of the replay process with the table full.
 (3) A learner-side :class:`replay.client.Sampler` draws batches of 32 for ``sample_s``.
 (4) SIGTERM: the replay writes its final snapshot (its own timing); (5) a new replay process
-restores it (its own timing). Progress goes to stderr; the caller prints the result.
+restores it (its own timing). (6) The log's write cost: fresh replays of ``log_cost_transitions``
+filled by the same publishers with the log off and on, alternately, ``log_cost_rounds`` times
+each (the ingest slope of each), and in-process the seconds one ``IngestLog.append`` of a
+message takes with the default fsync period. Progress goes to stderr; the caller prints the
+result.
 
 The replay is started as ``python -c 'serve(...)'`` rather than ``fusion replay``: the CLI
 root imports every role's package, and some of those import torch at import time (about
@@ -105,7 +109,9 @@ def _wait_port(port: int, timeout_s: float) -> None:
     raise TimeoutError(f"the router did not listen on port {port} within {timeout_s} s")
 
 
-def _start_replay(endpoint: str, capacity: int, snap: Path, log: Path) -> subprocess.Popen[bytes]:
+def _start_replay(
+    endpoint: str, capacity: int, snap: Path, log: Path, *, ingest_log: bool = True
+) -> subprocess.Popen[bytes]:
     overrides = {
         "zenoh": {"run": RUN, "connect": [endpoint]},
         "replay": {
@@ -114,6 +120,7 @@ def _start_replay(endpoint: str, capacity: int, snap: Path, log: Path) -> subpro
             "snapshot_dir": str(snap),
             "snapshot_period_s": 1e9,  # only the final one, timed
             "stats_period_s": 1.0,
+            "log": ingest_log,
         },
     }
     return subprocess.Popen(
@@ -152,6 +159,8 @@ def run_bench(
     transitions: int = 1_000_000,
     sample_s: float = 5.0,
     batches_per_fetch: int = 16,
+    log_cost_transitions: int = 200_000,
+    log_cost_rounds: int = 2,
 ) -> dict[str, Any]:
     from replay.client import Sampler
 
@@ -176,27 +185,9 @@ def run_bench(
             empty = _info(session)
             _log(f"replay up; resident {empty['replay/resident_bytes'] / 1e6:.0f} MB empty")
             # (1) ingest: fill the table from P publisher processes
-            per = -(-transitions // (publishers * BATCH))
-            pubs = [
-                subprocess.Popen(
-                    [sys.executable, "-c", PUBLISHER, endpoint, f"bench-{i}", str(per), str(i)],
-                    env=_env(),
-                )
-                for i in range(publishers)
-            ]
-            procs += pubs
-            total = per * publishers * BATCH
-            points: list[tuple[float, int]] = []
-            deadline = time.monotonic() + max(120.0, transitions / 5_000)
-            while time.monotonic() < deadline:
-                rec = _info(session)
-                points.append((time.monotonic(), rec["replay/inserted_transitions"]))
-                if points[-1][1] >= total:
-                    break
-                time.sleep(0.25)
-            for p in pubs:
-                p.wait(60)
-            result["ingest_transitions_per_s"] = _slope(points, total)
+            result["ingest_transitions_per_s"] = _fill(
+                session, endpoint, publishers, transitions, procs, prefix="bench"
+            )
             result["ingest_messages_per_s"] = result["ingest_transitions_per_s"] / BATCH
             time.sleep(1.5)  # one stats period: the replay trims freed payload memory
             full = _info(session)
@@ -250,6 +241,16 @@ def run_bench(
             result["restore_s"] = again["replay/restore_s"]
             result["restored_transitions"] = again["replay/size"]
             _log(f"snapshot {result['snapshot_write_s']} s, restore {result['restore_s']} s")
+            replay.terminate()
+            replay.wait(300)
+            # (6) what the log costs
+            if log_cost_transitions > 0:
+                result.update(
+                    _log_cost(
+                        session, endpoint, work, publishers, log_cost_transitions,
+                        rounds=log_cost_rounds, procs=procs,
+                    )
+                )  # fmt: skip
     finally:
         for p in reversed(procs):
             if p.poll() is None:
@@ -271,6 +272,106 @@ def run_bench(
         "memory": result.get("resident_bytes_per_transition", 1e9) <= 1_000,
     }
     return result
+
+
+def _fill(
+    session: Any,
+    endpoint: str,
+    publishers: int,
+    transitions: int,
+    procs: list[subprocess.Popen[bytes]],
+    *,
+    prefix: str,
+) -> float:
+    """Fill the replay from P publisher processes; the ingest slope, transitions/s."""
+    per = -(-transitions // (publishers * BATCH))
+    start = _info(session)["replay/inserted_transitions"]
+    pubs = [
+        subprocess.Popen(
+            [sys.executable, "-c", PUBLISHER, endpoint, f"{prefix}-{i}", str(per), str(i)],
+            env=_env(),
+        )
+        for i in range(publishers)
+    ]
+    procs += pubs
+    total = per * publishers * BATCH
+    points: list[tuple[float, int]] = []
+    deadline = time.monotonic() + max(120.0, transitions / 5_000)
+    while time.monotonic() < deadline:
+        rec = _info(session)
+        points.append((time.monotonic(), rec["replay/inserted_transitions"] - start))
+        if points[-1][1] >= total:
+            break
+        time.sleep(0.25)
+    for p in pubs:
+        p.wait(60)
+    return _slope(points, total)
+
+
+def _log_cost(
+    session: Any,
+    endpoint: str,
+    work: Path,
+    publishers: int,
+    transitions: int,
+    *,
+    rounds: int,
+    procs: list[subprocess.Popen[bytes]],
+) -> dict[str, Any]:
+    """Ingest with the log off and on (fresh replays, alternately), and one append in-process."""
+    slopes: dict[bool, list[float]] = {False: [], True: []}
+    for r in range(rounds):
+        for on in (False, True):
+            snap = work / f"log-cost-{r}-{int(on)}"
+            replay = _start_replay(
+                endpoint, transitions, snap, work / "log-cost.log", ingest_log=on
+            )
+            procs.append(replay)
+            _wait_fresh(session)
+            slope = _fill(session, endpoint, publishers, transitions, procs, prefix=f"lc{r}{on:d}")
+            slopes[on].append(slope)
+            _log(f"log {'on' if on else 'off'}: ingest {slope:.0f} transitions/s")
+            replay.kill()  # no final snapshot: not what is measured
+            replay.wait(60)
+            shutil.rmtree(snap, ignore_errors=True)
+    off, on_ = (sum(v) / len(v) for v in (slopes[False], slopes[True]))
+    return {
+        "log_cost_transitions": transitions,
+        "ingest_log_off_transitions_per_s": [round(v) for v in slopes[False]],
+        "ingest_log_on_transitions_per_s": [round(v) for v in slopes[True]],
+        "ingest_log_on_over_off": on_ / off if off else None,
+        "log_append_s_per_message": _append_seconds(work / "append-cost"),
+    }
+
+
+def _wait_fresh(session: Any, timeout_s: float = 120.0) -> None:
+    """Until the replay answering is a fresh one (size 0): the previous one was killed."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if _info(session)["replay/size"] == 0:
+            return
+        time.sleep(0.2)
+    raise TimeoutError("no fresh replay answered")
+
+
+def _append_seconds(folder: Path, messages: int = 400) -> float:
+    """Seconds per ``IngestLog.append`` of one 256-transition message (~400 KB), fsync every 1 s
+    (the default), the fsyncs included."""
+    from fusion.wire import KIND_EXPERIENCE, Transitions, encode
+    from replay.log import IngestLog
+
+    payload = encode(Transitions.empty(BATCH), kind=KIND_EXPERIENCE, sender="bench", seq=0)
+    log = IngestLog(folder, fsync_period_s=1.0)
+    log.start_segment(0)
+    t0 = time.perf_counter()
+    for _ in range(messages):
+        log.append(payload)
+        log.sync_if_due()
+    log.sync()
+    seconds = (time.perf_counter() - t0) / messages
+    log.close()
+    shutil.rmtree(folder, ignore_errors=True)
+    return seconds
 
 
 def _mixed(

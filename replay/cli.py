@@ -70,6 +70,12 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         ] = 1_000_000,
         sample_s: Annotated[float, typer.Option(help="Seconds of timed sampling.")] = 5.0,
         batches_per_fetch: Annotated[int, typer.Option(help="Batches per sample query.")] = 16,
+        log_cost_transitions: Annotated[
+            int, typer.Option(help="Fill of each log-on / log-off ingest run (0: skip).")
+        ] = 200_000,
+        log_cost_rounds: Annotated[
+            int, typer.Option(help="Log-off then log-on runs, this many times.")
+        ] = 2,
     ) -> None:
         """Ingest, sampling, memory, snapshot and restore figures of the replay service."""
         from replay.bench import run_bench
@@ -79,6 +85,8 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             transitions=transitions,
             sample_s=sample_s,
             batches_per_fetch=batches_per_fetch,
+            log_cost_transitions=log_cost_transitions,
+            log_cost_rounds=log_cost_rounds,
         )
         if as_json:
             typer.echo(json.dumps(result))
