@@ -186,7 +186,76 @@ services:
       retries: 5
       start_period: 20s
 
+  # The robot side (docs/robot.md), `docker compose --profile robot up`: the plant, the three
+  # sensor nodes and the policy node, each its own container as each would be its own host
+  # (the plant is the base driver, the corner nodes the Raspberry Pis, the policy the Jetson),
+  # on a router of their own: the robot's network, plain TCP (deploy/zenoh/router.json5; the
+  # training cluster's secured router grants no robot keys). Link models per corner with
+  # FUSION_ROBOT_CORNER1_LOSS / FUSION_ROBOT_CORNER2_LOSS (default 0); the policy is
+  # results/${FUSION_ROBOT_WEIGHTS:-acc-dp.safetensors}; the plant's record goes to the
+  # robot-runs volume.
+  robot-router:
+    image: eclipse/zenoh:1.10.2
+    profiles: ["robot"]
+    command: ["-c", "/etc/fusion/router.json5"]
+    volumes:
+      - type: bind
+        source: ./deploy/zenoh
+        target: /etc/fusion
+        read_only: true
+    healthcheck:
+      test: ["CMD-SHELL", "nc -z 127.0.0.1 7447 || exit 1"]
+      interval: 5s
+      timeout: 3s
+      retries: 12
+    init: true
+
+  robot-sensor-robot: &robot-part
+    <<: *role
+    profiles: ["robot"]
+    command: ["robot", "sensor", "--sensor", "robot", "--connect", "tcp/robot-router:7447"]
+    environment:
+      FUSION_ZENOH__RUN: ${FUSION_RUN:-default}
+      FUSION_ZENOH__OPEN_TIMEOUT_S: "30"
+    depends_on:
+      robot-router:
+        condition: service_healthy
+
+  robot-sensor-corner1:
+    <<: *robot-part
+    command: ["robot", "sensor", "--sensor", "corner1", "--connect", "tcp/robot-router:7447",
+              "--loss", "corner1=${FUSION_ROBOT_CORNER1_LOSS:-0}"]
+
+  robot-sensor-corner2:
+    <<: *robot-part
+    command: ["robot", "sensor", "--sensor", "corner2", "--connect", "tcp/robot-router:7447",
+              "--loss", "corner2=${FUSION_ROBOT_CORNER2_LOSS:-0}"]
+
+  robot-policy:
+    <<: *robot-part
+    command: ["robot", "policy", "--connect", "tcp/robot-router:7447",
+              "--weights", "/weights/${FUSION_ROBOT_WEIGHTS:-acc-dp.safetensors}"]
+    volumes:
+      - type: bind
+        source: ./results
+        target: /weights
+        read_only: true
+
+  robot-plant:
+    <<: *robot-part
+    restart: "no"
+    command: ["robot", "plant", "--connect", "tcp/robot-router:7447",
+              "--out", "/data/runs/robot.json"]
+    volumes:
+      - robot-runs:/data/runs
+    depends_on:
+      robot-router:
+        condition: service_healthy
+      robot-policy:
+        condition: service_started
+
 volumes:
   replay-snapshots:
   learner-checkpoints:
   tensorboard-logs:
+  robot-runs:
