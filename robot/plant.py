@@ -124,6 +124,8 @@ def run_plant(
     episodes: list[dict[str, Any]] = []
     latency: list[float] = []
     inference: list[float] = []
+    fused_s: list[float] = []
+    back_s: list[float] = []
     t_start = time.monotonic()
     with open_session(zenoh_cfg) as session:
         frame_pubs = [
@@ -158,7 +160,7 @@ def run_plant(
                 obs, info = env.reset(options={"robot": row[:3], "can": row[3:]})
                 ep, tick = runner(
                     env, obs, info, config, actions, publish_frames, tick, stop,
-                    latency, inference,
+                    (latency, inference, fused_s, back_s),
                 )  # fmt: skip
                 ep["episode"] = i
                 episodes.append(ep)
@@ -199,6 +201,8 @@ def run_plant(
                 "config": config.model_dump(),
                 "wall_s": round(time.monotonic() - t_start, 2),
                 "latency_s": _quantiles(latency),
+                "capture_to_fused_s": _quantiles(fused_s),
+                "decided_to_plant_s": _quantiles(back_s),
                 "inference_s": _quantiles(inference),
                 "missed_actions": sum(e["missed_actions"] for e in episodes),
                 "stalled_episodes": sum(e["stalled"] for e in episodes),
@@ -235,9 +239,9 @@ def _episode_record(
 
 def _lockstep_episode(
     env: Any, obs: dict[str, Any], info: dict[str, Any], config: RobotConfig, actions: _Actions,
-    publish_frames: Any, tick: int, stop: threading.Event, latency: list[float],
-    inference: list[float],
+    publish_frames: Any, tick: int, stop: threading.Event, timings: tuple[list[float], ...],
 ) -> tuple[dict[str, Any], int]:  # fmt: skip
+    inference = timings[1]
     ret, steps, stalled = 0.0, 0, False
     present: list[tuple[bool, bool, bool]] = []
     while not stop.is_set():
@@ -262,9 +266,9 @@ def _lockstep_episode(
 
 def _realtime_episode(
     env: Any, obs: dict[str, Any], info: dict[str, Any], config: RobotConfig, actions: _Actions,
-    publish_frames: Any, tick: int, stop: threading.Event, latency: list[float],
-    inference: list[float],
+    publish_frames: Any, tick: int, stop: threading.Event, timings: tuple[list[float], ...],
 ) -> tuple[dict[str, Any], int]:  # fmt: skip
+    latency, inference, fused_s, back_s = timings
     tick_s = config.tick_s
     ret, steps, missed, stalled = 0.0, 0, 0, False
     present: list[tuple[bool, bool, bool]] = []
@@ -289,6 +293,10 @@ def _realtime_episode(
         last_action_s = time.monotonic()
         if msg.capture_time_s > 0:
             latency.append(arrival - msg.capture_time_s)
+            # the budget's parts: scans reach the policy and are fused, then inference, then
+            # the action's way back (decided_time_s is taken right after inference)
+            fused_s.append(msg.decided_time_s - msg.inference_s - msg.capture_time_s)
+            back_s.append(arrival - msg.decided_time_s)
         inference.append(msg.inference_s)
         present.append(msg.present)
         obs, reward, terminated, truncated, info = env.step(msg.action)

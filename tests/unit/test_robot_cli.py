@@ -1,0 +1,61 @@
+"""``fusion robot``'s options fail at start naming the field, and both policy runtimes act alike."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from app.cli import app
+
+REPO = Path(__file__).resolve().parents[2]
+WEIGHTS = REPO / "results" / "acc-dp.safetensors"
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--loss", "corner1=1.5"], "robot.links.corner1.loss"),
+        (["--loss", "robot=0.1"], "wired"),
+        (["--outage", "corners=7"], "corners=OUTAGE_EVERY_S:OUTAGE_S"),
+        (["--wait-s", "0.3"], "wait_s (0.3) must be shorter than tick_s"),
+        (["--max-age-s", "-1"], "robot.max_age_s"),
+    ],
+)
+def test_bad_values_fail_before_anything_starts(args: list[str], message: str) -> None:
+    result = CliRunner().invoke(app, ["robot", "--weights", str(WEIGHTS), *args])
+    assert result.exit_code == 2, result.output
+    assert message in result.output
+
+
+def test_a_missing_or_foreign_policy_file_fails_at_start(tmp_path: Path) -> None:
+    result = CliRunner().invoke(app, ["robot", "--weights", str(tmp_path / "none.onnx")])
+    assert result.exit_code == 2 and "no such file" in result.output
+    bad = tmp_path / "w.onnx"
+    bad.write_bytes(b"not a graph")
+    result = CliRunner().invoke(app, ["robot", "--weights", str(bad)])
+    assert result.exit_code == 2 and "not an ONNX model" in result.output
+    result = CliRunner().invoke(app, ["robot"])
+    assert result.exit_code == 2 and "--weights" in result.output
+    result = CliRunner().invoke(app, ["robot", "sensor", "--sensor", "corner3"])
+    assert result.exit_code == 2 and "corner3" in result.output
+
+
+def test_onnx_and_torch_policies_choose_the_same_actions(tmp_path: Path) -> None:
+    from models.export import export_onnx
+    from models.weights import build, load
+    from robot.inference import load_policy
+
+    onnx = tmp_path / "acc-dp.onnx"
+    export_onnx(build(load(WEIGHTS)), onnx)
+    runtimes = [load_policy(onnx), load_policy(WEIGHTS)]
+    assert [r.kind for r in runtimes] == ["onnx", "torch"]
+    rng = np.random.default_rng(0)
+    for i in range(20):
+        scans = (rng.random((3, 128)) * 5.6).astype(np.float32)
+        present = np.array([True, i % 2 == 0, i % 3 == 0])
+        scans[~present] = 0
+        acts = {r(scans, present) for r in runtimes}
+        assert len(acts) == 1 and 0 <= acts.pop() < 7
