@@ -122,7 +122,7 @@ def _control_get(
     selector = keys.control_actors + (f"?n={n}" if n is not None else "")
     for reply in session.get(selector, timeout=timeout_s):
         if reply.ok is not None:
-            return dict(json.loads(reply.ok.payload.to_bytes()))
+            return _control_record(reply.ok.payload.to_bytes(), keys)
         try:
             message = json.loads(reply.err.payload.to_bytes()).get("error", "refused")
         except (ValueError, AttributeError):
@@ -132,3 +132,17 @@ def _control_get(
         f"no supervisor answered {keys.control_actors} within {timeout_s} s: is a `fusion train "
         f"--run {keys.run}` running behind {where}?"
     )
+
+
+def _control_record(data: bytes, keys: Keys) -> dict[str, Any]:
+    """A reply's ``{target, running, alive, ids}``; anything else is a :class:`ControlError`
+    (found by tests/unit/test_fuzz_inbound.py: a non-JSON reply ended `fusion scale` with a
+    traceback)."""
+    try:
+        body = json.loads(data)
+    except ValueError:  # UnicodeDecodeError and JSONDecodeError alike
+        body = None
+    counts = ("target", "running", "alive")
+    if not isinstance(body, dict) or not all(type(body.get(k)) is int for k in counts):
+        raise ControlError(f"{keys.control_actors}: not a control record: {data[:80]!r}")
+    return body
