@@ -60,6 +60,11 @@ class _Unacked:
     transitions: int
     sent_s: float = 0.0  # monotonic time of the last put
     puts: int = 0
+    mark: int = 0  # the inserter's put counter at its last put (order of puts)
+
+
+# A silent replay is asked again at ack_timeout_s, then at 2x, 4x... that, at most this often.
+_MAX_BACKOFF = 16
 
 
 # How often the publishing thread looks at its unacknowledged messages while idle.
@@ -78,8 +83,12 @@ class Inserter:
 
     Acknowledged inserts (docs/replay.md): the replay answers on ``replay/ack/<actor_id>`` once a
     message is in its log (replay/acks.py). Until then the message stays in a buffer of at most
-    ``unacked_messages``; it is put again when its last put is ``ack_timeout_s`` old, and at once
-    when a replay subscribes again after none did (a restart). A resend of a message the replay
+    ``unacked_messages``. It is put again: at once when an ack arrives for a message put after it
+    (the replay works through one sender's messages in order, so this one was lost on the way);
+    when the replay has acknowledged nothing for ``ack_timeout_s`` and this message waits that
+    long (then at twice that, four times... up to 16 times: a replay busy with a snapshot is not
+    flooded with repeats); and at once when a replay subscribes again after none did (a restart).
+    A resend of a message the replay
     already holds is a duplicate to its sequence window: acknowledged as held, not stored twice.
     A full buffer is a window, not a ring: the thread waits for acks (``waits_for_acks``), the
     queue fills and :meth:`insert` pushes back. zenoh's BLOCK alone does not bound what is in
@@ -124,6 +133,9 @@ class Inserter:
         self._pending = 0
         self._unacked: collections.OrderedDict[int, _Unacked] = collections.OrderedDict()
         self._matched = False  # did a replay's subscription match at the last look?
+        self._puts = 0  # puts so far, resends included: the order of puts
+        self._acked_mark = 0  # the latest put (by mark) that an ack has covered
+        self._last_ack_s = time.monotonic()
         self._seq = 0
         # This process's epoch: a restart shows as a new epoch, not as seq 0 (replay/sequence.py)
         self.epoch = secrets.randbits(64) or 1
@@ -217,11 +229,14 @@ class Inserter:
     def _remember(self, seq: int, payload: bytes, n: int) -> None:
         """Keep the message until acknowledged."""
         with self._idle:
-            self._unacked[seq] = _Unacked(payload, n, sent_s=time.monotonic(), puts=1)
+            self._puts += 1
+            self._unacked[seq] = _Unacked(
+                payload, n, sent_s=time.monotonic(), puts=1, mark=self._puts
+            )
 
     def _resend_due(self) -> None:
-        """Put again every unacknowledged message whose last put is ``ack_timeout_s`` old, or all
-        of them when a replay subscribes again after none did (it may have lost them)."""
+        """Put again what is due (see the class docstring): skipped by a later ack, waiting on a
+        silent replay past its backoff, or everything when a replay subscribes again."""
         # zenoh's stubs type matching_status as bool; it is a MatchingStatus
         matched = bool(self._publisher.matching_status.matching)  # type: ignore[attr-defined]
         reappeared, self._matched = matched and not self._matched, matched
@@ -229,20 +244,28 @@ class Inserter:
             return
         now = time.monotonic()
         with self._idle:
+            silent = now - self._last_ack_s >= self.ack_timeout_s
             due = [
-                (seq, u)
-                for seq, u in self._unacked.items()
-                if reappeared or now - u.sent_s >= self.ack_timeout_s
+                u
+                for u in self._unacked.values()
+                if reappeared
+                or u.mark < self._acked_mark
+                or (
+                    silent
+                    and now - u.sent_s >= self.ack_timeout_s * min(2 ** (u.puts - 1), _MAX_BACKOFF)
+                )
             ]
-        for _seq, u in due:
+        for u in due:
             if self._closing.is_set():
                 return
+            with self._idle:
+                self._puts += 1
+                u.mark, u.sent_s, u.puts = self._puts, time.monotonic(), u.puts + 1
             try:
                 self._publisher.put(u.payload)
             except zenoh.ZError:
                 self._counts["put_errors"] += 1
                 continue
-            u.sent_s, u.puts = time.monotonic(), u.puts + 1
             self._counts["resent_messages"] += 1
 
     def _on_ack(self, sample: zenoh.Sample) -> None:
@@ -258,10 +281,12 @@ class Inserter:
                 self._counts["stray_acks"] += 1
                 return
             c = self._counts
+            self._last_ack_s = time.monotonic()
             for seq, status in zip(acks.seq.tolist(), acks.status.tolist(), strict=True):
                 u = self._unacked.pop(seq, None)
                 if u is None:
                     continue  # acknowledged already (a resend's second ack)
+                self._acked_mark = max(self._acked_mark, u.mark)
                 if status == ACK_REFUSED:
                     c["refused_messages"] += 1
                     c["refused_transitions"] += u.transitions
