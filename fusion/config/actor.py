@@ -58,7 +58,12 @@ class ActorConfig(RoleConfig):
         "put while no replay subscribes is lost.",
     )
     weights_poll_s: float = Field(5.0, gt=0, description="Fallback poll of weights/latest.")
-    publish_batch: int = Field(256, ge=1, description="Transitions per experience message.")
+    publish_batch: int = Field(
+        256,
+        ge=1,
+        description="Transitions per experience message (shrunk like the pacing when "
+        "budget_actors is set, so the run holds back at most budget_actors x this).",
+    )
     insert_queue: int = Field(64, ge=1, description="Messages queued before back-pressure.")
     insert_timeout_s: float = Field(
         10.0, gt=0, description="Longest one insert waits on a full queue before it is retried."
@@ -98,7 +103,8 @@ class ActorConfig(RoleConfig):
         ge=1,
         description="One experience budget for the whole run, sized for this many actors: with "
         "more actors alive (their liveliness tokens), each one's warmup_env_steps, "
-        "env_steps_per_update and max_env_steps_per_s are scaled by budget_actors / alive, so "
+        "env_steps_per_update, max_env_steps_per_s and publish_batch are scaled by "
+        "budget_actors / alive, so "
         "the run takes at most budget_actors x env_steps_per_update env steps per update "
         "whatever its number of actors (actors/pacing.py). None: every rate is per actor.",
     )
