@@ -285,7 +285,7 @@ def run_actor(
     """
     import functools
 
-    from actors.pacing import ActorCount, ExperienceBudget, share_of
+    from actors.pacing import ActorCount, ExperienceBudget, share_of, shared_batch
     from fusion.keys import Keys, check_name
     from fusion.session import open_session
     from fusion.stats import Announcer
@@ -447,8 +447,11 @@ def run_actor(
                     stats.episode(ret, bool(successes[i]))
                 stats.step(np.asarray(obs["present"]).astype(bool), np.asarray(seen["present"]))
                 obs = next_obs
-                # 4. Full batches to the replay.
-                if pending_n >= cfg.publish_batch:
+                # 4. Full batches to the replay; a batch shrinks with the actor's share of the
+                # budget, so the run holds back at most budget_actors x publish_batch
+                # transitions, as many as its budget's actors would: 40 actors each holding
+                # 256 starved the learner's rate limiter, which waited for them (issue 13).
+                if pending_n >= shared_batch(cfg.publish_batch, share):
                     insert(Transitions.concat(pending))
                     pending, pending_n = [], 0
                 # 5. Stats about once a second.

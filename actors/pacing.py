@@ -13,7 +13,7 @@ where ``alive`` is the number of actors holding a liveliness token (:class:`Acto
 then takes at most B x ``env_steps_per_update`` env steps per update whatever its number of
 actors; more actors only spread the same experience over more arenas. The actors agree without a
 coordinator: each counts the tokens itself, so it works the same under ``fusion train`` and
-compose.
+compose. A message shrinks with the share too (:func:`shared_batch`).
 
 :class:`ExperienceBudget` is a token bucket in env steps: credit grows with the learner's
 progress at the share of the moment, so an actor that joins late, or a run that grows from 2 to
@@ -26,7 +26,7 @@ import contextlib
 import threading
 from typing import Any
 
-__all__ = ["ActorCount", "ExperienceBudget", "share_of"]
+__all__ = ["ActorCount", "ExperienceBudget", "share_of", "shared_batch"]
 
 
 def share_of(budget_actors: int | None, alive: int) -> float:
@@ -34,6 +34,17 @@ def share_of(budget_actors: int | None, alive: int) -> float:
     if budget_actors is None:
         return 1.0
     return min(1.0, budget_actors / max(1, alive))
+
+
+def shared_batch(publish_batch: int, share: float) -> int:
+    """Transitions per experience message at this share: ``publish_batch x share``, at least 1.
+
+    What the actors hold back, not yet sent, is then at most ``budget_actors x publish_batch``
+    for the whole run. With a full batch each, 40 actors held 40 x 256 transitions while the
+    learner's rate limiter waited for inserts, and the learner stalled (issue 13, first load
+    run); the warm-up share of 16 actors (187 env steps) did not even fill one batch.
+    """
+    return max(1, int(publish_batch * share))
 
 
 class ExperienceBudget:

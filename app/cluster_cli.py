@@ -235,7 +235,7 @@ def scale_actors(
         typer.echo(f"compose: actor service scaled to {n}")
         return
     settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
-    from app.control import ControlError, request_actors
+    from app.control import ControlError, reached, request_actors
 
     zcfg = _connect_to_run(settings, connect)
     try:
@@ -246,8 +246,16 @@ def scale_actors(
     if as_json:
         typer.echo(json.dumps(result))
     else:
-        typer.echo(f"actors: {result['running']} running, target {result['target']}")
-    if wait and result["running"] != n:
+        typer.echo(
+            f"actors: {result['running']} running, {result['alive']} joined, "
+            f"target {result['target']}"
+        )
+    if wait and not reached(result, n):
+        typer.echo(
+            f"error: {n} actors not reached within --timeout {timeout} s "
+            f"({result['running']} running, {result['alive']} joined)",
+            err=True,
+        )
         raise typer.Exit(1)
 
 

@@ -15,7 +15,7 @@ from typing import Any
 from fusion.config import ZenohConfig
 from fusion.keys import Keys
 
-__all__ = ["ActorControl", "ControlError", "request_actors"]
+__all__ = ["ActorControl", "ControlError", "reached", "request_actors"]
 
 
 class ActorControl:
@@ -94,11 +94,21 @@ class ControlError(RuntimeError):
     """``control/actors`` refused a request, or no supervisor answered it."""
 
 
+def reached(body: dict[str, Any], n: int) -> bool:
+    """The target is reached: ``n`` actor processes run and ``n`` actors hold tokens."""
+    return body.get("running") == n and body.get("alive") == n
+
+
 def request_actors(
     zcfg: ZenohConfig, n: int | None, *, wait_s: float = 0.0, timeout_s: float = 5.0
 ) -> dict[str, Any]:
     """Ask the supervisor of run ``zcfg.run`` for ``n`` actors (None: just read); with
-    ``wait_s``, wait until that many actor processes run and hold liveliness tokens."""
+    ``wait_s``, wait until that many actor processes run and hold liveliness tokens
+    (:func:`reached`), at most ``wait_s``; the last reading is returned either way.
+
+    While waiting, a reading that times out on a loaded machine is tried again until the
+    deadline instead of failing the whole request: the target is already set.
+    """
     from fusion.session import open_session
 
     keys = Keys(zcfg.run)
@@ -106,13 +116,14 @@ def request_actors(
         where = ", ".join(zcfg.connect)
         body = _control_get(session, keys, n, timeout_s, where)
         deadline = time.monotonic() + wait_s
-        while (
-            n is not None
-            and time.monotonic() < deadline
-            and not (body["running"] == n and body["alive"] == n)
-        ):
+        while n is not None and not reached(body, n) and time.monotonic() < deadline:
             time.sleep(0.25)
-            body = _control_get(session, keys, None, timeout_s, where)
+            remaining = max(0.5, deadline - time.monotonic())
+            try:
+                body = _control_get(session, keys, None, min(timeout_s, remaining), where)
+            except ControlError:
+                if time.monotonic() >= deadline:
+                    raise
     return body
 
 

@@ -215,6 +215,17 @@ def test_monitor_once_json_reports_every_role(cluster: Cluster) -> None:
 
 
 def test_scale_actors_up_then_down(cluster: Cluster) -> None:
+    # Above cluster.max_actors (64 by default) the supervisor refuses, naming the bound; anyone
+    # on the host reaches the local router (issue 13: control/actors accepted any n).
+    res = subprocess.run(
+        fusion_cmd("scale", "actors", "65", "--run", cluster.run,
+                   "--connect", cluster.zcfg.connect[0]),
+        env=child_env(),
+        capture_output=True,
+        timeout=60,
+    )  # fmt: skip
+    assert res.returncode == 1, (res.stdout, res.stderr.decode())
+    assert "n=65 is above cluster.max_actors=64" in res.stderr.decode()
     for n in (3, 1):
         res = subprocess.run(
             fusion_cmd(

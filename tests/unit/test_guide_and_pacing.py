@@ -7,7 +7,7 @@ import pytest
 
 from actors.arena import VectorArena, world
 from actors.guide import Guide
-from actors.pacing import ExperienceBudget, share_of
+from actors.pacing import ExperienceBudget, share_of, shared_batch
 
 
 def _spend_all(budget: ExperienceBudget, k: int = 1) -> int:
@@ -64,6 +64,13 @@ def test_forty_actors_share_the_budget_of_two() -> None:
     for b in budgets[:2]:
         b.advance(3000, share_of(2, 2))
     assert sum(_spend_all(b) for b in budgets[:2]) == pytest.approx(8000, abs=2)
+
+
+def test_messages_shrink_with_the_share_so_the_run_holds_back_one_budget() -> None:
+    assert shared_batch(256, 1.0) == 256
+    assert shared_batch(256, share_of(2, 40)) == 12  # 40 x 12 < 2 x 256 held back in all
+    assert 16 * shared_batch(256, share_of(2, 16)) <= 2 * 256
+    assert shared_batch(256, 1e-6) == 1
 
 
 def test_no_guidance_leaves_every_action_alone() -> None:
