@@ -81,3 +81,13 @@ def test_deploy_secrets_writes_one_password_per_actor(tmp_path: Path) -> None:
         app, ["deploy", "secrets", "--env-file", str(tmp_path / "x"), "--actors", "-2"]
     )
     assert result.exit_code == 2 and "--actors" in result.output
+
+
+def test_an_actor_under_a_per_actor_user_must_use_that_id() -> None:
+    """The router drops everything actor-1 puts under another id; say so at start instead."""
+    from actors.actor import run_actor
+    from fusion.config import load_settings
+
+    settings = load_settings(None, {"zenoh": {"user": "actor-1", "password": "p" * 12}})
+    with pytest.raises(ValueError, match="actor id 'actor-0' differs from its zenoh user"):
+        run_actor(settings, actor_index=0, actor_id="actor-0")
