@@ -393,7 +393,8 @@ def _run_refine(settings: Any, *, out: Path, resume: bool, json_out: bool) -> in
     console.print(
         f"refine [bold]{lc.architecture}[/] from {lc.teacher} in {run_dir}: {lc.total_updates:,} "
         f"updates, DropPath p={lc.droppath_p}, ray dropout {lc.ray_dropout_p}, pool "
-        f"{settings.replay.capacity:,} samples from {settings.cluster.actors} teacher actors"
+        f"{settings.replay.capacity:,} samples from {settings.cluster.actors} "
+        f"{'teacher' if settings.actor.weights_path else 'student'} actors"
     )
     last = [0.0]
 
