@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import REPO, child_env, fusion_cmd, stop_process, wait_for
+from conftest import child_env, fusion_cmd, stop_process, wait_for
 
 from fusion.config import load_settings
 from fusion.keys import Keys
@@ -28,16 +28,28 @@ from robot.scan import Scan, decode_action, encode_scan
 
 pytestmark = pytest.mark.integration
 
-WEIGHTS = REPO / "results" / "acc-dp.safetensors"
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An acc-dp network of its own (the tests do not depend on results/, which a reproduction
+    rewrites): untrained, so its episodes mostly run to the 100-step limit."""
+    from models import make_q_network
+    from models.weights import save
+
+    path = tmp_path_factory.mktemp("robot") / "acc-dp.safetensors"
+    net = make_q_network("acc-dp", seed=3)
+    return save(path, net, architecture="acc-dp", version=1, learner_step=0)
 
 
-def test_fusion_robot_lockstep_runs_episodes_like_fusion_eval(tmp_path: Path) -> None:
+def test_fusion_robot_lockstep_runs_episodes_like_fusion_eval(
+    tmp_path: Path, weights: Path
+) -> None:
     from actors.evaluation import evaluate, load_configs
 
     out = tmp_path / "record.json"
     done = subprocess.run(
         fusion_cmd(
-            "robot", "--weights", str(WEIGHTS), "--lockstep", "--episodes", "3",
+            "robot", "--weights", str(weights), "--lockstep", "--episodes", "3",
             "--out", str(out), "--log-dir", str(tmp_path / "logs"), "--timeout-s", "90",
             "--run", f"rb-{uuid.uuid4().hex[:6]}",
         ),
@@ -50,7 +62,7 @@ def test_fusion_robot_lockstep_runs_episodes_like_fusion_eval(tmp_path: Path) ->
     assert record["episodes"] == 3 and record["robot"]["mode"] == "lockstep"
     assert record["robot"]["stalled_episodes"] == 0
     assert record["robot"]["present_share"] == [1.0, 1.0, 1.0]
-    ref = evaluate(WEIGHTS, configs=load_configs()[:3], sensors="all")
+    ref = evaluate(weights, configs=load_configs()[:3], sensors="all")
     np.testing.assert_allclose(record["returns"], ref.returns, rtol=0, atol=1e-9)
     assert record["successes"] == ref.successes.tolist()
     assert record["lengths"] == ref.lengths.tolist()
@@ -79,7 +91,7 @@ class _Watch:
 
 
 def test_the_policy_node_survives_a_dead_corner_and_drops_malformed_scans(
-    router_endpoint: str,
+    router_endpoint: str, weights: Path
 ) -> None:
     run = f"rb-{uuid.uuid4().hex[:6]}"
     common = ["--run", run, "--connect", router_endpoint, "--stats-period-s", "0.2"]
@@ -101,7 +113,7 @@ def test_the_policy_node_survives_a_dead_corner_and_drops_malformed_scans(
         ]
         try:
             # corner 2 has no node: only the test's malformed scans arrive on its key
-            start("policy", "policy", "--weights", str(WEIGHTS))
+            start("policy", "policy", "--weights", str(weights))
             start("robot", "sensor", "--sensor", "robot")
             start("corner1", "sensor", "--sensor", "corner1")
             start("plant", "plant", "--require", "robot", "--require", "corner1")

@@ -10,8 +10,16 @@ from typer.testing import CliRunner
 
 from app.cli import app
 
-REPO = Path(__file__).resolve().parents[2]
-WEIGHTS = REPO / "results" / "acc-dp.safetensors"
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An acc-dp network of the test's own (results/ is rewritten by a reproduction)."""
+    from models import make_q_network
+    from models.weights import save
+
+    path = tmp_path_factory.mktemp("robot") / "acc-dp.safetensors"
+    return save(path, make_q_network("acc-dp", seed=1), architecture="acc-dp", version=1,
+                learner_step=0)  # fmt: skip
 
 
 @pytest.mark.parametrize(
@@ -24,8 +32,10 @@ WEIGHTS = REPO / "results" / "acc-dp.safetensors"
         (["--max-age-s", "-1"], "robot.max_age_s"),
     ],
 )
-def test_bad_values_fail_before_anything_starts(args: list[str], message: str) -> None:
-    result = CliRunner().invoke(app, ["robot", "--weights", str(WEIGHTS), *args])
+def test_bad_values_fail_before_anything_starts(
+    args: list[str], message: str, weights: Path
+) -> None:
+    result = CliRunner().invoke(app, ["robot", "--weights", str(weights), *args])
     assert result.exit_code == 2, result.output
     assert message in result.output
 
@@ -43,14 +53,14 @@ def test_a_missing_or_foreign_policy_file_fails_at_start(tmp_path: Path) -> None
     assert result.exit_code == 2 and "corner3" in result.output
 
 
-def test_onnx_and_torch_policies_choose_the_same_actions(tmp_path: Path) -> None:
+def test_onnx_and_torch_policies_choose_the_same_actions(tmp_path: Path, weights: Path) -> None:
     from models.export import export_onnx
     from models.weights import build, load
     from robot.inference import load_policy
 
     onnx = tmp_path / "acc-dp.onnx"
-    export_onnx(build(load(WEIGHTS)), onnx)
-    runtimes = [load_policy(onnx), load_policy(WEIGHTS)]
+    export_onnx(build(load(weights)), onnx)
+    runtimes = [load_policy(onnx), load_policy(weights)]
     assert [r.kind for r in runtimes] == ["onnx", "torch"]
     rng = np.random.default_rng(0)
     for i in range(20):
