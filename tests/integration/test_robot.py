@@ -45,6 +45,7 @@ def test_fusion_robot_lockstep_runs_episodes_like_fusion_eval(
     tmp_path: Path, weights: Path
 ) -> None:
     from actors.evaluation import evaluate, load_configs
+    from fusion.config import ArenaConfig
 
     out = tmp_path / "record.json"
     done = subprocess.run(
@@ -53,7 +54,9 @@ def test_fusion_robot_lockstep_runs_episodes_like_fusion_eval(
             "--out", str(out), "--log-dir", str(tmp_path / "logs"), "--timeout-s", "90",
             "--run", f"rb-{uuid.uuid4().hex[:6]}",
         ),
-        env=child_env(), capture_output=True, text=True, timeout=120,
+        # a 40-step time limit keeps the untrained network's episodes short
+        env={**child_env(), "FUSION_ARENA__MAX_EPISODE_STEPS": "40"},
+        capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     logs = {p.name: p.read_text()[-2000:] for p in (tmp_path / "logs").glob("*.log")}
     assert done.returncode == 0, (done.stderr, logs)
@@ -62,7 +65,11 @@ def test_fusion_robot_lockstep_runs_episodes_like_fusion_eval(
     assert record["episodes"] == 3 and record["robot"]["mode"] == "lockstep"
     assert record["robot"]["stalled_episodes"] == 0
     assert record["robot"]["present_share"] == [1.0, 1.0, 1.0]
-    ref = evaluate(weights, configs=load_configs()[:3], sensors="all")
+    ref = evaluate(
+        weights, configs=load_configs()[:3], sensors="all",
+        arena=ArenaConfig(max_episode_steps=40),
+    )  # fmt: skip
+    assert ref.lengths.max() <= 40
     np.testing.assert_allclose(record["returns"], ref.returns, rtol=0, atol=1e-9)
     assert record["successes"] == ref.successes.tolist()
     assert record["lengths"] == ref.lengths.tolist()
