@@ -61,14 +61,6 @@ class ExperienceBudget:
         self._credit: float | None = None
         self._base_step: int | None = None
 
-    @property
-    def paced(self) -> bool:
-        return self._rate is not None
-
-    @property
-    def credit(self) -> float:
-        return float("inf") if self._credit is None and not self.paced else (self._credit or 0.0)
-
     def advance(self, learner_step: int | None, share: float = 1.0) -> None:
         """Account the learner's progress. ``learner_step`` None: no weights yet (warm-up only).
         The first step seen is the baseline: only updates after it earn credit."""
