@@ -40,6 +40,7 @@ COMMAND_MODULES = (
     "app.cluster_cli",
     "app.deploy_cli",
     "app.experiments_cli",
+    "app.chaos",
 )
 
 

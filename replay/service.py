@@ -524,7 +524,9 @@ def _snapshot(
     else:
         if log is not None:
             kept = complete_snapshots(cfg.snapshot_dir)
-            if kept:
+            # Only once an older snapshot is there to fall back to: with the first snapshot
+            # alone, a corrupt one would otherwise leave nothing before it (found by fusion chaos).
+            if len(kept) >= min(2, cfg.snapshots_kept):
                 log.prune(keep_from_tail=min(int(p.name.rsplit("-", 1)[1]) for p in kept))
         status["snapshot_s"] = seconds
         status["snapshot_unix_s"] = time.time()
