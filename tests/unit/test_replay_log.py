@@ -110,3 +110,24 @@ def test_segments_older_than_every_kept_snapshot_are_deleted(tmp_path: Path) -> 
     log.close()
     again, _, _ = _start(cfg)
     assert again.counters.inserted_transitions == 48
+
+
+def test_a_corrupt_first_snapshot_still_has_the_log_before_it(tmp_path: Path) -> None:
+    # With snapshots_kept = 2 and only one snapshot written, the segments before it stay: if it
+    # is damaged, the start falls back to nothing and the log alone (found by fusion chaos).
+    cfg = _cfg(tmp_path)
+    table, log, status = _start(cfg)
+    for seq in range(3):
+        _ingest(table, KEYS, CHECK, "x/a", message(seq), log=log, status=status)
+    _snapshot(table, cfg, status, log)
+    _ingest(table, KEYS, CHECK, "x/a", message(3), log=log, status=status)
+    log.close()
+    (snap,) = tmp_path.glob("snapshot-*")
+    victim = sorted(snap.glob("*.npy"))[0]
+    victim.write_bytes(victim.read_bytes()[:20])
+    again, relog, st = _start(cfg)
+    assert st.get("restored_from") is None and relog.replayed_messages == 4
+    assert again.storage.size == again.counters.inserted_transitions == 32
+    # once a second snapshot exists, the first one's segments go
+    _snapshot(again, cfg, st, relog)
+    assert [base for base, _ in segments(tmp_path)] == [24, 32]
