@@ -124,6 +124,32 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
     app.add_typer(robot_app, name="robot")
     _register_table(robot_app)
 
+    @bench_app.command("robot")
+    def bench_robot_cmd(
+        weights: Annotated[Path, typer.Argument(help="A weights file (safetensors).")],
+        calls: Annotated[
+            int, typer.Option("--calls", min=10, help="Decisions per runtime.")
+        ] = 2000,
+        json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    ) -> None:
+        """The policy node's inference, one observation at a time: ONNX (onnxruntime) against
+        torch, on one thread, for the same network."""
+        from robot.bench import bench_inference
+
+        try:
+            figures = bench_inference(weights, calls=calls)
+        except ValueError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from exc
+        if json_out:
+            typer.echo(json.dumps(figures))
+            return
+        for kind, f in figures["runtimes"].items():
+            typer.echo(
+                f"{kind}: p50 {1000 * f['p50_s']:.3f} ms, p99 {1000 * f['p99_s']:.3f} ms, "
+                f"mean {1000 * f['mean_s']:.3f} ms over {f['calls']} decisions"
+            )
+
     @robot_app.callback()
     def robot_all(
         ctx: typer.Context,
