@@ -232,6 +232,7 @@ class _Run:
     log: Callable[[str], None]
     report: ChaosReport
     tmpfs: Path | None = None
+    damaged: set[str] = field(default_factory=set)  # checkpoints this suite corrupted
 
 
 def _kill_replay(r: _Run, *, corrupt: bool) -> dict[str, Any]:
@@ -250,6 +251,7 @@ def _kill_replay(r: _Run, *, corrupt: bool) -> dict[str, Any]:
             with open(victim, "r+b") as f:
                 f.truncate(max(0, victim.stat().st_size // 2))
             detail["corrupted"] = newest.name
+            # earlier damaged ones were set aside by the replay (damaged-<name>)
             detail["expect_from"] = snaps[-2].name if len(snaps) > 1 else None
     log_path = r.run_dir / "logs" / "replay.log"
     offset = log_path.stat().st_size if log_path.is_file() else 0
@@ -295,7 +297,7 @@ def _kill_learner(r: _Run, *, corrupt: bool) -> dict[str, Any]:
     pid = _one_pid(r.run, "learner")
     _signal(pid, signal.SIGSTOP)  # frozen: it writes no checkpoint now
     ckpt_dir = r.run_dir / "checkpoints"
-    ckpts = list_checkpoints(ckpt_dir)
+    ckpts = [p for p in list_checkpoints(ckpt_dir) if p.name not in r.damaged]
     before = r.stats.newest("learner")
     version = int((before or {}).get("learner/weights_version", 0))
     detail: dict[str, Any] = {"version_before": version}
@@ -304,6 +306,7 @@ def _kill_learner(r: _Run, *, corrupt: bool) -> dict[str, Any]:
         with open(victim, "r+b") as f:
             f.truncate(victim.stat().st_size // 2)
         detail["corrupted"] = ckpts[-1].name
+        r.damaged.add(ckpts[-1].name)
         ckpts = ckpts[:-1]
     expect = int(ckpts[-1].name.split("-")[1]) if ckpts else None
     detail["expect_step"] = expect

@@ -12,6 +12,7 @@ to older ones if a file is damaged.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -196,8 +197,11 @@ def restore_latest(
 ) -> tuple[Path | None, dict[str, Any], list[str]]:
     """Restore the newest usable snapshot. Returns (path or None, meta, problems skipped).
 
-    A damaged snapshot is skipped (its problem is returned); one of another geometry raises
-    :class:`SnapshotMismatch`, because starting empty over it would silently drop the data.
+    A damaged snapshot is skipped (its problem is returned) and renamed ``damaged-<name>``, kept
+    for a look but no longer complete: counted among the ``keep`` newest it would push out the
+    good older one and, with it, the log since then (found by ``fusion chaos``). One of another
+    geometry raises :class:`SnapshotMismatch`, because starting empty over it would silently
+    drop the data.
     """
     clean_temporaries(directory)
     problems: list[str] = []
@@ -207,7 +211,9 @@ def restore_latest(
         except SnapshotMismatch:
             raise
         except (SnapshotError, OSError, KeyError, ValueError) as exc:
-            problems.append(str(exc))
+            problems.append(f"{exc} (renamed damaged-{path.name})")
+            with contextlib.suppress(OSError):
+                path.rename(path.with_name(f"damaged-{path.name}"))
             storage.head = storage.tail = storage.rows_allocated = 0
             storage.row_last_ref.fill(-1)
     return None, {}, problems

@@ -128,6 +128,36 @@ def test_a_corrupt_first_snapshot_still_has_the_log_before_it(tmp_path: Path) ->
     again, relog, st = _start(cfg)
     assert st.get("restored_from") is None and relog.replayed_messages == 4
     assert again.storage.size == again.counters.inserted_transitions == 32
-    # once a second snapshot exists, the first one's segments go
+    # the damaged one was set aside, so one good snapshot is still too few to prune by
     _snapshot(again, cfg, st, relog)
-    assert [base for base, _ in segments(tmp_path)] == [24, 32]
+    assert [base for base, _ in segments(tmp_path)] == [0, 24, 32]
+    assert [p.name for p in tmp_path.glob("damaged-*")] == [f"damaged-snapshot-{24:016d}"]
+
+
+def test_a_damaged_snapshot_is_set_aside_so_the_good_older_one_is_kept(tmp_path: Path) -> None:
+    # S1 good, S2 damaged: the start falls back to S1 and the log. Counted among the 2 kept,
+    # S2 would push S1 (and the log since S1) out at the next snapshot, and a damaged S3 then
+    # would leave nothing to fall back to (found by fusion chaos).
+    cfg = _cfg(tmp_path)
+    table, log, status = _start(cfg)
+    for seq in range(6):
+        _ingest(table, KEYS, CHECK, "x/a", message(seq), log=log, status=status)
+        if seq in (1, 3):
+            _snapshot(table, cfg, status, log)  # S1 at 16, S2 at 32
+    log.close()
+
+    def damage(tail: int) -> None:
+        victim = sorted((tmp_path / f"snapshot-{tail:016d}").glob("*.npy"))[0]
+        victim.write_bytes(victim.read_bytes()[:20])
+
+    damage(32)
+    again, relog, st = _start(cfg)
+    assert st["restored_from"].endswith(f"snapshot-{16:016d}")
+    assert (tmp_path / f"damaged-snapshot-{32:016d}").is_dir()
+    _ingest(again, KEYS, CHECK, "x/a", message(6), log=relog, status=st)
+    _snapshot(again, cfg, st, relog)  # S3 at 56; kept: S3 and S1
+    relog.close()
+    damage(56)
+    third, _, st3 = _start(cfg)
+    assert st3["restored_from"].endswith(f"snapshot-{16:016d}")
+    assert third.storage.size == third.counters.inserted_transitions == 7 * 8
