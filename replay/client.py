@@ -85,17 +85,18 @@ class Inserter:
     message is in its log (replay/acks.py). Until then the message stays in a buffer of at most
     ``unacked_messages``. It is put again: at once when an ack arrives for a message put after it
     (the replay works through one sender's messages in order, so this one was lost on the way);
-    when the replay has acknowledged nothing for ``ack_timeout_s`` and this message waits that
-    long (then at twice that, four times... up to 16 times: a replay busy with a snapshot is not
-    flooded with repeats); and at once when a replay subscribes again after none did (a restart).
-    A resend of a message the replay
-    already holds is a duplicate to its sequence window: acknowledged as held, not stored twice.
+    when the replay has acknowledged nothing for ``ack_timeout_s`` and this message waited that
+    long (then after twice, four times... up to 16 times that: a replay busy with a snapshot is
+    not flooded with repeats); and at once when a replay subscribes again after none did (a
+    restart). A resend of a message the replay already holds is a duplicate to its sequence
+    window: acknowledged as held, not stored twice.
+
     A full buffer is a window, not a ring: the thread waits for acks (``waits_for_acks``), the
     queue fills and :meth:`insert` pushes back. zenoh's BLOCK alone does not bound what is in
     flight: its queues and the router's took 220 messages of 100 KB while the replay had stored
     74 (measured on loopback), so a buffer that gave up its oldest would lose most of a burst.
-    What can still be lost is counted here: a message the replay refuses
-    for good (``refused_*``), what is still unacknowledged or queued at :meth:`close`
+    What can still be lost is counted here: a message the replay refuses for good
+    (``refused_*``), what is still unacknowledged or queued at :meth:`close`
     (``abandoned_unacked_messages``), and at a kill what the last stats record showed as
     ``unacked_messages`` and ``queue_messages``.
     """
