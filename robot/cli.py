@@ -123,6 +123,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
     )
     app.add_typer(robot_app, name="robot")
     _register_table(robot_app)
+    _register_crosscheck(robot_app)
 
     @bench_app.command("robot")
     def bench_robot_cmd(
@@ -368,6 +369,26 @@ def _register_table(robot_app: typer.Typer) -> None:
             lockstep=lockstep, seed=seed, log_dir=log_dir,
         )  # fmt: skip
         typer.echo(table.read_text())
+
+
+def _register_crosscheck(robot_app: typer.Typer) -> None:
+    @robot_app.command("crosscheck")
+    def crosscheck_cmd(
+        weights: Annotated[Path, typer.Argument(help="A weights file (safetensors).")],
+        loss: Annotated[
+            float, typer.Option("--loss", min=0.0, max=1.0, help="Per-step corner loss.")
+        ] = 0.3,
+        seeds: Annotated[int, typer.Option("--seeds", min=1, help="Seeds of the loss.")] = 3,
+    ) -> None:
+        """The independent-loss cells of ``fusion robot table`` without the robot side: the
+        shipped starts through fusion eval's rollout with corners dropped per step."""
+        from robot.table import crosscheck
+
+        for seed, s in enumerate(crosscheck(weights, loss=loss, seeds=seeds)):
+            typer.echo(
+                f"{weights.stem}, loss {loss:.0%}, seed {seed}: success {s['success_rate']:.0%}"
+                f", within 10 cm {s['within_10cm']:.0%}, median return {s['median_return']:.2f}"
+            )
 
 
 def _print_record(record: dict[str, Any], path: Path) -> None:

@@ -107,3 +107,28 @@ def render_table(out_dir: Path, policies: list[str], conditions: list[str]) -> s
     }
     lines += ["", f"Starts per cell: {', '.join(str(x) for x in sorted(n))}."]
     return "\n".join(lines) + "\n"
+
+
+def crosscheck(weights: Path, *, loss: float, seeds: int) -> list[dict[str, float]]:
+    """The robot side's independent-loss cells, without it: ``fusion eval``'s batched rollout
+    (actors.evaluation.evaluate) with each corner's scan dropped per step with probability
+    ``loss`` (zeros, present False), one summary per seed. Another implementation of the same
+    fault, so it checks the pipeline, and its seeds show the spread of a cell."""
+    import numpy as np
+
+    from actors.evaluation import evaluate, load_configs
+    from models.policy import q_values
+    from models.weights import build, load
+
+    net = build(load(weights))
+    out = []
+    for seed in range(seeds):
+        rng = np.random.default_rng(seed)
+
+        def act(scans: np.ndarray, present: np.ndarray, rng: Any = rng) -> np.ndarray:
+            present = present.copy()
+            present[:, 1:] &= rng.random((len(scans), 2)) >= loss
+            return q_values(net, scans * present[:, :, None], present).argmax(axis=1)
+
+        out.append(evaluate(act, configs=load_configs()).summary())
+    return out
