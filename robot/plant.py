@@ -150,8 +150,6 @@ def run_plant(
             for s in require:
                 if not wait_matching(frame_pubs[SENSORS.index(s)], 10.0, stop):
                     raise PlantError(f"no subscriber on {keys.robot_frame(s)}")
-            if not wait_matching(episode_pub, 0.0, stop):
-                pass  # nobody needs to listen to episode reports
             runner = _lockstep_episode if config.lockstep else _realtime_episode
             tick = 0 if config.lockstep else math.floor(time.time() / config.tick_s) + 1
             for i, row in enumerate(configs):
@@ -164,6 +162,8 @@ def run_plant(
                 )  # fmt: skip
                 ep["episode"] = i
                 episodes.append(ep)
+                if ep["stalled"] and not alive.has("policy", "policy"):
+                    raise PlantError(f"episode {i} stalled and the policy node is gone")
                 episode_pub.put(json.dumps(ep))
                 log.info(
                     "episode %d: return %.2f, success %s, final distance %.3f m, %d steps",
