@@ -21,8 +21,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 UPDATES=${UPDATES:-}                          # minibatches per DQN run; empty: the preset's
-REFINE_UPDATES=${REFINE_UPDATES:-400000}      # refinement minibatches (paper: 1,000,000)
-REFINE_SAMPLES=${REFINE_SAMPLES:-300000}      # teacher experience pool (paper: 5,000,000)
+REFINE_UPDATES=${REFINE_UPDATES:-100000}      # refinement minibatches (paper: 1,000,000)
+REFINE_SAMPLES=${REFINE_SAMPLES:-300000}      # refinement experience pool (paper: 5,000,000)
+REFINE_DATA=${REFINE_DATA:-student}           # who fills it: student (DAgger) or teacher (paper)
 ACTORS=${ACTORS:-}                            # actor processes per run; empty: the preset's
 ENVS=${ENVS:-}                                # arenas per actor; empty: the preset's
 WALL=${WALL:-86400}                           # per-run wall limit, s (the budget should end it)
@@ -85,10 +86,10 @@ done
 if [[ -f "$RESULTS/acc-dp.safetensors" ]]; then
     log "acc-dp: exists, skipped"
 elif [[ -f "$RESULTS/late-acc.safetensors" ]]; then
-    log "acc-dp: refining $REFINE_UPDATES updates on $REFINE_SAMPLES teacher samples"
+    log "acc-dp: refining $REFINE_UPDATES updates on $REFINE_SAMPLES samples of the $REFINE_DATA"
     "$FUSION" refine --preset "$PRESET" --teacher "$RESULTS/late-acc.safetensors" \
         --out "$RESULTS/acc-dp.safetensors" --run repro-acc-dp --runs-dir "$RUNS" --resume \
-        --updates "$REFINE_UPDATES" --samples "$REFINE_SAMPLES" \
+        --updates "$REFINE_UPDATES" --samples "$REFINE_SAMPLES" --data "$REFINE_DATA" \
         ${ACTORS:+--actors "$ACTORS"} ${ENVS:+--envs "$ENVS"} --wall-limit "$WALL" --no-eval
 else
     log "acc-dp: no $RESULTS/late-acc.safetensors to refine from, skipped"
