@@ -3,9 +3,10 @@
 The command starts its own router (on a free loopback port given with --listen), a replay, a
 learner in mode refine and one actor acting greedily with the teacher's weights file, all as
 real processes; nothing is replaced. With ``--data student`` the actor acts instead with the
-student's own newest weights, the corner sensors hidden from it per episode. Afterwards the refined acc-dp weights must answer with the
-robot's lidar alone much closer to what the teacher answers with every sensor than the teacher
-itself (the student's starting point) does: DropPath taught the student the missing sensors.
+student's own newest weights, the corner sensors hidden from it per episode. Afterwards the
+refined acc-dp weights must answer with the robot's lidar alone much closer to what the teacher
+answers with every sensor than the teacher itself (the student's starting point) does: DropPath
+taught the student the missing sensors.
 """
 
 from __future__ import annotations
