@@ -27,6 +27,7 @@ PUBLIC = {
     "models",  # the package's lazy public names (networks, DropPath)
     "models.weights",  # weights files and messages
     "models.policy",  # a network as a policy
+    "models.export",  # a network as ONNX (the robot side's bench exports one)
     "actors.arena",  # the simulator, behind the robot side's plant (robot.plant)
     "actors.evaluation",  # the shipped start configurations and the summary of fusion eval
 }
