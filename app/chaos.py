@@ -59,7 +59,9 @@ FAULTS = (
 )
 
 # A small, quick run: two actors of 4 arenas, frequent snapshots and checkpoints, restarts
-# after 0.5 s, and enough patience for many crashes in a row (each fault is one).
+# after 0.5 s, and enough patience for many crashes in a row (each fault is one). (A smaller
+# samples_per_insert_tolerance, to slow the learner's start, deadlocked it with the actors'
+# pacing: keep the recipe's.)
 CONFIG = """
 [replay]
 capacity = {capacity}
@@ -420,7 +422,8 @@ def run_chaos(
     log: Callable[[str], None] = lambda _msg: None,
 ) -> ChaosReport:
     """Run ``fusion train`` with ``updates`` and do ``faults`` in order at random learner steps
-    between 5 % and 50 % of the budget (the rest leaves time to recover); raise
+    between 5 % and 35 % of the budget (the rest leaves time to recover: the learner ran at
+    25-150 updates/s here, with its first ~600 updates unthrottled by the limiter); raise
     :class:`ChaosError` when an invariant fails.
 
     ``in_process``: the supervisor (:func:`app.supervisor.run_local`, what ``fusion train``
@@ -445,7 +448,7 @@ def run_chaos(
     config = run_dir.parent / f"{run}.toml"
     config.parent.mkdir(parents=True, exist_ok=True)
     config.write_text(CONFIG.format(updates=updates, capacity=2 * expected))
-    steps_at = sorted(rng.uniform(0.05, 0.5) * updates for _ in faults)
+    steps_at = sorted(rng.uniform(0.05, 0.35) * updates for _ in faults)
     t0 = time.monotonic()
     train = _Train(run, config, run_dir, in_process=in_process)
     stats = _Stats(run_dir / "stats.jsonl")
@@ -458,7 +461,15 @@ def run_chaos(
             time.sleep(rng.uniform(0.0, 1.0))
             log(f"{name} at learner step ~{at:.0f}")
             t = time.monotonic()
-            detail = _do(r, name)
+            try:
+                detail = _do(r, name)
+            except ChaosError as exc:
+                if train.alive():
+                    raise
+                raise ChaosError(
+                    f"{exc}; the run ended meanwhile ({train.ended()}): a larger budget leaves "
+                    "time to recover"
+                ) from exc
             report.faults.append({"fault": name, "at_step": round(at), **detail})
             log(f"  {detail} ({time.monotonic() - t:.1f} s)")
         report.ended_by = train.wait(900)
@@ -491,12 +502,19 @@ class _Train:
                 preset="local",
             )
 
+            self._out = open(self._out_path, "w")  # noqa: SIM115 - closed in close()
+
+            def note(message: str) -> None:
+                self._out.write(f"{time.strftime('%H:%M:%S')} {message}\n")
+                self._out.flush()
+
             def target() -> None:
                 try:
                     self._result["reason"] = run_local(
-                        settings, run_dir=run_dir, stop=self._stop
+                        settings, run_dir=run_dir, stop=self._stop, log=note
                     ).reason
                 except Exception as exc:  # noqa: BLE001 - reported by wait()
+                    note(f"supervisor failed: {exc!r}")
                     self._result["error"] = exc
 
             self._thread = threading.Thread(target=target, name="chaos-supervisor", daemon=True)
@@ -505,7 +523,7 @@ class _Train:
         argv = [sys.executable, "-m", "app", "train", "--run", run, "--config", str(config),
                 "--runs-dir", str(run_dir.parent), "--no-eval"]  # fmt: skip
         env = {k: v for k, v in os.environ.items() if not k.startswith("FUSION_")}
-        self._out = open(self._out_path, "wb")  # noqa: SIM115 - closed in close()
+        self._out = open(self._out_path, "w")  # noqa: SIM115 - closed in close()
         self._proc = subprocess.Popen(argv, env=env, stdout=self._out, stderr=subprocess.STDOUT)
 
     def alive(self) -> bool:
@@ -546,6 +564,7 @@ class _Train:
         elif self._thread is not None:
             self._stop.set()
             self._thread.join(60)
+            self._out.close()
 
 
 def _reached(stats: _Stats, train: _Train, step: float) -> Callable[[], bool]:

@@ -20,8 +20,8 @@ pytestmark = pytest.mark.integration
 
 def test_the_short_fault_suite(tmp_path: Path) -> None:
     faults = ["corrupt_snapshot", "kill_actor", "restart_router", "full_disk"]
-    report = run_chaos(runs_dir=tmp_path, faults=faults, updates=800, seed=13, in_process=True)
-    assert report.ended_by == "budget" and report.learner_steps == 800
+    report = run_chaos(runs_dir=tmp_path, faults=faults, updates=1500, seed=13, in_process=True)
+    assert report.ended_by == "budget" and report.learner_steps == 1500
     assert [f["fault"] for f in report.faults] == faults
     replay = report.faults[0]
     assert replay["restored"] >= replay["acked_before"] > 0  # nothing acknowledged was lost
