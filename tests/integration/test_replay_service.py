@@ -146,11 +146,12 @@ def test_sampling_below_min_size_times_out_with_the_reason(router_endpoint: str)
         open_session(ZenohConfig(run=RUN, connect=(router_endpoint,))) as session,
     ):
         wait_for(lambda: try_info(session), 30, "the replay")
-        with (
-            Sampler(session, KEYS, batch_size=8, batches_per_fetch=1, timeout_s=3.0) as sampler,
-            pytest.raises(TimeoutError, match="not_ready: size 0 < min_size_to_sample 1000"),
-        ):
-            sampler.sample(timeout_s=3.0)
+        with Sampler(session, KEYS, batch_size=8, batches_per_fetch=1, timeout_s=3.0) as sampler:
+            # the replay holds a query up to sample_wait_s (1 s) before it answers not_ready; on
+            # a loaded machine a fixed 3 s wait once ended before any answer had come
+            wait_for(lambda: sampler.last_error, 30, "the replay's first answer")
+            with pytest.raises(TimeoutError, match="not_ready: size 0 < min_size_to_sample 1000"):
+                sampler.sample(timeout_s=1.0)
 
 
 def test_malformed_payloads_are_rejected_and_counted(router_endpoint: str) -> None:
