@@ -22,8 +22,6 @@ progress at the share of the moment, so an actor that joins late, or a run that 
 
 from __future__ import annotations
 
-import contextlib
-import threading
 from typing import Any
 
 __all__ = ["ActorCount", "ExperienceBudget", "share_of", "shared_batch"]
@@ -94,36 +92,16 @@ class ExperienceBudget:
 
 class ActorCount:
     """How many actors hold a liveliness token (``alive/actor/<id>``), this one included once its
-    own token is out; at least 1. A liveliness subscriber with history, so members that joined
-    before this one count."""
+    own token is out; at least 1. A liveliness subscriber with history
+    (:class:`fusion.stats.Members`), so members that joined before this one count."""
 
     def __init__(self, session: Any, keys: Any) -> None:
-        self._lock = threading.Lock()
-        self._ids: set[str] = set()
-        self._keys = keys
-        self._sub = session.liveliness().declare_subscriber(
-            keys.alive_all, self._on_alive, history=True
-        )
+        from fusion.stats import Members
 
-    def _on_alive(self, sample: Any) -> None:
-        import zenoh
-
-        try:
-            role, ident = self._keys.parse_role_id(str(sample.key_expr))
-        except ValueError:
-            return
-        if role != "actor":
-            return
-        with self._lock:
-            if sample.kind == zenoh.SampleKind.DELETE:
-                self._ids.discard(ident)
-            else:
-                self._ids.add(ident)
+        self._members = Members.subscribe(session, keys)
 
     def count(self) -> int:
-        with self._lock:
-            return max(1, len(self._ids))
+        return max(1, len(self._members.ids("actor")))
 
     def close(self) -> None:
-        with contextlib.suppress(Exception):  # the session may already be closed
-            self._sub.undeclare()
+        self._members.close()

@@ -14,6 +14,7 @@ from typing import Any
 
 from fusion.config import ZenohConfig
 from fusion.keys import Keys
+from fusion.stats import Members
 
 __all__ = ["ActorControl", "ControlError", "reached", "request_actors"]
 
@@ -26,18 +27,18 @@ class ActorControl:
 
     def __init__(self, initial: int, keys: Keys | None = None, *, max_actors: int) -> None:
         self._lock = threading.Lock()
-        self._keys = keys
         self.target = initial
         self.max_actors = max_actors
         self.running_ids: list[str] = []
-        self.alive_ids: set[str] = set()
+        # fed by the supervisor's liveliness subscriber (on_alive); without keys nobody joins
+        self._members = Members(keys) if keys is not None else None
 
     def describe(self) -> dict[str, Any]:
         with self._lock:
             return {
                 "target": self.target,
                 "running": len(self.running_ids),
-                "alive": len(self.alive_ids),
+                "alive": len(self.alive_ids()),
                 "ids": list(self.running_ids),
             }
 
@@ -71,23 +72,14 @@ class ActorControl:
             return
         query.reply(query.key_expr, json.dumps(body))
 
-    def on_alive(self, sample: Any) -> None:
-        """Liveliness of ``alive/actor/*``: who has joined the run."""
-        import zenoh
+    def alive_ids(self) -> list[str]:
+        """The actors that hold a liveliness token (joined the run)."""
+        return [] if self._members is None else self._members.ids("actor")
 
-        if self._keys is None:
-            return
-        try:
-            role, ident = self._keys.parse_role_id(str(sample.key_expr))
-        except ValueError:
-            return
-        if role != "actor":
-            return
-        with self._lock:
-            if sample.kind == zenoh.SampleKind.DELETE:
-                self.alive_ids.discard(ident)
-            else:
-                self.alive_ids.add(ident)
+    def on_alive(self, sample: Any) -> None:
+        """Liveliness of ``alive/**``: who has joined the run."""
+        if self._members is not None:
+            self._members.on_sample(sample)
 
 
 class ControlError(RuntimeError):

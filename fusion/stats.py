@@ -7,14 +7,18 @@ A stats record is a flat JSON object whose keys are namespaced by role
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import threading
 import time
 from typing import Any
 
 import zenoh
 
 from fusion.keys import Keys
+
+__all__ = ["Announcer", "Members", "resident_memory_bytes"]
 
 
 class Announcer:
@@ -43,6 +47,71 @@ class Announcer:
     def close(self) -> None:
         self._publisher.undeclare()
         self._token.undeclare()
+
+
+class Members:
+    """Who holds a liveliness token in one run: the (role, id) pairs of ``alive/**``, thread-safe.
+
+    :meth:`on_sample` takes a liveliness sample (a put: joined; a delete: left) and ignores keys
+    that are not a role and id of this run. :meth:`subscribe` declares the subscriber itself,
+    with history, so members that joined before count; a caller that declares its own passes
+    ``on_sample`` as the handler. ``changed`` is set at every change.
+    """
+
+    def __init__(self, keys: Keys) -> None:
+        self._keys = keys
+        self._lock = threading.Lock()
+        self._members: set[tuple[str, str]] = set()
+        self._sub: Any = None
+        self.changed = threading.Event()
+
+    @classmethod
+    def subscribe(cls, session: zenoh.Session, keys: Keys) -> Members:
+        members = cls(keys)
+        members._sub = session.liveliness().declare_subscriber(
+            keys.alive_all, members.on_sample, history=True
+        )
+        return members
+
+    def on_sample(self, sample: Any) -> None:
+        try:
+            member = self._keys.parse_role_id(str(sample.key_expr))
+        except ValueError:
+            return
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self._members.discard(member)
+            else:
+                self._members.add(member)
+        self.changed.set()
+
+    def has(self, role: str, ident: str) -> bool:
+        with self._lock:
+            return (role, ident) in self._members
+
+    def ids(self, role: str) -> list[str]:
+        """The ids of ``role`` that hold a token now, sorted."""
+        with self._lock:
+            return sorted(ident for r, ident in self._members if r == role)
+
+    def wait_for(
+        self, members: list[tuple[str, str]], timeout_s: float, stop: threading.Event
+    ) -> list[tuple[str, str]]:
+        """Wait until every one of ``members`` is alive; returns those still missing at the
+        timeout (or when ``stop`` is set)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            missing = [m for m in members if not self.has(*m)]
+            if not missing or stop.is_set() or time.monotonic() > deadline:
+                return missing
+            self.changed.clear()
+            self.changed.wait(min(0.1, max(0.0, deadline - time.monotonic())))
+
+    def close(self) -> None:
+        if self._sub is not None:
+            with contextlib.suppress(Exception):  # the session may already be closed
+                self._sub.undeclare()
+            self._sub = None
 
 
 def resident_memory_bytes() -> int:

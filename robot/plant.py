@@ -38,7 +38,7 @@ from fusion.config import ArenaConfig, ZenohConfig
 from fusion.keys import Keys
 from fusion.lifecycle import stop_on_signals
 from fusion.spec import SENSORS
-from robot.bus import Alive, declare_publisher, wait_matching
+from robot.bus import declare_publisher, wait_matching
 from robot.config import RobotConfig
 from robot.scan import ActionMessage, Scan, ScanError, decode_action, encode_scan
 
@@ -110,7 +110,7 @@ def run_plant(
     from actors.evaluation import EvalResult, configs_digest
     from fusion.fileio import atomic_write_text
     from fusion.session import open_session
-    from fusion.stats import Announcer
+    from fusion.stats import Announcer, Members
 
     stop = stop or threading.Event()
     stop_on_signals(stop)
@@ -134,7 +134,7 @@ def run_plant(
         ]
         episode_pub = session.declare_publisher(keys.robot_episode)
         sub = session.declare_subscriber(keys.robot_action, actions.on_action)
-        alive = Alive(session, keys)
+        alive = Members.subscribe(session, keys)
         announcer = Announcer(session, keys, role="plant", ident="plant")
         epoch = int.from_bytes(np.random.default_rng().bytes(8), "little")
 

@@ -27,7 +27,7 @@ import logging
 import math
 import threading
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -35,11 +35,14 @@ from fusion.config import ZenohConfig
 from fusion.keys import Keys
 from fusion.lifecycle import stop_on_signals
 from fusion.spec import SENSORS
-from robot.bus import Alive, declare_publisher
+from robot.bus import declare_publisher
 from robot.config import RobotConfig
 from robot.fuse import Fused, SensorTable
 from robot.inference import Policy, load_policy
 from robot.scan import NO_SEQ, ActionMessage, ScanError, decode_clock, decode_scan, encode_action
+
+if TYPE_CHECKING:
+    from fusion.stats import Members
 
 __all__ = ["run_policy_node"]
 
@@ -165,7 +168,7 @@ def run_policy_node(
 ) -> dict[str, Any]:
     """Decide every tick until stopped; returns the last stats record."""
     from fusion.session import open_session
-    from fusion.stats import Announcer
+    from fusion.stats import Announcer, Members
 
     policy = load_policy(weights)  # ValueError names the file: before any session opens
     stop = stop or threading.Event()
@@ -180,7 +183,7 @@ def run_policy_node(
         alive = None
         if config.lockstep:
             subs.append(session.declare_subscriber(keys.robot_clock_all, inbox.on_clock))
-            alive = Alive(session, keys)
+            alive = Members.subscribe(session, keys)
         announcer = Announcer(session, keys, role="policy", ident=ident)
 
         def decide(tick: int, fused: Fused) -> None:
@@ -251,7 +254,7 @@ def _realtime_loop(
 
 
 def _lockstep_loop(
-    config: RobotConfig, inbox: _Inbox, alive: Alive, stats: _Stats, decide: Any,
+    config: RobotConfig, inbox: _Inbox, alive: Members, stats: _Stats, decide: Any,
     stop: threading.Event, announcer: Any, policy: Policy,
 ) -> None:  # fmt: skip
     decided = -1
