@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -57,6 +58,22 @@ def stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 10.0) -> None
 def fusion_cmd(*args: str) -> list[str]:
     """The `fusion` CLI of this checkout, run by this interpreter."""
     return [sys.executable, "-m", "app", *args]
+
+
+@contextmanager
+def replay_process(endpoint: str, *extra: str, run: str) -> Iterator[subprocess.Popen[bytes]]:
+    """A real `fusion replay` of ``run`` on the router at ``endpoint`` with the options ``extra``;
+    stopped (SIGTERM, then SIGKILL) on leaving, whatever happened."""
+    proc = subprocess.Popen(
+        fusion_cmd("replay", "--run", run, "--connect", endpoint, *extra),
+        env=child_env(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.STDOUT,
+    )
+    try:
+        yield proc
+    finally:
+        stop_process(proc, 20.0)
 
 
 def child_env() -> dict[str, str]:

@@ -9,20 +9,20 @@ counts every message so lost.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 import zenoh
-from conftest import child_env, fusion_cmd, stop_process, wait_for
+from conftest import child_env, wait_for
+from conftest import replay_process as _replay_process
 
 from fusion.config import ReplayConfig, ZenohConfig
 from fusion.keys import Keys
@@ -95,18 +95,7 @@ def read_stats(path: Path) -> dict[str, int] | None:
         return None
 
 
-@contextmanager
-def replay_process(endpoint: str, *extra: str) -> Iterator[subprocess.Popen[bytes]]:
-    proc = subprocess.Popen(
-        fusion_cmd("replay", "--run", RUN, "--connect", endpoint, *extra),
-        env=child_env(),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.STDOUT,
-    )
-    try:
-        yield proc
-    finally:
-        stop_process(proc, 20.0)
+replay_process = functools.partial(_replay_process, run=RUN)
 
 
 def test_kill9_of_the_replay_loses_no_acknowledged_transition(

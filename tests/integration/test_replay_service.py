@@ -6,20 +6,20 @@ traffic flows; kill -9 of the replay and a restart that restores the last snapsh
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 import zenoh
-from conftest import child_env, fusion_cmd, stop_process, wait_for
+from conftest import child_env, fusion_cmd, wait_for
+from conftest import replay_process as _replay_process
 
 from fusion.config import ReplayConfig, ZenohConfig
 from fusion.keys import Keys
@@ -79,18 +79,7 @@ def try_info(session: zenoh.Session) -> dict[str, Any] | None:
         return None
 
 
-@contextmanager
-def replay_process(endpoint: str, *extra: str) -> Iterator[subprocess.Popen[bytes]]:
-    proc = subprocess.Popen(
-        fusion_cmd("replay", "--run", RUN, "--connect", endpoint, *extra),
-        env=child_env(),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-    )
-    try:
-        yield proc
-    finally:
-        stop_process(proc, 20.0)
+replay_process = functools.partial(_replay_process, run=RUN)
 
 
 def publisher(endpoint: str, actor: str, messages: int, base: int) -> subprocess.Popen[bytes]:
