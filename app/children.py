@@ -14,7 +14,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -26,6 +25,7 @@ from typing import IO, Any
 
 from fusion.config import Settings
 from fusion.fileio import atomic_write_text
+from fusion.net import listening
 from fusion.spec import BEST_POLICY_FILE
 
 __all__ = [
@@ -34,9 +34,7 @@ __all__ = [
     "ClusterError",
     "RoleCommands",
     "child_env",
-    "free_port",
     "plan_scaling",
-    "port_busy",
     "settings_to_toml",
     "stop_children",
     "wait_port",
@@ -99,27 +97,11 @@ def plan_scaling(running: Iterable[int], target: int) -> tuple[list[int], list[i
     return start, []
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def port_busy(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return True
-    return False
-
-
 def wait_port(port: int, timeout_s: float, *, alive: Callable[[], bool] = lambda: True) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
+        if listening(port):
+            return
         if not alive():
             raise ClusterError(f"the router exited before listening on 127.0.0.1:{port}")
         time.sleep(0.05)

@@ -30,9 +30,7 @@ from app.children import (
     ClusterError,
     RoleCommands,
     child_env,
-    free_port,
     plan_scaling,
-    port_busy,
     stop_children,
     wait_port,
     write_settings,
@@ -40,6 +38,7 @@ from app.children import (
 from app.control import ActorControl
 from fusion.config import Settings
 from fusion.keys import Keys
+from fusion.net import free_port, port_busy
 from fusion.spec import BEST_POLICY_FILE, POLICY_FILE
 
 __all__ = [

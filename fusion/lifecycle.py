@@ -1,11 +1,13 @@
-"""Process lifecycle: the one way a role's process turns SIGTERM / SIGINT into a clean stop."""
+"""Process lifecycle: the one way a role's process turns SIGTERM / SIGINT into a clean stop, and
+the one way a parent stops a child process (SIGTERM, then SIGKILL)."""
 
 from __future__ import annotations
 
 import signal
+import subprocess
 import threading
 
-__all__ = ["stop_on_signals"]
+__all__ = ["stop_on_signals", "stop_process"]
 
 
 def stop_on_signals(stop: threading.Event) -> None:
@@ -17,3 +19,15 @@ def stop_on_signals(stop: threading.Event) -> None:
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
+
+
+def stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 10.0) -> None:
+    """SIGTERM, then SIGKILL after ``timeout_s``; always reaps the process."""
+    if proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()

@@ -9,15 +9,16 @@ after 10 s) and returns the plant's exit status. Each child's output goes to
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from fusion.lifecycle import stop_process
+from fusion.net import free_port, listening
 from fusion.spec import SENSORS
 
-__all__ = ["fusion_cmd", "free_port", "run_robot"]
+__all__ = ["fusion_cmd", "run_robot"]
 
 
 def fusion_cmd(*args: str) -> list[str]:
@@ -25,31 +26,13 @@ def fusion_cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "app", *args]
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _wait_port(port: int, timeout_s: float) -> bool:
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return True
+    while not listening(port):
+        if time.monotonic() > deadline:
+            return False
         time.sleep(0.05)
-    return False
-
-
-def _stop(proc: subprocess.Popen[bytes], timeout_s: float = 10.0) -> None:
-    if proc.poll() is not None:
-        return
-    proc.terminate()
-    try:
-        proc.wait(timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+    return True
 
 
 def run_robot(
@@ -112,6 +95,6 @@ def run_robot(
             if proc.poll() is None:
                 proc.terminate()
         for _, proc in reversed(procs):
-            _stop(proc)
+            stop_process(proc)
         for f in files:
             f.close()
