@@ -212,17 +212,25 @@ def test_without_acks_the_inserter_resends_waits_and_counts_what_it_abandons(
             )
             assert s["waits_for_acks"] == 1 and s["queue_messages"] == 5
             assert not ins.flush(0.2)  # unacknowledged: not flushed
-            assert set(seen) == set(range(4)) and len(seen) > 4  # 0..3 went out again
+            # 0..3 went out again (the subscriber may see a put after the Inserter counts it)
+            wait_for(lambda: len(seen) > 4, 10, "resends reach the subscriber")
+            assert set(seen) == set(range(4))
             # A replay's ack of two of them frees two places; one for another epoch is ignored.
             pub = session.declare_publisher(KEYS.replay_ack("mute"))
             acks = Acks(np.array([0, 1], np.uint64), np.array([ACK_LOGGED] * 2, np.uint8))
             pub.put(encode_ack(acks, sender="replay", seq=0, epoch=ins.epoch ^ 1))
             pub.put(encode_ack(acks, sender="replay", seq=1, epoch=ins.epoch))
             pub.put(b"not an ack")
-            wait_for(lambda: ins.stats()["published_messages"] == 6, 10, "two more puts")
-            s = ins.stats()
+            s = wait_for(
+                lambda: (st := ins.stats())["published_messages"] == 6
+                and st["stray_acks"] + st["bad_acks"] == 2
+                and st,
+                10,
+                "two more puts and both strays counted",
+            )
             assert (s["stray_acks"], s["bad_acks"], s["acked_messages"]) == (1, 1, 2)
             assert (s["acked_transitions"], s["unacked_messages"]) == (16, 4)
+            wait_for(lambda: {4, 5} <= set(seen), 10, "the two new puts reach the subscriber")
             assert set(seen) == set(range(6))
             pub.undeclare()
         finally:
