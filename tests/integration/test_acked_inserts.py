@@ -222,9 +222,11 @@ def test_without_acks_the_inserter_resends_waits_and_counts_what_it_abandons(
             pub.put(encode_ack(acks, sender="replay", seq=1, epoch=ins.epoch))
             pub.put(b"not an ack")
             s = wait_for(
-                lambda: (st := ins.stats())["published_messages"] == 6
-                and st["stray_acks"] + st["bad_acks"] == 2
-                and st,
+                lambda: (
+                    (st := ins.stats())["published_messages"] == 6
+                    and st["stray_acks"] + st["bad_acks"] == 2
+                    and st
+                ),
                 10,
                 "two more puts and both strays counted",
             )
