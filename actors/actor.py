@@ -325,8 +325,7 @@ def run_actor(
         env = VectorArena(cfg.num_envs, config=settings.arena, seed=seed)
         book = EpisodeBook(cfg.num_envs, actor_index=actor_index)
         returns = NStepReturns(cfg.num_envs, n=cfg.n_step, gamma=settings.learner.gamma)
-        guide = Guide(cfg.num_envs, episode_p=cfg.guided_episode_p, epsilon=cfg.guided_epsilon,
-                      until_updates=cfg.guided_until_updates, rng=rng)  # fmt: skip
+        guide = Guide.from_config(cfg.num_envs, cfg, rng)
         hiding = SensorHiding(cfg.num_envs, p=cfg.hide_remote_p, rng=rng)
         stats = ActorStats()
         policy = _Policy(NUM_ACTIONS)

@@ -12,10 +12,15 @@ This exists only in simulation, where the poses are known.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from actors.scripted import ScriptedDriver
 from fusion.spec import NUM_ACTIONS
+
+if TYPE_CHECKING:
+    from fusion.config import ActorConfig
 
 __all__ = ["Guide"]
 
@@ -42,6 +47,17 @@ class Guide:
         self.guided = np.zeros(num_envs, dtype=bool)
         self.episodes = 0
         self.guided_episodes = 0
+
+    @classmethod
+    def from_config(cls, num_envs: int, cfg: ActorConfig, rng: np.random.Generator) -> Guide:
+        """The guide an actor's settings ask for (``actor.guided_*``)."""
+        return cls(
+            num_envs,
+            episode_p=cfg.guided_episode_p,
+            epsilon=cfg.guided_epsilon,
+            until_updates=cfg.guided_until_updates,
+            rng=rng,
+        )
 
     @property
     def enabled(self) -> bool:

@@ -86,8 +86,7 @@ def probe(
     obs, _ = env.reset(seed=seed)
     book = EpisodeBook(k, actor_index=0, block=0)
     returns = NStepReturns(k, n=ac.n_step, gamma=lc.gamma)
-    guide = Guide(k, episode_p=ac.guided_episode_p, epsilon=ac.guided_epsilon,
-                  until_updates=ac.guided_until_updates, rng=rng)  # fmt: skip
+    guide = Guide.from_config(k, ac, rng)
     guide.new_episodes(np.arange(k), *env.poses(), learner_step=0)
     schedule = schedule_from_config(ac, actor_index=0)
     online = make_q_network(lc.architecture, seed=lc.seed + seed)
