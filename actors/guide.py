@@ -7,6 +7,14 @@ the replay holds few of the transitions that carry the task's value. With
 ``actor.guided_epsilon`` random actions mixed in; every other episode acts as before. The
 transitions are stored like any other: DQN learns off-policy from them, and the networks only
 ever see the lidars. Guidance stops after ``actor.guided_until_updates`` learner steps.
+
+A hand-over (``actor.guided_handover_steps`` = H > 0): a guided episode lets the policy act for
+a number of steps drawn uniformly from 0..H, then the controller takes over from wherever the
+robot is. The controller then shows the way out of the states the policy itself reaches (pressed
+against a wall, hovering beside the can), not only from the start configurations ("roll in with
+the learner, roll out with the expert", as in AggreVaTe, Ross and Bagnell 2014). H = 0 is
+guidance from the first step.
+
 This exists only in simulation, where the poses are known.
 """
 
@@ -36,15 +44,24 @@ class Guide:
         epsilon: float,
         until_updates: int | None,
         rng: np.random.Generator,
+        handover_steps: int = 0,
     ) -> None:
         if not 0.0 <= episode_p <= 1.0:
             raise ValueError(f"guided_episode_p: need a probability, got {episode_p}")
+        if handover_steps < 0:
+            raise ValueError(f"guided_handover_steps: need >= 0, got {handover_steps}")
         self.episode_p = episode_p
         self.epsilon = epsilon
         self.until_updates = until_updates
+        self.handover_steps = handover_steps
         self.rng = rng
         self.driver = ScriptedDriver(num_envs)
         self.guided = np.zeros(num_envs, dtype=bool)
+        # the controller drives arena i now (a guided episode before its hand-over: not yet)
+        self.driving = np.zeros(num_envs, dtype=bool)
+        self.take_over_at = np.zeros(num_envs, dtype=np.int64)
+        self.steps = np.zeros(num_envs, dtype=np.int64)
+        self.can: list[np.ndarray | None] = [None] * num_envs  # each guided episode's can
         self.episodes = 0
         self.guided_episodes = 0
 
@@ -56,6 +73,7 @@ class Guide:
             episode_p=cfg.guided_episode_p,
             epsilon=cfg.guided_epsilon,
             until_updates=cfg.guided_until_updates,
+            handover_steps=cfg.guided_handover_steps,
             rng=rng,
         )
 
@@ -72,17 +90,33 @@ class Guide:
         """Arenas ``rows`` start episodes from these poses: draw which of them are guided."""
         for i in np.asarray(rows, dtype=np.int64):
             self.episodes += 1
+            self.steps[i] = 0
+            self.driving[i] = False
             self.guided[i] = self.active(learner_step) and self.rng.random() < self.episode_p
             if self.guided[i]:
                 self.guided_episodes += 1
-                self.driver.start(int(i), robot[i], can[i])
+                self.can[i] = np.asarray(can[i], dtype=float)
+                self.take_over_at[i] = (
+                    self.rng.integers(0, self.handover_steps + 1) if self.handover_steps else 0
+                )
+                if self.take_over_at[i] == 0:
+                    self._take_over(int(i), robot[i])
+
+    def _take_over(self, i: int, robot: np.ndarray) -> None:
+        can = self.can[i]
+        assert can is not None  # set by new_episodes for every guided episode
+        self.driver.start(i, robot, can)
+        self.driving[i] = True
 
     def override(self, actions: np.ndarray, robot: np.ndarray) -> np.ndarray:
-        """The actions with the guided arenas' replaced by the controller's (or a random one)."""
+        """The actions with the driven arenas' replaced by the controller's (or a random one)."""
         if not self.guided.any():
             return actions
+        for i in np.flatnonzero(self.guided & ~self.driving):
+            if self.steps[i] >= self.take_over_at[i]:  # the hand-over: from where it is now
+                self._take_over(int(i), robot[i])
         out = np.array(actions, dtype=np.int64, copy=True)
-        for i in np.flatnonzero(self.guided):
+        for i in np.flatnonzero(self.guided & self.driving):
             if self.rng.random() < self.epsilon:
                 out[i] = self.rng.integers(0, NUM_ACTIONS)
             else:
@@ -90,8 +124,9 @@ class Guide:
         return out
 
     def observe(self, actions: np.ndarray, collision: np.ndarray) -> None:
-        """What the guided arenas did this step (keeps each controller's turn count)."""
-        for i in np.flatnonzero(self.guided):
+        """What the arenas did this step (keeps each controller's turn count)."""
+        self.steps += 1
+        for i in np.flatnonzero(self.guided & self.driving):
             self.driver.done(int(i), int(actions[i]), bool(collision[i]))
 
     def share(self) -> float:

@@ -130,6 +130,14 @@ class ActorConfig(RoleConfig):
     guided_until_updates: int | None = Field(
         None, ge=0, description="No new guided episode after this learner step (None: never)."
     )
+    guided_handover_steps: int = Field(
+        0,
+        ge=0,
+        le=1000,
+        description="A guided episode lets the policy act for a uniform 0..N steps before the "
+        "controller takes over from where the robot is (actors/guide.py); 0: guided from the "
+        "first step.",
+    )
     n_step: int = Field(
         1,
         ge=1,

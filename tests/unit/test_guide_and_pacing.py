@@ -120,3 +120,38 @@ def test_guidance_stops_after_its_last_update_and_counts_its_share() -> None:
     assert not guide.guided.any() and guide.share() == pytest.approx(0.5)
     with pytest.raises(ValueError, match="probability"):
         Guide(2, episode_p=1.5, epsilon=0.1, until_updates=None, rng=np.random.default_rng(0))
+
+
+def test_a_hand_over_lets_the_policy_act_first_then_the_controller_fetches_the_can() -> None:
+    k = 16
+    guide = Guide(
+        k, episode_p=1.0, epsilon=0.0, until_updates=None, rng=np.random.default_rng(5),
+        handover_steps=30,
+    )  # fmt: skip
+    env = VectorArena(k, seed=5)
+    env.reset(seed=5)
+    guide.new_episodes(np.arange(k), *env.poses(), learner_step=0)
+    at = guide.take_over_at.copy()
+    assert ((at >= 0) & (at <= 30)).all() and len(set(at.tolist())) > 4  # drawn per episode
+    done = np.zeros(k, bool)
+    success = np.zeros(k, bool)
+    for t in range(world.MAX_EPISODE_STEPS):
+        policy_actions = np.full(k, world.BACKWARD)
+        actions = guide.override(policy_actions, env.poses()[0])
+        # before its hand-over an arena does what the policy says; from it on, the controller
+        policy_rows = (t < at) & ~done
+        assert (actions[policy_rows] == world.BACKWARD).all()
+        assert guide.driving[(t >= at) & ~done].all() and not guide.driving[policy_rows].any()
+        _, _, term, trunc, info = env.step(actions)
+        guide.observe(actions, info["collision"])
+        success |= np.asarray(info["success"]) & ~done
+        ended = np.asarray(term) | np.asarray(trunc)
+        done |= ended
+        guide.guided[ended] = False
+        if done.all():
+            break
+    # backed up for up to 30 steps (into a wall, often), the controller still fetches the can
+    assert success.mean() >= 0.9  # 1.0 for seeds 5, 6, 7 with 64 arenas
+    with pytest.raises(ValueError, match="handover"):
+        Guide(2, episode_p=1.0, epsilon=0.1, until_updates=None, rng=np.random.default_rng(0),
+              handover_steps=-1)  # fmt: skip
