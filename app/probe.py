@@ -145,11 +145,12 @@ def probe(
         while credit >= k:
             act_and_store(step)
             credit -= k
-        if lc.lr_final is not None:
+        if rules.scheduled(lc.lr_final, lc.lr_warmup_updates):
             # the schedule of the configured run (learner.total_updates), even when the probe
             # stops earlier: a short probe is the start of that run
             rules.set_learning_rate(optimizer, rules.learning_rate(
-                step - 1, lr=lc.lr, lr_final=lc.lr_final, total_updates=lc.total_updates
+                step - 1, lr=lc.lr, lr_final=lc.lr_final, total_updates=lc.total_updates,
+                warmup_updates=lc.lr_warmup_updates,
             ))  # fmt: skip
         if per is None:
             sampled = storage.gather(sampler.offsets(storage.size, lc.batch_size))

@@ -323,10 +323,10 @@ def run_learner(
                     # gamma^k of n-step transitions (actor.n_step); Eq. 2's gamma for k = 1
                     batch = rules.Batch.from_transitions(sampled, device, gamma=cfg.gamma)
                     # 2. One update: Eq. 2 (double DQN) or Eq. 3 (refinement).
-                    if cfg.lr_final is not None:  # the annealed learning rate of this update
+                    if rules.scheduled(cfg.lr_final, cfg.lr_warmup_updates):  # annealed, warm-up
                         rules.set_learning_rate(optimizer, rules.learning_rate(
                             learner_step, lr=cfg.lr, lr_final=cfg.lr_final,
-                            total_updates=cfg.total_updates,
+                            total_updates=cfg.total_updates, warmup_updates=cfg.lr_warmup_updates,
                         ))  # fmt: skip
                     td_abs = None
                     if teacher is None:

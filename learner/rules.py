@@ -405,12 +405,30 @@ def _grad_norm(optimizer: torch.optim.Optimizer) -> torch.Tensor:
     return torch.linalg.vector_norm(norms)
 
 
-def learning_rate(step: int, *, lr: float, lr_final: float | None, total_updates: int) -> float:
-    """The learning rate at update ``step``: ``lr``, or linear from ``lr`` to ``lr_final``."""
+def learning_rate(
+    step: int, *, lr: float, lr_final: float | None, total_updates: int, warmup_updates: int = 0
+) -> float:
+    """The learning rate at update ``step`` (0-based): ``lr``, or linear from ``lr`` to
+    ``lr_final``; over the first ``warmup_updates`` it rises linearly from lr / W to that.
+
+    Why a warm-up: RMSProp's mean square starts at 0, so its first steps are up to
+    1 / sqrt(1 - alpha) = 10 times lr in every parameter (alpha 0.99) until the mean square has
+    filled, about 100 updates. From random weights that is harmless; from a converged teacher
+    (Eq. 3's student starts at theta*) it throws the weights off what they knew.
+    """
     if lr_final is None:
-        return lr
-    frac = min(1.0, max(0.0, step / max(1, total_updates)))
-    return lr + (lr_final - lr) * frac
+        base = lr
+    else:
+        frac = min(1.0, max(0.0, step / max(1, total_updates)))
+        base = lr + (lr_final - lr) * frac
+    if warmup_updates > 0 and step < warmup_updates:
+        return base * (max(0, step) + 1) / warmup_updates
+    return base
+
+
+def scheduled(lr_final: float | None, warmup_updates: int) -> bool:
+    """Whether the learning rate changes during the run (else it stays at ``learner.lr``)."""
+    return lr_final is not None or warmup_updates > 0
 
 
 def set_learning_rate(optimizer: torch.optim.Optimizer, lr: float) -> None:

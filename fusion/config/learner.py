@@ -27,6 +27,13 @@ class LearnerConfig(RoleConfig):
         description="Anneal the learning rate linearly from lr to this over total_updates "
         "(None: a constant lr, as the paper).",
     )
+    lr_warmup_updates: int = Field(
+        0,
+        ge=0,
+        description="Raise the learning rate linearly from lr / N over the first N updates "
+        "(RMSProp's first steps are up to 10x lr while its mean square fills; learner/rules.py). "
+        "0: none, as the paper.",
+    )
     gamma: float = Field(0.99, ge=0, le=1, description="Discount factor.")
     huber_delta: float = Field(1.0, gt=0, description="Pseudo-Huber delta.")
     advantage_alpha: float = Field(

@@ -448,6 +448,15 @@ def test_the_learning_rate_anneals_linearly_to_its_final_value() -> None:
     assert learning_rate(0, lr=3e-4, lr_final=1e-4, total_updates=1000) == pytest.approx(3e-4)
     assert learning_rate(500, lr=3e-4, lr_final=1e-4, total_updates=1000) == pytest.approx(2e-4)
     assert learning_rate(2000, lr=3e-4, lr_final=1e-4, total_updates=1000) == pytest.approx(1e-4)
+    # a warm-up of 100 updates: lr / 100 at the first, lr at the 100th and after, annealed
+    warm = {"lr": 3e-4, "lr_final": 1e-4, "total_updates": 1000, "warmup_updates": 100}
+    assert learning_rate(0, **warm) == pytest.approx(3e-6)
+    assert learning_rate(49, **warm) == pytest.approx(0.5 * (3e-4 - 2e-4 * 49 / 1000))
+    assert learning_rate(99, **warm) == pytest.approx(3e-4 - 2e-4 * 99 / 1000)
+    assert learning_rate(500, **warm) == pytest.approx(2e-4)
+    assert learning_rate(10, lr=1e-4, lr_final=None, total_updates=1000, warmup_updates=20) == (
+        pytest.approx(1e-4 * 11 / 20)
+    )
     net = torch.nn.Linear(2, 2)
     opt = torch.optim.RMSprop(net.parameters(), lr=1.0)
     set_learning_rate(opt, 0.25)
