@@ -90,9 +90,7 @@ def secure_router(
         raise _fail(str(exc)) from exc
     with tempfile.TemporaryDirectory(prefix="fusion-router-") as tmp:
         dictionary = write_dict(Path(tmp) / "usrpwd.txt", passwords)
-        overlay = router_overlay(
-            dictionary_file=str(dictionary), tls=tls, mtls=mtls, actors=actors
-        )
+        overlay = router_overlay(dictionary_file=str(dictionary), tls=tls, mtls=mtls, actors=actors)
         try:
             run_router(
                 settings.zenoh, ready_file=str(ready_file) if ready_file else None, overlay=overlay
