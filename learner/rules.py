@@ -412,9 +412,10 @@ def learning_rate(
     ``lr_final``; over the first ``warmup_updates`` it rises linearly from lr / W to that.
 
     Why a warm-up: RMSProp's mean square starts at 0, so its first steps are up to
-    1 / sqrt(1 - alpha) = 10 times lr in every parameter (alpha 0.99) until the mean square has
-    filled, about 100 updates. From random weights that is harmless; from a converged teacher
-    (Eq. 3's student starts at theta*) it throws the weights off what they knew.
+    1 / sqrt(1 - alpha) = 3.2 times lr in every parameter (alpha 0.9) until the mean square has
+    filled (some tens of updates), and each step is about lr whatever the gradient's size. From
+    random weights that is harmless; from a converged teacher (Eq. 3's student starts at
+    theta*) it may throw the weights off what they knew.
     """
     if lr_final is None:
         base = lr

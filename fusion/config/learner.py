@@ -31,7 +31,7 @@ class LearnerConfig(RoleConfig):
         0,
         ge=0,
         description="Raise the learning rate linearly from lr / N over the first N updates "
-        "(RMSProp's first steps are up to 10x lr while its mean square fills; learner/rules.py). "
+        "(RMSProp's first steps are up to 3x lr while its mean square fills; learner/rules.py). "
         "0: none, as the paper.",
     )
     gamma: float = Field(0.99, ge=0, le=1, description="Discount factor.")
