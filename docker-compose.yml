@@ -190,8 +190,9 @@ services:
   # sensor nodes and the policy node, each its own container as each would be its own host
   # (the plant is the base driver, the corner nodes the Raspberry Pis, the policy the Jetson),
   # on a router of their own: the robot's network, plain TCP (deploy/zenoh/router.json5; the
-  # training cluster's secured router grants no robot keys). Link models per corner with
-  # FUSION_ROBOT_CORNER1_LOSS / FUSION_ROBOT_CORNER2_LOSS (default 0); the policy is
+  # robot users of the secured router live in `fusion deploy router --robot`, which compose's
+  # zenohd router does not run: docs/robot.md, "Under the secured router"). Link models per
+  # corner with FUSION_ROBOT_CORNER1_LOSS / FUSION_ROBOT_CORNER2_LOSS (default 0); the policy is
   # results/${FUSION_ROBOT_WEIGHTS:-acc-dp.safetensors}; the plant's record goes to the
   # robot-runs volume.
   robot-router:

@@ -71,6 +71,15 @@ def secure_router(
             "allowed its own experience/<id> only; 0: all actors share the actor user.",
         ),
     ] = 0,
+    robot: Annotated[
+        bool,
+        typer.Option(
+            "--robot",
+            help="Also the robot side's users: policy, plant and sensor-<s> per sensor node "
+            "(FUSIONRL_POLICY_PASSWORD, FUSIONRL_PLANT_PASSWORD, FUSIONRL_SENSOR_<S>_PASSWORD), "
+            "each allowed its own robot keys only.",
+        ),
+    ] = False,
 ) -> None:
     """The secured router in Python: a password per role, TLS, access control per role.
 
@@ -82,7 +91,7 @@ def secure_router(
 
     settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, None, listen)})
     try:
-        passwords = passwords_from_env(actors=actors)
+        passwords = passwords_from_env(actors=actors, robot=robot)
         tls = TlsFiles.from_dir(certs_dir) if certs_dir else None
         if tls is None and any(ep.startswith("tls/") for ep in settings.zenoh.listen):
             raise SecurityError("a tls/ endpoint needs --certs DIR (make one with fusion certs)")
@@ -90,7 +99,9 @@ def secure_router(
         raise _fail(str(exc)) from exc
     with tempfile.TemporaryDirectory(prefix="fusion-router-") as tmp:
         dictionary = write_dict(Path(tmp) / "usrpwd.txt", passwords)
-        overlay = router_overlay(dictionary_file=str(dictionary), tls=tls, mtls=mtls, actors=actors)
+        overlay = router_overlay(
+            dictionary_file=str(dictionary), tls=tls, mtls=mtls, actors=actors, robot=robot
+        )
         try:
             run_router(
                 settings.zenoh, ready_file=str(ready_file) if ready_file else None, overlay=overlay
@@ -111,6 +122,14 @@ def write_secrets(
             "(for `fusion deploy router --actors N`) instead of the shared actor one.",
         ),
     ] = 0,
+    robot: Annotated[
+        bool,
+        typer.Option(
+            "--robot",
+            help="Also the robot side's passwords (for `fusion deploy router --robot`): "
+            "policy, plant, sensor-robot, sensor-corner1, sensor-corner2.",
+        ),
+    ] = False,
 ) -> None:
     """Write a random password per role (FUSIONRL_<ROLE>_PASSWORD) to an env file, mode 0600.
 
@@ -121,7 +140,7 @@ def write_secrets(
     if env_file.exists() and not force:
         raise _fail(f"{env_file} exists; pass --force to replace it")
     try:
-        users = users_for(actors=actors)
+        users = users_for(actors=actors, robot=robot)
     except SecurityError as exc:
         raise _fail(f"--actors: {exc}") from exc
     lines = [f"{password_env(user)}={secrets.token_urlsafe(24)}\n" for user in users]
@@ -137,12 +156,15 @@ def check_env(
     actors: Annotated[
         int, typer.Option("--actors", help="Check per-actor passwords for N actors instead.")
     ] = 0,
+    robot: Annotated[
+        bool, typer.Option("--robot", help="Also check the robot side's passwords.")
+    ] = False,
 ) -> None:
     """Exit 2 naming each missing FUSIONRL_<ROLE>_PASSWORD; 0 when all are set."""
     from app.security import SecurityError, passwords_from_env
 
     try:
-        passwords_from_env(actors=actors)
+        passwords_from_env(actors=actors, robot=robot)
     except SecurityError as exc:
         raise _fail(str(exc)) from exc
     typer.echo("credentials: every role has a password")

@@ -15,6 +15,18 @@ keys only: ``experience/actor-<i>``, ``stats/actor/actor-<i>``, ``alive/actor/ac
 refuses a message whose header names another sender than its key (``sender_mismatch``), so
 under per-actor users the sender id of every stored transition is the authenticated one.
 
+The robot side (robot/, docs/robot.md) logs in with ``robot=True`` (``fusion deploy router
+--robot``, ``fusion deploy secrets --robot``): the users ``policy`` and ``plant`` and one user
+per sensor node, ``sensor-robot``, ``sensor-corner1`` and ``sensor-corner2``
+(:func:`sensor_user`), each allowed what its process does and nothing more. A sensor node hears
+its own lidar's frames (``robot/frame/<s>``) and puts its own scans and lock-step clock marks
+(``robot/scan/<s>``, ``robot/clock/<s>``) and its own stats and token
+(``stats/sensor/<s>``, ``alive/sensor/<s>``); no sensor credential can speak for another lidar
+or put an action. The policy node hears every scan and clock mark and puts ``robot/action``;
+the plant puts every frame and ``robot/episode`` and hears ``robot/action``; both watch who is
+alive (``fusion.stats.Members``). Robot users read no training telemetry, and no training user
+gains a robot key.
+
 ``control/actors`` (``fusion scale actors N``) is answered only by the ``supervisor`` user and
 asked only by the ``supervisor`` and ``operator`` users: no actor, learner, replay or monitor
 credential can change the number of actors.
@@ -45,12 +57,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from fusion.spec import SENSORS
+
 __all__ = [
+    "ROBOT_USERS",
     "ROLE_GRANTS",
     "ROLE_USERS",
     "Grant",
     "actor_grants",
     "actor_user",
+    "sensor_grants",
+    "sensor_user",
     "SecurityError",
     "TlsFiles",
     "access_control",
@@ -73,6 +90,8 @@ ROLE_USERS = ("actor", "learner", "replay", "monitor", "supervisor", "operator")
 SHARED_ACTOR = "actor"
 # The most per-actor users a router config holds (cluster.actors' own bound).
 MAX_ACTOR_USERS = 256
+# The robot side's users (robot=True below): its policy node, its plant, one per sensor node.
+ROBOT_USERS = ("policy", "plant", *(f"sensor-{s}" for s in SENSORS))
 
 
 class SecurityError(ValueError):
@@ -123,14 +142,16 @@ def _announcer(role: str) -> list[Grant]:
 # included in ``stats/actor/*``.
 _DISCOVERY = [Grant("egress", ("declare_subscriber", "declare_queryable"), ("**",))]
 
-# Telemetry is readable by every role: the supervisor and the healthchecks watch liveliness,
-# the monitor reads everything here and nothing else.
-_TELEMETRY_READER = [
-    *_DISCOVERY,
-    *_receiver("stats/**"),
+# Who is alive: a liveliness subscriber with history or a liveliness get on alive/**
+# (fusion.stats.Members, the healthchecks).
+_LIVELINESS_READER = [
     Grant("ingress", ("declare_liveliness_subscriber", "liveliness_query"), ("alive/**",)),
     Grant("egress", ("liveliness_token", "reply"), ("alive/**",)),
 ]
+
+# Telemetry is readable by every role: the supervisor and the healthchecks watch liveliness,
+# the monitor reads everything here and nothing else.
+_TELEMETRY_READER = [*_DISCOVERY, *_receiver("stats/**"), *_LIVELINESS_READER]
 
 
 def actor_grants(ident: str = "*") -> list[Grant]:
@@ -152,6 +173,27 @@ def actor_grants(ident: str = "*") -> list[Grant]:
 def actor_user(index: int) -> str:
     """The user name, and the actor id, of per-actor credentials: ``actor-<index>``."""
     return f"actor-{index}"
+
+
+def sensor_user(sensor: str) -> str:
+    """The zenoh user of one sensor node (robot/sensor_node.py): ``sensor-<sensor>``."""
+    if sensor not in SENSORS:
+        raise SecurityError(f"sensor {sensor!r}: choose one of {', '.join(SENSORS)}")
+    return f"sensor-{sensor}"
+
+
+def sensor_grants(sensor: str) -> list[Grant]:
+    """A sensor node's rules: hear its own lidar's frames from the plant, put its own scans and
+    (lock-step) clock marks, announce itself as ``sensor/<sensor>``. Nothing of another lidar,
+    no action, no telemetry of others."""
+    sensor_user(sensor)  # refuses an unknown sensor
+    return [
+        *_receiver(f"robot/frame/{sensor}"),
+        *_sender(f"robot/scan/{sensor}", f"robot/clock/{sensor}"),
+        *_sender(f"stats/sensor/{sensor}"),
+        Grant("ingress", ("liveliness_token",), (f"alive/sensor/{sensor}",)),
+        *_DISCOVERY,
+    ]
 
 
 ROLE_GRANTS: dict[str, list[Grant]] = {
@@ -186,6 +228,26 @@ ROLE_GRANTS: dict[str, list[Grant]] = {
     ],
     # The operator runs `fusion scale` and `fusion monitor`: asks control/actors, reads telemetry.
     "operator": [*_asker("control/actors", "replay/info"), *_TELEMETRY_READER],
+    # The robot side (robot=True in access_control; the sensor nodes: sensor_grants). Not in
+    # ROLE_USERS: a training router holds these users only when asked to.
+    # The policy node hears every lidar's scans and (lock-step) clock marks, puts the action,
+    # and in lock-step waits on the sensor nodes' tokens.
+    "policy": [
+        *_receiver("robot/scan/*", "robot/clock/*"),
+        *_sender("robot/action"),
+        *_announcer("policy"),
+        *_DISCOVERY,
+        *_LIVELINESS_READER,
+    ],
+    # The plant puts every lidar's raw frames and the episode reports, hears the actions, and
+    # waits for the policy node and the sensor nodes to be alive.
+    "plant": [
+        *_sender("robot/frame/*", "robot/episode"),
+        *_receiver("robot/action"),
+        *_announcer("plant"),
+        *_DISCOVERY,
+        *_LIVELINESS_READER,
+    ],
 }
 
 
@@ -205,13 +267,15 @@ def access_control(
     roles: Sequence[str] = ROLE_USERS,
     users: Mapping[str, str] | None = None,
     actors: int = 0,
+    robot: bool = False,
 ) -> dict[str, Any]:
     """zenoh's ``access_control`` section: default deny, one subject per role's user.
 
     ``run="*"`` covers every run name (one router per cluster); a run name narrows the keys.
     ``users`` maps a role to its zenoh user name (default: the role's own name). ``actors=N``
     replaces the shared ``actor`` user by N users ``actor-0`` .. ``actor-<N-1>``, each allowed
-    its own keys only.
+    its own keys only. ``robot=True`` adds the robot side's users (:data:`ROBOT_USERS`): the
+    ``policy`` and ``plant`` and one ``sensor-<s>`` per sensor node, each its own keys only.
     """
     grants = {role: ROLE_GRANTS[role] for role in roles if role in ROLE_GRANTS}
     unknown = [role for role in roles if role not in ROLE_GRANTS]
@@ -220,6 +284,9 @@ def access_control(
     if _check_actors(actors):
         grants.pop(SHARED_ACTOR, None)
         grants.update({actor_user(i): actor_grants(actor_user(i)) for i in range(actors)})
+    if robot:
+        grants.update({role: ROLE_GRANTS[role] for role in ("policy", "plant")})
+        grants.update({sensor_user(s): sensor_grants(s) for s in SENSORS})
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
@@ -255,28 +322,39 @@ def password_env(role: str) -> str:
     return f"FUSIONRL_{role.upper().replace('-', '_')}_PASSWORD"
 
 
-def users_for(*, actors: int = 0, roles: Sequence[str] = ROLE_USERS) -> list[str]:
+def users_for(
+    *, actors: int = 0, roles: Sequence[str] = ROLE_USERS, robot: bool = False
+) -> list[str]:
     """The zenoh users of a router: the roles', the shared ``actor`` replaced by N per-actor
-    users when ``actors`` is N > 0."""
+    users when ``actors`` is N > 0, and the robot side's (:data:`ROBOT_USERS`) with ``robot``."""
     if not _check_actors(actors):
-        return list(roles)
-    return [r for r in roles if r != SHARED_ACTOR] + [actor_user(i) for i in range(actors)]
+        users = list(roles)
+    else:
+        users = [r for r in roles if r != SHARED_ACTOR] + [actor_user(i) for i in range(actors)]
+    if robot:
+        users += [u for u in ROBOT_USERS if u not in users]
+    return users
 
 
 _SECRET = re.compile(r"^[^\s:]{12,256}$")
 
 
 def passwords_from_env(
-    env: Mapping[str, str] | None = None, *, roles: Sequence[str] = ROLE_USERS, actors: int = 0
+    env: Mapping[str, str] | None = None,
+    *,
+    roles: Sequence[str] = ROLE_USERS,
+    actors: int = 0,
+    robot: bool = False,
 ) -> dict[str, str]:
     """Each user's password from ``FUSIONRL_<ROLE>_PASSWORD``; refuse, naming what is missing.
 
-    With ``actors=N`` the users are :func:`users_for` (``actor-<i>`` from
-    ``FUSIONRL_ACTOR_<i>_PASSWORD``). No defaults: a deployment without credentials must not
-    start (issue 7).
+    The users are :func:`users_for`: with ``actors=N``, ``actor-<i>`` from
+    ``FUSIONRL_ACTOR_<i>_PASSWORD``; with ``robot``, also ``FUSIONRL_POLICY_PASSWORD``,
+    ``FUSIONRL_PLANT_PASSWORD`` and ``FUSIONRL_SENSOR_<S>_PASSWORD``. No defaults: a deployment
+    without credentials must not start (issue 7).
     """
     env = os.environ if env is None else env
-    roles = users_for(actors=actors, roles=roles)
+    roles = users_for(actors=actors, roles=roles, robot=robot)
     missing = [password_env(r) for r in roles if not env.get(password_env(r))]
     if missing:
         raise SecurityError(
@@ -339,16 +417,17 @@ def router_overlay(
     mtls: bool = False,
     run: str = "*",
     actors: int = 0,
+    robot: bool = False,
 ) -> dict[str, Any]:
     """The zenoh keys a secured router sets over its plain configuration (``actors``: per-actor
-    users, :func:`access_control`).
+    users, ``robot``: the robot side's users, :func:`access_control`).
 
     With TLS, shared memory is off: its payloads bypass the TLS encryption (docs/architecture.md,
     "Security").
     """
     overlay: dict[str, Any] = {
         "transport/auth/usrpwd/dictionary_file": dictionary_file,
-        "access_control": access_control(run=run, actors=actors),
+        "access_control": access_control(run=run, actors=actors, robot=robot),
     }
     if tls is not None:
         overlay["transport/link/tls/root_ca_certificate"] = tls.root_ca

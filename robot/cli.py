@@ -9,6 +9,7 @@ hosts (``--connect`` to a shared router). A bad value fails at start naming the 
 
 import json
 import logging
+import os
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -176,6 +177,15 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         loss: LossOpt = None, burst: BurstOpt = None, delay: DelayOpt = None,
         jitter: JitterOpt = None, outage: OutageOpt = None,
         json_out: Annotated[bool, typer.Option("--json", help="Print the record as JSON.")] = False,
+        users: Annotated[
+            bool,
+            typer.Option(
+                "--users",
+                help="Secured router (fusion deploy router --robot; needs --connect): each part "
+                "logs in as its own user, sensor-<s>, policy, plant, with the password from "
+                "FUSIONRL_<USER>_PASSWORD.",
+            ),
+        ] = False,
     ) -> None:  # fmt: skip
         """Start the router, the three sensor nodes, the policy node and the plant; run the
         episodes; stop everything; print the outcome."""
@@ -199,7 +209,17 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         )  # fmt: skip  (fail here, before any process starts)
         settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
         from robot.inference import load_policy
-        from robot.launch import run_robot
+        from robot.launch import PART_USERS, login_env, run_robot
+
+        if users:
+            try:
+                if not connect:
+                    raise ValueError("--users needs --connect (a router with the robot's users)")
+                for user in PART_USERS:
+                    login_env(user, os.environ)
+            except ValueError as exc:
+                typer.echo(f"error: {exc}", err=True)
+                raise typer.Exit(2) from exc
 
         try:
             load_policy(weights)
@@ -216,7 +236,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         plant_args += ["--label", Path(weights).stem]
         rc = run_robot(
             common=common, weights=str(weights), plant_args=plant_args, connect=connect,
-            log_dir=log_dir, timeout_s=timeout_s,
+            log_dir=log_dir, timeout_s=timeout_s, users=users,
         )  # fmt: skip
         if rc != 0:
             typer.echo(f"error: the plant exited with {rc} (logs in {log_dir})", err=True)

@@ -5,20 +5,33 @@ sensor nodes, the policy node and the plant, with the same options each would ta
 host; waits for the plant to finish its episodes; then stops everything (SIGTERM, then SIGKILL
 after 10 s) and returns the plant's exit status. Each child's output goes to
 ``<log_dir>/<name>.log``.
+
+Against a secured router (``fusion deploy router --robot``, app/security.py) each part must log
+in as its own user: with ``users=True`` (``fusion robot --users``) every child gets
+``FUSION_ZENOH__USER`` set to its name (``sensor-<s>``, ``policy``, ``plant``) and
+``FUSION_ZENOH__PASSWORD`` from ``FUSIONRL_<USER>_PASSWORD`` (the variables ``fusion deploy
+secrets --robot`` writes); TLS settings come from ``--config`` or ``FUSION_ZENOH__*`` as for
+any process.
 """
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 from fusion.lifecycle import stop_process
 from fusion.net import free_port, listening
 from fusion.spec import SENSORS
 
-__all__ = ["fusion_cmd", "run_robot"]
+__all__ = ["PART_USERS", "fusion_cmd", "login_env", "run_robot"]
+
+# The launcher's children, by name: also their zenoh users on a secured router (app/security.py,
+# ROBOT_USERS, holds the same names; tests/unit/test_security_identity.py checks they agree).
+PART_USERS = ("policy", "plant", *(f"sensor-{s}" for s in SENSORS))
 
 
 def fusion_cmd(*args: str) -> list[str]:
@@ -35,6 +48,17 @@ def _wait_port(port: int, timeout_s: float) -> bool:
     return True
 
 
+def login_env(user: str, environ: Mapping[str, str]) -> dict[str, str]:
+    """``environ`` with the zenoh login of ``user``: ``FUSION_ZENOH__USER`` and
+    ``FUSION_ZENOH__PASSWORD`` from ``FUSIONRL_<USER>_PASSWORD``; ValueError names a missing one.
+    """
+    var = f"FUSIONRL_{user.upper().replace('-', '_')}_PASSWORD"
+    password = environ.get(var)
+    if not password:
+        raise ValueError(f"--users: set {var} (fusion deploy secrets --robot writes it)")
+    return {**environ, "FUSION_ZENOH__USER": user, "FUSION_ZENOH__PASSWORD": password}
+
+
 def run_robot(
     *,
     common: list[str],
@@ -43,12 +67,17 @@ def run_robot(
     connect: list[str] | None,
     log_dir: Path,
     timeout_s: float | None = None,
+    users: bool = False,
 ) -> int:
     """Start router (if needed), nodes, policy and plant; wait for the plant; stop all.
 
     ``common`` are the options every robot process takes (run, timing, links, --config);
-    ``plant_args`` the plant's own (episodes, starts, --out).
+    ``plant_args`` the plant's own (episodes, starts, --out). ``users``: each part logs in as
+    its own user (:func:`login_env`); needs ``connect`` (the launcher's own router has none).
     """
+    if users and not connect:
+        raise ValueError("--users needs --connect: the launcher's own router has no users")
+    envs = {u: login_env(u, os.environ) for u in PART_USERS} if users else {}
     log_dir.mkdir(parents=True, exist_ok=True)
     procs: list[tuple[str, subprocess.Popen[bytes]]] = []
     files = []
@@ -56,7 +85,7 @@ def run_robot(
     def start(name: str, argv: list[str]) -> subprocess.Popen[bytes]:
         log = open(log_dir / f"{name}.log", "wb")  # noqa: SIM115 (closed in the finally)
         files.append(log)
-        proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=envs.get(name))
         procs.append((name, proc))
         return proc
 

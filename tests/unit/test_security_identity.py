@@ -1,4 +1,5 @@
-"""Per-actor users and the operator in the access rules (app/security.py; issue 13)."""
+"""Per-actor users, the operator and the robot side's users in the access rules
+(app/security.py; issue 13)."""
 
 from __future__ import annotations
 
@@ -9,12 +10,16 @@ import pytest
 from typer.testing import CliRunner
 
 from app.security import (
+    ROBOT_USERS,
+    ROLE_USERS,
     SecurityError,
     access_control,
     password_env,
     passwords_from_env,
+    sensor_user,
     users_for,
 )
+from fusion.spec import SENSORS
 
 
 def _grants(acl: dict, user: str) -> set[tuple[str, str, str]]:
@@ -91,3 +96,99 @@ def test_an_actor_under_a_per_actor_user_must_use_that_id() -> None:
     settings = load_settings(None, {"zenoh": {"user": "actor-1", "password": "p" * 12}})
     with pytest.raises(ValueError, match="actor id 'actor-0' differs from its zenoh user"):
         run_actor(settings, actor_index=0, actor_id="actor-0")
+
+
+def _puts(acl: dict, user: str) -> set[str]:
+    return {k for flow, m, k in _grants(acl, user) if flow == "ingress" and m == "put"}
+
+
+def test_each_sensor_user_names_only_its_own_lidar() -> None:
+    acl = access_control(run="r", robot=True)
+    assert [sensor_user(s) for s in SENSORS] == ["sensor-robot", "sensor-corner1", "sensor-corner2"]
+    for sensor in SENSORS:
+        mine = _grants(acl, sensor_user(sensor))
+        assert _puts(acl, sensor_user(sensor)) == {
+            f"fusion/r/robot/scan/{sensor}",
+            f"fusion/r/robot/clock/{sensor}",
+            f"fusion/r/stats/sensor/{sensor}",
+        }
+        assert ("ingress", "declare_subscriber", f"fusion/r/robot/frame/{sensor}") in mine
+        assert ("ingress", "liveliness_token", f"fusion/r/alive/sensor/{sensor}") in mine
+        robot_keys = {k for _, _, k in mine if k.startswith("fusion/r/robot/")}
+        assert robot_keys == {
+            f"fusion/r/robot/{kind}/{sensor}" for kind in ("frame", "scan", "clock")
+        }, sensor
+        others = [s for s in SENSORS if s != sensor]
+        assert not any(k.endswith(tuple(f"/{o}" for o in others)) for _, _, k in mine)
+        assert not any("*" in k for _, _, k in mine if k != "fusion/r/**"), sensor  # discovery
+
+
+def test_only_the_policy_puts_actions_and_only_the_plant_hears_them() -> None:
+    acl = access_control(run="r", robot=True)
+    users = users_for(robot=True)
+    action = "fusion/r/robot/action"
+    assert [u for u in users if action in _puts(acl, u)] == ["policy"]
+    hear = [u for u in users if ("ingress", "declare_subscriber", action) in _grants(acl, u)]
+    assert hear == ["plant"]
+    scans = "fusion/r/robot/scan/*"
+    assert [u for u in users if ("egress", "put", scans) in _grants(acl, u)] == ["policy"]
+    assert _puts(acl, "plant") == {
+        "fusion/r/robot/frame/*",
+        "fusion/r/robot/episode",
+        "fusion/r/stats/plant/*",
+    }
+    # no training user gains a robot key, no robot user reads training telemetry
+    for user in ROLE_USERS:
+        assert not any("/robot/" in k for _, _, k in _grants(acl, user)), user
+    for user in ROBOT_USERS:
+        assert not any("/stats/**" in k or "experience" in k for _, _, k in _grants(acl, user))
+
+
+def test_robot_users_only_when_asked_for() -> None:
+    default = [s["usernames"][0] for s in access_control()["subjects"]]
+    assert default == list(ROLE_USERS) and users_for() == list(ROLE_USERS)
+    assert users_for(actors=2, robot=True)[-5:] == list(ROBOT_USERS)
+    env = {password_env(u): f"{u}-pw-0123456789" for u in users_for(robot=True)}
+    assert passwords_from_env(env, robot=True)["sensor-corner1"] == "sensor-corner1-pw-0123456789"
+    del env["FUSIONRL_SENSOR_CORNER2_PASSWORD"]
+    assert "sensor-corner2" not in passwords_from_env(env)  # a training router needs none
+    with pytest.raises(SecurityError, match="FUSIONRL_SENSOR_CORNER2_PASSWORD"):
+        passwords_from_env(env, robot=True)
+    with pytest.raises(SecurityError, match="sensor 'corner3'"):
+        sensor_user("corner3")
+
+
+def test_deploy_secrets_writes_the_robot_passwords(tmp_path: Path) -> None:
+    from app.cli import app
+
+    out = tmp_path / ".env"
+    result = CliRunner().invoke(app, ["deploy", "secrets", "--env-file", str(out), "--robot"])
+    assert result.exit_code == 0, result.output
+    names = [line.split("=")[0] for line in out.read_text().splitlines() if "=" in line]
+    assert names == [password_env(u) for u in users_for(robot=True)]
+    assert names[-5:] == [
+        "FUSIONRL_POLICY_PASSWORD",
+        "FUSIONRL_PLANT_PASSWORD",
+        "FUSIONRL_SENSOR_ROBOT_PASSWORD",
+        "FUSIONRL_SENSOR_CORNER1_PASSWORD",
+        "FUSIONRL_SENSOR_CORNER2_PASSWORD",
+    ]
+
+
+def test_the_launcher_logs_its_parts_in_as_the_robot_users() -> None:
+    """`fusion robot --users`: robot/launch.py names its children as app/security.py names the
+    users (robot/ does not import app/), and reads the same password variables."""
+    from robot.launch import PART_USERS, login_env, run_robot
+
+    assert set(PART_USERS) == set(ROBOT_USERS)
+    env = {password_env(u): f"{u}-pw-0123456789" for u in ROBOT_USERS}
+    for user in ROBOT_USERS:
+        got = login_env(user, env)
+        assert got["FUSION_ZENOH__USER"] == user
+        assert got["FUSION_ZENOH__PASSWORD"] == env[password_env(user)]
+    with pytest.raises(ValueError, match="FUSIONRL_SENSOR_ROBOT_PASSWORD"):
+        login_env("sensor-robot", {})
+    with pytest.raises(ValueError, match="--users needs --connect"):
+        run_robot(
+            common=[], weights="w", plant_args=[], connect=None, log_dir=Path("x"), users=True
+        )
