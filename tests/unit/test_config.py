@@ -70,3 +70,21 @@ def test_bad_env_name_and_missing_file(tmp_path: Path, monkeypatch: pytest.Monke
     monkeypatch.setenv("FUSION_BATCH_SIZE", "3")
     with pytest.raises(ConfigError, match="FUSION_BATCH_SIZE"):
         load_settings()
+
+
+RECIPES = sorted((Path(__file__).parents[2] / "docs" / "learning" / "recipes").glob("*.toml"))
+
+
+@pytest.mark.parametrize("recipe", RECIPES, ids=lambda p: p.stem)
+def test_every_recipe_of_docs_learning_loads_over_the_local_preset_as_written(recipe: Path) -> None:
+    import tomllib
+
+    tables = tomllib.loads(recipe.read_text())
+    s = load_settings(recipe, preset="local")
+    for section, fields in tables.items():
+        for name, value in fields.items():  # each setting arrives as the file says
+            assert getattr(getattr(s, section), name) == value, f"{recipe.name}: {section}.{name}"
+
+
+def test_the_recipes_are_found() -> None:
+    assert len(RECIPES) >= 10 and any(p.stem == "advantage0.9" for p in RECIPES)
