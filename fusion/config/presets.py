@@ -28,9 +28,10 @@ RECIPE: dict[str, dict[str, Any]] = {
         "gamma": 0.95,  # a horizon of ~20 steps: the distance reward's signal is not drowned
         "lr": 3e-4,  # RMSProp as Sec. V, 3x the paper's step at first,
         "lr_final": 5e-5,  # annealed linearly over the budget: the greedy policy swings less
-        # advantage learning: the target less 0.9 x the target net's action gap at s; the
-        # optimal policy is the same, the gap between gripping and hovering 10x wider
-        "advantage_alpha": 0.9,
+        # advantage learning: the target less 0.95 x the target net's action gap at s; the
+        # optimal policy is the same, the gap between gripping and hovering 20x wider (0.9 in
+        # rounds 3-4; 0.95 ended higher on 5 seeds of 5, docs/learning.md round 5)
+        "advantage_alpha": 0.95,
     },
     "actor": {
         "n_step": 3,  # 3-step returns, cut at a grip, bootstrapped with gamma^k at the limit
