@@ -9,6 +9,7 @@ Heavy imports (torch, pybullet) happen inside commands, so ``fusion --help`` sta
 from __future__ import annotations
 
 import importlib
+import re
 
 import typer
 
@@ -66,8 +67,34 @@ for _name in COMMAND_MODULES:
     importlib.import_module(_name).register(app, bench_app)
 
 
+# What a failed zenoh.open() most often means, and the settings that decide it.
+ZENOH_OPEN_HINT = (
+    "no router answered: check that it runs and the endpoint (zenoh.connect, --connect); "
+    "under a secured router also zenoh.user, zenoh.password (FUSION_ZENOH__USER, "
+    "FUSION_ZENOH__PASSWORD) and the TLS files (zenoh.tls_*); zenoh.open_timeout_s is how "
+    "long it tried"
+)
+
+
+def zenoh_error_message(exc: BaseException) -> str:
+    """zenoh's error in one line, without the Rust source location it ends with."""
+    text = re.sub(r"\s+at\s+\S+\.rs:\d+\.?\s*$", "", str(exc).strip())
+    hint = f"\n{ZENOH_OPEN_HINT}" if "connect" in text.lower() else ""
+    return f"error: zenoh: {text}{hint}"
+
+
 def main() -> None:
-    app(prog_name="fusion")
+    """Run the CLI; a zenoh error that reaches the top (a router that cannot be reached, a
+    refused login) ends the command with one clear message and exit code 2, not a traceback."""
+    try:
+        app(prog_name="fusion")
+    except Exception as exc:
+        import zenoh
+
+        if not isinstance(exc, zenoh.ZError):
+            raise
+        typer.echo(zenoh_error_message(exc), err=True)
+        raise SystemExit(2) from None
 
 
 if __name__ == "__main__":  # pragma: no cover
