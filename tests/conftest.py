@@ -59,6 +59,29 @@ def replay_process(endpoint: str, *extra: str, run: str) -> Iterator[subprocess.
         stop_process(proc, 20.0)
 
 
+@contextmanager
+def secured_router(passwords: dict[str, str], *extra: str) -> Iterator[str]:
+    """A real `fusion deploy router` on a free loopback port (plain TCP) with these users'
+    passwords in its environment and the options ``extra`` (``--actors N``, ``--robot``); its
+    endpoint, and the router stopped on leaving."""
+    from app.security import password_env
+
+    env = {k: v for k, v in child_env().items() if not k.startswith("FUSIONRL_")}
+    env.update({password_env(user): pw for user, pw in passwords.items()})
+    port = free_port()
+    proc = subprocess.Popen(
+        fusion_cmd("deploy", "router", "--listen", f"tcp/127.0.0.1:{port}", *extra),
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        wait_port(port)
+        yield f"tcp/127.0.0.1:{port}"
+    finally:
+        stop_process(proc)
+
+
 def child_env() -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("FUSION_")}
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")

@@ -9,16 +9,15 @@ from __future__ import annotations
 
 import contextlib
 import json
-import subprocess
 import time
 from collections.abc import Callable, Iterator
 
 import pytest
 import zenoh
-from conftest import child_env, free_port, fusion_cmd, stop_process, wait_port
+from conftest import secured_router
 
 from app.control import ActorControl, ControlError, request_actors
-from app.security import actor_user, password_env, users_for
+from app.security import actor_user, users_for
 from fusion.config import ZenohConfig
 from fusion.keys import Keys
 from fusion.session import open_session
@@ -32,22 +31,8 @@ PASSWORDS = {user: f"{user}-pw-0123456789" for user in users_for(actors=ACTORS)}
 
 @pytest.fixture(scope="module")
 def endpoint() -> Iterator[str]:
-    env = {k: v for k, v in child_env().items() if not k.startswith("FUSIONRL_")}
-    env.update({password_env(user): pw for user, pw in PASSWORDS.items()})
-    port = free_port()
-    proc = subprocess.Popen(
-        fusion_cmd(
-            "deploy", "router", "--listen", f"tcp/127.0.0.1:{port}", "--actors", str(ACTORS)
-        ),
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
-    try:
-        wait_port(port)
-        yield f"tcp/127.0.0.1:{port}"
-    finally:
-        stop_process(proc)
+    with secured_router(PASSWORDS, "--actors", str(ACTORS)) as ep:
+        yield ep
 
 
 def _cfg(endpoint: str, user: str, password: str | None = None) -> ZenohConfig:

@@ -23,7 +23,12 @@ from typing import Any
 
 import pytest
 import zenoh
-from conftest import child_env, free_port, fusion_cmd, stop_process, wait_for, wait_port
+from conftest import (
+    child_env,
+    fusion_cmd,
+    secured_router,
+    wait_for,
+)
 
 from app.security import password_env, sensor_user, users_for
 from fusion.config import ZenohConfig
@@ -39,20 +44,8 @@ PASSWORDS = {user: f"{user}-pw-0123456789" for user in users_for(robot=True)}
 
 @pytest.fixture(scope="module")
 def endpoint() -> Iterator[str]:
-    env = {k: v for k, v in child_env().items() if not k.startswith("FUSIONRL_")}
-    env.update({password_env(user): pw for user, pw in PASSWORDS.items()})
-    port = free_port()
-    proc = subprocess.Popen(
-        fusion_cmd("deploy", "router", "--listen", f"tcp/127.0.0.1:{port}", "--robot"),
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
-    try:
-        wait_port(port)
-        yield f"tcp/127.0.0.1:{port}"
-    finally:
-        stop_process(proc)
+    with secured_router(PASSWORDS, "--robot") as ep:
+        yield ep
 
 
 def _cfg(endpoint: str, user: str) -> ZenohConfig:
