@@ -19,7 +19,6 @@ import argparse
 import contextlib
 import json
 import os
-import signal
 import statistics
 import subprocess
 import sys
@@ -34,6 +33,7 @@ sys.path.insert(0, str(REPO))
 
 from fusion.config import ZenohConfig  # noqa: E402
 from fusion.keys import Keys  # noqa: E402
+from fusion.lifecycle import stop_process  # noqa: E402
 from fusion.session import open_session  # noqa: E402
 
 CONFIG = """
@@ -258,13 +258,7 @@ def main() -> int:
             sub.undeclare()
         result["during"] = summarise(samples)
     finally:
-        if train.poll() is None:
-            train.send_signal(signal.SIGTERM)
-            try:
-                train.wait(90)
-            except subprocess.TimeoutExpired:
-                train.kill()
-                train.wait()
+        stop_process(train, 90.0)
         log.close()
         result["total_wall_s"] = round(time.monotonic() - t0, 1)
         result["train_log"] = str(runs / "train.out")

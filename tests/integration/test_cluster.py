@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import child_env, fusion_cmd
+from conftest import child_env, fusion_cmd, stop_process
 
 from app.children import ClusterError, RoleCommands
 from app.control import request_actors
@@ -139,12 +139,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
             for sub in subs:
                 sub.undeclare()
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(60)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        stop_process(proc, 60.0)
         out.close()
 
 
