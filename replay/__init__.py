@@ -1,8 +1,8 @@
 """The replay service and its client library (issue 4; docs/replay.md).
 
 Public names: the client side that actors and the learner import (:class:`Inserter`,
-:class:`Sampler`, :class:`PrioritySender`, :func:`info` and their timeouts) and the service entry
-point :func:`serve`. The pure parts (:class:`Storage`, :class:`UniformSampler`,
+:class:`BatchFetcher`, :class:`PrioritySender`, :func:`info` and their timeouts) and the service
+entry point :func:`serve`. The pure parts (:class:`Storage`, :class:`UniformSampler`,
 :class:`PrioritizedSampler`, :class:`SumTree`, :class:`RateLimiter`) are importable for tests and
 tools. Imports are lazy so ``import replay`` pulls in neither zenoh nor numpy.
 """
@@ -14,13 +14,13 @@ from typing import Any
 
 __all__ = [
     "BackPressureTimeout",
+    "BatchFetcher",
     "InfoTimeout",
     "Inserter",
     "PrioritizedSampler",
     "PrioritySender",
     "RateLimiter",
     "SampleTimeout",
-    "Sampler",
     "Storage",
     "SumTree",
     "UniformSampler",
@@ -33,7 +33,7 @@ _WHERE = {
     "InfoTimeout": "replay.client",
     "Inserter": "replay.client",
     "SampleTimeout": "replay.client",
-    "Sampler": "replay.client",
+    "BatchFetcher": "replay.client",
     "PrioritySender": "replay.client",
     "info": "replay.client",
     "serve": "replay.service",

@@ -3,7 +3,7 @@
 Phases: (1) P publisher processes fill a replay of ``transitions`` capacity through a `fusion
 router`; ingest is the slope of the replay's own ``inserted_transitions`` counter between 10 %
 and 90 % of the fill. (2) Resident memory of the replay process with the table full.
-(3) A learner-side :class:`replay.client.Sampler` draws batches of 32 for ``sample_s``.
+(3) A learner-side :class:`replay.client.BatchFetcher` draws batches of 32 for ``sample_s``.
 (4) SIGTERM: the replay writes its final snapshot (its own timing); (5) a new replay process
 restores it (its own timing). (6) The log's write cost: fresh replays of ``log_cost_transitions``
 filled by the same publishers with the log off and on, alternately, ``log_cost_rounds`` times
@@ -162,7 +162,7 @@ def run_bench(
     log_cost_transitions: int = 200_000,
     log_cost_rounds: int = 2,
 ) -> dict[str, Any]:
-    from replay.client import Sampler
+    from replay.client import BatchFetcher
 
     work = Path(tempfile.mkdtemp(prefix="fusion-bench-replay-"))
     snap, log = work / "snapshots", work / "replay.log"
@@ -203,7 +203,7 @@ def run_bench(
             result["table_bytes_per_transition"] = full["replay/table_bytes"] / max(size, 1)
             result["empty_process_resident_bytes"] = empty["replay/resident_bytes"]
             # (3) sampling into the learner's client
-            with Sampler(
+            with BatchFetcher(
                 session,
                 Keys(RUN),
                 batch_size=32,
@@ -377,7 +377,7 @@ def _append_seconds(folder: Path, messages: int = 400) -> float:
 def _mixed(
     session: Any, endpoint: str, sample_s: float, batches_per_fetch: int
 ) -> dict[str, float]:
-    from replay.client import Sampler
+    from replay.client import BatchFetcher
 
     messages = int(200_000 * sample_s / BATCH)  # more than one publisher sends in sample_s
     pub = subprocess.Popen(
@@ -387,7 +387,7 @@ def _mixed(
         start = _info(session)["replay/inserted_transitions"]
         while _info(session)["replay/inserted_transitions"] == start:  # the publisher is up
             time.sleep(0.1)
-        with Sampler(
+        with BatchFetcher(
             session,
             Keys(RUN),
             batch_size=32,

@@ -1,10 +1,10 @@
-"""What actors and the learner import: :class:`Inserter`, :class:`Sampler`,
+"""What actors and the learner import: :class:`Inserter`, :class:`BatchFetcher`,
 :class:`PrioritySender` and :func:`info`.
 
 Neither side grows without bound when the other is slow or gone: the inserter's queue holds at
 most ``queue_size`` messages and then pushes back (:class:`BackPressureTimeout`), and it keeps
-at most ``unacked_messages`` put but not yet acknowledged; the sampler
-keeps at most ``prefetch`` fetches of ``batches_per_fetch`` batches, queued or in flight.
+at most ``unacked_messages`` put but not yet acknowledged; the batch fetcher keeps at most
+``prefetch`` fetches of ``batches_per_fetch`` batches, queued or in flight.
 """
 
 from __future__ import annotations
@@ -25,9 +25,6 @@ import zenoh
 
 from fusion.keys import Keys
 from fusion.wire import (
-    ACK_HELD,
-    ACK_REFUSED,
-    ACK_STORED,
     KIND_EXPERIENCE,
     KIND_SAMPLE,
     Priorities,
@@ -38,6 +35,7 @@ from fusion.wire import (
     encode,
     encode_priorities,
 )
+from replay.ack_window import AckWindow
 
 
 class BackPressureTimeout(TimeoutError):
@@ -50,21 +48,6 @@ class SampleTimeout(TimeoutError):
 
 class InfoTimeout(TimeoutError):
     """No replay answered ``replay/info`` in time."""
-
-
-@dataclass
-class _Unacked:
-    """A message put (or about to be) that the replay has not acknowledged yet."""
-
-    payload: bytes
-    transitions: int
-    sent_s: float = 0.0  # monotonic time of the last put
-    puts: int = 0
-    mark: int = 0  # the inserter's put counter at its last put (order of puts)
-
-
-# A silent replay is asked again at ack_timeout_s, then at 2x, 4x... that, at most this often.
-_MAX_BACKOFF = 16
 
 
 # How often the publishing thread looks at its unacknowledged messages while idle.
@@ -82,14 +65,12 @@ class Inserter:
     tells a restart by the new epoch.
 
     Acknowledged inserts (docs/replay.md): the replay answers on ``replay/ack/<actor_id>`` once a
-    message is in its log (replay/acks.py). Until then the message stays in a buffer of at most
-    ``unacked_messages``. It is put again: at once when an ack arrives for a message put after it
-    (the replay works through one sender's messages in order, so this one was lost on the way);
-    when the replay has acknowledged nothing for ``ack_timeout_s`` and this message waited that
-    long (then after twice, four times... up to 16 times that: a replay busy with a snapshot is
-    not flooded with repeats); and at once when a replay subscribes again after none did (a
-    restart). A resend of a message the replay already holds is a duplicate to its sequence
-    window: acknowledged as held, not stored twice.
+    message is in its log (replay/acks.py). Until then the message stays in an
+    :class:`~replay.ack_window.AckWindow` of at most ``unacked_messages``, which decides when it
+    is put again (after a later message's ack, after a silence of ``ack_timeout_s`` with backoff,
+    and when a replay subscribes again); this class does the puts. A resend of a message the
+    replay already holds is a duplicate to its sequence window: acknowledged as held, not stored
+    twice.
 
     A full buffer is a window, not a ring: the thread waits for acks (``waits_for_acks``), the
     queue fills and :meth:`insert` pushes back. zenoh's BLOCK alone does not bound what is in
@@ -116,8 +97,9 @@ class Inserter:
             raise ValueError(
                 f"queue_size={queue_size} and unacked_messages={unacked_messages} must be >= 1"
             )
-        if ack_timeout_s <= 0:
-            raise ValueError(f"ack_timeout_s={ack_timeout_s} must be > 0")
+        self._window = AckWindow(
+            limit=unacked_messages, ack_timeout_s=ack_timeout_s, now_s=time.monotonic()
+        )
         self.actor_id = actor_id
         self.put_timeout_s = put_timeout_s
         self.unacked_limit = unacked_messages
@@ -129,14 +111,9 @@ class Inserter:
         )
         self._queue: queue.Queue[tuple[int, bytes, int] | None] = queue.Queue(maxsize=queue_size)
         self._lock = threading.Lock()
-        # Guards _pending, _unacked and the ack counters (the ack callback runs on zenoh's thread).
+        # Guards _pending, _window and _counts (the ack callback runs on zenoh's thread).
         self._idle = threading.Condition()
         self._pending = 0
-        self._unacked: collections.OrderedDict[int, _Unacked] = collections.OrderedDict()
-        self._matched = False  # did a replay's subscription match at the last look?
-        self._puts = 0  # puts so far, resends included: the order of puts
-        self._acked_mark = 0  # the latest put (by mark) that an ack has covered
-        self._last_ack_s = time.monotonic()
         self._seq = 0
         # This process's epoch: a restart shows as a new epoch, not as seq 0 (replay/sequence.py)
         self.epoch = secrets.randbits(64) or 1
@@ -147,14 +124,8 @@ class Inserter:
             "put_errors": 0,
             "back_pressure_timeouts": 0,
             "waits_for_subscriber": 0,
-            "acked_messages": 0,
-            "acked_transitions": 0,
-            "acked_volatile_messages": 0,
-            "acked_held_messages": 0,
             "resent_messages": 0,
             "waits_for_acks": 0,
-            "refused_messages": 0,
-            "refused_transitions": 0,
             "abandoned_unacked_messages": 0,
             "bad_acks": 0,
             "stray_acks": 0,
@@ -219,7 +190,7 @@ class Inserter:
         waited = False
         while True:
             with self._idle:
-                if len(self._unacked) < self.unacked_limit or self._closing.is_set():
+                if self._window.has_room() or self._closing.is_set():
                     return
                 if not waited:
                     self._counts["waits_for_acks"] += 1
@@ -230,47 +201,30 @@ class Inserter:
     def _remember(self, seq: int, payload: bytes, n: int) -> None:
         """Keep the message until acknowledged."""
         with self._idle:
-            self._puts += 1
-            self._unacked[seq] = _Unacked(
-                payload, n, sent_s=time.monotonic(), puts=1, mark=self._puts
-            )
+            self._window.put(seq, payload, n, now_s=time.monotonic())
 
     def _resend_due(self) -> None:
-        """Put again what is due (see the class docstring): skipped by a later ack, waiting on a
-        silent replay past its backoff, or everything when a replay subscribes again."""
+        """Put again what the window says is due."""
         # zenoh's stubs type matching_status as bool; it is a MatchingStatus
         matched = bool(self._publisher.matching_status.matching)  # type: ignore[attr-defined]
-        reappeared, self._matched = matched and not self._matched, matched
-        if not matched:
-            return
-        now = time.monotonic()
         with self._idle:
-            silent = now - self._last_ack_s >= self.ack_timeout_s
-            due = [
-                u
-                for u in self._unacked.values()
-                if reappeared
-                or u.mark < self._acked_mark
-                or (
-                    silent
-                    and now - u.sent_s >= self.ack_timeout_s * min(2 ** (u.puts - 1), _MAX_BACKOFF)
-                )
-            ]
-        for u in due:
+            due = self._window.due(now_s=time.monotonic(), matched=matched)
+        for seq in due:
             if self._closing.is_set():
                 return
             with self._idle:
-                self._puts += 1
-                u.mark, u.sent_s, u.puts = self._puts, time.monotonic(), u.puts + 1
+                payload = self._window.resend(seq, now_s=time.monotonic())
+            if payload is None:
+                continue  # acknowledged meanwhile
             try:
-                self._publisher.put(u.payload)
+                self._publisher.put(payload)
             except zenoh.ZError:
                 self._counts["put_errors"] += 1
                 continue
             self._counts["resent_messages"] += 1
 
     def _on_ack(self, sample: zenoh.Sample) -> None:
-        """zenoh's callback: forget what the replay holds (or refuses for good)."""
+        """zenoh's callback: hand the acks of this process's epoch to the window."""
         try:
             header, acks = decode_ack(sample.payload.to_bytes())
         except WireError:
@@ -281,21 +235,7 @@ class Inserter:
             if header.epoch != self.epoch:  # for an earlier process of this actor id
                 self._counts["stray_acks"] += 1
                 return
-            c = self._counts
-            self._last_ack_s = time.monotonic()
-            for seq, status in zip(acks.seq.tolist(), acks.status.tolist(), strict=True):
-                u = self._unacked.pop(seq, None)
-                if u is None:
-                    continue  # acknowledged already (a resend's second ack)
-                self._acked_mark = max(self._acked_mark, u.mark)
-                if status == ACK_REFUSED:
-                    c["refused_messages"] += 1
-                    c["refused_transitions"] += u.transitions
-                    continue
-                c["acked_messages"] += 1
-                c["acked_transitions"] += u.transitions
-                c["acked_volatile_messages"] += status == ACK_STORED
-                c["acked_held_messages"] += status == ACK_HELD
+            self._window.ack(acks.seq.tolist(), acks.status.tolist(), now_s=time.monotonic())
             self._idle.notify_all()
 
     def _wait_for_subscriber(self) -> None:
@@ -309,7 +249,8 @@ class Inserter:
         waited = False
         # zenoh's stubs type matching_status as bool; it is a MatchingStatus
         while not self._publisher.matching_status.matching:  # type: ignore[attr-defined]
-            self._matched = False
+            with self._idle:
+                self._window.subscriber_gone()
             if self._closing.is_set():
                 return
             if not waited:
@@ -322,14 +263,14 @@ class Inserter:
         out first."""
         with self._idle:
             return self._idle.wait_for(
-                lambda: self._pending == 0 and not self._unacked, timeout=timeout_s
+                lambda: self._pending == 0 and not self._window, timeout=timeout_s
             )
 
     def stats(self) -> dict[str, int]:
         with self._idle:
-            unacked = len(self._unacked)
-            unacked_n = sum(u.transitions for u in self._unacked.values())
-            counts = dict(self._counts)
+            unacked = len(self._window)
+            unacked_n = self._window.transitions
+            counts = {**self._counts, **self._window.counts}
         return {
             **counts,
             "queue_messages": self._queue.qsize(),
@@ -357,7 +298,7 @@ class Inserter:
             while True:
                 never_put += self._queue.get_nowait() is not None
         with self._idle:
-            self._counts["abandoned_unacked_messages"] = len(self._unacked) + never_put
+            self._counts["abandoned_unacked_messages"] = len(self._window) + never_put
 
     def __enter__(self) -> Inserter:
         return self
@@ -373,8 +314,9 @@ class _Fetch:
     batches: list[Transitions] = field(default_factory=list)
 
 
-class Sampler:
-    """Prefetches sampled batches from ``replay/sample`` into a bounded buffer.
+class BatchFetcher:
+    """Prefetches sampled batches from ``replay/sample`` into a bounded buffer (the network
+    side; which transitions a batch holds is the replay's choice, replay/sampling.py).
 
     Up to ``prefetch`` queries are in flight or waiting to be consumed, each asking for
     ``batches_per_fetch`` batches of ``batch_size`` (one reply message). A fetch slot is freed
@@ -413,7 +355,7 @@ class Sampler:
         self._failures = 0
         self.last_error: str | None = None
         self.fetched_batches = 0
-        self._thread = threading.Thread(target=self._run, name="sampler-fetch", daemon=True)
+        self._thread = threading.Thread(target=self._run, name="batch-fetch", daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
@@ -486,11 +428,15 @@ class Sampler:
         self._closed.set()
         self._thread.join(timeout=1.0)
 
-    def __enter__(self) -> Sampler:
+    def __enter__(self) -> BatchFetcher:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+# The name learner/learner.py still imports; new code says BatchFetcher.
+Sampler = BatchFetcher
 
 
 class PrioritySender:

@@ -41,7 +41,7 @@ from fusion.wire import KIND_EXPERIENCE, Transitions, decode
 from models import make_q_network
 from models import weights as model_weights
 from models.policy import q_values
-from replay.client import Sampler
+from replay.client import BatchFetcher
 
 pytestmark = pytest.mark.integration
 
@@ -147,7 +147,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Run]:
             for proc in actors:  # each stops by itself at its budget, after its last put
                 assert proc.wait(180) == 0, log.read_text()[-3000:]
             total = sum(steps for _, steps, _ in ACTORS.values())
-            with Sampler(session, keys, batch_size=4096, batches_per_fetch=1, prefetch=1) as s:
+            with BatchFetcher(session, keys, batch_size=4096, batches_per_fetch=1, prefetch=1) as s:
                 out.samples = [s.sample(timeout_s=30.0) for _ in range(2)]
             for sub in subs:
                 sub.undeclare()

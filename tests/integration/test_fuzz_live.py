@@ -21,7 +21,7 @@ from fusion.config import ReplayConfig, ZenohConfig
 from fusion.keys import Keys
 from fusion.session import open_session
 from fusion.wire import KIND_EXPERIENCE, Priorities, Transitions, encode, encode_priorities
-from replay.client import InfoTimeout, Sampler, info
+from replay.client import BatchFetcher, InfoTimeout, info
 from replay.plausible import Plausibility
 from replay.service import _apply_priorities, _ingest, _parse
 from replay.table import Table
@@ -191,7 +191,7 @@ def test_a_live_replay_keeps_serving_and_counts_every_bad_message(router_endpoin
             # And it still serves: a valid insert is stored, a sampler gets a batch.
             for p in (*pubs.values(), prio):
                 p.undeclare()
-            with Sampler(session, KEYS, batch_size=16, batches_per_fetch=1) as sampler:
+            with BatchFetcher(session, KEYS, batch_size=16, batches_per_fetch=1) as sampler:
                 assert len(sampler.sample(timeout_s=10)) == 16
             assert proc.poll() is None
     finally:

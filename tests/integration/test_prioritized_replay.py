@@ -22,7 +22,7 @@ from fusion.config import ZenohConfig
 from fusion.keys import Keys
 from fusion.session import open_session
 from fusion.wire import Transitions
-from replay.client import InfoTimeout, Inserter, PrioritySender, Sampler, info
+from replay.client import BatchFetcher, InfoTimeout, Inserter, PrioritySender, info
 
 pytestmark = pytest.mark.integration
 
@@ -57,7 +57,7 @@ def test_samples_follow_the_priorities_the_learner_sends(router_endpoint: str) -
             wait_for(lambda: (r := try_info(session)) and r["replay/size"] == N, 30, "the inserts")
 
             # 1. Every transition starts at the max priority: weights 1, the index names it.
-            with Sampler(session, KEYS, batch_size=32, batches_per_fetch=4, prefetch=1) as s:
+            with BatchFetcher(session, KEYS, batch_size=32, batches_per_fetch=4, prefetch=1) as s:
                 b = s.sample(timeout_s=10)
             assert b.sample_index is not None and b.sample_weight is not None
             np.testing.assert_array_equal(b.sample_index, b.episode_id)
@@ -97,7 +97,7 @@ def test_samples_follow_the_priorities_the_learner_sends(router_endpoint: str) -
             assert rec["replay/sampling"] == "prioritized"
 
             # 3. The next samples follow them: (100 + eps)^0.6 against eps^0.6.
-            with Sampler(session, KEYS, batch_size=32, batches_per_fetch=4, prefetch=1) as s:
+            with BatchFetcher(session, KEYS, batch_size=32, batches_per_fetch=4, prefetch=1) as s:
                 drawn = np.concatenate([s.sample(timeout_s=10).sample_index for _ in range(8)])
             assert np.isin(drawn, HOT).mean() > 0.95
             assert set(drawn.tolist()) <= set(range(N))

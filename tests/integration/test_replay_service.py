@@ -25,7 +25,7 @@ from fusion.config import ReplayConfig, ZenohConfig
 from fusion.keys import Keys
 from fusion.session import open_session
 from fusion.wire import KIND_EXPERIENCE, Transitions, decode, encode
-from replay.client import BackPressureTimeout, InfoTimeout, Inserter, Sampler, info
+from replay.client import BackPressureTimeout, BatchFetcher, InfoTimeout, Inserter, info
 from replay.log import IngestLog
 from replay.snapshot import complete_snapshots, restore_latest
 from replay.table import Table
@@ -113,7 +113,7 @@ def test_several_publishers_and_a_sampler(router_endpoint: str) -> None:
         # 3 actors x 4 arenas x 64 episodes of 10 steps: 11 observation rows per 10 transitions.
         assert rec["replay/obs_rows_used"] == 7680 + 7680 // 10
 
-        with Sampler(session, KEYS, batch_size=32, batches_per_fetch=8, prefetch=2) as sampler:
+        with BatchFetcher(session, KEYS, batch_size=32, batches_per_fetch=8, prefetch=2) as sampler:
             for _ in range(50):
                 b = sampler.sample(timeout_s=10)
                 assert len(b) == 32
@@ -135,7 +135,9 @@ def test_sampling_below_min_size_times_out_with_the_reason(router_endpoint: str)
         open_session(ZenohConfig(run=RUN, connect=(router_endpoint,))) as session,
     ):
         wait_for(lambda: try_info(session), 30, "the replay")
-        with Sampler(session, KEYS, batch_size=8, batches_per_fetch=1, timeout_s=3.0) as sampler:
+        with BatchFetcher(
+            session, KEYS, batch_size=8, batches_per_fetch=1, timeout_s=3.0
+        ) as sampler:
             # the replay holds a query up to sample_wait_s (1 s) before it answers not_ready; on
             # a loaded machine a fixed 3 s wait once ended before any answer had come
             wait_for(lambda: sampler.last_error, 30, "the replay's first answer")
@@ -225,7 +227,7 @@ def test_kill9_and_restart_restores_the_last_snapshot(router_endpoint: str, tmp_
             assert rec["replay/inserted_transitions"] == 1920
             assert rec["replay/restored_from"].endswith(f"snapshot-{1920:016d}")
             assert rec["replay/restore_s"] < 5.0
-            with Sampler(session, KEYS, batch_size=16, batches_per_fetch=2) as sampler:
+            with BatchFetcher(session, KEYS, batch_size=16, batches_per_fetch=2) as sampler:
                 b = sampler.sample(timeout_s=10)
                 np.testing.assert_array_equal(
                     b.scans_mm[:, 1, 5], fill(b.episode_id, b.episode_step)
@@ -276,7 +278,7 @@ def test_kill9_loses_nothing_accepted_thanks_to_the_log(
             assert (rec["replay/size"], rec["replay/inserted_transitions"]) == (1920, 1920)
             assert rec["replay/lost_batches"] == {"a0": 0}
             pool = published(30, 0)
-            with Sampler(session, KEYS, batch_size=32, batches_per_fetch=16) as sampler:
+            with BatchFetcher(session, KEYS, batch_size=32, batches_per_fetch=16) as sampler:
                 for _ in range(64):
                     b = sampler.sample(timeout_s=10)
                     got = zip(b.episode_id.tolist(), b.episode_step.tolist(), strict=True)
