@@ -34,6 +34,7 @@ import queue
 import sys
 import threading
 import time
+from dataclasses import dataclass, field
 from typing import Any
 
 import zenoh
@@ -63,6 +64,71 @@ from replay.table import Table
 PRIORITY_QUEUE_MESSAGES = 64
 
 
+class _Rates:
+    """Per-second rates between two stats records."""
+
+    def __init__(self) -> None:
+        self.t = time.monotonic()
+        self.inserted = 0
+        self.sampled = 0
+        self.inserts_per_s = 0.0
+        self.samples_per_s = 0.0
+
+    def advance(self, inserted: int, sampled: int) -> None:
+        now = time.monotonic()
+        dt = max(now - self.t, 1e-6)
+        self.inserts_per_s = (inserted - self.inserted) / dt
+        self.samples_per_s = (sampled - self.sampled) / dt
+        self.t, self.inserted, self.sampled = now, inserted, sampled
+
+
+@dataclass(eq=False)
+class ServiceState:
+    """What the replay's main loop works on, handed to its helpers as one value: the table and
+    what feeds it, and what the service notes about itself for its stats record (the table's
+    own counters are in ``table.counters``). Only the main loop writes it, except
+    ``priority_messages_dropped`` (the priorities callback) and the queues."""
+
+    table: Table
+    plausible: Plausibility
+    log: IngestLog | None = None
+    acks: AckBook = field(default_factory=AckBook)
+    rates: _Rates = field(default_factory=_Rates)
+    # experience payloads from the subscriber, (key, payload); sized by ingest_queue_messages
+    inbox: queue.Queue[tuple[str, bytes]] = field(init=False)
+    # priorities messages from the learner (prioritized sampling only)
+    updates: queue.Queue[bytes] = field(
+        default_factory=lambda: queue.Queue(maxsize=PRIORITY_QUEUE_MESSAGES)
+    )
+    restore_s: float | None = None  # how long the restore of the newest snapshot took
+    restored_from: str | None = None  # that snapshot's folder
+    snapshot_s: float | None = None  # how long the last snapshot write took
+    snapshot_unix_s: float | None = None  # when the newest snapshot (written or restored) was
+    log_replay_s: float | None = None  # how long the log's replay at start took
+    log_write_errors: int = 0  # log appends that failed: stored in memory only
+    priority_messages_dropped: int = 0  # priorities messages that found the queue full
+
+    def __post_init__(self) -> None:
+        self.inbox = queue.Queue(maxsize=self.cfg.ingest_queue_messages)
+
+    @property
+    def cfg(self) -> ReplayConfig:
+        return self.table.cfg
+
+
+def open_state(cfg: ReplayConfig, plausible: Plausibility) -> ServiceState:
+    """The state at start: a fresh table, or with ``snapshot_dir`` the newest complete snapshot
+    and (with ``log``) the log since it replayed, and a new log segment begun."""
+    state = ServiceState(Table(cfg), plausible)
+    if cfg.snapshot_dir:
+        _restore(state)
+        if cfg.log:
+            state.log = IngestLog(cfg.snapshot_dir, fsync_period_s=cfg.log_fsync_period_s)
+            _replay_log(state)
+            state.log.start_segment(state.table.storage.tail)
+    return state
+
+
 def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
     """Run the replay service until ``stop`` is set or SIGTERM/SIGINT; snapshot on the way out."""
     cfg = settings.replay
@@ -71,47 +137,32 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
     stop_on_signals(stop)
 
     malloc = _Malloc()
-    table = Table(cfg)
-    status: dict[str, Any] = {"restore_s": None, "restored_from": None, "snapshot_s": None}
-    log = None
-    if cfg.snapshot_dir:
-        _restore(table, cfg, status)
-        if cfg.log:
-            log = IngestLog(cfg.snapshot_dir, fsync_period_s=cfg.log_fsync_period_s)
-            _replay_log(table, log, status)
-            log.start_segment(table.storage.tail)
-    last_snapshot = time.monotonic()
-    last_snapshot_tail = table.storage.tail
-
-    inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=cfg.ingest_queue_messages)
-    queries: queue.Queue[zenoh.Query] = queue.Queue(maxsize=64)
-    updates: queue.Queue[bytes] = queue.Queue(maxsize=PRIORITY_QUEUE_MESSAGES)
-    rates = _Rates()
-    acks = AckBook()
     plausible = Plausibility(
         reward_min_per_step=cfg.reward_min_per_step,
         reward_max_per_step=cfg.reward_max_per_step,
         max_episode_steps=settings.arena.max_episode_steps,
     )
+    state = open_state(cfg, plausible)
+    table, log = state.table, state.log
+    last_snapshot = time.monotonic()
+    last_snapshot_tail = table.storage.tail
+    queries: queue.Queue[zenoh.Query] = queue.Queue(maxsize=64)
 
     with open_session(settings.zenoh) as session:
         subscriber = session.declare_subscriber(
             keys.experience_all,
-            lambda s: _enqueue(inbox, (str(s.key_expr), s.payload.to_bytes()), stop),
+            lambda s: _enqueue(state.inbox, (str(s.key_expr), s.payload.to_bytes()), stop),
         )
         sampleable = session.declare_queryable(
             keys.replay_sample, lambda q: _accept_query(queries, q, table)
         )
         infoable = session.declare_queryable(
-            keys.replay_info,
-            lambda q: _answer_info(
-                q, keys, _record(table, cfg, rates, status, inbox, log, acks=acks)
-            ),
+            keys.replay_info, lambda q: _answer_info(q, keys, _record(state))
         )
         prioritized = None
         if table.priorities is not None:
             prioritized = session.declare_subscriber(
-                keys.replay_priorities, lambda s: _offer(updates, s.payload.to_bytes(), status)
+                keys.replay_priorities, lambda s: _offer(state, s.payload.to_bytes())
             )
         worker = threading.Thread(
             target=_sample_worker,
@@ -129,29 +180,28 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
         )
         try:
             while not stop.is_set():
-                _drain(inbox, table, keys, plausible, log, status, acks, timeout_s=0.05)
-                _send_acks(session, keys, acks, sender=cfg.ident)
+                _drain(state, timeout_s=0.05)
+                _send_acks(session, keys, state.acks, sender=cfg.ident)
                 if log is not None:
                     log.sync_if_due()
-                _apply_priorities(updates, table)
+                _apply_priorities(state.updates, table)
                 if announcer.due(cfg.stats_period_s):
                     malloc.trim()
-                    record = _record(table, cfg, rates, status, inbox, log, acks=acks, advance=True)
-                    announcer.publish(record)
+                    announcer.publish(_record(state, advance=True))
                 due = time.monotonic() - last_snapshot >= cfg.snapshot_period_s
                 if cfg.snapshot_dir and due and table.storage.tail != last_snapshot_tail:
-                    _snapshot(table, cfg, status, log)
+                    _snapshot(state)
                     last_snapshot, last_snapshot_tail = time.monotonic(), table.storage.tail
         finally:
             stop.set()
             subscriber.undeclare()
             if prioritized is not None:
                 prioritized.undeclare()
-            while _drain(inbox, table, keys, plausible, log, status, acks, timeout_s=0.0):
+            while _drain(state, timeout_s=0.0):
                 pass  # what was received is kept
-            _send_acks(session, keys, acks, sender=cfg.ident)
+            _send_acks(session, keys, state.acks, sender=cfg.ident)
             if cfg.snapshot_dir and table.storage.tail != last_snapshot_tail:
-                _snapshot(table, cfg, status, log)
+                _snapshot(state)
             if log is not None:
                 log.close()
             worker.join(timeout=cfg.sample_wait_s + 1.0)
@@ -199,29 +249,20 @@ def _enqueue(
             continue
 
 
-def _drain(
-    inbox: queue.Queue[tuple[str, bytes]],
-    table: Table,
-    keys: Keys,
-    plausible: Plausibility,
-    log: IngestLog | None,
-    status: dict[str, Any],
-    acks: AckBook | None = None,
-    *,
-    timeout_s: float,
-) -> int:
+def _drain(state: ServiceState, *, timeout_s: float) -> int:
     """Decode, validate and insert queued messages (waiting ``timeout_s`` for the first).
 
     At most one queue's worth per call: under steady back-pressure the queue never empties,
     and the loop must still get back to its stats and snapshots.
     """
+    inbox = state.inbox
     try:
         item = inbox.get(timeout=timeout_s) if timeout_s > 0 else inbox.get_nowait()
     except queue.Empty:
         return 0
     done = 0
     while True:
-        _ingest(table, keys, plausible, *item, log=log, status=status, acks=acks)
+        _ingest(state, *item)
         done += 1
         if done >= inbox.maxsize:
             return done
@@ -231,22 +272,15 @@ def _drain(
             return done
 
 
-def _ingest(
-    table: Table,
-    keys: Keys,
-    plausible: Plausibility,
-    key: str,
-    payload: bytes,
-    *,
-    log: IngestLog | None = None,
-    status: dict[str, Any] | None = None,
-    acks: AckBook | None = None,
-) -> None:
+def _ingest(state: ServiceState, key: str, payload: bytes) -> None:
     """Validate one experience message, store it if the sequence window admits it, and note
     its ack (replay/acks.py): only after the log holds it is it acknowledged as logged."""
+    table, log = state.table, state.log
     try:
         header, batch = decode(payload, expect_kind=KIND_EXPERIENCE)
-        plausible.check(batch)  # the schema holds; now the task's numbers (replay/plausible.py)
+        state.plausible.check(
+            batch
+        )  # the schema holds; now the task's numbers (replay/plausible.py)
     except WireError as exc:
         table.reject(exc.reason)
         return
@@ -263,14 +297,12 @@ def _ingest(
             log.append(payload)
             logged = True
         except OSError as exc:  # a full disk must not end the service: stored, not durable
-            if status is not None:
-                status["log_write_errors"] = status.get("log_write_errors", 0) + 1
+            state.log_write_errors += 1
             print(f"replay: log append failed: {exc}", file=sys.stderr, flush=True)
 
     verdict = table.insert(header, batch, journal=journal)
-    if acks is not None:
-        status_ = ack_status(verdict, logged=logged)
-        acks.add(header.sender, header.epoch, header.seq, status_, transitions=len(batch))
+    status = ack_status(verdict, logged=logged)
+    state.acks.add(header.sender, header.epoch, header.seq, status, transitions=len(batch))
 
 
 def _send_acks(session: zenoh.Session, keys: Keys, acks: AckBook, *, sender: str) -> None:
@@ -289,12 +321,12 @@ def _send_acks(session: zenoh.Session, keys: Keys, acks: AckBook, *, sender: str
 
 
 # ---- priorities (prioritized sampling) ----------------------------------------------------
-def _offer(updates: queue.Queue[bytes], payload: bytes, status: dict[str, Any]) -> None:
+def _offer(state: ServiceState, payload: bytes) -> None:
     """Subscriber callback: queue a priorities message, or drop it (counted) when full."""
     try:
-        updates.put_nowait(payload)
+        state.updates.put_nowait(payload)
     except queue.Full:
-        status["priority_messages_dropped"] = status.get("priority_messages_dropped", 0) + 1
+        state.priority_messages_dropped += 1
 
 
 def _apply_priorities(updates: queue.Queue[bytes], table: Table) -> None:
@@ -372,41 +404,15 @@ def _sample_worker(
 
 
 # ---- stats, info, snapshots ---------------------------------------------------------------
-class _Rates:
-    """Per-second rates between two stats records."""
-
-    def __init__(self) -> None:
-        self.t = time.monotonic()
-        self.inserted = 0
-        self.sampled = 0
-        self.inserts_per_s = 0.0
-        self.samples_per_s = 0.0
-
-    def advance(self, inserted: int, sampled: int) -> None:
-        now = time.monotonic()
-        dt = max(now - self.t, 1e-6)
-        self.inserts_per_s = (inserted - self.inserted) / dt
-        self.samples_per_s = (sampled - self.sampled) / dt
-        self.t, self.inserted, self.sampled = now, inserted, sampled
-
-
-def _record(
-    table: Table,
-    cfg: ReplayConfig,
-    rates: _Rates,
-    status: dict[str, Any],
-    inbox: queue.Queue[tuple[str, bytes]],
-    log: IngestLog | None = None,
-    *,
-    acks: AckBook | None = None,
-    advance: bool = False,
-) -> dict[str, Any]:
+def _record(state: ServiceState, *, advance: bool = False) -> dict[str, Any]:
+    """The stats record (and ``replay/info``'s answer); ``advance`` moves the rates on."""
+    table, cfg, rates, log = state.table, state.cfg, state.rates, state.log
     with table.lock:
         c = table.counters
         if advance:
             rates.advance(c.inserted_transitions, c.sampled_transitions)
         s = table.storage
-        written = status.get("snapshot_unix_s")
+        written = state.snapshot_unix_s
         record = {
             "replay/size": s.size,
             "replay/capacity": s.capacity,
@@ -427,27 +433,27 @@ def _record(
             "replay/obs_rows_used": min(s.rows_allocated, s.obs_rows),
             "replay/table_bytes": s.nbytes,
             "replay/resident_bytes": resident_memory_bytes(),
-            "replay/ingest_queue_messages": inbox.qsize(),
+            "replay/ingest_queue_messages": state.inbox.qsize(),
             "replay/snapshot_age_s": None if written is None else time.time() - written,
-            "replay/snapshot_write_s": status.get("snapshot_s"),
-            "replay/restore_s": status.get("restore_s"),
-            "replay/restored_from": status.get("restored_from"),
+            "replay/snapshot_write_s": state.snapshot_s,
+            "replay/restore_s": state.restore_s,
+            "replay/restored_from": state.restored_from,
             "replay/sampling": cfg.sampling,
             "replay/log_fsync_period_s": None if log is None else log.fsync_period_s,
             "replay/log_appended_messages": 0 if log is None else log.appended_messages,
             "replay/log_unsynced_messages": 0 if log is None else log.unsynced_messages,
             "replay/log_replayed_messages": 0 if log is None else log.replayed_messages,
             "replay/log_torn_records": 0 if log is None else log.torn_records,
-            "replay/log_write_errors": status.get("log_write_errors", 0),
-            "replay/log_replay_s": status.get("log_replay_s"),
-            **(acks.stats() if acks is not None else {}),
+            "replay/log_write_errors": state.log_write_errors,
+            "replay/log_replay_s": state.log_replay_s,
+            **state.acks.stats(),
         }
         if table.priorities is not None:
             record.update({f"replay/{k}": v for k, v in table.priorities.stats(s.size).items()})
             record.update({
                 "replay/priority_messages": c.priority_messages,
                 "replay/priority_messages_lost": c.priority_messages_lost,
-                "replay/priority_messages_dropped": status.get("priority_messages_dropped", 0),
+                "replay/priority_messages_dropped": state.priority_messages_dropped,
                 "replay/priority_updates_applied": c.priority_updates_applied,
                 "replay/priority_updates_stale": c.priority_updates_stale,
             })  # fmt: skip
@@ -461,7 +467,8 @@ def _answer_info(query: zenoh.Query, keys: Keys, record: dict[str, Any]) -> None
         query.drop()
 
 
-def _restore(table: Table, cfg: ReplayConfig, status: dict[str, Any]) -> None:
+def _restore(state: ServiceState) -> None:
+    table, cfg = state.table, state.cfg
     if not cfg.snapshot_dir:
         return
     t0 = time.perf_counter()
@@ -471,19 +478,21 @@ def _restore(table: Table, cfg: ReplayConfig, status: dict[str, Any]) -> None:
     if path is None:
         return
     table.restored(meta.get("extra", {}))
-    status["restore_s"] = time.perf_counter() - t0
-    status["restored_from"] = str(path)
-    status["snapshot_unix_s"] = meta.get("written_unix_s")
+    state.restore_s = time.perf_counter() - t0
+    state.restored_from = str(path)
+    state.snapshot_unix_s = meta.get("written_unix_s")
     print(
-        f"replay: restored {table.storage.size} transitions from {path} in "
-        f"{status['restore_s']:.2f} s",
+        f"replay: restored {table.storage.size} transitions from {path} in {state.restore_s:.2f} s",
         flush=True,
     )
 
 
-def _replay_log(table: Table, log: IngestLog, status: dict[str, Any]) -> None:
+def _replay_log(state: ServiceState) -> None:
     """Re-insert what the log holds after the restored snapshot; the table's own accounting
     (sequence windows, counters) replays with it, so the result is the table before the crash."""
+    table, log = state.table, state.log
+    if log is None:
+        return
     t0 = time.perf_counter()
     for payload in log.recover(since_tail=table.storage.tail):
         try:
@@ -492,23 +501,22 @@ def _replay_log(table: Table, log: IngestLog, status: dict[str, Any]) -> None:
             table.reject(f"log_{exc.reason}")
             continue
         table.insert(header, batch)
-    status["log_replay_s"] = time.perf_counter() - t0
+    state.log_replay_s = time.perf_counter() - t0
     if log.replayed_messages or log.torn_records:
         print(
             f"replay: replayed {log.replayed_messages} logged messages "
             f"({log.torn_records} torn records dropped), size {table.storage.size}, in "
-            f"{status['log_replay_s']:.2f} s",
+            f"{state.log_replay_s:.2f} s",
             flush=True,
         )
 
 
-def _snapshot(
-    table: Table, cfg: ReplayConfig, status: dict[str, Any], log: IngestLog | None = None
-) -> None:
+def _snapshot(state: ServiceState) -> None:
     """Only the main loop mutates the storage, so it reads it here without the lock.
 
     The log begins a new segment at this tail first, so the snapshot plus the segments from its
     tail on hold everything; segments older than every kept snapshot are deleted after it."""
+    table, cfg, log = state.table, state.cfg, state.log
     if not cfg.snapshot_dir:
         return
     if log is not None:
@@ -528,8 +536,8 @@ def _snapshot(
             # alone, a corrupt one would otherwise leave nothing before it (found by fusion chaos).
             if len(kept) >= min(2, cfg.snapshots_kept):
                 log.prune(keep_from_tail=min(int(p.name.rsplit("-", 1)[1]) for p in kept))
-        status["snapshot_s"] = seconds
-        status["snapshot_unix_s"] = time.time()
+        state.snapshot_s = seconds
+        state.snapshot_unix_s = time.time()
         print(
             f"replay: snapshot of {table.storage.size} transitions to {path} in {seconds:.2f} s",
             flush=True,

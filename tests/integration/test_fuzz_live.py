@@ -23,7 +23,7 @@ from fusion.session import open_session
 from fusion.wire import KIND_EXPERIENCE, Priorities, Transitions, encode, encode_priorities
 from replay.client import BatchFetcher, InfoTimeout, info
 from replay.plausible import Plausibility
-from replay.service import _apply_priorities, _ingest, _parse
+from replay.service import ServiceState, _apply_priorities, _ingest, _parse
 from replay.table import Table
 
 pytestmark = pytest.mark.integration
@@ -123,6 +123,7 @@ def test_a_live_replay_keeps_serving_and_counts_every_bad_message(router_endpoin
     cfg = ReplayConfig(capacity=CAPACITY, min_size_to_sample=MIN_SIZE, sampling="prioritized")
     mirror = Table(cfg)  # the reference: the replay's own steps, run here
     check = Plausibility(reward_min_per_step=-1.0, reward_max_per_step=0.0, max_episode_steps=100)
+    mirrored = ServiceState(mirror, check)
     try:
         with open_session(ZenohConfig(run=RUN, connect=(router_endpoint,))) as session:
             wait_for(lambda: try_info(session), 60, "the replay")
@@ -136,7 +137,7 @@ def test_a_live_replay_keeps_serving_and_counts_every_bad_message(router_endpoin
             wait_for(lambda: all(p.matching_status.matching for p in pubs.values()), 10, "match")  # type: ignore[attr-defined]
             for who, payload in experience:
                 pubs[who].put(payload)
-                _ingest(mirror, KEYS, check, KEYS.experience(who), payload)
+                _ingest(mirrored, KEYS.experience(who), payload)
             rec = wait_for(
                 lambda: (
                     (r := try_info(session))

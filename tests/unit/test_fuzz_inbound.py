@@ -25,9 +25,8 @@ from fusion.keys import Keys
 from fusion.wire import KIND_EXPERIENCE, Priorities, Transitions, encode, encode_priorities
 from models import weights as model_weights
 from models.weights import WeightsError
-from replay.acks import AckBook
 from replay.plausible import Plausibility
-from replay.service import _apply_priorities, _ingest, _parse
+from replay.service import ServiceState, _apply_priorities, _ingest, _parse
 from replay.table import Table
 
 KEYS = Keys("fuzz")
@@ -84,10 +83,11 @@ def test_fuzz_experience_is_stored_valid_or_counted_as_one_reject(
     messages: list[tuple[str, bytes]],
 ) -> None:
     table = Table(ReplayConfig(capacity=200, min_size_to_sample=10, seq_window=16))
-    acks = AckBook()
+    state = ServiceState(table, CHECK)
+    acks = state.acks
     for i, (key, payload) in enumerate(messages):
         before, stored = _counted(table), table.counters.inserted_messages
-        _ingest(table, KEYS, CHECK, key, payload, acks=acks)
+        _ingest(state, key, payload)
         assert _counted(table) == before + 1, f"message {i} neither stored nor counted"
         if table.counters.inserted_messages > stored:  # stored: so it was valid
             header, batch = wire.decode(payload, expect_kind=KIND_EXPERIENCE)
@@ -150,7 +150,7 @@ def test_fuzz_priorities_apply_or_count_a_reject(
     table = Table(
         ReplayConfig(capacity=64, min_size_to_sample=10, sampling="prioritized", seq_window=16)
     )
-    _ingest(table, KEYS, CHECK, "fusion/fuzz/experience/a", _valid(8))
+    _ingest(ServiceState(table, CHECK), "fusion/fuzz/experience/a", _valid(8))
     index = np.array([e[0] for e in entries], np.uint64)
     td = np.array([e[1] for e in entries], np.float32)
     good = encode_priorities(Priorities(index, td, 1, total), sender="learner", seq=0)

@@ -5,7 +5,6 @@ refuses for good as refused, and nothing at all for a message that fails validat
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -25,7 +24,7 @@ from fusion.wire import (
 from replay.acks import AckBook
 from replay.log import IngestLog, read_segment
 from replay.plausible import Plausibility
-from replay.service import _ingest
+from replay.service import ServiceState, _ingest
 from replay.table import Table
 
 KEYS = Keys("t")
@@ -52,12 +51,13 @@ def test_with_a_log_an_ack_says_logged_and_the_record_is_on_disk_first(tmp_path:
     table = Table(ReplayConfig(capacity=1000, min_size_to_sample=10, seq_window=4))
     log = IngestLog(tmp_path, fsync_period_s=1.0)
     log.start_segment(0)
-    book, status = AckBook(), {}
+    state = ServiceState(table, CHECK, log=log)
+    book = state.acks
     for seq in (0, 1, 1, 3, 2, 6, 0):  # a repeat, a gap, a late one, a gap, then a stale 0
-        _ingest(table, KEYS, CHECK, "x/a", message(seq), log=log, status=status, acks=book)
-    _ingest(table, KEYS, CHECK, "x/b", message(0, sender="b", epoch=8), log=log, acks=book)
-    _ingest(table, KEYS, CHECK, "x/a", b"garbage" * 10, log=log, acks=book)  # no ack: untrusted
-    _ingest(table, KEYS, CHECK, "x/other", message(4), log=log, acks=book)  # sender_mismatch
+        _ingest(state, "x/a", message(seq))
+    _ingest(state, "x/b", message(0, sender="b", epoch=8))
+    _ingest(state, "x/a", b"garbage" * 10)  # no ack: untrusted
+    _ingest(state, "x/other", message(4))  # sender_mismatch
     got = acked(book)
     assert got == {
         ("a", 7): [(0, 1), (1, 1), (1, 3), (3, 1), (2, 1), (6, 1), (0, 4)],
@@ -77,19 +77,20 @@ def test_with_a_log_an_ack_says_logged_and_the_record_is_on_disk_first(tmp_path:
 
 def test_without_a_log_or_when_its_append_fails_an_ack_says_in_memory_only(tmp_path: Path) -> None:
     table = Table(ReplayConfig(capacity=1000, min_size_to_sample=10))
-    book = AckBook()
-    _ingest(table, KEYS, CHECK, "x/a", message(0), acks=book)
+    memory_only = ServiceState(table, CHECK)
+    book = memory_only.acks
+    _ingest(memory_only, "x/a", message(0))
 
     class FullDisk(IngestLog):
         def append(self, payload: bytes) -> None:
             raise OSError(28, "No space left on device")
 
-    status: dict[str, Any] = {}
     full = FullDisk(tmp_path, fsync_period_s=1.0)
     full.start_segment(0)
-    _ingest(table, KEYS, CHECK, "x/a", message(1), log=full, status=status, acks=book)
+    failing = ServiceState(table, CHECK, log=full, acks=book)
+    _ingest(failing, "x/a", message(1))
     assert acked(book) == {("a", 7): [(0, ACK_STORED), (1, ACK_STORED)]}
-    assert status["log_write_errors"] == 1 and table.storage.size == 8
+    assert failing.log_write_errors == 1 and table.storage.size == 8
     assert book.stats()["replay/acked_messages"] == {
         "logged": 0, "stored": 2, "held": 0, "refused": 0
     }  # fmt: skip
@@ -97,8 +98,9 @@ def test_without_a_log_or_when_its_append_fails_an_ack_says_in_memory_only(tmp_p
 
 def test_a_suspect_jump_is_refused_so_the_sender_stops_resending_it() -> None:
     table = Table(ReplayConfig(capacity=1000, min_size_to_sample=10, seq_window=8))
-    book = AckBook()
+    state = ServiceState(table, CHECK)
+    book = state.acks
     for seq in (0, 2**40):
-        _ingest(table, KEYS, CHECK, "x/a", message(seq), acks=book)
+        _ingest(state, "x/a", message(seq))
     assert acked(book)[("a", 7)] == [(0, ACK_STORED), (2**40, ACK_REFUSED)]
     assert np.array_equal(table.storage.gather(np.arange(4)).episode_id, np.zeros(4))

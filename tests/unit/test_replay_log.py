@@ -14,7 +14,7 @@ from fusion.keys import Keys
 from fusion.wire import KIND_EXPERIENCE, Transitions, decode, encode, field_names
 from replay.log import IngestLog, read_segment, segments
 from replay.plausible import Plausibility
-from replay.service import _ingest, _replay_log, _restore, _snapshot
+from replay.service import ServiceState, _ingest, _snapshot, open_state
 from replay.table import Table
 
 KEYS = Keys("t")
@@ -61,24 +61,22 @@ def _cfg(tmp_path: Path) -> ReplayConfig:
     )
 
 
-def _start(cfg: ReplayConfig) -> tuple[Table, IngestLog, dict[str, Any]]:
-    """What serve does at start: restore, replay the log, begin a segment."""
-    table, status = Table(cfg), {}
-    _restore(table, cfg, status)
-    log = IngestLog(str(cfg.snapshot_dir), fsync_period_s=cfg.log_fsync_period_s)
-    _replay_log(table, log, status)
-    log.start_segment(table.storage.tail)
-    return table, log, status
+def _start(cfg: ReplayConfig) -> tuple[Table, IngestLog, ServiceState]:
+    """What serve does at start (restore, replay the log, begin a segment): the table, the log
+    and the service's state."""
+    state = open_state(cfg, CHECK)
+    assert state.log is not None
+    return state.table, state.log, state
 
 
 def test_snapshot_plus_log_restores_everything_accepted(tmp_path: Path) -> None:
     cfg = _cfg(tmp_path)
-    table, log, status = _start(cfg)
+    table, log, state = _start(cfg)
     for seq in (0, 1, 2, 4):  # 3 is lost on the way
-        _ingest(table, KEYS, CHECK, "x/a", message(seq), log=log, status=status)
-    _snapshot(table, cfg, status, log)  # snapshot at tail 32, a new segment begins
+        _ingest(state, "x/a", message(seq))
+    _snapshot(state)  # snapshot at tail 32, a new segment begins
     for seq in (5, 3, 3, 6):  # 3 late, then a duplicate
-        _ingest(table, KEYS, CHECK, "x/a", message(seq), log=log, status=status)
+        _ingest(state, "x/a", message(seq))
     # SIGKILL here: no close, no final snapshot; the log's records are in the kernel already.
     rebuilt, relog, _ = _start(cfg)
     assert relog.replayed_messages == 3  # the three accepted since the snapshot
@@ -102,10 +100,10 @@ def test_snapshot_plus_log_restores_everything_accepted(tmp_path: Path) -> None:
 
 def test_segments_older_than_every_kept_snapshot_are_deleted(tmp_path: Path) -> None:
     cfg = _cfg(tmp_path).model_copy(update={"snapshots_kept": 1})
-    table, log, status = _start(cfg)
+    table, log, state = _start(cfg)
     for seq in range(6):
-        _ingest(table, KEYS, CHECK, "x/a", message(seq), log=log, status=status)
-        _snapshot(table, cfg, status, log)
+        _ingest(state, "x/a", message(seq))
+        _snapshot(state)
     assert [base for base, _ in segments(tmp_path)] == [48]
     log.close()
     again, _, _ = _start(cfg)
@@ -116,20 +114,20 @@ def test_a_corrupt_first_snapshot_still_has_the_log_before_it(tmp_path: Path) ->
     # With snapshots_kept = 2 and only one snapshot written, the segments before it stay: if it
     # is damaged, the start falls back to nothing and the log alone (found by fusion chaos).
     cfg = _cfg(tmp_path)
-    table, log, status = _start(cfg)
+    table, log, state = _start(cfg)
     for seq in range(3):
-        _ingest(table, KEYS, CHECK, "x/a", message(seq), log=log, status=status)
-    _snapshot(table, cfg, status, log)
-    _ingest(table, KEYS, CHECK, "x/a", message(3), log=log, status=status)
+        _ingest(state, "x/a", message(seq))
+    _snapshot(state)
+    _ingest(state, "x/a", message(3))
     log.close()
     (snap,) = tmp_path.glob("snapshot-*")
     victim = sorted(snap.glob("*.npy"))[0]
     victim.write_bytes(victim.read_bytes()[:20])
     again, relog, st = _start(cfg)
-    assert st.get("restored_from") is None and relog.replayed_messages == 4
+    assert st.restored_from is None and relog.replayed_messages == 4
     assert again.storage.size == again.counters.inserted_transitions == 32
     # the damaged one was set aside, so one good snapshot is still too few to prune by
-    _snapshot(again, cfg, st, relog)
+    _snapshot(st)
     assert [base for base, _ in segments(tmp_path)] == [0, 24, 32]
     assert [p.name for p in tmp_path.glob("damaged-*")] == [f"damaged-snapshot-{24:016d}"]
 
@@ -139,11 +137,11 @@ def test_a_damaged_snapshot_is_set_aside_so_the_good_older_one_is_kept(tmp_path:
     # S2 would push S1 (and the log since S1) out at the next snapshot, and a damaged S3 then
     # would leave nothing to fall back to (found by fusion chaos).
     cfg = _cfg(tmp_path)
-    table, log, status = _start(cfg)
+    table, log, state = _start(cfg)
     for seq in range(6):
-        _ingest(table, KEYS, CHECK, "x/a", message(seq), log=log, status=status)
+        _ingest(state, "x/a", message(seq))
         if seq in (1, 3):
-            _snapshot(table, cfg, status, log)  # S1 at 16, S2 at 32
+            _snapshot(state)  # S1 at 16, S2 at 32
     log.close()
 
     def damage(tail: int) -> None:
@@ -152,12 +150,14 @@ def test_a_damaged_snapshot_is_set_aside_so_the_good_older_one_is_kept(tmp_path:
 
     damage(32)
     again, relog, st = _start(cfg)
-    assert st["restored_from"].endswith(f"snapshot-{16:016d}")
+    assert st.restored_from is not None
+    assert st.restored_from.endswith(f"snapshot-{16:016d}")
     assert (tmp_path / f"damaged-snapshot-{32:016d}").is_dir()
-    _ingest(again, KEYS, CHECK, "x/a", message(6), log=relog, status=st)
-    _snapshot(again, cfg, st, relog)  # S3 at 56; kept: S3 and S1
+    _ingest(st, "x/a", message(6))
+    _snapshot(st)  # S3 at 56; kept: S3 and S1
     relog.close()
     damage(56)
     third, _, st3 = _start(cfg)
-    assert st3["restored_from"].endswith(f"snapshot-{16:016d}")
+    assert st3.restored_from is not None
+    assert st3.restored_from.endswith(f"snapshot-{16:016d}")
     assert third.storage.size == third.counters.inserted_transitions == 7 * 8

@@ -10,10 +10,9 @@ import pytest
 from actors.arena import world
 from actors.nstep import NStepReturns
 from fusion.config import ReplayConfig, Settings
-from fusion.keys import Keys
 from fusion.wire import KIND_EXPERIENCE, Transitions, WireError, encode
 from replay.plausible import Plausibility
-from replay.service import _ingest
+from replay.service import ServiceState, _ingest
 from replay.table import Table
 
 CHECK = Plausibility(reward_min_per_step=-1.0, reward_max_per_step=0.0, max_episode_steps=100)
@@ -73,10 +72,10 @@ def test_both_end_flags_are_refused() -> None:
 
 def test_the_service_counts_each_reason_and_stores_only_the_plausible() -> None:
     table = Table(ReplayConfig(capacity=1000, min_size_to_sample=10))
-    keys = Keys("t")
+    state = ServiceState(table, CHECK)
     sent = [batch(reward=3e38), batch(k=2, step=99), batch(reward=-2.0, k=2, step=98)]
     for seq, t in enumerate(sent):
-        _ingest(table, keys, CHECK, "fusion/t/experience/a", encode(
+        _ingest(state, "fusion/t/experience/a", encode(
             t, kind=KIND_EXPERIENCE, sender="a", seq=seq
         ))  # fmt: skip
     assert table.counters.rejects == {"bad_reward_range": 1, "bad_episode_step": 1}
