@@ -7,15 +7,22 @@ hosts (``--connect`` to a shared router). A bad value fails at start naming the 
 
 # No `from __future__ import annotations`: typer evaluates the option types at registration.
 
+import functools
+import inspect
 import json
 import logging
 import os
+from collections.abc import Callable
+from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
 from fusion.options import ConfigOpt, ConnectOpt, RunOpt, settings_or_exit, zenoh_overrides
+
+if TYPE_CHECKING:
+    from robot.config import RobotConfig
 
 Optional_Float = float | None
 Optional_Int = int | None
@@ -69,28 +76,76 @@ StatsOpt = Annotated[
 ]
 
 
-def _robot_config(
-    *, tick_s: Any, wait_s: Any, max_age_s: Any, lockstep: Any, seed: Any, stats_period_s: Any,
-    loss: Any, burst: Any, delay: Any, jitter: Any, outage: Any,
-) -> Any:  # fmt: skip
-    from fusion.config import ConfigError
-    from robot.config import build_config, parse_links
+@dataclass(frozen=True)
+class LinkOptions:
+    """The timing and link options every robot part takes, one set for all four commands (so
+    the processes of one run agree); each field's annotation is its typer option, and None
+    leaves robot.config's default."""
 
-    try:
-        links = parse_links({
-            "loss": loss or [], "burst": burst or [], "delay": delay or [],
-            "jitter": jitter or [], "outage": outage or [],
-        })  # fmt: skip
-        return build_config(
-            {
-                "tick_s": tick_s, "wait_s": wait_s, "max_age_s": max_age_s, "lockstep": lockstep,
-                "seed": seed, "stats_period_s": stats_period_s,
-            },
-            links,
-        )  # fmt: skip
-    except ConfigError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2) from exc
+    tick_s: TickOpt = None
+    wait_s: WaitOpt = None
+    max_age_s: MaxAgeOpt = None
+    lockstep: LockstepOpt = None
+    seed: SeedOpt = None
+    stats_period_s: StatsOpt = None
+    loss: LossOpt = None
+    burst: BurstOpt = None
+    delay: DelayOpt = None
+    jitter: JitterOpt = None
+    outage: OutageOpt = None
+
+    def config(self) -> "RobotConfig":
+        """The validated :class:`robot.config.RobotConfig`; a bad value ends the command with
+        the field's name and exit code 2."""
+        from fusion.config import ConfigError
+        from robot.config import build_config, parse_links
+
+        try:
+            links = parse_links({
+                "loss": self.loss or [], "burst": self.burst or [], "delay": self.delay or [],
+                "jitter": self.jitter or [], "outage": self.outage or [],
+            })  # fmt: skip
+            return build_config(
+                {
+                    "tick_s": self.tick_s, "wait_s": self.wait_s, "max_age_s": self.max_age_s,
+                    "lockstep": self.lockstep, "seed": self.seed,
+                    "stats_period_s": self.stats_period_s,
+                },
+                links,
+            )  # fmt: skip
+        except ConfigError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from exc
+
+    def values(self) -> dict[str, Any]:
+        """The options by name, in the order of the command line."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def with_link_options(command: Callable[..., None]) -> Callable[..., None]:
+    """Give a command the options of :class:`LinkOptions` in place of its ``link`` parameter;
+    typer sees the eleven options, the command gets one ``LinkOptions``."""
+    signature = inspect.signature(command)
+    names = [f.name for f in fields(LinkOptions)]
+    params: list[inspect.Parameter] = []
+    for p in signature.parameters.values():
+        if p.name != "link":
+            params.append(p)
+            continue
+        params += [
+            inspect.Parameter(f.name, p.kind, default=None, annotation=f.type)
+            for f in fields(LinkOptions)
+        ]
+
+    @functools.wraps(command)
+    def wrapper(*args: Any, **kwargs: Any) -> None:
+        link = LinkOptions(**{name: kwargs.pop(name) for name in names})
+        command(*args, link=link, **kwargs)
+
+    wrapper.__signature__ = signature.replace(parameters=params)  # type: ignore[attr-defined]
+    # typer reads the annotations too: the options', not the one ``link`` they replace
+    wrapper.__annotations__ = {p.name: p.annotation for p in params}
+    return wrapper
 
 
 def _forward(**values: Any) -> list[str]:
@@ -153,6 +208,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             )
 
     @robot_app.callback()
+    @with_link_options
     def robot_all(
         ctx: typer.Context,
         weights: Annotated[
@@ -172,10 +228,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             Optional_Float, typer.Option("--timeout-s", help="Stop everything after this.")
         ] = None,
         run: RunOpt = None, connect: ConnectOpt = None, config: ConfigOpt = None,
-        tick_s: TickOpt = None, wait_s: WaitOpt = None, max_age_s: MaxAgeOpt = None,
-        lockstep: LockstepOpt = None, seed: SeedOpt = None, stats_period_s: StatsOpt = None,
-        loss: LossOpt = None, burst: BurstOpt = None, delay: DelayOpt = None,
-        jitter: JitterOpt = None, outage: OutageOpt = None,
+        link: LinkOptions = LinkOptions(),
         json_out: Annotated[bool, typer.Option("--json", help="Print the record as JSON.")] = False,
         users: Annotated[
             bool,
@@ -194,19 +247,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         if weights is None:
             typer.echo("error: --weights: give a policy (.onnx or .safetensors)", err=True)
             raise typer.Exit(2)
-        _robot_config(
-            tick_s=tick_s,
-            wait_s=wait_s,
-            max_age_s=max_age_s,
-            lockstep=lockstep,
-            seed=seed,
-            stats_period_s=stats_period_s,
-            loss=loss,
-            burst=burst,
-            delay=delay,
-            jitter=jitter,
-            outage=outage,
-        )  # fmt: skip  (fail here, before any process starts)
+        link.config()  # fail here, before any process starts
         settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
         from robot.inference import load_policy
         from robot.launch import PART_USERS, login_env, run_robot
@@ -227,11 +268,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from exc
         record_path = out or log_dir / "record.json"
-        common = _forward(
-            run=run, config=config, tick_s=tick_s, wait_s=wait_s, max_age_s=max_age_s,
-            lockstep=lockstep, seed=seed, stats_period_s=stats_period_s, loss=loss,
-            burst=burst, delay=delay, jitter=jitter, outage=outage,
-        )  # fmt: skip
+        common = _forward(run=run, config=config, **link.values())
         plant_args = _forward(episodes=episodes, configs=configs, out=record_path)
         plant_args += ["--label", Path(weights).stem]
         rc = run_robot(
@@ -248,13 +285,11 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             _print_record(record, record_path)
 
     @robot_app.command("sensor")
+    @with_link_options
     def sensor_cmd(
         sensor: Annotated[str, typer.Option("--sensor", help="robot, corner1 or corner2.")],
         run: RunOpt = None, connect: ConnectOpt = None, config: ConfigOpt = None,
-        tick_s: TickOpt = None, wait_s: WaitOpt = None, max_age_s: MaxAgeOpt = None,
-        lockstep: LockstepOpt = None, seed: SeedOpt = None, stats_period_s: StatsOpt = None,
-        loss: LossOpt = None, burst: BurstOpt = None, delay: DelayOpt = None,
-        jitter: JitterOpt = None, outage: OutageOpt = None,
+        link: LinkOptions = LinkOptions(),
     ) -> None:  # fmt: skip
         """One lidar's node: frames in, scans out at 10 Hz (a corner one through its link)."""
         from fusion.spec import SENSORS
@@ -263,32 +298,22 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         if sensor not in SENSORS:
             typer.echo(f"error: --sensor {sensor!r}: choose one of {', '.join(SENSORS)}", err=True)
             raise typer.Exit(2)
-        cfg = _robot_config(
-            tick_s=tick_s, wait_s=wait_s, max_age_s=max_age_s, lockstep=lockstep, seed=seed,
-            stats_period_s=stats_period_s, loss=loss, burst=burst, delay=delay, jitter=jitter,
-            outage=outage,
-        )  # fmt: skip
+        cfg = link.config()
         settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
         _logging()
         run_sensor_node(settings.zenoh, cfg, sensor=sensor)
 
     @robot_app.command("policy")
+    @with_link_options
     def policy_cmd(
         weights: Annotated[Path, typer.Option("--weights", help="Policy: .onnx or .safetensors.")],
         run: RunOpt = None, connect: ConnectOpt = None, config: ConfigOpt = None,
-        tick_s: TickOpt = None, wait_s: WaitOpt = None, max_age_s: MaxAgeOpt = None,
-        lockstep: LockstepOpt = None, seed: SeedOpt = None, stats_period_s: StatsOpt = None,
-        loss: LossOpt = None, burst: BurstOpt = None, delay: DelayOpt = None,
-        jitter: JitterOpt = None, outage: OutageOpt = None,
+        link: LinkOptions = LinkOptions(),
     ) -> None:  # fmt: skip
         """The onboard computer: fuse what arrived each tick, run the network, publish."""
         from robot.policy_node import run_policy_node
 
-        cfg = _robot_config(
-            tick_s=tick_s, wait_s=wait_s, max_age_s=max_age_s, lockstep=lockstep, seed=seed,
-            stats_period_s=stats_period_s, loss=loss, burst=burst, delay=delay, jitter=jitter,
-            outage=outage,
-        )  # fmt: skip
+        cfg = link.config()
         settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
         _logging()
         try:
@@ -298,6 +323,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             raise typer.Exit(2) from exc
 
     @robot_app.command("plant")
+    @with_link_options
     def plant_cmd(
         episodes: Annotated[
             Optional_Int, typer.Option("--episodes", min=1, help="The first N starts (all).")
@@ -311,21 +337,14 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             Strs, typer.Option("--require", help="Sensor nodes to wait for (default: all three).")
         ] = None,
         run: RunOpt = None, connect: ConnectOpt = None, config: ConfigOpt = None,
-        tick_s: TickOpt = None, wait_s: WaitOpt = None, max_age_s: MaxAgeOpt = None,
-        lockstep: LockstepOpt = None, seed: SeedOpt = None, stats_period_s: StatsOpt = None,
-        loss: LossOpt = None, burst: BurstOpt = None, delay: DelayOpt = None,
-        jitter: JitterOpt = None, outage: OutageOpt = None,
+        link: LinkOptions = LinkOptions(),
     ) -> None:  # fmt: skip
         """The arena applying actions at 10 Hz from the starts of ``fusion eval``."""
         from actors.evaluation import EvalError, load_configs
         from fusion.spec import SENSORS
         from robot.plant import PlantError, run_plant
 
-        cfg = _robot_config(
-            tick_s=tick_s, wait_s=wait_s, max_age_s=max_age_s, lockstep=lockstep, seed=seed,
-            stats_period_s=stats_period_s, loss=loss, burst=burst, delay=delay, jitter=jitter,
-            outage=outage,
-        )  # fmt: skip
+        cfg = link.config()
         settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
         bad = [s for s in require or [] if s not in SENSORS]
         if bad:

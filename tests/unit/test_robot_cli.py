@@ -69,3 +69,30 @@ def test_onnx_and_torch_policies_choose_the_same_actions(tmp_path: Path, weights
         scans[~present] = 0
         acts = {r(scans, present) for r in runtimes}
         assert len(acts) == 1 and 0 <= acts.pop() < 7
+
+
+def test_the_link_options_are_one_set_that_a_part_receives_as_forwarded() -> None:
+    """What the launcher forwards to a part (``_forward``) parses back, in that part, into the
+    same LinkOptions: the four commands share one set of options."""
+    import typer
+
+    from robot.cli import LinkOptions, _forward, with_link_options
+
+    got: list[LinkOptions] = []
+    part = typer.Typer()
+
+    @part.command()
+    @with_link_options
+    def node(link: LinkOptions = LinkOptions()) -> None:
+        got.append(link)
+
+    sent = LinkOptions(
+        tick_s=0.2, wait_s=0.05, lockstep=False, seed=7, loss=["corner1=0.3"],
+        burst=["corners=0.1:0.5"], delay=["corner2=0.02"], outage=["corner1=5:1"],
+    )  # fmt: skip
+    result = CliRunner().invoke(part, _forward(**sent.values()))
+    assert result.exit_code == 0, result.output
+    assert got == [sent]
+    assert "--realtime" in _forward(**sent.values())
+    result = CliRunner().invoke(part, [])
+    assert result.exit_code == 0 and got[-1] == LinkOptions()
