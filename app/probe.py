@@ -1,9 +1,11 @@
 """``fusion probe``: a learning probe, the whole training loop in one process without zenoh.
 
-It runs the same parts as ``fusion train`` (the actor's transitions and n-step returns, the
-guided exploration, the replay's storage and its sampling, uniform or prioritized as
-``replay.sampling`` says, the learner's double-DQN rule, optimiser and target update) on the
-same settings, but in one loop with an exact ratio of acting to learning:
+It runs the same two steps as ``fusion train``, joined by an in-process replay table: the
+actor's step (:class:`actors.acting.ActorStep`: exploration, guidance, sensor hiding, n-step
+returns), the replay's storage and its sampling (uniform or prioritized as ``replay.sampling``
+says), the learner's step (:class:`learner.step.Learner`: the rule of ``learner.mode``, the
+schedules, the target update, the priorities) on the same settings, but in one loop with an
+exact ratio of acting to learning:
 ``cluster.actors x actor.env_steps_per_update`` env steps per update (at most
 ``actor.budget_actors x``, the run's budget shared among its actors; one actor of
 ``cluster.actors x actor.num_envs`` arenas). So a recipe's learning curve is a
@@ -26,8 +28,9 @@ from typing import Any
 
 import numpy as np
 
-from fusion.config import Settings
+from fusion.config import ReplayConfig, Settings
 from fusion.spec import NUM_ACTIONS
+from fusion.wire import Transitions
 
 __all__ = ["ProbeResult", "probe"]
 
@@ -38,6 +41,51 @@ class ProbeResult:
 
     net: Any
     record: dict[str, Any]
+
+
+class _Table:
+    """The in-process replay table between the two steps: the actor step's experience sink,
+    the learner step's batch source and its priority sink (the replay service's storage and
+    sampling, uniform or prioritized as ``replay.sampling`` says, without the network)."""
+
+    def __init__(self, rc: ReplayConfig, *, batch_size: int, seed: int) -> None:
+        from replay.sampling import PrioritizedSampler, UniformSampler
+        from replay.storage import Storage
+
+        self.storage = Storage(rc.capacity, obs_rows=rc.obs_rows)
+        self.batch_size = batch_size
+        self._uniform = UniformSampler(rc.seed + seed)
+        self._per = (
+            PrioritizedSampler.from_config(rc, seed=rc.seed + seed)
+            if rc.sampling == "prioritized"
+            else None
+        )
+
+    def insert(self, t: Transitions) -> None:
+        s = self.storage
+        head, tail = s.head, s.tail
+        s.insert(t, sender="probe")
+        if self._per is not None:
+            self._per.track(head_before=head, tail_before=tail, head=s.head, tail=s.tail)
+
+    def flush(self, timeout_s: float = 10.0) -> bool:
+        return True  # nothing in flight
+
+    def sample(self, timeout_s: float | None = None) -> Transitions:
+        s = self.storage
+        if self._per is None:
+            return s.gather(self._uniform.offsets(s.size, self.batch_size))
+        index, weight = self._per.sample(self.batch_size, head=s.head, tail=s.tail)
+        sampled = s.gather(index - s.head)
+        sampled.sample_index, sampled.sample_weight = index, weight
+        return sampled
+
+    def send(
+        self, index: np.ndarray, td_abs: np.ndarray, *, learner_step: int, total_updates: int
+    ) -> None:
+        if self._per is not None:  # beta anneals on the progress the learner sends, as there
+            self._per.update(index, td_abs, head=self.storage.head, tail=self.storage.tail)
+            self._per.set_progress(learner_step, total_updates)
 
 
 def probe(
@@ -59,125 +107,59 @@ def probe(
     """
     import torch
 
-    from actors.actor import EpisodeBook, assemble_transitions, successor_obs
+    from actors.acting import ActorStep, NetworkPolicy
     from actors.arena import VectorArena
     from actors.evaluation import draw_configs, evaluate, quality, references
-    from actors.exploration import epsilon_greedy, schedule_from_config
-    from actors.guide import Guide
-    from actors.nstep import NStepReturns
-    from learner import rules
-    from learner.optimizer import make_optimizer
-    from models import make_q_network
-    from models.policy import q_values
-    from replay.sampling import PrioritizedSampler, UniformSampler
-    from replay.storage import Storage
+    from learner.rules import Batch
+    from learner.step import Learner
 
-    lc, ac, rc = settings.learner, settings.actor, settings.replay
+    lc, ac = settings.learner, settings.actor
     total = updates or lc.total_updates
     torch.set_num_threads(lc.threads)
-    torch.manual_seed(seed)
-    rng = np.random.default_rng(seed)
     k = ac.num_envs * max(1, settings.cluster.actors)
     paced_actors = max(1, settings.cluster.actors)
     if ac.budget_actors is not None:  # actors/pacing.py: one budget, shared by the actors
         paced_actors = min(paced_actors, ac.budget_actors)
     per_update = (ac.env_steps_per_update or 1.0) * paced_actors
+    table = _Table(settings.replay, batch_size=lc.batch_size, seed=seed)
+    learner = Learner(lc, seed=lc.seed + seed, priorities=table)
+    policy = NetworkPolicy(NUM_ACTIONS)
+    policy.net = learner.state.online  # no lag: the actors act with the learner's network
     env = VectorArena(k, config=settings.arena, seed=seed)
-    obs, _ = env.reset(seed=seed)
-    book = EpisodeBook(k, actor_index=0, block=0)
-    returns = NStepReturns(k, n=ac.n_step, gamma=lc.gamma)
-    guide = Guide.from_config(k, ac, rng)
-    guide.new_episodes(np.arange(k), *env.poses(), learner_step=0)
-    schedule = schedule_from_config(ac, actor_index=0)
-    online = make_q_network(lc.architecture, seed=lc.seed + seed)
-    target = make_q_network(lc.architecture, seed=lc.seed + seed)
-    target.load_state_dict(online.state_dict())
-    optimizer = make_optimizer(online, lr=lc.lr)
-    dqn_cfg = rules.DQNConfig.from_settings(lc)
-    storage = Storage(rc.capacity, obs_rows=rc.obs_rows)
-    sampler = UniformSampler(rc.seed + seed)
-    # prioritized: the replay's sum tree, updated after every update (no network in between)
-    per = (
-        PrioritizedSampler.from_config(rc, seed=rc.seed + seed)
-        if rc.sampling == "prioritized"
-        else None
-    )
-    td_abs = torch.empty(lc.batch_size) if per is not None else None
+    acting = ActorStep(env, ac, gamma=lc.gamma, rng=np.random.default_rng(seed), episode_block=0)
+    acting.reset(seed=seed)
     configs = draw_configs(eval_episodes, eval_seed)
     refs = references(configs, seed=eval_seed, arena=settings.arena)
-    env_steps = 0
     t0 = time.monotonic()
 
-    def act_and_store(learner_step: int) -> None:
-        nonlocal obs, env_steps
-        eps = schedule(learner_step) if learner_step > 0 else 1.0
-        actions = epsilon_greedy(
-            q_values(online, obs["scans"], obs["present"]), eps, rng, num_actions=NUM_ACTIONS
-        )
-        robot, _can = env.poses()
-        actions = guide.override(actions, robot)
-        next_obs, reward, terminated, truncated, info = env.step(actions)
-        guide.observe(actions, info["collision"])
-        one = assemble_transitions(
-            obs, actions, reward, successor_obs(next_obs, info), terminated, truncated,
-            weights_version=0, episode_ids=book.ids, episode_steps=book.steps,
-        )  # fmt: skip
-        if (done := returns.push(one)) is not None:
-            head, tail = storage.head, storage.tail
-            storage.insert(done, sender="probe")
-            if per is not None:
-                per.track(head_before=head, tail_before=tail, head=storage.head, tail=storage.tail)
-        ended = np.asarray(terminated, bool) | np.asarray(truncated, bool)
-        book.advance(reward, ended)
-        if ended.any():
-            guide.new_episodes(np.flatnonzero(ended), *env.poses(), learner_step=learner_step)
-        obs = next_obs
-        env_steps += k
+    def act(learner_step: int) -> None:
+        if (done := acting.step(policy, learner_step=learner_step).transitions) is not None:
+            table.insert(done)
 
-    while storage.size < rc.min_size_to_sample:
-        act_and_store(0)
+    while table.storage.size < settings.replay.min_size_to_sample:
+        act(0)
     credit = 0.0
     meters = {"loss": 0.0, "avg_max_q": 0.0}
     n_meter = 0
     record: dict[str, Any] = {}
     for step in range(1, total + 1):
         credit += per_update
-        while credit >= k:
-            act_and_store(step)
+        while credit >= k:  # the exact ratio: per_update env steps per update
+            act(step)
             credit -= k
-        if rules.scheduled(lc.lr_final, lc.lr_warmup_updates):
-            # the schedule of the configured run (learner.total_updates), even when the probe
-            # stops earlier: a short probe is the start of that run
-            rules.set_learning_rate(optimizer, rules.learning_rate(
-                step - 1, lr=lc.lr, lr_final=lc.lr_final, total_updates=lc.total_updates,
-                warmup_updates=lc.lr_warmup_updates,
-            ))  # fmt: skip
-        if per is None:
-            sampled = storage.gather(sampler.offsets(storage.size, lc.batch_size))
-        else:  # beta anneals over the configured run's budget, as the learner sends it
-            per.set_progress(step - 1, lc.total_updates)
-            index, weight = per.sample(lc.batch_size, head=storage.head, tail=storage.tail)
-            sampled = storage.gather(index - storage.head)
-            sampled.sample_weight = weight
-        batch = rules.Batch.from_transitions(sampled, gamma=lc.gamma)
-        metrics = rules.dqn_update(online, target, optimizer, batch, dqn_cfg, td_abs_out=td_abs)
-        if per is not None and td_abs is not None:
-            per.update(index, td_abs.numpy(), head=storage.head, tail=storage.tail)
-        if lc.target_update == "soft":
-            rules.soft_update(target, online, lc.target_tau)
-        elif step % lc.target_period_updates == 0:
-            rules.hard_update(target, online)
+        metrics = learner.step(Batch.from_transitions(table.sample(), gamma=lc.gamma))
         for name in meters:
             meters[name] += metrics[name]
         n_meter += 1
         if step % eval_every == 0 or step == total:
+            online = learner.state.online
             q = quality(evaluate(online, configs=configs, arena=settings.arena), refs)
             record = {
                 "update": step,
                 "wall_s": round(time.monotonic() - t0, 1),
-                "env_steps": env_steps,
-                "epsilon": round(schedule(step), 4),
-                "guided_share": round(guide.share(), 3),
+                "env_steps": acting.env_steps,
+                "epsilon": round(acting.schedule(step), 4),
+                "guided_share": round(acting.guided_share(), 3),
                 "loss": meters["loss"] / max(n_meter, 1),
                 "avg_max_q": meters["avg_max_q"] / max(n_meter, 1),
                 **{key: q[key] for key in (
@@ -190,7 +172,7 @@ def probe(
             yield record
     env.close()
     if result is not None:
-        result.append(ProbeResult(online, record))
+        result.append(ProbeResult(learner.state.online, record))
 
 
 def time_to(records: list[dict[str, Any]], key: str, level: float) -> float | None:

@@ -1,19 +1,32 @@
 """The seams between roles, as typing Protocols: what one role needs of another.
 
-A role depends on these shapes, not on another role's classes: the actor loop pushes into an
-:class:`ExperienceSink` (``replay.client.Inserter`` over zenoh), the learner pulls from a
-:class:`BatchSource` (``replay.client.Sampler``) and pushes into a :class:`WeightsSink`
-(``learner.learner.WeightsPublisher``), and the actor takes from a :class:`WeightsSource`
-(``actors.weights_client.WeightsClient``). Unit tests give the loops in-memory stand-ins.
+A role depends on these shapes, not on another role's classes: the actor loop
+(``actors.actor.actor_loop``) pushes into an :class:`ExperienceSink` (``replay.client.Inserter``
+over zenoh) and takes from a :class:`WeightsSource` (``actors.weights_client.WeightsClient``);
+the learner loop (``learner.learner.learner_loop``) pulls from a :class:`BatchSource`
+(``replay.client.BatchFetcher``), pushes into a :class:`WeightsSink`
+(``learner.learner.WeightsPublisher``) and sends new priorities to a :class:`PrioritySink`
+(``replay.client.PrioritySender``). Unit tests give the loops in-memory stand-ins, and
+``fusion probe`` joins the two steps with an in-process replay table that is a sink and a
+source at once.
 """
 
 from __future__ import annotations
 
 from typing import Any, Protocol, runtime_checkable
 
+import numpy as np
+
 from fusion.wire import Transitions
 
-__all__ = ["BatchSource", "ExperienceSink", "WeightsSink", "WeightsSource"]
+__all__ = [
+    "BatchSource",
+    "ExperienceSink",
+    "PrioritySink",
+    "StatsSink",
+    "WeightsSink",
+    "WeightsSource",
+]
 
 
 @runtime_checkable
@@ -27,7 +40,8 @@ class ExperienceSink(Protocol):
 
 @runtime_checkable
 class BatchSource(Protocol):
-    """Where the learner's minibatches come from; raises on timeout, returns a full batch."""
+    """Where the learner's minibatches come from; raises a ``TimeoutError`` on timeout, returns
+    a full batch."""
 
     def sample(self, timeout_s: float | None = None) -> Transitions: ...
 
@@ -44,3 +58,25 @@ class WeightsSource(Protocol):
     """Where an actor's weights come from: the newest decoded weights and their source, once."""
 
     def take(self) -> tuple[Any, str] | None: ...
+
+    def wait_fresh(self, timeout_s: float) -> bool:
+        """Sleep until newer weights wait to be taken, at most ``timeout_s``; True if so."""
+        ...
+
+
+@runtime_checkable
+class PrioritySink(Protocol):
+    """Where a learner's new |TD| of prioritized samples go, with the learner's progress."""
+
+    def send(
+        self, index: np.ndarray, td_abs: np.ndarray, *, learner_step: int, total_updates: int
+    ) -> None: ...
+
+
+@runtime_checkable
+class StatsSink(Protocol):
+    """Where a loop's ~1 Hz stats records go (``fusion.stats.Announcer`` over zenoh)."""
+
+    def due(self, period_s: float) -> bool: ...
+
+    def publish(self, record: dict[str, Any]) -> None: ...

@@ -2,15 +2,15 @@
 
 Honest by construction: every figure comes after a warm-up, from several timed rounds, and is
 reported as the best round with the median and all rounds beside it (the machine may be shared).
-One "update" is exactly what the learner does per minibatch: :func:`learner.rules.dqn_update`
-(online forward on s and s', target forward on s', pseudo-Huber loss, backward, RMSProp step)
-followed by :func:`learner.rules.soft_update`. The batch is synthetic (random ranges, all
-sensors present); the speed of these networks does not depend on the values.
+One "update" is exactly what the learner does per minibatch: :meth:`learner.step.Learner.step`
+with the default settings (:func:`learner.rules.dqn_update`: online forward on s and s', target
+forward on s', pseudo-Huber loss, backward, RMSProp step; then
+:func:`learner.rules.soft_update`). The batch is synthetic (random ranges, all sensors present);
+the speed of these networks does not depend on the values.
 """
 
 from __future__ import annotations
 
-import copy
 import os
 import platform
 import statistics
@@ -21,8 +21,10 @@ from typing import Any
 
 import torch
 
-from learner.rules import Batch, DQNConfig, dqn_update, make_optimizer, soft_update
-from models import ARCHITECTURES, make_q_network, parameter_count
+from fusion.config import LearnerConfig
+from learner.rules import Batch
+from learner.step import Learner
+from models import ARCHITECTURES, parameter_count
 
 
 def synthetic_batch(batch_size: int, device: torch.device, seed: int = 0) -> Batch:
@@ -76,13 +78,9 @@ def update_flops(architecture: str, batch_size: int) -> int:
     """Floating-point operations of one update, counted by torch's FlopCounterMode."""
     from torch.utils.flop_counter import FlopCounterMode
 
-    cpu = torch.device("cpu")
-    online = make_q_network(architecture, seed=0)
-    target = copy.deepcopy(online)
-    opt = make_optimizer(online)
-    batch = synthetic_batch(batch_size, cpu)
+    update, _ = learner_step(architecture, batch_size, torch.device("cpu"))
     with FlopCounterMode(display=False) as counter:
-        dqn_update(online, target, opt, batch)
+        update()
     return int(counter.get_total_flops())
 
 
@@ -112,19 +110,16 @@ def reference_gemm_gflops(device: torch.device, size: int = 1024, reps: int = 10
 def learner_step(
     architecture: str, batch_size: int, device: torch.device, tau: float = 0.005
 ) -> tuple[Callable[[], None], torch.nn.Module]:
-    """(one learner update as a call, its online network): ``dqn_update`` + ``soft_update``
-    on a fixed synthetic batch, what the bench times and ``--profile`` profiles."""
-    online = make_q_network(architecture, seed=0).to(device)
-    target = copy.deepcopy(online)
-    opt = make_optimizer(online)
+    """(one learner update as a call, its online network): :meth:`Learner.step` (double DQN,
+    soft target) on a fixed synthetic batch, what the bench times and ``--profile`` profiles."""
+    cfg = LearnerConfig(architecture=architecture, batch_size=batch_size, target_tau=tau, seed=0)
+    learner = Learner(cfg, device=device)
     batch = synthetic_batch(batch_size, device)
-    cfg = DQNConfig()
 
     def update() -> None:
-        dqn_update(online, target, opt, batch, cfg)
-        soft_update(target, online, tau)
+        learner.step(batch)
 
-    return update, online
+    return update, learner.state.online
 
 
 def bench_architecture(
@@ -180,7 +175,7 @@ def profile_update(
 ) -> str:
     """torch.profiler's table of one architecture's update: aten calls by self time.
 
-    The same update as :func:`bench_architecture` (``dqn_update`` + ``soft_update``), after a
+    The same update as :func:`bench_architecture` (``Learner.step``), after a
     warm-up; the table's per-call times include the profiler's own overhead (a few us a call).
     """
     from torch.profiler import ProfilerActivity, profile

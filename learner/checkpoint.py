@@ -24,17 +24,21 @@ import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from safetensors.torch import load_file, save_file
 
 from fusion.fileio import fsync_path, replace_folder, temp_sibling
 
+if TYPE_CHECKING:
+    from learner.step import LearnerState
+
 __all__ = [
     "CHECKPOINT_FORMAT",
     "Checkpoint",
     "CheckpointError",
+    "Checkpoints",
     "latest_checkpoint",
     "list_checkpoints",
     "load_checkpoint",
@@ -238,3 +242,40 @@ def restore(
             states = [ckpt.rng[k] for k in sorted(ckpt.rng) if k.startswith("cuda/")]
             if len(states) == torch.cuda.device_count():
                 torch.cuda.set_rng_state_all(states)
+
+
+class Checkpoints:
+    """A learner's checkpoint folder: restores a :class:`learner.step.LearnerState` from the
+    newest checkpoint and saves it, keeping the newest ``keep``."""
+
+    def __init__(self, directory: str | Path, *, architecture: str, keep: int = 3) -> None:
+        self.directory = Path(directory)
+        self.architecture = architecture
+        self.keep = keep
+        self.resumed_from: int | None = None
+        # wall-clock time of the newest checkpoint (a resumed one counts: its age is real)
+        self.last_s: float | None = None
+
+    def restore_latest(self, state: LearnerState) -> Checkpoint | None:
+        """Put the newest readable checkpoint into ``state``; None (state untouched) if none."""
+        found = load_latest(self.directory)
+        if found is None:
+            return None
+        restore(found, online=state.online, target=state.target, optimizer=state.optimizer,
+                architecture=self.architecture)  # fmt: skip
+        state.learner_step = self.resumed_from = found.learner_step
+        state.weights_version = int(found.counters.get("weights_version", 0))
+        self.last_s = found.created_s
+        return found
+
+    def save(self, state: LearnerState) -> Path:
+        path = save_checkpoint(
+            self.directory, learner_step=state.learner_step, architecture=self.architecture,
+            online=state.online, target=state.target, optimizer=state.optimizer,
+            counters={"weights_version": state.weights_version}, keep=self.keep,
+        )  # fmt: skip
+        self.last_s = time.time()
+        return path
+
+    def age_s(self) -> float | None:
+        return None if self.last_s is None else time.time() - self.last_s

@@ -1,15 +1,17 @@
 """The learner process: sample, update, publish weights, checkpoint, report (Sec. V).
 
-One loop (:func:`run_learner`) reads top to bottom: take a prefetched minibatch from the
-replay, apply one update (double DQN, Eq. 2; or DropPath refinement from a frozen teacher,
-Eq. 3), move the slow target, every ``publish_period_updates`` broadcast the weights, every
-``checkpoint_period_s`` write a checkpoint, about once a second publish stats (and TensorBoard
-scalars). It stops at ``total_updates`` or on SIGTERM/SIGINT, writing a last checkpoint.
+The update itself is :class:`learner.step.Learner` (pure of transport). :func:`learner_loop`
+reads top to bottom around it: take a minibatch from a :class:`fusion.seams.BatchSource`,
+``learner.step`` it, every ``publish_period_updates`` put the weights into a
+:class:`fusion.seams.WeightsSink`, every ``checkpoint_period_s`` write a checkpoint, about once
+a second a stats record. It stops at ``total_updates`` or when ``stop`` is set, writing a last
+checkpoint. :func:`run_learner` is the shell: it opens the zenoh session and hands the loop the
+replay's ``Sampler``, a :class:`WeightsPublisher`, the ``PrioritySender`` and the ``Announcer``.
 
 A prioritized replay (``replay.sampling = "prioritized"``) is seen in its replies: a minibatch
 that carries insert indices and importance weights is trained with the weights, and its new
-|TD| go back on ``replay/priorities`` every ``priority_period_updates`` updates
-(:class:`_PriorityReturns`). A uniform replay's minibatches take the paper's path unchanged.
+|TD| go back on ``replay/priorities`` every ``priority_period_updates`` updates. A uniform
+replay's minibatches take the paper's path unchanged.
 
 Weights on the wire (docs/actor-learner.md): ``models.weights.to_bytes`` (safetensors whose
 metadata holds architecture, version, learner step) is put on ``weights`` with congestion
@@ -25,15 +27,21 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from fusion.config import LearnerConfig, Settings
+from fusion.config import Settings
 from fusion.fileio import atomic_write_bytes
 from fusion.lifecycle import stop_on_signals
+from fusion.seams import BatchSource, StatsSink, WeightsSink
 from fusion.spec import POLICY_FILE
 
-__all__ = ["POLICY_FILE", "WeightsPublisher", "pick_device", "run_learner"]
+if TYPE_CHECKING:
+    from learner.checkpoint import Checkpoints
+    from learner.step import Learner
+
+__all__ = ["POLICY_FILE", "WeightsPublisher", "learner_loop", "pick_device", "run_learner"]
 
 log = logging.getLogger(__name__)
 
@@ -114,109 +122,142 @@ class _Meter:
         return out
 
 
-class _PriorityReturns:
-    """Collects the new |TD| of prioritized minibatches; one message every ``period`` updates.
+class _LazyPrioritySender:
+    """A ``PrioritySender`` declared on the first message: a uniform run declares nothing."""
 
-    ``dqn_update`` writes each minibatch's |TD| into a slice of one buffer on the learner's
-    device, so sending costs one copy to the host per ``period`` updates, not one per update.
-    The sender is declared on the first prioritized minibatch: a uniform run declares nothing.
-    """
-
-    def __init__(self, session: Any, keys: Any, *, ident: str, period: int, device: Any) -> None:
+    def __init__(self, session: Any, keys: Any, *, ident: str) -> None:
         self._session, self._keys, self._ident = session, keys, ident
-        self._period = period
-        self._device = device
         self._sender: Any = None
-        self._td: Any = None
-        self._index: list[Any] = []
-        self._filled = 0
 
     @property
     def sent_messages(self) -> int:
         return 0 if self._sender is None else int(self._sender.sent_messages)
 
-    def slot(self, index: Any) -> Any:
-        """Where the |TD| of the minibatch named by ``index`` (insert indices) goes."""
-        import torch
-
+    def send(self, index: Any, td_abs: Any, *, learner_step: int, total_updates: int) -> None:
         from replay.client import PrioritySender
 
-        n = len(index)
         if self._sender is None:
             self._sender = PrioritySender(self._session, self._keys, sender=self._ident)
-        if self._td is None or self._td.shape[0] < self._filled + n:
-            grown = torch.empty(max(self._period * n, self._filled + n), device=self._device)
-            if self._td is not None:
-                grown[: self._filled] = self._td[: self._filled]
-            self._td = grown
-        out = self._td[self._filled : self._filled + n]
-        self._index.append(index)
-        self._filled += n
-        return out
-
-    def after_update(self, learner_step: int, total_updates: int) -> None:
-        """Send once ``period`` minibatches are collected, with the learner's progress."""
-        import numpy as np
-
-        if len(self._index) < self._period:
-            return
-        td_abs = self._td[: self._filled].cpu().numpy()
-        self._sender.send(np.concatenate(self._index), td_abs,
-                          learner_step=learner_step, total_updates=total_updates)  # fmt: skip
-        self._index.clear()
-        self._filled = 0
+        self._sender.send(index, td_abs, learner_step=learner_step, total_updates=total_updates)
 
     def close(self) -> None:
         if self._sender is not None:
             self._sender.close()
 
 
-def _build_networks(cfg: LearnerConfig, device: Any) -> tuple[Any, Any, Any, Any]:
-    """(online, target, optimizer, teacher or None) for the configured mode."""
-    import torch
+class _TensorBoard:
+    """Stats records to the announcer and, with ``learner.tensorboard_dir``, as scalars."""
 
-    from learner import rules
-    from models import make_q_network
-    from models import weights as model_weights
+    def __init__(self, announcer: StatsSink, log_dir: str | None) -> None:
+        self._announcer = announcer
+        self._writer: Any = None
+        if log_dir:
+            from torch.utils.tensorboard import SummaryWriter
 
-    torch.manual_seed(cfg.seed)
-    online = make_q_network(cfg.architecture).to(device)
-    teacher = None
-    if cfg.mode == "refine":
-        # Eq. 3: the student starts from the converged teacher theta* and regresses its Q-values.
-        if not cfg.teacher:
-            raise ValueError("learner.teacher: mode=refine needs a teacher weights file")
-        teacher = model_weights.build(model_weights.load(cfg.teacher)).to(device).eval()
-        for p in teacher.parameters():
-            p.requires_grad_(False)
+            self._writer = SummaryWriter(log_dir=log_dir)
+
+    def due(self, period_s: float) -> bool:
+        return self._announcer.due(period_s)
+
+    def publish(self, record: dict[str, Any]) -> None:
+        self._announcer.publish(record)
+        if self._writer is not None:
+            step = record.get("learner/learner_steps", 0)
+            for k, v in record.items():
+                if isinstance(v, int | float) and not isinstance(v, bool):
+                    self._writer.add_scalar(k, v, step)
+            self._writer.flush()
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+
+
+def learner_loop(
+    learner: Learner,
+    *,
+    batches: BatchSource,
+    weights: WeightsSink,
+    stats: StatsSink,
+    stop: threading.Event,
+    checkpoints: Checkpoints | None = None,
+    extra_stats: Callable[[], dict[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """Update until ``learner.total_updates`` or ``stop``; returns the last stats record.
+
+    Weights go to ``weights`` at the start (actors start from the learner's weights, not from
+    nothing), every ``publish_period_updates`` updates and at the end; ``extra_stats`` adds the
+    transport's own counters to each record.
+    """
+    from learner.rules import Batch
+
+    cfg = learner.cfg
+    meter = _Meter()
+
+    def record() -> dict[str, Any]:
+        rec: dict[str, Any] = {f"learner/{k}": v for k, v in meter.take().items()}
+        rec.update({
+            "learner/learner_steps": learner.learner_step,
+            "learner/total_updates": cfg.total_updates,
+            "learner/weights_version": learner.state.weights_version,
+            "learner/checkpoint_age_s": None if checkpoints is None else checkpoints.age_s(),
+            "learner/resumed_from_step": None if checkpoints is None
+            else checkpoints.resumed_from,
+            **{f"learner/{k}": v for k, v in learner.describe().items()},
+            **(extra_stats() if extra_stats is not None else {}),
+            "learner/done": learner.done,
+        })  # fmt: skip
+        return rec
+
+    weights.publish(learner.next_weights())
+    next_ckpt_s = time.monotonic() + cfg.checkpoint_period_s
+    while not learner.done and not stop.is_set():
+        # 1. A prefetched minibatch; waiting is not spinning (the source blocks).
+        t0 = time.monotonic()
         try:
-            online.load_state_dict(teacher.state_dict())
-        except RuntimeError as exc:
-            raise ValueError(
-                f"learner.teacher {cfg.teacher} does not fit architecture "
-                f"{cfg.architecture!r}: {exc}"
-            ) from exc
-    target = make_q_network(cfg.architecture).to(device)
-    target.load_state_dict(online.state_dict())
-    target.eval()
-    online.train()
-    return online, target, rules.make_optimizer(online, cfg.lr), teacher
+            sampled = batches.sample(timeout_s=cfg.sample_timeout_s)
+        except TimeoutError:
+            sampled = None
+        meter.sample_wait_s += time.monotonic() - t0
+        if sampled is not None:
+            # 2. One update (gamma^k of n-step transitions; Eq. 2's gamma for k = 1).
+            meter.add(learner.step(Batch.from_transitions(sampled, learner.device,
+                                                          gamma=cfg.gamma)))  # fmt: skip
+            # 3. Weights to the actors every N updates.
+            if learner.learner_step % cfg.publish_period_updates == 0:
+                weights.publish(learner.next_weights())
+        # 4. Checkpoint and stats on the clock.
+        if checkpoints is not None and time.monotonic() >= next_ckpt_s:
+            checkpoints.save(learner.state)
+            next_ckpt_s = time.monotonic() + cfg.checkpoint_period_s
+        if stats.due(cfg.stats_period_s):
+            stats.publish(record())
+    # Budget reached or asked to stop: last weights, last checkpoint, last record.
+    weights.publish(learner.next_weights())
+    if checkpoints is not None:
+        checkpoints.save(learner.state)
+    last = record()
+    stats.publish(last)
+    return last
 
 
 def run_learner(
     settings: Settings, *, stop: threading.Event | None = None, ident: str = "learner"
 ) -> dict[str, Any]:
-    """Train until ``learner.total_updates`` (or SIGTERM/SIGINT); returns the last stats record."""
+    """Train until ``learner.total_updates`` (or SIGTERM/SIGINT); returns the last stats record.
+
+    The shell around :func:`learner_loop`: the learner (resumed from the newest checkpoint in
+    ``learner.checkpoint_dir``), and the zenoh session with the loop's sources and sinks.
+    """
     import torch
 
     from fusion.keys import Keys
     from fusion.session import open_session
     from fusion.stats import Announcer
-    from learner import checkpoint as ckpt
-    from learner import rules
-    from models import DropPath, RayDropout
+    from learner.checkpoint import Checkpoints
+    from learner.step import Learner
     from models import weights as model_weights
-    from replay.client import Sampler, SampleTimeout
+    from replay.client import BatchFetcher
 
     cfg = settings.learner
     stop = stop or threading.Event()
@@ -224,149 +265,43 @@ def run_learner(
     device = pick_device(cfg.device)
     if device.type == "cpu":
         torch.set_num_threads(cfg.threads)
-    online, target, optimizer, teacher = _build_networks(cfg, device)
-    dqn_cfg = rules.DQNConfig.from_settings(cfg)
-    droppath = DropPath(p=cfg.droppath_p).train()
-    ray_dropout = RayDropout(p=cfg.ray_dropout_p).train()
-    ckpt_dir = Path(cfg.checkpoint_dir) if cfg.checkpoint_dir else None
-    learner_step, version, resumed_from = 0, 0, None
-    # Wall-clock time of the newest checkpoint (a resumed one counts: its age is real).
-    last_ckpt_s: float | None = None
-    if ckpt_dir is not None and (found := ckpt.load_latest(ckpt_dir)) is not None:
-        ckpt.restore(found, online=online, target=target, optimizer=optimizer,
-                     architecture=cfg.architecture)  # fmt: skip
-        learner_step = resumed_from = found.learner_step
-        last_ckpt_s = found.created_s
-        version = int(found.counters.get("weights_version", 0))
-        log.info("resumed from %s at learner step %d", found.path, learner_step)
-    if ckpt_dir is not None and (ckpt_dir / POLICY_FILE).is_file():
-        try:  # versions only rise, even past what was published after the last checkpoint
-            version = max(version, model_weights.load(ckpt_dir / POLICY_FILE).version)
-        except ValueError as exc:
-            log.warning("ignoring %s: %s", ckpt_dir / POLICY_FILE, exc)
     keys = Keys(settings.zenoh.run)
-    writer = None
-    if cfg.tensorboard_dir:
-        from torch.utils.tensorboard import SummaryWriter
-
-        writer = SummaryWriter(log_dir=cfg.tensorboard_dir)
-    record: dict[str, Any] = {}
     with open_session(settings.zenoh) as session:
         announcer = Announcer(session, keys, role="learner", ident=ident)
+        priorities = _LazyPrioritySender(session, keys, ident=ident)
+        learner = Learner(cfg, device=device, priorities=priorities)
+        ckpt_dir = Path(cfg.checkpoint_dir) if cfg.checkpoint_dir else None
+        checkpoints = None
         if ckpt_dir is not None:
+            checkpoints = Checkpoints(ckpt_dir, architecture=cfg.architecture,
+                                      keep=cfg.checkpoint_keep)  # fmt: skip
+            if (found := checkpoints.restore_latest(learner.state)) is not None:
+                log.info("resumed from %s at learner step %d", found.path, found.learner_step)
+            if (ckpt_dir / POLICY_FILE).is_file():
+                try:  # versions only rise, even past what was published after the checkpoint
+                    learner.state.weights_version = max(
+                        learner.state.weights_version,
+                        model_weights.load(ckpt_dir / POLICY_FILE).version,
+                    )
+                except ValueError as exc:
+                    log.warning("ignoring %s: %s", ckpt_dir / POLICY_FILE, exc)
             ckpt_dir.mkdir(parents=True, exist_ok=True)
+        stats = _TensorBoard(announcer, cfg.tensorboard_dir)
         publisher = WeightsPublisher(
             session, keys, policy_file=ckpt_dir / POLICY_FILE if ckpt_dir else None
         )
-        sampler = Sampler(session, keys, batch_size=cfg.batch_size,
+        sampler = BatchFetcher(session, keys, batch_size=cfg.batch_size,
                           batches_per_fetch=cfg.batches_per_fetch, prefetch=cfg.prefetch_fetches,
                           timeout_s=max(cfg.sample_timeout_s, 2.0))  # fmt: skip
-        priorities = _PriorityReturns(
-            session, keys, ident=ident, period=cfg.priority_period_updates, device=device
-        )
-
-        def publish_weights() -> None:
-            nonlocal version
-            version += 1
-            publisher.publish(model_weights.to_bytes(
-                online, architecture=cfg.architecture, version=version, learner_step=learner_step
-            ))  # fmt: skip
-
-        def save() -> None:
-            nonlocal last_ckpt_s
-            if ckpt_dir is None:
-                return
-            ckpt.save_checkpoint(
-                ckpt_dir, learner_step=learner_step, architecture=cfg.architecture,
-                online=online, target=target if teacher is None else teacher,
-                optimizer=optimizer, counters={"weights_version": version},
-                keep=cfg.checkpoint_keep,
-            )  # fmt: skip
-            last_ckpt_s = time.time()
-
-        def stats(meter: _Meter) -> dict[str, Any]:
-            m = meter.take()
-            rec: dict[str, Any] = {f"learner/{k}": v for k, v in m.items()}
-            rec.update({
-                "learner/learner_steps": learner_step,
-                "learner/total_updates": cfg.total_updates,
-                "learner/weights_version": version,
-                "learner/checkpoint_age_s": None if last_ckpt_s is None
-                else time.time() - last_ckpt_s,
-                "learner/resumed_from_step": resumed_from,
-                "learner/mode": cfg.mode,
-                "learner/architecture": cfg.architecture,
-                "learner/device": str(device),
-                "learner/priority_messages_sent": priorities.sent_messages,
-                "learner/done": learner_step >= cfg.total_updates,
-            })  # fmt: skip
-            if writer is not None:
-                for k, v in rec.items():
-                    if isinstance(v, int | float) and not isinstance(v, bool):
-                        writer.add_scalar(k, v, learner_step)
-                writer.flush()
-            return rec
-
-        meter = _Meter()
         try:
-            publish_weights()  # actors start from the learner's weights, not from nothing
-            next_ckpt_s = time.monotonic() + cfg.checkpoint_period_s
-            while learner_step < cfg.total_updates and not stop.is_set():
-                # 1. A prefetched minibatch; waiting is not spinning (the queue blocks).
-                t0 = time.monotonic()
-                try:
-                    sampled = sampler.sample(timeout_s=cfg.sample_timeout_s)
-                except SampleTimeout:
-                    sampled = None
-                meter.sample_wait_s += time.monotonic() - t0
-                if sampled is not None:
-                    # gamma^k of n-step transitions (actor.n_step); Eq. 2's gamma for k = 1
-                    batch = rules.Batch.from_transitions(sampled, device, gamma=cfg.gamma)
-                    # 2. One update: Eq. 2 (double DQN) or Eq. 3 (refinement).
-                    if rules.scheduled(cfg.lr_final, cfg.lr_warmup_updates):  # annealed, warm-up
-                        rules.set_learning_rate(optimizer, rules.learning_rate(
-                            learner_step, lr=cfg.lr, lr_final=cfg.lr_final,
-                            total_updates=cfg.total_updates, warmup_updates=cfg.lr_warmup_updates,
-                        ))  # fmt: skip
-                    td_abs = None
-                    if teacher is None:
-                        if sampled.sample_index is not None:  # prioritized: |TD| goes back
-                            td_abs = priorities.slot(sampled.sample_index)
-                        metrics = rules.dqn_update(online, target, optimizer, batch, dqn_cfg,
-                                                   td_abs_out=td_abs)  # fmt: skip
-                        if cfg.target_update == "soft":
-                            rules.soft_update(target, online, cfg.target_tau)
-                        elif (learner_step + 1) % cfg.target_period_updates == 0:
-                            rules.hard_update(target, online)
-                    else:
-                        metrics = rules.refine_update(
-                            online, teacher, optimizer, batch, droppath=droppath,
-                            ray_dropout=ray_dropout, huber_delta=cfg.huber_delta,
-                        )  # fmt: skip
-                    learner_step += 1
-                    meter.add(metrics)
-                    if td_abs is not None:
-                        priorities.after_update(learner_step, cfg.total_updates)
-                    # 3. Weights to the actors every N updates.
-                    if learner_step % cfg.publish_period_updates == 0:
-                        publish_weights()
-                # 4. Checkpoint and stats on the clock.
-                if time.monotonic() >= next_ckpt_s:
-                    save()
-                    next_ckpt_s = time.monotonic() + cfg.checkpoint_period_s
-                if announcer.due(cfg.stats_period_s):
-                    record = stats(meter)
-                    announcer.publish(record)
-            # Budget reached or asked to stop: last weights, last checkpoint, last record.
-            publish_weights()
-            save()
-            record = stats(meter)
-            announcer.publish(record)
+            return learner_loop(
+                learner, batches=sampler, weights=publisher, stats=stats, stop=stop,
+                checkpoints=checkpoints,
+                extra_stats=lambda: {"learner/priority_messages_sent": priorities.sent_messages},
+            )  # fmt: skip
         finally:
             sampler.close()
             priorities.close()
             publisher.close()
+            stats.close()
             announcer.close()
-            if writer is not None:
-                writer.close()
-    return record

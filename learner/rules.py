@@ -78,6 +78,9 @@ class Batch:
     discount: torch.Tensor | None = None
     # (B,) float32 importance-sampling weights of a prioritized replay; None: uniform, all 1
     weight: torch.Tensor | None = None
+    # (B,) the replay's insert indices of a prioritized replay's samples (host memory: they
+    # go back with the new |TD|); None: uniform
+    index: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.action.shape[0])
@@ -91,7 +94,7 @@ class Batch:
         With ``gamma``, ``discount`` is gamma^k of each transition's ``bootstrap_steps`` k
         (n-step returns); where every k is 1 it stays None (the scalar gamma, Eq. 2 as is).
         ``weight`` is the batch's importance-sampling weights when a prioritized replay sent
-        them, else None.
+        them, else None; ``index`` the insert indices it named them by.
         """
         dev = torch.device(device)
         discount = None
@@ -119,11 +122,13 @@ class Batch:
             truncated=torch.from_numpy(t.truncated).to(dev, torch.bool),
             discount=discount,
             weight=weight,
+            index=t.sample_index,
         )
 
     def to(self, device: torch.device | str) -> Batch:
-        values = {f.name: getattr(self, f.name) for f in fields(self)}
-        return Batch(**{k: None if v is None else v.to(device) for k, v in values.items()})  # type: ignore[arg-type]
+        values = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "index"}
+        moved = {k: None if v is None else v.to(device) for k, v in values.items()}
+        return Batch(**moved, index=self.index)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)

@@ -12,13 +12,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from actors.actor import (
-    ActorStats,
+from actors.acting import (
     EpisodeBook,
     assemble_transitions,
     ended_values,
     successor_obs,
 )
+from actors.actor import ActorStats
 from actors.weights_client import WeightsClient
 from fusion.keys import Keys
 from fusion.wire import KIND_EXPERIENCE, decode, encode

@@ -15,7 +15,14 @@ from pathlib import Path
 
 import pytest
 
-from fusion.seams import BatchSource, ExperienceSink, WeightsSink, WeightsSource
+from fusion.seams import (
+    BatchSource,
+    ExperienceSink,
+    PrioritySink,
+    StatsSink,
+    WeightsSink,
+    WeightsSource,
+)
 
 REPO = Path(__file__).resolve().parents[2]
 CORE = "fusion"
@@ -125,6 +132,8 @@ def test_the_rule_catches_a_crossing(tmp_path) -> None:
         (BatchSource, "replay.client.Sampler"),
         (WeightsSink, "learner.learner.WeightsPublisher"),
         (WeightsSource, "actors.weights_client.WeightsClient"),
+        (PrioritySink, "replay.client.PrioritySender"),
+        (StatsSink, "fusion.stats.Announcer"),
     ],
 )
 def test_the_seams_are_what_the_roles_implement(protocol, implementation) -> None:

@@ -191,14 +191,15 @@ def test_learner_in_refine_mode_starts_the_student_from_the_teacher(tmp_path) ->
     """What `fusion refine` asks of the learner: mode=refine builds an acc-dp student equal to
     the late-acc teacher and keeps the teacher frozen."""
     from fusion.config import LearnerConfig
-    from learner import learner as learner_mod
+    from learner.step import Learner
     from models import weights
 
     teacher_net = make_q_network("late-acc", seed=4)
     path = tmp_path / "late-acc.safetensors"
     weights.save(path, teacher_net, architecture="late-acc", version=1, learner_step=100)
     cfg = LearnerConfig(mode="refine", architecture="acc-dp", teacher=str(path), device="cpu")
-    online, _target, _opt, teacher = learner_mod._build_networks(cfg, torch.device("cpu"))
+    learner = Learner(cfg, device=torch.device("cpu"))
+    online, teacher = learner.state.online, learner.teacher
     batch = _batch(8)
     with torch.no_grad():
         torch.testing.assert_close(
