@@ -239,13 +239,6 @@ class RefineData(StrEnum):
     student = "student"
 
 
-def _refine_acting(data: RefineData, teacher: Path, hide_p: float) -> dict[str, Any]:
-    """The actor settings of ``--data``: the teacher's fixed file, or the student as it learns."""
-    if data is RefineData.teacher:
-        return {"weights_path": str(teacher), "architecture": "late-acc", "hide_remote_p": 0.0}
-    return {"weights_path": None, "architecture": "acc-dp", "hide_remote_p": hide_p}
-
-
 def refine_command(
     teacher: Annotated[Path, typer.Option("--teacher", help="Trained late-acc weights file.")],
     out: Annotated[
@@ -318,38 +311,26 @@ def refine_command(
     2011). The refined weights are copied to --out when the run ends by its budget or wall
     limit; a stopped run is continued with --resume.
     """
+    from fusion.config.presets import merge_sections, refine_recipe
     from fusion.options import settings_or_exit
 
     if connect:
         typer.echo("error: --connect: refine starts its own local router (use --listen)", err=True)
         raise typer.Exit(2)
     teacher_path = _check_teacher(teacher)
-    overrides: dict[str, dict[str, Any]] = {
+    recipe = refine_recipe(str(teacher_path), data=data.value, hide_p=hide_p, epsilon=epsilon)
+    overrides = merge_sections(recipe, {
         "zenoh": {"run": run or "refine-acc-dp"},
-        "learner": {
-            "mode": "refine",
-            "architecture": "acc-dp",
-            "teacher": str(teacher_path),
-            "total_updates": updates,
-        },
-        "actor": {
-            "policy": "greedy",
-            "greedy_epsilon": epsilon,
-            "num_envs": envs,
-            # the pool is the acting policy's own experience (Sec. V-C), no scripted episodes
-            "guided_episode_p": 0.0,
-            **_refine_acting(data, teacher_path, hide_p),
-        },
+        "learner": {"total_updates": updates},
+        "actor": {"num_envs": envs},
         "replay": {"capacity": samples, "min_size_to_sample": min_size},
-        # the learning curve on every sensor and on the robot's lidar alone (Fig. 5)
-        "evaluator": {"sensors": ["all", "robot"]},
         "cluster": {
             "actors": actors,
             "wall_limit_s": wall_limit,
             "runs_dir": runs_dir,
             "evaluate": evaluate,
         },
-    }
+    })  # fmt: skip
     port = local_router_port(listen)
     if port is not None:
         overrides["cluster"]["router_port"] = port

@@ -1,5 +1,7 @@
 """The named presets of ``--preset``: the paper's setup, the quick local run, the quality run.
 
+``REFINE_RECIPE`` (:func:`refine_recipe`) is what ``fusion refine`` lays over its base preset.
+
 ``local`` is the embedded default of ``fusion train`` / ``make run``: it must finish, install and
 evaluation included, within 15 minutes on a 2-core machine. ``quality`` is the same recipe with
 2.5 times the budget, meant to reach the paper's quality (within 10 cm and a grip in at least
@@ -11,9 +13,18 @@ learning curve.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
-__all__ = ["LOCAL_PRESET", "PAPER_PRESET", "PRESETS", "QUALITY_PRESET", "RECIPE"]
+__all__ = [
+    "LOCAL_PRESET",
+    "PAPER_PRESET",
+    "PRESETS",
+    "QUALITY_PRESET",
+    "RECIPE",
+    "REFINE_RECIPE",
+    "merge_sections",
+    "refine_recipe",
+]
 
 # The paper's setup, Sec. V: 1M pool, batch 32, 1.5M batches, RMSProp 1e-4, one-step targets,
 # epsilon annealed 1 -> 0.1, no guidance.
@@ -56,7 +67,8 @@ RECIPE: dict[str, dict[str, Any]] = {
 }
 
 
-def _merge(*parts: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+def merge_sections(*parts: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Section by section, later parts' fields over earlier ones'."""
     out: dict[str, dict[str, Any]] = {}
     for part in parts:
         for section, values in part.items():
@@ -66,7 +78,7 @@ def _merge(*parts: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
 
 # The quick local run (what `fusion train` uses without --preset). Measured on the 2-core
 # development machine: README and docs/training.md give the wall time and the policy's figures.
-LOCAL_PRESET: dict[str, dict[str, Any]] = _merge(
+LOCAL_PRESET: dict[str, dict[str, Any]] = merge_sections(
     RECIPE,
     {
         "learner": {
@@ -85,7 +97,7 @@ LOCAL_PRESET: dict[str, dict[str, Any]] = _merge(
 )
 
 # The quality run: the same recipe with 2.5x the budget (docs/learning.md measures it).
-QUALITY_PRESET: dict[str, dict[str, Any]] = _merge(
+QUALITY_PRESET: dict[str, dict[str, Any]] = merge_sections(
     LOCAL_PRESET,
     {
         "learner": {"total_updates": 150_000},
@@ -100,3 +112,30 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "local": LOCAL_PRESET,
     "quality": QUALITY_PRESET,
 }
+
+# Eq. 3's refinement (Sec. V-C): the learner in mode refine (an acc-dp student initialised from a
+# late-acc teacher, DropPath and ray dropout at their defaults), the actors acting greedily.
+REFINE_RECIPE: dict[str, dict[str, Any]] = {
+    "learner": {"mode": "refine", "architecture": "acc-dp"},
+    # the pool is the acting policy's own experience (Sec. V-C), no scripted episodes
+    "actor": {"policy": "greedy", "guided_episode_p": 0.0},
+    # the learning curve on every sensor and on the robot's lidar alone (Fig. 5)
+    "evaluator": {"sensors": ["all", "robot"]},
+}
+
+
+def refine_recipe(
+    teacher: str, *, data: Literal["teacher", "student"], hide_p: float, epsilon: float
+) -> dict[str, dict[str, Any]]:
+    """:data:`REFINE_RECIPE` with its teacher and who acts to fill the pool: the teacher (its
+    weights file, every sensor: the paper) or the student as it learns, each corner sensor
+    hidden from it per episode with probability ``hide_p`` (DAgger, Ross et al. 2011)."""
+    acting: dict[str, Any] = (
+        {"weights_path": teacher, "architecture": "late-acc", "hide_remote_p": 0.0}
+        if data == "teacher"
+        else {"weights_path": None, "architecture": "acc-dp", "hide_remote_p": hide_p}
+    )
+    return merge_sections(
+        REFINE_RECIPE,
+        {"learner": {"teacher": teacher}, "actor": {"greedy_epsilon": epsilon, **acting}},
+    )
