@@ -223,7 +223,7 @@ def _register_actor(app: typer.Typer, bench_app: typer.Typer) -> None:
         logging.basicConfig(
             level=logging.INFO, format="%(asctime)s evaluator %(levelname)s %(message)s"
         )
-        from actors.evaluator import run_evaluator
+        from actors.evaluator_process import run_evaluator
 
         record = run_evaluator(settings)
         typer.echo(f"evaluator stopped; last: {record or 'no evaluation'}", err=True)

@@ -31,7 +31,7 @@ __all__ = [
     "Curve",
     "check_claims",
     "export_run",
-    "load_curves",
+    "load_q_curves",
     "load_evals",
     "markdown_table",
     "summary_rows",
@@ -100,7 +100,7 @@ class Curve:
     mode: str = "dqn"  # dqn (Eq. 2, what Fig. 3 shows) or refine (Eq. 3)
 
 
-def load_curves(runs_dir: str | Path) -> list[Curve]:
+def load_q_curves(runs_dir: str | Path) -> list[Curve]:
     """Fig. 3's data: one curve per run folder under ``runs_dir`` that logged ``avg_max_q``.
 
     The label is the run's architecture where its ``summary.json`` (or ``config.json``) says it,
@@ -629,7 +629,9 @@ def write_report(
     figdir.mkdir(parents=True, exist_ok=True)
     evals = load_evals(evals_dir)
     # Fig. 3 is the DQN phase (Eq. 2); a refine run's curve restarts at step 0 on another loss.
-    curves = [c for c in (load_curves(runs_dir) if runs_dir is not None else []) if c.mode == "dqn"]
+    curves = [
+        c for c in (load_q_curves(runs_dir) if runs_dir is not None else []) if c.mode == "dqn"
+    ]
     written: dict[str, str] = {}
     if curves:
         fig3_avg_max_q(curves, figdir / FIGURES["fig3"])

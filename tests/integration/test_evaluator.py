@@ -22,7 +22,7 @@ pytestmark = pytest.mark.integration
 def test_the_evaluator_scores_each_period_and_keeps_the_best(
     router_endpoint: str, tmp_path: Path
 ) -> None:
-    from actors.evaluator import run_evaluator
+    from actors.evaluator_process import run_evaluator
     from learner.learner import WeightsPublisher
     from models import make_q_network
     from models import weights as model_weights

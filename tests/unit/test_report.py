@@ -150,7 +150,7 @@ def test_claims_are_checked_against_the_fixture(evals_dir: Path) -> None:
 
 
 def test_curves_from_jsonl_and_tensorboard(runs_dir: Path) -> None:
-    curves = {c.label: c for c in report.load_curves(runs_dir)}
+    curves = {c.label: c for c in report.load_q_curves(runs_dir)}
     assert set(curves) == {"single", "late-acc", "acc-dp (refine)"}
     assert curves["acc-dp (refine)"].mode == "refine"
     assert len(curves["single"].steps) == 50
@@ -270,7 +270,7 @@ def test_export_run_keeps_what_the_report_needs_and_nothing_else(tmp_path: Path)
                        "evaluator/success_rate": 0.5}  # fmt: skip
     # the report reads the export as it reads the run
     assert report.load_runs(dest.parent) == report.load_runs(run.parent)
-    (exported,) = report.load_curves(dest.parent)
+    (exported,) = report.load_q_curves(dest.parent)
     assert exported.label == "late-acc" and exported.steps.tolist() == [1, 10, 20]
     with pytest.raises(FileNotFoundError, match="summary.json"):
         report.export_run(tmp_path / "runs", tmp_path / "elsewhere")
