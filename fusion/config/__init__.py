@@ -35,7 +35,9 @@ __all__ = [
     "ReplayConfig",
     "Settings",
     "ZenohConfig",
+    "PRESET_ENV",
     "load_settings",
+    "redact_secrets",
 ]
 
 
@@ -75,9 +77,14 @@ def load_settings(
 ) -> Settings:
     """Build :class:`Settings` from defaults < preset < TOML < env < ``overrides`` (CLI)."""
     file_values: dict[str, Any] = {}
+    if preset is None:
+        preset = os.environ.get(PRESET_ENV) or None
     if preset is not None:
         if preset not in PRESETS:
-            raise ConfigError(f"preset: unknown preset {preset!r}; known: {', '.join(PRESETS)}")
+            raise ConfigError(
+                f"preset: unknown preset {preset!r}; known: {', '.join(PRESETS)}"
+                + (f" (from {PRESET_ENV})" if os.environ.get(PRESET_ENV) == preset else "")
+            )
         file_values = _deep_merge(file_values, PRESETS[preset])
     if config_file is not None:
         path = Path(config_file)
@@ -94,15 +101,33 @@ def load_settings(
         raise ConfigError(format_validation_error(exc)) from exc
 
 
+# ``FUSION_PRESET=local`` picks a preset where a command has no --preset (compose passes it to
+# every role, so that all of them run one recipe).
+PRESET_ENV = "FUSION_PRESET"
+
+
 def _merge_env_over(file_values: dict[str, Any]) -> dict[str, Any]:
-    """File values with every ``FUSION_<SECTION>__<FIELD>`` variable laid over them."""
+    """File values with every ``FUSION_<SECTION>__<FIELD>`` variable laid over them.
+
+    The rule: a name with a double underscore is a setting, and must name a section and a
+    field; a name without one is not a setting and is left alone (compose's own variables such
+    as FUSION_RUN or FUSION_IMAGE, FUSION_PRESET) unless it begins with a section's name, the
+    likely typo of a setting (FUSION_LEARNER_BATCH_SIZE), which fails naming the variable.
+    """
     merged = dict(file_values)
     prefix = "FUSION_"
     for name, raw in os.environ.items():
         if not name.startswith(prefix):
             continue
         path = name[len(prefix) :].lower().split("__")
-        if len(path) != 2:
+        if len(path) == 1:
+            if any(path[0].startswith(f"{s}_") for s in Settings.model_fields):
+                raise ConfigError(
+                    f"{name}: a setting is FUSION_<SECTION>__<FIELD> with two underscores, "
+                    "e.g. FUSION_LEARNER__BATCH_SIZE"
+                )
+            continue
+        if len(path) != 2 or not all(path):
             raise ConfigError(
                 f"{name}: expected FUSION_<SECTION>__<FIELD>, e.g. FUSION_LEARNER__BATCH_SIZE"
             )
@@ -122,6 +147,20 @@ def _parse_env_value(raw: str) -> Any:
 
 
 _SECRET_FIELDS = ("password", "secret", "private_key", "token")
+
+
+def redact_secrets(doc: Any) -> Any:
+    """``doc`` (a settings dump) with the value of every credential field replaced by
+    ``"<redacted>"`` where one is set: for records that leave the process (summaries, logs)."""
+    if isinstance(doc, dict):
+        return {
+            k: ("<redacted>" if v is not None and any(s in k for s in _SECRET_FIELDS)
+                else redact_secrets(v))
+            for k, v in doc.items()
+        }  # fmt: skip
+    if isinstance(doc, list):
+        return [redact_secrets(v) for v in doc]
+    return doc
 
 
 def format_validation_error(exc: ValidationError) -> str:

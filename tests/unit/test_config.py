@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from fusion.config import ConfigError, load_settings
+from fusion.config import ConfigError, Settings, load_settings
 
 
 def test_defaults_are_the_papers_learning_rule() -> None:
@@ -67,8 +67,30 @@ def test_bad_env_name_and_missing_file(tmp_path: Path, monkeypatch: pytest.Monke
     bad.write_text("[learner\n")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_settings(bad)
-    monkeypatch.setenv("FUSION_BATCH_SIZE", "3")
-    with pytest.raises(ConfigError, match="FUSION_BATCH_SIZE"):
+    monkeypatch.setenv("FUSION_LEARNER_BATCH_SIZE", "3")  # one underscore: a typo
+    with pytest.raises(ConfigError, match="FUSION_LEARNER_BATCH_SIZE.*two underscores"):
+        load_settings()
+    monkeypatch.delenv("FUSION_LEARNER_BATCH_SIZE")
+    monkeypatch.setenv("FUSION_LEARNER__BATCH__SIZE", "3")
+    with pytest.raises(ConfigError, match="FUSION_LEARNER__BATCH__SIZE"):
+        load_settings()
+
+
+def test_compose_variables_are_not_settings(monkeypatch: pytest.MonkeyPatch) -> None:
+    # docker-compose.yml's own variables (and any FUSION_* without a double underscore that
+    # does not begin with a section's name) never stop a command
+    for name in ("FUSION_RUN", "FUSION_IMAGE", "FUSION_CERTS_DIR", "FUSION_ROUTER_PORT"):
+        monkeypatch.setenv(name, "exp1")
+    assert load_settings() == Settings()
+    assert load_settings().zenoh.run == "default"
+
+
+def test_preset_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("FUSION_PRESET", "local")
+    assert load_settings() == load_settings(preset="local")
+    assert load_settings(preset="paper").learner.total_updates == 1_500_000  # the flag wins
+    monkeypatch.setenv("FUSION_PRESET", "fast")
+    with pytest.raises(ConfigError, match="'fast'.*FUSION_PRESET"):
         load_settings()
 
 
