@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["ActorCount", "ExperienceBudget", "share_of", "shared_batch"]
+__all__ = ["ActorCount", "ExperienceBudget", "share_of", "shared_batch", "warmup_share_of"]
 
 
 def share_of(budget_actors: int | None, alive: int) -> float:
@@ -32,6 +32,14 @@ def share_of(budget_actors: int | None, alive: int) -> float:
     if budget_actors is None:
         return 1.0
     return min(1.0, budget_actors / max(1, alive))
+
+
+def warmup_share_of(budget_actors: int | None, alive: int) -> float:
+    """The factor on one actor's warm-up: ``budget_actors / alive``, not capped at 1 (a quantity
+    the run needs in full before it learns, :class:`ExperienceBudget`); 1 without a budget."""
+    if budget_actors is None:
+        return 1.0
+    return budget_actors / max(1, alive)
 
 
 def shared_batch(publish_batch: int, share: float) -> int:
@@ -46,8 +54,20 @@ def shared_batch(publish_batch: int, share: float) -> int:
 
 
 class ExperienceBudget:
-    """Env steps one actor may still take: ``warmup x share`` at first, then ``rate x share`` per
-    learner update seen. ``rate`` None: unpaced (always allows)."""
+    """Env steps one actor may still take: ``warmup x warmup_share`` until the learner's first
+    update, then ``rate x share`` more per learner update seen. ``rate`` None: unpaced (always
+    allows).
+
+    The warm-up is the one part of the budget that is a quantity, not a rate: it must fill the
+    replay to ``min_size_to_sample`` before the learner can take its first update. So its share
+    is ``budget_actors / alive`` without the cap of :func:`share_of` (:func:`warmup_share_of`):
+    the run takes ``budget_actors x warmup_env_steps`` before its first update whatever the
+    number of actors. Capped, one actor of a budget sized for two stopped at half of it, below
+    the replay's minimum, and waited ``max_pause_s`` per step for a learner that could not
+    start (the compose stack's first run: 1,536 of 2,000 transitions, then 0.5 env steps/s).
+    Until that first update the allowance follows the count of the moment (a second actor
+    that joins halves it), so actors that start together take their own part only.
+    """
 
     def __init__(self, *, env_steps_per_update: float | None, warmup_env_steps: int) -> None:
         if env_steps_per_update is not None and env_steps_per_update <= 0:
@@ -57,22 +77,30 @@ class ExperienceBudget:
         self._rate = env_steps_per_update
         self._warmup = warmup_env_steps
         self._credit: float | None = None
+        self._warmup_given = 0.0  # the warm-up allowance granted so far
+        self._learning = False  # a learner update seen: the warm-up is over
         self._base_step: int | None = None
 
-    def advance(self, learner_step: int | None, share: float = 1.0) -> None:
+    def advance(
+        self, learner_step: int | None, share: float = 1.0, *, warmup_share: float | None = None
+    ) -> None:
         """Account the learner's progress. ``learner_step`` None: no weights yet (warm-up only).
-        The first step seen is the baseline: only updates after it earn credit."""
+        The first step seen is the baseline: only updates after it earn credit.
+        ``warmup_share`` (default ``share``) scales the warm-up until the first update."""
         if self._rate is None:
             return
-        if self._credit is None:
-            self._credit = self._warmup * share
+        if not self._learning:
+            allowance = self._warmup * (share if warmup_share is None else warmup_share)
+            self._credit = (self._credit or 0.0) + allowance - self._warmup_given
+            self._warmup_given = allowance
         if learner_step is None:
             return
         step = max(0, int(learner_step))
+        self._learning = self._learning or step > 0
         if self._base_step is None or step < self._base_step:  # first weights, or a new learner
             self._base_step = step
             return
-        self._credit += (step - self._base_step) * self._rate * share
+        self._credit = (self._credit or 0.0) + (step - self._base_step) * self._rate * share
         self._base_step = step
 
     def allows(self, env_steps: int) -> bool:

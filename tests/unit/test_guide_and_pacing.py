@@ -7,7 +7,7 @@ import pytest
 
 from actors.arena import VectorArena, world
 from actors.guide import Guide
-from actors.pacing import ExperienceBudget, share_of, shared_batch
+from actors.pacing import ExperienceBudget, share_of, shared_batch, warmup_share_of
 
 
 def _spend_all(budget: ExperienceBudget, k: int = 1) -> int:
@@ -40,6 +40,35 @@ def test_a_late_joiner_gets_no_burst_of_the_updates_before_it() -> None:
     assert _spend_all(budget) == 1500
     budget.advance(50_010)
     assert _spend_all(budget) == 40
+
+
+def test_one_actor_of_a_budget_for_two_takes_the_whole_warm_up() -> None:
+    """The warm-up is what the replay needs before the learner's first update: one actor alone
+    of budget_actors = 2 takes both parts (3,000 >= the local preset's min_size_to_sample of
+    2,000), where the capped share stopped it at 1,500 and the run stalled; after the first
+    update its rate keeps the cap (4 per update, not 8)."""
+    assert warmup_share_of(2, 1) == 2.0 and warmup_share_of(2, 40) == pytest.approx(0.05)
+    assert warmup_share_of(None, 7) == 1.0
+    budget = ExperienceBudget(env_steps_per_update=4.0, warmup_env_steps=1500)
+    budget.advance(None, share_of(2, 1), warmup_share=warmup_share_of(2, 1))
+    assert _spend_all(budget) == 3000
+    budget.advance(0, share_of(2, 1), warmup_share=warmup_share_of(2, 1))  # weights, no update
+    assert _spend_all(budget) == 0
+    budget.advance(100, share_of(2, 1), warmup_share=warmup_share_of(2, 1))
+    assert _spend_all(budget) == 400
+    # the warm-up is over: a second actor joining does not take any of it back
+    budget.advance(100, share_of(2, 2), warmup_share=warmup_share_of(2, 2))
+    assert _spend_all(budget) == 0
+
+
+def test_the_warm_up_follows_the_actor_count_until_the_first_update() -> None:
+    """Two actors that start together, one seeing only itself for a moment: each ends with its
+    own part of the warm-up, not the whole."""
+    budget = ExperienceBudget(env_steps_per_update=4.0, warmup_env_steps=1500)
+    budget.advance(None, 1.0, warmup_share=warmup_share_of(2, 1))
+    budget.spend(200)  # took 200 while alone
+    budget.advance(None, 1.0, warmup_share=warmup_share_of(2, 2))  # the other one is seen
+    assert _spend_all(budget) == 1300
 
 
 def test_forty_actors_share_the_budget_of_two() -> None:
