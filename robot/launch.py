@@ -6,8 +6,8 @@ host; waits for the plant to finish its episodes; then stops everything (SIGTERM
 after 10 s) and returns the plant's exit status. Each child's output goes to
 ``<log_dir>/<name>.log``.
 
-Against a secured router (``fusion deploy router --robot``, app/security.py) each part must log
-in as its own user: with ``users=True`` (``fusion robot --users``) every child gets
+Against a secured router (``fusion deploy router --robot``, app/security/grants.py) each part
+must log in as its own user: with ``users=True`` (``fusion robot --users``) every child gets
 ``FUSION_ZENOH__USER`` set to its name (``sensor-<s>``, ``policy``, ``plant``) and
 ``FUSION_ZENOH__PASSWORD`` from ``FUSIONRL_<USER>_PASSWORD`` (the variables ``fusion deploy
 secrets --robot`` writes); TLS settings come from ``--config`` or ``FUSION_ZENOH__*`` as for
@@ -29,8 +29,9 @@ from fusion.spec import SENSORS
 
 __all__ = ["PART_USERS", "fusion_cmd", "login_env", "run_robot"]
 
-# The launcher's children, by name: also their zenoh users on a secured router (app/security.py,
-# ROBOT_USERS, holds the same names; tests/unit/test_security_identity.py checks they agree).
+# The launcher's children, by name: also their zenoh users on a secured router
+# (app/security/grants.py, ROBOT_USERS, holds the same names; tests/unit/test_security_identity.py
+# checks they agree).
 PART_USERS = ("policy", "plant", *(f"sensor-{s}" for s in SENSORS))
 
 

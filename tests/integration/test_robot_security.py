@@ -1,4 +1,4 @@
-"""The robot side under the secured router (app/security.py, ``robot=True``; docs/robot.md).
+"""The robot side under the secured router (app/security/grants.py, ``robot=True``; docs/robot.md).
 
 One ``fusion deploy router --robot`` for the module, on a free loopback port (plain TCP: the
 access rules are the same with TLS, tests/integration/test_security.py covers TLS):

@@ -1,5 +1,5 @@
 """The compose deployment: docker-compose.yml validates, refuses to run without credentials,
-has the shape scaling needs; the router configs match app/security.py; the entry scripts
+has the shape scaling needs; the router configs match app/security/; the entry scripts
 do what docker-compose.yml relies on; the scale command line."""
 
 from __future__ import annotations

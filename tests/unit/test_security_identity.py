@@ -1,5 +1,5 @@
 """Per-actor users, the operator and the robot side's users in the access rules
-(app/security.py; issue 13)."""
+(app/security/grants.py; issue 13)."""
 
 from __future__ import annotations
 
@@ -176,8 +176,8 @@ def test_deploy_secrets_writes_the_robot_passwords(tmp_path: Path) -> None:
 
 
 def test_the_launcher_logs_its_parts_in_as_the_robot_users() -> None:
-    """`fusion robot --users`: robot/launch.py names its children as app/security.py names the
-    users (robot/ does not import app/), and reads the same password variables."""
+    """`fusion robot --users`: robot/launch.py names its children as app/security/grants.py names
+    the users (robot/ does not import app/), and reads the same password variables."""
     from robot.launch import PART_USERS, login_env, run_robot
 
     assert set(PART_USERS) == set(ROBOT_USERS)
