@@ -1,0 +1,92 @@
+"""The report's tables: one row per (model, sensors) beside the references, and one per
+training run."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from actors.evaluation import EvalResult
+from app.report.load import Key, order_keys
+
+__all__ = ["markdown_table", "reference_results", "runs_table", "summary_rows"]
+
+
+def reference_results(evals: dict[Key, EvalResult]) -> dict[str, Any] | None:
+    """The references (random, scripted, stand-still) on the starts the records were run on:
+    the shipped configurations, when every record's digest says so (None otherwise)."""
+    from actors.evaluation import configs_digest, load_configs, references
+
+    configs = load_configs()
+    digests = {r.meta.get("configs_sha256") for r in evals.values()}
+    if not evals or digests != {configs_digest(configs[: len(next(iter(evals.values())).returns)])}:
+        return None
+    n = len(next(iter(evals.values())).returns)
+    return references(configs[:n])
+
+
+def summary_rows(
+    evals: dict[Key, EvalResult], refs: dict[str, Any] | None = None
+) -> list[dict[str, Any]]:
+    """One row per (model, sensors): the figures of ``EvalResult.summary()``, the normalised
+    score against the references, then the scripted and stand-still references themselves."""
+    from actors.evaluation import normalised_score, quality
+
+    rows = []
+    for m, s in order_keys(evals):
+        row: dict[str, Any] = {"model": m, "sensors": s, **evals[(m, s)].summary()}
+        if refs is not None:
+            row["normalised_score"] = quality(evals[(m, s)], refs)["normalised_score"]
+        rows.append(row)
+    if refs is not None:
+        scripted = refs["scripted"]
+        rows.append({"model": "scripted (true poses)", "sensors": "all", **scripted.summary(),
+                     "normalised_score": 1.0})  # fmt: skip
+        still = refs["stand-still"]
+        rows.append({
+            "model": "stand-still", "sensors": "-", "episodes": float(len(still)),
+            "median_return": float(np.median(still)),
+            "iqr_return": float(np.subtract(*np.quantile(still, [0.75, 0.25]))),
+            "within_10cm": float(refs.get("stand-still-within", float("nan"))),
+            "success_rate": 0.0, "mean_return": float(np.mean(still)),
+            "normalised_score": normalised_score(still, refs),
+        })  # fmt: skip
+    return rows
+
+
+def markdown_table(rows: list[dict[str, Any]]) -> str:
+    head = (
+        "| model | sensors | episodes | median return | IQR | within 10 cm | success rate "
+        "| mean return | normalised score |\n"
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+    )
+    lines = [head]
+    for r in rows:
+        score = r.get("normalised_score")
+        lines.append(
+            f"| {r['model']} | {r['sensors']} | {int(r['episodes'])} | {r['median_return']:.2f} "
+            f"| {r['iqr_return']:.2f} | {100 * r['within_10cm']:.0f}% "
+            f"| {100 * r['success_rate']:.0f}% | {r['mean_return']:.2f} "
+            f"| {'' if score is None else f'{score:.2f}'} |"
+        )
+    return "\n".join(lines)
+
+
+def runs_table(rows: list[dict[str, Any]]) -> str:
+    def num(v: Any, fmt: str) -> str:
+        return "-" if not isinstance(v, int | float) else format(v, fmt)
+
+    lines = [
+        "| run | model | learner steps | of the paper's budget | env steps | wall (s) "
+        "| updates/s | env steps/s | ended by |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['run']} | {r['model']} | {r['learner_steps']:,} | "
+            f"{100 * r['paper_fraction']:.2f}% | {r['env_steps']:,} | "
+            f"{num(r['train_wall_s'], '.0f')} | {num(r['updates_per_s'], '.1f')} | "
+            f"{num(r['env_steps_per_s'], '.0f')} | {r['ended_by']} |"
+        )
+    return "\n".join(lines)
