@@ -2,9 +2,11 @@
 
     python scripts/learning_mutants.py none|sign|action|cut
 
-Each case monkeypatches one function, then trains the `local` recipe for the learning test's
-10,000 updates (tests/integration/test_learning.py) and prints the test's three criteria.
-docs/learning.md, "The learning test", has the measured figures.
+Each case monkeypatches one function of the shipped steps, the ones `fusion train`'s actor and
+learner loops call (actors.acting.ActorStep, learner.step.Learner and the rules under it), then
+trains the `local` recipe through `fusion probe` (the same two steps joined in one process) for
+the learning test's 10,000 updates (tests/integration/test_learning.py) and prints the test's
+three criteria. docs/learning.md, "The learning test", has the measured figures.
 """
 
 from __future__ import annotations
@@ -34,14 +36,14 @@ def break_learning(which: str) -> None:
 
         rules.double_dqn_target = flipped  # type: ignore[assignment]
     elif which == "action":  # the stored action is one index off
-        import actors.actor as actor
+        import actors.acting as acting
 
-        assemble = actor.assemble_transitions
+        assemble = acting.assemble_transitions
 
         def shifted(obs, actions, *args, **kwargs):  # type: ignore[no-untyped-def]
             return assemble(obs, (np.asarray(actions) + 1) % world.NUM_ACTIONS, *args, **kwargs)
 
-        actor.assemble_transitions = shifted  # type: ignore[assignment]
+        acting.assemble_transitions = shifted  # type: ignore[assignment]
     elif which == "cut":  # a grip no longer ends the n-step return (nor the bootstrap)
         import actors.nstep as nstep
 
