@@ -5,9 +5,9 @@ The recipe is the ``local`` preset's (the one ``make run`` trains with), in ``fu
 single process with its exact acting/learning ratio, so the result depends on the code and the
 seed, not on the machine's speed. The probe runs the shipped steps, the ones ``fusion train``'s
 actors and learner loop over (``actors.acting.ActorStep``, ``learner.step.Learner``;
-tests/unit/test_one_step.py holds that there is no other): the first 10,000 updates of that run's 60,000 (its epsilon
-and learning-rate schedules), about a minute on one core. It is
-judged on 50 fixed starts drawn for this test (not the shipped 100), beside standing still on the
+tests/unit/test_one_step.py holds that there is no other). It trains the first 10,000 updates
+of that run's 60,000 (its epsilon and learning-rate schedules), about a minute on one core. It
+is judged on 50 fixed starts drawn for this test (not the shipped 100), beside standing still on the
 same starts: the final distance from the can to the grip spot (Fig. 6's measure), the share of
 episodes that end within 10 cm, and grips. Returns are not the criterion at this budget: the
 policy is bimodal (most episodes fetch the can, the rest wander), so the median return still
