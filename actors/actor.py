@@ -139,7 +139,7 @@ def actor_loop(
 
     from actors.acting import ActorStep
     from actors.arena import VectorArena
-    from actors.pacing import ExperienceBudget, share_of, shared_batch, warmup_share_of
+    from actors.pacing import ExperienceBudget, share_of, shared_batch
 
     cfg = settings.actor
     # One thread: several processes share the cores; the speed comes from batching K arenas.
@@ -193,14 +193,11 @@ def actor_loop(
             # learning, the actor sleeps here until the learner's progress earns it credit, at
             # most max_pause_s; with budget_actors its share of the run's budget shrinks as
             # actors join (actors/pacing.py).
-            alive = alive_actors()
-            share = share_of(cfg.budget_actors, alive)
-            warmup_share = warmup_share_of(cfg.budget_actors, alive)
+            share = share_of(cfg.budget_actors, alive_actors())
             take_weights()
             paused_s = 0.0
             while weights is not None and not stop.is_set() and paused_s < cfg.max_pause_s:
-                budget.advance(policy.learner_step if policy.version else None, share,
-                               warmup_share=warmup_share)  # fmt: skip
+                budget.advance(policy.learner_step if policy.version else None, share)
                 if budget.allows(cfg.num_envs):
                     break
                 t_wait = time.monotonic()

@@ -5,13 +5,17 @@ An actor may take ``warmup_env_steps`` env steps before its first weights, then
 message); it waits for the learner otherwise, at most ``actor.max_pause_s`` at a time so a stalled
 learner never deadlocks the run. That is a per-actor ratio: with N actors the run takes N times
 as much experience per update, and on a machine of few cores N actors that act flat out starve
-the learner (issue 13: 40 actors, 5-7 updates/s against 168 with 2).
+the learner (measured: 40 actors, 5-7 updates/s against 168 with 2).
 
 ``actor.budget_actors`` = B turns the ratio into a budget for the whole run: each actor's rates
-(warm-up, env steps per update, ``max_env_steps_per_s``) are scaled by ``min(1, B / alive)``,
-where ``alive`` is the number of actors holding a liveliness token (:class:`ActorCount`). The run
-then takes at most B x ``env_steps_per_update`` env steps per update whatever its number of
-actors; more actors only spread the same experience over more arenas. The actors agree without a
+(warm-up, env steps per update, ``max_env_steps_per_s``) are scaled by ``B / alive``, where
+``alive`` is the number of actors holding a liveliness token (:class:`ActorCount`). The run
+then takes B x ``env_steps_per_update`` env steps per update whatever its number of actors: more
+actors only spread the same experience over more arenas, and fewer act faster each. The share is
+not capped at 1: the replay's ``samples_per_insert`` is sized for B actors, and one actor of a
+budget for two, held at its own rate, gave the replay half the inserts it waits for per update
+(the compose stack's first run: the learner stopped at 1,360 updates, the actor at 4 env
+steps/s waiting for it, each released by ``max_pause_s`` only). The actors agree without a
 coordinator: each counts the tokens itself, so it works the same under ``fusion train`` and
 compose. A message shrinks with the share too (:func:`shared_batch`).
 
@@ -24,49 +28,36 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["ActorCount", "ExperienceBudget", "share_of", "shared_batch", "warmup_share_of"]
+__all__ = ["ActorCount", "ExperienceBudget", "share_of", "shared_batch"]
 
 
 def share_of(budget_actors: int | None, alive: int) -> float:
-    """The factor on one actor's rates: ``min(1, budget_actors / alive)``; 1 without a budget."""
-    if budget_actors is None:
-        return 1.0
-    return min(1.0, budget_actors / max(1, alive))
-
-
-def warmup_share_of(budget_actors: int | None, alive: int) -> float:
-    """The factor on one actor's warm-up: ``budget_actors / alive``, not capped at 1 (a quantity
-    the run needs in full before it learns, :class:`ExperienceBudget`); 1 without a budget."""
+    """The factor on one actor's rates: ``budget_actors / alive``; 1 without a budget."""
     if budget_actors is None:
         return 1.0
     return budget_actors / max(1, alive)
 
 
 def shared_batch(publish_batch: int, share: float) -> int:
-    """Transitions per experience message at this share: ``publish_batch x share``, at least 1.
+    """Transitions per experience message at this share: ``publish_batch x share``, at least 1
+    and at most ``publish_batch`` (a lone actor of a larger budget sends more messages, not
+    larger ones).
 
     What the actors hold back, not yet sent, is then at most ``budget_actors x publish_batch``
     for the whole run. With a full batch each, 40 actors held 40 x 256 transitions while the
-    learner's rate limiter waited for inserts, and the learner stalled (issue 13, first load
+    learner's rate limiter waited for inserts, and the learner stalled (measured in a load
     run); the warm-up share of 16 actors (187 env steps) did not even fill one batch.
     """
-    return max(1, int(publish_batch * share))
+    return max(1, int(publish_batch * min(1.0, share)))
 
 
 class ExperienceBudget:
-    """Env steps one actor may still take: ``warmup x warmup_share`` until the learner's first
-    update, then ``rate x share`` more per learner update seen. ``rate`` None: unpaced (always
-    allows).
+    """Env steps one actor may still take: ``warmup x share`` until the learner's first update,
+    then ``rate x share`` more per learner update seen. ``rate`` None: unpaced (always allows).
 
-    The warm-up is the one part of the budget that is a quantity, not a rate: it must fill the
-    replay to ``min_size_to_sample`` before the learner can take its first update. So its share
-    is ``budget_actors / alive`` without the cap of :func:`share_of` (:func:`warmup_share_of`):
-    the run takes ``budget_actors x warmup_env_steps`` before its first update whatever the
-    number of actors. Capped, one actor of a budget sized for two stopped at half of it, below
-    the replay's minimum, and waited ``max_pause_s`` per step for a learner that could not
-    start (the compose stack's first run: 1,536 of 2,000 transitions, then 0.5 env steps/s).
-    Until that first update the allowance follows the count of the moment (a second actor
-    that joins halves it), so actors that start together take their own part only.
+    Until that first update the warm-up allowance follows the share of the moment, so actors
+    that start together take their own part of it only, though each may see only itself for an
+    instant; after it nothing is taken back.
     """
 
     def __init__(self, *, env_steps_per_update: float | None, warmup_env_steps: int) -> None:
@@ -81,16 +72,13 @@ class ExperienceBudget:
         self._learning = False  # a learner update seen: the warm-up is over
         self._base_step: int | None = None
 
-    def advance(
-        self, learner_step: int | None, share: float = 1.0, *, warmup_share: float | None = None
-    ) -> None:
+    def advance(self, learner_step: int | None, share: float = 1.0) -> None:
         """Account the learner's progress. ``learner_step`` None: no weights yet (warm-up only).
-        The first step seen is the baseline: only updates after it earn credit.
-        ``warmup_share`` (default ``share``) scales the warm-up until the first update."""
+        The first step seen is the baseline: only updates after it earn credit."""
         if self._rate is None:
             return
         if not self._learning:
-            allowance = self._warmup * (share if warmup_share is None else warmup_share)
+            allowance = self._warmup * share
             self._credit = (self._credit or 0.0) + allowance - self._warmup_given
             self._warmup_given = allowance
         if learner_step is None:

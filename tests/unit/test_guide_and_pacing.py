@@ -7,7 +7,7 @@ import pytest
 
 from actors.arena import VectorArena, world
 from actors.guide import Guide
-from actors.pacing import ExperienceBudget, share_of, shared_batch, warmup_share_of
+from actors.pacing import ExperienceBudget, share_of, shared_batch
 
 
 def _spend_all(budget: ExperienceBudget, k: int = 1) -> int:
@@ -42,32 +42,30 @@ def test_a_late_joiner_gets_no_burst_of_the_updates_before_it() -> None:
     assert _spend_all(budget) == 40
 
 
-def test_one_actor_of_a_budget_for_two_takes_the_whole_warm_up() -> None:
-    """The warm-up is what the replay needs before the learner's first update: one actor alone
-    of budget_actors = 2 takes both parts (3,000 >= the local preset's min_size_to_sample of
-    2,000), where the capped share stopped it at 1,500 and the run stalled; after the first
-    update its rate keeps the cap (4 per update, not 8)."""
-    assert warmup_share_of(2, 1) == 2.0 and warmup_share_of(2, 40) == pytest.approx(0.05)
-    assert warmup_share_of(None, 7) == 1.0
+def test_one_actor_of_a_budget_for_two_takes_both_parts() -> None:
+    """One actor alone of budget_actors = 2 takes what two would: the warm-up of two (3,000 >=
+    the local preset's min_size_to_sample of 2,000) and 8 env steps per update, the ratio the
+    replay's samples_per_insert is sized for. Capped at its own part, it stopped at 1,500, below
+    the replay's minimum, and later gave half the inserts per update the replay waits for."""
     budget = ExperienceBudget(env_steps_per_update=4.0, warmup_env_steps=1500)
-    budget.advance(None, share_of(2, 1), warmup_share=warmup_share_of(2, 1))
+    budget.advance(None, share_of(2, 1))
     assert _spend_all(budget) == 3000
-    budget.advance(0, share_of(2, 1), warmup_share=warmup_share_of(2, 1))  # weights, no update
+    budget.advance(0, share_of(2, 1))  # first weights, no update yet
     assert _spend_all(budget) == 0
-    budget.advance(100, share_of(2, 1), warmup_share=warmup_share_of(2, 1))
+    budget.advance(100, share_of(2, 1))
+    assert _spend_all(budget) == 800
+    # the warm-up is over: a second actor joining takes none of it back, and halves the rate
+    budget.advance(200, share_of(2, 2))
     assert _spend_all(budget) == 400
-    # the warm-up is over: a second actor joining does not take any of it back
-    budget.advance(100, share_of(2, 2), warmup_share=warmup_share_of(2, 2))
-    assert _spend_all(budget) == 0
 
 
 def test_the_warm_up_follows_the_actor_count_until_the_first_update() -> None:
     """Two actors that start together, one seeing only itself for a moment: each ends with its
     own part of the warm-up, not the whole."""
     budget = ExperienceBudget(env_steps_per_update=4.0, warmup_env_steps=1500)
-    budget.advance(None, 1.0, warmup_share=warmup_share_of(2, 1))
+    budget.advance(None, share_of(2, 1))
     budget.spend(200)  # took 200 while alone
-    budget.advance(None, 1.0, warmup_share=warmup_share_of(2, 2))  # the other one is seen
+    budget.advance(None, share_of(2, 2))  # the other one is seen
     assert _spend_all(budget) == 1300
 
 
@@ -75,7 +73,7 @@ def test_forty_actors_share_the_budget_of_two() -> None:
     """budget_actors = 2 with 40 actors alive: the run's total per update is what 2 actors take,
     8 per update, not 40 x 4 = 160 (issue 13: 40 actors starved the learner)."""
     assert share_of(None, 40) == 1.0
-    assert share_of(2, 1) == share_of(2, 2) == 1.0
+    assert share_of(2, 2) == 1.0 and share_of(2, 1) == 2.0
     assert share_of(2, 40) == pytest.approx(0.05)
     budgets = [ExperienceBudget(env_steps_per_update=4.0, warmup_env_steps=1500) for _ in range(40)]
     share = share_of(2, 40)
@@ -96,7 +94,7 @@ def test_forty_actors_share_the_budget_of_two() -> None:
 
 
 def test_messages_shrink_with_the_share_so_the_run_holds_back_one_budget() -> None:
-    assert shared_batch(256, 1.0) == 256
+    assert shared_batch(256, 1.0) == shared_batch(256, share_of(2, 1)) == 256
     assert shared_batch(256, share_of(2, 40)) == 12  # 40 x 12 < 2 x 256 held back in all
     assert 16 * shared_batch(256, share_of(2, 16)) <= 2 * 256
     assert shared_batch(256, 1e-6) == 1
