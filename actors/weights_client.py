@@ -138,8 +138,8 @@ class WeightsClient:
 
     def wait_fresh(self, timeout_s: float) -> bool:
         """Sleep until weights newer than the last taken arrive, at most ``timeout_s``: a paced
-        actor waits here for the learner without waking up to poll (issue 13: 40 actors polling
-        every 10 ms took the learner's cores). True when some are waiting to be taken."""
+        actor waits here for the learner without waking up to poll (40 actors polling every
+        10 ms took the learner's cores). True when some are waiting to be taken."""
         return self._fresh.wait(max(0.0, timeout_s))
 
     @property

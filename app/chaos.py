@@ -1,4 +1,4 @@
-"""`fusion chaos`: a fault suite against a real `fusion train` run (issue 13; docs/reliability.md).
+"""`fusion chaos`: a fault suite against a real `fusion train` run (docs/reliability.md).
 
 :func:`run_chaos` starts ``fusion train`` with a small budget and, at random learner steps, does
 one fault at a time, then checks what must hold before it goes on:

@@ -138,9 +138,9 @@ def _control_get(
 
 
 def _control_record(data: bytes, keys: Keys) -> dict[str, Any]:
-    """A reply's ``{target, running, alive, ids}``; anything else is a :class:`ControlError`
-    (found by tests/unit/test_fuzz_inbound.py: a non-JSON reply ended `fusion scale` with a
-    traceback)."""
+    """A reply's ``{target, running, alive, ids}``; anything else, a non-JSON reply included, is
+    a :class:`ControlError`, so that `fusion scale` ends with one line, not a traceback
+    (tests/unit/test_fuzz_inbound.py fuzzes it)."""
     try:
         body = json.loads(data)
     except ValueError:  # UnicodeDecodeError and JSONDecodeError alike

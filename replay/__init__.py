@@ -1,4 +1,4 @@
-"""The replay service and its client library (issue 4; docs/replay.md).
+"""The replay service and its client library (docs/replay.md).
 
 Public names: the client side that actors and the learner import (:class:`Inserter`,
 :class:`BatchFetcher`, :class:`PrioritySender`, :func:`info` and their timeouts) and the service

@@ -1,4 +1,4 @@
-"""Per-sender sequence accounting that one forged or repeated message cannot poison (issue 13).
+"""Per-sender sequence accounting that one forged or repeated message cannot poison.
 
 Every experience message carries the sender's ``seq`` (0, 1, 2, ... per process) and ``epoch``
 (a random u64 chosen when the process starts, :class:`replay.client.Inserter`). For each

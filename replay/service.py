@@ -533,7 +533,8 @@ def _snapshot(state: ServiceState) -> None:
         if log is not None:
             kept = complete_snapshots(cfg.snapshot_dir)
             # Only once an older snapshot is there to fall back to: with the first snapshot
-            # alone, a corrupt one would otherwise leave nothing before it (found by fusion chaos).
+            # alone, a corrupt one would otherwise leave nothing before it (fusion chaos's
+            # damaged-snapshot fault).
             if len(kept) >= min(2, cfg.snapshots_kept):
                 log.prune(keep_from_tail=min(int(p.name.rsplit("-", 1)[1]) for p in kept))
         state.snapshot_s = seconds

@@ -1,4 +1,4 @@
-"""The robot side (issue 14, docs/robot.md): the trained policy driving from lidars that
+"""The robot side (docs/robot.md): the trained policy driving from lidars that
 arrive over a lossy link, with the simulator behind the same interface as the hardware.
 
 Processes, each its own ``fusion robot <what>`` command: the **plant** (:mod:`robot.plant`,

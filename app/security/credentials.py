@@ -39,8 +39,8 @@ def passwords_from_env(
 
     The users are :func:`users_for`: with ``actors=N``, ``actor-<i>`` from
     ``FUSIONRL_ACTOR_<i>_PASSWORD``; with ``robot``, also ``FUSIONRL_POLICY_PASSWORD``,
-    ``FUSIONRL_PLANT_PASSWORD`` and ``FUSIONRL_SENSOR_<S>_PASSWORD``. No defaults: a deployment
-    without credentials must not start (issue 7).
+    ``FUSIONRL_PLANT_PASSWORD`` and ``FUSIONRL_SENSOR_<S>_PASSWORD``. No defaults: a default
+    password would be everyone's, so a deployment without credentials must not start.
     """
     env = os.environ if env is None else env
     roles = users_for(actors=actors, roles=roles, robot=robot)

@@ -1,4 +1,4 @@
-"""Real `fusion actor` processes share one experience budget (actors/pacing.py; issue 13).
+"""Real `fusion actor` processes share one experience budget (actors/pacing.py).
 
 Two actors with ``budget_actors = 1`` on one router: each counts the other's liveliness token,
 so together they take the warm-up of one actor, not one each. Each process runs with a gate on

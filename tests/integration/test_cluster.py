@@ -210,8 +210,8 @@ def test_monitor_once_json_reports_every_role(cluster: Cluster) -> None:
 
 
 def test_scale_actors_up_then_down(cluster: Cluster) -> None:
-    # Above cluster.max_actors (64 by default) the supervisor refuses, naming the bound; anyone
-    # on the host reaches the local router (issue 13: control/actors accepted any n).
+    # Above cluster.max_actors (64 by default) the supervisor refuses, naming the bound: anyone
+    # on the host reaches the local router, so control/actors must not accept any n.
     res = subprocess.run(
         fusion_cmd("scale", "actors", "65", "--run", cluster.run,
                    "--connect", cluster.zcfg.connect[0]),

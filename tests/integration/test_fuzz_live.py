@@ -1,4 +1,4 @@
-"""A short fuzz of a live replay process over a `fusion router` on loopback (issue 13): mutated
+"""A short fuzz of a live replay process over a `fusion router` on loopback: mutated
 and random experience, priorities and sample-query parameters from a plain zenoh client. The
 replay must keep serving, answer every query exactly once, and count every bad message under
 exactly the reason its own decoders give (a local table fed the same messages in the same order

@@ -1,4 +1,4 @@
-"""Who may speak for whom under the secured router (issue 13): per-actor users and control/actors.
+"""Who may speak for whom under the secured router: per-actor users and control/actors.
 
 One `fusion deploy router --actors 2` for the module, on a free loopback port (plain TCP: the
 access rules are the same with TLS, tests/integration/test_security.py covers TLS); each test

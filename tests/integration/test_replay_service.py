@@ -156,7 +156,7 @@ def test_malformed_payloads_are_rejected_and_counted(router_endpoint: str) -> No
         bad_action = Transitions.empty(4)
         bad_action.action[:] = 9
         absurd = Transitions.empty(4)
-        absurd.reward[:] = 3e38  # finite, so the schema passes; no arena pays that (issue 13)
+        absurd.reward[:] = 3e38  # finite, so the schema passes; no arena pays that
         evil = session.declare_publisher(
             KEYS.experience("evil"), congestion_control=zenoh.CongestionControl.BLOCK
         )
@@ -168,8 +168,8 @@ def test_malformed_payloads_are_rejected_and_counted(router_endpoint: str) -> No
             encode(valid, kind=2, sender="evil", seq=3)
         )  # a sample reply on the experience key
         evil.put(encode(absurd, kind=KIND_EXPERIENCE, sender="evil", seq=4))
-        # Sequence numbers a plain client can forge (issue 13): 3 repeated though not the newest,
-        # and 2^63, which once counted 10^19 lost batches.
+        # Sequence numbers a plain client can forge: 13 repeated though not the newest, and
+        # 2^63, which a naive count would take for 10^19 lost batches.
         for seq in (11, 15, 13, 2**63, 13):
             evil.put(encode(valid, kind=KIND_EXPERIENCE, sender="evil", seq=seq, epoch=77))
         assert good.wait(120) == 0

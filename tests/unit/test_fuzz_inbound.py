@@ -1,5 +1,5 @@
-"""Every kind of message a process takes from the network, fuzzed against its real decoder
-(issue 13): experience through the replay's own ingest step, sample-query parameters, priorities
+"""Every kind of message a process takes from the network, fuzzed against its real decoder:
+experience through the replay's own ingest step, sample-query parameters, priorities
 through the prioritized table, acks through the actor's inserter callback, weights through the
 actors' decoder, and control/actors parameters and replies. The property is always the same: the
 input is either accepted (and then valid) or refused with its own error, counted where the

@@ -112,7 +112,7 @@ def test_segments_older_than_every_kept_snapshot_are_deleted(tmp_path: Path) -> 
 
 def test_a_corrupt_first_snapshot_still_has_the_log_before_it(tmp_path: Path) -> None:
     # With snapshots_kept = 2 and only one snapshot written, the segments before it stay: if it
-    # is damaged, the start falls back to nothing and the log alone (found by fusion chaos).
+    # is damaged, the start falls back to nothing and the log alone (fusion chaos damages one).
     cfg = _cfg(tmp_path)
     table, log, state = _start(cfg)
     for seq in range(3):
@@ -135,7 +135,7 @@ def test_a_corrupt_first_snapshot_still_has_the_log_before_it(tmp_path: Path) ->
 def test_a_damaged_snapshot_is_set_aside_so_the_good_older_one_is_kept(tmp_path: Path) -> None:
     # S1 good, S2 damaged: the start falls back to S1 and the log. Counted among the 2 kept,
     # S2 would push S1 (and the log since S1) out at the next snapshot, and a damaged S3 then
-    # would leave nothing to fall back to (found by fusion chaos).
+    # would leave nothing to fall back to.
     cfg = _cfg(tmp_path)
     table, log, state = _start(cfg)
     for seq in range(6):

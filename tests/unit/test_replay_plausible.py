@@ -1,6 +1,6 @@
 """Values that passed the wire schema but no arena can produce are refused with their own
-reason and counted (replay/plausible.py, docs/replay.md): an absurd reward (issue 13: 3e38 was
-accepted), a return beyond -k..0, a step past the time limit, both end flags at once."""
+reason and counted (replay/plausible.py, docs/replay.md): an absurd reward (3e38 passes the
+schema), a return beyond -k..0, a step past the time limit, both end flags at once."""
 
 from __future__ import annotations
 

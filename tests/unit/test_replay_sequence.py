@@ -1,4 +1,4 @@
-"""Sequence accounting that one message cannot poison (replay/sequence.py, issue 13): any
+"""Sequence accounting that one message cannot poison (replay/sequence.py): any
 repeat inside the window is a duplicate, a huge jump is a suspect message and not 10^19 lost
 batches, a restart is a new epoch and not seq 0, and the baselines survive a restart of the
 replay through its snapshot."""
@@ -69,7 +69,7 @@ def test_a_restart_is_a_new_epoch_and_seq_0_alone_is_not() -> None:
     table = _table()
     for s in range(5):
         put(table, s)
-    assert not put(table, 0)  # same epoch: a duplicate, not a restart (issue 13)
+    assert not put(table, 0)  # same epoch: a duplicate, not a restart
     t = table.senders["a"]
     assert (t.restarts, t.duplicate_batches) == (0, 1)
     assert put(table, 0, epoch=E + 1) and put(table, 1, epoch=E + 1)

@@ -1,5 +1,5 @@
 """Per-actor users, the operator and the robot side's users in the access rules
-(app/security/grants.py; issue 13)."""
+(app/security/grants.py)."""
 
 from __future__ import annotations
 
