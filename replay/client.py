@@ -111,7 +111,7 @@ class Inserter:
         )
         self._queue: queue.Queue[tuple[int, bytes, int] | None] = queue.Queue(maxsize=queue_size)
         self._lock = threading.Lock()
-        # Guards _pending, _window and _counts (the ack callback runs on zenoh's thread).
+        # Guards _pending, _window and the ack counters (the ack callback runs on zenoh's thread).
         self._idle = threading.Condition()
         self._pending = 0
         self._seq = 0
