@@ -6,9 +6,9 @@ returns), the replay's storage and its sampling (uniform or prioritized as ``rep
 says), the learner's step (:class:`learner.step.Learner`: the rule of ``learner.mode``, the
 schedules, the target update, the priorities) on the same settings, but in one loop with an
 exact ratio of acting to learning:
-``cluster.actors x actor.env_steps_per_update`` env steps per update (at most
-``actor.budget_actors x``, the run's budget shared among its actors; one actor of
-``cluster.actors x actor.num_envs`` arenas). So a recipe's learning curve is a
+``cluster.actors x actor.env_steps_per_update`` env steps per update (with
+``actor.budget_actors`` = B, B x, the run's budget shared among its actors, as
+``actors/pacing.py`` shares it; one actor of ``cluster.actors x actor.num_envs`` arenas). So a recipe's learning curve is a
 function of its settings and seed alone, not of the machine's speed, and two probes can run
 side by side on two cores. Learning research (docs/learning.md) compares recipes with it; the
 recipe that wins is then checked with ``fusion train``.
@@ -117,9 +117,9 @@ def probe(
     total = updates or lc.total_updates
     torch.set_num_threads(lc.threads)
     k = ac.num_envs * max(1, settings.cluster.actors)
-    paced_actors = max(1, settings.cluster.actors)
-    if ac.budget_actors is not None:  # actors/pacing.py: one budget, shared by the actors
-        paced_actors = min(paced_actors, ac.budget_actors)
+    # actors/pacing.py: with a budget the run takes budget_actors x the rate whatever its
+    # number of actors (each takes budget_actors / alive of it); without, each actor the rate
+    paced_actors = ac.budget_actors or max(1, settings.cluster.actors)
     per_update = (ac.env_steps_per_update or 1.0) * paced_actors
     table = _Table(settings.replay, batch_size=lc.batch_size, seed=seed)
     learner = Learner(lc, seed=lc.seed + seed, priorities=table)
