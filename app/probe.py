@@ -8,10 +8,10 @@ schedules, the target update, the priorities) on the same settings, but in one l
 exact ratio of acting to learning:
 ``cluster.actors x actor.env_steps_per_update`` env steps per update (with
 ``actor.budget_actors`` = B, B x, the run's budget shared among its actors, as
-``actors/pacing.py`` shares it; one actor of ``cluster.actors x actor.num_envs`` arenas). So a recipe's learning curve is a
-function of its settings and seed alone, not of the machine's speed, and two probes can run
-side by side on two cores. Learning research (docs/learning.md) compares recipes with it; the
-recipe that wins is then checked with ``fusion train``.
+``actors/pacing.py`` shares it; one actor of ``cluster.actors x actor.num_envs`` arenas). So
+a recipe's learning curve is a function of its settings and seed alone, not of the machine's
+speed, and two probes can run side by side on two cores. Learning research (docs/learning.md)
+compares recipes with it; the recipe that wins is then checked with ``fusion train``.
 
 Every ``eval_every`` updates it evaluates the greedy policy on fixed starts drawn with
 ``eval_seed`` (never the shipped 100) and yields one record: success rate, share within 10 cm,
