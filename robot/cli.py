@@ -76,6 +76,11 @@ StatsOpt = Annotated[
 ]
 
 
+# The LinkOptions fields that describe a corner link (robot.config.parse_links); the rest are
+# the parts' timing (robot.config.build_config).
+_LINK_SPECS = ("loss", "burst", "delay", "jitter", "outage")
+
+
 @dataclass(frozen=True)
 class LinkOptions:
     """The timing and link options every robot part takes, one set for all four commands (so
@@ -100,19 +105,10 @@ class LinkOptions:
         from fusion.config import ConfigError
         from robot.config import build_config, parse_links
 
+        given = self.values()
         try:
-            links = parse_links({
-                "loss": self.loss or [], "burst": self.burst or [], "delay": self.delay or [],
-                "jitter": self.jitter or [], "outage": self.outage or [],
-            })  # fmt: skip
-            return build_config(
-                {
-                    "tick_s": self.tick_s, "wait_s": self.wait_s, "max_age_s": self.max_age_s,
-                    "lockstep": self.lockstep, "seed": self.seed,
-                    "stats_period_s": self.stats_period_s,
-                },
-                links,
-            )  # fmt: skip
+            links = parse_links({k: given.pop(k) or [] for k in _LINK_SPECS})
+            return build_config(given, links)
         except ConfigError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from exc
