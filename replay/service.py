@@ -102,6 +102,7 @@ class ServiceState:
     )
     restore_s: float | None = None  # how long the restore of the newest snapshot took
     restored_from: str | None = None  # that snapshot's folder
+    restored_transitions: int | None = None  # held at start: the snapshot and the log after it
     snapshot_s: float | None = None  # how long the last snapshot write took
     snapshot_unix_s: float | None = None  # when the newest snapshot (written or restored) was
     log_replay_s: float | None = None  # how long the log's replay at start took
@@ -126,6 +127,7 @@ def open_state(cfg: ReplayConfig, plausible: Plausibility) -> ServiceState:
             state.log = IngestLog(cfg.snapshot_dir, fsync_period_s=cfg.log_fsync_period_s)
             _replay_log(state)
             state.log.start_segment(state.table.storage.tail)
+        state.restored_transitions = state.table.storage.size
     return state
 
 
@@ -438,6 +440,7 @@ def _record(state: ServiceState, *, advance: bool = False) -> dict[str, Any]:
             "replay/snapshot_write_s": state.snapshot_s,
             "replay/restore_s": state.restore_s,
             "replay/restored_from": state.restored_from,
+            "replay/restored_transitions": state.restored_transitions,
             "replay/sampling": cfg.sampling,
             "replay/log_fsync_period_s": None if log is None else log.fsync_period_s,
             "replay/log_appended_messages": 0 if log is None else log.appended_messages,

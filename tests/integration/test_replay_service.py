@@ -226,6 +226,7 @@ def test_kill9_and_restart_restores_the_last_snapshot(router_endpoint: str, tmp_
             assert rec["replay/size"] == 1920
             assert rec["replay/inserted_transitions"] == 1920
             assert rec["replay/restored_from"].endswith(f"snapshot-{1920:016d}")
+            assert rec["replay/restored_transitions"] == 1920
             assert rec["replay/restore_s"] < 5.0
             with BatchFetcher(session, KEYS, batch_size=16, batches_per_fetch=2) as sampler:
                 b = sampler.sample(timeout_s=10)
@@ -275,6 +276,7 @@ def test_kill9_loses_nothing_accepted_thanks_to_the_log(
             rec = wait_for(lambda: try_info(session), 30, "the restarted replay")
             assert rec["replay/restored_from"] is None  # no snapshot: all from the log
             assert rec["replay/log_replayed_messages"] == 30
+            assert rec["replay/restored_transitions"] == 1920
             assert (rec["replay/size"], rec["replay/inserted_transitions"]) == (1920, 1920)
             assert rec["replay/lost_batches"] == {"a0": 0}
             pool = published(30, 0)
