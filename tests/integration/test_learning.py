@@ -48,9 +48,9 @@ def test_a_short_training_fetches_the_can_where_standing_still_does_not() -> Non
     still_within = float(np.mean(start_distance <= 0.10))
     # standing still ends where it started (its within-10-cm share is the starts' own); the
     # trained policy ends closer, within 10 cm in a quarter of the episodes at least, and grips
-    # (at this budget, measured: 38% within, 34% grips, median final distance 0.59 m against
-    # 1.24 m at the start, with advantage alpha 0.95; 46%, 30% and 0.53 m with alpha 0.9;
-    # random actions: about 2% within and 1.5% grips)
+    # (at this budget, measured on the shipped steps: 38% within, 20% grips, median final
+    # distance 0.65 m against 1.24 m at the start, with advantage alpha 0.95; random actions:
+    # about 2% within and 1.5% grips; docs/learning.md, "The learning test")
     assert final["median_final_distance_m"] < 0.8 * float(np.median(start_distance)), final
     assert final["within_10cm"] >= still_within + 0.25, final
     assert final["success_rate"] >= 0.06, final  # standing still never grips
