@@ -1,4 +1,4 @@
-"""Shared fixtures: free ports and a real `fusion router` process on loopback."""
+"""Shared fixtures: free ports, a real `fusion router` process on loopback, random transitions."""
 
 from __future__ import annotations
 
@@ -11,12 +11,29 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from fusion.lifecycle import stop_process
 from fusion.net import free_port, listening
+from fusion.wire import Transitions
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def random_transitions(n: int, seed: int) -> Transitions:
+    """``n`` plausible transitions (ranges 0.1-5 m, every sensor present, 10% terminated)."""
+    rng = np.random.default_rng(seed)
+    t = Transitions.empty(n)
+    t.scans_mm[:] = rng.integers(100, 5000, t.scans_mm.shape)
+    t.next_scans_mm[:] = rng.integers(100, 5000, t.next_scans_mm.shape)
+    t.present[:] = True
+    t.next_present[:] = True
+    t.action[:] = rng.integers(0, 7, n)
+    t.reward[:] = -rng.random(n)
+    t.terminated[:] = rng.random(n) < 0.1
+    t.episode_id[:] = seed * 1_000_000 + np.arange(n)
+    return t
 
 
 def wait_port(port: int, timeout_s: float = 15.0) -> None:

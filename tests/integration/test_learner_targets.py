@@ -18,15 +18,20 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 import torch
-from conftest import child_env, free_port, fusion_cmd, stop_process, wait_port
+from conftest import (
+    child_env,
+    free_port,
+    fusion_cmd,
+    random_transitions,
+    stop_process,
+    wait_port,
+)
 
 from fusion.config import ZenohConfig
 from fusion.keys import Keys
 from fusion.session import open_session
-from fusion.wire import Transitions
 from learner.checkpoint import list_checkpoints, load_checkpoint
 from replay.client import InfoTimeout, Inserter, info
 
@@ -52,20 +57,6 @@ stats_period_s = 0.5
 """
 
 
-def _transitions(n: int, seed: int) -> Transitions:
-    rng = np.random.default_rng(seed)
-    t = Transitions.empty(n)
-    t.scans_mm[:] = rng.integers(100, 5000, t.scans_mm.shape)
-    t.next_scans_mm[:] = rng.integers(100, 5000, t.next_scans_mm.shape)
-    t.present[:] = True
-    t.next_present[:] = True
-    t.action[:] = rng.integers(0, 7, n)
-    t.reward[:] = -rng.random(n)
-    t.terminated[:] = rng.random(n) < 0.1
-    t.episode_id[:] = seed * 1_000_000 + np.arange(n)
-    return t
-
-
 @pytest.fixture(scope="module")
 def filled_replay(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Path]]:
     """A router and a replay holding 512 transitions; yields (endpoint, config file)."""
@@ -89,7 +80,7 @@ def filled_replay(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[st
         with open_session(ZenohConfig(run=RUN, connect=(endpoint,))) as session:
             inserter = Inserter(session, Keys(RUN), actor_id="feeder", put_timeout_s=60.0)
             for seed in range(4):
-                inserter.insert(_transitions(128, seed))
+                inserter.insert(random_transitions(128, seed))
             assert inserter.flush(60.0), "the replay did not take the transitions"
             inserter.close()
             _wait_for_size(session, 512)

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
+from conftest import random_transitions
 
 from fusion.config import LearnerConfig
 from fusion.seams import BatchSource, PrioritySink, StatsSink, WeightsSink
@@ -28,15 +29,7 @@ BATCH = 8
 
 
 def _transitions(n: int, seed: int, *, prioritized: bool = False) -> Transitions:
-    rng = np.random.default_rng(seed)
-    t = Transitions.empty(n)
-    t.scans_mm[:] = rng.integers(100, 5000, t.scans_mm.shape)
-    t.next_scans_mm[:] = rng.integers(100, 5000, t.next_scans_mm.shape)
-    t.present[:] = True
-    t.next_present[:] = True
-    t.action[:] = rng.integers(0, 7, n)
-    t.reward[:] = -rng.random(n)
-    t.terminated[:] = rng.random(n) < 0.1
+    t = random_transitions(n, seed)
     if prioritized:
         t.sample_index = np.arange(seed * n, (seed + 1) * n, dtype=np.uint64)
         t.sample_weight = np.full(n, 0.5, dtype=np.float32)
