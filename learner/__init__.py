@@ -2,12 +2,16 @@
 
 Public names:
 
-- :func:`learner.learner.run_learner` (also ``learner.run_learner``): the learner's loop;
-  ``fusion learner`` runs it (:mod:`learner.cli`).
+- :func:`learner.learner.run_learner` (also ``learner.run_learner``): the learner process, the
+  zenoh shell around :func:`learner.learner.learner_loop`; ``fusion learner`` runs it
+  (:mod:`learner.cli`).
+- :mod:`learner.step` (``Learner``, ``LearnerState``): one update, pure of transport, that the
+  loop, ``fusion probe`` and ``fusion bench learner`` share.
 - :mod:`learner.rules` (``Batch``, ``DQNConfig``, ``dqn_update``, ``refine_update``,
   ``soft_update``, ``hard_update``, ``make_optimizer``): Eq. 2 and Eq. 3 as pure functions.
 - :mod:`learner.checkpoint` (``save_checkpoint``, ``load_checkpoint``, ``load_latest``,
-  ``restore``, ``latest_checkpoint``, ``CheckpointError``): safetensors checkpoints.
+  ``restore``, ``latest_checkpoint``, ``CheckpointError``, ``Checkpoints``): safetensors
+  checkpoints.
 
 Importing this package does not import torch; the submodules that need it do.
 """
@@ -17,7 +21,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-_EXPORTS = ("POLICY_FILE", "WeightsPublisher", "pick_device", "run_learner")
+_EXPORTS = ("POLICY_FILE", "WeightsPublisher", "learner_loop", "pick_device", "run_learner")
 
 
 def __getattr__(name: str) -> Any:
@@ -30,4 +34,4 @@ def __getattr__(name: str) -> Any:
     return value
 
 
-__all__ = ["POLICY_FILE", "WeightsPublisher", "pick_device", "run_learner"]
+__all__ = ["POLICY_FILE", "WeightsPublisher", "learner_loop", "pick_device", "run_learner"]
