@@ -178,7 +178,7 @@ def learner_loop(
     *,
     batches: BatchSource,
     weights: WeightsSink,
-    stats: StatsSink,
+    stats_sink: StatsSink,
     stop: threading.Event,
     checkpoints: Checkpoints | None = None,
     extra_stats: Callable[[], dict[str, Any]] | None = None,
@@ -230,14 +230,14 @@ def learner_loop(
         if checkpoints is not None and time.monotonic() >= next_ckpt_s:
             checkpoints.save(learner.state)
             next_ckpt_s = time.monotonic() + cfg.checkpoint_period_s
-        if stats.due(cfg.stats_period_s):
-            stats.publish(record())
+        if stats_sink.due(cfg.stats_period_s):
+            stats_sink.publish(record())
     # Budget reached or asked to stop: last weights, last checkpoint, last record.
     weights.publish(learner.next_weights())
     if checkpoints is not None:
         checkpoints.save(learner.state)
     last = record()
-    stats.publish(last)
+    stats_sink.publish(last)
     return last
 
 
@@ -295,7 +295,7 @@ def run_learner(
                           timeout_s=max(cfg.sample_timeout_s, 2.0))  # fmt: skip
         try:
             return learner_loop(
-                learner, batches=sampler, weights=publisher, stats=stats, stop=stop,
+                learner, batches=sampler, weights=publisher, stats_sink=stats, stop=stop,
                 checkpoints=checkpoints,
                 extra_stats=lambda: {"learner/priority_messages_sent": priorities.sent_messages},
             )  # fmt: skip

@@ -97,7 +97,7 @@ def test_the_loop_publishes_at_start_every_period_and_at_the_end(tmp_path) -> No
     learner = Learner(_cfg())
     weights, stats, batches = Weights(), Stats(), Batches(timeout_every=3)
     ckpts = Checkpoints(tmp_path, architecture="single")
-    last = learner_loop(learner, batches=batches, weights=weights, stats=stats,
+    last = learner_loop(learner, batches=batches, weights=weights, stats_sink=stats,
                         stop=threading.Event(), checkpoints=ckpts)  # fmt: skip
     assert last["learner/learner_steps"] == 5 and last["learner/done"] is True
     assert last["learner/mode"] == "dqn" and stats.records[-1] == last
@@ -118,7 +118,7 @@ def test_the_loop_stops_when_asked() -> None:
     stop = threading.Event()
     stop.set()
     weights = Weights()
-    last = learner_loop(Learner(_cfg()), batches=Batches(), weights=weights, stats=Stats(),
+    last = learner_loop(Learner(_cfg()), batches=Batches(), weights=weights, stats_sink=Stats(),
                         stop=stop)  # fmt: skip
     assert last["learner/learner_steps"] == 0 and last["learner/done"] is False
     assert [w.version for w in weights.published] == [1, 2]  # the first and the last
@@ -127,7 +127,7 @@ def test_the_loop_stops_when_asked() -> None:
 def test_prioritized_batches_send_their_td_every_period() -> None:
     sink = Priorities()
     learner = Learner(_cfg(priority_period_updates=2), priorities=sink)
-    learner_loop(learner, batches=Batches(prioritized=True), weights=Weights(), stats=Stats(),
+    learner_loop(learner, batches=Batches(prioritized=True), weights=Weights(), stats_sink=Stats(),
                  stop=threading.Event())  # fmt: skip
     assert [(len(i), step, total) for i, _td, step, total in sink.sent] == [
         (2 * BATCH, 2, 5),
@@ -141,7 +141,7 @@ def test_prioritized_batches_send_their_td_every_period() -> None:
 def test_uniform_batches_send_no_priorities() -> None:
     sink = Priorities()
     learner_loop(Learner(_cfg(), priorities=sink), batches=Batches(), weights=Weights(),
-                 stats=Stats(), stop=threading.Event())  # fmt: skip
+                 stats_sink=Stats(), stop=threading.Event())  # fmt: skip
     assert sink.sent == []
 
 
