@@ -6,10 +6,11 @@ import json
 import logging
 import os
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
+from fusion.config import Settings, redact_secrets
 from fusion.options import (
     ConfigOpt,
     ConnectOpt,
@@ -19,6 +20,45 @@ from fusion.options import (
     settings_or_exit,
     zenoh_overrides,
 )
+
+
+def write_summary(path: Path, settings: Settings, record: dict[str, Any]) -> dict[str, Any]:
+    """``summary.json`` beside the checkpoints: what a learner run that stopped leaves for a
+    person or a script (the cluster's counterpart of `fusion train`'s run summary).
+
+    The settings are written in full except every credential (``zenoh.password`` and the like).
+    """
+    import importlib.metadata
+
+    from fusion.fileio import atomic_write_text
+    from fusion.spec import POLICY_FILE
+
+    def versions() -> dict[str, str | None]:
+        out: dict[str, str | None] = {}
+        for dist in ("fusionrl", "torch", "eclipse-zenoh", "pybullet", "numpy"):
+            try:
+                out[dist] = importlib.metadata.version(dist)
+            except importlib.metadata.PackageNotFoundError:
+                out[dist] = None
+        return out
+
+    steps = record.get("learner/learner_steps")
+    done = bool(record.get("learner/done"))
+    policy = path.parent / POLICY_FILE
+    summary = {
+        "run": settings.zenoh.run,
+        "architecture": settings.learner.architecture,
+        "mode": settings.learner.mode,
+        "ended_by": "budget" if done else "signal",
+        "learner_steps": steps,
+        "total_updates": settings.learner.total_updates,
+        "weights_version": record.get("learner/weights_version"),
+        "policy": policy.name if policy.is_file() else None,
+        "versions": versions(),
+        "settings": redact_secrets(settings.model_dump(mode="json")),
+    }
+    atomic_write_text(path, json.dumps(summary, indent=2) + "\n")
+    return summary
 
 
 def register(app: typer.Typer, bench_app: typer.Typer) -> None:
@@ -89,6 +129,8 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         except ValueError as exc:  # a teacher that does not fit, a bad checkpoint, no CUDA
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from exc
+        if settings.learner.checkpoint_dir:
+            write_summary(Path(settings.learner.checkpoint_dir) / "summary.json", settings, record)
         typer.echo(
             f"learner stopped at learner step {record.get('learner/learner_steps')} "
             f"(weights version {record.get('learner/weights_version')})",
