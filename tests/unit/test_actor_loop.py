@@ -152,3 +152,12 @@ def test_the_step_is_repeatable_for_a_seed() -> None:
     np.testing.assert_array_equal(a.action, b.action)
     np.testing.assert_array_equal(a.reward, b.reward)
     np.testing.assert_array_equal(a.scans_mm, b.scans_mm)
+
+
+def test_the_actor_bench_times_the_step() -> None:
+    from actors.actor import bench_actor_loop
+
+    case = bench_actor_loop(num_envs=2, seconds=0.2)
+    assert case["env_steps"] > 0 and case["env_steps"] % 2 == 0
+    assert set(case["share"]) == {"act", "env_step", "assemble", "encode"}
+    assert 0.0 < sum(case["share"].values()) <= 1.01  # each share rounded to 0.001
