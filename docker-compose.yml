@@ -37,6 +37,9 @@ x-role: &role
     net.ipv4.tcp_retries2: 5
 
 x-zenoh-env: &zenoh-env
+  # One recipe for every role (the replay's sampling ratio and the actors' pacing must agree):
+  # the `local` preset of fusion/config/presets.py unless FUSION_PRESET names another.
+  FUSION_PRESET: ${FUSION_PRESET:-local}
   FUSION_ZENOH__RUN: ${FUSION_RUN:-default}
   FUSION_ZENOH__CONNECT: tls/router:7447
   FUSION_ZENOH__MODE: client
@@ -51,9 +54,17 @@ x-certs: &certs
 
 services:
   router:
-    # The official router, pinned to the version of our Python wheel (eclipse-zenoh==1.10.2).
-    image: eclipse/zenoh:1.10.2
-    entrypoint: ["/bin/sh", "/etc/fusion/router-entrypoint.sh"]
+    # The secured router: TLS, a password per role, access control per role (app/security.py),
+    # run by our own image (`fusion deploy router`, the zenoh runtime of eclipse-zenoh==1.10.2).
+    # It starts as root only to hand the router's private key to the unprivileged user
+    # (deploy/entrypoint.sh). `-f deploy/compose.zenohd.yml` runs the official eclipse/zenoh
+    # image with the same configuration instead, where Docker Hub is reachable.
+    image: ${FUSION_IMAGE:-fusionrl:cpu}
+    init: true
+    restart: unless-stopped
+    sysctls: *tcp-sysctls
+    user: "0:0"
+    command: ["router", "--listen", "tls/0.0.0.0:7447"]
     environment:
       FUSIONRL_ACTOR_PASSWORD: "${FUSIONRL_ACTOR_PASSWORD:?set FUSIONRL_ACTOR_PASSWORD (fusion deploy secrets writes .env)}"
       FUSIONRL_LEARNER_PASSWORD: "${FUSIONRL_LEARNER_PASSWORD:?set FUSIONRL_LEARNER_PASSWORD (fusion deploy secrets writes .env)}"
@@ -61,26 +72,24 @@ services:
       FUSIONRL_MONITOR_PASSWORD: "${FUSIONRL_MONITOR_PASSWORD:?set FUSIONRL_MONITOR_PASSWORD (fusion deploy secrets writes .env)}"
       FUSIONRL_SUPERVISOR_PASSWORD: "${FUSIONRL_SUPERVISOR_PASSWORD:?set FUSIONRL_SUPERVISOR_PASSWORD (fusion deploy secrets writes .env)}"
       FUSIONRL_OPERATOR_PASSWORD: "${FUSIONRL_OPERATOR_PASSWORD:?set FUSIONRL_OPERATOR_PASSWORD (fusion deploy secrets writes .env)}"
-      RUST_LOG: ${FUSION_ROUTER_LOG:-info}
+      # the robot profile's users (fusion deploy secrets --robot), when FUSIONRL_POLICY_PASSWORD is set
+      FUSIONRL_POLICY_PASSWORD: "${FUSIONRL_POLICY_PASSWORD:-}"
+      FUSIONRL_PLANT_PASSWORD: "${FUSIONRL_PLANT_PASSWORD:-}"
+      FUSIONRL_SENSOR_ROBOT_PASSWORD: "${FUSIONRL_SENSOR_ROBOT_PASSWORD:-}"
+      FUSIONRL_SENSOR_CORNER1_PASSWORD: "${FUSIONRL_SENSOR_CORNER1_PASSWORD:-}"
+      FUSIONRL_SENSOR_CORNER2_PASSWORD: "${FUSIONRL_SENSOR_CORNER2_PASSWORD:-}"
     volumes:
-      - type: bind
-        source: ./deploy/zenoh
-        target: /etc/fusion
-        read_only: true
       - *certs
     tmpfs:
       - /run/fusion
-    sysctls: *tcp-sysctls
     ports:
       - "${FUSION_ROUTER_BIND:-127.0.0.1}:${FUSION_ROUTER_PORT:-7447}:7447"
     healthcheck:
-      test: ["CMD-SHELL", "nc -z 127.0.0.1 7447 || exit 1"]
+      test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 7447), 2)"]
       interval: 5s
       timeout: 3s
       retries: 12
       start_period: 5s
-    init: true
-    restart: unless-stopped
 
   replay:
     <<: *role
@@ -105,6 +114,10 @@ services:
 
   learner:
     <<: *role
+    # It exits 0 once its budget (FUSION_LEARNER__TOTAL_UPDATES) is trained, leaving the policy
+    # and summary.json in learner-checkpoints; a crash (a non-zero exit) brings it back, and it
+    # resumes from its newest checkpoint.
+    restart: on-failure
     command: ["learner"]
     environment:
       <<: *zenoh-env
@@ -189,54 +202,53 @@ services:
   # The robot side (docs/robot.md), `docker compose --profile robot up`: the plant, the three
   # sensor nodes and the policy node, each its own container as each would be its own host
   # (the plant is the base driver, the corner nodes the Raspberry Pis, the policy the Jetson),
-  # on a router of their own: the robot's network, plain TCP (deploy/zenoh/router.json5; the
-  # robot users of the secured router live in `fusion deploy router --robot`, which compose's
-  # zenohd router does not run: docs/robot.md, "Under the secured router"). Link models per
-  # corner with FUSION_ROBOT_CORNER1_LOSS / FUSION_ROBOT_CORNER2_LOSS (default 0); the policy is
-  # results/${FUSION_ROBOT_WEIGHTS:-acc-dp.safetensors}; the plant's record goes to the
-  # robot-runs volume.
-  robot-router:
-    image: eclipse/zenoh:1.10.2
-    profiles: ["robot"]
-    command: ["-c", "/etc/fusion/router.json5"]
-    volumes:
-      - type: bind
-        source: ./deploy/zenoh
-        target: /etc/fusion
-        read_only: true
-    healthcheck:
-      test: ["CMD-SHELL", "nc -z 127.0.0.1 7447 || exit 1"]
-      interval: 5s
-      timeout: 3s
-      retries: 12
-    init: true
-
+  # under the secured router: each part logs in as its own user (sensor-<s>, policy, plant),
+  # allowed its own robot keys only. Their passwords come from `fusion deploy secrets --robot`;
+  # the router accepts the robot users when FUSIONRL_POLICY_PASSWORD is set, and then needs all
+  # five. Link models per corner with FUSION_ROBOT_CORNER1_LOSS / FUSION_ROBOT_CORNER2_LOSS
+  # (default 0); the policy is results/${FUSION_ROBOT_WEIGHTS:-acc-dp.safetensors}; the
+  # plant's record goes to the robot-runs volume.
   robot-sensor-robot: &robot-part
     <<: *role
     profiles: ["robot"]
-    command: ["robot", "sensor", "--sensor", "robot", "--connect", "tcp/robot-router:7447"]
+    command: ["robot", "sensor", "--sensor", "robot"]
     environment:
-      FUSION_ZENOH__RUN: ${FUSION_RUN:-default}
-      FUSION_ZENOH__OPEN_TIMEOUT_S: "30"
+      <<: *zenoh-env
+      FUSION_ZENOH__USER: sensor-robot
+      FUSION_ZENOH__PASSWORD: "${FUSIONRL_SENSOR_ROBOT_PASSWORD:-}"
+    volumes:
+      - *certs
     depends_on:
-      robot-router:
+      router:
         condition: service_healthy
 
   robot-sensor-corner1:
     <<: *robot-part
-    command: ["robot", "sensor", "--sensor", "corner1", "--connect", "tcp/robot-router:7447",
+    command: ["robot", "sensor", "--sensor", "corner1",
               "--loss", "corner1=${FUSION_ROBOT_CORNER1_LOSS:-0}"]
+    environment:
+      <<: *zenoh-env
+      FUSION_ZENOH__USER: sensor-corner1
+      FUSION_ZENOH__PASSWORD: "${FUSIONRL_SENSOR_CORNER1_PASSWORD:-}"
 
   robot-sensor-corner2:
     <<: *robot-part
-    command: ["robot", "sensor", "--sensor", "corner2", "--connect", "tcp/robot-router:7447",
+    command: ["robot", "sensor", "--sensor", "corner2",
               "--loss", "corner2=${FUSION_ROBOT_CORNER2_LOSS:-0}"]
+    environment:
+      <<: *zenoh-env
+      FUSION_ZENOH__USER: sensor-corner2
+      FUSION_ZENOH__PASSWORD: "${FUSIONRL_SENSOR_CORNER2_PASSWORD:-}"
 
   robot-policy:
     <<: *robot-part
-    command: ["robot", "policy", "--connect", "tcp/robot-router:7447",
-              "--weights", "/weights/${FUSION_ROBOT_WEIGHTS:-acc-dp.safetensors}"]
+    command: ["robot", "policy", "--weights", "/weights/${FUSION_ROBOT_WEIGHTS:-acc-dp.safetensors}"]
+    environment:
+      <<: *zenoh-env
+      FUSION_ZENOH__USER: policy
+      FUSION_ZENOH__PASSWORD: "${FUSIONRL_POLICY_PASSWORD:-}"
     volumes:
+      - *certs
       - type: bind
         source: ./results
         target: /weights
@@ -245,12 +257,16 @@ services:
   robot-plant:
     <<: *robot-part
     restart: "no"
-    command: ["robot", "plant", "--connect", "tcp/robot-router:7447",
-              "--out", "/data/runs/robot.json"]
+    command: ["robot", "plant", "--out", "/data/runs/robot.json"]
+    environment:
+      <<: *zenoh-env
+      FUSION_ZENOH__USER: plant
+      FUSION_ZENOH__PASSWORD: "${FUSIONRL_PLANT_PASSWORD:-}"
     volumes:
+      - *certs
       - robot-runs:/data/runs
     depends_on:
-      robot-router:
+      router:
         condition: service_healthy
       robot-policy:
         condition: service_started

@@ -205,6 +205,14 @@ def scale_actors(
     compose: Annotated[
         bool, typer.Option("--compose", help="Scale the docker compose actor service instead.")
     ] = False,
+    compose_files: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--compose-file",
+            help="With --compose: a compose file (repeatable); default: compose's own choice "
+            "(COMPOSE_FILE, else docker-compose.yml and docker-compose.override.yml).",
+        ),
+    ] = None,
     wait: Annotated[
         bool, typer.Option("--wait/--no-wait", help="Wait until that many actors run.")
     ] = True,
@@ -228,7 +236,7 @@ def scale_actors(
         from app.compose import ComposeError
 
         try:
-            run_compose_scale(n)
+            run_compose_scale(n, files=compose_files or ())
         except (ComposeError, ValueError) as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(1) from exc

@@ -13,7 +13,6 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
-    "DEFAULT_COMPOSE_FILE",
     "ComposeError",
     "compose_scale_command",
     "find_compose",
@@ -21,7 +20,6 @@ __all__ = [
     "run_compose_scale",
 ]
 
-DEFAULT_COMPOSE_FILE = Path("docker-compose.yml")
 
 # The compose CLI: the Docker plugin (`docker compose`, v2) is the default; Debian's
 # `docker-compose` (v1.29) takes the same arguments for everything used here.
@@ -38,18 +36,23 @@ class ComposeError(RuntimeError):
 def compose_scale_command(
     n: int,
     *,
-    file: str | Path = DEFAULT_COMPOSE_FILE,
+    files: Sequence[str | Path] = (),
     service: str = "actor",
     compose: Sequence[str] = _PLUGIN,
 ) -> list[str]:
-    """``docker compose -f FILE up -d --scale actor=N --no-recreate``.
+    """``docker compose [-f FILE ...] up -d --scale actor=N --no-recreate``.
 
+    Without ``files`` compose finds its files by its own rules, as `docker compose up` did:
+    ``COMPOSE_FILE`` where set, else docker-compose.yml with docker-compose.override.yml
+    beside it. A fixed ``-f docker-compose.yml`` would leave the override out, and the new
+    replicas would start without its settings.
     ``--no-recreate`` keeps the running containers (the learner's and replay's state, the
     actors already working) and only adds or removes replicas.
     """
     if isinstance(n, bool) or not isinstance(n, int) or n < 0:
         raise ValueError(f"number of {service} replicas must be an integer >= 0, got {n!r}")
-    return [*compose, "-f", str(file), "up", "-d", "--scale", f"{service}={n}", "--no-recreate"]
+    chosen = [arg for f in files for arg in ("-f", str(f))]
+    return [*compose, *chosen, "up", "-d", "--scale", f"{service}={n}", "--no-recreate"]
 
 
 def find_compose(*, runner: Runner = subprocess.run) -> list[str]:
@@ -96,7 +99,7 @@ def run_compose(
 def run_compose_scale(
     n: int,
     *,
-    file: str | Path = DEFAULT_COMPOSE_FILE,
+    files: Sequence[str | Path] = (),
     compose: Sequence[str] | None = None,
     runner: Runner = subprocess.run,
     timeout_s: float = 900.0,
@@ -104,5 +107,5 @@ def run_compose_scale(
     """Scale the compose ``actor`` service to ``n`` replicas, keeping running containers."""
     cli = list(compose) if compose is not None else find_compose(runner=runner)
     return run_compose(
-        compose_scale_command(n, file=file, compose=cli), runner=runner, timeout_s=timeout_s
+        compose_scale_command(n, files=files, compose=cli), runner=runner, timeout_s=timeout_s
     )

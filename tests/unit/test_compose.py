@@ -67,8 +67,17 @@ def _services() -> dict[str, Any]:
 def test_compose_shape() -> None:
     services = _services()
     assert {"router", "replay", "learner", "actor", "tensorboard"} <= set(services)
+    # the router: our image's secured router (the zenoh runtime of our wheel), as root only to
+    # hand its key to the unprivileged user; deploy/compose.zenohd.yml swaps in the official
+    # image of the same version
+    router = services["router"]
+    assert router["image"] == services["replay"]["image"] and router["user"] == "0:0"
+    assert router["command"][:3] == ["router", "--listen", "tls/0.0.0.0:7447"]
+    zenohd = yaml.safe_load((REPO / "deploy" / "compose.zenohd.yml").read_text())["services"]
     wheel = importlib.metadata.version("eclipse-zenoh")
-    assert services["router"]["image"] == f"eclipse/zenoh:{wheel}"
+    assert zenohd["router"]["image"] == f"eclipse/zenoh:{wheel}"
+    assert services["learner"]["restart"] == "on-failure"  # its budget's end is final
+    assert services["replay"]["restart"] == "unless-stopped"
     actor = services["actor"]
     assert "container_name" not in actor and "ports" not in actor  # --scale actor=40 works
     for name in ("replay", "learner", "actor"):
@@ -89,6 +98,19 @@ def test_compose_shape() -> None:
     assert "replay-snapshots:/data/replay" in volumes and "learner-checkpoints:" in volumes
 
 
+def test_both_builders_filter_the_context_alike() -> None:
+    # BuildKit reads deploy/Dockerfile.dockerignore, the legacy builder the root .dockerignore
+    assert (REPO / ".dockerignore").read_text() == (
+        REPO / "deploy" / "Dockerfile.dockerignore"
+    ).read_text()
+    allowed = {line[1:].split("/")[0] for line in (REPO / ".dockerignore").read_text().splitlines()
+               if line.startswith("!")}  # fmt: skip
+    for line in (REPO / "deploy" / "Dockerfile").read_text().splitlines():
+        if line.startswith("COPY ") and "--from" not in line:
+            for src in line.split()[1:-1]:
+                assert src.split("/")[0] in allowed, f"{src} is filtered out of the context"
+
+
 def test_no_literal_credential_in_the_deployment() -> None:
     texts = [COMPOSE_FILE, *sorted((REPO / "deploy").rglob("*"))]
     for path in texts:
@@ -98,8 +120,9 @@ def test_no_literal_credential_in_the_deployment() -> None:
                 assert value not in text
     for name, svc in _services().items():
         for key, value in (svc.get("environment") or {}).items():
-            if "PASSWORD" in key:
-                assert str(value).startswith("${") and ":?" in str(value), (name, key)
+            if "PASSWORD" in key:  # from the environment: required, or (robot) empty if unset
+                text = str(value)
+                assert text.startswith("${") and (":?" in text or text.endswith(":-}")), (name, key)
 
 
 def test_router_configs_are_rendered_from_security_module() -> None:
@@ -178,12 +201,12 @@ def test_image_entrypoint_gives_each_actor_replica_its_own_id(tmp_path: Path) ->
 
 
 def test_compose_scale_command() -> None:
+    # no -f: compose's own rules (COMPOSE_FILE, else the file and its override) pick the files
     assert compose_scale_command(40) == [
-        "docker", "compose", "-f", "docker-compose.yml",
-        "up", "-d", "--scale", "actor=40", "--no-recreate",
+        "docker", "compose", "up", "-d", "--scale", "actor=40", "--no-recreate",
     ]  # fmt: skip
-    cmd = compose_scale_command(0, file="x.yml", compose=["docker-compose"])
-    assert cmd[:3] == ["docker-compose", "-f", "x.yml"] and "actor=0" in cmd
+    cmd = compose_scale_command(0, files=["x.yml", "y.yml"], compose=["docker-compose"])
+    assert cmd[:5] == ["docker-compose", "-f", "x.yml", "-f", "y.yml"] and "actor=0" in cmd
     for bad in (-1, 2.5, True):
         with pytest.raises(ValueError, match="integer >= 0"):
             compose_scale_command(bad)  # type: ignore[arg-type]
