@@ -6,7 +6,7 @@ reads top to bottom around it: take a minibatch from a :class:`fusion.seams.Batc
 :class:`fusion.seams.WeightsSink`, every ``checkpoint_period_s`` write a checkpoint, about once
 a second a stats record. It stops at ``total_updates`` or when ``stop`` is set, writing a last
 checkpoint. :func:`run_learner` is the shell: it opens the zenoh session and hands the loop the
-replay's ``Sampler``, a :class:`WeightsPublisher`, the ``PrioritySender`` and the ``Announcer``.
+replay's ``BatchFetcher``, a :class:`WeightsPublisher`, the ``PrioritySender``, the ``Announcer``.
 
 A prioritized replay (``replay.sampling = "prioritized"``) is seen in its replies: a minibatch
 that carries insert indices and importance weights is trained with the weights, and its new

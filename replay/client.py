@@ -435,9 +435,6 @@ class BatchFetcher:
         self.close()
 
 
-# The name learner/learner.py still imports; new code says BatchFetcher.
-Sampler = BatchFetcher
-
 
 class PrioritySender:
     """Sends new |TD| of sampled transitions to a prioritized replay on ``replay/priorities``.

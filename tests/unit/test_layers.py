@@ -129,7 +129,7 @@ def test_the_rule_catches_a_crossing(tmp_path) -> None:
     ("protocol", "implementation"),
     [
         (ExperienceSink, "replay.client.Inserter"),
-        (BatchSource, "replay.client.Sampler"),
+        (BatchSource, "replay.client.BatchFetcher"),
         (WeightsSink, "learner.learner.WeightsPublisher"),
         (WeightsSource, "actors.weights_client.WeightsClient"),
         (PrioritySink, "replay.client.PrioritySender"),
