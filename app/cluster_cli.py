@@ -16,12 +16,14 @@ from typing import Annotated, Any
 import typer
 
 from fusion.config import Settings, ZenohConfig
+from fusion.config.seeds import seed_overrides
 from fusion.options import (
     ConfigOpt,
     ConnectOpt,
     JsonOpt,
     ListenOpt,
     RunOpt,
+    SeedOpt,
     local_router_port,
     settings_or_exit,
     zenoh_overrides,
@@ -94,11 +96,14 @@ def train(
     resume: Annotated[
         bool, typer.Option("--resume", help="Continue runs/<run>/ instead of archiving it.")
     ] = False,
+    seed: SeedOpt = None,
     run: RunOpt = None,
     listen: ListenOpt = None,
     config: ConfigOpt = None,
 ) -> None:
     """Train on this machine: router, replay, learner and N actors as supervised processes."""
+    from fusion.config.presets import merge_sections
+
     overrides: dict[str, dict[str, Any]] = {
         "zenoh": {"run": run},
         "learner": {"total_updates": updates, "architecture": architecture},
@@ -115,17 +120,18 @@ def train(
     port = local_router_port(listen)
     if port is not None:
         overrides["cluster"]["router_port"] = port
+    overrides = merge_sections(overrides, seed_overrides(seed))
     settings = settings_or_exit(config, overrides, preset=preset or DEFAULT_PRESET)
     run_dir = _run_dir(settings)
     if not resume:
         moved = _archive(run_dir)
         if moved is not None:
             typer.echo(f"{run_dir} held an earlier run: moved it to {moved}", err=True)
-    code = _train_with_progress(settings, run_dir=run_dir)
+    code = _train_with_progress(settings, run_dir=run_dir, seed=seed)
     raise typer.Exit(code)
 
 
-def _train_with_progress(settings: Settings, *, run_dir: Path) -> int:
+def _train_with_progress(settings: Settings, *, run_dir: Path, seed: int | None = None) -> int:
     """run_local under a rich progress bar of learner steps, then the summary; the exit code."""
     from rich.console import Console
     from rich.progress import (
@@ -178,7 +184,9 @@ def _train_with_progress(settings: Settings, *, run_dir: Path) -> int:
 
     interrupted = result.reason == "interrupted"
     # Interrupted: write what there is (summary, plot) but skip the evaluation, to exit soon.
-    finish_run(settings, result, run_dir=run_dir, console=console, evaluate=not interrupted)
+    finish_run(
+        settings, result, run_dir=run_dir, console=console, evaluate=not interrupted, seed=seed
+    )
     return 130 if interrupted else 0
 
 

@@ -21,6 +21,7 @@ from fusion.options import (
     JsonOpt,
     ListenOpt,
     RunOpt,
+    SeedOpt,
     local_router_port,
 )
 
@@ -294,6 +295,7 @@ def refine_command(
     evaluate: Annotated[
         bool, typer.Option("--eval/--no-eval", help="Final evaluation against random.")
     ] = True,
+    seed: SeedOpt = None,
     run: RunOpt = None,
     connect: ConnectOpt = None,
     listen: ListenOpt = None,
@@ -312,6 +314,7 @@ def refine_command(
     limit; a stopped run is continued with --resume.
     """
     from fusion.config.presets import merge_sections, refine_recipe
+    from fusion.config.seeds import seed_overrides
     from fusion.options import settings_or_exit
 
     if connect:
@@ -330,12 +333,12 @@ def refine_command(
             "runs_dir": runs_dir,
             "evaluate": evaluate,
         },
-    })  # fmt: skip
+    }, seed_overrides(seed))  # fmt: skip
     port = local_router_port(listen)
     if port is not None:
         overrides["cluster"]["router_port"] = port
     settings = settings_or_exit(config, overrides, preset=preset or "local")
-    code = _run_refine(settings, out=out, resume=resume, json_out=json_out)
+    code = _run_refine(settings, out=out, resume=resume, json_out=json_out, seed=seed)
     raise typer.Exit(code)
 
 
@@ -354,7 +357,9 @@ def _check_teacher(teacher: Path) -> Path:
     return teacher.resolve()
 
 
-def _run_refine(settings: Any, *, out: Path, resume: bool, json_out: bool) -> int:
+def _run_refine(
+    settings: Any, *, out: Path, resume: bool, json_out: bool, seed: int | None = None
+) -> int:
     """The refinement run under the local supervisor; returns the exit code."""
     import time
 
@@ -363,6 +368,7 @@ def _run_refine(settings: Any, *, out: Path, resume: bool, json_out: bool) -> in
     from app.children import ClusterError
     from app.summary import finish_run
     from app.supervisor import ClusterStatus, run_local
+    from fusion.fileio import atomic_write_text
 
     console = Console(stderr=True)
     run_dir = Path(settings.cluster.runs_dir) / settings.zenoh.run
@@ -396,7 +402,7 @@ def _run_refine(settings: Any, *, out: Path, resume: bool, json_out: bool) -> in
     console.print(f"refinement ended ({result.reason}) after {result.wall_s:.0f} s")
     if result.reason == "interrupted":
         return 130
-    summary = finish_run(settings, result, run_dir=run_dir, console=console)
+    summary = finish_run(settings, result, run_dir=run_dir, console=console, seed=seed)
     summary["mode"] = "refine"
     summary["teacher"] = lc.teacher
     copied = None
@@ -407,7 +413,7 @@ def _run_refine(settings: Any, *, out: Path, resume: bool, json_out: bool) -> in
         copied = str(out)
         console.print(f"refined weights: {out}")
     summary["refined_weights"] = copied
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     if json_out:
         typer.echo(json.dumps(summary))
     return 0 if copied else 1

@@ -234,10 +234,21 @@ def write_plot(
 
 
 def finish_run(
-    settings: Settings, result: RunResult, *, run_dir: Path, console: Any, evaluate: bool = True
+    settings: Settings,
+    result: RunResult,
+    *,
+    run_dir: Path,
+    console: Any,
+    evaluate: bool = True,
+    seed: int | None = None,
 ) -> dict[str, Any]:
     """Evaluate (unless ``cluster.evaluate`` or ``evaluate`` is off), write ``summary.json``
-    and the plot."""
+    and the plot. ``seed`` is the run seed the role seeds were derived from (``--seed``);
+    the summary also records the git commit, the package versions and every setting
+    (:func:`app.provenance.provenance`)."""
+    from app.provenance import provenance
+    from fusion.fileio import atomic_write_text
+
     evaluation: dict[str, Any] | None = None
     t0 = time.monotonic()
     # The run's policy: the weights the evaluator scored best on its own starts, else the last.
@@ -283,8 +294,9 @@ def finish_run(
         "plot": str(plot_path),
         "episode": episode,
         "evaluation": evaluation,
+        **provenance(settings, seed=seed),
     }
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     console.print(
         f"wall {summary['wall_s']} s, {summary['updates_per_s']} updates/s, "
         f"{summary['env_steps_per_s']} env steps/s"

@@ -23,6 +23,15 @@ ConfigOpt = Annotated[
     Path | None, typer.Option("--config", help="TOML file with [section] tables of settings.")
 ]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
+SeedOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--seed",
+        min=0,
+        help="Run seed: the actors', learner's, replay's and evaluator's seeds are derived from "
+        "it (fusion.config.seeds); default: the settings' own.",
+    ),
+]
 
 
 def zenoh_overrides(

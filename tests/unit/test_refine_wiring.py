@@ -150,8 +150,8 @@ def test_fusion_refine_wires_learner_and_actors(tmp_path, monkeypatch) -> None:
     )
     seen = {}
 
-    def fake_run(settings, *, out, resume, json_out):
-        seen.update(settings=settings, out=out, resume=resume)
+    def fake_run(settings, *, out, resume, json_out, seed=None):
+        seen.update(settings=settings, out=out, resume=resume, seed=seed)
         return 0
 
     monkeypatch.setattr(experiments_cli, "_run_refine", fake_run)
