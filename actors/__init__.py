@@ -4,7 +4,9 @@ Importing ``actors`` registers the Gymnasium id ``fusion/SearchPick-v0`` (the is
 on import): ``gym.make("fusion/SearchPick-v0", backend="pybullet" | "vector")`` gives one
 :class:`actors.arena.SearchPickEnv`, and ``gym.make_vec("fusion/SearchPick-v0", num_envs=K)``
 gives :class:`actors.arena.VectorArena` (the registration's ``vector_entry_point``).
-Registering is a dictionary insert; nothing heavy is imported here.
+Registering is a dictionary insert; nothing heavy is imported here. Without an ``import actors``,
+``gym.make("actors:fusion/SearchPick-v0")`` imports this package itself (Gymnasium's form for a
+third-party env).
 """
 
 from __future__ import annotations

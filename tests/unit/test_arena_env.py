@@ -297,3 +297,19 @@ def test_importing_actors_pulls_neither_zenoh_nor_pybullet() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+def test_gymnasium_makes_the_env_by_module_and_id_in_a_fresh_interpreter() -> None:
+    """Gymnasium's own way to reach a third-party env (``"module:id"``: it imports the module,
+    which registers the id); gymnasium 1.x reads no package entry points."""
+    import subprocess
+    import sys
+
+    code = (
+        "import gymnasium as gym, sys; "
+        "env = gym.make('actors:fusion/SearchPick-v0', backend='vector'); "
+        "obs, _ = env.reset(seed=0); print(sorted(obs), 'actors' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["['present',", "'scans']", "True"]
