@@ -4,7 +4,7 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 
-.PHONY: run test test-unit test-integration bench lint clean
+.PHONY: run test test-unit test-integration cluster-image cluster-test bench lint clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -25,6 +25,16 @@ test-unit: $(STAMP)
 
 test-integration: $(STAMP)
 	$(BIN)/pytest -q -m "integration or netns"
+
+## make cluster-image: the fusionrl:cpu image where no registry is reachable (deploy/build-image.sh)
+cluster-image: $(STAMP)
+	bash deploy/engine.sh
+	bash deploy/build-image.sh
+
+## make cluster-test: docker-compose.yml on a real engine: up, scale, faults, resume, the budget's
+## end, cleanup (tests/cluster; installs and starts the engine when needed)
+cluster-test: cluster-image
+	$(BIN)/pytest -q -s -m cluster -p no:cacheprovider --timeout 1500 tests/cluster
 
 ## make bench: every benchmark, figures printed
 bench: $(STAMP)

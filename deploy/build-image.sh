@@ -59,7 +59,9 @@ if [ -f "$stamp" ] && cmp -s "$req" "$stamp"; then
   step "wheels: cached ($(ls "$wheels" | grep -c '\.whl$') in $wheels)"
 else
   step "wheels: downloading into $wheels..."
-  "$python" -m pip download --quiet --only-binary=:all: --dest "$wheels" -r "$req"
+  # (pip's notes on index folders that hold no such package are dropped, nothing else)
+  "$python" -m pip download --quiet --only-binary=:all: --dest "$wheels" -r "$req" \
+    2> >(grep -v 'is ignored: it is neither a file nor a directory' >&2)
   cp "$req" "$stamp"
   step "wheels: $(ls "$wheels" | grep -c '\.whl$') wheels, $(du -sh "$wheels" | cut -f1), in $(since "$t1") s"
 fi
