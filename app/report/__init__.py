@@ -11,14 +11,22 @@ What each figure is (paper Sec. V):
 - Fig. 5, late-acc and acc-dp with all sensors and with the robot's alone, beside single, random.
 - Fig. 6, the cumulative distribution of the final can-to-grip-spot distance.
 
+Beside them (issue 21's standard, Agarwal et al. 2021): every figure with a 95% interval from a
+bootstrap over training seeds and starts (:mod:`~app.report.stats`), the starts stratified by
+what the robot's lidar sees (:mod:`~app.report.strata`), performance profiles, learning curves
+with a band over seeds, and each claim's verdict (holds, does not hold, undecided).
+
 One idea per module: :mod:`~app.report.load` (the inputs), :mod:`~app.report.export` (a run
-cut down to what the report reads), :mod:`~app.report.tables`, :mod:`~app.report.claims`,
-:mod:`~app.report.figures` and :mod:`~app.report.page` (``write_report``). The names below are
+cut down to what the report reads), :mod:`~app.report.stats` (IQM, bootstrap, verdicts),
+:mod:`~app.report.strata`, :mod:`~app.report.analysis` (the figures with their intervals),
+:mod:`~app.report.tables`, :mod:`~app.report.claims`, :mod:`~app.report.figures` and
+:mod:`~app.report.page` (``write_report``). The names below are
 importable from ``app.report`` itself.
 """
 
 from __future__ import annotations
 
+from app.report.analysis import Analysis, coverage, interval_rows, stratum_rows
 from app.report.claims import check_claims
 from app.report.export import export_run
 from app.report.figures import FIGURES
@@ -26,14 +34,24 @@ from app.report.load import (
     MODEL_ORDER,
     Curve,
     load_eval_curves,
+    load_eval_seeds,
     load_evals,
     load_q_curves,
     load_runs,
+    load_seed_curves,
+    pool_seeds,
 )
 from app.report.page import DISCUSSION, write_report
 from app.report.tables import markdown_table, reference_results, summary_rows
 
 __all__ = [
+    "Analysis",
+    "coverage",
+    "interval_rows",
+    "load_eval_seeds",
+    "load_seed_curves",
+    "pool_seeds",
+    "stratum_rows",
     "DISCUSSION",
     "FIGURES",
     "MODEL_ORDER",

@@ -17,12 +17,14 @@ __all__ = [
     "fig4_returns",
     "fig5_droppath",
     "fig6_distance_cdf",
+    "fig_profiles",
     "fig_training_curves",
 ]
 
 FIGURES = {
     "fig3": "fig3_avg_max_q.png",
     "curves": "training_curves.png",
+    "profiles": "performance_profiles.png",
     "fig4": "fig4_returns_box.png",
     "fig5": "fig5_droppath.png",
     "fig6": "fig6_final_distance_cdf.png",
@@ -78,14 +80,37 @@ def fig3_avg_max_q(curves: list[Curve], path: Path) -> None:
     )  # fmt: skip
 
 
-def fig_training_curves(curves: dict[str, dict[str, np.ndarray]], path: Path) -> None:
-    """Grips and the share within 10 cm on the evaluator's starts over training, per run."""
+def seed_band(
+    runs: list[dict[str, np.ndarray]], key: str, *, n_boot: int = 1000, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """(steps, mean over seeds, band low, band high) of ``key`` on the steps every run reached:
+    the band is the 95% bootstrap interval of the mean over seeds (None with one seed)."""
+    common = runs[0]["step"]
+    for r in runs[1:]:
+        common = np.intersect1d(common, r["step"])
+    values = np.stack([r[key][np.searchsorted(r["step"], common)] for r in runs])
+    mean = values.mean(axis=0)
+    if len(runs) < 2:
+        return common, mean, None, None
+    rng = np.random.default_rng(seed)
+    draws = values[rng.integers(0, len(runs), (n_boot, len(runs)))].mean(axis=1)
+    lo, hi = np.percentile(draws, [2.5, 97.5], axis=0)
+    return common, mean, lo, hi
+
+
+def fig_training_curves(curves: dict[str, list[dict[str, np.ndarray]]], path: Path) -> None:
+    """Grips and the share within 10 cm on the evaluator's starts over training: per model the
+    mean over its seeds, with the 95% interval of that mean as a band where there are several."""
     fig = _figure(9.0, 3.8)
     axes = fig.subplots(1, 2, sharey=True)
     for label in sorted(curves, key=lambda k: model_rank(k)):
-        c = curves[label]
+        runs = curves[label]
         for ax, key in zip(axes, ("success_rate", "within_10cm"), strict=True):
-            ax.plot(c["step"], 100 * c[key], lw=1.2, marker=".", label=label)
+            steps, mean, lo, hi = seed_band(runs, key)
+            n = f"{label} ({len(runs)} seed{'s' if len(runs) > 1 else ''})"
+            (line,) = ax.plot(steps, 100 * mean, lw=1.2, marker=".", label=n)
+            if lo is not None and hi is not None:
+                ax.fill_between(steps, 100 * lo, 100 * hi, color=line.get_color(), alpha=0.2)
     for ax, title in zip(axes, ("grips (success rate)", "within 10 cm"), strict=True):
         ax.set_title(title)
         ax.set_xlabel("learner steps")
@@ -152,3 +177,43 @@ def fig6_distance_cdf(evals: dict[Key, EvalResult], path: Path) -> list[Key]:
         title="Fig. 6: cumulative distribution of final distances",
     )  # fmt: skip
     return keys
+
+
+def fig_profiles(analysis: Any, path: Path, *, points: int = 60) -> list[Key]:
+    """Performance profiles (Agarwal et al. 2021, Fig. 5 there): per model, the share of its
+    episodes (every seed and start) whose return exceeds tau, against tau, with the 95%
+    bootstrap band; all sensors on the left, the robot's lidar alone on the right."""
+    keys = order_keys(analysis.scores)
+    lo_r = min(float(analysis.scores[k].returns.min()) for k in keys)
+    hi_r = max(float(analysis.scores[k].returns.max()) for k in keys)
+    taus = np.linspace(lo_r, hi_r, points)
+
+    def profile(x: np.ndarray) -> np.ndarray:
+        return np.asarray((x[:, :, None] > taus).mean(axis=1))
+
+    fig = _figure(10.0, 4.0)
+    axes = fig.subplots(1, 2, sharey=True)
+    drawn = []
+    for ax, sensors, title in zip(
+        axes, ("all", "robot"), ("all sensors", "the robot's lidar alone"), strict=True
+    ):
+        # single and random (which see no remote sensor) with all sensors on both panels
+        shown = [k for k in keys if k[1] == sensors and k[0] not in ("single", "random")]
+        shown += [k for k in keys if k in (("single", "all"), ("random", "all"))]
+        for k in shown:
+            scores = analysis.scores[k].returns
+            point = profile(scores.reshape(1, -1))[0]
+            reps = analysis.boot.replicates(k, scores, profile)
+            lo, hi = np.percentile(reps, [2.5, 97.5], axis=0)
+            style = ":" if k[0] == "random" else "-"
+            (line,) = ax.plot(taus, point, ls=style, lw=1.2, label=k[0])
+            ax.fill_between(taus, lo, hi, color=line.get_color(), alpha=0.15)
+            drawn.append(k)
+        ax.set_title(title)
+        ax.set_xlabel("return threshold tau")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    axes[0].set_ylabel("share of episodes with return > tau")
+    fig.tight_layout()
+    fig.savefig(path)
+    return drawn

@@ -23,7 +23,10 @@ __all__ = [
     "Curve",
     "Key",
     "load_eval_curves",
+    "load_eval_seeds",
     "load_evals",
+    "load_seed_curves",
+    "pool_seeds",
     "load_q_curves",
     "load_runs",
     "model_label",
@@ -37,6 +40,7 @@ _STEP_KEYS = ("learner_steps", "learner/learner_steps", "learner_step", "step")
 _Q_KEYS = ("avg_max_q", "learner/avg_max_q")
 
 Key = tuple[str, str]  # (model, sensors)
+Seed = int | None  # the training run's seed (``train_seed`` of a sweep's record); None: unknown
 
 
 def model_label(result: EvalResult, path: Path | None = None) -> str:
@@ -50,9 +54,11 @@ def model_label(result: EvalResult, path: Path | None = None) -> str:
     return path.stem.split("__")[0] if path is not None else "policy"
 
 
-def load_evals(evals_dir: str | Path) -> dict[Key, EvalResult]:
-    """Every ``*.json`` evaluation record under ``evals_dir``, keyed by (model, sensors)."""
-    out: dict[Key, EvalResult] = {}
+def load_eval_seeds(evals_dir: str | Path) -> dict[Key, dict[Seed, EvalResult]]:
+    """Every ``*.json`` evaluation record under ``evals_dir``, keyed by (model, sensors) and
+    then by the seed of the training run it evaluates (the record's ``train_seed``, which
+    ``fusion sweep`` writes; None where a record has none, as the single-seed results do)."""
+    out: dict[Key, dict[Seed, EvalResult]] = {}
     for path in sorted(Path(evals_dir).glob("*.json")):
         try:
             doc = json.loads(path.read_text())
@@ -62,10 +68,41 @@ def load_evals(evals_dir: str | Path) -> dict[Key, EvalResult]:
             continue  # not an evaluation record (a summary, a note): not ours to read
         res = EvalResult.from_dict(doc)
         key = (model_label(res, path), res.sensors)
-        if key in out:
-            raise EvalError(f"{path}: a second evaluation of {key[0]} with sensors {key[1]}")
-        out[key] = res
+        seed = res.meta.get("train_seed")
+        seed = int(seed) if isinstance(seed, int) else None
+        seeds = out.setdefault(key, {})
+        if seed in seeds:
+            raise EvalError(
+                f"{path}: a second evaluation of {key[0]} with sensors {key[1]}"
+                + (f" and training seed {seed}" if seed is not None else "")
+            )
+        seeds[seed] = res
     return out
+
+
+def pool_seeds(seeds: dict[Seed, EvalResult]) -> EvalResult:
+    """One record of every seed's episodes, seed after seed (ascending; an unknown seed first):
+    what the point table and the figures of several seeds show. The meta is the first's."""
+    order = sorted(seeds, key=lambda s: -1 if s is None else s)
+    first = seeds[order[0]]
+    if len(order) == 1:
+        return first
+    parts = [seeds[s] for s in order]
+    return EvalResult(
+        returns=np.concatenate([p.returns for p in parts]),
+        successes=np.concatenate([p.successes for p in parts]),
+        final_distances=np.concatenate([p.final_distances for p in parts]),
+        lengths=np.concatenate([p.lengths for p in parts]),
+        sensors=first.sensors,
+        policy=first.policy,
+        meta={**first.meta, "train_seeds": order},
+    )
+
+
+def load_evals(evals_dir: str | Path) -> dict[Key, EvalResult]:
+    """Every evaluation record under ``evals_dir``, keyed by (model, sensors); the records of
+    several training seeds of one key pooled (:func:`pool_seeds`)."""
+    return {k: pool_seeds(v) for k, v in load_eval_seeds(evals_dir).items()}
 
 
 @dataclass
@@ -166,37 +203,53 @@ def _jsonl_curve(run: Path) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(steps, dtype=np.float64), np.asarray(values, dtype=np.float64)
 
 
+def _run_eval_curve(run: Path) -> dict[str, np.ndarray] | None:
+    """``step``, ``success_rate`` and ``within_10cm`` of a run's evaluator records (None: none)."""
+    rows: dict[int, tuple[float, float]] = {}
+    for path in sorted(run.glob("*.jsonl")):
+        for line in path.read_text().splitlines():
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if not isinstance(rec, dict) or "evaluator/success_rate" not in rec:
+                continue
+            step = rec.get("evaluator/learner_step")
+            if isinstance(step, int | float):
+                rows[int(step)] = (
+                    float(rec["evaluator/success_rate"]),
+                    float(rec.get("evaluator/within_10cm", np.nan)),
+                )
+    if not rows:
+        return None
+    steps = np.array(sorted(rows))
+    return {
+        "step": steps,
+        "success_rate": np.array([rows[k][0] for k in steps]),
+        "within_10cm": np.array([rows[k][1] for k in steps]),
+    }
+
+
+def _run_dirs(runs_dir: str | Path) -> list[Path]:
+    root = Path(runs_dir)
+    return sorted(p for p in root.iterdir() if p.is_dir()) if root.is_dir() else []
+
+
 def load_eval_curves(runs_dir: str | Path) -> dict[str, dict[str, np.ndarray]]:
     """The evaluator's learning curve of every DQN run under ``runs_dir``: per run label,
-    ``step``, ``success_rate`` and ``within_10cm`` on the evaluator's own starts."""
-    root = Path(runs_dir)
-    out: dict[str, dict[str, np.ndarray]] = {}
-    for run in sorted(p for p in root.iterdir() if p.is_dir()) if root.is_dir() else []:
+    ``step``, ``success_rate`` and ``within_10cm`` on the evaluator's own starts (the last run
+    of a label where several seeds share it: :func:`load_seed_curves` keeps them all)."""
+    return {label: runs[-1] for label, runs in load_seed_curves(runs_dir).items()}
+
+
+def load_seed_curves(runs_dir: str | Path) -> dict[str, list[dict[str, np.ndarray]]]:
+    """Per model label, the evaluator's learning curve of each DQN run of it (one per seed),
+    in the order of the run folders' names."""
+    out: dict[str, list[dict[str, np.ndarray]]] = {}
+    for run in _run_dirs(runs_dir):
         label, mode = _run_identity(run)
-        if mode != "dqn":
-            continue
-        rows: dict[int, tuple[float, float]] = {}
-        for path in sorted(run.glob("*.jsonl")):
-            for line in path.read_text().splitlines():
-                try:
-                    rec = json.loads(line)
-                except json.JSONDecodeError:
-                    continue
-                if not isinstance(rec, dict) or "evaluator/success_rate" not in rec:
-                    continue
-                step = rec.get("evaluator/learner_step")
-                if isinstance(step, int | float):
-                    rows[int(step)] = (
-                        float(rec["evaluator/success_rate"]),
-                        float(rec.get("evaluator/within_10cm", np.nan)),
-                    )
-        if rows:
-            steps = np.array(sorted(rows))
-            out[label] = {
-                "step": steps,
-                "success_rate": np.array([rows[k][0] for k in steps]),
-                "within_10cm": np.array([rows[k][1] for k in steps]),
-            }
+        if mode == "dqn" and (curve := _run_eval_curve(run)) is not None:
+            out.setdefault(label, []).append(curve)
     return out
 
 
@@ -230,6 +283,7 @@ def load_runs(runs_dir: str | Path | None) -> list[dict[str, Any]]:
                 "updates_per_s": doc.get("updates_per_s"),
                 "env_steps_per_s": doc.get("env_steps_per_s"),
                 "ended_by": doc.get("ended_by"),
+                "seed": doc.get("seed"),
             }
         )
     return sorted(rows, key=lambda r: model_rank(str(r["model"])))

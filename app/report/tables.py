@@ -18,11 +18,15 @@ def reference_results(evals: dict[Key, EvalResult]) -> dict[str, Any] | None:
     the shipped configurations, when every record's digest says so (None otherwise)."""
     from actors.evaluation import configs_digest, load_configs, references
 
+    if not evals:
+        return None
     configs = load_configs()
     digests = {r.meta.get("configs_sha256") for r in evals.values()}
-    if not evals or digests != {configs_digest(configs[: len(next(iter(evals.values())).returns)])}:
+    first = next(iter(evals.values()))
+    # a record pooled over seeds holds several times its starts: its meta says how many
+    n = int(first.meta.get("episodes") or len(first.returns))
+    if n > len(configs) or digests != {configs_digest(configs[:n])}:
         return None
-    n = len(next(iter(evals.values())).returns)
     return references(configs[:n])
 
 
@@ -31,13 +35,15 @@ def summary_rows(
 ) -> list[dict[str, Any]]:
     """One row per (model, sensors): the figures of ``EvalResult.summary()``, the normalised
     score against the references, then the scripted and stand-still references themselves."""
-    from actors.evaluation import normalised_score, quality
+    from actors.evaluation import normalised_score
 
     rows = []
     for m, s in order_keys(evals):
         row: dict[str, Any] = {"model": m, "sensors": s, **evals[(m, s)].summary()}
         if refs is not None:
-            row["normalised_score"] = quality(evals[(m, s)], refs)["normalised_score"]
+            row["normalised_score"] = normalised_score(
+                evals[(m, s)].returns, _tiled(refs, len(evals[(m, s)].returns))
+            )
         rows.append(row)
     if refs is not None:
         scripted = refs["scripted"]
@@ -53,6 +59,23 @@ def summary_rows(
             "normalised_score": normalised_score(still, refs),
         })  # fmt: skip
     return rows
+
+
+def _tiled(refs: dict[str, Any], n: int) -> dict[str, Any]:
+    """The references repeated to ``n`` episodes: a record pooled over seeds holds its starts
+    once per seed, in the same order."""
+    reps = n // len(refs["random"].returns)
+    if reps <= 1:
+        return refs
+    return {
+        name: EvalResult(
+            returns=np.tile(refs[name].returns, reps),
+            successes=np.tile(refs[name].successes, reps),
+            final_distances=np.tile(refs[name].final_distances, reps),
+            lengths=np.tile(refs[name].lengths, reps),
+        )
+        for name in ("random", "scripted")
+    }
 
 
 def markdown_table(rows: list[dict[str, Any]]) -> str:
@@ -79,14 +102,15 @@ def runs_table(rows: list[dict[str, Any]]) -> str:
 
     lines = [
         "| run | model | learner steps | of the paper's budget | env steps | wall (s) "
-        "| updates/s | env steps/s | ended by |",
-        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+        "| updates/s | env steps/s | ended by | seed |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: |",
     ]
     for r in rows:
         lines.append(
             f"| {r['run']} | {r['model']} | {r['learner_steps']:,} | "
             f"{100 * r['paper_fraction']:.2f}% | {r['env_steps']:,} | "
             f"{num(r['train_wall_s'], '.0f')} | {num(r['updates_per_s'], '.1f')} | "
-            f"{num(r['env_steps_per_s'], '.0f')} | {r['ended_by']} |"
+            f"{num(r['env_steps_per_s'], '.0f')} | {r['ended_by']} "
+            f"| {'-' if r.get('seed') is None else r['seed']} |"
         )
     return "\n".join(lines)

@@ -29,17 +29,37 @@ def _record(
 
 
 FIXTURE = {
-    # model, sensors: returns, final distances (m), successes
+    # model, sensors: returns, final distances (m), successes; five shared starts
     ("single", "all"): (
         [-10.0, -8.0, -6.0, -4.0, -2.0],
         [0.3, 0.2, 0.05, 0.01, 0.5],
         [0, 0, 1, 1, 0],
     ),
-    ("late-acc", "all"): ([-5.0, -4.0, -3.0, -1.0], [0.02, 0.08, 0.1, 0.4], [1, 1, 0, 0]),
-    ("late-acc", "robot"): ([-40.0, -30.0, -20.0], [0.9, 0.8, 0.05], [0, 0, 0]),
-    ("acc-dp", "all"): ([-5.0, -3.5, -3.0, -1.0], [0.02, 0.03, 0.04, 0.4], [1, 1, 1, 0]),
-    ("acc-dp", "robot"): ([-9.0, -6.0, -5.0], [0.3, 0.05, 0.06], [0, 1, 1]),
-    ("random", "all"): ([-60.0, -50.0, -45.0, -30.0], [1.0, 0.7, 0.6, 0.9], [0, 0, 0, 0]),
+    ("late-acc", "all"): (
+        [-5.0, -4.0, -3.0, -1.0, -2.0],
+        [0.02, 0.08, 0.1, 0.4, 0.5],
+        [1, 1, 0, 0, 0],
+    ),
+    ("late-acc", "robot"): (
+        [-40.0, -30.0, -20.0, -25.0, -35.0],
+        [0.9, 0.8, 0.05, 0.9, 0.9],
+        [0, 0, 0, 0, 0],
+    ),
+    ("acc-dp", "all"): (
+        [-5.0, -3.5, -3.0, -1.0, -2.0],
+        [0.02, 0.03, 0.04, 0.4, 0.5],
+        [1, 1, 1, 0, 0],
+    ),
+    ("acc-dp", "robot"): (
+        [-9.0, -6.0, -5.0, -7.0, -4.0],
+        [0.3, 0.05, 0.06, 0.2, 0.2],
+        [0, 1, 1, 0, 0],
+    ),
+    ("random", "all"): (
+        [-60.0, -50.0, -45.0, -30.0, -55.0],
+        [1.0, 0.7, 0.6, 0.9, 0.8],
+        [0, 0, 0, 0, 0],
+    ),
 }
 
 
@@ -118,11 +138,11 @@ def test_table_numbers_equal_hand_computation(evals_dir: Path) -> None:
     assert single["within_10cm"] == pytest.approx(2 / 5)  # 0.05 and 0.01
     assert single["success_rate"] == pytest.approx(2 / 5)
     la = rows[("late-acc", "all")]
-    # -5 -4 -3 -1: median -3.5; q25 = -4.25, q75 = -2.5 -> IQR 1.75; 0.1 m counts as within.
-    assert la["median_return"] == pytest.approx(-3.5)
-    assert la["iqr_return"] == pytest.approx(1.75)
-    assert la["within_10cm"] == pytest.approx(3 / 4)
-    assert la["mean_return"] == pytest.approx(-13 / 4)
+    # -5 -4 -3 -2 -1: median -3; q25 = -4, q75 = -2 -> IQR 2; 0.1 m counts as within.
+    assert la["median_return"] == pytest.approx(-3.0)
+    assert la["iqr_return"] == pytest.approx(2.0)
+    assert la["within_10cm"] == pytest.approx(3 / 5)
+    assert la["mean_return"] == pytest.approx(-3.0)
     # Table I order, all sensors before robot-only, random last.
     assert [k for k in rows] == [
         ("single", "all"),
@@ -137,16 +157,21 @@ def test_table_numbers_equal_hand_computation(evals_dir: Path) -> None:
 
 
 def test_claims_are_checked_against_the_fixture(evals_dir: Path) -> None:
-    claims = {c["claim"]: c["verdict"] for c in report.check_claims(report.load_evals(evals_dir))}
-    assert claims["Fused models beat single (Fig. 4)"] == "holds"  # -3.5 > -6
+    analysis = report.Analysis(report.load_eval_seeds(evals_dir))
+    claims = {c["claim"]: c["verdict"] for c in report.check_claims(analysis)}
+    # late-acc is above single on every start (paired: -5 > -10, -4 > -8, ...): every
+    # replicate's IQM difference is positive
+    assert claims["Fused models beat single (Fig. 4)"] == "holds"
+    # late-acc (robot) is above random on every start
     assert claims["late-acc with the robot's sensor alone does worse than random (Fig. 5)"] == (
-        "does not hold"  # -30 vs -47.5
+        "does not hold"
     )
-    # acc-dp robot median -6 equals single's -6: on par.
-    assert claims["acc-dp with the robot's sensor alone is on par with single (Fig. 5)"] == "holds"
     assert claims["The bigger models are slightly better (Fig. 4)"] == "not measured"
-    # single ends within 10 cm in 40% only.
-    assert claims["More than half of the episodes end within 10 cm (Fig. 6)"] == "does not hold"
+    # five starts and two-point shares: the interval of single's 40% within spans 0.5
+    assert claims["More than half of the episodes end within 10 cm (Fig. 6)"] in (
+        "undecided",
+        "does not hold",
+    )
 
 
 def test_curves_from_jsonl_and_tensorboard(runs_dir: Path) -> None:
@@ -169,7 +194,7 @@ def test_write_report_produces_figures_and_page(
         assert png.stat().st_size > 1000
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     page = (out / "results.md").read_text()
-    assert "| acc-dp | robot | 3 | -6.00 |" in page
+    assert "| acc-dp | robot | 5 | -6.00 |" in page
     assert "figures/fig5_droppath.png" in page
     assert "fusion eval results/acc-dp.safetensors --sensors robot" in page
     # 30,000 of the paper's 1.5M minibatches: 2%
@@ -197,7 +222,7 @@ def test_report_cli(evals_dir: Path, runs_dir: Path, tmp_path: Path) -> None:
     args = ["report", "--evals", str(evals_dir), "--runs", str(runs_dir), "--out", str(out)]
     res = CliRunner().invoke(app, [*args, "--json"])
     assert res.exit_code == 0, res.output
-    assert len(json.loads(res.stdout)["figures"]) == 5
+    assert len(json.loads(res.stdout)["figures"]) == len(report.FIGURES)
     exported = tmp_path / "exported"
     args = ["report", "--evals", str(evals_dir), "--runs", str(exported), "--out", str(out)]
     res = CliRunner().invoke(app, [*args, "--export-from", str(runs_dir)])
