@@ -41,6 +41,7 @@ COMMAND_MODULES = (
     "app.cluster_cli",
     "app.deploy_cli",
     "app.experiments_cli",
+    "app.sweep_cli",
     "app.chaos",
 )
 

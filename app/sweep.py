@@ -1,0 +1,410 @@
+"""``fusion sweep``: train and evaluate a set of models x seeds, resumably, into one results folder.
+
+Each (model, seed) is one job: ``fusion train --seed N`` (``acc-dp``: ``fusion refine --seed N``
+from the delivered weights of the ``late-acc`` job of the same seed), then ``fusion eval`` on the
+four sensor sets, then the run cut down to what the report reads (``app.report.export_run``).
+The layout under ``--out``::
+
+    runs/<model>-s<seed>/                  summary.json, config.toml, scalars.jsonl (exported)
+    evals/<model>__s<seed>__<sensors>.json the evaluation records (``train_seed`` = seed)
+    evals/random__all.json                 the random baseline on the same starts
+    sweep.json                             the plan and each job's state, wall and CPU time
+
+so that ``fusion report --evals OUT/evals --runs OUT/runs`` draws the page from it alone. Full run
+folders (checkpoints, weights, logs) stay under ``--work``.
+
+Resuming: a job whose exported ``summary.json`` records a finished run and whose evaluation
+records all exist is skipped; a run that started and did not finish is continued with
+``--resume`` (the learner from its newest checkpoint); a finished run without its records is
+only evaluated and exported. A sweep stopped at any point (Ctrl-C, the end of a session) is
+continued by running the same command again.
+
+The commands run through one injectable function (``execute``), so a test swaps the real
+``fusion`` processes for a fake trainer, as :class:`app.supervisor.RoleCommands` does.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Final
+
+from fusion.config.learner import ARCHITECTURES
+
+__all__ = [
+    "CORES_PER_RUN",
+    "Job",
+    "SweepPlan",
+    "default_jobs",
+    "job_state",
+    "parse_models",
+    "parse_seeds",
+    "plan_jobs",
+    "run_sweep",
+]
+
+# A local run (2 actors, a learner, a replay) keeps about two cores busy: docs/experiments.md.
+CORES_PER_RUN: Final = 2
+SENSOR_SETS: Final = ("all", "robot+corner1", "robot+corner2", "robot")
+FINISHED: Final = ("budget", "wall-limit")  # how a run that needs no more training ended
+SUMMARY: Final = "summary.json"
+
+# argv, log file -> (exit code, CPU seconds of the process and its children)
+Execute = Callable[[list[str], Path], tuple[int, float]]
+
+
+class SweepError(ValueError):
+    """A bad sweep option; the message names it."""
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0-4"`` -> 0..4, ``"0,2,7"``, ``"3"``; non-negative, each once, in order."""
+    seeds: list[int] = []
+    try:
+        for part in (p.strip() for p in text.split(",")):
+            if "-" in part:
+                lo, hi = (int(x) for x in part.split("-", 1))
+                if lo > hi:
+                    raise ValueError(part)
+                seeds += range(lo, hi + 1)
+            else:
+                seeds.append(int(part))
+    except ValueError as exc:
+        raise SweepError(f"--seeds {text!r}: expected N, A-B or a comma-separated list") from exc
+    if any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds) or not seeds:
+        raise SweepError(f"--seeds {text!r}: non-negative seeds, each once")
+    return seeds
+
+
+def parse_models(text: str) -> list[str]:
+    """Comma-separated architectures of Table I, or ``all``; in Table I's order."""
+    names = list(ARCHITECTURES) if text.strip() == "all" else [
+        m.strip() for m in text.split(",") if m.strip()
+    ]  # fmt: skip
+    unknown = [m for m in names if m not in ARCHITECTURES]
+    if unknown or not names:
+        raise SweepError(
+            f"--models {text!r}: unknown {', '.join(unknown) or 'none given'}; known: "
+            f"{', '.join(ARCHITECTURES)} or all"
+        )
+    return [m for m in ARCHITECTURES if m in names]
+
+
+def default_jobs(cores: int | None = None) -> int:
+    """Runs at a time: the cores this process may use over :data:`CORES_PER_RUN`, at least 1."""
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, (cores or 1) // CORES_PER_RUN)
+
+
+@dataclass(frozen=True)
+class Job:
+    """One model and seed: its run name and where its files go."""
+
+    model: str
+    seed: int
+    work: Path
+    out: Path
+
+    @property
+    def run(self) -> str:
+        return f"{self.model}-s{self.seed}"
+
+    @property
+    def run_dir(self) -> Path:
+        return self.work / self.run
+
+    @property
+    def exported(self) -> Path:
+        return self.out / "runs" / self.run
+
+    def record(self, sensors: str) -> Path:
+        return self.out / "evals" / f"{self.model}__s{self.seed}__{sensors}.json"
+
+    @property
+    def refines(self) -> bool:
+        return self.model == "acc-dp"
+
+    @property
+    def weights(self) -> Path:
+        """The delivered weights: a refinement's final weights (its --out, as the single-seed
+        reproduction delivered acc-dp); else the weights the run's evaluator scored best on its
+        own starts, or the last ones where no evaluator ran."""
+        if self.refines:
+            return self.run_dir / "acc-dp.safetensors"
+        best = self.run_dir / "checkpoints" / "best.safetensors"
+        return best if best.is_file() else self.run_dir / "checkpoints" / "policy.safetensors"
+
+
+@dataclass(frozen=True)
+class SweepPlan:
+    """Everything the jobs' commands depend on (``sweep.json`` records it)."""
+
+    models: tuple[str, ...]
+    seeds: tuple[int, ...]
+    out: Path
+    work: Path
+    preset: str = "local"
+    updates: int | None = None
+    refine_updates: int | None = None
+    refine_samples: int | None = None
+    episodes: int | None = None
+    wall_limit_s: float = 86_400.0
+    jobs: int = 1
+    config: Path | None = None
+    fusion: tuple[str, ...] = field(default=(sys.executable, "-m", "app"))
+
+
+def plan_jobs(plan: SweepPlan) -> list[Job]:
+    """The jobs in the order they start: seed by seed, Table I's order within a seed, so a
+    partial sweep has every model at its first seeds; acc-dp's teacher late-acc is added where
+    only acc-dp was asked for."""
+    models = list(plan.models)
+    if "acc-dp" in models and "late-acc" not in models:
+        models.insert(models.index("acc-dp"), "late-acc")
+    return [Job(m, s, plan.work, plan.out) for s in plan.seeds for m in models]
+
+
+def _summary(path: Path) -> dict[str, Any] | None:
+    try:
+        doc = json.loads((path / SUMMARY).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return doc if isinstance(doc, dict) else None
+
+
+def _finished(doc: dict[str, Any] | None, job: Job) -> bool:
+    if doc is None or doc.get("ended_by") not in FINISHED:
+        return False
+    return not job.refines or bool(doc.get("refined_weights"))
+
+
+def job_state(job: Job) -> str:
+    """``done`` (exported and every record there: skipped), ``evaluate`` (the run finished:
+    evaluate and export), ``resume`` (the run started and did not finish), ``new``."""
+    records = all(job.record(s).is_file() for s in SENSOR_SETS)
+    if records and _finished(_summary(job.exported), job):
+        return "done"
+    if _finished(_summary(job.run_dir), job) and job.weights.is_file():
+        return "evaluate"
+    if (job.run_dir / "config.toml").is_file():
+        return "resume"
+    return "new"
+
+
+def _common(plan: SweepPlan, job: Job, *, resume: bool) -> list[str]:
+    out = ["--preset", plan.preset, "--seed", str(job.seed), "--run", job.run,
+           "--runs-dir", str(plan.work), "--wall-limit", str(plan.wall_limit_s),
+           "--no-eval"]  # fmt: skip
+    if plan.config is not None:
+        out += ["--config", str(plan.config)]
+    return out + (["--resume"] if resume else [])
+
+
+def train_command(plan: SweepPlan, job: Job, *, resume: bool) -> list[str]:
+    """``fusion train`` (or, for acc-dp, ``fusion refine --data student`` from the same seed's
+    late-acc) of ``job``."""
+    if job.refines:
+        teacher = Job("late-acc", job.seed, plan.work, plan.out).weights
+        argv = [*plan.fusion, "refine", "--teacher", str(teacher), "--data", "student",
+                "--out", str(job.weights), *_common(plan, job, resume=resume)]  # fmt: skip
+        # one budget for every model unless the refinement's is given
+        refine_updates = plan.refine_updates if plan.refine_updates is not None else plan.updates
+        if refine_updates is not None:
+            argv += ["--updates", str(refine_updates)]
+        if plan.refine_samples is not None:
+            argv += ["--samples", str(plan.refine_samples)]
+        return argv
+    argv = [*plan.fusion, "train", "--architecture", job.model,
+            *_common(plan, job, resume=resume)]  # fmt: skip
+    return argv + (["--updates", str(plan.updates)] if plan.updates is not None else [])
+
+
+def eval_command(plan: SweepPlan, weights: str, dest: Path, *, label: str) -> list[str]:
+    """``fusion eval`` of ``weights`` on every sensor set into the folder ``dest``."""
+    argv = [*plan.fusion, "eval", weights, "--sensors", "each" if weights != "random" else "all",
+            "--out-dir", str(dest), "--label", label, "--skip-existing"]  # fmt: skip
+    if plan.episodes is not None:
+        argv += ["--episodes", str(plan.episodes)]
+    return argv + (["--config", str(plan.config)] if plan.config is not None else [])
+
+
+def execute_process(argv: list[str], log: Path) -> tuple[int, float]:
+    """Run ``argv`` with its output appended to ``log``; (exit code, CPU seconds of it and
+    every child it waited for). Ctrl-C reaches the child too (same process group): a training
+    run then checkpoints and ends as interrupted, and the next sweep resumes it."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "a") as f:
+        f.write(f"$ {' '.join(argv)}\n")
+        f.flush()
+        proc = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT)
+        try:
+            _, status, usage = os.wait4(proc.pid, 0)
+        except BaseException:
+            proc.terminate()
+            proc.wait()
+            raise
+        proc.returncode = os.waitstatus_to_exitcode(status)
+    return proc.returncode, usage.ru_utime + usage.ru_stime
+
+
+def _copy_records(job: Job, scratch: Path) -> None:
+    """The job's records from ``fusion eval --out-dir`` into ``evals/``, each marked with the
+    training seed (the report groups a model's records by it)."""
+    from fusion.fileio import atomic_write_text
+
+    for sensors in SENSOR_SETS:
+        doc = json.loads((scratch / f"{job.model}__{sensors}.json").read_text())
+        doc["train_seed"] = job.seed
+        doc["run"] = job.run
+        atomic_write_text(job.record(sensors), json.dumps(doc) + "\n", durable=False)
+
+
+class _Progress:
+    """The sweep's state, printed as it changes and kept in ``sweep.json``."""
+
+    def __init__(self, plan: SweepPlan, jobs: Sequence[Job], say: Callable[[str], None]) -> None:
+        self.plan, self.jobs, self._say = plan, jobs, say
+        self.t0 = time.monotonic()
+        self.lock = threading.Lock()
+        self.path = plan.out / "sweep.json"
+        old = self._read()
+        self.state: dict[str, dict[str, Any]] = {
+            j.run: old.get(j.run, {"model": j.model, "seed": j.seed, "state": "pending"})
+            for j in jobs
+        }
+
+    def _read(self) -> dict[str, Any]:
+        try:
+            jobs = json.loads(self.path.read_text()).get("jobs", {})
+        except (OSError, json.JSONDecodeError, AttributeError):
+            return {}
+        return jobs if isinstance(jobs, dict) else {}
+
+    def say(self, message: str) -> None:
+        self._say(message)
+
+    def update(self, job: Job, message: str | None = None, **fields: Any) -> None:
+        from fusion.fileio import atomic_write_text
+
+        with self.lock:
+            entry = self.state[job.run]
+            for k, v in fields.items():
+                if k.endswith("_s") and isinstance(v, float):
+                    v = round(entry.get(k, 0.0) + v, 1)  # summed over the sittings
+                entry[k] = v
+            done = sum(1 for e in self.state.values() if e["state"] in ("done", "skipped"))
+            plan = {k: (str(v) if isinstance(v, Path) else v)
+                    for k, v in self.plan.__dict__.items() if k != "fusion"}  # fmt: skip
+            doc = {"plan": plan, "jobs": self.state}
+            atomic_write_text(self.path, json.dumps(doc, indent=1, default=list) + "\n")
+            if message is not None:
+                elapsed = time.monotonic() - self.t0
+                h, rem = divmod(int(elapsed), 3600)
+                self._say(
+                    f"[{done}/{len(self.jobs)} done, {h}:{rem // 60:02d}:{rem % 60:02d}] "
+                    f"{job.model} seed {job.seed}: {message}"
+                )
+
+
+def run_job(plan: SweepPlan, job: Job, progress: _Progress, execute: Execute) -> bool:
+    """Train (or refine, or resume), evaluate and export one job; whether it ended done."""
+    from app.report import export_run
+
+    state = job_state(job)
+    if state == "done":
+        progress.update(job, "complete in the results: skipped", state="skipped")
+        return True
+    log = job.run_dir.with_name(f"{job.run}.log")
+    if state in ("new", "resume"):
+        if job.refines and not Job("late-acc", job.seed, plan.work, plan.out).weights.is_file():
+            progress.update(job, "no late-acc of this seed to refine from", state="failed")
+            return False
+        argv = train_command(plan, job, resume=state == "resume")
+        verb = "refining" if job.refines else "training"
+        progress.update(job, f"{verb}{' (resumed)' if state == 'resume' else ''}: log {log}",
+                        state="training")  # fmt: skip
+        t0 = time.monotonic()
+        code, cpu = execute(argv, log)
+        progress.update(job, train_wall_s=time.monotonic() - t0, train_cpu_s=cpu)
+        if code != 0 or job_state(job) != "evaluate":
+            progress.update(job, f"{verb} ended with exit code {code}: see {log}", state="failed")
+            return False
+    progress.update(job, "evaluating on every sensor set", state="evaluating")
+    scratch = job.run_dir / "evals"
+    t0 = time.monotonic()
+    code, cpu = execute(eval_command(plan, str(job.weights), scratch, label=job.model), log)
+    progress.update(job, eval_wall_s=time.monotonic() - t0, eval_cpu_s=cpu)
+    if code != 0:
+        progress.update(job, f"evaluation ended with exit code {code}: see {log}", state="failed")
+        return False
+    _copy_records(job, scratch)
+    export_run(job.run_dir, plan.out / "runs")
+    progress.update(job, "done", state="done")
+    return True
+
+
+def _baseline(plan: SweepPlan, progress: _Progress, execute: Execute) -> bool:
+    """The random policy on the same starts (the claim against random needs it), once."""
+    dest = plan.out / "evals"
+    if (dest / "random__all.json").is_file():
+        return True
+    code, _ = execute(eval_command(plan, "random", dest, label="random"),
+                      plan.work / "random.log")  # fmt: skip
+    progress.say("random baseline evaluated" if code == 0 else "random baseline failed")
+    return code == 0
+
+
+def run_sweep(
+    plan: SweepPlan,
+    *,
+    execute: Execute = execute_process,
+    say: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Run every job not yet done, ``plan.jobs`` at a time (a refinement after its teacher);
+    returns ``sweep.json``'s content. Jobs that fail are reported and left for the next run."""
+    jobs = plan_jobs(plan)
+    for folder in (plan.out / "evals", plan.out / "runs", plan.work):
+        folder.mkdir(parents=True, exist_ok=True)
+    progress = _Progress(plan, jobs, say)
+    _baseline(plan, progress, execute)
+    pending = list(jobs)
+    finished: dict[str, bool] = {}
+    lock = threading.Condition()
+
+    def next_job() -> Job | None:
+        with lock:
+            while pending:
+                for job in pending:
+                    teacher = f"late-acc-s{job.seed}"
+                    needs = job.refines and teacher in {j.run for j in jobs}
+                    if not needs or teacher in finished:
+                        pending.remove(job)
+                        return job
+                lock.wait()  # a refinement waits for its teacher's job to end
+            return None
+
+    def worker() -> None:
+        while (job := next_job()) is not None:
+            ok = False
+            try:
+                ok = run_job(plan, job, progress, execute)
+            finally:
+                with lock:
+                    finished[job.run] = ok
+                    lock.notify_all()
+
+    threads = [threading.Thread(target=worker, daemon=True) for _ in range(max(1, plan.jobs))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    with progress.lock:
+        return {"jobs": dict(progress.state)}

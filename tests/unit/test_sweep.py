@@ -1,0 +1,188 @@
+"""`fusion sweep` (app/sweep.py) over a fake trainer: the plan, skipping what is complete,
+resuming what was interrupted, refining acc-dp from the same seed's late-acc, the records and
+exports the report reads. The real commands run in tests/integration/test_sweep.py."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from app.sweep import (
+    SENSOR_SETS,
+    SweepError,
+    SweepPlan,
+    default_jobs,
+    job_state,
+    parse_models,
+    parse_seeds,
+    plan_jobs,
+    run_sweep,
+)
+
+
+def _opt(argv: list[str], name: str) -> str:
+    return argv[argv.index(name) + 1]
+
+
+class FakeFusion:
+    """Stands in for the `fusion` processes: writes what train, refine and eval would write.
+    ``interrupt`` names runs whose next training stops half-way (exit 130, as Ctrl-C)."""
+
+    def __init__(self, interrupt: set[str] | None = None) -> None:
+        self.calls: list[list[str]] = []
+        self.interrupt = set(interrupt or ())
+
+    def __call__(self, argv: list[str], log: Path) -> tuple[int, float]:
+        self.calls.append(argv)
+        command = argv[3]  # python -m app <command>
+        if command in ("train", "refine"):
+            return self._train(argv, command), 1.5
+        return self._eval(argv), 0.5
+
+    def _train(self, argv: list[str], command: str) -> int:
+        run = _opt(argv, "--run")
+        run_dir = Path(_opt(argv, "--runs-dir")) / run
+        (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.toml").write_text('[learner]\narchitecture = "x"\n')
+        if run in self.interrupt:
+            self.interrupt.discard(run)
+            (run_dir / "summary.json").write_text(json.dumps({"ended_by": "interrupted"}))
+            return 130
+        (run_dir / "checkpoints" / "best.safetensors").write_bytes(b"weights")
+        summary = {"ended_by": "budget", "learner_steps": 300, "env_steps": 2400,
+                   "seed": int(_opt(argv, "--seed")),
+                   "architecture": "acc-dp" if command == "refine" else _opt(
+                       argv, "--architecture")}  # fmt: skip
+        if command == "refine":
+            Path(_opt(argv, "--out")).write_bytes(b"refined")
+            summary["refined_weights"] = _opt(argv, "--out")
+            summary["mode"] = "refine"
+        (run_dir / "summary.json").write_text(json.dumps(summary))
+        (run_dir / "stats.jsonl").write_text(
+            json.dumps({"role": "evaluator", "evaluator/learner_step": 300,
+                        "evaluator/success_rate": 0.5, "evaluator/within_10cm": 0.6}) + "\n"
+        )  # fmt: skip
+        return 0
+
+    def _eval(self, argv: list[str]) -> int:
+        dest = Path(_opt(argv, "--out-dir"))
+        dest.mkdir(parents=True, exist_ok=True)
+        label = _opt(argv, "--label")
+        sets = SENSOR_SETS if _opt(argv, "--sensors") == "each" else ("all",)
+        rng = np.random.default_rng(len(self.calls))
+        for sensors in sets:
+            n = 6
+            doc = {"schema": "fusion.eval/1", "policy": argv[4], "sensors": sensors,
+                   "model": label, "configs_sha256": "fixed", "episodes": n,
+                   "returns": rng.normal(-20, 5, n).tolist(), "successes": [True, False] * 3,
+                   "final_distances_m": [0.05, 0.5] * 3, "lengths": [100] * n}  # fmt: skip
+            (dest / f"{label}__{sensors}.json").write_text(json.dumps(doc))
+        return 0
+
+
+def _plan(tmp_path: Path, **kw: object) -> SweepPlan:
+    base: dict[str, object] = {"models": ("single", "late-acc", "acc-dp"), "seeds": (0, 1),
+                               "out": tmp_path / "results", "work": tmp_path / "work",
+                               "updates": 300}  # fmt: skip
+    base.update(kw)
+    return SweepPlan(**base)  # type: ignore[arg-type]
+
+
+def _trained(fake: FakeFusion) -> list[str]:
+    return [_opt(c, "--run") + (" resume" if "--resume" in c else "")
+            for c in fake.calls if c[3] in ("train", "refine")]  # fmt: skip
+
+
+def test_options_are_parsed_and_bad_ones_name_the_option() -> None:
+    assert parse_seeds("0-2,5") == [0, 1, 2, 5] and parse_seeds("3") == [3]
+    for bad in ("2-1", "a", "1,1", "-1", ""):
+        with pytest.raises(SweepError, match="--seeds"):
+            parse_seeds(bad)
+    assert parse_models("single,late-acc") == ["single", "late-acc"]
+    assert parse_models("late-acc,single") == ["single", "late-acc"]  # Table I's order
+    assert len(parse_models("all")) == 7
+    with pytest.raises(SweepError, match="--models 'late-ac'"):
+        parse_models("late-ac")
+    assert (default_jobs(1), default_jobs(2), default_jobs(3), default_jobs(16)) == (1, 1, 1, 8)
+
+
+def test_acc_dp_brings_its_teacher_and_jobs_go_seed_by_seed(tmp_path: Path) -> None:
+    jobs = plan_jobs(_plan(tmp_path, models=("acc-dp",)))
+    assert [j.run for j in jobs] == ["late-acc-s0", "acc-dp-s0", "late-acc-s1", "acc-dp-s1"]
+
+
+def test_a_sweep_trains_evaluates_and_exports_every_job(tmp_path: Path) -> None:
+    fake = FakeFusion()
+    plan = _plan(tmp_path)
+    lines: list[str] = []
+    result = run_sweep(plan, execute=fake, say=lines.append)
+    assert {e["state"] for e in result["jobs"].values()} == {"done"}
+    assert sorted(_trained(fake)) == sorted(
+        ["single-s0", "late-acc-s0", "acc-dp-s0", "single-s1", "late-acc-s1", "acc-dp-s1"]
+    )
+    refine = next(c for c in fake.calls if c[3] == "refine" and "acc-dp-s1" in c)
+    assert _opt(refine, "--teacher").endswith("late-acc-s1/checkpoints/best.safetensors")
+    assert _opt(refine, "--updates") == "300" and _opt(refine, "--seed") == "1"
+    train = next(c for c in fake.calls if c[3] == "train" and "single-s0" in c)
+    assert _opt(train, "--seed") == "0" and _opt(train, "--architecture") == "single"
+    out = plan.out
+    for run in ("single-s0", "acc-dp-s1"):
+        assert sorted(p.name for p in (out / "runs" / run).iterdir()) == [
+            "config.toml", "scalars.jsonl", "summary.json"]  # fmt: skip
+    record = json.loads((out / "evals" / "late-acc__s1__robot.json").read_text())
+    assert record["train_seed"] == 1 and record["model"] == "late-acc"
+    assert (out / "evals" / "random__all.json").is_file()
+    progress = json.loads((out / "sweep.json").read_text())
+    assert progress["jobs"]["single-s0"]["train_cpu_s"] == 1.5
+    assert progress["plan"]["seeds"] == [0, 1]
+    assert any(line.startswith("[6/6 done,") for line in lines)
+    # the report reads the sweep's results folder as it is
+    from app import report
+
+    seeds = report.load_eval_seeds(out / "evals")
+    assert sorted(seeds[("late-acc", "all")]) == [0, 1]
+    page = report.write_report(out / "evals", out / "runs", tmp_path / "docs")
+    assert any("2 of 5 seeds (0, 1)" in line for line in page["missing"])
+
+
+def test_an_interrupted_sweep_skips_what_is_complete_and_resumes_the_rest(
+    tmp_path: Path,
+) -> None:
+    plan = _plan(tmp_path)
+    first = FakeFusion(interrupt={"late-acc-s1"})
+    result = run_sweep(plan, execute=first, say=lambda _: None)
+    states = {run: e["state"] for run, e in result["jobs"].items()}
+    assert states["late-acc-s1"] == "failed" and states["acc-dp-s1"] == "failed"
+    assert states["single-s1"] == "done" and states["acc-dp-s0"] == "done"
+    late = next(j for j in plan_jobs(plan) if j.run == "late-acc-s1")
+    assert job_state(late) == "resume"
+    # a finished run whose records went missing is evaluated again, not trained
+    (plan.out / "evals" / "single__s0__robot.json").unlink()
+    second = FakeFusion()
+    result = run_sweep(plan, execute=second, say=lambda _: None)
+    assert {e["state"] for e in result["jobs"].values()} <= {"done", "skipped"}
+    assert _trained(second) == ["late-acc-s1 resume", "acc-dp-s1"]
+    evaluated = [_opt(c, "--label") for c in second.calls if c[3] == "eval"]
+    assert sorted(evaluated) == ["acc-dp", "late-acc", "single"]
+    # a third run has nothing left to do
+    third = FakeFusion()
+    run_sweep(plan, execute=third, say=lambda _: None)
+    assert third.calls == []
+
+
+def test_sweep_cli_dry_run_and_bad_values(tmp_path: Path) -> None:
+    from app.cli import app
+
+    out = tmp_path / "results"
+    res = CliRunner().invoke(app, ["sweep", "--models", "late-acc", "--seeds", "0-1",
+                                   "--out", str(out), "--dry-run"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "late-acc-s1" in res.output and "--seed 1" in res.output
+    bad = CliRunner().invoke(app, ["sweep", "--seeds", "x", "--out", str(out)])
+    assert bad.exit_code == 2 and "--seeds" in bad.output
+    bad = CliRunner().invoke(app, ["sweep", "--preset", "fast", "--out", str(out)])
+    assert bad.exit_code == 2 and "--preset" in bad.output
