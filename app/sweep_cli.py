@@ -55,7 +55,7 @@ def sweep_command(
     wall_limit: Annotated[
         float,
         typer.Option(
-            "--wall-limit", min=1.0, help="Wall limit of each run, s (the budget ends it)."
+            "--wall-limit-s", min=1.0, help="Wall limit of each run, s (the budget ends it)."
         ),
     ] = 86_400.0,
     out: Annotated[
