@@ -158,6 +158,7 @@ class SweepPlan:
     episodes: int | None = None
     wall_limit_s: float = 86_400.0
     jobs: int = 1
+    stop_after_s: float | None = None  # start no job after this long (a sitting's end)
     config: Path | None = None
     fusion: tuple[str, ...] = field(default=(sys.executable, "-m", "app"))
 
@@ -379,9 +380,16 @@ def run_sweep(
     finished: dict[str, bool] = {}
     lock = threading.Condition()
 
+    t0 = time.monotonic()
+
     def next_job() -> Job | None:
         with lock:
             while pending:
+                if plan.stop_after_s is not None and time.monotonic() - t0 > plan.stop_after_s:
+                    progress.say(f"{plan.stop_after_s:.0f} s passed: no new job; "
+                                 f"{len(pending)} left for the next run")  # fmt: skip
+                    pending.clear()
+                    return None
                 for job in pending:
                     teacher = f"late-acc-s{job.seed}"
                     needs = job.refines and teacher in {j.run for j in jobs}

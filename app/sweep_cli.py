@@ -58,6 +58,15 @@ def sweep_command(
             "--wall-limit-s", min=1.0, help="Wall limit of each run, s (the budget ends it)."
         ),
     ] = 86_400.0,
+    stop_after_s: Annotated[
+        float | None,
+        typer.Option(
+            "--stop-after-s",
+            min=0.0,
+            help="Start no new job after this many seconds (the end of a sitting); the same "
+            "command later does the rest.",
+        ),
+    ] = None,
     out: Annotated[
         Path, typer.Option("--out", help="Results folder: runs/, evals/, sweep.json (commit it).")
     ] = Path("results/sweep"),
@@ -101,7 +110,7 @@ def sweep_command(
             work=work if work is not None else Path("runs/sweep") / out.name, preset=preset,
             updates=updates, refine_updates=refine_updates, refine_samples=refine_samples,
             episodes=episodes, wall_limit_s=wall_limit, jobs=jobs or default_jobs(),
-            config=config,
+            config=config, stop_after_s=stop_after_s,
         )  # fmt: skip
     except SweepError as exc:
         typer.echo(f"error: {exc}", err=True)

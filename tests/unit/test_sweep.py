@@ -186,3 +186,15 @@ def test_sweep_cli_dry_run_and_bad_values(tmp_path: Path) -> None:
     assert bad.exit_code == 2 and "--seeds" in bad.output
     bad = CliRunner().invoke(app, ["sweep", "--preset", "fast", "--out", str(out)])
     assert bad.exit_code == 2 and "--preset" in bad.output
+
+
+def test_no_job_starts_after_stop_after_s_and_the_next_run_does_them(tmp_path: Path) -> None:
+    plan = _plan(tmp_path, models=("single",), stop_after_s=0.0)
+    lines: list[str] = []
+    fake = FakeFusion()
+    result = run_sweep(plan, execute=fake, say=lines.append)
+    assert _trained(fake) == [] and any("2 left for the next run" in x for x in lines)
+    assert {e["state"] for e in result["jobs"].values()} == {"pending"}
+    again = FakeFusion()
+    run_sweep(_plan(tmp_path, models=("single",)), execute=again, say=lambda _: None)
+    assert _trained(again) == ["single-s0", "single-s1"]
