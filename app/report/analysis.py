@@ -12,7 +12,8 @@ import numpy as np
 
 from actors.evaluation import WITHIN_M, EvalError, EvalResult
 from app.report.load import MODEL_ORDER, Key, Seed, order_keys
-from app.report.stats import N_BOOT, STATISTICS, Bootstrap, Interval
+from app.report.stats import N_BOOT, STATISTICS, Bootstrap, Interval, interval
+from app.report.strata import STRATA
 
 __all__ = [
     "SENSOR_SETS",
@@ -118,15 +119,11 @@ class Analysis:
         return point, boot.replicates(key, values, fn)
 
     def estimate(self, key: Key, stat: str, stratum: str | None = None) -> Interval:
-        from app.report.stats import interval
-
         point, reps = self.replicates(key, stat, stratum)
         return interval(point, reps)
 
     def difference(self, a: Key, b: Key, stat: str, stratum: str | None = None) -> Interval:
         """``stat`` of ``a`` minus that of ``b``, paired on the shared starts."""
-        from app.report.stats import interval
-
         pa, ra = self.replicates(a, stat, stratum)
         pb, rb = self.replicates(b, stat, stratum)
         return interval(pa - pb, ra - rb)
@@ -183,9 +180,7 @@ def stratum_rows(analysis: Analysis) -> list[dict[str, Any]]:
     return there, and its difference from single's on the same starts."""
     single = ("single", "all")
     rows: list[dict[str, Any]] = []
-    strata = [s for s in dict.fromkeys(analysis.strata.tolist())]
-    from app.report.strata import STRATA
-
+    strata = list(dict.fromkeys(analysis.strata.tolist()))
     strata.sort(key=lambda s: STRATA.index(s) if s in STRATA else len(STRATA))
     for stratum in strata:
         n = int(np.sum(analysis.strata == stratum))

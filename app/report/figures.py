@@ -63,15 +63,18 @@ def _smooth(values: np.ndarray, window: int) -> np.ndarray:
 def fig3_avg_max_q(curves: list[Curve], path: Path) -> None:
     fig = _figure()
     ax = fig.add_subplot()
+    colours: dict[str, Any] = {}  # one colour and one legend entry per model, whatever its seeds
     for c in curves:
         window = max(1, len(c.values) // 100)
         y = _smooth(c.values, window)
-        ax.plot(
+        (line,) = ax.plot(
             c.steps[window - 1 :] if window > 1 and len(c.values) >= window else c.steps,
             y,
-            label=c.label,
+            label=c.label if c.label not in colours else "_nolegend_",
             lw=1.2,
+            color=colours.get(c.label),
         )
+        colours.setdefault(c.label, line.get_color())
     _finish(
         fig, ax, path,
         xlabel="learner steps (minibatches of 32)",

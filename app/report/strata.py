@@ -13,8 +13,9 @@ Sec. V-B). Each start falls in one stratum:
 
 On the shipped 100 starts 29 are seen and 71 behind, and none of 3,000 random starts is hidden:
 a can that fits the arena is never far enough to slip between beams, nor behind a housing. The
-stratum stays, for another arena or lidar. The geometry and the lidar are the arena's own (``actors.arena``: the vector backend's ray
-caster, the lidar's pose and field of view from ``world``).
+stratum stays, for another arena or lidar. The geometry and the lidar are the arena's own
+(``actors.arena``: the vector backend's ray caster, the lidar's pose and field of view from
+``world``).
 """
 
 from __future__ import annotations
