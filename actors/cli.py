@@ -16,6 +16,7 @@ from fusion.options import (
     JsonOpt,
     ListenOpt,
     RunOpt,
+    SetOpt,
     settings_or_exit,
     zenoh_overrides,
 )
@@ -42,15 +43,18 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         ] = None,
         seed: Annotated[int, typer.Option("--seed", help="Seed of the start and the policy.")] = 0,
         config: ConfigOpt = None,
+        set_: SetOpt = None,
     ) -> None:
         """Play one episode (random policy, or greedy with --weights); write a GIF and a PNG."""
-        settings = settings_or_exit(config)
+        settings = settings_or_exit(config, sets=set_)
         render(out=out, weights=weights, backend=backend, seed=seed, arena=settings.arena)
 
     @bench_app.command("env")
     def bench_env_cmd(
         json_out: JsonOpt = False,
-        seconds: Annotated[float, typer.Option("--seconds", help="Seconds per case.")] = 2.0,
+        seconds: Annotated[
+            float, typer.Option("--duration-s", help="Seconds of stepping per case.")
+        ] = 2.0,
         core: Annotated[
             Optional_Int, typer.Option("--core", help="CPU to pin to (default: lowest allowed).")
         ] = None,
@@ -129,14 +133,15 @@ def _register_actor(app: typer.Typer, bench_app: typer.Typer) -> None:
         connect: ConnectOpt = None,
         listen: ListenOpt = None,
         config: ConfigOpt = None,
+        set_: SetOpt = None,
         index: Annotated[
             int, typer.Option("--index", help="Actor index (seed, episode ids, Ape-X epsilon).")
         ] = 0,
         ident: Annotated[
             str | None, typer.Option("--id", help="Actor id in keys (default actor-<index>).")
         ] = None,
-        num_envs: Annotated[
-            int | None, typer.Option("--num-envs", help="Arenas stepped as one batch (K).")
+        envs: Annotated[
+            int | None, typer.Option("--envs", help="Arenas stepped as one batch (K).")
         ] = None,
         policy: Annotated[
             str | None,
@@ -162,13 +167,14 @@ def _register_actor(app: typer.Typer, bench_app: typer.Typer) -> None:
             {
                 "zenoh": zenoh_overrides(run, connect, listen),
                 "actor": {
-                    "num_envs": num_envs,
+                    "num_envs": envs,
                     "policy": policy,
                     "greedy_epsilon": epsilon,
                     "weights_path": str(weights) if weights else None,
                     "max_env_steps": max_env_steps,
                 },
             },
+            sets=set_,
         )
         actor_id = ident or f"actor-{index}"
         logging.basicConfig(
@@ -193,9 +199,12 @@ def _register_actor(app: typer.Typer, bench_app: typer.Typer) -> None:
         connect: ConnectOpt = None,
         listen: ListenOpt = None,
         config: ConfigOpt = None,
-        period: Annotated[
+        set_: SetOpt = None,
+        period_updates: Annotated[
             int | None,
-            typer.Option("--period", help="Evaluate at every multiple of this learner step."),
+            typer.Option(
+                "--period-updates", help="Evaluate at every multiple of this learner step."
+            ),
         ] = None,
         episodes: Annotated[
             int | None, typer.Option("--episodes", help="Fixed starts of each evaluation.")
@@ -213,12 +222,13 @@ def _register_actor(app: typer.Typer, bench_app: typer.Typer) -> None:
             {
                 "zenoh": zenoh_overrides(run, connect, listen),
                 "evaluator": {
-                    "period_updates": period,
+                    "period_updates": period_updates,
                     "episodes": episodes,
                     "tensorboard_dir": str(tensorboard_dir) if tensorboard_dir else None,
                     "best_path": str(best) if best else None,
                 },
             },
+            sets=set_,
         )
         logging.basicConfig(
             level=logging.INFO, format="%(asctime)s evaluator %(levelname)s %(message)s"
@@ -231,9 +241,11 @@ def _register_actor(app: typer.Typer, bench_app: typer.Typer) -> None:
     @bench_app.command("actor")
     def bench_actor_command(
         json_out: JsonOpt = False,
-        seconds: Annotated[float, typer.Option("--seconds", help="Seconds per case.")] = 3.0,
-        num_envs: Annotated[
-            list[int] | None, typer.Option("--num-envs", help="K to measure (repeatable).")
+        seconds: Annotated[
+            float, typer.Option("--duration-s", help="Seconds of stepping per case.")
+        ] = 3.0,
+        envs: Annotated[
+            list[int] | None, typer.Option("--envs", help="K to measure (repeatable).")
         ] = None,
         architecture: Annotated[
             str, typer.Option("--architecture", help="Q-network.")
@@ -243,7 +255,7 @@ def _register_actor(app: typer.Typer, bench_app: typer.Typer) -> None:
         from actors.actor import bench_actor_loop
 
         cases = []
-        for k in num_envs or [8, 16, 32]:
+        for k in envs or [8, 16, 32]:
             case = bench_actor_loop(num_envs=k, seconds=seconds, architecture=architecture)
             typer.echo(
                 f"K={k:3d}  {case['env_steps_per_s']:8.0f} env steps/s  share {case['share']}",

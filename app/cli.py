@@ -9,25 +9,49 @@ Heavy imports (torch, pybullet) happen inside commands, so ``fusion --help`` sta
 from __future__ import annotations
 
 import importlib
+import importlib.metadata
 import re
+from typing import Annotated
 
 import typer
 
+from app.aliases import DeprecatedNames
 from fusion.options import (
     ConfigOpt,
     ConnectOpt,
     ListenOpt,
     RunOpt,
+    SetOpt,
     settings_or_exit,
     zenoh_overrides,
 )
 
 app = typer.Typer(
     name="fusion",
-    help="fusionrl: sensor-fusion deep RL over Eclipse Zenoh (Bohez et al., IROS 2017).",
+    cls=DeprecatedNames,
+    help="fusionrl: sensor-fusion deep RL over Eclipse Zenoh (Bohez et al., IROS 2017). "
+    "Exit codes: 0 done, 1 failed, 2 bad usage or settings, 130 interrupted (docs/cli.md).",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
 )
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"fusionrl {importlib.metadata.version('fusionrl')}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def fusion(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
+    """The options of ``fusion`` itself (the help text is the Typer's)."""
 bench_app = typer.Typer(help="Benchmarks: print figures (--json: one JSON object on stdout).")
 app.add_typer(bench_app, name="bench")
 
@@ -52,11 +76,14 @@ def router(
     connect: ConnectOpt = None,
     listen: ListenOpt = None,
     config: ConfigOpt = None,
+    set_: SetOpt = None,
 ) -> None:
     """Run a zenoh router (mode router) in this process until SIGTERM or Ctrl-C."""
     from fusion.router import run_router
 
-    settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, listen)})
+    settings = settings_or_exit(
+        config, {"zenoh": zenoh_overrides(run, connect, listen)}, sets=set_
+    )
     try:
         run_router(settings.zenoh)
     except ValueError as exc:

@@ -20,10 +20,12 @@ from fusion.config.seeds import seed_overrides
 from fusion.options import (
     ConfigOpt,
     ConnectOpt,
+    DeviceOpt,
     JsonOpt,
     ListenOpt,
     RunOpt,
     SeedOpt,
+    SetOpt,
     local_router_port,
     settings_or_exit,
     zenoh_overrides,
@@ -83,15 +85,23 @@ def train(
         str | None,
         typer.Option("--architecture", help="Q-network of Table I (learner and actors)."),
     ] = None,
-    wall_limit: Annotated[
-        float | None, typer.Option("--wall-limit", help="Stop training after this many seconds.")
+    wall_limit_s: Annotated[
+        float | None,
+        typer.Option("--wall-limit-s", help="Stop training after this many seconds (wall clock)."),
     ] = None,
+    device: DeviceOpt = None,
     router_port: Annotated[
         int | None, typer.Option("--router-port", help="Local router port (0: a free one).")
     ] = None,
     runs_dir: Annotated[str | None, typer.Option("--runs-dir", help="Folder of runs.")] = None,
     evaluate: Annotated[
-        bool | None, typer.Option("--eval/--no-eval", help="Final evaluation against random.")
+        bool | None,
+        typer.Option(
+            "--eval/--no-eval",
+            help="When the run ends, evaluate its policy greedily on the 100 shipped starts "
+            "beside the references (standing still, random actions, the scripted controller) "
+            "into summary.json.",
+        ),
     ] = None,
     resume: Annotated[
         bool, typer.Option("--resume", help="Continue runs/<run>/ instead of archiving it.")
@@ -100,18 +110,19 @@ def train(
     run: RunOpt = None,
     listen: ListenOpt = None,
     config: ConfigOpt = None,
+    set_: SetOpt = None,
 ) -> None:
     """Train on this machine: router, replay, learner and N actors as supervised processes."""
     from fusion.config.presets import merge_sections
 
     overrides: dict[str, dict[str, Any]] = {
         "zenoh": {"run": run},
-        "learner": {"total_updates": updates, "architecture": architecture},
+        "learner": {"total_updates": updates, "architecture": architecture, "device": device},
         "actor": {"num_envs": envs, "architecture": architecture},
         "replay": {"min_size_to_sample": min_size, "capacity": capacity},
         "cluster": {
             "actors": actors,
-            "wall_limit_s": wall_limit,
+            "wall_limit_s": wall_limit_s,
             "router_port": router_port,
             "runs_dir": runs_dir,
             "evaluate": evaluate,
@@ -121,7 +132,7 @@ def train(
     if port is not None:
         overrides["cluster"]["router_port"] = port
     overrides = merge_sections(overrides, seed_overrides(seed))
-    settings = settings_or_exit(config, overrides, preset=preset or DEFAULT_PRESET)
+    settings = settings_or_exit(config, overrides, preset=preset or DEFAULT_PRESET, sets=set_)
     run_dir = _run_dir(settings)
     if not resume:
         moved = _archive(run_dir)
@@ -224,10 +235,13 @@ def scale_actors(
     wait: Annotated[
         bool, typer.Option("--wait/--no-wait", help="Wait until that many actors run.")
     ] = True,
-    timeout: Annotated[float, typer.Option("--timeout", help="Seconds to wait.")] = 60.0,
+    timeout_s: Annotated[
+        float, typer.Option("--timeout-s", help="With --wait: seconds to wait.")
+    ] = 60.0,
     run: RunOpt = None,
     connect: ConnectOpt = None,
     config: ConfigOpt = None,
+    set_: SetOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Change the number of actors of a running `fusion train` (its control/actors queryable)."""
@@ -250,12 +264,12 @@ def scale_actors(
             raise typer.Exit(1) from exc
         typer.echo(f"compose: actor service scaled to {n}")
         return
-    settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
+    settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)}, sets=set_)
     from app.control import ControlError, reached, request_actors
 
     zcfg = _connect_to_run(settings, connect)
     try:
-        result = request_actors(zcfg, n, wait_s=timeout if wait else 0.0)
+        result = request_actors(zcfg, n, wait_s=timeout_s if wait else 0.0)
     except ControlError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(1) from exc
@@ -268,7 +282,7 @@ def scale_actors(
         )
     if wait and not reached(result, n):
         typer.echo(
-            f"error: {n} actors not reached within --timeout {timeout} s "
+            f"error: {n} actors not reached within --timeout-s {timeout_s} "
             f"({result['running']} running, {result['alive']} joined)",
             err=True,
         )
@@ -277,23 +291,25 @@ def scale_actors(
 
 def monitor(
     once: Annotated[bool, typer.Option("--once", help="Print one snapshot and exit.")] = False,
-    timeout: Annotated[
-        float, typer.Option("--timeout", help="--once: longest wait for every member's stats.")
+    timeout_s: Annotated[
+        float,
+        typer.Option("--timeout-s", help="--once: longest wait for every member's stats (s)."),
     ] = 5.0,
     run: RunOpt = None,
     connect: ConnectOpt = None,
     config: ConfigOpt = None,
+    set_: SetOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Live table of replay, learner and actors from stats/** and liveliness (any router)."""
     from app import monitor as mon
 
-    settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
+    settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)}, sets=set_)
     zcfg = _connect_to_run(settings, connect)
     if not once:
         mon.run_live(zcfg)
         return
-    snap = mon.collect_once(zcfg, timeout_s=timeout)
+    snap = mon.collect_once(zcfg, timeout_s=timeout_s)
     if as_json:
         typer.echo(json.dumps(snap))
     else:

@@ -18,7 +18,15 @@ import typer
 
 __all__ = ["register"]
 
-from fusion.options import ConfigOpt, ListenOpt, RunOpt, settings_or_exit, zenoh_overrides
+from fusion.options import (
+    ConfigOpt,
+    ListenOpt,
+    RunOpt,
+    SetOpt,
+    parse_sets,
+    settings_or_exit,
+    zenoh_overrides,
+)
 
 REPO_DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 
@@ -80,6 +88,7 @@ def secure_router(
             "each allowed its own robot keys only.",
         ),
     ] = False,
+    set_: SetOpt = None,
 ) -> None:
     """The secured router in Python: a password per role, TLS, access control per role.
 
@@ -89,7 +98,7 @@ def secure_router(
     from app.security import write_dictionary_file as write_dict
     from fusion.router import run_router
 
-    settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, None, listen)})
+    settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, None, listen)}, sets=set_)
     try:
         passwords = passwords_from_env(actors=actors, robot=robot)
         tls = TlsFiles.from_dir(certs_dir) if certs_dir else None
@@ -192,7 +201,12 @@ def render_router_config(
 
 
 def probe(
-    role: str, ident: str | None = None, *, config: Path | None = None, timeout_s: float = 3.0
+    role: str,
+    ident: str | None = None,
+    *,
+    config: Path | None = None,
+    sets: list[str] | None = None,
+    timeout_s: float = 3.0,
 ) -> str:
     """The key of a live ``role`` (or ``role/ident``) liveliness token; raises when none.
 
@@ -203,7 +217,7 @@ def probe(
     from fusion.keys import Keys
     from fusion.session import open_session
 
-    settings = load_settings(config)
+    settings = load_settings(config, parse_sets(sets))
     keys = Keys(settings.zenoh.run)
     selector = keys.alive(role, ident) if ident else f"{keys.prefix}/alive/{role}/*"
     deadline = time.monotonic() + timeout_s
@@ -240,11 +254,12 @@ def healthcheck(
         str | None, typer.Option("--id", help="One member's id (default: any).")
     ] = None,
     config: ConfigOpt = None,
-    timeout_s: Annotated[float, typer.Option(help="How long to wait for an answer.")] = 3.0,
+    set_: SetOpt = None,
+    timeout_s: Annotated[float, typer.Option(help="How long to wait for an answer (s).")] = 3.0,
 ) -> None:
     """Exit 0 when a ``ROLE`` (or ``ROLE/ID``) liveliness token is alive; 1 otherwise."""
     try:
-        key = probe(role, ident, config=config, timeout_s=timeout_s)
+        key = probe(role, ident, config=config, sets=set_, timeout_s=timeout_s)
     except Exception as exc:
         typer.echo(f"unhealthy: {exc}", err=True)
         raise typer.Exit(1) from exc

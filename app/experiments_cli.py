@@ -18,12 +18,24 @@ import typer
 from fusion.options import (
     ConfigOpt,
     ConnectOpt,
+    DeviceOpt,
     JsonOpt,
     ListenOpt,
     RunOpt,
     SeedOpt,
+    SetOpt,
     local_router_port,
 )
+
+EvaluateOpt = Annotated[
+    bool | None,
+    typer.Option(
+        "--eval/--no-eval",
+        help="When the run ends, evaluate its policy greedily on the 100 shipped starts beside "
+        "the references (standing still, random actions, the scripted controller) into "
+        "summary.json.",
+    ),
+]
 
 __all__ = ["register"]
 
@@ -40,9 +52,10 @@ SensorsOpt = Annotated[
 def eval_command(
     policy: Annotated[
         str,
-        typer.Argument(
-            help="A weights file (safetensors), 'random', or 'scripted' (the controller that "
-            "knows the true poses)."
+        typer.Option(
+            "--weights",
+            help="The policy: a weights file (safetensors), or 'random' or 'scripted' (the "
+            "controller that knows the true poses).",
         ),
     ],
     sensors: SensorsOpt = "all",
@@ -65,7 +78,12 @@ def eval_command(
     skip_existing: Annotated[
         bool, typer.Option("--skip-existing", help="Skip a sensor set whose record exists.")
     ] = False,
-    device: Annotated[str, typer.Option("--device", help="torch device.")] = "cpu",
+    device: Annotated[
+        str,
+        typer.Option(
+            "--device", help="Where the network runs: auto (CUDA when present), cpu, cuda."
+        ),
+    ] = "auto",
     no_references: Annotated[
         bool,
         typer.Option(
@@ -73,6 +91,7 @@ def eval_command(
         ),
     ] = False,
     config: ConfigOpt = None,
+    set_: SetOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
     """Run a policy greedily from the fixed start configurations (Sec. V-B), beside the
@@ -87,7 +106,8 @@ def eval_command(
     from fusion.fileio import atomic_write_text
     from fusion.options import settings_or_exit
 
-    arena = settings_or_exit(config).arena
+    arena = settings_or_exit(config, sets=set_).arena
+    device = _torch_device(device)
 
     sets = list(SENSOR_SETS) if sensors == "each" else [x.strip() for x in sensors.split(",")]
     model = label or (policy if policy in ("random", "scripted") else Path(policy).stem)
@@ -143,7 +163,7 @@ def _eval_line(
     label: str | None,
 ) -> str:
     """The command that reproduces one record (the report lists it beside the table)."""
-    parts = ["fusion", "eval", policy, "--sensors", sensors]
+    parts = ["fusion", "eval", "--weights", policy, "--sensors", sensors]
     if episodes is not None:
         parts += ["--episodes", str(episodes)]
     if configs is not None:
@@ -153,6 +173,18 @@ def _eval_line(
     if label is not None:
         parts += ["--label", label]
     return " ".join(shlex.quote(p) for p in parts)
+
+
+def _torch_device(name: str) -> str:
+    """``auto``: CUDA when present, else CPU (as the learner's ``learner.device``); a device
+    that is not there ends the command with exit code 2."""
+    from learner.learner import pick_device
+
+    try:
+        return str(pick_device(name))
+    except (ValueError, RuntimeError) as exc:
+        typer.echo(f"error: --device: {exc}", err=True)
+        raise typer.Exit(2) from exc
 
 
 def _print_summary(record: dict[str, Any]) -> None:
@@ -282,24 +314,29 @@ def refine_command(
     min_size: Annotated[
         int | None, typer.Option("--min-size", help="Replay size before sampling starts.")
     ] = None,
-    wall_limit: Annotated[
-        float | None, typer.Option("--wall-limit", help="Stop after this many seconds.")
+    wall_limit_s: Annotated[
+        float | None,
+        typer.Option("--wall-limit-s", help="Stop after this many seconds (wall clock)."),
     ] = None,
     preset: Annotated[
-        str | None, typer.Option("--preset", help="Base settings: local (default) or paper.")
+        str | None,
+        typer.Option(
+            "--preset",
+            help="Base settings under the refinement recipe: local (default), quality or paper.",
+        ),
     ] = None,
+    device: DeviceOpt = None,
     runs_dir: Annotated[str | None, typer.Option("--runs-dir", help="Folder of runs.")] = None,
     resume: Annotated[
         bool, typer.Option("--resume", help="Continue runs/<run>/ instead of archiving it.")
     ] = False,
-    evaluate: Annotated[
-        bool, typer.Option("--eval/--no-eval", help="Final evaluation against random.")
-    ] = True,
+    evaluate: EvaluateOpt = True,
     seed: SeedOpt = None,
     run: RunOpt = None,
     connect: ConnectOpt = None,
     listen: ListenOpt = None,
     config: ConfigOpt = None,
+    set_: SetOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
     """Eq. 3: refine acc-dp from a late-acc teacher (Sec. V-C).
@@ -324,12 +361,12 @@ def refine_command(
     recipe = refine_recipe(str(teacher_path), data=data.value, hide_p=hide_p, epsilon=epsilon)
     overrides = merge_sections(recipe, {
         "zenoh": {"run": run or "refine-acc-dp"},
-        "learner": {"total_updates": updates},
+        "learner": {"total_updates": updates, "device": device},
         "actor": {"num_envs": envs},
         "replay": {"capacity": samples, "min_size_to_sample": min_size},
         "cluster": {
             "actors": actors,
-            "wall_limit_s": wall_limit,
+            "wall_limit_s": wall_limit_s,
             "runs_dir": runs_dir,
             "evaluate": evaluate,
         },
@@ -337,7 +374,7 @@ def refine_command(
     port = local_router_port(listen)
     if port is not None:
         overrides["cluster"]["router_port"] = port
-    settings = settings_or_exit(config, overrides, preset=preset or "local")
+    settings = settings_or_exit(config, overrides, preset=preset or "local", sets=set_)
     code = _run_refine(settings, out=out, resume=resume, json_out=json_out, seed=seed)
     raise typer.Exit(code)
 
@@ -426,11 +463,11 @@ def probe_command(
     updates: Annotated[
         int | None, typer.Option("--updates", min=1, help="Learner updates (learner budget).")
     ] = None,
-    eval_every: Annotated[
-        int, typer.Option("--eval-every", min=1, help="Evaluate every N updates.")
+    period_updates: Annotated[
+        int, typer.Option("--period-updates", min=1, help="Evaluate every N updates.")
     ] = 5_000,
-    eval_episodes: Annotated[
-        int, typer.Option("--eval-episodes", min=1, help="Starts of each evaluation.")
+    episodes: Annotated[
+        int, typer.Option("--episodes", min=1, help="Starts of each evaluation.")
     ] = 100,
     eval_seed: Annotated[
         int, typer.Option("--eval-seed", help="Seed the evaluation starts are drawn with.")
@@ -442,17 +479,21 @@ def probe_command(
     save: Annotated[
         Path | None, typer.Option("--save", help="Write the trained weights here.")
     ] = None,
+    device: DeviceOpt = None,
     config: ConfigOpt = None,
+    set_: SetOpt = None,
 ) -> None:
     """A learning probe: train in one process (no zenoh) with an exact ratio of acting to
-    learning, and print a learning-curve record every --eval-every updates."""
+    learning, and print a learning-curve record every --period-updates updates."""
     from app.probe import ProbeResult, probe
     from fusion.options import settings_or_exit
 
-    settings = settings_or_exit(config, preset=preset or "local")
+    settings = settings_or_exit(
+        config, {"learner": {"device": device}}, preset=preset or "local", sets=set_
+    )
     done: list[ProbeResult] = []
     for record in probe(
-        settings, updates=updates, eval_every=eval_every, eval_episodes=eval_episodes,
+        settings, updates=updates, eval_every=period_updates, eval_episodes=episodes,
         eval_seed=eval_seed, seed=seed, result=done,
     ):  # fmt: skip
         line = json.dumps(record)

@@ -110,6 +110,7 @@ def probe(
     from actors.acting import ActorStep, NetworkPolicy
     from actors.arena import VectorArena
     from actors.evaluation import draw_configs, evaluate, quality, references
+    from learner.learner import pick_device
     from learner.rules import Batch
     from learner.step import Learner
 
@@ -122,7 +123,8 @@ def probe(
     paced_actors = ac.budget_actors or max(1, settings.cluster.actors)
     per_update = (ac.env_steps_per_update or 1.0) * paced_actors
     table = _Table(settings.replay, batch_size=lc.batch_size, seed=seed)
-    learner = Learner(lc, seed=lc.seed + seed, priorities=table)
+    device = pick_device(lc.device)  # learner.device, as fusion learner (auto: CUDA if present)
+    learner = Learner(lc, seed=lc.seed + seed, priorities=table, device=device)
     policy = NetworkPolicy(NUM_ACTIONS)
     policy.net = learner.state.online  # no lag: the actors act with the learner's network
     env = VectorArena(k, config=settings.arena, seed=seed)
@@ -153,7 +155,9 @@ def probe(
         n_meter += 1
         if step % eval_every == 0 or step == total:
             online = learner.state.online
-            q = quality(evaluate(online, configs=configs, arena=settings.arena), refs)
+            q = quality(
+                evaluate(online, configs=configs, arena=settings.arena, device=str(device)), refs
+            )
             record = {
                 "update": step,
                 "wall_s": round(time.monotonic() - t0, 1),

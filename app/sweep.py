@@ -160,6 +160,7 @@ class SweepPlan:
     jobs: int = 1
     stop_after_s: float | None = None  # start no job after this long (a sitting's end)
     config: Path | None = None
+    sets: tuple[str, ...] = ()  # --set SECTION.FIELD=VALUE, passed on to every command
     fusion: tuple[str, ...] = field(default=(sys.executable, "-m", "app"))
 
 
@@ -202,11 +203,15 @@ def job_state(job: Job) -> str:
 
 def _common(plan: SweepPlan, job: Job, *, resume: bool) -> list[str]:
     out = ["--preset", plan.preset, "--seed", str(job.seed), "--run", job.run,
-           "--runs-dir", str(plan.work), "--wall-limit", str(plan.wall_limit_s),
+           "--runs-dir", str(plan.work), "--wall-limit-s", str(plan.wall_limit_s),
            "--no-eval"]  # fmt: skip
-    if plan.config is not None:
-        out += ["--config", str(plan.config)]
-    return out + (["--resume"] if resume else [])
+    return out + _settings(plan) + (["--resume"] if resume else [])
+
+
+def _settings(plan: SweepPlan) -> list[str]:
+    """``--config`` and every ``--set`` of the sweep, for each command it runs."""
+    out = ["--config", str(plan.config)] if plan.config is not None else []
+    return out + [arg for item in plan.sets for arg in ("--set", item)]
 
 
 def train_command(plan: SweepPlan, job: Job, *, resume: bool) -> list[str]:
@@ -230,11 +235,12 @@ def train_command(plan: SweepPlan, job: Job, *, resume: bool) -> list[str]:
 
 def eval_command(plan: SweepPlan, weights: str, dest: Path, *, label: str) -> list[str]:
     """``fusion eval`` of ``weights`` on every sensor set into the folder ``dest``."""
-    argv = [*plan.fusion, "eval", weights, "--sensors", "each" if weights != "random" else "all",
+    argv = [*plan.fusion, "eval", "--weights", weights,
+            "--sensors", "each" if weights != "random" else "all",
             "--out-dir", str(dest), "--label", label, "--skip-existing"]  # fmt: skip
     if plan.episodes is not None:
         argv += ["--episodes", str(plan.episodes)]
-    return argv + (["--config", str(plan.config)] if plan.config is not None else [])
+    return argv + _settings(plan)
 
 
 def execute_process(argv: list[str], log: Path) -> tuple[int, float]:

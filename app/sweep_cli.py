@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from fusion.options import ConfigOpt, JsonOpt
+from fusion.options import ConfigOpt, JsonOpt, SetOpt
 
 __all__ = ["register"]
 
@@ -78,6 +78,7 @@ def sweep_command(
         bool, typer.Option("--dry-run", help="Print each job's state and command; run nothing.")
     ] = False,
     config: ConfigOpt = None,
+    set_: SetOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
     """Train every model x seed (`fusion train --seed N`; acc-dp `fusion refine --seed N` from
@@ -99,18 +100,20 @@ def sweep_command(
         train_command,
     )
     from fusion.config.presets import PRESETS
+    from fusion.options import settings_or_exit
 
     try:
         if preset not in PRESETS:
             raise SweepError(f"--preset {preset!r}: known: {', '.join(PRESETS)}")
         if config is not None and not config.is_file():
             raise SweepError(f"--config {config}: no such file")
+        settings_or_exit(config, preset=preset, sets=set_)  # a bad --set fails here, not per job
         plan = SweepPlan(
             models=tuple(parse_models(models)), seeds=tuple(parse_seeds(seeds)), out=out,
             work=work if work is not None else Path("runs/sweep") / out.name, preset=preset,
             updates=updates, refine_updates=refine_updates, refine_samples=refine_samples,
             episodes=episodes, wall_limit_s=wall_limit, jobs=jobs or default_jobs(),
-            config=config, stop_after_s=stop_after_s,
+            config=config, stop_after_s=stop_after_s, sets=tuple(set_ or ()),
         )  # fmt: skip
     except SweepError as exc:
         typer.echo(f"error: {exc}", err=True)

@@ -14,9 +14,11 @@ from fusion.config import Settings, redact_secrets
 from fusion.options import (
     ConfigOpt,
     ConnectOpt,
+    DeviceOpt,
     JsonOpt,
     ListenOpt,
     RunOpt,
+    SetOpt,
     settings_or_exit,
     zenoh_overrides,
 )
@@ -70,6 +72,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         connect: ConnectOpt = None,
         listen: ListenOpt = None,
         config: ConfigOpt = None,
+        set_: SetOpt = None,
         checkpoint_dir: Annotated[
             Path | None,
             typer.Option("--checkpoint-dir", help="Checkpoints (resumes from the newest)."),
@@ -77,8 +80,8 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         tensorboard_dir: Annotated[
             Path | None, typer.Option("--tensorboard-dir", help="TensorBoard log folder.")
         ] = None,
-        total_updates: Annotated[
-            int | None, typer.Option("--total-updates", help="Budget in minibatches (paper: 1.5M).")
+        updates: Annotated[
+            int | None, typer.Option("--updates", help="Budget in minibatches (paper: 1.5M).")
         ] = None,
         mode: Annotated[
             str | None,
@@ -90,9 +93,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         architecture: Annotated[
             str | None, typer.Option("--architecture", help="Q-network of Table I.")
         ] = None,
-        device: Annotated[
-            str | None, typer.Option("--device", help="auto (CUDA when present), cpu, cuda.")
-        ] = None,
+        device: DeviceOpt = None,
         ident: Annotated[
             str, typer.Option("--id", help="Id in stats/ and alive/ keys.")
         ] = "learner",
@@ -105,13 +106,14 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
                 "learner": {
                     "checkpoint_dir": str(checkpoint_dir) if checkpoint_dir else None,
                     "tensorboard_dir": str(tensorboard_dir) if tensorboard_dir else None,
-                    "total_updates": total_updates,
+                    "total_updates": updates,
                     "mode": mode,
                     "teacher": str(teacher) if teacher else None,
                     "architecture": architecture,
                     "device": device,
                 },
             },
+            sets=set_,
         )
         logging.basicConfig(
             level=logging.INFO, format="%(asctime)s learner %(levelname)s %(message)s"
@@ -142,8 +144,9 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
 
 def bench_learner(
     json_out: JsonOpt = False,
-    arch: Annotated[
-        list[str] | None, typer.Option("--arch", help="Architecture (repeatable); default all.")
+    architecture: Annotated[
+        list[str] | None,
+        typer.Option("--architecture", help="Q-network of Table I (repeatable); default all."),
     ] = None,
     threads: Annotated[int, typer.Option(help="torch intra-op threads.")] = 2,
     batch_size: Annotated[int, typer.Option(help="Minibatch size (paper: 32).")] = 32,
@@ -163,7 +166,7 @@ def bench_learner(
     """Updates/s of the full double-DQN step and inference samples/s, per architecture."""
     from models import ARCHITECTURES
 
-    names = tuple(arch) if arch else ARCHITECTURES
+    names = tuple(architecture) if architecture else ARCHITECTURES
     bad = [a for a in names if a not in ARCHITECTURES]
     if bad:
         typer.echo(f"error: unknown architecture(s) {bad}; known: {ARCHITECTURES}", err=True)

@@ -17,7 +17,9 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
 
 
 def export(
-    weights: Annotated[Path, typer.Argument(help="Weights file (safetensors, fusionrl format).")],
+    weights: Annotated[
+        Path, typer.Option("--weights", help="Weights file (safetensors, fusionrl format).")
+    ],
     onnx: Annotated[Path, typer.Option("--onnx", help="Where to write the ONNX model.")],
     float_mask: Annotated[
         bool, typer.Option("--float-mask", help="Make 'present' a float32 0/1 input, not bool.")

@@ -19,9 +19,12 @@ GreedyFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 def q_values(
-    net: torch.nn.Module, scans: np.ndarray, present: np.ndarray, *, device: str = "cpu"
+    net: torch.nn.Module, scans: np.ndarray, present: np.ndarray, *, device: str | None = None
 ) -> np.ndarray:
-    """(B, 7) float32 Q-values of ``net`` for a batch of numpy observations, without autograd."""
+    """(B, 7) float32 Q-values of ``net`` for a batch of numpy observations, without autograd;
+    the inputs go to ``device`` (default: where the network's parameters are)."""
+    if device is None:
+        device = str(next(net.parameters()).device)
     with torch.inference_mode():  # no autograd bookkeeping at all (measured ~5% faster)
         q = net(
             torch.as_tensor(np.ascontiguousarray(scans, dtype=np.float32), device=device),

@@ -14,6 +14,7 @@ from fusion.options import (
     JsonOpt,
     ListenOpt,
     RunOpt,
+    SetOpt,
     settings_or_exit,
     zenoh_overrides,
 )
@@ -27,6 +28,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         connect: ConnectOpt = None,
         listen: ListenOpt = None,
         config: ConfigOpt = None,
+        set_: SetOpt = None,
         capacity: Annotated[int | None, typer.Option(help="Transitions kept (FIFO).")] = None,
         min_size: Annotated[
             int | None, typer.Option("--min-size", help="min_size_to_sample.")
@@ -53,7 +55,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             "samples_per_insert": samples_per_insert,
         }
         settings = settings_or_exit(
-            config, {"zenoh": zenoh_overrides(run, connect, listen), "replay": replay}
+            config, {"zenoh": zenoh_overrides(run, connect, listen), "replay": replay}, sets=set_
         )
         try:
             serve(settings)

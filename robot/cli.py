@@ -2,7 +2,9 @@
 ``fusion robot sensor``, ``fusion robot policy`` and ``fusion robot plant``, one per process.
 
 Every part takes the same timing and link options, so that the same processes run on separate
-hosts (``--connect`` to a shared router). A bad value fails at start naming the field.
+hosts (``--connect`` to a shared router), laid over the settings' ``[robot]`` section (TOML,
+``FUSION_ROBOT__*``, ``--set robot.*``; docs/cli.md). A bad value fails at start naming the
+field.
 """
 
 # No `from __future__ import annotations`: typer evaluates the option types at registration.
@@ -19,7 +21,14 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from fusion.options import ConfigOpt, ConnectOpt, RunOpt, settings_or_exit, zenoh_overrides
+from fusion.options import (
+    ConfigOpt,
+    ConnectOpt,
+    RunOpt,
+    SetOpt,
+    settings_or_exit,
+    zenoh_overrides,
+)
 
 if TYPE_CHECKING:
     from robot.config import RobotConfig
@@ -99,16 +108,24 @@ class LinkOptions:
     jitter: JitterOpt = None
     outage: OutageOpt = None
 
-    def config(self) -> "RobotConfig":
-        """The validated :class:`robot.config.RobotConfig`; a bad value ends the command with
-        the field's name and exit code 2."""
+    def config(self, section: dict[str, Any] | None = None) -> "RobotConfig":
+        """The validated :class:`robot.config.RobotConfig`: these options over ``section``
+        (the settings' ``[robot]``: TOML, FUSION_ROBOT__*, --set robot.*), a link option over
+        that corner's fields there; a bad value ends the command with the field's name and
+        exit code 2."""
         from fusion.config import ConfigError
         from robot.config import build_config, parse_links
 
-        given = self.values()
+        base = dict(section or {})
+        given = {k: v for k, v in self.values().items() if v is not None}
         try:
-            links = parse_links({k: given.pop(k) or [] for k in _LINK_SPECS})
-            return build_config(given, links)
+            flags = parse_links({k: given.pop(k, None) or [] for k in _LINK_SPECS})
+            links = base.pop("links", None) or {}
+            if not isinstance(links, dict):
+                raise ConfigError(f"robot.links: expected a table per corner, got {links!r}")
+            merged = {c: {**(links.get(c) or {}), **v} for c, v in flags.items()}
+            merged.update({c: v for c, v in links.items() if c not in merged})
+            return build_config({**base, **given}, merged)
         except ConfigError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from exc
@@ -179,7 +196,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
 
     @bench_app.command("robot")
     def bench_robot_cmd(
-        weights: Annotated[Path, typer.Argument(help="A weights file (safetensors).")],
+        weights: Annotated[Path, typer.Option("--weights", help="A weights file (safetensors).")],
         calls: Annotated[
             int, typer.Option("--calls", min=10, help="Decisions per runtime.")
         ] = 2000,
@@ -224,6 +241,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             Optional_Float, typer.Option("--timeout-s", help="Stop everything after this.")
         ] = None,
         run: RunOpt = None, connect: ConnectOpt = None, config: ConfigOpt = None,
+        set_: SetOpt = None,
         link: LinkOptions = LinkOptions(),
         json_out: Annotated[bool, typer.Option("--json", help="Print the record as JSON.")] = False,
         users: Annotated[
@@ -243,8 +261,10 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         if weights is None:
             typer.echo("error: --weights: give a policy (.onnx or .safetensors)", err=True)
             raise typer.Exit(2)
-        link.config()  # fail here, before any process starts
-        settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
+        settings = settings_or_exit(
+            config, {"zenoh": zenoh_overrides(run, connect, None)}, sets=set_
+        )
+        link.config(settings.robot)  # fail here, before any process starts
         from robot.inference import load_policy
         from robot.launch import PART_USERS, login_env, run_robot
 
@@ -264,7 +284,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from exc
         record_path = out or log_dir / "record.json"
-        common = _forward(run=run, config=config, **link.values())
+        common = _forward(run=run, config=config, set=set_, **link.values())
         plant_args = _forward(episodes=episodes, configs=configs, out=record_path)
         plant_args += ["--label", Path(weights).stem]
         rc = run_robot(
@@ -285,6 +305,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
     def sensor_cmd(
         sensor: Annotated[str, typer.Option("--sensor", help="robot, corner1 or corner2.")],
         run: RunOpt = None, connect: ConnectOpt = None, config: ConfigOpt = None,
+        set_: SetOpt = None,
         link: LinkOptions = LinkOptions(),
     ) -> None:  # fmt: skip
         """One lidar's node: frames in, scans out at 10 Hz (a corner one through its link)."""
@@ -294,8 +315,10 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         if sensor not in SENSORS:
             typer.echo(f"error: --sensor {sensor!r}: choose one of {', '.join(SENSORS)}", err=True)
             raise typer.Exit(2)
-        cfg = link.config()
-        settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
+        settings = settings_or_exit(
+            config, {"zenoh": zenoh_overrides(run, connect, None)}, sets=set_
+        )
+        cfg = link.config(settings.robot)
         _logging()
         run_sensor_node(settings.zenoh, cfg, sensor=sensor)
 
@@ -304,13 +327,16 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
     def policy_cmd(
         weights: Annotated[Path, typer.Option("--weights", help="Policy: .onnx or .safetensors.")],
         run: RunOpt = None, connect: ConnectOpt = None, config: ConfigOpt = None,
+        set_: SetOpt = None,
         link: LinkOptions = LinkOptions(),
     ) -> None:  # fmt: skip
         """The onboard computer: fuse what arrived each tick, run the network, publish."""
         from robot.policy_node import run_policy_node
 
-        cfg = link.config()
-        settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
+        settings = settings_or_exit(
+            config, {"zenoh": zenoh_overrides(run, connect, None)}, sets=set_
+        )
+        cfg = link.config(settings.robot)
         _logging()
         try:
             run_policy_node(settings.zenoh, cfg, weights=str(weights))
@@ -333,6 +359,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             Strs, typer.Option("--require", help="Sensor nodes to wait for (default: all three).")
         ] = None,
         run: RunOpt = None, connect: ConnectOpt = None, config: ConfigOpt = None,
+        set_: SetOpt = None,
         link: LinkOptions = LinkOptions(),
     ) -> None:  # fmt: skip
         """The arena applying actions at 10 Hz from the starts of ``fusion eval``."""
@@ -340,8 +367,10 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         from fusion.spec import SENSORS
         from robot.plant import PlantError, run_plant
 
-        cfg = link.config()
-        settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
+        settings = settings_or_exit(
+            config, {"zenoh": zenoh_overrides(run, connect, None)}, sets=set_
+        )
+        cfg = link.config(settings.robot)
         bad = [s for s in require or [] if s not in SENSORS]
         if bad:
             typer.echo(f"error: --require {bad}: choose from {', '.join(SENSORS)}", err=True)
@@ -364,7 +393,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             )  # fmt: skip
         except PlantError as exc:
             typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(3) from exc
+            raise typer.Exit(1) from exc
         if record.get("episodes", 0) < len(starts):
             raise typer.Exit(1)  # stopped before the end
 
@@ -372,7 +401,10 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
 def _register_table(robot_app: typer.Typer) -> None:
     @robot_app.command("table")
     def table_cmd(
-        weights: Annotated[list[Path], typer.Argument(help="Policies (.onnx or .safetensors).")],
+        weights: Annotated[
+            list[Path],
+            typer.Option("--weights", help="A policy (.onnx or .safetensors; repeatable)."),
+        ],
         out_dir: Annotated[Path, typer.Option("--out-dir", help="Records and table.md.")],
         conditions: Annotated[
             Optional_Str,
@@ -385,7 +417,9 @@ def _register_table(robot_app: typer.Typer) -> None:
             bool, typer.Option("--lockstep/--realtime", help="Mode of every run.")
         ] = True,
         seed: Annotated[int, typer.Option("--seed", help="Seed of the link models.")] = 0,
-        log_dir: Annotated[Path, typer.Option("--log-dir")] = Path("runs/robot/table"),
+        log_dir: Annotated[
+            Path, typer.Option("--log-dir", help="Each run's process output.")
+        ] = Path("runs/robot/table"),
     ) -> None:
         """Policies x corner-link conditions through the robot side; writes table.md."""
         from robot.table import CONDITIONS, run_table
@@ -409,7 +443,7 @@ def _register_table(robot_app: typer.Typer) -> None:
 def _register_crosscheck(robot_app: typer.Typer) -> None:
     @robot_app.command("crosscheck")
     def crosscheck_cmd(
-        weights: Annotated[Path, typer.Argument(help="A weights file (safetensors).")],
+        weights: Annotated[Path, typer.Option("--weights", help="A weights file (safetensors).")],
         loss: Annotated[
             float, typer.Option("--loss", min=0.0, max=1.0, help="Per-step corner loss.")
         ] = 0.3,

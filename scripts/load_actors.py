@@ -242,7 +242,7 @@ def main() -> int:
             t_scale = time.monotonic()
             scale = subprocess.run(
                 [*fusion, "scale", "actors", str(args.actors), "--run", run, "--connect",
-                 endpoint, "--json", "--timeout", "120"],
+                 endpoint, "--json", "--timeout-s", "120"],
                 env=env, capture_output=True, text=True, timeout=150, cwd=REPO,
             )  # fmt: skip
             result["scale"] = {

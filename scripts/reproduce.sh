@@ -78,7 +78,7 @@ for arch in $ARCHS; do
     [[ "$arch" == late-acc ]] && preset=$LATE_ACC_PRESET
     log "$arch: training, preset $preset ${UPDATES:+$UPDATES updates}"
     "$FUSION" train --preset "$preset" --run "repro-$arch" --runs-dir "$RUNS" --resume \
-        --architecture "$arch" ${opts[@]+"${opts[@]}"} --wall-limit "$WALL"
+        --architecture "$arch" ${opts[@]+"${opts[@]}"} --wall-limit-s "$WALL"
     collect "$RUNS/repro-$arch" "$dest"
 done
 
@@ -90,19 +90,19 @@ elif [[ -f "$RESULTS/late-acc.safetensors" ]]; then
     "$FUSION" refine --preset "$PRESET" --teacher "$RESULTS/late-acc.safetensors" \
         --out "$RESULTS/acc-dp.safetensors" --run repro-acc-dp --runs-dir "$RUNS" --resume \
         --updates "$REFINE_UPDATES" --samples "$REFINE_SAMPLES" --data "$REFINE_DATA" \
-        ${ACTORS:+--actors "$ACTORS"} ${ENVS:+--envs "$ENVS"} --wall-limit "$WALL" --no-eval
+        ${ACTORS:+--actors "$ACTORS"} ${ENVS:+--envs "$ENVS"} --wall-limit-s "$WALL" --no-eval
 else
     log "acc-dp: no $RESULTS/late-acc.safetensors to refine from, skipped"
 fi
 
 # 3. Greedy evaluation from the 100 fixed start configurations, every sensor set.
-"$FUSION" eval random --out "$RESULTS/evals/random__all.json" --skip-existing >/dev/null
+"$FUSION" eval --weights random --out "$RESULTS/evals/random__all.json" --skip-existing >/dev/null
 sets=$(tr ' ' ',' <<<"$SENSOR_SETS")
 for model in $ARCHS acc-dp; do
     weights="$RESULTS/$model.safetensors"
     [[ -f "$weights" ]] || continue
     # One process per model for all its sensor sets (torch's start-up is paid once).
-    "$FUSION" eval "$weights" --sensors "$sets" --out-dir "$RESULTS/evals" --skip-existing \
+    "$FUSION" eval --weights "$weights" --sensors "$sets" --out-dir "$RESULTS/evals" --skip-existing \
         >/dev/null
     log "$model: evaluated on $SENSOR_SETS"
 done

@@ -37,6 +37,7 @@ __all__ = [
     "ZenohConfig",
     "PRESET_ENV",
     "load_settings",
+    "parse_setting_value",
     "redact_secrets",
 ]
 
@@ -57,6 +58,15 @@ class Settings(BaseModel):
     learner: LearnerConfig = Field(default_factory=LearnerConfig)
     cluster: ClusterConfig = Field(default_factory=ClusterConfig)
     evaluator: EvaluatorConfig = Field(default_factory=EvaluatorConfig)
+    # The robot side's section stays raw here: its model, robot.config.RobotConfig, belongs to
+    # the robot role, which the core does not import; every robot command validates it at start
+    # (robot.config.build_config), with its options over it.
+    robot: dict[str, Any] = Field(
+        default_factory=dict,
+        description="[robot]: the robot side's settings (robot.config.RobotConfig: tick_s, "
+        "wait_s, max_age_s, lockstep, seed, ..., links.<corner>.<field>), under fusion robot's "
+        "options.",
+    )
 
 
 def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -111,8 +121,9 @@ def _merge_env_over(file_values: dict[str, Any]) -> dict[str, Any]:
 
     The rule: a name with a double underscore is a setting, and must name a section and a
     field; a name without one is not a setting and is left alone (compose's own variables such
-    as FUSION_RUN or FUSION_IMAGE, FUSION_PRESET) unless it begins with a section's name, the
-    likely typo of a setting (FUSION_LEARNER_BATCH_SIZE), which fails naming the variable.
+    as FUSION_RUN or FUSION_IMAGE, FUSION_PRESET, FUSION_ROBOT_WEIGHTS) unless it is a section's
+    name and one of its fields joined by one underscore, the likely typo of a setting
+    (FUSION_LEARNER_BATCH_SIZE), which fails naming the variable.
     """
     merged = dict(file_values)
     prefix = "FUSION_"
@@ -121,7 +132,7 @@ def _merge_env_over(file_values: dict[str, Any]) -> dict[str, Any]:
             continue
         path = name[len(prefix) :].lower().split("__")
         if len(path) == 1:
-            if any(path[0].startswith(f"{s}_") for s in Settings.model_fields):
+            if _is_setting_typo(path[0]):
                 raise ConfigError(
                     f"{name}: a setting is FUSION_<SECTION>__<FIELD> with two underscores, "
                     "e.g. FUSION_LEARNER__BATCH_SIZE"
@@ -134,12 +145,24 @@ def _merge_env_over(file_values: dict[str, Any]) -> dict[str, Any]:
         section, fld = path
         merged.setdefault(section, {})
         if isinstance(merged[section], dict):
-            merged[section] = {**merged[section], fld: _parse_env_value(raw)}
+            merged[section] = {**merged[section], fld: parse_setting_value(raw)}
     return merged
 
 
-def _parse_env_value(raw: str) -> Any:
-    """JSON where it parses (numbers, booleans, lists), else the plain string."""
+def _is_setting_typo(name: str) -> bool:
+    """``learner_batch_size``: a section and one of its fields joined by one underscore."""
+    for section, info in Settings.model_fields.items():
+        model = info.annotation
+        fld = name.removeprefix(f"{section}_")
+        is_model = isinstance(model, type) and issubclass(model, BaseModel)
+        if fld != name and is_model and fld in model.model_fields:  # type: ignore[union-attr]
+            return True
+    return False
+
+
+def parse_setting_value(raw: str) -> Any:
+    """A setting's value from text (an environment variable, ``--set``): JSON where it parses
+    (numbers, booleans, lists), else the plain string."""
     try:
         return json.loads(raw)
     except ValueError:

@@ -432,7 +432,7 @@ def test_the_run_ends_by_its_budget_and_its_policy_beats_standing_still(stack: S
     configs = draw_configs(EVAL_STARTS, EVAL_SEED)
     save_configs(stack.tmp / "starts.json", configs, seed=EVAL_SEED)
     done = run(
-        [FUSION, "eval", str(out / "policy.safetensors"), "--configs",
+        [FUSION, "eval", "--weights", str(out / "policy.safetensors"), "--configs",
          str(stack.tmp / "starts.json"), "--json"],
         timeout_s=600,
     )  # fmt: skip

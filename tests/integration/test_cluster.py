@@ -195,7 +195,7 @@ def test_monitor_once_json_reports_every_role(cluster: Cluster) -> None:
             cluster.zcfg.connect[0],
             "--once",
             "--json",
-            "--timeout",
+            "--timeout-s",
             "10",
         ),  # fmt: skip
         env=child_env(),
@@ -232,7 +232,7 @@ def test_scale_actors_up_then_down(cluster: Cluster) -> None:
                 "--connect",
                 cluster.zcfg.connect[0],
                 "--json",
-                "--timeout",
+                "--timeout-s",
                 "90",
             ),  # fmt: skip
             env=child_env(),

@@ -128,7 +128,7 @@ def _run_learner(endpoint: str, config: Path, ckpt_dir: Path, *extra: str) -> di
             str(config),
             "--checkpoint-dir",
             str(ckpt_dir),
-            "--total-updates",
+            "--updates",
             str(UPDATES),
             *extra,
         ),

@@ -420,7 +420,7 @@ def test_training_across_hosts_survives_an_actor_link_cut(cluster: Cluster) -> N
                 ENDPOINT,
                 "--once",
                 "--json",
-                "--timeout",
+                "--timeout-s",
                 "15",
             ],
         ),

@@ -187,10 +187,10 @@ def test_image_entrypoint_gives_each_actor_replica_its_own_id(tmp_path: Path) ->
     stub.chmod(0o755)
     env = {"PATH": f"{tmp_path}{os.pathsep}{os.environ['PATH']}"}
     script = REPO / "deploy" / "entrypoint.sh"
-    args = _run_sh(script, "actor", "--num-envs", "4", env=env).stdout.split()
+    args = _run_sh(script, "actor", "--envs", "4", env=env).stdout.split()
     host = subprocess.run(["hostname"], capture_output=True, text=True).stdout.strip()
     assert args[:3] == ["actor", "--index", args[2]] and args[2].isdigit()
-    assert args[3:] == ["--id", f"actor-{host}", "--num-envs", "4"]
+    assert args[3:] == ["--id", f"actor-{host}", "--envs", "4"]
     args = _run_sh(script, "actor", "--id", "a7", "--index", "7", env=env).stdout.split()
     assert args == ["actor", "--id", "a7", "--index", "7"]
     assert _run_sh(script, "replay", "--run", "r", env=env).stdout.split() == [

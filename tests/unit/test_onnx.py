@@ -76,7 +76,7 @@ def test_fusion_export_cli(tmp_path: Path) -> None:
         tmp_path / "w.safetensors", net, architecture="late-conv", version=4, learner_step=40
     )
     out = tmp_path / "late-conv.onnx"
-    result = CliRunner().invoke(app, ["export", str(weights), "--onnx", str(out)])
+    result = CliRunner().invoke(app, ["export", "--weights", str(weights), "--onnx", str(out)])
     assert result.exit_code == 0, result.output
     assert "late-conv, version 4, learner step 40" in result.output
     scans, present = _inputs(3)
@@ -86,5 +86,5 @@ def test_fusion_export_cli(tmp_path: Path) -> None:
     np.testing.assert_allclose(q, expected, rtol=0, atol=1e-5)
     bad = tmp_path / "bad.safetensors"
     bad.write_bytes(b"not weights at all")
-    result = CliRunner().invoke(app, ["export", str(bad), "--onnx", str(out)])
+    result = CliRunner().invoke(app, ["export", "--weights", str(bad), "--onnx", str(out)])
     assert result.exit_code == 2 and "error:" in result.output

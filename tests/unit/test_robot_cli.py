@@ -96,3 +96,34 @@ def test_the_link_options_are_one_set_that_a_part_receives_as_forwarded() -> Non
     assert "--realtime" in _forward(**sent.values())
     result = CliRunner().invoke(part, [])
     assert result.exit_code == 0 and got[-1] == LinkOptions()
+
+
+def test_the_robot_section_reads_toml_env_and_set_under_the_options(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """defaults < TOML [robot] < FUSION_ROBOT__* < --set robot.* < the command's options, a
+    link option over that corner's fields of the section only."""
+    from fusion.options import settings_or_exit
+    from robot.cli import LinkOptions
+
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text(
+        "[robot]\ntick_s = 0.2\nwait_s = 0.1\nseed = 4\nstats_period_s = 3.0\n"
+        "[robot.links.corner1]\nloss = 0.5\ndelay_s = 0.02\n"
+    )
+    monkeypatch.setenv("FUSION_ROBOT__SEED", "5")  # env over the file
+    monkeypatch.setenv("FUSION_ROBOT_WEIGHTS", "acc-dp.onnx")  # a compose variable: ignored
+    settings = settings_or_exit(cfg, sets=["robot.stats_period_s=2.0", "robot.max_age_s=0.15"])
+    robot = LinkOptions(tick_s=0.3, loss=["corner1=0.1"]).config(settings.robot)
+    assert (robot.tick_s, robot.wait_s, robot.seed) == (0.3, 0.1, 5)
+    assert (robot.stats_period_s, robot.max_age_s) == (2.0, 0.15)
+    assert (robot.links["corner1"].loss, robot.links["corner1"].delay_s) == (0.1, 0.02)
+    assert robot.links["corner2"].loss == 0.0
+
+
+def test_a_bad_robot_setting_fails_at_start_naming_it(tmp_path: Path, weights: Path) -> None:
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text("[robot]\ntick_ms = 100\n")
+    result = CliRunner().invoke(app, ["robot", "--weights", str(weights), "--config", str(cfg)])
+    assert result.exit_code == 2
+    assert "robot.tick_ms" in result.stderr

@@ -358,7 +358,7 @@ def test_bench_learner_json_is_one_object() -> None:
         "bench",
         "learner",
         "--json",
-        "--arch",
+        "--architecture",
         "single",
         "--rounds",
         "1",
@@ -385,7 +385,7 @@ def test_bench_learner_json_is_one_object() -> None:
         r["updates_per_s"]["best"] / r["arithmetic_limit_updates_per_s"], abs=0.002
     )
     assert r["mflop_per_update"] > 50
-    bad = CliRunner().invoke(app, ["bench", "learner", "--arch", "late-sum"])
+    bad = CliRunner().invoke(app, ["bench", "learner", "--architecture", "late-sum"])
     assert bad.exit_code == 2
 
 
@@ -431,7 +431,7 @@ def test_bench_learner_profile_prints_the_aten_table() -> None:
     from app.cli import app
 
     before = torch.get_num_threads()
-    args = ["bench", "learner", "--profile", "--arch", "acc-dp", "--threads", "1"]
+    args = ["bench", "learner", "--profile", "--architecture", "acc-dp", "--threads", "1"]
     result = CliRunner().invoke(app, args)
     torch.set_num_threads(before)
     assert result.exit_code == 0, result.output
