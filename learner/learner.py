@@ -146,15 +146,38 @@ class _LazyPrioritySender:
 
 
 class _TensorBoard:
-    """Stats records to the announcer and, with ``learner.tensorboard_dir``, as scalars."""
+    """Stats records to the announcer and, with ``learner.tensorboard_dir``, as scalars; the
+    run's provenance (``hparams``: :func:`fusion.provenance.hparams`) once, as TensorBoard
+    hparams of the same run."""
 
-    def __init__(self, announcer: StatsSink, log_dir: str | None) -> None:
+    # the scalars the HParams dashboard shows beside each run's hparams
+    METRICS = ("learner/loss", "learner/avg_max_q")
+
+    def __init__(
+        self,
+        announcer: StatsSink,
+        log_dir: str | None,
+        *,
+        hparams: dict[str, str | int | float | bool] | None = None,
+    ) -> None:
         self._announcer = announcer
         self._writer: Any = None
         if log_dir:
             from torch.utils.tensorboard import SummaryWriter
 
             self._writer = SummaryWriter(log_dir=log_dir)
+            if hparams:
+                self._write_hparams(hparams)
+
+    def _write_hparams(self, values: dict[str, str | int | float | bool]) -> None:
+        # summary.hparams into this run's own file: SummaryWriter.add_hparams would open a
+        # second run in a subfolder, apart from the scalars
+        from torch.utils.tensorboard.summary import hparams as hparams_summary
+
+        metrics = dict.fromkeys(self.METRICS, 0.0)
+        for summary in hparams_summary(values, metrics):
+            self._writer.file_writer.add_summary(summary)
+        self._writer.flush()
 
     def due(self, period_s: float) -> bool:
         return self._announcer.due(period_s)
@@ -252,6 +275,7 @@ def run_learner(
     import torch
 
     from fusion.keys import Keys
+    from fusion.provenance import hparams as provenance_hparams
     from fusion.session import open_session
     from fusion.stats import Announcer
     from learner.checkpoint import Checkpoints
@@ -286,7 +310,11 @@ def run_learner(
                 except ValueError as exc:
                     log.warning("ignoring %s: %s", ckpt_dir / POLICY_FILE, exc)
             ckpt_dir.mkdir(parents=True, exist_ok=True)
-        stats = _TensorBoard(announcer, cfg.tensorboard_dir)
+        stats = _TensorBoard(
+            announcer,
+            cfg.tensorboard_dir,
+            hparams=provenance_hparams(settings) if cfg.tensorboard_dir else None,
+        )
         publisher = WeightsPublisher(
             session, keys, policy_file=ckpt_dir / POLICY_FILE if ckpt_dir else None
         )
