@@ -196,7 +196,17 @@ def test_eval_cli_writes_record_and_skips_existing(fake_arena: None, tmp_path: A
     cfg_file = tmp_path / "configs.json"
     ev.save_configs(cfg_file, _configs(5), seed=None)
     out = tmp_path / "evals" / "random__robot.json"
-    args = ["eval", "--weights", "random", "--sensors", "robot", "--configs", str(cfg_file), "--episodes", "4"]
+    args = [
+        "eval",
+        "--weights",
+        "random",
+        "--sensors",
+        "robot",
+        "--configs",
+        str(cfg_file),
+        "--episodes",
+        "4",
+    ]
     args.append("--no-references")  # the fake arena has no poses for the scripted controller
     res = CliRunner().invoke(app, [*args, "--out", str(out), "--json"])
     assert res.exit_code == 0, res.output
@@ -284,7 +294,16 @@ def test_eval_cli_each_sensor_set_into_a_folder(fake_arena: None, tmp_path: Any)
     cfg_file = tmp_path / "configs.json"
     ev.save_configs(cfg_file, _configs(3), seed=None)
     out_dir = tmp_path / "evals"
-    args = ["eval", "--weights", "random", "--sensors", "each", "--configs", str(cfg_file), "--no-references"]
+    args = [
+        "eval",
+        "--weights",
+        "random",
+        "--sensors",
+        "each",
+        "--configs",
+        str(cfg_file),
+        "--no-references",
+    ]
     res = CliRunner().invoke(app, [*args, "--out-dir", str(out_dir), "--json"])
     assert res.exit_code == 0, res.output
     records = json.loads(res.stdout)["evaluations"]
@@ -292,7 +311,10 @@ def test_eval_cli_each_sensor_set_into_a_folder(fake_arena: None, tmp_path: Any)
     assert sorted(p.name for p in out_dir.iterdir()) == sorted(
         f"random__{s}.json" for s in ev.SENSOR_SETS
     )
-    assert records[1]["command"] == f"fusion eval --weights random --sensors robot --configs {cfg_file}"
+    assert (
+        records[1]["command"]
+        == f"fusion eval --weights random --sensors robot --configs {cfg_file}"
+    )
     both = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "x.json")])
     assert both.exit_code == 2 and "--out-dir" in both.output
 
@@ -348,7 +370,9 @@ def test_eval_cli_scripted_prints_the_references(tmp_path: Any) -> None:
 
     cfg_file = tmp_path / "configs.json"
     ev.save_configs(cfg_file, ev.draw_configs(12, seed=8), seed=8)
-    res = CliRunner().invoke(app, ["eval", "--weights", "scripted", "--configs", str(cfg_file), "--json"])
+    res = CliRunner().invoke(
+        app, ["eval", "--weights", "scripted", "--configs", str(cfg_file), "--json"]
+    )
     assert res.exit_code == 0, res.output
     record = json.loads(res.stdout)
     assert record["model"] == "scripted"
