@@ -22,7 +22,8 @@ ConnectOpt = Annotated[
 ]
 ListenOpt = Annotated[list[str] | None, typer.Option("--listen", help="Endpoint to listen on.")]
 ConfigOpt = Annotated[
-    Path | None, typer.Option("--config", help="TOML file with [section] tables of settings.")
+    Path | None,
+    typer.Option("--config", help="TOML file of settings, one table per section (learner, ...)."),
 ]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
 SetOpt = Annotated[
