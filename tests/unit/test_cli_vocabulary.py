@@ -99,6 +99,10 @@ def test_every_option_says_what_it_does() -> None:
     silent = [f"fusion {' '.join(path)} {p.opts[0]}" for path, cmd in commands()
               for p in options(cmd) if not (p.help or "").strip()]  # fmt: skip
     assert not silent
+    # rich reads [word] as markup and drops it from the help: "TOML file with  tables"
+    swallowed = [f"fusion {' '.join(path)} {p.opts[0]}" for path, cmd in commands()
+                 for p in options(cmd) if re.search(r"\[[a-z/]", p.help or "")]  # fmt: skip
+    assert not swallowed
 
 
 def test_every_old_name_maps_to_a_name_the_command_has() -> None:
