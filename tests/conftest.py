@@ -45,13 +45,13 @@ def wait_port(port: int, timeout_s: float = 15.0) -> None:
     raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout_s} s")
 
 
-def wait_for(pred: Callable[[], Any], timeout_s: float, what: str) -> Any:
-    """Poll ``pred`` every 0.1 s until it returns something truthy (returned), or fail."""
+def wait_for(pred: Callable[[], Any], timeout_s: float, what: str, every_s: float = 0.1) -> Any:
+    """Poll ``pred`` every ``every_s`` until it returns something truthy (returned), or fail."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if got := pred():
             return got
-        time.sleep(0.1)
+        time.sleep(every_s)
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 

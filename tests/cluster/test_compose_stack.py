@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from conftest import wait_for
 
 from fusion.net import free_port
 
@@ -74,12 +75,8 @@ services:
 
 
 def poll(pred: Callable[[], Any], timeout_s: float, what: str, every_s: float = 1.0) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if got := pred():
-            return got
-        time.sleep(every_s)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+    """conftest's wait_for, once a second: most conditions here cost a zenoh session."""
+    return wait_for(pred, timeout_s, what, every_s)
 
 
 def figure(name: str, value: Any) -> None:
