@@ -83,6 +83,16 @@ OutageOpt = Annotated[
 StatsOpt = Annotated[
     Optional_Float, typer.Option("--stats-period-s", help="Period of stats records (s).")
 ]
+WireOpt = Annotated[
+    Optional_Str,
+    typer.Option(
+        "--wire", help="fusion (our scan and action messages, default) or ros2 (LaserScan, "
+        "Twist on /cmd_vel and the action as ROS 2 topics, the rmw_zenoh way; docs/robot.md)."
+    ),
+]  # fmt: skip
+RosDomainOpt = Annotated[
+    Optional_Int, typer.Option("--ros-domain-id", help="ROS_DOMAIN_ID with --wire ros2 (0).")
+]
 
 
 # The LinkOptions fields that describe a corner link (robot.config.parse_links); the rest are
@@ -102,6 +112,8 @@ class LinkOptions:
     lockstep: LockstepOpt = None
     seed: SeedOpt = None
     stats_period_s: StatsOpt = None
+    wire: WireOpt = None
+    ros_domain_id: RosDomainOpt = None
     loss: LossOpt = None
     burst: BurstOpt = None
     delay: DelayOpt = None
@@ -137,7 +149,7 @@ class LinkOptions:
 
 def with_link_options(command: Callable[..., None]) -> Callable[..., None]:
     """Give a command the options of :class:`LinkOptions` in place of its ``link`` parameter;
-    typer sees the eleven options, the command gets one ``LinkOptions``."""
+    typer sees every option, the command gets one ``LinkOptions``."""
     signature = inspect.signature(command)
     names = [f.name for f in fields(LinkOptions)]
     params: list[inspect.Parameter] = []

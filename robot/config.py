@@ -9,7 +9,7 @@ value fails at start with :class:`fusion.config.ConfigError` naming the field
 from __future__ import annotations
 
 from collections.abc import Iterable
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import Field, ValidationError, model_validator
 
@@ -91,6 +91,15 @@ class RobotConfig(RoleConfig):
         "without an action (s)."
     )  # fmt: skip
     stats_period_s: float = Field(1.0, gt=0.0, description="Period of stats records (s).")
+    wire: Literal["fusion", "ros2"] = Field(
+        "fusion",
+        description="What the sensor and policy nodes speak: our own scan and action messages "
+        "(robot/scan.py), or ROS 2 topics the way rmw_zenoh carries them (robot/ros/: "
+        "LaserScan in, Twist and the action out).",
+    )
+    ros_domain_id: int = Field(
+        0, ge=0, le=232, description="ROS_DOMAIN_ID of the ROS 2 topics (wire ros2)."
+    )
     links: dict[str, LinkConfig] = Field(
         default_factory=lambda: {c: LinkConfig() for c in CORNERS},
         description="The link model of each corner lidar.",

@@ -19,12 +19,19 @@ at most ``clock_guard_s`` of wall time (counted). Ages are taken at t x tick_s +
 
 Malformed scans (:class:`robot.scan.ScanError`: wrong shape, NaN, out of range, ...) are
 counted per sensor and reason and never used. Stats on ``stats/policy/<id>`` (docs/robot.md).
+
+With ``wire = "ros2"`` the node hears ROS 2 LaserScans from any publisher the rmw_zenoh way
+(:mod:`robot.ros.topics`: a missing or bad attachment is one more refusal reason, a foreign
+geometry is resampled) and says each tick's command as a Twist on ``/cmd_vel`` and the action on
+``/robot/action``, beside ``robot/action`` for the plant (:class:`robot.ros.nodes.RosCommands`).
+In real time it also checks each scan's stamp against its arrival (:mod:`robot.stamps`).
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import secrets
 import threading
 import time
 from typing import TYPE_CHECKING, Any
@@ -39,7 +46,16 @@ from robot.bus import declare_publisher
 from robot.config import RobotConfig
 from robot.fuse import Fused, SensorTable
 from robot.inference import Policy, load_policy
-from robot.scan import NO_SEQ, ActionMessage, ScanError, decode_clock, decode_scan, encode_action
+from robot.scan import (
+    NO_SEQ,
+    ActionMessage,
+    Scan,
+    ScanError,
+    decode_clock,
+    decode_scan,
+    encode_action,
+)
+from robot.stamps import StampCheck
 
 if TYPE_CHECKING:
     from fusion.stats import Members
@@ -54,9 +70,10 @@ CLOCK_GUARD_S = 2.0  # lock-step: the longest wall-clock wait for a live but sil
 class _Inbox:
     """What the subscriber callbacks hand over, under one condition variable."""
 
-    def __init__(self, max_age_s: float) -> None:
+    def __init__(self, max_age_s: float, *, stamps: StampCheck | None = None) -> None:
         self.cond = threading.Condition()
         self.table = SensorTable(max_age_s=max_age_s)
+        self.stamps = stamps  # real time: each scan's stamp against its arrival (clocks)
         self.received: dict[int, tuple[int, int]] = {}  # sensor -> (epoch, newest seq)
         self.clocks: dict[int, tuple[int, int, int]] = {}  # sensor -> (tick, epoch, last seq)
         self.unknown_keys = 0
@@ -79,7 +96,35 @@ class _Inbox:
             with self.cond:
                 self.table.reject(index, exc.reason)
             return
+        self._accept(scan)
+
+    def on_ros_scan(self, sample: Any) -> None:
+        """A ROS 2 LaserScan (``wire = "ros2"``): the topic says which lidar; a sample without
+        a valid attachment, or that is no LaserScan, is counted by reason and dropped."""
+        from robot.ros.topics import decode_ros_scan, sensor_of_key
+
+        index = sensor_of_key(str(sample.key_expr))
+        if index is None:
+            with self.cond:
+                self.unknown_keys += 1
+            return
+        att = sample.attachment
+        try:
+            scan = decode_ros_scan(
+                index, sample.payload.to_bytes(), None if att is None else att.to_bytes()
+            )
+        except ScanError as exc:
+            with self.cond:
+                self.table.reject(index, exc.reason)
+            return
+        self._accept(scan)
+
+    def _accept(self, scan: Scan) -> None:
+        index = scan.sensor
+        arrival_s = time.time()
         with self.cond:
+            if self.stamps is not None:
+                self.stamps.observe(index, stamp_s=scan.capture_time_s, arrival_s=arrival_s)
             self.table.offer(scan)
             epoch, newest = self.received.get(index, (scan.epoch, -1))
             newest = scan.seq if epoch != scan.epoch else max(newest, scan.seq)
@@ -152,6 +197,8 @@ class _Stats:
         for key, n in sorted(t.rejected.items()):
             rec[f"policy/rejected[{key}]"] = n
         rec["policy/rejected"] = sum(t.rejected.values())
+        if inbox.stamps is not None:
+            rec.update(inbox.stamps.record())
         self.inference_s.clear()
         self.present_ticks[:] = 0
         self.period_ticks = 0
@@ -174,12 +221,24 @@ def run_policy_node(
     stop = stop or threading.Event()
     stop_on_signals(stop)
     keys = Keys(zenoh_cfg.run)
-    inbox = _Inbox(config.max_age_s)
+    inbox = _Inbox(
+        config.max_age_s,
+        stamps=None if config.lockstep else StampCheck(max_age_s=config.max_age_s),
+    )
     stats = _Stats()
     record: dict[str, Any] = {}
     with open_session(zenoh_cfg) as session:
         action_pub = declare_publisher(session, keys.robot_action, lockstep=config.lockstep)
-        subs = [session.declare_subscriber(keys.robot_scan_all, inbox.on_scan)]
+        subs = []
+        ros = None
+        if config.wire == "ros2":
+            from robot.ros.nodes import RosCommands
+
+            ros = RosCommands(
+                session, config, epoch=secrets.randbits(64), on_scan=inbox.on_ros_scan
+            )
+        else:
+            subs.append(session.declare_subscriber(keys.robot_scan_all, inbox.on_scan))
         alive = None
         if config.lockstep:
             subs.append(session.declare_subscriber(keys.robot_clock_all, inbox.on_clock))
@@ -196,6 +255,8 @@ def run_policy_node(
                 tick=tick, capture_time_s=capture, decided_time_s=time.time(),
                 inference_s=inference_s,
             )))  # fmt: skip
+            if ros is not None:
+                ros.command(action)
             stats.add(fused, inference_s)
 
         try:
@@ -210,6 +271,8 @@ def run_policy_node(
             announcer.close()
             if alive is not None:
                 alive.close()
+            if ros is not None:
+                ros.close()
             for sub in subs:
                 sub.undeclare()
             action_pub.undeclare()

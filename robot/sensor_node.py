@@ -17,6 +17,10 @@ In lock-step mode time is virtual (tick t is t x tick_s): after each frame the n
 the scans due by that tick's decision time (t x tick_s + wait_s) and then a clock mark on
 ``robot/clock/<sensor>``, so the policy node knows the tick has passed here without waiting on a
 wall clock.
+
+With ``wire = "ros2"`` (``--wire ros2``) the scan goes out as a ROS 2 ``sensor_msgs/msg/LaserScan``
+on ``/<sensor>/scan`` the way rmw_zenoh carries it (robot/ros/: the key, the attachment, the
+node's liveliness tokens); the link model, the clock marks and everything else stay the same.
 """
 
 from __future__ import annotations
@@ -76,7 +80,7 @@ def run_sensor_node(
     frames: queue.Queue[bytes] = queue.Queue(maxsize=64)
     counts = {"frames": 0, "published": 0, "bad_frames": 0, "frames_dropped": 0}
     last_sent = NO_SEQ  # the newest seq put on the wire (NO_SEQ: none yet)
-    seq = 0
+    seq = 0  # the next scan's number (from the wire's first_seq once it is open)
 
     def on_frame(sample: Any) -> None:  # hand off only (docs/architecture.md, Callbacks)
         try:
@@ -85,7 +89,8 @@ def run_sensor_node(
             counts["frames_dropped"] += 1
 
     with open_session(zenoh_cfg) as session:
-        scan_pub = declare_publisher(session, keys.robot_scan(sensor), lockstep=config.lockstep)
+        out = _open_wire(session, keys, config, sensor=sensor, epoch=epoch)
+        seq = out.first_seq
         clock_pub = (
             declare_publisher(session, keys.robot_clock(sensor), lockstep=True)
             if config.lockstep
@@ -96,7 +101,7 @@ def run_sensor_node(
 
         def publish(item: tuple[int, bytes]) -> None:
             nonlocal last_sent
-            scan_pub.put(item[1])
+            out.put(item[0], item[1])
             counts["published"] += 1
             last_sent = item[0] if last_sent == NO_SEQ else max(last_sent, item[0])
 
@@ -125,7 +130,7 @@ def run_sensor_node(
                 scan = Scan(index, seq, epoch, frame.capture_time_s, frame.ranges)
                 arrival = frame.capture_time_s if link is None else link.send(frame.capture_time_s)
                 if arrival is not None:
-                    line.put(arrival, (seq, encode_scan(scan)))
+                    line.put(arrival, (seq, out.encode(scan)))
                 seq += 1
                 if clock_pub is not None:
                     # everything that arrives by this tick's decision time, then the tick's mark
@@ -138,10 +143,38 @@ def run_sensor_node(
         finally:
             announcer.close()
             sub.undeclare()
-            scan_pub.undeclare()
+            out.close()
             if clock_pub is not None:
                 clock_pub.undeclare()
     return {**counts, **({} if link is None else link.counts)}
+
+
+class _FusionWire:
+    """Our own scan message (robot/scan.py) on ``robot/scan/<sensor>``."""
+
+    first_seq = 0
+
+    def __init__(self, session: Any, keys: Keys, sensor: str, *, lockstep: bool) -> None:
+        self._pub = declare_publisher(session, keys.robot_scan(sensor), lockstep=lockstep)
+
+    def encode(self, scan: Scan) -> bytes:
+        return encode_scan(scan)
+
+    def put(self, seq: int, payload: bytes) -> None:
+        self._pub.put(payload)
+
+    def close(self) -> None:
+        self._pub.undeclare()
+
+
+def _open_wire(session: Any, keys: Keys, config: RobotConfig, *, sensor: str, epoch: int) -> Any:
+    """Where the scans go: ours (``wire = "fusion"``) or a ROS 2 LaserScan topic (``"ros2"``,
+    robot/ros/nodes.py); both take ``encode(scan)``, ``put(seq, payload)`` and ``close()``."""
+    if config.wire == "ros2":
+        from robot.ros.nodes import RosScanOut
+
+        return RosScanOut(session, config, sensor=sensor, epoch=epoch)
+    return _FusionWire(session, keys, sensor, lockstep=config.lockstep)
 
 
 def _record(counts: dict[str, int], link: Link | None, line: DelayLine) -> dict[str, Any]:

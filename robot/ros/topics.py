@@ -21,7 +21,7 @@ node sends a zero Twist when it shuts down.
 
 from __future__ import annotations
 
-from actors.arena import world
+from actors import arena  # its public `world`: the geometry and the actions
 from fusion.spec import SENSORS
 from robot.ros.cdr import CdrError, TwistMsg, decode_laserscan
 from robot.ros.names import LASER_SCAN, AttachmentError, decode_attachment
@@ -42,8 +42,8 @@ SCAN_TOPICS: dict[str, str] = {s: f"/{s}/scan" for s in SENSORS}
 CMD_VEL_TOPIC = "/cmd_vel"
 ACTION_TOPIC = "/robot/action"
 
-_V = world.TRANSLATION_STEP_M / world.STEP_S
-_W = world.ROTATION_STEP_RAD / world.STEP_S
+_V = arena.world.TRANSLATION_STEP_M / arena.world.STEP_S
+_W = arena.world.ROTATION_STEP_RAD / arena.world.STEP_S
 ACTION_TWISTS: tuple[TwistMsg, ...] = (
     TwistMsg(linear_x=_V),  # forward
     TwistMsg(linear_x=-_V),  # backward

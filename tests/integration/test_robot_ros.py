@@ -1,0 +1,216 @@
+"""The robot side over ROS 2 topics the way rmw_zenoh carries them (``--wire ros2``), with real
+zenoh sessions through a ``fusion router`` on loopback TCP (multicast scouting off).
+
+The robot lidar's sensor node (in a thread) publishes LaserScan with the rmw_zenoh key,
+attachment and tokens; a raw-zenoh "ROS peer" in the test publishes corner 1 as a foreign lidar
+(256 beams) and, on corner 2's topic, a sample without an attachment and one whose CDR is cut
+short. The policy node (in a thread) acts on the first two, counts the others by reason and
+never uses them, says every tick's velocity on /cmd_vel and its action on /robot/action, and a
+zero Twist when it stops.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import wait_for
+
+from fusion.config import load_settings
+from fusion.keys import Keys
+from fusion.session import open_session
+from robot.config import build_config
+from robot.ros.cdr import TwistMsg, decode_twist, decode_uint8, encode_laserscan
+from robot.ros.names import (
+    LASER_SCAN,
+    TWIST,
+    UINT8,
+    Attachment,
+    decode_attachment,
+    encode_attachment,
+    topic_key,
+)
+from robot.ros.scans import to_laserscan
+from robot.ros.topics import ACTION_TWISTS
+from robot.scan import Scan, decode_action, encode_scan
+
+pytestmark = pytest.mark.integration
+
+DOMAIN = 7
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from models import make_q_network
+    from models.weights import save
+
+    path = tmp_path_factory.mktemp("robot-ros") / "acc-dp.safetensors"
+    return save(path, make_q_network("acc-dp", seed=3), architecture="acc-dp", version=1,
+                learner_step=0)  # fmt: skip
+
+
+def _foreign_scan(now: float) -> bytes:
+    """Corner 1 as another lidar would send it: 256 beams over the same 180 degrees."""
+    ours = to_laserscan(np.full(128, 1.2, np.float32), capture_time_s=now, frame_id="c1",
+                        scan_time_s=0.1)  # fmt: skip
+    inc = math.pi / 256
+    msg = dataclasses.replace(
+        ours, ranges=np.full(256, 1.2, np.float32), angle_min=-math.pi / 2 + inc / 2,
+        angle_increment=inc, angle_max=math.pi / 2 - inc / 2,
+    )  # fmt: skip
+    return encode_laserscan(msg)
+
+
+def _attachment(sample: Any) -> Attachment:
+    att = sample.attachment
+    return decode_attachment(None if att is None else att.to_bytes())
+
+
+def test_sensor_and_policy_nodes_over_rmw_zenoh_topics(router_endpoint: str, weights: Path) -> None:
+    from robot.policy_node import run_policy_node
+    from robot.sensor_node import run_sensor_node
+
+    run = f"ros-{uuid.uuid4().hex[:6]}"
+    settings = load_settings(None, {"zenoh": {"run": run, "connect": (router_endpoint,)}})
+    config = build_config({"wire": "ros2", "ros_domain_id": DOMAIN})
+    keys = Keys(run)
+    stop = threading.Event()
+    out: dict[str, Any] = {}
+
+    def start(name: str, target: Any, **kw: Any) -> threading.Thread:
+        def body() -> None:
+            out[name] = target(settings.zenoh, config, stop=stop, **kw)
+
+        t = threading.Thread(target=body, name=name, daemon=True)
+        t.start()
+        return t
+
+    threads = [
+        start("sensor", run_sensor_node, sensor="robot"),
+        start("policy", run_policy_node, weights=str(weights)),
+    ]
+    twists: list[tuple[TwistMsg, Attachment]] = []
+    ros_actions: list[int] = []
+    actions: list[Any] = []
+    with open_session(settings.zenoh) as session:
+        handles: list[Any] = [
+            session.declare_subscriber(
+                topic_key(DOMAIN, "/cmd_vel", TWIST),
+                lambda s: twists.append((decode_twist(s.payload.to_bytes()), _attachment(s))),
+            ),
+            session.declare_subscriber(
+                topic_key(DOMAIN, "/robot/action", UINT8),
+                lambda s: ros_actions.append(decode_uint8(s.payload.to_bytes())),
+            ),
+            session.declare_subscriber(
+                keys.robot_action, lambda s: actions.append(decode_action(s.payload.to_bytes()))
+            ),
+        ]
+        frames: Any = session.declare_publisher(keys.robot_frame("robot"))
+        corner1: Any = session.declare_publisher(topic_key(DOMAIN, "/corner1/scan", LASER_SCAN))
+        corner2 = session.declare_publisher(topic_key(DOMAIN, "/corner2/scan", LASER_SCAN))
+        handles += [frames, corner1, corner2]
+        gid = (77).to_bytes(8, "little") + bytes(8)
+        try:
+            wait_for(lambda: frames.matching_status.matching, 20.0, "the sensor node's frames")
+            wait_for(lambda: corner1.matching_status.matching, 20.0, "the policy's LaserScans")
+            seq = 0
+
+            def tick() -> bool:
+                nonlocal seq
+                seq += 1
+                now = time.time()
+                frames.put(encode_scan(Scan(0, seq, 5, now, np.full(128, 2.0, np.float32))))
+                att = encode_attachment(Attachment(seq, time.time_ns(), gid))
+                corner1.put(_foreign_scan(now), attachment=att)
+                corner2.put(_foreign_scan(now))  # no attachment: rmw_zenoh requires one
+                corner2.put(_foreign_scan(now)[:-4], attachment=att)  # cut short
+                time.sleep(0.1)
+                return sum(bool(a.present[0] and a.present[1]) for a in actions) >= 5
+
+            wait_for(tick, 30.0, "five decisions with the robot lidar and corner 1 present")
+            tokens = [
+                str(r.ok.key_expr)
+                for r in session.liveliness().get(f"@ros2_lv/{DOMAIN}/**", timeout=5.0)
+                if r.ok is not None
+            ]
+        finally:
+            stop.set()
+            for t in threads:
+                t.join(timeout=20.0)
+            time.sleep(0.3)  # the zero Twist the policy sends on its way out
+            for h in handles:
+                h.undeclare()
+    assert not any(t.is_alive() for t in threads)
+    rec = out["policy"]
+    # the robot lidar's scans came over the ROS path, corner 1 from a foreign geometry
+    assert rec["policy/accepted[robot]"] > 0 and rec["policy/accepted[corner1]"] > 0
+    # corner 2 sent nothing usable: each malformed sample counted by reason, none used
+    assert rec["policy/accepted[corner2]"] == 0
+    assert rec["policy/rejected[corner2.no_attachment]"] > 0
+    assert rec["policy/rejected[corner2.truncated]"] > 0
+    assert not any(a.present[2] for a in actions)
+    # every tick's command: one of the seven velocities, numbered from 1, and the action id
+    assert twists and all(tw in ACTION_TWISTS for tw, _ in twists[:-1])
+    seqs = [att.sequence_number for _, att in twists]  # consecutive from where we joined
+    assert seqs[0] >= 1 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+    assert twists[-1][0] == TwistMsg()  # stopped: zero velocity
+    # /robot/action carries the action the plant got on robot/action, tick for tick
+    k = min(len(ros_actions), len(actions), len(twists) - 1) - 1
+    assert k > 0 and ros_actions[-k:] == [a.action for a in actions][-k:]
+    assert [tw for tw, _ in twists[-k - 1 : -1]] == [ACTION_TWISTS[a] for a in ros_actions[-k:]]
+    # discovery: both nodes, the scan publisher, the two command publishers, the subscriptions
+    assert any(t.endswith("/NN/%/%/robot_lidar") for t in tokens), tokens
+    assert any(t.endswith("/NN/%/%/policy") for t in tokens), tokens
+    scan_pub = (
+        "/MP/%/%/robot_lidar/%robot%scan/sensor_msgs::msg::dds_::LaserScan_/"
+        f"{LASER_SCAN.hash}/2::,5:,:,:,,"
+    )
+    assert any(t.endswith(scan_pub) for t in tokens), tokens
+    assert sum("/MS/%/%/policy/" in t for t in tokens) == 3, tokens
+    assert any("/MP/%/%/policy/%cmd_vel/geometry_msgs::msg::dds_::Twist_/" in t for t in tokens)
+
+
+def test_fusion_robot_lockstep_over_ros_runs_episodes_like_fusion_eval(
+    tmp_path: Path, weights: Path
+) -> None:
+    """The whole robot side (router, three sensor nodes, the policy node, the plant: real
+    processes) with every scan a LaserScan and every command a Twist: the same episodes as
+    ``fusion eval`` on the same starts."""
+    import json
+    import subprocess
+
+    from conftest import child_env, fusion_cmd
+
+    from actors.evaluation import evaluate, load_configs
+    from fusion.config import ArenaConfig
+
+    out = tmp_path / "record.json"
+    done = subprocess.run(
+        fusion_cmd(
+            "robot", "--weights", str(weights), "--lockstep", "--wire", "ros2",
+            "--ros-domain-id", "9", "--episodes", "2", "--out", str(out),
+            "--log-dir", str(tmp_path / "logs"), "--timeout-s", "90",
+            "--run", f"rr-{uuid.uuid4().hex[:6]}",
+        ),
+        env={**child_env(), "FUSION_ARENA__MAX_EPISODE_STEPS": "40"},
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    logs = {p.name: p.read_text()[-2000:] for p in (tmp_path / "logs").glob("*.log")}
+    assert done.returncode == 0, (done.stderr, logs)
+    record = json.loads(out.read_text())
+    assert record["episodes"] == 2 and record["robot"]["stalled_episodes"] == 0
+    assert record["robot"]["present_share"] == [1.0, 1.0, 1.0]
+    ref = evaluate(
+        weights, configs=load_configs()[:2], sensors="all", arena=ArenaConfig(max_episode_steps=40)
+    )
+    np.testing.assert_allclose(record["returns"], ref.returns, rtol=0, atol=1e-9)
+    assert record["lengths"] == ref.lengths.tolist()
+
