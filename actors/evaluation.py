@@ -158,6 +158,58 @@ def _check_configs(configs: np.ndarray, *, where: str) -> np.ndarray:
 # ----------------------------------------------------------------------------- results
 
 
+# A greedy policy's loops (a failure of the trained policies, docs/learning.md): an observation
+# is its scans to the centimetre (missing sensors as absent) with the action taken; an episode
+# revisits when an observation-action pair comes again, and ends in a loop when it fails with
+# at most LOOP_DISTINCT distinct pairs among its last LOOP_WINDOW steps (a cycle, or pressing on
+# a wall); a collision loop has a collision among those steps.
+LOOP_WINDOW = 20
+LOOP_DISTINCT = 5
+
+
+class LoopBook:
+    """Per-episode revisits, collisions and end-of-episode loops of N parallel episodes.
+
+    Pure: the caller passes each step's scans, presence, actions and collisions."""
+
+    def __init__(self, n: int) -> None:
+        self._seen: list[set[bytes]] = [set() for _ in range(n)]
+        self._recent: list[list[tuple[bytes, bool]]] = [[] for _ in range(n)]
+        self.revisits = np.zeros(n, dtype=np.int64)
+        self.collisions = np.zeros(n, dtype=np.int64)
+
+    def step(
+        self,
+        live: np.ndarray,
+        scans: np.ndarray,
+        present: np.ndarray,
+        actions: np.ndarray,
+        collision: np.ndarray,
+    ) -> None:
+        cm = np.round(np.asarray(scans, dtype=np.float64) * 100.0).astype(np.int32)
+        cm[~np.asarray(present, dtype=bool)] = -1
+        for i in np.flatnonzero(live).tolist():
+            key = cm[i].tobytes() + int(actions[i]).to_bytes(1, "little")
+            if key in self._seen[i]:
+                self.revisits[i] += 1
+            self._seen[i].add(key)
+            hit = bool(collision[i])
+            self.collisions[i] += hit
+            recent = self._recent[i]
+            recent.append((key, hit))
+            if len(recent) > LOOP_WINDOW:
+                recent.pop(0)
+
+    def loops(self, successes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(ended in a loop, ended in a collision loop), per episode; a success is neither."""
+        loop = np.array(
+            [len(r) == LOOP_WINDOW and len({k for k, _ in r}) <= LOOP_DISTINCT
+             for r in self._recent], dtype=bool,
+        ) & ~np.asarray(successes, dtype=bool)  # fmt: skip
+        hit = np.array([any(h for _, h in r) for r in self._recent], dtype=bool)
+        return loop, loop & hit
+
+
 @dataclass
 class EvalResult:
     """Per-episode outcomes of one evaluation, in the order of the configurations."""
@@ -169,10 +221,25 @@ class EvalResult:
     sensors: str = "all"
     policy: str = ""
     meta: dict[str, Any] = field(default_factory=dict)
+    # the loops of LoopBook, per episode; empty in records written before they were measured
+    revisits: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    collisions: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    loops: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    collision_loops: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def summary(self) -> dict[str, float]:
-        """The figures of the report's table (and Fig. 4-6), as plain floats."""
-        return summarize(self.returns, self.successes, self.final_distances)
+        """The figures of the report's table (and Fig. 4-6), as plain floats, and the loops'
+        (where measured): the share of steps that revisit, the share of episodes that end in a
+        loop and in a collision loop, the mean collisions per episode."""
+        out = summarize(self.returns, self.successes, self.final_distances)
+        if len(self.revisits) and len(self.lengths):
+            out.update({
+                "revisit_share": float(self.revisits.sum() / max(1, self.lengths.sum())),
+                "loop_rate": float(np.mean(self.loops)),
+                "collision_loop_rate": float(np.mean(self.collision_loops)),
+                "mean_collisions": float(np.mean(self.collisions)),
+            })  # fmt: skip
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -185,6 +252,10 @@ class EvalResult:
             "successes": [bool(v) for v in self.successes],
             "final_distances_m": [float(v) for v in self.final_distances],
             "lengths": [int(v) for v in self.lengths],
+            "revisits": [int(v) for v in self.revisits],
+            "collisions": [int(v) for v in self.collisions],
+            "loops": [bool(v) for v in self.loops],
+            "collision_loops": [bool(v) for v in self.collision_loops],
         }
 
     @classmethod
@@ -198,6 +269,10 @@ class EvalResult:
             "successes",
             "final_distances_m",
             "lengths",
+            "revisits",
+            "collisions",
+            "loops",
+            "collision_loops",
         }
         try:
             return cls(
@@ -208,6 +283,10 @@ class EvalResult:
                 sensors=str(doc.get("sensors", "all")),
                 policy=str(doc.get("policy", "")),
                 meta={k: v for k, v in doc.items() if k not in known},
+                revisits=np.asarray(doc.get("revisits", []), dtype=np.int64),
+                collisions=np.asarray(doc.get("collisions", []), dtype=np.int64),
+                loops=np.asarray(doc.get("loops", []), dtype=bool),
+                collision_loops=np.asarray(doc.get("collision_loops", []), dtype=bool),
             )
         except KeyError as exc:
             raise EvalError(f"evaluation record lacks {exc.args[0]!r}") from exc
@@ -367,6 +446,7 @@ def evaluate(
     successes = np.zeros(n, dtype=bool)
     final_d = np.full(n, np.nan, dtype=np.float64)
     done = np.zeros(n, dtype=bool)
+    book = LoopBook(n)
     try:
         obs, info = env.reset(
             seed=seed, options={"robot": configs[:, :3].copy(), "can": configs[:, 3:].copy()}
@@ -391,6 +471,7 @@ def evaluate(
             # and ignored, so the batch keeps one shape.
             obs, reward, terminated, truncated, info = env.step(actions)
             live = ~done
+            book.step(live, scans, present, actions, np.asarray(info["collision"], dtype=bool))
             if scripted is not None:
                 for i in np.flatnonzero(live).tolist():
                     scripted.done(i, int(actions[i]), bool(info["collision"][i]))
@@ -425,9 +506,12 @@ def evaluate(
         if scripted is not None
         else str(meta.get("weights", meta.get("architecture") or "policy"))
     )
+    loops, collision_loops = book.loops(successes)
     return EvalResult(
-        returns, successes, final_d, lengths, sensors=sensors, policy=label, meta=meta
-    )
+        returns, successes, final_d, lengths, sensors=sensors, policy=label, meta=meta,
+        revisits=book.revisits, collisions=book.collisions, loops=loops,
+        collision_loops=collision_loops,
+    )  # fmt: skip
 
 
 def _final_values(info: dict[str, Any], n: int) -> tuple[np.ndarray, np.ndarray]:
