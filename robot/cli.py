@@ -205,6 +205,9 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
     app.add_typer(robot_app, name="robot")
     _register_table(robot_app)
     _register_crosscheck(robot_app)
+    from robot.ros.cli import register as register_ros
+
+    register_ros(robot_app)  # record and replay of the ROS 2 topics (robot/ros/bag.py)
 
     @bench_app.command("robot")
     def bench_robot_cmd(

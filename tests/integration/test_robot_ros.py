@@ -214,3 +214,53 @@ def test_fusion_robot_lockstep_over_ros_runs_episodes_like_fusion_eval(
     np.testing.assert_allclose(record["returns"], ref.returns, rtol=0, atol=1e-9)
     assert record["lengths"] == ref.lengths.tolist()
 
+
+def test_record_writes_a_rosbag2_the_mcap_reader_reads(
+    router_endpoint: str, tmp_path: Path
+) -> None:
+    mcap_reader = pytest.importorskip("mcap.reader")
+    decoder = pytest.importorskip("mcap_ros2.decoder")
+    from robot.ros.bag import record
+    from robot.ros.bus import RosNode
+    from robot.ros.cdr import encode_twist
+    from robot.ros.names import CMD_VEL_QOS, SENSOR_DATA_QOS
+
+    settings = load_settings(None, {"zenoh": {"connect": (router_endpoint,)}})
+    bag = tmp_path / "bag"
+    stop = threading.Event()
+    counts: dict[str, int] = {}
+    t = threading.Thread(
+        target=lambda: counts.update(record(settings.zenoh, domain_id=DOMAIN, out=bag, stop=stop)),
+        daemon=True,
+    )
+    t.start()
+    with open_session(settings.zenoh) as session:
+        node = RosNode(session, name="peer", domain_id=DOMAIN, epoch=1)
+        scan = node.publisher("/corner2/scan", LASER_SCAN, SENSOR_DATA_QOS)
+        cmd = node.publisher("/cmd_vel", TWIST, CMD_VEL_QOS)
+        try:
+            wait_for(lambda: scan.matching and cmd.matching, 20.0, "the recorder")
+            for k in range(5):
+                r = np.full(128, 0.5 + k, np.float32)
+                msg = to_laserscan(r, capture_time_s=50.0 + k, frame_id="corner2_laser",
+                                   scan_time_s=0.1)  # fmt: skip
+                scan.put(encode_laserscan(msg))
+                cmd.put(encode_twist(ACTION_TWISTS[k]))
+            time.sleep(1.0)  # the samples reach the recorder before it stops
+        finally:
+            stop.set()
+            t.join(timeout=20.0)
+            scan.close()
+            cmd.close()
+            node.close()
+    assert not t.is_alive()
+    assert counts["/corner2/scan"] == 5 and counts["/cmd_vel"] == 5
+    (mcap_file,) = bag.glob("*.mcap")
+    with mcap_file.open("rb") as f:
+        reader = mcap_reader.make_reader(f, decoder_factories=[decoder.DecoderFactory()])
+        got = [(ch.topic, m) for _, ch, _, m in reader.iter_decoded_messages()]
+    scans = [m for topic, m in got if topic == "/corner2/scan"]
+    assert [s.header.stamp.sec for s in scans] == [50, 51, 52, 53, 54]
+    assert scans[0].header.frame_id == "corner2_laser" and scans[2].ranges[0] == 2.5
+    twists = [m for topic, m in got if topic == "/cmd_vel"]
+    assert [tw.linear.x for tw in twists] == [a.linear_x for a in ACTION_TWISTS[:5]]

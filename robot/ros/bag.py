@@ -1,0 +1,172 @@
+"""Record a run's ROS 2 topics as a rosbag2 with MCAP storage, and replay a bag into a policy.
+
+**Record** (:func:`record`, ``fusion robot record``): subscribes on zenoh to the three
+``/<sensor>/scan`` topics, ``/cmd_vel`` and ``/robot/action`` of one ROS domain (any type hash)
+and writes every sample's CDR bytes unchanged, stamped with its arrival time as ``ros2 bag
+record`` does, into a rosbag2 directory (``metadata.yaml`` and one ``.mcap`` file) that ``ros2
+bag play``, Foxglove and the ``mcap`` tools open. Written with ``rosbags`` (the ``ros`` extra).
+
+**Replay** (:func:`replay`, ``fusion robot replay``): reads a bag in arrival order, feeds the
+scans to the policy node's own fusion (:class:`robot.fuse.SensorTable`), and at each recorded
+``/robot/action`` asks the policy for its action on what had arrived by then, fused at the
+newest scan's stamp plus ``wait_s`` (the end of that tick's window: in real time the plant
+captures on the tick, in lock-step it is the virtual decision time). The report counts how
+often the two actions agree; a scan the live node refused is refused here too.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fusion.config import ZenohConfig
+from fusion.spec import SENSORS
+from robot.fuse import SensorTable
+from robot.ros.cdr import CdrError, decode_laserscan, decode_uint8
+from robot.ros.names import LASER_SCAN, TWIST, UINT8, MsgType, topic_key
+from robot.ros.scans import from_laserscan
+from robot.ros.topics import ACTION_TOPIC, CMD_VEL_TOPIC, SCAN_TOPICS, scan_subscription_key
+from robot.scan import Scan, ScanError
+
+__all__ = ["TOPICS", "record", "replay", "topic_of_key"]
+
+TOPICS: dict[str, MsgType] = {
+    **{t: LASER_SCAN for t in SCAN_TOPICS.values()},
+    CMD_VEL_TOPIC: TWIST,
+    ACTION_TOPIC: UINT8,
+}
+
+
+def topic_of_key(key: str) -> str | None:
+    """``7/corner1/scan/<type>/<hash>`` -> ``/corner1/scan``; None for a topic we do not record."""
+    parts = key.split("/")
+    topic = "/" + "/".join(parts[1:-2])
+    return topic if len(parts) >= 4 and topic in TOPICS else None
+
+
+def _typestore() -> Any:
+    try:
+        from rosbags.typesys import Stores, get_typestore
+    except ImportError as exc:
+        raise RuntimeError("rosbag2 files need rosbags: pip install 'fusionrl[ros]'") from exc
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def record(
+    zenoh_cfg: ZenohConfig, *, domain_id: int, out: Path, duration_s: float | None = None,
+    stop: threading.Event | None = None,
+) -> dict[str, int]:  # fmt: skip
+    """Record until ``stop`` (or ``duration_s``); returns the messages written per topic."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from fusion.lifecycle import stop_on_signals
+    from fusion.session import open_session
+
+    store = _typestore()
+    stop = stop or threading.Event()
+    stop_on_signals(stop)
+    inbox: queue.Queue[tuple[str, int, bytes]] = queue.Queue(maxsize=4096)
+    dropped = 0
+
+    def on_sample(sample: Any) -> None:  # hand off only (docs/architecture.md, Callbacks)
+        nonlocal dropped
+        try:
+            inbox.put_nowait((str(sample.key_expr), time.time_ns(), sample.payload.to_bytes()))
+        except queue.Full:
+            dropped += 1
+
+    counts: Counter[str] = Counter()
+    keys = [
+        scan_subscription_key(domain_id),
+        topic_key(domain_id, CMD_VEL_TOPIC, TWIST, type_hash="*"),
+        topic_key(domain_id, ACTION_TOPIC, UINT8, type_hash="*"),
+    ]
+    deadline = None if duration_s is None else time.monotonic() + duration_s
+    with Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conns = {
+            topic: writer.add_connection(topic, t.name, typestore=store)
+            for topic, t in TOPICS.items()
+        }
+        with open_session(zenoh_cfg) as session:
+            subs = [session.declare_subscriber(k, on_sample) for k in keys]
+            try:
+                while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
+                    try:
+                        key, t_ns, payload = inbox.get(timeout=0.1)
+                    except queue.Empty:
+                        continue
+                    topic = topic_of_key(key)
+                    if topic is None:
+                        counts["unknown_topic"] += 1
+                        continue
+                    writer.write(conns[topic], t_ns, payload)
+                    counts[topic] += 1
+            finally:
+                for sub in subs:
+                    sub.undeclare()
+        while not inbox.empty():  # what arrived before the subscribers closed
+            key, t_ns, payload = inbox.get_nowait()
+            if (topic := topic_of_key(key)) is not None:
+                writer.write(conns[topic], t_ns, payload)
+                counts[topic] += 1
+    counts["dropped"] = dropped
+    return dict(counts)
+
+
+def replay(
+    bag: Path, policy: Callable[[np.ndarray, np.ndarray], int], *, max_age_s: float = 0.1,
+    wait_s: float = 0.05,
+) -> dict[str, Any]:  # fmt: skip
+    """Feed ``bag`` to ``policy``; the agreement with the recorded actions and the counts."""
+    from rosbags.rosbag2 import Reader
+
+    table = SensorTable(max_age_s=max_age_s)
+    sensor_of_topic = {t: SENSORS.index(s) for s, t in SCAN_TOPICS.items()}
+    newest_stamp = -np.inf
+    actions = agree = scans = 0
+    refused: Counter[str] = Counter()
+    disagreements: list[dict[str, Any]] = []
+    with Reader(bag) as reader:
+        conns = [
+            c for c in reader.connections if c.topic in sensor_of_topic or c.topic == ACTION_TOPIC
+        ]
+        for n, (conn, t_ns, data) in enumerate(reader.messages(connections=conns)):
+            if conn.topic == ACTION_TOPIC:
+                if not np.isfinite(newest_stamp):
+                    continue  # an action before any scan: nothing to compare it with
+                fused = table.fuse(newest_stamp + wait_s)
+                ours = int(policy(fused.scans, fused.present))
+                recorded = decode_uint8(data)
+                actions += 1
+                agree += ours == recorded
+                if ours != recorded and len(disagreements) < 20:
+                    disagreements.append(
+                        {"log_time_ns": t_ns, "recorded": recorded, "replayed": ours}
+                    )
+                continue
+            index = sensor_of_topic[conn.topic]
+            try:
+                msg = decode_laserscan(data)
+                scan = Scan(index, n, 0, msg.stamp_s, from_laserscan(msg))
+            except (CdrError, ScanError) as exc:
+                refused[f"{SENSORS[index]}.{exc.reason}"] += 1
+                continue
+            scans += 1
+            table.offer(scan)
+            newest_stamp = max(newest_stamp, scan.capture_time_s)
+    return {
+        "bag": str(bag),
+        "actions": actions,
+        "agreeing": agree,
+        "agreement": agree / actions if actions else None,
+        "scans": scans,
+        "refused": dict(refused),
+        "disagreements": disagreements,
+    }

@@ -1,0 +1,62 @@
+"""``fusion robot record`` and ``fusion robot replay``: a run's ROS 2 topics as a rosbag2 (MCAP),
+and a bag fed back into a policy (robot/ros/bag.py)."""
+
+# No `from __future__ import annotations`: typer evaluates the option types at registration.
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from fusion.options import ConfigOpt, ConnectOpt, RunOpt, settings_or_exit, zenoh_overrides
+
+__all__ = ["register"]
+
+Optional_Float = float | None
+
+
+def register(robot_app: typer.Typer) -> None:
+    @robot_app.command("record")
+    def record_cmd(
+        out: Annotated[Path, typer.Option("--out", help="The bag directory to create.")],
+        duration_s: Annotated[
+            Optional_Float, typer.Option("--duration-s", help="Stop after this long (s).")
+        ] = None,
+        ros_domain_id: Annotated[int, typer.Option("--ros-domain-id", min=0, max=232)] = 0,
+        run: RunOpt = None, connect: ConnectOpt = None, config: ConfigOpt = None,
+    ) -> None:  # fmt: skip
+        """Record /robot/scan, /corner1/scan, /corner2/scan, /cmd_vel and /robot/action (a run
+        with --wire ros2) into a rosbag2 with MCAP storage, until SIGINT or --duration-s."""
+        from robot.ros.bag import record
+
+        if out.exists():
+            typer.echo(f"error: --out {out}: exists (a bag is a new directory)", err=True)
+            raise typer.Exit(2)
+        settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, None)})
+        try:
+            counts = record(settings.zenoh, domain_id=ros_domain_id, out=out, duration_s=duration_s)
+        except RuntimeError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from exc
+        typer.echo(json.dumps({"bag": str(out), "messages": counts}))
+
+    @robot_app.command("replay")
+    def replay_cmd(
+        bag: Annotated[Path, typer.Argument(help="A bag from fusion robot record.")],
+        weights: Annotated[Path, typer.Option("--weights", help="Policy: .onnx or .safetensors.")],
+        max_age_s: Annotated[float, typer.Option("--max-age-s", help="As the run's (s).")] = 0.1,
+        wait_s: Annotated[float, typer.Option("--wait-s", help="As the run's (s).")] = 0.05,
+    ) -> None:
+        """Feed a bag's scans to a policy through the policy node's fusion; print how often its
+        actions agree with the recorded /robot/action."""
+        from robot.inference import load_policy
+        from robot.ros.bag import replay
+
+        try:
+            policy = load_policy(weights)
+            report = replay(bag, policy, max_age_s=max_age_s, wait_s=wait_s)
+        except (ValueError, RuntimeError, FileNotFoundError) as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from exc
+        typer.echo(json.dumps(report))
