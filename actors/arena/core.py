@@ -63,6 +63,7 @@ class ArenaBatch:
         self.num_envs = num_envs
         self.config = config
         self.grip_tolerance_m = config.grip_tolerance_m
+        self.grip_feedback_reach_m = config.grip_feedback_reach_m
         self.failed_grip_penalty = config.failed_grip_penalty
         self.max_episode_steps = config.max_episode_steps
         self.robot = np.zeros((num_envs, 3))
@@ -157,6 +158,8 @@ class ArenaBatch:
         distance = world.can_distances(self.robot, self.can)
         grip = ~moving
         success = grip & (distance <= self.grip_tolerance_m)
+        if self.grip_feedback_reach_m > 0 and grip.any():
+            success |= grip & self._reaches(np.flatnonzero(grip))
         penalty = collision | (grip & ~success) if self.failed_grip_penalty else collision
         reward = np.where(penalty, world.COLLISION_REWARD, world.distance_rewards(distance))
         self.elapsed_steps += 1
@@ -169,6 +172,19 @@ class ArenaBatch:
             success=success,
             collision=collision,
         )
+
+    def _reaches(self, rows: npt.NDArray[np.int64]) -> BoolArray:
+        """(K,) the grip with lidar feedback reaches the can in ``rows``: the can estimated from
+        the robot lidar's last (fault-free) readings, on which the policy acted, lies within
+        the reach of the grip spot and within the grip tolerance of the true can."""
+        out = np.zeros(self.num_envs, dtype=bool)
+        est = world.estimate_cans(
+            self.robot[rows], self.last_readings[rows, 0], self.grip_feedback_reach_m
+        )
+        seen = np.isfinite(est[:, 0])
+        off = np.hypot(est[:, 0] - self.can[rows, 0], est[:, 1] - self.can[rows, 1])
+        out[rows] = seen & (np.where(seen, off, np.inf) <= self.grip_tolerance_m)
+        return out
 
 
 def _as_actions(a: npt.NDArray[Any], k: int) -> npt.NDArray[np.int64]:

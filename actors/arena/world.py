@@ -163,6 +163,42 @@ def can_distances(robot: FloatArray, can: FloatArray) -> FloatArray:
     return np.asarray(np.hypot(can[:, 0] - g[:, 0], can[:, 1] - g[:, 1]))
 
 
+def estimate_cans(
+    robot: FloatArray, readings: npt.NDArray[np.floating[Any]], reach_m: float
+) -> FloatArray:
+    """(K,2) the can's centre as the robot's own lidar sees it near the grip spot, NaN where it
+    sees nothing within ``reach_m`` of the spot (the grip with lidar feedback, paper Sec. V-D).
+
+    ``readings``: (K,128) the robot lidar's last readings (NO_ECHO where none). The hit nearest
+    the grip spot and the hits within a can's diameter of it are the can's visible arc; the
+    centre lies CAN_RADIUS_M behind that arc's centroid, away from the lidar: a lidar this close
+    sees the can's front, a narrower arc than a half circle, whose centroid lies near the
+    surface (with 2/pi x CAN_RADIUS_M, the half circle's, the error was 8 mm median against 4 mm;
+    tests/unit/test_grip_feedback.py). A wall within reach yields an estimate off the can, and
+    the grip fails.
+    """
+    k = robot.shape[0]
+    pose = sensor_poses(robot)[:, 0]  # (K,3) the robot lidar
+    r = np.asarray(readings, dtype=np.float64)
+    ang = pose[:, 2:3] + BEAM_ANGLES_RAD[None, :]
+    px = pose[:, 0:1] + r * np.cos(ang)
+    py = pose[:, 1:2] + r * np.sin(ang)
+    spot = grip_spots(robot)
+    d_spot = np.hypot(px - spot[:, 0:1], py - spot[:, 1:2])
+    d_spot[r <= NO_ECHO] = np.inf
+    out = np.full((k, 2), np.nan)
+    for i in range(k):
+        j = int(np.argmin(d_spot[i]))
+        if not np.isfinite(d_spot[i, j]) or d_spot[i, j] > reach_m + CAN_RADIUS_M:
+            continue
+        arc = (np.hypot(px[i] - px[i, j], py[i] - py[i, j]) <= 2 * CAN_RADIUS_M) & (r[i] > NO_ECHO)
+        cx, cy = float(px[i, arc].mean()), float(py[i, arc].mean())
+        away = np.array([cx - pose[i, 0], cy - pose[i, 1]])
+        away /= max(float(np.hypot(*away)), 1e-9)
+        out[i] = (cx, cy) + away * CAN_RADIUS_M
+    return out
+
+
 def distance_rewards(distance: FloatArray) -> FloatArray:
     """Sec. V: the normalised negative distance, -1 at MAX_DISTANCE_M and 0 at the grip spot."""
     return np.asarray(-np.minimum(distance / MAX_DISTANCE_M, 1.0))

@@ -27,6 +27,15 @@ class ArenaConfig(RoleConfig):
         description="A grip succeeds with the can's centre this close to the grip spot (our "
         "choice, docs/arena.md: above the 4.2 cm the 6 cm translation lattice guarantees).",
     )
+    grip_feedback_reach_m: float = Field(
+        0.0,
+        ge=0,
+        le=0.3,
+        description="0: the paper's simulated grip (the can within grip_tolerance_m of the grip "
+        "spot). > 0: the grip of its real robot (Sec. V-D), which estimates the can from the "
+        "robot lidar's last scan and reaches to it: it also succeeds where the estimate lies "
+        "within this distance of the grip spot and within grip_tolerance_m of the can.",
+    )
     failed_grip_penalty: bool = Field(
         True,
         description="A grip away from the grip spot costs -1, as a collision does (our choice: "
