@@ -28,6 +28,7 @@ from app.monitor import ClusterView
 from app.supervisor import run_local
 from fusion.config import ZenohConfig, load_settings
 from fusion.keys import Keys
+from fusion.provenance import git_state
 from fusion.session import open_session
 
 pytestmark = pytest.mark.integration
@@ -300,6 +301,10 @@ def test_sigterm_stops_every_child_cleanly(cluster: Cluster) -> None:
     summary = json.loads((cluster.run_dir / "summary.json").read_text())
     assert summary["ended_by"] == "interrupted" and summary["evaluation"] is None
     assert summary["learner_steps"] > 0 and summary["env_steps"] > 0
+    # where the run came from (app/provenance.py): the commit of this checkout, the versions
+    assert summary["git"]["commit"] == git_state()["commit"]
+    assert isinstance(summary["git"]["dirty"], bool)
+    assert summary["versions"]["fusionrl"] and summary["versions"]["torch"].startswith("2.13")
 
 
 # ------------------------------------------------------------------ fake roles: the budget end
@@ -308,6 +313,7 @@ FAKE_ROLE = """
 import signal, sys, time
 from fusion.config import load_settings
 from fusion.keys import Keys
+from fusion.provenance import git_state
 from fusion.session import open_session
 from fusion.stats import Announcer
 
