@@ -8,10 +8,12 @@ bag play``, Foxglove and the ``mcap`` tools open. Written with ``rosbags`` (the 
 
 **Replay** (:func:`replay`, ``fusion robot replay``): reads a bag in arrival order, feeds the
 scans to the policy node's own fusion (:class:`robot.fuse.SensorTable`), and at each recorded
-``/robot/action`` asks the policy for its action on what had arrived by then, fused at the
-newest scan's stamp plus ``wait_s`` (the end of that tick's window: in real time the plant
-captures on the tick, in lock-step it is the virtual decision time). The report counts how
-often the two actions agree; a scan the live node refused is refused here too.
+``/robot/action`` asks the policy for its action on what had arrived by then, fused at the time
+the node decided: in a real-time recording (stamps and arrivals on one clock) the action's
+arrival, but no later than the end of its tick's window (the tick's grid point plus ``wait_s``);
+in a lock-step one (virtual stamps) the newest scan's stamp plus ``wait_s``, the virtual
+decision time. The report counts how often the two actions agree; a scan the live node refused
+is refused here too.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ from robot.ros.topics import ACTION_TOPIC, CMD_VEL_TOPIC, SCAN_TOPICS, scan_subs
 from robot.scan import Scan, ScanError
 
 __all__ = ["TOPICS", "record", "replay", "topic_of_key"]
+
+_VIRTUAL_S = 3600.0  # stamps this far from the arrivals are a lock-step run's virtual time
 
 TOPICS: dict[str, MsgType] = {
     **{t: LASER_SCAN for t in SCAN_TOPICS.values()},
@@ -120,9 +124,18 @@ def record(
     return dict(counts)
 
 
+def _decision_s(arrival_s: float, newest_stamp_s: float, wait_s: float, tick_s: float) -> float:
+    """When the node fused the observation behind an action that reached the recorder at
+    ``arrival_s``: see the module docstring."""
+    if abs(arrival_s - newest_stamp_s) > _VIRTUAL_S:
+        return newest_stamp_s + wait_s
+    window_end = np.floor(arrival_s / tick_s) * tick_s + wait_s
+    return float(min(arrival_s, window_end))
+
+
 def replay(
     bag: Path, policy: Callable[[np.ndarray, np.ndarray], int], *, max_age_s: float = 0.1,
-    wait_s: float = 0.05,
+    wait_s: float = 0.05, tick_s: float = 0.1,
 ) -> dict[str, Any]:  # fmt: skip
     """Feed ``bag`` to ``policy``; the agreement with the recorded actions and the counts."""
     from rosbags.rosbag2 import Reader
@@ -141,7 +154,7 @@ def replay(
             if conn.topic == ACTION_TOPIC:
                 if not np.isfinite(newest_stamp):
                     continue  # an action before any scan: nothing to compare it with
-                fused = table.fuse(newest_stamp + wait_s)
+                fused = table.fuse(_decision_s(t_ns * 1e-9, newest_stamp, wait_s, tick_s))
                 ours = int(policy(fused.scans, fused.present))
                 recorded = decode_uint8(data)
                 actions += 1
