@@ -252,7 +252,8 @@ def _page(
     for m, s in order_keys(seeds):
         for res in seeds[(m, s)].values():
             cmd = res.meta.get("command") or (
-                f"fusion eval {res.policy or m} --sensors {s} --episodes {len(res.returns)}"
+                f"fusion eval --weights {res.policy or m} --sensors {s} "
+                f"--episodes {len(res.returns)}"
             )
             parts.append(cmd)
     parts += ["```", ""]

@@ -196,7 +196,7 @@ def test_write_report_produces_figures_and_page(
     page = (out / "results.md").read_text()
     assert "| acc-dp | robot | 5 | -6.00 |" in page
     assert "figures/fig5_droppath.png" in page
-    assert "fusion eval results/acc-dp.safetensors --sensors robot" in page
+    assert "fusion eval --weights results/acc-dp.safetensors --sensors robot" in page
     # 30,000 of the paper's 1.5M minibatches: 2%
     assert (
         "| repro-single | single | 30,000 | 2.00% | 123,456 | 600 | 50.0 | 206 | budget |" in page
