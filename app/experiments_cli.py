@@ -231,6 +231,14 @@ def report_command(
         "docs"
     ),
     name: Annotated[str, typer.Option("--name", help="File name of the page.")] = "results.md",
+    configs: Annotated[
+        Path | None,
+        typer.Option(
+            "--configs",
+            help="The starts the records ran on, for the references and strata (default: a "
+            "starts.json beside --evals, else the shipped 100; the records' digest decides).",
+        ),
+    ] = None,
     export_from: Annotated[
         Path | None,
         typer.Option(
@@ -255,7 +263,7 @@ def report_command(
         for run in sorted(p for p in export_from.iterdir() if (p / "summary.json").is_file()):
             typer.echo(f"exported {export_run(run, runs)}", err=True)
     try:
-        written = write_report(evals, runs, out, name=name)
+        written = write_report(evals, runs, out, name=name, configs=configs)
     except EvalError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from exc
@@ -540,9 +548,29 @@ def curves_command(
     typer.echo(f"wrote {out}", err=True)
 
 
+def starts_command(
+    out: Annotated[Path, typer.Option("--out", help="JSON file of the starts (overwritten).")],
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the draw.")],
+    episodes: Annotated[
+        int, typer.Option("--episodes", min=1, help="How many starts (one per episode).")
+    ] = 100,
+) -> None:
+    """Draw fresh start configurations with the arena's own sampler (as an episode's reset
+    draws them) into a file for fusion eval --configs and fusion sweep --configs: starts that
+    nothing was tuned on. The draw depends on (--episodes, --seed) only;
+    the first k of a longer draw equal a draw of k."""
+    from actors.evaluation import configs_digest, draw_configs, save_configs
+
+    configs = draw_configs(episodes, seed=seed)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_configs(out, configs, seed=seed)
+    typer.echo(f"wrote {episodes} starts (seed {seed}, digest {configs_digest(configs)}) to {out}")
+
+
 def register(app: typer.Typer, bench_app: typer.Typer) -> None:
     app.command("probe")(probe_command)
     app.command("curves")(curves_command)
     app.command("eval")(eval_command)
+    app.command("starts")(starts_command)
     app.command("report")(report_command)
     app.command("refine")(refine_command)

@@ -8,6 +8,8 @@ The layout under ``--out``::
     runs/<model>-s<seed>/                  summary.json, config.toml, scalars.jsonl (exported)
     evals/<model>__s<seed>__<sensors>.json the evaluation records (``train_seed`` = seed)
     evals/random__all.json                 the random baseline on the same starts
+    starts.json                            the starts, where --configs gave them (else the
+                                           shipped ones)
     sweep.json                             the plan and each job's state, wall and CPU time
 
 so that ``fusion report --evals OUT/evals --runs OUT/runs`` draws the page from it alone. Full run
@@ -42,6 +44,7 @@ __all__ = [
     "CORES_PER_RUN",
     "Job",
     "SweepPlan",
+    "check_starts",
     "default_jobs",
     "job_state",
     "parse_models",
@@ -55,6 +58,7 @@ CORES_PER_RUN: Final = 2
 SENSOR_SETS: Final = ("all", "robot+corner1", "robot+corner2", "robot")
 FINISHED: Final = ("budget", "wall-limit")  # how a run that needs no more training ended
 SUMMARY: Final = "summary.json"
+STARTS: Final = "starts.json"  # the sweep's own starts, where the report looks for them
 
 # argv, log file -> (exit code, CPU seconds of the process and its children)
 Execute = Callable[[list[str], Path], tuple[int, float]]
@@ -156,6 +160,7 @@ class SweepPlan:
     refine_updates: int | None = None
     refine_samples: int | None = None
     episodes: int | None = None
+    configs: Path | None = None  # the starts (copied to OUT/starts.json); None: the shipped
     wall_limit_s: float = 86_400.0
     jobs: int = 1
     stop_after_s: float | None = None  # start no job after this long (a sitting's end)
@@ -203,8 +208,7 @@ def job_state(job: Job) -> str:
 
 def _common(plan: SweepPlan, job: Job, *, resume: bool) -> list[str]:
     out = ["--preset", plan.preset, "--seed", str(job.seed), "--run", job.run,
-           "--runs-dir", str(plan.work), "--wall-limit-s", str(plan.wall_limit_s),
-           "--no-eval"]  # fmt: skip
+           "--runs-dir", str(plan.work), "--wall-limit-s", str(plan.wall_limit_s)]  # fmt: skip
     return out + _settings(plan) + (["--resume"] if resume else [])
 
 
@@ -240,7 +244,32 @@ def eval_command(plan: SweepPlan, weights: str, dest: Path, *, label: str) -> li
             "--out-dir", str(dest), "--label", label, "--skip-existing"]  # fmt: skip
     if plan.episodes is not None:
         argv += ["--episodes", str(plan.episodes)]
+    if plan.configs is not None or (plan.out / STARTS).is_file():
+        argv += ["--configs", str(plan.out / STARTS)]
     return argv + _settings(plan)
+
+
+def check_starts(plan: SweepPlan) -> None:
+    """Fail (naming ``--configs``) where the starts cannot be read, or differ from the ones
+    this results folder's records already ran on: every record of a sweep shares its starts."""
+    from actors.evaluation import EvalError, configs_digest, load_configs
+
+    kept = plan.out / STARTS
+    try:
+        given = load_configs(plan.configs) if plan.configs is not None else None
+        have = load_configs(kept) if kept.is_file() else None
+    except (EvalError, OSError, ValueError) as exc:
+        raise SweepError(f"--configs: {exc}") from exc
+    if given is not None and have is not None and configs_digest(given) != configs_digest(have):
+        raise SweepError(f"--configs {plan.configs}: differs from the starts {kept} of the "
+                         "records already there (one sweep, one set of starts)")  # fmt: skip
+
+
+def _keep_starts(plan: SweepPlan) -> None:
+    """Copy ``--configs`` into the results folder (once), where the report finds them."""
+    if plan.configs is None or (plan.out / STARTS).is_file():
+        return
+    (plan.out / STARTS).write_bytes(Path(plan.configs).read_bytes())
 
 
 def execute_process(argv: list[str], log: Path) -> tuple[int, float]:
@@ -380,6 +409,8 @@ def run_sweep(
     jobs = plan_jobs(plan)
     for folder in (plan.out / "evals", plan.out / "runs", plan.work):
         folder.mkdir(parents=True, exist_ok=True)
+    check_starts(plan)
+    _keep_starts(plan)
     progress = _Progress(plan, jobs, say)
     _baseline(plan, progress, execute)
     pending = list(jobs)

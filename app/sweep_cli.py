@@ -67,6 +67,14 @@ def sweep_command(
             "command later does the rest.",
         ),
     ] = None,
+    configs: Annotated[
+        Path | None,
+        typer.Option(
+            "--configs",
+            help="Start configurations of every evaluation (default: the shipped 100), kept "
+            "as OUT/starts.json; fusion starts draws a fresh set.",
+        ),
+    ] = None,
     out: Annotated[
         Path, typer.Option("--out", help="Results folder: runs/, evals/, sweep.json (commit it).")
     ] = Path("results/sweep"),
@@ -91,6 +99,7 @@ def sweep_command(
     from app.sweep import (
         SweepError,
         SweepPlan,
+        check_starts,
         default_jobs,
         job_state,
         parse_models,
@@ -114,7 +123,9 @@ def sweep_command(
             updates=updates, refine_updates=refine_updates, refine_samples=refine_samples,
             episodes=episodes, wall_limit_s=wall_limit, jobs=jobs or default_jobs(),
             config=config, stop_after_s=stop_after_s, sets=tuple(set_ or ()),
+            configs=configs,
         )  # fmt: skip
+        check_starts(plan)
     except SweepError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from exc

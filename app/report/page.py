@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 
@@ -43,7 +43,7 @@ from app.report.load import (
 from app.report.stats import CONFIDENCE, N_BOOT
 from app.report.tables import markdown_table, reference_results, runs_table, summary_rows
 
-__all__ = ["DISCUSSION", "write_report"]
+__all__ = ["DISCUSSION", "STARTS", "records_starts", "write_report"]
 
 # The hand-written discussion beside the page: the report links it and never writes it.
 DISCUSSION = "results_discussion.md"
@@ -55,15 +55,20 @@ def write_report(
     out_dir: str | Path,
     *,
     name: str = "results.md",
+    configs: str | Path | None = None,
 ) -> dict[str, Any]:
     """Draw the figures under ``out_dir/figures/`` and write ``out_dir/name`` (markdown) and
-    ``out_dir/results_summary.json``; returns what was written."""
+    ``out_dir/results_summary.json``; returns what was written. The references and the strata
+    are computed on the starts the records ran on: the first of ``configs``, a ``starts.json``
+    beside ``evals_dir`` (what ``fusion sweep --configs`` keeps) and the shipped configurations
+    whose digest matches the records' (:func:`records_starts`)."""
     out = Path(out_dir)
     figdir = out / "figures"
     figdir.mkdir(parents=True, exist_ok=True)
     seeds = load_eval_seeds(evals_dir)
     evals = {k: pool_seeds(v) for k, v in seeds.items()}
-    analysis = Analysis(seeds, _shipped_strata(seeds)) if seeds else None
+    starts = records_starts(seeds, configs, Path(evals_dir)) if seeds else None
+    analysis = Analysis(seeds, _strata(starts)) if seeds else None
     # Fig. 3 is the DQN phase (Eq. 2); a refine run's curve restarts at step 0 on another loss.
     curves = [
         c for c in (load_q_curves(runs_dir) if runs_dir is not None else []) if c.mode == "dqn"
@@ -86,7 +91,7 @@ def write_report(
         ):
             fn(evals, figdir / FIGURES[fig])
             written[fig] = str(figdir / FIGURES[fig])
-    rows = summary_rows(evals, reference_results(evals))
+    rows = summary_rows(evals, reference_results(evals, starts) if starts is not None else None)
     claims = check_claims(analysis) if analysis is not None else []
     intervals = interval_rows(analysis) if analysis is not None else []
     by_stratum = stratum_rows(analysis) if analysis is not None else []
@@ -112,20 +117,35 @@ def write_report(
     return {"markdown": str(out / name), **summary}
 
 
-def _shipped_strata(seeds: dict[Key, dict[Seed, EvalResult]]) -> np.ndarray | None:
-    """The strata (app.report.strata) of the starts the records ran on, when those are the
-    first n of the shipped configurations (their digest says so); None otherwise."""
-    from actors.evaluation import configs_digest, load_configs
-    from app.report.strata import start_strata
+STARTS: Final = "starts.json"  # a sweep's own starts, beside its evals/ (fusion sweep --configs)
+
+
+def records_starts(
+    seeds: dict[Key, dict[Seed, EvalResult]], configs: str | Path | None, evals_dir: Path
+) -> np.ndarray | None:
+    """The start configurations the records ran on: the first n rows of ``configs``, of
+    ``evals_dir/../starts.json`` or of the shipped file, whichever of them (in that order)
+    has the records' digest; None when none has it (the page then lacks references and
+    strata, and says so)."""
+    from actors.evaluation import DEFAULT_CONFIGS, configs_digest, load_configs
 
     records = [r for v in seeds.values() for r in v.values()]
-    n = len(records[0].returns)
-    configs = load_configs()
-    if n > len(configs):
-        return None
-    if {r.meta.get("configs_sha256") for r in records} != {configs_digest(configs[:n])}:
-        return None
-    return start_strata(configs[:n])
+    n = int(records[0].meta.get("episodes") or len(records[0].returns))
+    digests = {r.meta.get("configs_sha256") for r in records}
+    candidates = [configs, evals_dir.parent / STARTS, DEFAULT_CONFIGS]
+    for path in (Path(c) for c in candidates if c is not None):
+        if not path.is_file():
+            continue
+        rows = load_configs(path)
+        if n <= len(rows) and digests == {configs_digest(rows[:n])}:
+            return rows[:n]
+    return None
+
+
+def _strata(starts: np.ndarray | None) -> np.ndarray | None:
+    from app.report.strata import start_strata
+
+    return start_strata(starts) if starts is not None else None
 
 
 def _cell(text: str) -> str:

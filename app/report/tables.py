@@ -13,14 +13,17 @@ from app.report.load import Key, order_keys
 __all__ = ["markdown_table", "reference_results", "runs_table", "summary_rows"]
 
 
-def reference_results(evals: dict[Key, EvalResult]) -> dict[str, Any] | None:
+def reference_results(
+    evals: dict[Key, EvalResult], configs: np.ndarray | None = None
+) -> dict[str, Any] | None:
     """The references (random, scripted, stand-still) on the starts the records were run on:
-    the shipped configurations, when every record's digest says so (None otherwise)."""
+    ``configs`` (default: the shipped configurations), when every record's digest says the
+    records ran on their first n (None otherwise)."""
     from actors.evaluation import configs_digest, load_configs, references
 
     if not evals:
         return None
-    configs = load_configs()
+    configs = load_configs() if configs is None else configs
     digests = {r.meta.get("configs_sha256") for r in evals.values()}
     first = next(iter(evals.values()))
     # a record pooled over seeds holds several times its starts: its meta says how many

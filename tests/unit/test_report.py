@@ -311,3 +311,36 @@ def test_the_page_links_the_hand_written_discussion_and_leaves_it_alone(
     report.write_report(evals_dir, None, out)
     assert f"]({report.DISCUSSION})" in (out / "results.md").read_text()
     assert (out / report.DISCUSSION).read_text() == "# Discussion\nby hand\n"
+
+
+def test_the_report_finds_the_starts_its_records_ran_on(tmp_path: Path) -> None:
+    """References and strata are computed on the records' own starts: --configs, a sweep's
+    starts.json beside evals/, or the shipped file, whichever has the records' digest."""
+    from actors.evaluation import EvalResult, configs_digest, draw_configs, save_configs
+    from app.report.page import STARTS, records_starts
+
+    fresh = draw_configs(5, seed=11)
+    evals_dir = tmp_path / "sweep" / "evals"
+    evals_dir.mkdir(parents=True)
+
+    def seeds_on(configs: np.ndarray) -> dict:
+        res = EvalResult(policy="p", sensors="all", returns=np.zeros(len(configs)),
+                         successes=np.zeros(len(configs), bool),
+                         final_distances=np.ones(len(configs)),
+                         lengths=np.ones(len(configs), int))  # fmt: skip
+        res.meta.update(configs_sha256=configs_digest(configs), episodes=len(configs))
+        return {("single", "all"): {0: res}}
+
+    records = seeds_on(fresh)
+    assert records_starts(records, None, evals_dir) is None  # nowhere to find them
+    save_configs(tmp_path / "given.json", fresh, seed=11)
+    got = records_starts(records, tmp_path / "given.json", evals_dir)
+    assert got is not None and np.array_equal(got, fresh)
+    save_configs(evals_dir.parent / STARTS, fresh, seed=11)
+    got = records_starts(records, None, evals_dir)
+    assert got is not None and np.array_equal(got, fresh)
+    from actors.evaluation import load_configs
+
+    shipped = load_configs()[:5]
+    got = records_starts(seeds_on(shipped), None, evals_dir)
+    assert got is not None and np.array_equal(got, shipped)

@@ -198,3 +198,47 @@ def test_no_job_starts_after_stop_after_s_and_the_next_run_does_them(tmp_path: P
     again = FakeFusion()
     run_sweep(_plan(tmp_path, models=("single",)), execute=again, say=lambda _: None)
     assert _trained(again) == ["single-s0", "single-s1"]
+
+
+def test_fresh_starts_are_kept_with_the_results_and_every_evaluation_runs_on_them(
+    tmp_path: Path,
+) -> None:
+    from actors.evaluation import draw_configs, save_configs
+    from app.sweep import STARTS, check_starts, eval_command
+
+    starts = tmp_path / "fresh.json"
+    save_configs(starts, draw_configs(4, seed=7), seed=7)
+    plan = _plan(tmp_path, models=("single",), seeds=(0,), configs=starts)
+    fake = FakeFusion()
+    run_sweep(plan, execute=fake, say=lambda _: None)
+    kept = plan.out / STARTS
+    assert kept.read_bytes() == starts.read_bytes()
+    evals = [c for c in fake.calls if c[3] == "eval"]
+    assert len(evals) == 2  # the random baseline and single-s0
+    assert all(_opt(c, "--configs") == str(kept) for c in evals)
+    # the same command later, without --configs, stays on the folder's starts
+    later = _plan(tmp_path, models=("single",), seeds=(0,))
+    assert _opt(eval_command(later, "w", tmp_path, label="x"), "--configs") == str(kept)
+    # other starts into the same results folder are refused, naming the option
+    other = tmp_path / "other.json"
+    save_configs(other, draw_configs(4, seed=8), seed=8)
+    with pytest.raises(SweepError, match="--configs .*differs"):
+        check_starts(_plan(tmp_path, configs=other))
+    with pytest.raises(SweepError, match="--configs"):
+        check_starts(_plan(tmp_path, configs=tmp_path / "missing.json"))
+    # without --configs and no starts.json, the shipped starts: no --configs at all
+    shipped = _plan(tmp_path / "elsewhere", models=("single",))
+    assert "--configs" not in eval_command(shipped, "w", tmp_path, label="x")
+
+
+def test_fusion_starts_draws_a_fresh_set_that_fusion_eval_reads(tmp_path: Path) -> None:
+    from actors.evaluation import draw_configs, load_configs
+    from app.cli import app
+
+    out = tmp_path / "starts.json"
+    res = CliRunner().invoke(app, ["starts", "--episodes", "3", "--seed", "5", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert np.array_equal(load_configs(out), draw_configs(3, seed=5))
+    assert json.loads(out.read_text())["seed"] == 5
+    bad = CliRunner().invoke(app, ["starts", "--episodes", "0", "--seed", "5", "--out", str(out)])
+    assert bad.exit_code == 2 and "--episodes" in bad.output
