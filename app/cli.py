@@ -52,6 +52,8 @@ def fusion(
     ] = False,
 ) -> None:
     """The options of ``fusion`` itself (the help text is the Typer's)."""
+
+
 bench_app = typer.Typer(help="Benchmarks: print figures (--json: one JSON object on stdout).")
 app.add_typer(bench_app, name="bench")
 
@@ -81,9 +83,7 @@ def router(
     """Run a zenoh router (mode router) in this process until SIGTERM or Ctrl-C."""
     from fusion.router import run_router
 
-    settings = settings_or_exit(
-        config, {"zenoh": zenoh_overrides(run, connect, listen)}, sets=set_
-    )
+    settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, listen)}, sets=set_)
     try:
         run_router(settings.zenoh)
     except ValueError as exc:

@@ -435,7 +435,6 @@ class BatchFetcher:
         self.close()
 
 
-
 class PrioritySender:
     """Sends new |TD| of sampled transitions to a prioritized replay on ``replay/priorities``.
 
