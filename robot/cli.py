@@ -93,6 +93,13 @@ WireOpt = Annotated[
 RosDomainOpt = Annotated[
     Optional_Int, typer.Option("--ros-domain-id", help="ROS_DOMAIN_ID with --wire ros2 (0).")
 ]
+PlantInputOpt = Annotated[
+    Optional_Str,
+    typer.Option(
+        "--plant-input", help="Plant: action (robot/action, default) or cmd_vel (with --wire "
+        "ros2: the Twist on /cmd_vel, the grip from /robot/action, as a real base)."
+    ),
+]  # fmt: skip
 
 
 # The LinkOptions fields that describe a corner link (robot.config.parse_links); the rest are
@@ -114,6 +121,7 @@ class LinkOptions:
     stats_period_s: StatsOpt = None
     wire: WireOpt = None
     ros_domain_id: RosDomainOpt = None
+    plant_input: PlantInputOpt = None
     loss: LossOpt = None
     burst: BurstOpt = None
     delay: DelayOpt = None

@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any, Literal
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, ValidationInfo, field_validator, model_validator
 
 from fusion.config import ConfigError
 from fusion.config.base import RoleConfig
@@ -97,6 +97,12 @@ class RobotConfig(RoleConfig):
         "(robot/scan.py), or ROS 2 topics the way rmw_zenoh carries them (robot/ros/: "
         "LaserScan in, Twist and the action out).",
     )
+    plant_input: Literal["action", "cmd_vel"] = Field(
+        "action",
+        description="Where the plant takes its commands: the policy node's robot/action "
+        "message, or (wire ros2) the Twist on /cmd_vel with the grip from /robot/action, as a "
+        "real base and arm would (robot/ros/commands.py).",
+    )
     ros_domain_id: int = Field(
         0, ge=0, le=232, description="ROS_DOMAIN_ID of the ROS 2 topics (wire ros2)."
     )
@@ -104,6 +110,13 @@ class RobotConfig(RoleConfig):
         default_factory=lambda: {c: LinkConfig() for c in CORNERS},
         description="The link model of each corner lidar.",
     )
+
+    @field_validator("plant_input")
+    @classmethod
+    def _cmd_vel_needs_ros(cls, value: str, info: ValidationInfo) -> str:
+        if value == "cmd_vel" and info.data.get("wire") != "ros2":
+            raise ValueError("'cmd_vel' needs wire 'ros2' (only it says /cmd_vel)")
+        return value
 
     @model_validator(mode="after")
     def _consistent(self) -> RobotConfig:

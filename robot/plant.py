@@ -20,6 +20,15 @@ latency budget (docs/robot.md).
 **Lock-step mode.** The plant publishes the frames of tick t stamped with the virtual time
 t x tick_s and waits for the action of tick t before stepping, without sleeping: the same
 episodes as ``fusion eval`` whatever the machine's load, and as fast as the loop can go.
+
+**Commands.** By default the action comes on ``robot/action`` (the policy node's message, which
+also carries the decision's present mask and timings for the record). With ``plant_input =
+"cmd_vel"`` (wire ros2) the plant is a ROS 2 base instead (node ``base``,
+:class:`robot.ros.nodes.RosBase`): it moves by the Twist on ``/cmd_vel`` and grips when a zero
+Twist comes with ``/robot/action`` = 6 (robot/ros/commands.py); in lock-step it takes one
+command per tick in arrival order, in real time the newest that arrived during the tick. A
+Twist tells no present mask and no timings, so the record then holds the latency from the
+plant's own capture to the Twist's arrival, and no present share.
 """
 
 from __future__ import annotations
@@ -29,8 +38,9 @@ import logging
 import math
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -42,19 +52,32 @@ from robot.bus import declare_publisher, wait_matching
 from robot.config import RobotConfig
 from robot.scan import ActionMessage, Scan, ScanError, decode_action, encode_scan
 
+if TYPE_CHECKING:
+    from robot.ros.nodes import RosBase
+
 __all__ = ["PlantError", "run_plant"]
 
 log = logging.getLogger(__name__)
 
 MEMBERS_WAIT_S = 60.0  # how long the plant waits for the policy node and the sensor nodes
+GRIP_WAIT_S = 2.0  # lock-step, cmd_vel: how long a zero Twist waits for its /robot/action
 
 
 class PlantError(RuntimeError):
     """The plant could not run its episodes (a node never came up)."""
 
 
+@dataclass(frozen=True)
+class _Command:
+    """What the plant carries out for a tick: a motion, the grip, or None (stand still)."""
+
+    action: int | None
+    arrival_s: float
+    meta: ActionMessage | None  # the policy's own message; None from /cmd_vel
+
+
 class _Actions:
-    """Actions by tick, from the subscriber callback."""
+    """Actions by tick, from the subscriber callback on ``robot/action``."""
 
     def __init__(self) -> None:
         self.cond = threading.Condition()
@@ -73,13 +96,37 @@ class _Actions:
             self.by_tick[msg.tick] = (msg, arrival)
             self.cond.notify_all()
 
-    def take(self, tick: int, timeout_s: float) -> tuple[ActionMessage, float] | None:
+    def take(self, tick: int, timeout_s: float, since_s: float) -> _Command | None:
         with self.cond:
             self.cond.wait_for(lambda: tick in self.by_tick, timeout=max(0.0, timeout_s))
             got = self.by_tick.pop(tick, None)
             for old in [t for t in self.by_tick if t < tick]:
                 del self.by_tick[old]
-            return got
+        return None if got is None else _Command(got[0].action, got[1], got[0])
+
+
+class _Twists:
+    """Commands from ``/cmd_vel`` and ``/robot/action`` (:class:`robot.ros.nodes.RosBase`)."""
+
+    def __init__(self, base: RosBase, *, lockstep: bool) -> None:
+        self._base = base
+        self._lockstep = lockstep
+
+    @property
+    def rejected(self) -> int:
+        return sum(self._base.book.rejected.values())
+
+    def take(self, tick: int, timeout_s: float, since_s: float) -> _Command | None:
+        book, cond = self._base.book, self._base.cond
+        with cond:
+            if self._lockstep:  # one decision per tick, in order
+                cond.wait_for(lambda: book.pending() > 0, timeout=max(0.0, timeout_s))
+                if book.awaits_grip():
+                    cond.wait_for(lambda: not book.awaits_grip(), timeout=GRIP_WAIT_S)
+                got = book.take_next()
+            else:  # the newest command that answered this tick
+                got = book.take_newest(since_s)
+        return None if got is None else _Command(got.action, got.arrival_s, None)
 
 
 def _quantiles(values: list[float]) -> dict[str, float | None]:
@@ -120,7 +167,7 @@ def run_plant(
         "ray_dropout_p": 0.0,
     })  # fmt: skip
     env = SearchPickEnv(backend="vector", config=cfg)
-    actions = _Actions()
+    actions: Any = _Actions()
     episodes: list[dict[str, Any]] = []
     latency: list[float] = []
     inference: list[float] = []
@@ -133,10 +180,20 @@ def run_plant(
             for s in SENSORS
         ]
         episode_pub = session.declare_publisher(keys.robot_episode)
-        sub = session.declare_subscriber(keys.robot_action, actions.on_action)
+        epoch = int.from_bytes(np.random.default_rng().bytes(8), "little")
+        base = None
+        if config.plant_input == "cmd_vel":
+            from robot.ros.nodes import RosBase
+
+            base = RosBase(
+                session, config, epoch=epoch, cond=threading.Condition(), clock=time.time
+            )
+            actions = _Twists(base, lockstep=config.lockstep)
+            sub = None
+        else:
+            sub = session.declare_subscriber(keys.robot_action, actions.on_action)
         alive = Members.subscribe(session, keys)
         announcer = Announcer(session, keys, role="plant", ident="plant")
-        epoch = int.from_bytes(np.random.default_rng().bytes(8), "little")
 
         def publish_frames(tick: int, capture_s: float, scans: np.ndarray) -> None:
             for i, pub in enumerate(frame_pubs):
@@ -181,7 +238,10 @@ def run_plant(
             env.close()
             announcer.close()
             alive.close()
-            sub.undeclare()
+            if sub is not None:
+                sub.undeclare()
+            if base is not None:
+                base.close()
             episode_pub.undeclare()
             for pub in frame_pubs:
                 pub.undeclare()
@@ -206,8 +266,11 @@ def run_plant(
                 "inference_s": _quantiles(inference),
                 "missed_actions": sum(e["missed_actions"] for e in episodes),
                 "stalled_episodes": sum(e["stalled"] for e in episodes),
+                "plant_input": config.plant_input,
                 "present_share": [
-                    float(np.mean([e["present_share"][i] for e in episodes])) if n else None
+                    float(np.mean([e["present_share"][i] for e in episodes]))
+                    if n and episodes[0]["present_share"] is not None
+                    else None
                     for i in range(len(SENSORS))
                 ],
                 "rejected_actions": actions.rejected,
@@ -223,9 +286,13 @@ def run_plant(
 
 def _episode_record(
     reward_sum: float, info: dict[str, Any], steps: int, missed: int, stalled: bool,
-    present: list[tuple[bool, bool, bool]],
+    present: list[tuple[bool, bool, bool]] | None,
 ) -> dict[str, Any]:  # fmt: skip
-    share = np.mean(np.asarray(present, dtype=float), axis=0) if present else np.zeros(3)
+    """``present`` None: the commands told no present mask (``/cmd_vel``)."""
+    share = None
+    if present is not None:
+        mean = np.mean(np.asarray(present, dtype=float), axis=0) if present else np.zeros(3)
+        share = [float(x) for x in mean]
     return {
         "return": float(reward_sum),
         "success": bool(info["success"]),
@@ -233,7 +300,7 @@ def _episode_record(
         "length": steps,
         "missed_actions": missed,
         "stalled": stalled,
-        "present_share": [float(x) for x in share],
+        "present_share": share,
     }
 
 
@@ -242,26 +309,29 @@ def _lockstep_episode(
     publish_frames: Any, tick: int, stop: threading.Event, timings: tuple[list[float], ...],
 ) -> tuple[dict[str, Any], int]:  # fmt: skip
     inference = timings[1]
-    ret, steps, stalled = 0.0, 0, False
-    present: list[tuple[bool, bool, bool]] = []
+    ret, steps, missed, stalled = 0.0, 0, 0, False
+    present: list[tuple[bool, bool, bool]] | None = None if config.plant_input == "cmd_vel" else []
     while not stop.is_set():
         publish_frames(tick, tick * config.tick_s, obs["scans"])
-        got = actions.take(tick, config.action_timeout_s)
+        got = actions.take(tick, config.action_timeout_s, tick * config.tick_s)
         tick += 1
         if got is None:
             stalled = True
             log.warning("no action for tick %d within %.1f s: episode stalled", tick - 1,
                         config.action_timeout_s)  # fmt: skip
             break
-        msg, _ = got
-        inference.append(msg.inference_s)
-        present.append(msg.present)
-        obs, reward, terminated, truncated, info = env.step(msg.action)
+        if got.meta is not None and present is not None:
+            inference.append(got.meta.inference_s)
+            present.append(got.meta.present)
+        if got.action is None:  # a zero Twist that is no grip: the base stands
+            missed += 1
+            continue
+        obs, reward, terminated, truncated, info = env.step(got.action)
         ret += float(reward)
         steps += 1
         if terminated or truncated:
             break
-    return _episode_record(ret, info, steps, 0, stalled, present), tick
+    return _episode_record(ret, info, steps, missed, stalled, present), tick
 
 
 def _realtime_episode(
@@ -271,38 +341,44 @@ def _realtime_episode(
     latency, inference, fused_s, back_s = timings
     tick_s = config.tick_s
     ret, steps, missed, stalled = 0.0, 0, 0, False
-    present: list[tuple[bool, bool, bool]] = []
+    present: list[tuple[bool, bool, bool]] | None = None if config.plant_input == "cmd_vel" else []
     if stop.wait(max(0.0, tick * tick_s - time.time())):
         return _episode_record(ret, info, steps, missed, stalled, present), tick
-    publish_frames(tick, time.time(), obs["scans"])
+    capture_s = time.time()
+    publish_frames(tick, capture_s, obs["scans"])
     last_action_s = time.monotonic()
     while not stop.is_set():
         # the next grid point: apply what answered this tick, then capture the next
         if stop.wait(max(0.0, (tick + 1) * tick_s - time.time())):
             break
-        got = actions.take(tick, 0.0)
+        got = actions.take(tick, 0.0, capture_s)
         tick += 1
-        if got is None:
+        if got is None or got.action is None:  # none came, or a zero Twist that is no grip
             missed += 1
             if time.monotonic() - last_action_s > config.action_timeout_s:
                 stalled = True
                 break
-            publish_frames(tick, time.time(), obs["scans"])  # the lidars keep scanning
+            capture_s = time.time()
+            publish_frames(tick, capture_s, obs["scans"])  # the lidars keep scanning
             continue
-        msg, arrival = got
         last_action_s = time.monotonic()
-        if msg.capture_time_s > 0:
-            latency.append(arrival - msg.capture_time_s)
+        msg = got.meta
+        if msg is None:  # /cmd_vel: from this tick's capture to the command's arrival
+            latency.append(got.arrival_s - capture_s)
+        elif msg.capture_time_s > 0:
+            latency.append(got.arrival_s - msg.capture_time_s)
             # the budget's parts: scans reach the policy and are fused, then inference, then
             # the action's way back (decided_time_s is taken right after inference)
             fused_s.append(msg.decided_time_s - msg.inference_s - msg.capture_time_s)
-            back_s.append(arrival - msg.decided_time_s)
-        inference.append(msg.inference_s)
-        present.append(msg.present)
-        obs, reward, terminated, truncated, info = env.step(msg.action)
+            back_s.append(got.arrival_s - msg.decided_time_s)
+        if msg is not None and present is not None:
+            inference.append(msg.inference_s)
+            present.append(msg.present)
+        obs, reward, terminated, truncated, info = env.step(got.action)
         ret += float(reward)
         steps += 1
         if terminated or truncated:
             break
-        publish_frames(tick, time.time(), obs["scans"])
+        capture_s = time.time()
+        publish_frames(tick, capture_s, obs["scans"])
     return _episode_record(ret, info, steps, missed, stalled, present), tick

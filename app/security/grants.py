@@ -23,6 +23,16 @@ the plant puts every frame and ``robot/episode`` and hears ``robot/action``; bot
 alive (``fusion.stats.Members``). Robot users read no training telemetry, and no training user
 gains a robot key.
 
+The same users hold the ROS 2 wire (``--wire ros2``, robot/ros/; docs/robot.md), whose keys lie
+outside ``fusion/<run>/`` (:func:`ros_grants`, any ROS domain): a sensor node puts only its own
+``<domain>/<sensor>/scan/<LaserScan>/<hash>`` and declares only its own ROS node's tokens
+(``@ros2_lv/<domain>/<zid>/.../NN/%/%/<sensor>_lidar`` and the ``MP`` token of its scan topic);
+the policy node hears every LaserScan, puts ``/cmd_vel`` and ``/robot/action`` and declares its
+node's tokens; the plant, taking its commands from ``/cmd_vel`` (``robot.plant_input``), hears
+those two topics and declares the tokens of its node ``base``. Each may learn which
+subscribers of the topics it publishes exist. No sensor credential can put another lidar's
+LaserScan, a command, or a token in another node's name.
+
 ``control/actors`` (``fusion scale actors N``) is answered only by the ``supervisor`` user and
 asked only by the ``supervisor`` and ``operator`` users: no actor, learner, replay or monitor
 credential can change the number of actors.
@@ -56,6 +66,7 @@ __all__ = [
     "access_control",
     "actor_grants",
     "actor_user",
+    "ros_grants",
     "sensor_grants",
     "sensor_user",
     "users_for",
@@ -75,19 +86,24 @@ ROBOT_USERS = ("policy", "plant", *(f"sensor-{s}" for s in SENSORS))
 
 @dataclass(frozen=True)
 class Grant:
-    """Allow ``messages`` on ``keys`` (relative to ``fusion/<run>/``) in one ``flow``."""
+    """Allow ``messages`` on ``keys`` in one ``flow``: keys relative to ``fusion/<run>/``, or
+    whole key expressions with ``rooted`` (the ROS 2 wire's, which live outside it)."""
 
     flow: Flow
     messages: tuple[str, ...]
     keys: tuple[str, ...]
+    rooted: bool = False
 
 
-def _sender(*keys: str) -> list[Grant]:
-    return [Grant("ingress", ("put",), keys)]
+def _sender(*keys: str, rooted: bool = False) -> list[Grant]:
+    return [Grant("ingress", ("put",), keys, rooted)]
 
 
-def _receiver(*keys: str) -> list[Grant]:
-    return [Grant("ingress", ("declare_subscriber",), keys), Grant("egress", ("put",), keys)]
+def _receiver(*keys: str, rooted: bool = False) -> list[Grant]:
+    return [
+        Grant("ingress", ("declare_subscriber",), keys, rooted),
+        Grant("egress", ("put",), keys, rooted),
+    ]
 
 
 def _asker(*keys: str) -> list[Grant]:
@@ -171,6 +187,57 @@ def sensor_grants(sensor: str) -> list[Grant]:
     ]
 
 
+def ros_grants(user: str) -> list[Grant]:
+    """What ``user`` (a robot user) does on the ROS 2 wire, in any ROS domain: the data keys
+    ``<domain>/<topic>/<DDS type>/<hash>`` of its own topics and its ROS node's liveliness
+    tokens (robot/ros/names.py), and discovery of the subscribers of the topics it puts."""
+    from robot.ros.names import LASER_SCAN, TWIST, UINT8, MsgType, mangle
+
+    def data(topic: str, msgtype: MsgType, type_hash: str | None = None) -> str:
+        return f"*/{topic.strip('/')}/{msgtype.dds_name}/{type_hash or msgtype.hash}"
+
+    def tokens(node: str, *entities: tuple[str, str, MsgType]) -> Grant:
+        # @ros2_lv/<domain>/<zid>/<node id>/<node id>/NN/<enclave>/<namespace>/<node>, and per
+        # entity .../<node id>/<entity id>/<MP|MS>/%/%/<node>/<topic>/<type>/<hash>/<qos>
+        head = "@ros2_lv/*/*/*/*"
+        keys = [f"{head}/NN/%/%/{node}"] + [
+            f"{head}/{kind}/%/%/{node}/{mangle(topic)}/{t.dds_name}/{t.hash}/*"
+            for kind, topic, t in entities
+        ]
+        return Grant("ingress", ("liveliness_token",), tuple(keys), rooted=True)
+
+    scans = {s: f"/{s}/scan" for s in SENSORS}
+    any_scan = data("/*/scan", LASER_SCAN, "*")  # the policy's one subscription, any hash
+    cmd_vel, action = data("/cmd_vel", TWIST), data("/robot/action", UINT8)
+    commands_heard = (data("/cmd_vel", TWIST, "*"), data("/robot/action", UINT8, "*"))
+    if user.startswith("sensor-"):
+        sensor = user.removeprefix("sensor-")
+        sensor_user(sensor)  # refuses an unknown sensor
+        return [
+            *_sender(data(scans[sensor], LASER_SCAN), rooted=True),
+            tokens(f"{sensor}_lidar", ("MP", scans[sensor], LASER_SCAN)),
+            Grant("egress", ("declare_subscriber",), (any_scan,), rooted=True),
+        ]
+    if user == "policy":
+        return [
+            *_receiver(any_scan, rooted=True),
+            *_sender(cmd_vel, action, rooted=True),
+            tokens(
+                "policy",
+                ("MP", "/cmd_vel", TWIST),
+                ("MP", "/robot/action", UINT8),
+                *(("MS", topic, LASER_SCAN) for topic in scans.values()),
+            ),  # fmt: skip
+            Grant("egress", ("declare_subscriber",), commands_heard, rooted=True),
+        ]
+    if user == "plant":
+        return [
+            *_receiver(*commands_heard, rooted=True),
+            tokens("base", ("MS", "/cmd_vel", TWIST), ("MS", "/robot/action", UINT8)),
+        ]
+    raise SecurityError(f"user {user!r} has no ROS 2 grants; robot users: {', '.join(ROBOT_USERS)}")
+
+
 ROLE_GRANTS: dict[str, list[Grant]] = {
     # Actors put experience, read weights (the DROP stream and the late-joiner query) and the
     # replay's acknowledgements of their own inserts.
@@ -250,7 +317,8 @@ def access_control(
     ``users`` maps a role to its zenoh user name (default: the role's own name). ``actors=N``
     replaces the shared ``actor`` user by N users ``actor-0`` .. ``actor-<N-1>``, each allowed
     its own keys only. ``robot=True`` adds the robot side's users (:data:`ROBOT_USERS`): the
-    ``policy`` and ``plant`` and one ``sensor-<s>`` per sensor node, each its own keys only.
+    ``policy`` and ``plant`` and one ``sensor-<s>`` per sensor node, each its own keys only, on
+    both wires (:func:`ros_grants`; the ROS keys are not narrowed by ``run``).
     """
     grants = {role: ROLE_GRANTS[role] for role in roles if role in ROLE_GRANTS}
     unknown = [role for role in roles if role not in ROLE_GRANTS]
@@ -262,6 +330,7 @@ def access_control(
     if robot:
         grants.update({role: ROLE_GRANTS[role] for role in ("policy", "plant")})
         grants.update({sensor_user(s): sensor_grants(s) for s in SENSORS})
+        grants.update({user: [*grants[user], *ros_grants(user)] for user in ROBOT_USERS})
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
@@ -275,7 +344,7 @@ def access_control(
                     "permission": "allow",
                     "flows": [grant.flow],
                     "messages": list(grant.messages),
-                    "key_exprs": [f"fusion/{run}/{k}" for k in grant.keys],
+                    "key_exprs": [k if grant.rooted else f"fusion/{run}/{k}" for k in grant.keys],
                 }
             )
             ids.append(rule_id)

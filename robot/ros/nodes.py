@@ -11,7 +11,15 @@ import zenoh
 from robot.config import RobotConfig
 from robot.ros.bus import RosNode
 from robot.ros.cdr import TwistMsg, encode_laserscan, encode_twist, encode_uint8
-from robot.ros.names import CMD_VEL_QOS, LASER_SCAN, SENSOR_DATA_QOS, TWIST, UINT8
+from robot.ros.commands import CommandBook
+from robot.ros.names import (
+    CMD_VEL_QOS,
+    LASER_SCAN,
+    SENSOR_DATA_QOS,
+    TWIST,
+    UINT8,
+    topic_key,
+)
 from robot.ros.scans import FRAME_IDS, to_laserscan
 from robot.ros.topics import (
     ACTION_TOPIC,
@@ -22,7 +30,7 @@ from robot.ros.topics import (
 )
 from robot.scan import Scan
 
-__all__ = ["RosCommands", "RosScanOut"]
+__all__ = ["RosBase", "RosCommands", "RosScanOut"]
 
 
 class RosScanOut:
@@ -91,3 +99,51 @@ class RosCommands:
             self._node.close()
             self._cmd.close()
             self._action.close()
+
+
+class RosBase:
+    """The plant's ROS side with ``plant_input = "cmd_vel"``: node ``base`` hears ``/cmd_vel``
+    and ``/robot/action`` (any type hash) into a :class:`robot.ros.commands.CommandBook`, under
+    ``cond``, whose waiters it wakes on every sample."""
+
+    def __init__(
+        self, session: zenoh.Session, config: RobotConfig, *, epoch: int, cond: Any,
+        clock: Callable[[], float],
+    ) -> None:  # fmt: skip
+        self.book = CommandBook()
+        self.cond = cond
+        self._clock = clock
+        self._node = RosNode(
+            session, name="base", domain_id=config.ros_domain_id, epoch=epoch,
+            lockstep=config.lockstep,
+        )  # fmt: skip
+        domain = config.ros_domain_id
+        self._node.subscribe(
+            [CMD_VEL_TOPIC], TWIST, CMD_VEL_QOS,
+            topic_key(domain, CMD_VEL_TOPIC, TWIST, type_hash="*"), self._on_twist,
+        )  # fmt: skip
+        self._node.subscribe(
+            [ACTION_TOPIC], UINT8, CMD_VEL_QOS,
+            topic_key(domain, ACTION_TOPIC, UINT8, type_hash="*"), self._on_action,
+        )  # fmt: skip
+
+    @staticmethod
+    def _attachment(sample: Any) -> bytes | None:
+        att = sample.attachment
+        return None if att is None else att.to_bytes()
+
+    def _on_twist(self, sample: Any) -> None:
+        arrival = self._clock()
+        payload, att = sample.payload.to_bytes(), self._attachment(sample)
+        with self.cond:
+            self.book.on_twist(payload, att, arrival_s=arrival)
+            self.cond.notify_all()
+
+    def _on_action(self, sample: Any) -> None:
+        payload, att = sample.payload.to_bytes(), self._attachment(sample)
+        with self.cond:
+            self.book.on_action(payload, att)
+            self.cond.notify_all()
+
+    def close(self) -> None:
+        self._node.close()

@@ -5,9 +5,12 @@ access rules are the same with TLS, tests/integration/test_security.py covers TL
 
 - a sensor node's credential puts only its own lidar's keys: ``sensor-corner1``'s scan on
   corner2's key and its action never arrive, its own scan does; the policy's action does;
+- on the ROS 2 wire the same: ``sensor-corner1``'s LaserScan on ``/corner2/scan`` and its Twist
+  on ``/cmd_vel`` never arrive, its own ``/corner1/scan`` and the policy's ``/cmd_vel`` do;
 - the real robot side, each part its own user (three sensor nodes, the policy node, the plant,
-  lock-step), runs a whole episode: the grants allow everything the code really does (frames,
-  scans, clock marks, actions, stats, liveliness and the publishers' matching).
+  lock-step), runs a whole episode on either wire (on ``ros2`` the plant driving from
+  ``/cmd_vel``): the grants allow everything the code really does (frames, scans, clock marks,
+  actions, commands, stats, liveliness, the ROS nodes' tokens and the publishers' matching).
 """
 
 from __future__ import annotations
@@ -92,6 +95,48 @@ def test_a_sensor_user_puts_only_its_own_lidar_and_no_action(endpoint: str) -> N
                 sub.undeclare()
 
 
+def test_a_sensor_user_puts_only_its_own_ros_topic_and_no_command(endpoint: str) -> None:
+    from robot.ros.names import LASER_SCAN, TWIST, topic_key
+    from robot.ros.topics import scan_subscription_key
+
+    scans: list[tuple[str, bytes]] = []
+    commands: list[bytes] = []
+    block = zenoh.CongestionControl.BLOCK
+    cmd_vel = topic_key(4, "/cmd_vel", TWIST)
+    with (
+        _as(endpoint, "policy") as policy,
+        _as(endpoint, "plant") as plant,
+        _as(endpoint, sensor_user("corner1")) as corner1,
+    ):
+        subs = [
+            policy.declare_subscriber(
+                scan_subscription_key(4),
+                lambda s: scans.append((str(s.key_expr), s.payload.to_bytes())),
+            ),
+            plant.declare_subscriber(
+                topic_key(4, "/cmd_vel", TWIST, type_hash="*"),
+                lambda s: commands.append(s.payload.to_bytes()),
+            ),
+        ]
+        try:
+            time.sleep(0.3)  # declarations reach the router
+            corner1.put(topic_key(4, "/corner2/scan", LASER_SCAN), b"forged",
+                        congestion_control=block)  # fmt: skip
+            corner1.put(topic_key(4, "/robot/scan", LASER_SCAN), b"forged",
+                        congestion_control=block)  # fmt: skip
+            corner1.put(cmd_vel, b"forged", congestion_control=block)
+            own = topic_key(4, "/corner1/scan", LASER_SCAN)
+            corner1.put(own, b"own", congestion_control=block)
+            policy.put(cmd_vel, b"decided", congestion_control=block)
+            wait_for(lambda: scans and commands, 5.0, "corner1's own scan and the policy's Twist")
+            time.sleep(0.3)  # anything forged would have arrived by now
+            assert scans == [(own, b"own")]
+            assert commands == [b"decided"]
+        finally:
+            for sub in subs:
+                sub.undeclare()
+
+
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """An untrained acc-dp network of the test's own (tests/integration/test_robot.py)."""
@@ -103,11 +148,14 @@ def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
                 learner_step=0)  # fmt: skip
 
 
+@pytest.mark.parametrize("wire", ["fusion", "ros2"])
 def test_the_robot_side_runs_an_episode_each_part_under_its_own_user(
-    endpoint: str, weights: Path
+    endpoint: str, weights: Path, wire: str
 ) -> None:
     """The real nodes and plant (in threads, to save the processes' start-up), lock-step: an
-    episode ends with every sensor present on every tick and no stall."""
+    episode ends with every sensor present on every tick and no stall; on the ROS wire the
+    scans are LaserScans and the plant takes its commands from /cmd_vel, so the episode is
+    the one ``fusion eval`` gives on the same start."""
     from actors.evaluation import load_configs
     from fusion.config import ArenaConfig
     from robot.config import RobotConfig
@@ -115,7 +163,8 @@ def test_the_robot_side_runs_an_episode_each_part_under_its_own_user(
     from robot.policy_node import run_policy_node
     from robot.sensor_node import run_sensor_node
 
-    config = RobotConfig(lockstep=True, action_timeout_s=5.0)
+    ros = {"wire": "ros2", "plant_input": "cmd_vel"} if wire == "ros2" else {}
+    config = RobotConfig(lockstep=True, action_timeout_s=5.0, **ros)
     stop = threading.Event()  # the nodes'; the plant ends by itself after its episode
     errors: list[BaseException] = []
     records: list[dict[str, Any]] = []
@@ -158,7 +207,19 @@ def test_the_robot_side_runs_an_episode_each_part_under_its_own_user(
     rb = record["robot"]
     assert rb["stalled_episodes"] == 0 and rb["rejected_actions"] == 0
     assert rb["per_episode"][0]["length"] >= 1
-    assert rb["present_share"] == [1.0, 1.0, 1.0]
+    if wire == "fusion":
+        assert rb["present_share"] == [1.0, 1.0, 1.0]
+        return
+    # from /cmd_vel: no present mask, but the episode of fusion eval with every sensor present
+    from actors.evaluation import evaluate
+
+    assert rb["plant_input"] == "cmd_vel" and rb["present_share"] == [None, None, None]
+    ref = evaluate(weights, configs=load_configs()[:1], sensors="all",
+                   arena=ArenaConfig(max_episode_steps=8))  # fmt: skip
+    assert record["returns"] == pytest.approx(ref.returns.tolist(), abs=1e-9)
+    assert record["lengths"] == ref.lengths.tolist()
+    assert record["successes"] == ref.successes.tolist()
+    assert rb["missed_actions"] == 0
 
 
 def test_fusion_robot_users_logs_each_part_in_as_its_own_user(

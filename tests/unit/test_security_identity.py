@@ -99,7 +99,17 @@ def test_an_actor_under_a_per_actor_user_must_use_that_id() -> None:
 
 
 def _puts(acl: dict, user: str) -> set[str]:
-    return {k for flow, m, k in _grants(acl, user) if flow == "ingress" and m == "put"}
+    """The keys ``user`` may put under ``fusion/``: our own wire (the ROS keys: _ros below)."""
+    return {
+        k
+        for flow, m, k in _grants(acl, user)
+        if flow == "ingress" and m == "put" and k.startswith("fusion/")
+    }
+
+
+def _ros(acl: dict, user: str) -> set[tuple[str, str, str]]:
+    """``user``'s rules on the ROS 2 wire: keys outside ``fusion/``."""
+    return {g for g in _grants(acl, user) if not g[2].startswith("fusion/")}
 
 
 def test_each_sensor_user_names_only_its_own_lidar() -> None:
@@ -114,6 +124,7 @@ def test_each_sensor_user_names_only_its_own_lidar() -> None:
         }
         assert ("ingress", "declare_subscriber", f"fusion/r/robot/frame/{sensor}") in mine
         assert ("ingress", "liveliness_token", f"fusion/r/alive/sensor/{sensor}") in mine
+        mine = {g for g in mine if g[2].startswith("fusion/")}
         robot_keys = {k for _, _, k in mine if k.startswith("fusion/r/robot/")}
         assert robot_keys == {
             f"fusion/r/robot/{kind}/{sensor}" for kind in ("frame", "scan", "clock")
@@ -192,3 +203,86 @@ def test_the_launcher_logs_its_parts_in_as_the_robot_users() -> None:
         run_robot(
             common=[], weights="w", plant_args=[], connect=None, log_dir=Path("x"), users=True
         )
+
+
+def _included(granted: set[str], key: str) -> bool:
+    import zenoh
+
+    return any(zenoh.KeyExpr(g).includes(zenoh.KeyExpr(key)) for g in granted)
+
+
+def _node_tokens(sensor_or_node: str, zid: str = "a1b2c3d4e5f60718") -> dict[str, list[str]]:
+    """The tokens our ROS nodes declare (robot/ros/bus.py's layout), by node, in domain 3."""
+    from robot.ros.names import (
+        CMD_VEL_QOS,
+        LASER_SCAN,
+        SENSOR_DATA_QOS,
+        TWIST,
+        UINT8,
+        entity_token,
+        node_token,
+    )
+
+    def ent(eid: int, kind: str, node: str, topic: str, t: object, qos: object) -> str:
+        return entity_token(3, zid, 0, eid, kind=kind, node=node, topic=topic, msgtype=t,
+                            qos=qos)  # type: ignore[arg-type]  # fmt: skip
+
+    tokens = {
+        f"{s}_lidar": [
+            node_token(3, zid, 0, name=f"{s}_lidar"),
+            ent(1, "MP", f"{s}_lidar", f"/{s}/scan", LASER_SCAN, SENSOR_DATA_QOS),
+        ]
+        for s in SENSORS
+    }
+    tokens["policy"] = [
+        node_token(3, zid, 0, name="policy"),
+        ent(1, "MP", "policy", "/cmd_vel", TWIST, CMD_VEL_QOS),
+        ent(2, "MP", "policy", "/robot/action", UINT8, CMD_VEL_QOS),
+        *(ent(3 + i, "MS", "policy", f"/{s}/scan", LASER_SCAN, SENSOR_DATA_QOS)
+          for i, s in enumerate(SENSORS)),
+    ]  # fmt: skip
+    tokens["base"] = [
+        node_token(3, zid, 0, name="base"),
+        ent(1, "MS", "base", "/cmd_vel", TWIST, CMD_VEL_QOS),
+        ent(2, "MS", "base", "/robot/action", UINT8, CMD_VEL_QOS),
+    ]
+    return tokens
+
+
+def test_the_ros_wire_grants_each_robot_user_its_own_topics_and_tokens() -> None:
+    from robot.ros.names import LASER_SCAN, TWIST, UINT8, topic_key
+    from robot.ros.topics import scan_subscription_key
+
+    acl = access_control(run="r", robot=True)
+    tokens = _node_tokens("all")
+    node_of = {**{sensor_user(s): f"{s}_lidar" for s in SENSORS}, "policy": "policy",
+               "plant": "base"}  # fmt: skip
+    scan = {s: topic_key(3, f"/{s}/scan", LASER_SCAN) for s in SENSORS}
+    cmd_vel, action = topic_key(3, "/cmd_vel", TWIST), topic_key(3, "/robot/action", UINT8)
+    for user in ROBOT_USERS:
+        ros = _ros(acl, user)
+        puts = {k for f, m, k in ros if f == "ingress" and m == "put"}
+        tok = {k for f, m, k in ros if m == "liveliness_token"}
+        subs = {k for f, m, k in ros if f == "ingress" and m == "declare_subscriber"}
+        # the tokens this user's node declares are granted, no other node's
+        for node, keys in tokens.items():
+            for key in keys:
+                assert _included(tok, key) == (node == node_of[user]), (user, key)
+        wanted = {
+            "policy": {cmd_vel, action},
+            "plant": set(),
+            **{sensor_user(s): {scan[s]} for s in SENSORS},
+        }[user]
+        for key in [*scan.values(), cmd_vel, action]:
+            assert _included(puts, key) == (key in wanted), (user, key)
+        heard = {"policy": [scan_subscription_key(3)], "plant": [
+            topic_key(3, "/cmd_vel", TWIST, type_hash="*"),
+            topic_key(3, "/robot/action", UINT8, type_hash="*")]}.get(user, [])  # fmt: skip
+        assert all(_included(subs, k) for k in heard) and (bool(subs) == bool(heard)), user
+    # the training users gain no ROS key
+    for user in ROLE_USERS:
+        assert not _ros(acl, user), user
+    with pytest.raises(SecurityError, match="no ROS 2 grants"):
+        from app.security import ros_grants
+
+        ros_grants("learner")
