@@ -1,6 +1,6 @@
 """`fusion sweep` (app/sweep.py) over a fake trainer: the plan, skipping what is complete,
 resuming what was interrupted, refining acc-dp from the same seed's late-acc, the records and
-exports the report reads. The real commands run in tests/integration/test_sweep.py."""
+exports the report reads. The real commands run in tests/integration/test_sweep_train.py."""
 
 from __future__ import annotations
 
