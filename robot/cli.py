@@ -45,6 +45,14 @@ WaitOpt = Annotated[
     Optional_Float,
     typer.Option("--wait-s", help="Policy: how long a tick waits for its scans (s), 0.05."),
 ]
+DeadlineOpt = Annotated[
+    Optional_Str,
+    typer.Option(
+        "--deadline", help="Policy, real time: adaptive (each lidar waited for as long as its "
+        "link's recent scans took, at most --wait-s; default) or fixed (--wait-s for every "
+        "lidar)."
+    ),
+]  # fmt: skip
 MaxAgeOpt = Annotated[
     Optional_Float,
     typer.Option("--max-age-s", help="Policy: a scan older than this is absent (s), 0.1."),
@@ -115,6 +123,7 @@ class LinkOptions:
 
     tick_s: TickOpt = None
     wait_s: WaitOpt = None
+    deadline: DeadlineOpt = None
     max_age_s: MaxAgeOpt = None
     lockstep: LockstepOpt = None
     seed: SeedOpt = None

@@ -16,6 +16,7 @@ from pydantic import Field, ValidationError, ValidationInfo, field_validator, mo
 from fusion.config import ConfigError
 from fusion.config.base import RoleConfig
 from fusion.spec import SENSORS
+from robot.deadline import DEFAULT_FLOOR_S, DEFAULT_MARGIN_S, DEFAULT_QUANTILE, DEFAULT_WINDOW
 
 __all__ = ["CORNERS", "LINK_OPTIONS", "LinkConfig", "RobotConfig", "build_config", "parse_links"]
 
@@ -73,6 +74,40 @@ class RobotConfig(RoleConfig):
         ge=0.0,
         description="How long after a tick opens the policy node waits for that tick's scans "
         "before it decides with what it has (s).",
+    )
+    deadline: Literal["adaptive", "fixed"] = Field(
+        "adaptive",
+        description="Real time: how long a tick waits for each lidar's scan. adaptive: that "
+        "link's own deadline, learned from its recent arrival delays (robot/deadline.py: their "
+        "deadline_quantile plus deadline_margin_s, at least deadline_floor_s, at most wait_s), "
+        "so a lost scan costs a few milliseconds and not wait_s; fixed: wait_s for every lidar. "
+        "Lock-step does not use it.",
+    )
+    deadline_quantile: float = Field(
+        DEFAULT_QUANTILE,
+        gt=0.5,
+        le=1.0,
+        description="Adaptive deadline: the quantile of a link's recent arrival delays it "
+        "waits for.",
+    )
+    deadline_margin_s: float = Field(
+        DEFAULT_MARGIN_S,
+        ge=0.0,
+        le=1.0,
+        description="Adaptive deadline: added to the quantile (s).",
+    )
+    deadline_floor_s: float = Field(
+        DEFAULT_FLOOR_S,
+        ge=0.0,
+        le=1.0,
+        description="Adaptive deadline: the shortest deadline a link gets (s).",
+    )
+    deadline_window: int = Field(
+        DEFAULT_WINDOW,
+        ge=10,
+        le=100_000,
+        description="Adaptive deadline: how many recent scans of a link the quantile is taken "
+        "over.",
     )
     max_age_s: float = Field(
         0.1,

@@ -62,7 +62,12 @@ class SensorTable:
 
     def complete(self, since_s: float) -> bool:
         """Whether every lidar has a scan captured at or after ``since_s`` (a tick is whole)."""
-        return all(s is not None and s.capture_time_s >= since_s for s in self._newest)
+        return all(self.fresh(i, since_s) for i in range(NUM_SENSORS))
+
+    def fresh(self, sensor: int, since_s: float) -> bool:
+        """Whether ``sensor``'s newest scan was captured at or after ``since_s``."""
+        scan = self._newest[sensor]
+        return scan is not None and scan.capture_time_s >= since_s
 
     def newest(self, sensor: int) -> Scan | None:
         return self._newest[sensor]

@@ -6,10 +6,13 @@ older or missing one absent), runs the network (:mod:`robot.inference`) and publ
 action on ``robot/action``. It never waits on a sensor for longer than the tick's fusion window.
 
 **Real-time mode.** Ticks open on the shared wall clock's 100 ms grid (tick k at k x tick_s,
-the same grid the plant captures on). The node waits until every lidar has a scan of this tick
-or until ``wait_s`` after the tick opened, whichever comes first, and decides with what it has:
-a dead, silent or lossy sensor costs at most ``wait_s`` of latency and is absent, never a stall.
-A decision that overruns into the next tick's window skips that tick (counted as missed).
+the same grid the plant captures on). The node waits until each lidar either has a scan of this
+tick or has passed its own deadline, and decides with what it has. With ``deadline =
+"adaptive"`` (the default) a lidar's deadline is learned from its recent arrival delays
+(:class:`robot.deadline.LinkDeadlines`: a high quantile plus a margin, at most ``wait_s``), so a
+lost scan costs a few milliseconds; with ``"fixed"`` it is ``wait_s`` for every lidar. Either
+way a dead, silent or lossy sensor costs at most ``wait_s`` of latency and is absent, never a
+stall. A decision that overruns into the next tick's window skips that tick (counted as missed).
 
 **Lock-step mode.** Time is virtual. Tick t is decided when every sensor node that holds a
 liveliness token has marked tick t on ``robot/clock/<sensor>`` and the scans it sent by then
@@ -29,6 +32,7 @@ In real time it also checks each scan's stamp against its arrival (:mod:`robot.s
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import secrets
@@ -44,6 +48,7 @@ from fusion.lifecycle import stop_on_signals
 from fusion.spec import SENSORS
 from robot.bus import declare_publisher
 from robot.config import RobotConfig
+from robot.deadline import LinkDeadlines
 from robot.fuse import Fused, SensorTable
 from robot.inference import Policy, load_policy
 from robot.scan import (
@@ -70,10 +75,17 @@ CLOCK_GUARD_S = 2.0  # lock-step: the longest wall-clock wait for a live but sil
 class _Inbox:
     """What the subscriber callbacks hand over, under one condition variable."""
 
-    def __init__(self, max_age_s: float, *, stamps: StampCheck | None = None) -> None:
+    def __init__(
+        self,
+        max_age_s: float,
+        *,
+        stamps: StampCheck | None = None,
+        deadlines: LinkDeadlines | None = None,
+    ) -> None:
         self.cond = threading.Condition()
         self.table = SensorTable(max_age_s=max_age_s)
         self.stamps = stamps  # real time: each scan's stamp against its arrival (clocks)
+        self.deadlines = deadlines  # real time: each lidar's fusion deadline
         self.received: dict[int, tuple[int, int]] = {}  # sensor -> (epoch, newest seq)
         self.clocks: dict[int, tuple[int, int, int]] = {}  # sensor -> (tick, epoch, last seq)
         self.unknown_keys = 0
@@ -125,6 +137,8 @@ class _Inbox:
         with self.cond:
             if self.stamps is not None:
                 self.stamps.observe(index, stamp_s=scan.capture_time_s, arrival_s=arrival_s)
+            if self.deadlines is not None:
+                self.deadlines.arrival(index, capture_s=scan.capture_time_s, arrival_s=arrival_s)
             self.table.offer(scan)
             epoch, newest = self.received.get(index, (scan.epoch, -1))
             newest = scan.seq if epoch != scan.epoch else max(newest, scan.seq)
@@ -199,6 +213,11 @@ class _Stats:
         rec["policy/rejected"] = sum(t.rejected.values())
         if inbox.stamps is not None:
             rec.update(inbox.stamps.record())
+        if inbox.deadlines is not None:
+            d = inbox.deadlines
+            for i, name in enumerate(SENSORS):
+                rec[f"policy/deadline_ms[{name}]"] = 1000 * d.offset_s(i)
+                rec[f"policy/late_scans[{name}]"] = d.late[i]
         self.inference_s.clear()
         self.present_ticks[:] = 0
         self.period_ticks = 0
@@ -224,6 +243,7 @@ def run_policy_node(
     inbox = _Inbox(
         config.max_age_s,
         stamps=None if config.lockstep else StampCheck(max_age_s=config.max_age_s),
+        deadlines=None if config.lockstep else link_deadlines(config),
     )
     stats = _Stats()
     record: dict[str, Any] = {}
@@ -276,7 +296,17 @@ def run_policy_node(
             for sub in subs:
                 sub.undeclare()
             action_pub.undeclare()
+    log.info("policy stats at exit: %s", json.dumps(record))
     return record
+
+
+def link_deadlines(config: RobotConfig) -> LinkDeadlines:
+    """The real-time loop's per-lidar deadlines from the settings."""
+    return LinkDeadlines(
+        tick_s=config.tick_s, wait_s=config.wait_s, adaptive=config.deadline == "adaptive",
+        window=config.deadline_window, quantile=config.deadline_quantile,
+        margin_s=config.deadline_margin_s, floor_s=config.deadline_floor_s,
+    )  # fmt: skip
 
 
 def _publish_due(
@@ -293,20 +323,26 @@ def _realtime_loop(
     announcer: Any, policy: Policy,
 ) -> None:  # fmt: skip
     tick_s = config.tick_s
+    deadlines = inbox.deadlines
+    assert deadlines is not None
     k = math.floor(time.time() / tick_s) + 1
     while not stop.is_set():
         open_s = k * tick_s
         if stop.wait(max(0.0, open_s - time.time())):
             break
-        deadline = open_s + config.wait_s
         since = open_s - tick_s / 2  # a scan of this tick (captured on the grid point)
         with inbox.cond:
-            while not inbox.table.complete(since) and not stop.is_set():
-                left = deadline - time.time()
-                if left <= 0:
+            # each lidar's deadline for this tick (at most wait_s): wait while one still
+            # missing has not passed its own
+            until = [open_s + offset for offset in deadlines.offsets_s()]
+            while not stop.is_set():
+                waiting = [u for i, u in enumerate(until) if not inbox.table.fresh(i, since)]
+                left = max(waiting, default=0.0) - time.time()
+                if not waiting or left <= 0:
                     break
                 inbox.cond.wait(timeout=left)
             fused = inbox.table.fuse(time.time())
+            deadlines.decided(k)
         decide(k, fused)
         _publish_due(announcer, config, stats, inbox, policy.kind)
         k += 1

@@ -1,0 +1,191 @@
+"""Each lidar's learned fusion deadline (robot.deadline), pure logic with synthetic delays, its
+settings, and the policy node's real-time loop waiting on it."""
+
+from __future__ import annotations
+
+import threading
+import time
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+
+from fusion.config import ConfigError
+from robot.config import build_config
+from robot.deadline import LinkDeadlines
+
+TICK = 0.1
+WAIT = 0.05
+
+
+def _feed(d: LinkDeadlines, sensor: int, delays: Any, *, first_tick: int = 100) -> int:
+    """One scan per tick with these delays after the tick's opening, each tick decided after
+    its scan came (the scan was used); returns the next tick."""
+    tick = first_tick
+    for delay in delays:
+        open_s = tick * TICK
+        d.arrival(sensor, capture_s=open_s + 0.0005, arrival_s=open_s + delay)
+        d.decided(tick)
+        tick += 1
+    return tick
+
+
+def test_warm_up_uses_wait_s() -> None:
+    d = LinkDeadlines(tick_s=TICK, wait_s=WAIT, warmup=10)
+    assert d.offsets_s() == [WAIT, WAIT, WAIT]
+    _feed(d, 1, [0.001] * 9)
+    assert d.offset_s(1) == WAIT and d.observations(1) == 9
+    _feed(d, 1, [0.001], first_tick=200)
+    assert d.offset_s(1) == pytest.approx(0.001 + d.margin_s)
+    assert d.offset_s(2) == WAIT  # a lidar that never delivered keeps the fixed window
+
+
+def test_a_lossy_link_with_1_ms_delays_gets_a_deadline_of_a_few_ms() -> None:
+    rng = np.random.default_rng(0)
+    d = LinkDeadlines(tick_s=TICK, wait_s=WAIT)
+    tick = 1000
+    for _ in range(600):  # 30% lost: nothing arrives for those ticks
+        if rng.random() >= 0.3:
+            _feed(d, 1, [0.001 + rng.exponential(0.0002)], first_tick=tick)
+        else:
+            d.decided(tick)
+        tick += 1
+    assert 0.002 <= d.offset_s(1) <= 0.005
+    assert d.late[1] == 0
+
+
+def test_the_floor_holds_a_deadline_up() -> None:
+    d = LinkDeadlines(tick_s=TICK, wait_s=WAIT, margin_s=0.0, floor_s=0.002)
+    _feed(d, 0, [0.0001] * 50)
+    assert d.offset_s(0) == pytest.approx(0.002)
+
+
+def test_the_deadline_is_capped_at_wait_s() -> None:
+    d = LinkDeadlines(tick_s=TICK, wait_s=WAIT)
+    _feed(d, 2, [0.03 + 0.001 * (i % 30) for i in range(200)])  # up to 59 ms
+    assert d.offset_s(2) == WAIT
+    fixed = LinkDeadlines(tick_s=TICK, wait_s=WAIT, adaptive=False)
+    _feed(fixed, 2, [0.001] * 200)
+    assert fixed.offsets_s() == [WAIT, WAIT, WAIT]
+
+
+def test_a_link_whose_delays_grow_gets_a_longer_deadline_back() -> None:
+    d = LinkDeadlines(tick_s=TICK, wait_s=WAIT)
+    tick = _feed(d, 1, [0.001] * 200)
+    short = d.offset_s(1)
+    assert short == pytest.approx(0.003)
+    # the link now takes 20 ms: each scan comes after its tick was decided on the short deadline
+    for _ in range(3):
+        open_s = tick * TICK
+        d.decided(tick)
+        assert d.arrival(1, capture_s=open_s, arrival_s=open_s + 0.02) is True  # late, counted
+        tick += 1
+    assert d.late[1] == 3
+    assert d.offset_s(1) == pytest.approx(0.022)  # the third slow scan lifted the quantile
+    # and it shortens again once the slow ones have left the window
+    _feed(d, 1, [0.001] * 200, first_tick=tick)
+    assert d.offset_s(1) == pytest.approx(short)
+
+
+def test_only_scans_after_the_decision_and_within_wait_s_are_late() -> None:
+    d = LinkDeadlines(tick_s=TICK, wait_s=WAIT)
+    _feed(d, 1, [0.001] * 50, first_tick=10)  # ticks 10..59 decided
+    open_s = 60 * TICK
+    assert d.arrival(1, capture_s=open_s, arrival_s=open_s + 0.004) is False  # before: used
+    d.decided(60)
+    assert d.arrival(2, capture_s=open_s, arrival_s=open_s + 0.01) is True  # after, in wait_s
+    assert d.arrival(2, capture_s=open_s, arrival_s=open_s + 0.07) is False  # past wait_s
+    assert d.observations(2) == 2  # both enter the window all the same
+    d.decided(61)
+    # a scan of an older tick is not the current tick's: ignored
+    assert d.arrival(2, capture_s=open_s, arrival_s=open_s + 0.11) is None
+    assert d.observations(2) == 2 and d.late == [0, 0, 1]
+
+
+def test_the_tick_of_a_scan_is_its_capture_stamps_nearest_grid_point() -> None:
+    d = LinkDeadlines(tick_s=TICK, wait_s=WAIT)
+    assert d.tick_of(12.3004) == 123 and d.tick_of(12.2996) == 123 and d.tick_of(12.36) == 124
+
+
+@pytest.mark.parametrize(
+    ("values", "field"),
+    [
+        ({"deadline": "learned"}, "robot.deadline"),
+        ({"deadline_quantile": 1.5}, "robot.deadline_quantile"),
+        ({"deadline_quantile": 0.3}, "robot.deadline_quantile"),
+        ({"deadline_margin_s": -0.001}, "robot.deadline_margin_s"),
+        ({"deadline_floor_s": -1}, "robot.deadline_floor_s"),
+        ({"deadline_window": 3}, "robot.deadline_window"),
+    ],
+)
+def test_bad_deadline_settings_fail_naming_the_field(values: dict[str, Any], field: str) -> None:
+    with pytest.raises(ConfigError, match=field):
+        build_config(values)
+
+
+def test_the_settings_reach_the_deadlines() -> None:
+    from robot.policy_node import link_deadlines
+
+    cfg = build_config({})
+    assert cfg.deadline == "adaptive"
+    d = link_deadlines(build_config({"deadline_quantile": 0.9, "deadline_margin_s": 0.004}))
+    assert (d.adaptive, d.quantile, d.margin_s, d.wait_s) == (True, 0.9, 0.004, cfg.wait_s)
+    assert not link_deadlines(build_config({"deadline": "fixed"})).adaptive
+
+
+def _run_loop(config: Any, lost: Any, ticks: int) -> tuple[list[float], dict[str, Any]]:
+    """The real-time loop for ``ticks`` ticks on the wall clock, the robot lidar and corner 1
+    arriving 1 ms after each tick opens, corner 2 too except on ticks where ``lost(n)``;
+    returns each decision's time after its tick opened and the policy's stats record."""
+    from robot.policy_node import _Inbox, _realtime_loop, _Stats, link_deadlines
+    from robot.scan import Scan
+
+    inbox = _Inbox(config.max_age_s, deadlines=link_deadlines(config))
+    stats, stop = _Stats(), threading.Event()
+    decided: dict[int, float] = {}
+
+    def decide(tick: int, fused: Any) -> None:
+        decided[tick] = time.time() - tick * config.tick_s
+        stats.add(fused, 0.0)
+
+    loop = threading.Thread(
+        target=_realtime_loop,
+        args=(config, inbox, stats, decide, stop, SimpleNamespace(due=lambda _: False),
+              SimpleNamespace(kind="onnx")),
+    )  # fmt: skip
+    loop.start()
+    try:
+        k = int(time.time() / config.tick_s) + 2
+        for n in range(ticks):
+            open_s = (k + n) * config.tick_s
+            time.sleep(max(0.0, open_s + 0.001 - time.time()))
+            for sensor in (0, 1, 2):
+                if sensor == 2 and lost(n):
+                    continue
+                inbox._accept(Scan(sensor, n, 1, open_s, np.ones(128, np.float32)))
+        time.sleep(config.tick_s)
+    finally:
+        stop.set()
+        loop.join(5)
+    with inbox.cond:
+        record = stats.record(inbox, "onnx")
+    waits = [decided[k + n] for n in range(ticks) if k + n in decided and lost(n)]
+    return waits, record
+
+
+def test_the_realtime_loop_waits_for_a_lost_scan_only_as_long_as_its_link_needs() -> None:
+    """After warm-up a tick that loses corner 2's scan is decided at corner 2's learned
+    deadline, far sooner than the fixed window of 90 ms; the stats say so."""
+    config = build_config({"wait_s": 0.09})
+
+    def lost(n: int) -> bool:
+        return n >= 12 and n % 2 == 0
+
+    waits, record = _run_loop(config, lost, ticks=22)
+    assert len(waits) >= 4
+    # a few ms of learned deadline; the margin is for a loaded machine's wake-ups
+    assert float(np.median(waits)) < 0.045, waits
+    assert record["policy/deadline_ms[corner2]"] < 45
+    assert record["policy/deadline_ms[robot]"] < 45
+    assert set(record) >= {f"policy/late_scans[{s}]" for s in ("robot", "corner1", "corner2")}
