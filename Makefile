@@ -41,6 +41,7 @@ bench: $(STAMP)
 	$(BIN)/fusion bench env
 	$(BIN)/fusion bench learner
 	$(BIN)/fusion bench replay
+	$(BIN)/fusion bench wire
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

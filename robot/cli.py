@@ -252,6 +252,26 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
                 f"mean {1000 * f['mean_s']:.3f} ms over {f['calls']} decisions"
             )
 
+    @bench_app.command("wire")
+    def bench_wire_cmd(
+        calls: Annotated[int, typer.Option("--calls", min=10, help="Scans per wire.")] = 5000,
+        json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    ) -> None:
+        """A scan's encode and decode time and its bytes on the link: our own message against a
+        ROS 2 LaserScan with rmw_zenoh's attachment."""
+        from robot.bench import bench_wire
+
+        figures = bench_wire(calls=calls)
+        if json_out:
+            typer.echo(json.dumps(figures))
+            return
+        for wire, f in figures["wires"].items():
+            typer.echo(
+                f"{wire}: {f['bytes']} bytes; encode p50 {1e6 * f['encode_p50_s']:.1f} us, "
+                f"p99 {1e6 * f['encode_p99_s']:.1f} us; decode p50 {1e6 * f['decode_p50_s']:.1f} "
+                f"us, p99 {1e6 * f['decode_p99_s']:.1f} us over {figures['calls']} scans"
+            )
+
     @robot_app.callback()
     @with_link_options
     def robot_all(

@@ -264,3 +264,56 @@ def test_record_writes_a_rosbag2_the_mcap_reader_reads(
     assert scans[0].header.frame_id == "corner2_laser" and scans[2].ranges[0] == 2.5
     twists = [m for topic, m in got if topic == "/cmd_vel"]
     assert [tw.linear.x for tw in twists] == [a.linear_x for a in ACTION_TWISTS[:5]]
+
+
+def test_a_recorded_lockstep_run_replays_to_the_same_actions(
+    router_endpoint: str, tmp_path: Path, weights: Path
+) -> None:
+    """``fusion robot record`` beside a lock-step run over the ROS path (real processes, one
+    router), then ``fusion robot replay`` of that bag with the same weights: every recorded
+    action is reproduced, and the bag holds one action per decided tick."""
+    import json
+    import signal
+    import subprocess
+
+    pytest.importorskip("rosbags.rosbag2")
+    from conftest import child_env, fusion_cmd
+
+    bag = tmp_path / "bag"
+    recorder = subprocess.Popen(
+        fusion_cmd("robot", "record", "--out", str(bag), "--connect", router_endpoint,
+                   "--ros-domain-id", "11"),
+        env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        time.sleep(3.0)  # the recorder's subscriptions are declared before the run publishes
+        assert recorder.poll() is None, recorder.communicate()
+        out = tmp_path / "record.json"
+        done = subprocess.run(
+            fusion_cmd(
+                "robot", "--weights", str(weights), "--lockstep", "--wire", "ros2",
+                "--ros-domain-id", "11", "--episodes", "2", "--out", str(out),
+                "--connect", router_endpoint, "--log-dir", str(tmp_path / "logs"),
+                "--timeout-s", "90", "--run", f"rb-{uuid.uuid4().hex[:6]}",
+            ),
+            env={**child_env(), "FUSION_ARENA__MAX_EPISODE_STEPS": "30"},
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr[-2000:]
+        time.sleep(1.0)  # the last samples reach the recorder
+    finally:
+        recorder.send_signal(signal.SIGINT)
+        rec_out, rec_err = recorder.communicate(timeout=30)
+    assert recorder.returncode == 0, rec_err[-2000:]
+    counts = json.loads(rec_out.strip().splitlines()[-1])["messages"]
+    record = json.loads(out.read_text())
+    ticks = sum(record["lengths"])
+    assert counts["/robot/action"] >= ticks and counts["/robot/scan"] >= ticks
+    replayed = subprocess.run(
+        fusion_cmd("robot", "replay", str(bag), "--weights", str(weights)),
+        env=child_env(), capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert replayed.returncode == 0, replayed.stderr[-2000:]
+    report = json.loads(replayed.stdout.strip().splitlines()[-1])
+    assert report["actions"] >= ticks and report["agreement"] == 1.0, report
+    assert report["refused"] == {}
