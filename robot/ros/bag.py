@@ -12,7 +12,9 @@ scans to the policy node's own fusion (:class:`robot.fuse.SensorTable`), and at 
 the node decided: in a real-time recording (stamps and arrivals on one clock) the action's
 arrival, but no later than the end of its tick's window (the tick's grid point plus ``wait_s``);
 in a lock-step one (virtual stamps) the newest scan's stamp plus ``wait_s``, the virtual
-decision time. The report counts how often the two actions agree; a scan the live node refused
+decision time, with the scans of that tick that reached the recorder after the action (the
+recorder hears the sensors and the policy on separate paths; a scan of the next tick is a whole
+tick later). The report counts how often the two actions agree; a scan the live node refused
 is refused here too.
 """
 
@@ -142,38 +144,56 @@ def replay(
 
     table = SensorTable(max_age_s=max_age_s)
     sensor_of_topic = {t: SENSORS.index(s) for s, t in SCAN_TOPICS.items()}
-    newest_stamp = -np.inf
-    actions = agree = scans = 0
     refused: Counter[str] = Counter()
-    disagreements: list[dict[str, Any]] = []
+    # (log time, a scan or None for an action, the action's CDR)
+    entries: list[tuple[int, Scan | None, bytes]] = []
     with Reader(bag) as reader:
         conns = [
             c for c in reader.connections if c.topic in sensor_of_topic or c.topic == ACTION_TOPIC
         ]
         for n, (conn, t_ns, data) in enumerate(reader.messages(connections=conns)):
             if conn.topic == ACTION_TOPIC:
-                if not np.isfinite(newest_stamp):
-                    continue  # an action before any scan: nothing to compare it with
-                fused = table.fuse(_decision_s(t_ns * 1e-9, newest_stamp, wait_s, tick_s))
-                ours = int(policy(fused.scans, fused.present))
-                recorded = decode_uint8(data)
-                actions += 1
-                agree += ours == recorded
-                if ours != recorded and len(disagreements) < 20:
-                    disagreements.append(
-                        {"log_time_ns": t_ns, "recorded": recorded, "replayed": ours}
-                    )
+                entries.append((t_ns, None, data))
                 continue
             index = sensor_of_topic[conn.topic]
             try:
                 msg = decode_laserscan(data)
-                scan = Scan(index, n, 0, msg.stamp_s, from_laserscan(msg))
+                entries.append((t_ns, Scan(index, n, 0, msg.stamp_s, from_laserscan(msg)), b""))
             except (CdrError, ScanError) as exc:
                 refused[f"{SENSORS[index]}.{exc.reason}"] += 1
-                continue
-            scans += 1
-            table.offer(scan)
-            newest_stamp = max(newest_stamp, scan.capture_time_s)
+    newest_stamp = -np.inf
+    actions = agree = scans = 0
+    offered: set[int] = set()
+    disagreements: list[dict[str, Any]] = []
+    for i, (t_ns, scan, data) in enumerate(entries):
+        if scan is not None:
+            if i not in offered:
+                scans += 1
+                table.offer(scan)
+                newest_stamp = max(newest_stamp, scan.capture_time_s)
+            continue
+        if not np.isfinite(newest_stamp):
+            continue  # an action before any scan: nothing to compare it with
+        decision_s = _decision_s(t_ns * 1e-9, newest_stamp, wait_s, tick_s)
+        if abs(t_ns * 1e-9 - newest_stamp) > _VIRTUAL_S:
+            # lock-step: a scan of this tick that reached the recorder after the action (two
+            # publishers' samples may arrive in either order) was in the node's observation;
+            # one of the next tick has a stamp a whole tick later
+            for j in range(i + 1, len(entries)):
+                later = entries[j][1]
+                if later is None:
+                    break
+                if later.capture_time_s <= decision_s:
+                    scans += 1
+                    table.offer(later)
+                    offered.add(j)
+        fused = table.fuse(decision_s)
+        ours = int(policy(fused.scans, fused.present))
+        recorded = decode_uint8(data)
+        actions += 1
+        agree += ours == recorded
+        if ours != recorded and len(disagreements) < 20:
+            disagreements.append({"log_time_ns": t_ns, "recorded": recorded, "replayed": ours})
     return {
         "bag": str(bag),
         "actions": actions,

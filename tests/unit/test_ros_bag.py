@@ -83,3 +83,27 @@ def test_topic_of_key() -> None:
     assert topic_of_key(topic_key(3, "/corner2/scan", LASER_SCAN)) == "/corner2/scan"
     assert topic_of_key("3/cmd_vel/geometry_msgs::msg::dds_::Twist_/RIHS01_x") == "/cmd_vel"
     assert topic_of_key("3/chatter/std_msgs::msg::dds_::String_/RIHS01_x") is None
+
+
+def test_a_lockstep_scan_logged_after_its_action_is_in_that_actions_observation(
+    tmp_path: Path,
+) -> None:
+    """Lock-step stamps are virtual (tick x 0.1 s); the recorder may hear a tick's corner scan
+    after the policy's action on it. Replay puts it in that action's observation, and never a
+    scan of the next tick."""
+    store = typesys.get_typestore(typesys.Stores.ROS2_JAZZY)
+    bag = tmp_path / "lockstep"
+    wall_ns = 1_766_000_000 * 10**9
+    with rosbag2.Writer(bag, version=9, storage_plugin=rosbag2.StoragePlugin.MCAP) as w:
+        conns = {t: w.add_connection(t, m.name, typestore=store) for t, m in TOPICS.items()}
+        for k in range(6):
+            ns = wall_ns + k * 5_000_000
+            w.write(conns["/robot/scan"], ns, _scan(0.1 * k, 2.0))
+            if k % 2 == 0:  # corner 1 present on even ticks: its scan logged after the action
+                w.write(conns["/robot/action"], ns + 1_000_000, encode_uint8(1))
+                w.write(conns["/corner1/scan"], ns + 2_000_000, _scan(0.1 * k, 1.0))
+            else:
+                w.write(conns["/robot/action"], ns + 1_000_000, encode_uint8(0))
+    report = replay(bag, _policy)
+    assert report["actions"] == 6 and report["agreement"] == 1.0, report
+    assert report["scans"] == 9
