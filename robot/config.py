@@ -16,7 +16,13 @@ from pydantic import Field, ValidationError, ValidationInfo, field_validator, mo
 from fusion.config import ConfigError
 from fusion.config.base import RoleConfig
 from fusion.spec import SENSORS
-from robot.deadline import DEFAULT_FLOOR_S, DEFAULT_MARGIN_S, DEFAULT_QUANTILE, DEFAULT_WINDOW
+from robot.deadline import (
+    DEFAULT_FLOOR_S,
+    DEFAULT_MARGIN_S,
+    DEFAULT_QUANTILE,
+    DEFAULT_SILENT_TICKS,
+    DEFAULT_WINDOW,
+)
 
 __all__ = ["CORNERS", "LINK_OPTIONS", "LinkConfig", "RobotConfig", "build_config", "parse_links"]
 
@@ -78,17 +84,18 @@ class RobotConfig(RoleConfig):
     deadline: Literal["adaptive", "fixed"] = Field(
         "adaptive",
         description="Real time: how long a tick waits for each lidar's scan. adaptive: that "
-        "link's own deadline, learned from its recent arrival delays (robot/deadline.py: their "
-        "deadline_quantile plus deadline_margin_s, at least deadline_floor_s, at most wait_s), "
-        "so a lost scan costs a few milliseconds and not wait_s; fixed: wait_s for every lidar. "
-        "Lock-step does not use it.",
+        "link's own deadline after the tick's first scan, learned from its recent arrivals "
+        "(robot/deadline.py: their deadline_quantile plus deadline_margin_s, at least "
+        "deadline_floor_s, at most wait_s after the opening; a lidar silent for "
+        "deadline_silent_ticks is not waited for), so a lost scan costs a few milliseconds "
+        "and not wait_s; fixed: wait_s for every lidar. Lock-step does not use it.",
     )
     deadline_quantile: float = Field(
         DEFAULT_QUANTILE,
         gt=0.5,
         le=1.0,
-        description="Adaptive deadline: the quantile of a link's recent arrival delays it "
-        "waits for.",
+        description="Adaptive deadline: the quantile of a link's recent arrivals after "
+        "their tick's first scan that it waits for.",
     )
     deadline_margin_s: float = Field(
         DEFAULT_MARGIN_S,
@@ -100,7 +107,15 @@ class RobotConfig(RoleConfig):
         DEFAULT_FLOOR_S,
         ge=0.0,
         le=1.0,
-        description="Adaptive deadline: the shortest deadline a link gets (s).",
+        description="Adaptive deadline: the shortest a link is waited for after the tick's "
+        "first scan (s).",
+    )
+    deadline_silent_ticks: int = Field(
+        DEFAULT_SILENT_TICKS,
+        ge=1,
+        le=100_000,
+        description="Adaptive deadline: a lidar that sent no scan of this many ticks is not "
+        "waited for until it sends again.",
     )
     deadline_window: int = Field(
         DEFAULT_WINDOW,

@@ -6,39 +6,54 @@ link then costs the whole window on every tick that loses a scan, although a sca
 comes within a few milliseconds. :class:`LinkDeadlines` learns, per lidar, how long this tick's
 scan can still be expected, and the policy node waits for each lidar only that long.
 
-For each lidar it keeps the delays of its recent scans, ``arrival - open``: the arrival on the
-node's clock, less the grid point of the tick the scan belongs to (its capture stamp rounded to
-the nearest grid point). Only scans of the tick being decided, or of the one just decided, count
-(one of an older tick is stale anyway). That lidar's deadline, as an offset from the tick's
-opening, is::
+**Relative to the tick's first scan.** A tick's scans share most of their delay: the plant's
+step and capture, and any moment the machine is busy before they are sent. What differs between
+lidars is their own path (a WiFi hop, a slower driver). So the deadline is an offset from the
+arrival of the tick's first scan, whichever lidar sent it. For each lidar the module keeps the
+offsets of its recent scans, ``arrival - first arrival of that tick`` (the tick a scan belongs
+to: its capture stamp's nearest grid point), and that lidar's deadline is::
 
-    min(wait_s, max(floor_s, quantile(delays, q) + margin_s))
+    first arrival + min(wait_s, max(floor_s, quantile(offsets, q) + margin_s))
 
-and ``wait_s`` until it has ``warmup`` delays. A lost scan never arrives and adds nothing, so
-loss does not lengthen a deadline; only delay does. A scan that arrives after its deadline still
-enters the window: a link that slows down gets its longer deadline back after a few late scans
-(with 200 delays, q = 0.99 lies between the 2nd and 3rd largest, so the third slow scan lifts
-it), and one whose delays pass ``wait_s`` ends at the fixed window. A link that speeds up keeps
-its longer deadline until the slow delays have left the window: that costs latency, not scans.
+and never later than ``wait_s`` after the tick opened. Until a scan of the tick has come, the
+node waits up to ``wait_s``. A lidar with fewer than ``warmup`` offsets gets ``wait_s``. Only
+scans of the tick being decided, or of the one just decided, count (one of an older tick is
+stale anyway). A lost scan never arrives and adds nothing, so loss does not lengthen a deadline;
+only a lidar's own delay does, and a hiccup that delays the whole tick moves its first arrival
+and its deadlines with it, instead of lifting every deadline for the next 200 scans.
+
+**Silent lidars.** A lidar that has sent no scan of the last ``silent_ticks`` ticks (a dead
+sensor, an outage, one that never started) is not waited for at all: it would cost ``wait_s``
+on every tick and bring nothing. Its first scan back is used if the node is still waiting for
+another lidar, else counted late; from the next tick on it is waited for again.
+
+A scan that arrives after its deadline still enters the window: a link that slows down gets
+its longer deadline back after a few late scans (with 200 offsets, q = 0.99 lies between the
+2nd and 3rd largest, so the third slow scan lifts it), and one whose offsets pass ``wait_s``
+ends at the fixed window. A link that speeds up keeps its longer deadline until the slow
+offsets have left the window: that costs latency, not scans.
 
 The defaults and why:
 
-- ``window`` 200 delays: 20 s of a perfect link at 10 Hz, about 28 s at 30% loss. Enough for a
-  99th percentile that is not just the maximum, short enough to follow a link that changes.
+- ``window`` 200 offsets: 20 s of a perfect link at 10 Hz, about 28 s at 30% loss. Enough for
+  a 99th percentile that is not just the maximum, short enough to follow a link that changes.
 - ``quantile`` 0.99: the deadline covers all but about one scan in a hundred (before the
-  margin); a loss of 1% of the scans a link does deliver, which the margin mostly buys back.
+  margin), which the margin mostly buys back.
 - ``margin_s`` 2 ms: above the wake-up jitter of a condition wait and of one router hop on a
   loaded machine (about a millisecond each), small against the 50 ms it replaces.
-- ``floor_s`` 2 ms: a scan crosses the router twice on its way here (about 1 ms a hop at the
-  median); a deadline shorter than that would drop scans that are on time.
-- ``warmup`` 10 delays: one second of a perfect link, so a run's first ticks keep the fixed
-  window for only a few ticks; with so few delays the quantile is their maximum.
+- ``floor_s`` 1 ms: two lidars' scans of one tick rarely come less than that apart, and one
+  that comes with the first needs no wait at all.
+- ``warmup`` 10 offsets: one second of a perfect link, so a run's first ticks keep the fixed
+  window for only a few ticks; with so few offsets the quantile is their maximum.
+- ``silent_ticks`` 10: one second without a scan. At 30% independent loss ten losses in a row
+  happen once in about 170,000 ticks; a Gilbert-Elliott burst of mean 5 scans rarely lasts 10.
 
 **Late scans.** A scan that arrives after its tick was decided, but within ``wait_s`` of the
-tick's opening, is one the fixed window would have used: information the adaptive deadline cost.
-It is counted per lidar (:attr:`LinkDeadlines.late`). A scan that arrives after its own deadline
-while the node still waits for another lidar is used, and not counted. With ``adaptive=False``
-every deadline is ``wait_s`` (the fixed window) and nothing is late.
+tick's opening, is one the fixed window would have used: information the adaptive deadline
+cost. It is counted per lidar (:attr:`LinkDeadlines.late`). A scan that arrives after its own
+deadline while the node still waits for another lidar is used, and not counted. With
+``adaptive=False`` every deadline is ``wait_s`` after the tick opened (the fixed window), no
+lidar is silent, and nothing is late.
 """
 
 from __future__ import annotations
@@ -53,6 +68,7 @@ __all__ = [
     "DEFAULT_FLOOR_S",
     "DEFAULT_MARGIN_S",
     "DEFAULT_QUANTILE",
+    "DEFAULT_SILENT_TICKS",
     "DEFAULT_WARMUP",
     "DEFAULT_WINDOW",
     "LinkDeadlines",
@@ -61,8 +77,9 @@ __all__ = [
 DEFAULT_WINDOW = 200
 DEFAULT_QUANTILE = 0.99
 DEFAULT_MARGIN_S = 0.002
-DEFAULT_FLOOR_S = 0.002
+DEFAULT_FLOOR_S = 0.001
 DEFAULT_WARMUP = 10
+DEFAULT_SILENT_TICKS = 10
 
 
 class LinkDeadlines:
@@ -79,6 +96,7 @@ class LinkDeadlines:
         margin_s: float = DEFAULT_MARGIN_S,
         floor_s: float = DEFAULT_FLOOR_S,
         warmup: int = DEFAULT_WARMUP,
+        silent_ticks: int = DEFAULT_SILENT_TICKS,
         sensors: int = NUM_SENSORS,
     ) -> None:
         if tick_s <= 0:
@@ -91,6 +109,8 @@ class LinkDeadlines:
             raise ValueError(f"quantile must be in (0, 1], got {quantile}")
         if margin_s < 0 or floor_s < 0:
             raise ValueError(f"margin_s and floor_s must be >= 0, got {margin_s}, {floor_s}")
+        if silent_ticks < 1:
+            raise ValueError(f"silent_ticks must be >= 1, got {silent_ticks}")
         self.tick_s = tick_s
         self.wait_s = wait_s
         self.adaptive = adaptive
@@ -98,8 +118,11 @@ class LinkDeadlines:
         self.margin_s = margin_s
         self.floor_s = floor_s
         self.warmup = max(1, min(warmup, window))
-        self._delays: list[deque[float]] = [deque(maxlen=window) for _ in range(sensors)]
-        self._offsets: list[float | None] = [None] * sensors  # cached; None: recompute
+        self.silent_ticks = silent_ticks
+        self._offsets: list[deque[float]] = [deque(maxlen=window) for _ in range(sensors)]
+        self._deadline: list[float | None] = [None] * sensors  # cached; None: recompute
+        self._newest: list[int | None] = [None] * sensors  # the newest tick each lidar sent
+        self._first: dict[int, float] = {}  # tick -> arrival of its first scan
         self.late = [0] * sensors  # after their tick's decision, within wait_s
         self._decided: int | None = None  # the newest tick decided
 
@@ -108,38 +131,67 @@ class LinkDeadlines:
         return round(capture_s / self.tick_s)
 
     def offset_s(self, sensor: int) -> float:
-        """How long after a tick opens the node waits for this lidar's scan (s)."""
+        """How long after the tick's first scan the node waits for this lidar's (s); wait_s
+        before it has learned (and always, with ``adaptive=False``, from the tick's opening)."""
         if not self.adaptive:
             return self.wait_s
-        cached = self._offsets[sensor]
+        cached = self._deadline[sensor]
         if cached is None:
-            delays = self._delays[sensor]
-            if len(delays) < self.warmup:
+            offsets = self._offsets[sensor]
+            if len(offsets) < self.warmup:
                 cached = self.wait_s
             else:
-                q = float(np.quantile(np.fromiter(delays, float, len(delays)), self.quantile))
+                q = float(np.quantile(np.fromiter(offsets, float, len(offsets)), self.quantile))
                 cached = min(self.wait_s, max(self.floor_s, q + self.margin_s))
-            self._offsets[sensor] = cached
+            self._deadline[sensor] = cached
         return cached
 
-    def offsets_s(self) -> list[float]:
-        return [self.offset_s(i) for i in range(len(self._delays))]
+    @property
+    def next_tick(self) -> int:
+        """The tick after the newest decided one (0 before any)."""
+        return 0 if self._decided is None else self._decided + 1
+
+    def silent(self, sensor: int, tick: int) -> bool:
+        """Whether the lidar sent no scan of the ``silent_ticks`` ticks before ``tick``."""
+        newest = self._newest[sensor]
+        return self.adaptive and (newest is None or tick - newest > self.silent_ticks)
+
+    def until_s(self, tick: int) -> list[float]:
+        """Per lidar, the time (on the node's clock) until which tick ``tick`` waits for its
+        scan: never after ``wait_s`` past the tick's opening; a silent lidar's is the opening."""
+        open_s = tick * self.tick_s
+        cap = open_s + self.wait_s
+        if not self.adaptive:
+            return [cap] * len(self._offsets)
+        first = self._first.get(tick)
+        out = []
+        for i in range(len(self._offsets)):
+            if self.silent(i, tick):
+                out.append(open_s)
+            elif first is None or len(self._offsets[i]) < self.warmup:
+                out.append(cap)
+            else:
+                out.append(min(cap, first + self.offset_s(i)))
+        return out
 
     def observations(self, sensor: int) -> int:
-        """How many delays the lidar's deadline is learned from now."""
-        return len(self._delays[sensor])
+        """How many offsets the lidar's deadline is learned from now."""
+        return len(self._offsets[sensor])
 
     def arrival(self, sensor: int, *, capture_s: float, arrival_s: float) -> bool | None:
         """Note a scan's arrival. Returns None for a scan of a tick older than the newest one
         decided (ignored), True for one of the newest decided tick that came within
-        ``wait_s`` (late: counted), else False."""
+        ``wait_s`` of its opening (late: counted), else False."""
         tick = self.tick_of(capture_s)
         if self._decided is not None and tick < self._decided:
             return None
-        delay = arrival_s - tick * self.tick_s
-        self._delays[sensor].append(delay)
-        self._offsets[sensor] = None
-        if tick == self._decided and delay <= self.wait_s:
+        first = self._first.setdefault(tick, arrival_s)
+        self._offsets[sensor].append(arrival_s - first)
+        self._deadline[sensor] = None
+        newest = self._newest[sensor]
+        self._newest[sensor] = tick if newest is None else max(newest, tick)
+        late = tick == self._decided and arrival_s - tick * self.tick_s <= self.wait_s
+        if late and self.adaptive:
             self.late[sensor] += 1
             return True
         return False
@@ -148,3 +200,5 @@ class LinkDeadlines:
         """Tick ``tick`` was decided: a scan of it that comes from now on came too late."""
         if self._decided is None or tick > self._decided:
             self._decided = tick
+            for old in [t for t in self._first if t < tick]:
+                del self._first[old]

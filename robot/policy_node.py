@@ -8,9 +8,10 @@ action on ``robot/action``. It never waits on a sensor for longer than the tick'
 **Real-time mode.** Ticks open on the shared wall clock's 100 ms grid (tick k at k x tick_s,
 the same grid the plant captures on). The node waits until each lidar either has a scan of this
 tick or has passed its own deadline, and decides with what it has. With ``deadline =
-"adaptive"`` (the default) a lidar's deadline is learned from its recent arrival delays
-(:class:`robot.deadline.LinkDeadlines`: a high quantile plus a margin, at most ``wait_s``), so a
-lost scan costs a few milliseconds; with ``"fixed"`` it is ``wait_s`` for every lidar. Either
+"adaptive"`` (the default) a lidar's deadline is learned from its recent arrivals after each
+tick's first scan (:class:`robot.deadline.LinkDeadlines`: a high quantile plus a margin, at
+most ``wait_s`` after the opening; a lidar silent for a second is not waited for), so a lost
+scan costs a few milliseconds; with ``"fixed"`` it is ``wait_s`` for every lidar. Either
 way a dead, silent or lossy sensor costs at most ``wait_s`` of latency and is absent, never a
 stall. A decision that overruns into the next tick's window skips that tick (counted as missed).
 
@@ -218,6 +219,7 @@ class _Stats:
             for i, name in enumerate(SENSORS):
                 rec[f"policy/deadline_ms[{name}]"] = 1000 * d.offset_s(i)
                 rec[f"policy/late_scans[{name}]"] = d.late[i]
+                rec[f"policy/silent[{name}]"] = d.silent(i, d.next_tick)
         self.inference_s.clear()
         self.present_ticks[:] = 0
         self.period_ticks = 0
@@ -306,6 +308,7 @@ def link_deadlines(config: RobotConfig) -> LinkDeadlines:
         tick_s=config.tick_s, wait_s=config.wait_s, adaptive=config.deadline == "adaptive",
         window=config.deadline_window, quantile=config.deadline_quantile,
         margin_s=config.deadline_margin_s, floor_s=config.deadline_floor_s,
+        silent_ticks=config.deadline_silent_ticks,
     )  # fmt: skip
 
 
@@ -332,10 +335,10 @@ def _realtime_loop(
             break
         since = open_s - tick_s / 2  # a scan of this tick (captured on the grid point)
         with inbox.cond:
-            # each lidar's deadline for this tick (at most wait_s): wait while one still
-            # missing has not passed its own
-            until = [open_s + offset for offset in deadlines.offsets_s()]
+            # each lidar's deadline for this tick (at most wait_s after the opening, and moving
+            # with the tick's first scan): wait while one still missing has not passed its own
             while not stop.is_set():
+                until = deadlines.until_s(k)
                 waiting = [u for i, u in enumerate(until) if not inbox.table.fresh(i, since)]
                 left = max(waiting, default=0.0) - time.time()
                 if not waiting or left <= 0:

@@ -1,10 +1,11 @@
-"""Each lidar's learned fusion deadline (robot.deadline), pure logic with synthetic delays, its
+"""Each lidar's learned fusion deadline (robot.deadline), pure logic with synthetic arrivals, its
 settings, and the policy node's real-time loop waiting on it."""
 
 from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Iterable
 from types import SimpleNamespace
 from typing import Any
 
@@ -19,88 +20,132 @@ TICK = 0.1
 WAIT = 0.05
 
 
-def _feed(d: LinkDeadlines, sensor: int, delays: Any, *, first_tick: int = 100) -> int:
-    """One scan per tick with these delays after the tick's opening, each tick decided after
-    its scan came (the scan was used); returns the next tick."""
+def _feed(d: LinkDeadlines, ticks: Iterable[dict[int, float]], *, first_tick: int = 100) -> int:
+    """One tick per item, ``{sensor: delay after the tick opened}`` of the scans that come, in
+    the order of their delays; each tick decided after its scans came (all used); returns the
+    next tick."""
     tick = first_tick
-    for delay in delays:
+    for arrivals in ticks:
         open_s = tick * TICK
-        d.arrival(sensor, capture_s=open_s + 0.0005, arrival_s=open_s + delay)
+        for sensor, delay in sorted(arrivals.items(), key=lambda kv: kv[1]):
+            d.arrival(sensor, capture_s=open_s + 0.0005, arrival_s=open_s + delay)
         d.decided(tick)
         tick += 1
     return tick
 
 
-def test_warm_up_uses_wait_s() -> None:
+def _until(d: LinkDeadlines, tick: int) -> list[float]:
+    """until_s as offsets after the tick's opening."""
+    return [u - tick * TICK for u in d.until_s(tick)]
+
+
+def test_warm_up_waits_wait_s() -> None:
     d = LinkDeadlines(tick_s=TICK, wait_s=WAIT, warmup=10)
-    assert d.offsets_s() == [WAIT, WAIT, WAIT]
-    _feed(d, 1, [0.001] * 9)
-    assert d.offset_s(1) == WAIT and d.observations(1) == 9
-    _feed(d, 1, [0.001], first_tick=200)
+    tick = _feed(d, [{0: 0.001, 1: 0.002}] * 9)
+    d.arrival(0, capture_s=tick * TICK, arrival_s=tick * TICK + 0.001)
+    assert _until(d, tick)[1] == pytest.approx(WAIT) and d.observations(1) == 9
+    tick = _feed(d, [{0: 0.001, 1: 0.002}], first_tick=tick + 1)
     assert d.offset_s(1) == pytest.approx(0.001 + d.margin_s)
-    assert d.offset_s(2) == WAIT  # a lidar that never delivered keeps the fixed window
+    assert d.offset_s(2) == WAIT  # a lidar that never sent has nothing learned
 
 
-def test_a_lossy_link_with_1_ms_delays_gets_a_deadline_of_a_few_ms() -> None:
+def test_a_lossy_link_is_waited_for_a_few_ms_after_the_ticks_first_scan() -> None:
     rng = np.random.default_rng(0)
     d = LinkDeadlines(tick_s=TICK, wait_s=WAIT)
-    tick = 1000
-    for _ in range(600):  # 30% lost: nothing arrives for those ticks
+    ticks = []
+    for _ in range(600):  # corner 1 30% lost, 1 ms after the robot's scan when it comes
+        base = 0.002 + rng.exponential(0.001)
+        arrivals = {0: base}
         if rng.random() >= 0.3:
-            _feed(d, 1, [0.001 + rng.exponential(0.0002)], first_tick=tick)
-        else:
-            d.decided(tick)
-        tick += 1
+            arrivals[1] = base + 0.001 + rng.exponential(0.0002)
+        ticks.append(arrivals)
+    tick = _feed(d, ticks, first_tick=1000)
     assert 0.002 <= d.offset_s(1) <= 0.005
     assert d.late[1] == 0
+    d.arrival(0, capture_s=tick * TICK, arrival_s=tick * TICK + 0.004)
+    until = _until(d, tick)
+    assert until[1] == pytest.approx(0.004 + d.offset_s(1))  # from the first scan's arrival
+    assert until[0] == pytest.approx(0.004 + d.offset_s(0))
+
+
+def test_a_hiccup_that_delays_the_whole_tick_moves_its_deadlines_and_lifts_none() -> None:
+    d = LinkDeadlines(tick_s=TICK, wait_s=WAIT)
+    tick = _feed(d, [{0: 0.002, 1: 0.003, 2: 0.003}] * 200)
+    before = [d.offset_s(i) for i in range(3)]
+    tick = _feed(d, [{0: 0.030, 1: 0.031, 2: 0.031}] * 5, first_tick=tick)  # machine busy
+    assert [d.offset_s(i) for i in range(3)] == pytest.approx(before)
+    d.arrival(0, capture_s=tick * TICK, arrival_s=tick * TICK + 0.025)
+    assert _until(d, tick)[2] == pytest.approx(0.025 + before[2])
 
 
 def test_the_floor_holds_a_deadline_up() -> None:
     d = LinkDeadlines(tick_s=TICK, wait_s=WAIT, margin_s=0.0, floor_s=0.002)
-    _feed(d, 0, [0.0001] * 50)
-    assert d.offset_s(0) == pytest.approx(0.002)
+    _feed(d, [{0: 0.001, 1: 0.0011}] * 50)
+    assert d.offset_s(1) == pytest.approx(0.002)
 
 
-def test_the_deadline_is_capped_at_wait_s() -> None:
+def test_the_deadline_is_capped_at_wait_s_after_the_opening() -> None:
     d = LinkDeadlines(tick_s=TICK, wait_s=WAIT)
-    _feed(d, 2, [0.03 + 0.001 * (i % 30) for i in range(200)])  # up to 59 ms
+    tick = _feed(d, [{0: 0.001, 2: 0.031 + 0.001 * (i % 30)} for i in range(200)])  # to 60 ms
     assert d.offset_s(2) == WAIT
+    d.arrival(0, capture_s=tick * TICK, arrival_s=tick * TICK + 0.02)
+    assert _until(d, tick)[2] == pytest.approx(WAIT)
     fixed = LinkDeadlines(tick_s=TICK, wait_s=WAIT, adaptive=False)
-    _feed(fixed, 2, [0.001] * 200)
-    assert fixed.offsets_s() == [WAIT, WAIT, WAIT]
+    tick = _feed(fixed, [{0: 0.001, 1: 0.001}] * 200)
+    assert _until(fixed, tick) == pytest.approx([WAIT] * 3)  # the fixed window, none silent
 
 
 def test_a_link_whose_delays_grow_gets_a_longer_deadline_back() -> None:
     d = LinkDeadlines(tick_s=TICK, wait_s=WAIT)
-    tick = _feed(d, 1, [0.001] * 200)
+    tick = _feed(d, [{0: 0.001, 1: 0.002}] * 200)
     short = d.offset_s(1)
     assert short == pytest.approx(0.003)
-    # the link now takes 20 ms: each scan comes after its tick was decided on the short deadline
+    # corner 1 now takes 20 ms more: each of its scans comes after its tick was decided
     for _ in range(3):
         open_s = tick * TICK
+        d.arrival(0, capture_s=open_s, arrival_s=open_s + 0.001)
         d.decided(tick)
-        assert d.arrival(1, capture_s=open_s, arrival_s=open_s + 0.02) is True  # late, counted
+        assert d.arrival(1, capture_s=open_s, arrival_s=open_s + 0.021) is True  # late
         tick += 1
     assert d.late[1] == 3
     assert d.offset_s(1) == pytest.approx(0.022)  # the third slow scan lifted the quantile
     # and it shortens again once the slow ones have left the window
-    _feed(d, 1, [0.001] * 200, first_tick=tick)
+    _feed(d, [{0: 0.001, 1: 0.002}] * 200, first_tick=tick)
     assert d.offset_s(1) == pytest.approx(short)
 
 
 def test_only_scans_after_the_decision_and_within_wait_s_are_late() -> None:
     d = LinkDeadlines(tick_s=TICK, wait_s=WAIT)
-    _feed(d, 1, [0.001] * 50, first_tick=10)  # ticks 10..59 decided
+    _feed(d, [{1: 0.001, 2: 0.002}] * 50, first_tick=10)  # ticks 10..59 decided
     open_s = 60 * TICK
     assert d.arrival(1, capture_s=open_s, arrival_s=open_s + 0.004) is False  # before: used
     d.decided(60)
     assert d.arrival(2, capture_s=open_s, arrival_s=open_s + 0.01) is True  # after, in wait_s
     assert d.arrival(2, capture_s=open_s, arrival_s=open_s + 0.07) is False  # past wait_s
-    assert d.observations(2) == 2  # both enter the window all the same
+    assert d.observations(2) == 52  # both enter the window all the same
     d.decided(61)
     # a scan of an older tick is not the current tick's: ignored
     assert d.arrival(2, capture_s=open_s, arrival_s=open_s + 0.11) is None
-    assert d.observations(2) == 2 and d.late == [0, 0, 1]
+    assert d.observations(2) == 52 and d.late == [0, 0, 1]
+
+
+def test_a_silent_lidar_is_not_waited_for_until_it_sends_again() -> None:
+    d = LinkDeadlines(tick_s=TICK, wait_s=WAIT, silent_ticks=10)
+    tick = _feed(d, [{0: 0.001, 1: 0.002, 2: 0.002}] * 50)
+    tick = _feed(d, [{0: 0.001, 1: 0.002}] * 9, first_tick=tick)  # corner 2 goes quiet
+    assert not d.silent(2, tick)  # nine ticks without it: still waited for
+    assert _until(d, tick)[2] == pytest.approx(WAIT)  # no scan of this tick yet
+    tick = _feed(d, [{0: 0.001, 1: 0.002}], first_tick=tick)
+    assert d.silent(2, tick) and not d.silent(1, tick)
+    assert _until(d, tick)[2] == pytest.approx(0.0)  # the opening: never waited for
+    open_s = tick * TICK
+    d.arrival(0, capture_s=open_s, arrival_s=open_s + 0.001)
+    d.arrival(1, capture_s=open_s, arrival_s=open_s + 0.002)
+    d.decided(tick)
+    assert d.arrival(2, capture_s=open_s, arrival_s=open_s + 0.003) is True  # back: late
+    assert not d.silent(2, tick + 1)
+    never = LinkDeadlines(tick_s=TICK, wait_s=WAIT)
+    assert never.silent(0, 5) and _until(never, 5) == pytest.approx([0.0] * 3)
 
 
 def test_the_tick_of_a_scan_is_its_capture_stamps_nearest_grid_point() -> None:
@@ -117,6 +162,7 @@ def test_the_tick_of_a_scan_is_its_capture_stamps_nearest_grid_point() -> None:
         ({"deadline_margin_s": -0.001}, "robot.deadline_margin_s"),
         ({"deadline_floor_s": -1}, "robot.deadline_floor_s"),
         ({"deadline_window": 3}, "robot.deadline_window"),
+        ({"deadline_silent_ticks": 0}, "robot.deadline_silent_ticks"),
     ],
 )
 def test_bad_deadline_settings_fail_naming_the_field(values: dict[str, Any], field: str) -> None:
@@ -131,6 +177,7 @@ def test_the_settings_reach_the_deadlines() -> None:
     assert cfg.deadline == "adaptive"
     d = link_deadlines(build_config({"deadline_quantile": 0.9, "deadline_margin_s": 0.004}))
     assert (d.adaptive, d.quantile, d.margin_s, d.wait_s) == (True, 0.9, 0.004, cfg.wait_s)
+    assert link_deadlines(build_config({"deadline_silent_ticks": 30})).silent_ticks == 30
     assert not link_deadlines(build_config({"deadline": "fixed"})).adaptive
 
 
