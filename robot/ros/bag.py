@@ -11,11 +11,11 @@ scans to the policy node's own fusion (:class:`robot.fuse.SensorTable`), and at 
 ``/robot/action`` asks the policy for its action on what had arrived by then, fused at the time
 the node decided: in a real-time recording (stamps and arrivals on one clock) the action's
 arrival, but no later than the end of its tick's window (the tick's grid point plus ``wait_s``);
-in a lock-step one (virtual stamps) the newest scan's stamp plus ``wait_s``, the virtual
-decision time, with the scans of that tick that reached the recorder after the action (the
-recorder hears the sensors and the policy on separate paths; a scan of the next tick is a whole
-tick later). The report counts how often the two actions agree; a scan the live node refused
-is refused here too.
+in a lock-step one (virtual stamps, one action per tick) the k-th action decided the k-th tick
+the scans name, on that tick's scans and older ones by their stamps, at the tick's virtual
+decision time (its grid point plus ``wait_s``): the recorder hears sensors and policy on
+separate paths, and its log order is not the node's. The report counts how often the two
+actions agree; a scan the live node refused is refused here too.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import queue
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +32,7 @@ import numpy as np
 
 from fusion.config import ZenohConfig
 from fusion.spec import SENSORS
-from robot.fuse import SensorTable
+from robot.fuse import Fused, SensorTable
 from robot.ros.cdr import CdrError, decode_laserscan, decode_uint8
 from robot.ros.names import LASER_SCAN, TWIST, UINT8, MsgType, topic_key
 from robot.ros.scans import from_laserscan
@@ -135,6 +135,57 @@ def _decision_s(arrival_s: float, newest_stamp_s: float, wait_s: float, tick_s: 
     return float(min(arrival_s, window_end))
 
 
+_Entry = tuple[int, Scan | None, bytes]  # log time, a scan or None for an action, its CDR
+
+
+def _ticks_of_lockstep(entries: list[_Entry], tick_s: float) -> list[int] | None:
+    """A lock-step bag's ticks, one per recorded action in order, where the bag is one (virtual
+    stamps far from the arrivals) and its scans' stamps name exactly as many ticks as it has
+    actions (the robot's wired lidar sends one every tick); else None."""
+    scans = [(t_ns, s) for t_ns, s, _ in entries if s is not None]
+    n_actions = sum(1 for _, s, _ in entries if s is None)
+    if not scans or not n_actions:
+        return None
+    gap = float(np.median([t_ns * 1e-9 - s.capture_time_s for t_ns, s in scans]))
+    if abs(gap) <= _VIRTUAL_S:
+        return None
+    ticks = sorted({round(s.capture_time_s / tick_s) for _, s in scans})
+    return ticks if len(ticks) == n_actions else None
+
+
+def _lockstep_observations(
+    entries: list[_Entry], ticks: list[int], table: SensorTable, *, tick_s: float, wait_s: float
+) -> Iterator[tuple[int, bytes, Fused]]:
+    """Lock-step: the k-th action decided tick ``ticks[k]`` on the scans of that tick and
+    before, by their stamps. The recorder hears the sensors and the policy on separate paths,
+    so the log order is not the node's: under load a tick's scans were logged after the action
+    on them, even after the next action. A scan that a link delayed past the fusion window,
+    which the live node took as absent, is in its own tick here (none is with loss, bursts or
+    outages, which drop scans)."""
+    scans = sorted((s.capture_time_s, i) for i, (_, s, _) in enumerate(entries) if s is not None)
+    at = 0
+    positions = [i for i, (_, s, _) in enumerate(entries) if s is None]
+    for k, p in enumerate(positions):
+        open_s = ticks[k] * tick_s
+        while at < len(scans) and scans[at][0] <= open_s + tick_s / 2:
+            table.offer(entries[scans[at][1]][1])  # type: ignore[arg-type]
+            at += 1
+        yield entries[p][0], entries[p][2], table.fuse(open_s + wait_s)
+
+
+def _arrival_observations(
+    entries: list[_Entry], table: SensorTable, *, tick_s: float, wait_s: float
+) -> Iterator[tuple[int, bytes, Fused]]:
+    """In arrival order: each action on what had arrived before it (module docstring)."""
+    newest_stamp = -np.inf
+    for t_ns, scan, data in entries:
+        if scan is not None:
+            table.offer(scan)
+            newest_stamp = max(newest_stamp, scan.capture_time_s)
+        elif np.isfinite(newest_stamp):  # an action before any scan: nothing to compare with
+            yield t_ns, data, table.fuse(_decision_s(t_ns * 1e-9, newest_stamp, wait_s, tick_s))
+
+
 def replay(
     bag: Path, policy: Callable[[np.ndarray, np.ndarray], int], *, max_age_s: float = 0.1,
     wait_s: float = 0.05, tick_s: float = 0.1,
@@ -145,8 +196,7 @@ def replay(
     table = SensorTable(max_age_s=max_age_s)
     sensor_of_topic = {t: SENSORS.index(s) for s, t in SCAN_TOPICS.items()}
     refused: Counter[str] = Counter()
-    # (log time, a scan or None for an action, the action's CDR)
-    entries: list[tuple[int, Scan | None, bytes]] = []
+    entries: list[_Entry] = []
     with Reader(bag) as reader:
         conns = [
             c for c in reader.connections if c.topic in sensor_of_topic or c.topic == ACTION_TOPIC
@@ -161,33 +211,16 @@ def replay(
                 entries.append((t_ns, Scan(index, n, 0, msg.stamp_s, from_laserscan(msg)), b""))
             except (CdrError, ScanError) as exc:
                 refused[f"{SENSORS[index]}.{exc.reason}"] += 1
-    newest_stamp = -np.inf
-    actions = agree = scans = 0
-    offered: set[int] = set()
+    scans = sum(1 for _, scan, _ in entries if scan is not None)
+    lockstep = _ticks_of_lockstep(entries, tick_s)
+    pairs = (
+        _lockstep_observations(entries, lockstep, table, tick_s=tick_s, wait_s=wait_s)
+        if lockstep is not None
+        else _arrival_observations(entries, table, tick_s=tick_s, wait_s=wait_s)
+    )
+    actions = agree = 0
     disagreements: list[dict[str, Any]] = []
-    for i, (t_ns, scan, data) in enumerate(entries):
-        if scan is not None:
-            if i not in offered:
-                scans += 1
-                table.offer(scan)
-                newest_stamp = max(newest_stamp, scan.capture_time_s)
-            continue
-        if not np.isfinite(newest_stamp):
-            continue  # an action before any scan: nothing to compare it with
-        decision_s = _decision_s(t_ns * 1e-9, newest_stamp, wait_s, tick_s)
-        if abs(t_ns * 1e-9 - newest_stamp) > _VIRTUAL_S:
-            # lock-step: a scan of this tick that reached the recorder after the action (two
-            # publishers' samples may arrive in either order) was in the node's observation;
-            # one of the next tick has a stamp a whole tick later
-            for j in range(i + 1, len(entries)):
-                later = entries[j][1]
-                if later is None:
-                    break
-                if later.capture_time_s <= decision_s:
-                    scans += 1
-                    table.offer(later)
-                    offered.add(j)
-        fused = table.fuse(decision_s)
+    for t_ns, data, fused in pairs:
         ours = int(policy(fused.scans, fused.present))
         recorded = decode_uint8(data)
         actions += 1
@@ -196,6 +229,7 @@ def replay(
             disagreements.append({"log_time_ns": t_ns, "recorded": recorded, "replayed": ours})
     return {
         "bag": str(bag),
+        "mode": "lockstep" if lockstep is not None else "arrival",
         "actions": actions,
         "agreeing": agree,
         "agreement": agree / actions if actions else None,
