@@ -315,5 +315,6 @@ def test_a_recorded_lockstep_run_replays_to_the_same_actions(
     )  # fmt: skip
     assert replayed.returncode == 0, replayed.stderr[-2000:]
     report = json.loads(replayed.stdout.strip().splitlines()[-1])
+    assert report["mode"] == "lockstep"
     assert report["actions"] >= ticks and report["agreement"] == 1.0, report
     assert report["refused"] == {}
