@@ -344,3 +344,23 @@ def test_the_report_finds_the_starts_its_records_ran_on(tmp_path: Path) -> None:
     shipped = load_configs()[:5]
     got = records_starts(seeds_on(shipped), None, evals_dir)
     assert got is not None and np.array_equal(got, shipped)
+
+
+def test_the_page_names_the_starts_its_records_ran_on(evals_dir: Path, tmp_path: Path) -> None:
+    from actors.evaluation import configs_digest, draw_configs, save_configs
+    from app.report.page import STARTS
+
+    report.write_report(evals_dir, None, tmp_path / "docs")
+    head = (tmp_path / "docs" / "results.md").read_text().splitlines()[2]
+    assert "matches none" in head  # the fixture's records carry no digest
+    fresh = draw_configs(5, seed=11)
+    sweep = tmp_path / "sweep"
+    (sweep / "evals").mkdir(parents=True)
+    save_configs(sweep / STARTS, fresh, seed=11)
+    for (model, sensors), (r, dist, ok) in FIXTURE.items():
+        doc = _record(model, sensors, r, dist, [bool(x) for x in ok])
+        doc.update(configs_sha256=configs_digest(fresh), episodes=5)
+        (sweep / "evals" / f"{model}__{sensors}.json").write_text(json.dumps(doc))
+    report.write_report(sweep / "evals", None, tmp_path / "docs2")
+    head = (tmp_path / "docs2" / "results.md").read_text().splitlines()[2]
+    assert "the 5 fixed start configurations of `" in head and "starts.json`" in head
