@@ -350,8 +350,13 @@ class _Progress:
                 )
 
 
-def run_job(plan: SweepPlan, job: Job, progress: _Progress, execute: Execute) -> bool:
-    """Train (or refine, or resume), evaluate and export one job; whether it ended done."""
+def run_job(
+    plan: SweepPlan, job: Job, progress: _Progress, execute: Execute,
+    stop: threading.Event | None = None,
+) -> bool:  # fmt: skip
+    """Train (or refine, or resume), evaluate and export one job; whether it ended done. A job
+    whose process ended while ``stop`` was set (Ctrl-C, SIGTERM) is interrupted, not failed:
+    the next run resumes it."""
     from app.report import export_run
 
     state = job_state(job)
@@ -370,6 +375,10 @@ def run_job(plan: SweepPlan, job: Job, progress: _Progress, execute: Execute) ->
         t0 = time.monotonic()
         code, cpu = execute(argv, log)
         progress.update(job, train_wall_s=time.monotonic() - t0, train_cpu_s=cpu)
+        if code != 0 and stop is not None and stop.is_set():
+            progress.update(job, f"{verb} interrupted: the next run resumes it",
+                            state="interrupted")  # fmt: skip
+            return False
         if code != 0 or job_state(job) != "evaluate":
             progress.update(job, f"{verb} ended with exit code {code}: see {log}", state="failed")
             return False
@@ -379,7 +388,12 @@ def run_job(plan: SweepPlan, job: Job, progress: _Progress, execute: Execute) ->
     code, cpu = execute(eval_command(plan, str(job.weights), scratch, label=job.model), log)
     progress.update(job, eval_wall_s=time.monotonic() - t0, eval_cpu_s=cpu)
     if code != 0:
-        progress.update(job, f"evaluation ended with exit code {code}: see {log}", state="failed")
+        interrupted = stop is not None and stop.is_set()
+        progress.update(
+            job, "evaluation interrupted: the next run evaluates it" if interrupted
+            else f"evaluation ended with exit code {code}: see {log}",
+            state="interrupted" if interrupted else "failed",
+        )  # fmt: skip
         return False
     _copy_records(job, scratch)
     export_run(job.run_dir, plan.out / "runs")
@@ -403,9 +417,23 @@ def run_sweep(
     *,
     execute: Execute = execute_process,
     say: Callable[[str], None] = print,
+    stop: threading.Event | None = None,
 ) -> dict[str, Any]:
     """Run every job not yet done, ``plan.jobs`` at a time (a refinement after its teacher);
-    returns ``sweep.json``'s content. Jobs that fail are reported and left for the next run."""
+    returns ``sweep.json``'s content and whether it was stopped. Jobs that fail are reported
+    and left for the next run. SIGINT and SIGTERM (or ``stop``) start no new job; the running
+    ones get the signal too (one process group), checkpoint and end, and are left
+    interrupted for the next run to resume."""
+    from fusion.lifecycle import signals_stop
+
+    stop = stop if stop is not None else threading.Event()
+    with signals_stop(stop):
+        return _run_sweep(plan, execute, say, stop)
+
+
+def _run_sweep(
+    plan: SweepPlan, execute: Execute, say: Callable[[str], None], stop: threading.Event
+) -> dict[str, Any]:
     jobs = plan_jobs(plan)
     for folder in (plan.out / "evals", plan.out / "runs", plan.work):
         folder.mkdir(parents=True, exist_ok=True)
@@ -422,6 +450,10 @@ def run_sweep(
     def next_job() -> Job | None:
         with lock:
             while pending:
+                if stop.is_set():
+                    progress.say(f"stopped: no new job; {len(pending)} left for the next run")
+                    pending.clear()
+                    return None
                 if plan.stop_after_s is not None and time.monotonic() - t0 > plan.stop_after_s:
                     progress.say(f"{plan.stop_after_s:.0f} s passed: no new job; "
                                  f"{len(pending)} left for the next run")  # fmt: skip
@@ -440,7 +472,7 @@ def run_sweep(
         while (job := next_job()) is not None:
             ok = False
             try:
-                ok = run_job(plan, job, progress, execute)
+                ok = run_job(plan, job, progress, execute, stop)
             finally:
                 with lock:
                     finished[job.run] = ok
@@ -450,6 +482,7 @@ def run_sweep(
     for t in threads:
         t.start()
     for t in threads:
-        t.join()
+        while t.is_alive():
+            t.join(0.5)  # the main thread stays free for the signal handler
     with progress.lock:
-        return {"jobs": dict(progress.state)}
+        return {"jobs": dict(progress.state), "stopped": stop.is_set()}

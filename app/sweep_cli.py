@@ -153,6 +153,10 @@ def sweep_command(
     )
     if failed:
         typer.echo(f"failed (run the same command again to retry): {', '.join(failed)}", err=True)
+    if result.get("stopped"):
+        typer.echo("stopped: run the same command again to resume", err=True)
+        raise typer.Exit(130)
+    if failed:
         raise typer.Exit(1)
 
 

@@ -6,8 +6,10 @@ from __future__ import annotations
 import signal
 import subprocess
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 
-__all__ = ["stop_on_signals", "stop_process"]
+__all__ = ["signals_stop", "stop_on_signals", "stop_process"]
 
 
 def stop_on_signals(stop: threading.Event) -> None:
@@ -19,6 +21,22 @@ def stop_on_signals(stop: threading.Event) -> None:
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
+
+
+@contextmanager
+def signals_stop(stop: threading.Event) -> Iterator[None]:
+    """:func:`stop_on_signals` for the ``with`` block only: the handlers before it come back
+    after it (a command run inside another program, a test, leaves its Ctrl-C alone)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
+    stop_on_signals(stop)
+    try:
+        yield
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
 
 
 def stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 10.0) -> None:

@@ -242,3 +242,34 @@ def test_fusion_starts_draws_a_fresh_set_that_fusion_eval_reads(tmp_path: Path) 
     assert json.loads(out.read_text())["seed"] == 5
     bad = CliRunner().invoke(app, ["starts", "--episodes", "0", "--seed", "5", "--out", str(out)])
     assert bad.exit_code == 2 and "--episodes" in bad.output
+
+
+def test_a_stopped_sweep_starts_no_new_job_and_the_next_run_resumes_the_stopped_one(
+    tmp_path: Path,
+) -> None:
+    """Ctrl-C reaches the sweep and its running job alike: the job ends (exit 130) and is left
+    interrupted, not failed, no other job starts, and the sweep says it was stopped."""
+    import threading
+
+    plan = _plan(tmp_path)
+    stop = threading.Event()
+    fake = FakeFusion(interrupt={"late-acc-s0"})
+
+    def execute(argv: list[str], log: Path) -> tuple[int, float]:
+        if argv[3] == "train" and _opt(argv, "--run") == "late-acc-s0":
+            stop.set()  # the signal arrived while this job trained
+        return fake(argv, log)
+
+    result = run_sweep(plan, execute=execute, say=lambda _: None, stop=stop)
+    states = {run: e["state"] for run, e in result["jobs"].items()}
+    assert result["stopped"] is True
+    assert states["single-s0"] == "done" and states["late-acc-s0"] == "interrupted"
+    assert {states[r] for r in ("acc-dp-s0", "single-s1", "late-acc-s1", "acc-dp-s1")} == {
+        "pending"
+    }
+    assert _trained(fake) == ["single-s0", "late-acc-s0"]
+    again = FakeFusion()
+    result = run_sweep(plan, execute=again, say=lambda _: None, stop=threading.Event())
+    assert result["stopped"] is False
+    assert _trained(again)[0] == "late-acc-s0 resume"
+    assert {e["state"] for e in result["jobs"].values()} <= {"done", "skipped"}
