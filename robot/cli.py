@@ -221,6 +221,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
     )
     app.add_typer(robot_app, name="robot")
     _register_table(robot_app)
+    _register_trace(robot_app)
     _register_crosscheck(robot_app)
     from robot.ros.cli import register as register_ros
 
@@ -490,6 +491,50 @@ def _register_table(robot_app: typer.Typer) -> None:
             lockstep=lockstep, seed=seed, log_dir=log_dir,
         )  # fmt: skip
         typer.echo(table.read_text())
+
+
+def _register_trace(robot_app: typer.Typer) -> None:
+    @robot_app.command("trace")
+    def trace_cmd(
+        path: Annotated[Path, typer.Argument(help="A tick trace (robot.trace_path).")],
+        json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    ) -> None:
+        """Where a real-time run's ticks spent their time (the policy node's trace, written with
+        --set robot.trace_path=FILE), and the deadline rules replayed on the same arrivals."""
+        from robot.trace import compare_rules, read_trace, summarize
+
+        try:
+            head, ticks = read_trace(path)
+        except (OSError, ValueError) as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from exc
+        summary = summarize(ticks)
+        rules = compare_rules(ticks, head)
+        if json_out:
+            typer.echo(json.dumps({"summary": summary, "rules": rules}))
+            return
+
+        def ms(q: dict[str, Any], key: str) -> str:
+            return "-" if q[key] is None else f"{1000 * q[key]:.1f}"
+
+        typer.echo(f"{summary['ticks']} ticks with scans ({summary['ticks_without_scans']} "
+                   "without): ms after the tick opened, p50 / p99 / max")  # fmt: skip
+        for name in ("first_scan_s", "wait_after_first_s", "decided_s"):
+            q = summary[name]
+            typer.echo(f"  {name[:-2]:<18} {ms(q, 'p50')} / {ms(q, 'p99')} / {ms(q, 'max')}")
+        typer.echo("what ended the wait:")
+        for what, q in summary["ended_by"].items():
+            typer.echo(f"  {what:<18} {q['ticks']:>5} ticks, decided at {ms(q, 'p50')} / "
+                       f"{ms(q, 'p99')} / {ms(q, 'max')}")  # fmt: skip
+        for name, s in summary["sensors"].items():
+            typer.echo(f"  {name:<8} arrived {s['arrival_s']['n']}, lost {s['lost']}, late "
+                       f"{s['late']}; arrival {ms(s['arrival_s'], 'p50')} / "
+                       f"{ms(s['arrival_s'], 'p99')} ms")  # fmt: skip
+        typer.echo("the rules on these arrivals: decided at p50 / p90 / p99 ms, late scans")
+        for name, r in rules.items():
+            d = r["decided_s"]
+            late = ", ".join(f"{s} {n}" for s, n in r["late"].items())
+            typer.echo(f"  {name:<12} {ms(d, 'p50')} / {ms(d, 'p90')} / {ms(d, 'p99')}; {late}")
 
 
 def _register_crosscheck(robot_app: typer.Typer) -> None:

@@ -22,6 +22,7 @@ from robot.deadline import (
     DEFAULT_QUANTILE,
     DEFAULT_SILENT_TICKS,
     DEFAULT_WINDOW,
+    DEFAULT_WORTH,
 )
 
 __all__ = ["CORNERS", "LINK_OPTIONS", "LinkConfig", "RobotConfig", "build_config", "parse_links"]
@@ -117,12 +118,27 @@ class RobotConfig(RoleConfig):
         description="Adaptive deadline: a lidar that sent no scan of this many ticks is not "
         "waited for until it sends again.",
     )
+    deadline_worth: float = Field(
+        DEFAULT_WORTH,
+        ge=0.0,
+        lt=1.0,
+        description="Adaptive deadline: a missing scan is waited for while the chance that it "
+        "still comes is at least this, from the link's learned loss and its arrivals (robot/"
+        "deadline.py, Loss): on a lossy link a lower quantile than deadline_quantile, on a "
+        "lossless one the same. 0: deadline_quantile on every link.",
+    )
     deadline_window: int = Field(
         DEFAULT_WINDOW,
         ge=10,
         le=100_000,
         description="Adaptive deadline: how many recent scans of a link the quantile is taken "
         "over.",
+    )
+    trace_path: str = Field(
+        "",
+        description="Real time: the policy node writes every tick's scan arrivals, deadlines "
+        "and decision time to this file, one JSON line a tick (robot/trace.py; fusion robot "
+        "trace reads it). Empty: no trace.",
     )
     max_age_s: float = Field(
         0.1,

@@ -48,6 +48,18 @@ The defaults and why:
 - ``silent_ticks`` 10: one second without a scan. At 30% independent loss ten losses in a row
   happen once in about 170,000 ticks; a Gilbert-Elliott burst of mean 5 scans rarely lasts 10.
 
+**Loss.** On a lossy link a scan still missing late in the window is more likely lost than
+slow, so waiting for it is mostly waiting for nothing. The module learns each link's loss
+``p``: the share of the last ``window`` closed ticks (ticks some scan came for) whose scan from
+that lidar never came. A scan still missing ``t`` after the first is on its way with probability
+``(1 - p) S(t) / (p + (1 - p) S(t))``, ``S(t)`` the share of the link's arrived scans that came
+later than ``t``. With ``worth`` > 0 the lidar is waited for while that chance is at least
+``worth``: until ``S(t) = worth p / ((1 - worth)(1 - p))``, that is to the quantile ``1 - worth
+p / ((1 - worth)(1 - p))`` of its offsets (never above ``quantile``) instead of ``quantile``.
+A lossless link (``p`` = 0) keeps ``quantile``: a scan it has not sent yet is a slow one, and
+comes. At 30% loss and ``worth`` 0.2 the level is 0.89: the slowest tenth of the scans that
+come are given up on, and a lost scan costs the wait to the 89th percentile instead of the 99th.
+
 **Late scans.** A scan that arrives after its tick was decided, but within ``wait_s`` of the
 tick's opening, is one the fixed window would have used: information the adaptive deadline
 cost. It is counted per lidar (:attr:`LinkDeadlines.late`). A scan that arrives after its own
@@ -71,6 +83,7 @@ __all__ = [
     "DEFAULT_SILENT_TICKS",
     "DEFAULT_WARMUP",
     "DEFAULT_WINDOW",
+    "DEFAULT_WORTH",
     "LinkDeadlines",
 ]
 
@@ -80,6 +93,7 @@ DEFAULT_MARGIN_S = 0.002
 DEFAULT_FLOOR_S = 0.001
 DEFAULT_WARMUP = 10
 DEFAULT_SILENT_TICKS = 10
+DEFAULT_WORTH = 0.0  # to be chosen from the traces
 
 
 class LinkDeadlines:
@@ -97,6 +111,7 @@ class LinkDeadlines:
         floor_s: float = DEFAULT_FLOOR_S,
         warmup: int = DEFAULT_WARMUP,
         silent_ticks: int = DEFAULT_SILENT_TICKS,
+        worth: float = DEFAULT_WORTH,
         sensors: int = NUM_SENSORS,
     ) -> None:
         if tick_s <= 0:
@@ -111,6 +126,8 @@ class LinkDeadlines:
             raise ValueError(f"margin_s and floor_s must be >= 0, got {margin_s}, {floor_s}")
         if silent_ticks < 1:
             raise ValueError(f"silent_ticks must be >= 1, got {silent_ticks}")
+        if not 0.0 <= worth < 1.0:
+            raise ValueError(f"worth must be in [0, 1), got {worth}")
         self.tick_s = tick_s
         self.wait_s = wait_s
         self.adaptive = adaptive
@@ -119,10 +136,13 @@ class LinkDeadlines:
         self.floor_s = floor_s
         self.warmup = max(1, min(warmup, window))
         self.silent_ticks = silent_ticks
+        self.worth = worth
         self._offsets: list[deque[float]] = [deque(maxlen=window) for _ in range(sensors)]
         self._deadline: list[float | None] = [None] * sensors  # cached; None: recompute
         self._newest: list[int | None] = [None] * sensors  # the newest tick each lidar sent
         self._first: dict[int, float] = {}  # tick -> arrival of its first scan
+        self._sent: dict[int, set[int]] = {}  # tick -> the lidars whose scan of it came
+        self._came: list[deque[bool]] = [deque(maxlen=window) for _ in range(sensors)]
         self.late = [0] * sensors  # after their tick's decision, within wait_s
         self._decided: int | None = None  # the newest tick decided
 
@@ -141,10 +161,30 @@ class LinkDeadlines:
             if len(offsets) < self.warmup:
                 cached = self.wait_s
             else:
-                q = float(np.quantile(np.fromiter(offsets, float, len(offsets)), self.quantile))
+                level = self.level(sensor)
+                q = float(np.quantile(np.fromiter(offsets, float, len(offsets)), level))
                 cached = min(self.wait_s, max(self.floor_s, q + self.margin_s))
             self._deadline[sensor] = cached
         return cached
+
+    def loss(self, sensor: int) -> float:
+        """The share of the recent ticks (that some scan came for) whose scan from this lidar
+        never came; 0 before ``warmup`` ticks were closed."""
+        came = self._came[sensor]
+        if len(came) < self.warmup:
+            return 0.0
+        return 1.0 - sum(came) / len(came)
+
+    def level(self, sensor: int) -> float:
+        """The quantile of the offsets that the lidar is waited for: ``quantile``, or lower on
+        a lossy link when ``worth`` > 0 (the module's docstring, Loss)."""
+        p = self.loss(sensor)
+        if self.worth <= 0.0 or p <= 0.0:
+            return self.quantile
+        if p >= 1.0:
+            return 0.0
+        tail = self.worth * p / ((1.0 - self.worth) * (1.0 - p))
+        return max(0.0, min(self.quantile, 1.0 - tail))
 
     @property
     def next_tick(self) -> int:
@@ -186,6 +226,7 @@ class LinkDeadlines:
         if self._decided is not None and tick < self._decided:
             return None
         first = self._first.setdefault(tick, arrival_s)
+        self._sent.setdefault(tick, set()).add(sensor)
         self._offsets[sensor].append(arrival_s - first)
         self._deadline[sensor] = None
         newest = self._newest[sensor]
@@ -202,3 +243,9 @@ class LinkDeadlines:
             self._decided = tick
             for old in [t for t in self._first if t < tick]:
                 del self._first[old]
+            for old in sorted(t for t in self._sent if t < tick):  # closed: what came, came
+                sent = self._sent.pop(old)
+                for i, came in enumerate(self._came):
+                    came.append(i in sent)
+                    if self.worth > 0.0:
+                        self._deadline[i] = None

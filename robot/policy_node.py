@@ -62,6 +62,7 @@ from robot.scan import (
     encode_action,
 )
 from robot.stamps import StampCheck
+from robot.trace import TickTrace
 
 if TYPE_CHECKING:
     from fusion.stats import Members
@@ -82,11 +83,13 @@ class _Inbox:
         *,
         stamps: StampCheck | None = None,
         deadlines: LinkDeadlines | None = None,
+        trace: TickTrace | None = None,
     ) -> None:
         self.cond = threading.Condition()
         self.table = SensorTable(max_age_s=max_age_s)
         self.stamps = stamps  # real time: each scan's stamp against its arrival (clocks)
         self.deadlines = deadlines  # real time: each lidar's fusion deadline
+        self.trace = trace  # real time, robot.trace_path: every tick's arrivals and decision
         self.received: dict[int, tuple[int, int]] = {}  # sensor -> (epoch, newest seq)
         self.clocks: dict[int, tuple[int, int, int]] = {}  # sensor -> (tick, epoch, last seq)
         self.unknown_keys = 0
@@ -140,6 +143,9 @@ class _Inbox:
                 self.stamps.observe(index, stamp_s=scan.capture_time_s, arrival_s=arrival_s)
             if self.deadlines is not None:
                 self.deadlines.arrival(index, capture_s=scan.capture_time_s, arrival_s=arrival_s)
+                if self.trace is not None:
+                    tick = self.deadlines.tick_of(scan.capture_time_s)
+                    self.trace.arrival(index, tick=tick, arrival_s=arrival_s)
             self.table.offer(scan)
             epoch, newest = self.received.get(index, (scan.epoch, -1))
             newest = scan.seq if epoch != scan.epoch else max(newest, scan.seq)
@@ -242,11 +248,18 @@ def run_policy_node(
     stop = stop or threading.Event()
     stop_on_signals(stop)
     keys = Keys(zenoh_cfg.run)
+    trace_file = None
+    if config.trace_path and not config.lockstep:
+        trace_file = open(config.trace_path, "w")  # noqa: SIM115 (closed in the finally)
     inbox = _Inbox(
         config.max_age_s,
         stamps=None if config.lockstep else StampCheck(max_age_s=config.max_age_s),
         deadlines=None if config.lockstep else link_deadlines(config),
-    )
+        trace=None if trace_file is None else TickTrace(
+            trace_file, tick_s=config.tick_s, wait_s=config.wait_s,
+            settings=deadline_settings(config),
+        ),
+    )  # fmt: skip
     stats = _Stats()
     record: dict[str, Any] = {}
     with open_session(zenoh_cfg) as session:
@@ -298,18 +311,29 @@ def run_policy_node(
             for sub in subs:
                 sub.undeclare()
             action_pub.undeclare()
+            if trace_file is not None:
+                with inbox.cond:
+                    assert inbox.trace is not None
+                    inbox.trace.close()
+                trace_file.close()
+                log.info("tick trace: %d ticks in %s", inbox.trace.written, config.trace_path)
     log.info("policy stats at exit: %s", json.dumps(record))
     return record
 
 
+def deadline_settings(config: RobotConfig) -> dict[str, Any]:
+    """The settings of :class:`LinkDeadlines` other than the tick and the window's length."""
+    return {
+        "adaptive": config.deadline == "adaptive", "window": config.deadline_window,
+        "quantile": config.deadline_quantile, "margin_s": config.deadline_margin_s,
+        "floor_s": config.deadline_floor_s, "silent_ticks": config.deadline_silent_ticks,
+        "worth": config.deadline_worth,
+    }  # fmt: skip
+
+
 def link_deadlines(config: RobotConfig) -> LinkDeadlines:
     """The real-time loop's per-lidar deadlines from the settings."""
-    return LinkDeadlines(
-        tick_s=config.tick_s, wait_s=config.wait_s, adaptive=config.deadline == "adaptive",
-        window=config.deadline_window, quantile=config.deadline_quantile,
-        margin_s=config.deadline_margin_s, floor_s=config.deadline_floor_s,
-        silent_ticks=config.deadline_silent_ticks,
-    )  # fmt: skip
+    return LinkDeadlines(tick_s=config.tick_s, wait_s=config.wait_s, **deadline_settings(config))
 
 
 def _publish_due(
@@ -344,8 +368,11 @@ def _realtime_loop(
                 if not waiting or left <= 0:
                     break
                 inbox.cond.wait(timeout=left)
-            fused = inbox.table.fuse(time.time())
+            now = time.time()
+            fused = inbox.table.fuse(now)
             deadlines.decided(k)
+            if inbox.trace is not None:
+                inbox.trace.decision(k, until_s=deadlines.until_s(k), decided_s=now)
         decide(k, fused)
         _publish_due(announcer, config, stats, inbox, policy.kind)
         k += 1

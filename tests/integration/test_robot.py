@@ -98,7 +98,7 @@ class _Watch:
 
 
 def test_the_policy_node_survives_a_dead_corner_and_drops_malformed_scans(
-    router_endpoint: str, weights: Path
+    router_endpoint: str, weights: Path, tmp_path: Path
 ) -> None:
     run = f"rb-{uuid.uuid4().hex[:6]}"
     common = ["--run", run, "--connect", router_endpoint, "--stats-period-s", "0.2"]
@@ -120,7 +120,9 @@ def test_the_policy_node_survives_a_dead_corner_and_drops_malformed_scans(
         ]
         try:
             # corner 2 has no node: only the test's malformed scans arrive on its key
-            start("policy", "policy", "--weights", str(weights))
+            trace = tmp_path / "trace.jsonl"
+            start("policy", "policy", "--weights", str(weights),
+                  "--set", f"robot.trace_path={trace}")  # fmt: skip
             start("robot", "sensor", "--sensor", "robot")
             start("corner1", "sensor", "--sensor", "corner1")
             start("plant", "plant", "--require", "robot", "--require", "corner1")
@@ -179,3 +181,24 @@ def test_the_policy_node_survives_a_dead_corner_and_drops_malformed_scans(
                 stop_process(proc)
             for sub in subs:
                 sub.undeclare()
+    _check_trace(trace, t_kill=t_kill, t_restart=t_restart)
+
+
+def _check_trace(path: Path, *, t_kill: float, t_restart: float) -> None:
+    """The policy node's tick trace (written at its exit) holds every tick it decided with the
+    arrivals it saw: corner 2 never, corner 1 not between its death and its restart."""
+    from robot.trace import read_trace, summarize
+
+    head, ticks = read_trace(path)
+    assert head["settings"]["adaptive"] is True and head["wait_s"] == 0.05
+    assert len(ticks) >= 30 and all(r.arrivals[2] is None for r in ticks)
+    dead = [r for r in ticks if t_kill + 0.1 < r.tick * head["tick_s"] < t_restart]
+    assert len(dead) >= 10 and all(r.arrivals[1] is None for r in dead)
+    assert all(r.arrivals[0] is not None for r in dead)
+    summary = summarize(ticks)
+    assert summary["sensors"]["robot"]["arrival_s"]["n"] >= len(dead)
+    out = subprocess.run(fusion_cmd("robot", "trace", str(path), "--json"), env=child_env(),
+                         capture_output=True, text=True, check=True)  # fmt: skip
+    doc = json.loads(out.stdout)
+    assert doc["summary"]["ticks"] == summary["ticks"]
+    assert set(doc["rules"]) >= {"fixed", "q0.99"}

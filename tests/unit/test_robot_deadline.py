@@ -236,3 +236,47 @@ def test_the_realtime_loop_waits_for_a_lost_scan_only_as_long_as_its_link_needs(
     assert record["policy/deadline_ms[corner2]"] < 45
     assert record["policy/deadline_ms[robot]"] < 45
     assert set(record) >= {f"policy/late_scans[{s}]" for s in ("robot", "corner1", "corner2")}
+
+
+def _lossy(d: LinkDeadlines, *, loss: float, ticks: int, seed: int = 0) -> None:
+    """Corner 1 a lossy link with a long tail of delays (1-2 ms, one scan in ten 6-10 ms late
+    after the robot's), the robot's wired and never lost."""
+    rng = np.random.default_rng(seed)
+    plan = []
+    for _ in range(ticks):
+        arrivals = {0: 0.002}
+        if rng.random() >= loss:
+            slow = rng.random() < 0.1
+            arrivals[1] = 0.002 + (rng.uniform(0.006, 0.010) if slow else rng.uniform(0.001, 0.002))
+        plan.append(arrivals)
+    _feed(d, plan)
+
+
+def test_the_loss_of_each_link_is_learned_from_the_ticks_its_scan_missed() -> None:
+    d = LinkDeadlines(tick_s=TICK, wait_s=WAIT, worth=0.1)
+    _lossy(d, loss=0.3, ticks=600)
+    assert d.loss(0) == 0.0
+    assert d.loss(1) == pytest.approx(0.3, abs=0.08)
+    assert d.loss(2) == 1.0 and d.level(2) == 0.0  # never sent (and silent: not waited for)
+
+
+def test_worth_waits_less_for_a_lossy_link_and_as_long_for_a_lossless_one() -> None:
+    plain = LinkDeadlines(tick_s=TICK, wait_s=WAIT)
+    worth = LinkDeadlines(tick_s=TICK, wait_s=WAIT, worth=0.2)
+    for d in (plain, worth):
+        _lossy(d, loss=0.3, ticks=600)
+    # at q0.99 the slow tenth is waited for; at 30% loss a missing scan that late is
+    # mostly a lost one: P(comes | missing) < 0.2 beyond the 0.89 quantile, inside the fast
+    assert plain.offset_s(1) > 0.006 + plain.margin_s
+    assert worth.level(1) == pytest.approx(1 - 0.2 * worth.loss(1) / (0.8 * (1 - worth.loss(1))))
+    assert worth.offset_s(1) < 0.0035 + worth.margin_s
+    assert worth.level(0) == plain.level(0) == plain.quantile  # the wired lidar: never lost
+    lossless = LinkDeadlines(tick_s=TICK, wait_s=WAIT, worth=0.2)
+    _lossy(lossless, loss=0.0, ticks=600)
+    assert lossless.level(1) == lossless.quantile
+    assert lossless.offset_s(1) > 0.006 + lossless.margin_s
+
+
+def test_bad_worth_fails() -> None:
+    with pytest.raises(ValueError, match="worth"):
+        LinkDeadlines(tick_s=TICK, wait_s=WAIT, worth=1.0)
