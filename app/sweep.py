@@ -27,8 +27,10 @@ The commands run through one injectable function (``execute``), so a test swaps 
 
 from __future__ import annotations
 
+import functools
 import json
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -272,17 +274,29 @@ def _keep_starts(plan: SweepPlan) -> None:
     (plan.out / STARTS).write_bytes(Path(plan.configs).read_bytes())
 
 
-def execute_process(argv: list[str], log: Path) -> tuple[int, float]:
+def execute_process(
+    argv: list[str], log: Path, *, stop: threading.Event | None = None
+) -> tuple[int, float]:
     """Run ``argv`` with its output appended to ``log``; (exit code, CPU seconds of it and
-    every child it waited for). Ctrl-C reaches the child too (same process group): a training
-    run then checkpoints and ends as interrupted, and the next sweep resumes it."""
+    every child it waited for). Once ``stop`` is set (the sweep got SIGINT or SIGTERM) the child
+    gets SIGTERM too, whether or not the signal reached it (Ctrl-C reaches the whole process
+    group, ``kill PID`` only the sweep): a training run then checkpoints and ends as
+    interrupted, and the next sweep resumes it."""
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a") as f:
         f.write(f"$ {' '.join(argv)}\n")
         f.flush()
         proc = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT)
+        signalled = False
         try:
-            _, status, usage = os.wait4(proc.pid, 0)
+            while True:
+                pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+                if pid == proc.pid:
+                    break
+                if stop is not None and stop.is_set() and not signalled:
+                    proc.send_signal(signal.SIGTERM)
+                    signalled = True
+                time.sleep(0.2)
         except BaseException:
             proc.terminate()
             proc.wait()
@@ -415,7 +429,7 @@ def _baseline(plan: SweepPlan, progress: _Progress, execute: Execute) -> bool:
 def run_sweep(
     plan: SweepPlan,
     *,
-    execute: Execute = execute_process,
+    execute: Execute | None = None,
     say: Callable[[str], None] = print,
     stop: threading.Event | None = None,
 ) -> dict[str, Any]:
@@ -427,6 +441,8 @@ def run_sweep(
     from fusion.lifecycle import signals_stop
 
     stop = stop if stop is not None else threading.Event()
+    if execute is None:
+        execute = functools.partial(execute_process, stop=stop)
     with signals_stop(stop):
         return _run_sweep(plan, execute, say, stop)
 

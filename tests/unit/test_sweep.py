@@ -273,3 +273,30 @@ def test_a_stopped_sweep_starts_no_new_job_and_the_next_run_resumes_the_stopped_
     assert result["stopped"] is False
     assert _trained(again)[0] == "late-acc-s0 resume"
     assert {e["state"] for e in result["jobs"].values()} <= {"done", "skipped"}
+
+
+def test_a_stop_reaches_the_running_job_although_the_signal_went_to_the_sweep_alone(
+    tmp_path: Path,
+) -> None:
+    """``kill PID`` of the sweep signals it, not its job: the sweep sends the job SIGTERM
+    itself, so the job checkpoints and ends now instead of training to its end."""
+    import sys
+    import threading
+    import time
+
+    from app.sweep import execute_process
+
+    script = (
+        "import signal, sys, time\n"
+        "signal.signal(signal.SIGTERM, lambda *_: sys.exit(130))\n"
+        "print('ready', flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    stop = threading.Event()
+    threading.Timer(1.0, stop.set).start()
+    t0 = time.monotonic()
+    code, cpu = execute_process([sys.executable, "-c", script], tmp_path / "job.log", stop=stop)
+    assert code == 130 and time.monotonic() - t0 < 20
+    assert "ready" in (tmp_path / "job.log").read_text() and cpu >= 0.0
+    code, _ = execute_process([sys.executable, "-c", "pass"], tmp_path / "ok.log")
+    assert code == 0
