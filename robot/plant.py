@@ -334,12 +334,21 @@ def _lockstep_episode(
     return _episode_record(ret, info, steps, missed, stalled, present), tick
 
 
+def first_grid_tick(tick: int, now_s: float, tick_s: float) -> int:
+    """The tick an episode's first capture is on: ``tick``, or the next grid point after
+    ``now_s`` if that one has passed (the reset took longer than the rest of the tick). A
+    capture made at once instead would be off the grid, and the next one, on the grid point
+    after it, would belong to the same tick of the policy node's: two scans of one tick."""
+    return max(tick, math.floor(now_s / tick_s) + 1)
+
+
 def _realtime_episode(
     env: Any, obs: dict[str, Any], info: dict[str, Any], config: RobotConfig, actions: _Actions,
     publish_frames: Any, tick: int, stop: threading.Event, timings: tuple[list[float], ...],
 ) -> tuple[dict[str, Any], int]:  # fmt: skip
     latency, inference, fused_s, back_s = timings
     tick_s = config.tick_s
+    tick = first_grid_tick(tick, time.time(), tick_s)
     ret, steps, missed, stalled = 0.0, 0, 0, False
     present: list[tuple[bool, bool, bool]] | None = None if config.plant_input == "cmd_vel" else []
     if stop.wait(max(0.0, tick * tick_s - time.time())):
