@@ -43,19 +43,30 @@ The defaults and why:
   loaded machine (about a millisecond each), small against the 50 ms it replaces.
 - ``floor_s`` 1 ms: two lidars' scans of one tick rarely come less than that apart, and one
   that comes with the first needs no wait at all.
-- ``warmup`` 10 offsets: one second of a perfect link, so a run's first ticks keep the fixed
-  window for only a few ticks; with so few offsets the quantile is their maximum.
+- ``warmup`` 3 offsets: with so few the quantile is about their maximum, which a slow link
+  lifts after a few late scans anyway (above). Every tick before it that loses a scan waits the
+  whole window: with 10 (the first default) that was about 11 ticks of a 30-start run at 30%
+  loss, 0.9% of its 1,240 ticks, and alone set the run's p99 (12 ms against 8.5 ms with 3, the
+  same traffic replayed: docs/robot.md).
+- ``worth`` 0.2 (below, Loss): chosen on two traces of our own wire (30% loss and bursts: p99
+  from opening to decision 8.6 and 8.8 ms, against 11.5 and 13.9 at quantile 0.99 and 10
+  offsets of warm-up), and checked on two of the ROS 2 wire's that it was not chosen on (9.6
+  and 8.4 ms, against 18.4 and 9.4), at one or two more late scans per lidar in a run
+  (``scripts/deadline_rules.py`` on ``results/robot/latency/traces/choosing/``).
 - ``silent_ticks`` 10: one second without a scan. At 30% independent loss ten losses in a row
   happen once in about 170,000 ticks; a Gilbert-Elliott burst of mean 5 scans rarely lasts 10.
 
 **Loss.** On a lossy link a scan still missing late in the window is more likely lost than
 slow, so waiting for it is mostly waiting for nothing. The module learns each link's loss
 ``p``: the share of the last ``window`` closed ticks (ticks some scan came for) whose scan from
-that lidar never came. A scan still missing ``t`` after the first is on its way with probability
-``(1 - p) S(t) / (p + (1 - p) S(t))``, ``S(t)`` the share of the link's arrived scans that came
-later than ``t``. With ``worth`` > 0 the lidar is waited for while that chance is at least
-``worth``: until ``S(t) = worth p / ((1 - worth)(1 - p))``, that is to the quantile ``1 - worth
-p / ((1 - worth)(1 - p))`` of its offsets (never above ``quantile``) instead of ``quantile``.
+that lidar never came, counted once ``LOSS_WARMUP`` (10) ticks have closed: a second, so that
+a run's first few losses are not taken for the link's rate (20 was tried: the same scans, and
+2 s more of the higher quantile, which a 30-start run's p99 sees). A scan still missing ``t``
+after the first is on its way with probability ``(1 - p) S(t) / (p + (1 - p) S(t))``, ``S(t)``
+the share of the link's arrived scans that came later than ``t``. With ``worth`` > 0 the lidar
+is waited for while that chance is at least ``worth``: until ``S(t) = worth p / ((1 - worth)
+(1 - p))``, that is to the quantile ``1 - worth p / ((1 - worth)(1 - p))`` of its offsets (never
+above ``quantile``) instead of ``quantile``.
 A lossless link (``p`` = 0) keeps ``quantile``: a scan it has not sent yet is a slow one, and
 comes. At 30% loss and ``worth`` 0.2 the level is 0.89: the slowest tenth of the scans that
 come are given up on, and a lost scan costs the wait to the 89th percentile instead of the 99th.
@@ -91,9 +102,10 @@ DEFAULT_WINDOW = 200
 DEFAULT_QUANTILE = 0.99
 DEFAULT_MARGIN_S = 0.002
 DEFAULT_FLOOR_S = 0.001
-DEFAULT_WARMUP = 10
+DEFAULT_WARMUP = 3
 DEFAULT_SILENT_TICKS = 10
-DEFAULT_WORTH = 0.0  # to be chosen from the traces
+DEFAULT_WORTH = 0.2
+LOSS_WARMUP = 10  # closed ticks before a link's loss is estimated
 
 
 class LinkDeadlines:
@@ -169,9 +181,9 @@ class LinkDeadlines:
 
     def loss(self, sensor: int) -> float:
         """The share of the recent ticks (that some scan came for) whose scan from this lidar
-        never came; 0 before ``warmup`` ticks were closed."""
+        never came; 0 before ``LOSS_WARMUP`` ticks were closed."""
         came = self._came[sensor]
-        if len(came) < self.warmup:
+        if len(came) < min(LOSS_WARMUP, came.maxlen or LOSS_WARMUP):
             return 0.0
         return 1.0 - sum(came) / len(came)
 
@@ -220,13 +232,17 @@ class LinkDeadlines:
 
     def arrival(self, sensor: int, *, capture_s: float, arrival_s: float) -> bool | None:
         """Note a scan's arrival. Returns None for a scan of a tick older than the newest one
-        decided (ignored), True for one of the newest decided tick that came within
-        ``wait_s`` of its opening (late: counted), else False."""
+        decided, or a second scan of one tick from the same lidar (ignored); True for one of the
+        newest decided tick that came within ``wait_s`` of its opening (late: counted); else
+        False."""
         tick = self.tick_of(capture_s)
         if self._decided is not None and tick < self._decided:
             return None
+        sent = self._sent.setdefault(tick, set())
+        if sensor in sent:  # a second scan of one tick from one lidar: no delay, not late
+            return None
+        sent.add(sensor)
         first = self._first.setdefault(tick, arrival_s)
-        self._sent.setdefault(tick, set()).add(sensor)
         self._offsets[sensor].append(arrival_s - first)
         self._deadline[sensor] = None
         newest = self._newest[sensor]

@@ -27,7 +27,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from fusion.spec import NUM_SENSORS, SENSORS
-from robot.deadline import LinkDeadlines
+from robot.deadline import DEFAULT_QUANTILE, LinkDeadlines
 
 __all__ = [
     "TRACE_SCHEMA",
@@ -71,6 +71,10 @@ class TickRecord:
         )  # fmt: skip
 
 
+def _us(seconds: float) -> float:
+    return round(seconds, 6)  # a microsecond: finer than any clock the trace compares
+
+
 class TickTrace:
     """The node's record of its ticks; writes a tick once no scan of it can still matter (two
     ticks after its decision, or on :meth:`close`)."""
@@ -102,15 +106,15 @@ class TickTrace:
             return  # of a tick already written: of no use to anybody
         rec = self._get(tick)
         if rec.arrivals[sensor] is None:  # a duplicate keeps the first
-            rec.arrivals[sensor] = arrival_s - tick * self.tick_s
+            rec.arrivals[sensor] = _us(arrival_s - tick * self.tick_s)
 
     def decision(self, tick: int, *, until_s: Sequence[float], decided_s: float) -> None:
         """Tick ``tick`` was decided at ``decided_s``, having waited for each lidar until
         ``until_s`` (absolute times)."""
         open_s = tick * self.tick_s
         rec = self._get(tick)
-        rec.until = [u - open_s for u in until_s]
-        rec.decided = decided_s - open_s
+        rec.until = [_us(u - open_s) for u in until_s]
+        rec.decided = _us(decided_s - open_s)
         self._done = max(self._done, tick - self.KEEP_TICKS)
         for old in sorted(t for t in self._ticks if t <= self._done):
             self._write(self._ticks.pop(old))
@@ -265,14 +269,16 @@ WORTHS = (0.05, 0.1, 0.2, 0.3)
 
 
 def compare_rules(ticks: Sequence[TickRecord], head: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """The fixed window, the rule the node ran (its settings in the trace's head) and that rule
-    with each of :data:`WORTHS`, replayed on the same arrivals (:func:`replay`)."""
+    """The fixed window, the rule the node ran (its settings in the trace's head) without the
+    loss-aware level (worth 0) and with each of :data:`WORTHS`, replayed on the same arrivals
+    (:func:`replay`)."""
     tick_s, wait_s = float(head["tick_s"]), float(head["wait_s"])
     ran = {k: v for k, v in head.get("settings", {}).items() if k not in ("adaptive", "worth")}
 
     def make(**extra: Any) -> Callable[[], LinkDeadlines]:
         return lambda: LinkDeadlines(tick_s=tick_s, wait_s=wait_s, **ran, **extra)
 
-    rules = {"fixed": make(adaptive=False), f"q{ran.get('quantile', 0.99):g}": make()}
+    q = f"q{ran.get('quantile', DEFAULT_QUANTILE):g}"
+    rules = {"fixed": make(adaptive=False), f"{q}, worth 0": make(worth=0.0)}
     rules.update({f"worth {w:g}": make(worth=w) for w in WORTHS})
     return {name: replay(ticks, m).figures() for name, m in rules.items()}

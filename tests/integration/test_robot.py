@@ -201,4 +201,4 @@ def _check_trace(path: Path, *, t_kill: float, t_restart: float) -> None:
                          capture_output=True, text=True, check=True)  # fmt: skip
     doc = json.loads(out.stdout)
     assert doc["summary"]["ticks"] == summary["ticks"]
-    assert set(doc["rules"]) >= {"fixed", "q0.99"}
+    assert set(doc["rules"]) >= {"fixed", "q0.99, worth 0", "worth 0.2"}

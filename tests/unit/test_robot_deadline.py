@@ -121,12 +121,14 @@ def test_only_scans_after_the_decision_and_within_wait_s_are_late() -> None:
     assert d.arrival(1, capture_s=open_s, arrival_s=open_s + 0.004) is False  # before: used
     d.decided(60)
     assert d.arrival(2, capture_s=open_s, arrival_s=open_s + 0.01) is True  # after, in wait_s
-    assert d.arrival(2, capture_s=open_s, arrival_s=open_s + 0.07) is False  # past wait_s
-    assert d.observations(2) == 52  # both enter the window all the same
+    assert d.arrival(0, capture_s=open_s, arrival_s=open_s + 0.07) is False  # past wait_s
+    assert d.observations(2) == 51 and d.observations(0) == 1  # both enter the window
+    # a second scan of the tick from one lidar is no delay and no late scan
+    assert d.arrival(2, capture_s=open_s, arrival_s=open_s + 0.02) is None
     d.decided(61)
     # a scan of an older tick is not the current tick's: ignored
-    assert d.arrival(2, capture_s=open_s, arrival_s=open_s + 0.11) is None
-    assert d.observations(2) == 52 and d.late == [0, 0, 1]
+    assert d.arrival(1, capture_s=open_s, arrival_s=open_s + 0.11) is None
+    assert d.observations(2) == 51 and d.observations(1) == 51 and d.late == [0, 0, 1]
 
 
 def test_a_silent_lidar_is_not_waited_for_until_it_sends_again() -> None:
@@ -261,7 +263,7 @@ def test_the_loss_of_each_link_is_learned_from_the_ticks_its_scan_missed() -> No
 
 
 def test_worth_waits_less_for_a_lossy_link_and_as_long_for_a_lossless_one() -> None:
-    plain = LinkDeadlines(tick_s=TICK, wait_s=WAIT)
+    plain = LinkDeadlines(tick_s=TICK, wait_s=WAIT, worth=0.0)
     worth = LinkDeadlines(tick_s=TICK, wait_s=WAIT, worth=0.2)
     for d in (plain, worth):
         _lossy(d, loss=0.3, ticks=600)

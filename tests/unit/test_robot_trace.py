@@ -105,7 +105,7 @@ def test_replay_of_the_fixed_window_waits_it_out_whenever_a_scan_is_lost() -> No
 def test_replay_of_the_adaptive_rule_trades_late_scans_for_latency() -> None:
     ticks = _lossy_ticks(1500, loss=0.3)
     fixed = replay(ticks, lambda: LinkDeadlines(tick_s=TICK, wait_s=WAIT, adaptive=False))
-    q99 = replay(ticks, lambda: LinkDeadlines(tick_s=TICK, wait_s=WAIT))
+    q99 = replay(ticks, lambda: LinkDeadlines(tick_s=TICK, wait_s=WAIT, worth=0.0))
     worth = replay(ticks, lambda: LinkDeadlines(tick_s=TICK, wait_s=WAIT, worth=0.2))
     p99 = {n: float(np.quantile(r.decided_s, 0.99)) for n, r in
            (("fixed", fixed), ("q99", q99), ("worth", worth))}  # fmt: skip
@@ -114,3 +114,17 @@ def test_replay_of_the_adaptive_rule_trades_late_scans_for_latency() -> None:
     assert sum(worth.late) > sum(q99.late)  # the slow twentieth is given up on
     assert sum(worth.late) < 0.05 * 2 * 1500  # and no more than that
     assert worth.late[0] == q99.late[0]  # the wired lidar is never lost: waited for as before
+
+
+def test_compare_rules_replays_the_rule_that_ran_and_its_loss_aware_levels() -> None:
+    from robot.trace import WORTHS, compare_rules
+
+    ticks = _lossy_ticks(600, loss=0.3)
+    ran = {"adaptive": True, "quantile": 0.99, "worth": 0.2, "margin_s": 0.002}
+    head = {"tick_s": TICK, "wait_s": WAIT, "settings": ran}
+    rules = compare_rules(ticks, head)
+    assert list(rules) == ["fixed", "q0.99, worth 0", *(f"worth {w:g}" for w in WORTHS)]
+    assert rules["fixed"]["decided_s"]["p99"] == pytest.approx(WAIT)
+    p99 = [rules[f"worth {w:g}"]["decided_s"]["p99"] for w in WORTHS]
+    assert p99 == sorted(p99, reverse=True)  # a higher worth waits less
+    assert rules["q0.99, worth 0"]["decided_s"]["p99"] >= p99[0]
