@@ -97,6 +97,7 @@ def assemble_transitions(
     weights_version: int,
     episode_ids: np.ndarray,
     episode_steps: np.ndarray,
+    demo: np.ndarray | None = None,
 ) -> Transitions:
     """K transitions (s, a, r, s', terminated, truncated) of one vector step, on the wire's dtypes.
 
@@ -117,6 +118,7 @@ def assemble_transitions(
         episode_id=np.asarray(episode_ids, dtype=np.uint64).copy(),
         episode_step=np.asarray(episode_steps, dtype=np.uint16).copy(),
         bootstrap_steps=np.ones(k, dtype=np.uint8),
+        demo=None if demo is None else np.asarray(demo, dtype=bool).copy(),
     )
 
 
@@ -283,8 +285,10 @@ class ActorStep:
         epsilon = self.schedule(learner_step) if policy.ready else 1.0
         seen = {**obs, "present": hiding.apply(obs["present"])} if hiding.enabled else obs
         actions = policy.act(seen, epsilon, self.rng)
+        demo = None
         if guide.enabled:  # guided episodes: the scripted controller's actions
             actions = guide.override(actions, self.env.poses()[0])
+            demo = guide.expert.copy()  # its own actions: demonstrations (learner.demo_margin_*)
         t1 = time.perf_counter()
         # Ended arenas have already reset (SAME_STEP).
         next_obs, reward, terminated, truncated, info = self.env.step(actions)
@@ -300,7 +304,7 @@ class ActorStep:
         one_step = assemble_transitions(
             obs, actions, reward, successor_obs(next_obs, info), terminated, truncated,
             weights_version=policy.version, episode_ids=self.book.ids,
-            episode_steps=self.book.steps,
+            episode_steps=self.book.steps, demo=demo,
         )  # fmt: skip
         complete = self.returns.push(one_step)  # the n-step rows now complete
         successes = ended_values(info, "success", ended)

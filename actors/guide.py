@@ -57,6 +57,8 @@ class Guide:
         self.rng = rng
         self.driver = ScriptedDriver(num_envs)
         self.guided = np.zeros(num_envs, dtype=bool)
+        # the last override's arenas whose action was the controller's (not a random one)
+        self.expert = np.zeros(num_envs, dtype=bool)
         # the controller drives arena i now (a guided episode before its hand-over: not yet)
         self.driving = np.zeros(num_envs, dtype=bool)
         self.take_over_at = np.zeros(num_envs, dtype=np.int64)
@@ -109,7 +111,9 @@ class Guide:
         self.driving[i] = True
 
     def override(self, actions: np.ndarray, robot: np.ndarray) -> np.ndarray:
-        """The actions with the driven arenas' replaced by the controller's (or a random one)."""
+        """The actions with the driven arenas' replaced by the controller's (or a random one);
+        :attr:`expert` marks the arenas whose action is now the controller's own."""
+        self.expert[:] = False
         if not self.guided.any():
             return actions
         for i in np.flatnonzero(self.guided & ~self.driving):
@@ -121,6 +125,7 @@ class Guide:
                 out[i] = self.rng.integers(0, NUM_ACTIONS)
             else:
                 out[i] = self.driver.act(int(i), robot[i])
+                self.expert[i] = True
         return out
 
     def observe(self, actions: np.ndarray, collision: np.ndarray) -> None:

@@ -89,4 +89,5 @@ class NStepReturns:
             episode_id=first.episode_id,
             episode_step=first.episode_step,
             bootstrap_steps=np.array([k], dtype=np.uint8),
+            demo=first.demo,  # the action is the first step's, and so is its demonstrator
         )

@@ -9,12 +9,16 @@ A sample reply of a prioritized replay sets the header flag :data:`FLAG_SAMPLE_I
 per transition, ``sample_index`` (u64: the transition's insert index in the replay) and
 ``sample_weight`` (f32: its importance-sampling weight). A uniform replay's replies are unchanged
 (flags 0), so the flag changed no schema version; a decoder from before the flag rejects a
-prioritized reply as ``bad_flags``. The learner answers with a ``KIND_PRIORITIES`` message
-(:func:`encode_priorities`, :func:`decode_priorities`): the same header, then the learner's step
-and budget (the replay anneals beta on them) and, per sampled transition, its insert index and
-new |TD|. The replay acknowledges experience with a ``KIND_ACK`` message (:func:`encode_ack`,
-:func:`decode_ack`): the header (``epoch`` the actor process's), then per acknowledged message its
-``seq`` and what became of it (``ACK_*``).
+prioritized reply as ``bad_flags``. A message of either kind whose batch holds demonstrations
+(the scripted controller's actions, for a large-margin loss) sets :data:`FLAG_DEMO` and appends
+a u1 ``demo`` per transition, after the sample info.
+
+The learner answers with a ``KIND_PRIORITIES`` message (:func:`encode_priorities`,
+:func:`decode_priorities`): the same header, then the learner's step and budget (the replay
+anneals beta on them) and, per sampled transition, its insert index and new |TD|. The replay
+acknowledges experience with a ``KIND_ACK`` message (:func:`encode_ack`, :func:`decode_ack`):
+the header (``epoch`` the actor process's), then per acknowledged message its ``seq`` and what
+became of it (``ACK_*``).
 
 :func:`decode` validates everything (magic, schema version, kind, sizes, shapes, action range,
 finite rewards, 0/1 flags, range limits) before it returns, and raises :class:`WireError`
@@ -54,6 +58,10 @@ ACK_REFUSED = 4  # will never be stored (older than the sequence window, or a su
 ACK_STATUSES = (ACK_LOGGED, ACK_STORED, ACK_HELD, ACK_REFUSED)
 # Header flag of a KIND_SAMPLE message: sample_index and sample_weight follow the 12 fields.
 FLAG_SAMPLE_INFO = 0x01
+# Header flag of either kind: a u1 ``demo`` per transition follows (after the sample info, if
+# any): 1 where the action was the scripted controller's (a demonstration, actors/guide.py).
+# A message without it has no demonstrations, so the flag changed no schema version.
+FLAG_DEMO = 0x02
 
 MAX_RANGE_MM = 5600
 MAX_SENDER_BYTES = 128
@@ -125,6 +133,8 @@ class Transitions:
     # the replay, and its importance-sampling weight in (0, 1].
     sample_index: np.ndarray | None = None  # (N,) uint64
     sample_weight: np.ndarray | None = None  # (N,) float32
+    # Where the action was the scripted controller's (N,) bool; None: no demonstrations.
+    demo: np.ndarray | None = None
     _len: int = field(init=False, repr=False, default=0)
 
     def __post_init__(self) -> None:
@@ -150,13 +160,21 @@ class Transitions:
             got = [getattr(p, name) for p in parts]
             if all(a is not None for a in got):
                 arrays[name] = np.concatenate(got)
+        if any(p.demo is not None for p in parts):
+            arrays["demo"] = np.concatenate([p.demo_mask() for p in parts])
         return cls(**arrays)
+
+    def demo_mask(self) -> np.ndarray:
+        """``demo`` as a (N,) bool array, all False where the batch has none."""
+        return np.zeros(len(self), dtype=bool) if self.demo is None else self.demo
 
     def select(self, index: np.ndarray | slice) -> Transitions:
         arrays = {name: getattr(self, name)[index] for name in _ALL}
         for name, _ in _SAMPLE_INFO:
             if (a := getattr(self, name)) is not None:
                 arrays[name] = a[index]
+        if self.demo is not None:
+            arrays["demo"] = self.demo[index]
         return Transitions(**arrays)
 
 
@@ -226,12 +244,15 @@ def message_bytes(
     sensors: int = NUM_SENSORS,
     beams: int = NUM_BEAMS,
     sample_info: bool = False,
+    demo: bool = False,
 ) -> int:
     per = sum(
         dt.itemsize * int(np.prod(_dims(d, sensors, beams), dtype=np.int64)) for _, dt, d in _FIELDS
     )
     if sample_info:
         per += sum(dt.itemsize for _, dt in _SAMPLE_INFO)
+    if demo:
+        per += 1
     return HEADER_BYTES + len(sender.encode()) + per * count
 
 
@@ -255,7 +276,7 @@ def encode(batch: Transitions, *, kind: int, sender: str, seq: int, epoch: int =
     info = [getattr(batch, name) is not None for name, _ in _SAMPLE_INFO]
     if any(info) and not (all(info) and kind == KIND_SAMPLE):
         raise ValueError("sample_index and sample_weight go together, on sample replies only")
-    flags = FLAG_SAMPLE_INFO if all(info) else 0
+    flags = (FLAG_SAMPLE_INFO if all(info) else 0) | (FLAG_DEMO if batch.demo is not None else 0)
     parts = [
         _HEADER.pack(
             MAGIC, SCHEMA_VERSION, kind, flags, sensors, beams, n, seq, epoch, len(sender_b)
@@ -263,8 +284,10 @@ def encode(batch: Transitions, *, kind: int, sender: str, seq: int, epoch: int =
         sender_b,
     ]
     columns = [(name, dtype, _dims(dims, sensors, beams)) for name, dtype, dims in _FIELDS]
-    if flags:
+    if flags & FLAG_SAMPLE_INFO:
         columns += [(name, dtype, ()) for name, dtype in _SAMPLE_INFO]
+    if flags & FLAG_DEMO:
+        columns.append(("demo", np.dtype("u1"), ()))
     for name, dtype, dims_ in columns:
         arr = np.ascontiguousarray(getattr(batch, name), dtype=dtype)
         expected = (n, *dims_)
@@ -343,26 +366,29 @@ def decode(
     kind, flags, s, b, count, seq, epoch, sender, offset = _header(buf)
     if kind not in KINDS or (expect_kind is not None and kind != expect_kind):
         raise WireError("bad_kind", f"message kind {kind}, expected {expect_kind or KINDS}")
-    if flags & ~FLAG_SAMPLE_INFO or (flags and kind != KIND_SAMPLE):
+    info_on_experience = flags & FLAG_SAMPLE_INFO and kind != KIND_SAMPLE
+    if flags & ~(FLAG_SAMPLE_INFO | FLAG_DEMO) or info_on_experience:
         raise WireError("bad_flags", f"header flags {flags:#x} on a message of kind {kind}")
     if (s, b) != (sensors, beams):
         raise WireError("bad_shape", f"{s} sensors x {b} beams, expected {sensors} x {beams}")
     _check_count(count)
-    info = bool(flags & FLAG_SAMPLE_INFO)
-    expected = message_bytes(count, sender=sender, sensors=s, beams=b, sample_info=info)
+    info, demo = bool(flags & FLAG_SAMPLE_INFO), bool(flags & FLAG_DEMO)
+    expected = message_bytes(count, sender=sender, sensors=s, beams=b, sample_info=info, demo=demo)
     if len(buf) != expected:
         raise WireError("bad_size", f"{len(buf)} bytes, header implies {expected}")
     arrays: dict[str, np.ndarray] = {}
     columns = [(name, dtype, (count, *_dims(dims, s, b))) for name, dtype, dims in _FIELDS]
     if info:
         columns += [(name, dtype, (count,)) for name, dtype in _SAMPLE_INFO]
+    if demo:
+        columns.append(("demo", np.dtype("u1"), (count,)))
     for name, dtype, shape in columns:
         n_items = int(np.prod(shape))
         arr = np.frombuffer(buf, dtype=dtype, count=n_items, offset=offset).reshape(shape)
         offset += n_items * dtype.itemsize
         arrays[name] = arr
     _validate(arrays)
-    for name in _BOOL_FIELDS:
+    for name in (*_BOOL_FIELDS, *(("demo",) if demo else ())):
         arrays[name] = arrays[name].view(np.bool_)
     return Header(kind, sender, seq, count, s, b, epoch), Transitions(**arrays)
 
@@ -433,7 +459,7 @@ def _check_count(count: int) -> None:
 
 
 def _validate(a: dict[str, np.ndarray]) -> None:
-    for name in _BOOL_FIELDS:
+    for name in (*_BOOL_FIELDS, *(("demo",) if "demo" in a else ())):
         if a[name].max(initial=0) > 1:
             raise WireError("bad_flag", f"{name} holds values other than 0 and 1")
     if a["action"].max(initial=0) >= NUM_ACTIONS:

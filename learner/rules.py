@@ -58,7 +58,10 @@ __all__ = [
     "td_loss",
 ]
 
-DQN_METRICS = ("loss", "avg_max_q", "avg_q_taken", "avg_target", "td_abs", "grad_norm")
+DQN_METRICS = (
+    "loss", "avg_max_q", "avg_q_taken", "avg_target", "td_abs", "grad_norm", "margin_loss",
+    "demo_share",
+)  # fmt: skip
 REFINE_METRICS = ("loss", "avg_max_q", "teacher_avg_max_q", "kept_remote_frac")
 
 
@@ -81,6 +84,8 @@ class Batch:
     # (B,) the replay's insert indices of a prioritized replay's samples (host memory: they
     # go back with the new |TD|); None: uniform
     index: np.ndarray | None = None
+    # (B,) bool: the action was the scripted controller's (a demonstration); None: none
+    demo: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.action.shape[0])
@@ -123,6 +128,7 @@ class Batch:
             discount=discount,
             weight=weight,
             index=t.sample_index,
+            demo=None if t.demo is None else torch.from_numpy(np.asarray(t.demo)).to(dev),
         )
 
     def to(self, device: torch.device | str) -> Batch:
@@ -142,12 +148,21 @@ class DQNConfig:
     grad_norm: bool = False
     # advantage learning (Bellemare et al. 2016): y - alpha (max_b Q'(s, b) - Q'(s, a)); 0: off
     advantage_alpha: float = 0.0
+    # DQfD's large-margin loss on demonstrations (Hester et al. 2018): its weight (0: off) and
+    # margin; see :func:`margin_loss`
+    margin_weight: float = 0.0
+    margin: float = 0.8
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"DQNConfig.gamma must lie in [0, 1], got {self.gamma}")
         if not self.huber_delta > 0.0:
             raise ValueError(f"DQNConfig.huber_delta must be > 0, got {self.huber_delta}")
+        if self.margin_weight < 0.0 or not self.margin > 0.0:
+            raise ValueError(
+                f"DQNConfig: margin_weight must be >= 0 and margin > 0, got "
+                f"{self.margin_weight}, {self.margin}"
+            )
         if not 0.0 <= self.advantage_alpha < 1.0:
             raise ValueError(
                 f"DQNConfig.advantage_alpha must lie in [0, 1), got {self.advantage_alpha}"
@@ -160,7 +175,33 @@ class DQNConfig:
             gamma=learner.gamma,
             huber_delta=learner.huber_delta,
             advantage_alpha=learner.advantage_alpha,
+            margin_weight=learner.demo_margin_weight,
+            margin=learner.demo_margin,
         )
+
+
+def margin_loss(
+    q: torch.Tensor, action: torch.Tensor, demo: torch.Tensor, margin: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """DQfD's large-margin loss (Hester et al. 2018, Eq. 2) over a batch and dLoss/dQ(s).
+
+    For each demonstration i (``demo[i]``), ``max_a [Q(s_i, a) + margin [a != a_i]] -
+    Q(s_i, a_i)``: zero once the demonstrated action leads every other by ``margin``, else the
+    shortfall; its gradient is +1 at the maximising action and -1 at the demonstrated one (they
+    cancel where they agree). The loss is the sum over demonstrations divided by the batch size
+    (a batch's share of demonstrations weighs it, as in DQfD's mixed minibatches)."""
+    b = q.shape[0]
+    penalty = torch.full_like(q, margin)
+    penalty.scatter_(1, action.view(-1, 1), 0.0)
+    best = (q.detach() + penalty).argmax(dim=1)
+    taken = q.detach().gather(1, action.view(-1, 1)).squeeze(1)
+    upper = (q.detach() + penalty).gather(1, best.view(-1, 1)).squeeze(1)
+    mask = demo.to(q.dtype)
+    loss = ((upper - taken) * mask).sum() / b
+    grad = torch.zeros_like(q)
+    grad.scatter_add_(1, best.view(-1, 1), (mask / b).view(-1, 1))
+    grad.scatter_add_(1, action.view(-1, 1), (-mask / b).view(-1, 1))
+    return loss, grad
 
 
 def pseudo_huber(error: torch.Tensor, delta: float) -> torch.Tensor:
@@ -303,7 +344,9 @@ def dqn_update(
     ``avg_max_q`` (mean over the batch of max_a Q_online(s, a), before the step),
     ``avg_q_taken`` (mean Q(s, a) of the taken actions), ``avg_target`` (mean y), ``td_abs``
     (mean |y - Q(s, a)|), ``grad_norm`` (L2 norm of the gradient before the step; NaN unless
-    ``cfg.grad_norm``).
+    ``cfg.grad_norm``), ``margin_loss`` (:func:`margin_loss` on the batch's demonstrations, 0
+    unless ``cfg.margin_weight``; its gradient, times the weight, joins the TD loss's) and
+    ``demo_share`` (the batch's share of demonstrations).
 
     The online network is trained through its declared gradient path (every Q-network has
     it, :class:`models.networks.PairPath`): ``pair_forward`` gives Q(s), Q(s') and a tape,
@@ -342,6 +385,13 @@ def dqn_update(
         if cfg.advantage_alpha:
             y = advantage_learning_target(y, q_target_now, batch.action, cfg.advantage_alpha)
     loss, q_taken, td, grad_q = pseudo_huber_td(q, batch.action, y, cfg.huber_delta, batch.weight)
+    margin_extra = torch.zeros((2,), device=q.device, dtype=q.dtype)  # margin loss, demo share
+    if batch.demo is not None:
+        margin_extra[1] = batch.demo.to(q.dtype).mean()
+        if cfg.margin_weight > 0.0:
+            m_loss, m_grad = margin_loss(q.detach(), batch.action, batch.demo, cfg.margin)
+            grad_q = grad_q + cfg.margin_weight * m_grad
+            margin_extra[0] = m_loss
     with torch.no_grad():
         # the metrics are of the batch before the step; computed here, next to the loss's
         # small ops, they run on warm caches (after the step's 7 MB of traffic they cost 4x)
@@ -355,7 +405,7 @@ def dqn_update(
     grad_norm = _grad_norm(optimizer) if cfg.grad_norm else torch.full((), float("nan"))
     optimizer.step()
 
-    stats = torch.cat((before_step, grad_norm.view(1).to(before_step))).tolist()
+    stats = torch.cat((before_step, grad_norm.view(1).to(before_step), margin_extra)).tolist()
     return dict(zip(DQN_METRICS, stats, strict=True))  # one device->host sync for all
 
 

@@ -171,12 +171,16 @@ def load_snapshot(path: str | Path, storage: Storage) -> dict[str, Any]:
         if name == "bootstrap_steps" and meta["format"] == 1:
             arr.fill(1)  # format 1 held one-step transitions only
             continue
+        if name == "demo" and name not in meta["lengths"]:
+            arr.fill(False)  # a snapshot from before demonstrations were stored
+            continue
         n = int(meta["lengths"][name])
         _read_into(path / f"{name}.npy", arr[:n])
     storage.head = int(meta["head"])
     storage.tail = int(meta["tail"])
     storage.rows_allocated = int(meta["rows_allocated"])
     storage.evicted_for_rows = int(meta.get("evicted_for_rows", 0))
+    storage.has_demos = bool(storage.fields["demo"].any())
     return meta
 
 

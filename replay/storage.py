@@ -40,6 +40,8 @@ TRANSITION_FIELDS: tuple[tuple[str, type], ...] = (
     ("episode_id", np.uint64),
     ("episode_step", np.uint16),
     ("bootstrap_steps", np.uint8),
+    # the scripted controller's actions (actors/guide.py): False where a batch carried none
+    ("demo", np.bool_),
 )
 
 # Most episode chains remembered per table; older ones are pruned (they can no longer link).
@@ -95,6 +97,7 @@ class Storage:
         self.fields: dict[str, np.ndarray] = {
             name: np.zeros(capacity, dtype=dt) for name, dt in TRANSITION_FIELDS
         }
+        self.has_demos = False  # whether any demonstration was ever stored: samples carry demo
         self.head = 0
         self.tail = 0
         self.rows_allocated = 0
@@ -177,7 +180,9 @@ class Storage:
         self.obs_row[slots] = rows_obs
         self.next_row[slots] = rows_next
         for name, _ in TRANSITION_FIELDS:
-            self.fields[name][slots] = getattr(t, name)
+            self.fields[name][slots] = t.demo_mask() if name == "demo" else getattr(t, name)
+        if t.demo is not None and t.demo.any():
+            self.has_demos = True
         self._remember_chains(t, sender, next_seq)
 
     def _link(self, t: Transitions, sender: str) -> tuple[np.ndarray, np.ndarray]:
@@ -259,7 +264,8 @@ class Storage:
             present=self.present[o],
             next_scans_mm=self.scans_mm[nx],
             next_present=self.present[nx],
-            **{name: self.fields[name][slots] for name, _ in TRANSITION_FIELDS},
+            **{name: self.fields[name][slots] for name, _ in TRANSITION_FIELDS if name != "demo"},
+            demo=self.fields["demo"][slots] if self.has_demos else None,
         )
 
     def all(self) -> Transitions:

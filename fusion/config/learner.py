@@ -44,6 +44,17 @@ class LearnerConfig(RoleConfig):
         "the target network's action gap at s; it keeps the optimal policy and widens the gap "
         "between the best action and the rest. 0: Eq. 2 as the paper.",
     )
+    demo_margin_weight: float = Field(
+        0.0,
+        ge=0,
+        description="DQfD's large-margin loss (Hester et al. 2018), weighted by this: on each "
+        "sampled demonstration (a guided episode's step that the scripted controller chose), "
+        "max_a [Q(s, a) + demo_margin if a differs from its action] - Q(s, its action), so the "
+        "controller's action stays ahead of the rest by a margin. 0: off, as the paper.",
+    )
+    demo_margin: float = Field(
+        0.8, gt=0, description="The margin of demo_margin_weight's loss (DQfD: 0.8)."
+    )
     target_update: Literal["soft", "hard"] = Field("soft", description="Slow-moving target kind.")
     target_tau: float = Field(0.005, gt=0, le=1, description="Soft target update rate per update.")
     target_period_updates: int = Field(2_000, ge=1, description="Hard target copy period.")

@@ -237,3 +237,18 @@ def test_the_actor_acts_with_the_epsilon_of_the_learner_step(run: Run) -> None:
     explored = float(np.mean(greedy != t.action))
     # 2400 actions: the standard deviation of the share is about 0.01
     assert explored == pytest.approx(epsilon * 6 / 7, abs=0.05), (explored, epsilon)
+
+
+@pytest.mark.timeout(300)
+def test_the_guided_actors_demonstrations_reach_the_replay_and_its_samples(run: Run) -> None:
+    """Actor 1's episodes are all the scripted controller's (10% random actions): its own
+    actions travel marked as demonstrations; actor 0 is never guided and marks nothing. The
+    replay stores the marks and its samples carry them."""
+    guided, plain = run.experience("actor-1"), run.experience("actor-0")
+    assert plain.demo is None
+    assert guided.demo is not None
+    assert 0.8 < float(guided.demo.mean()) < 0.97  # all but the random tenth
+    share = len(guided) / (len(guided) + len(plain))
+    for sample in run.samples:
+        assert sample.demo is not None
+        assert 0.5 * share * 0.8 < float(sample.demo.mean()) < 1.5 * share

@@ -91,6 +91,8 @@ def test_the_loop_puts_every_step_it_acted_with_the_weights_it_took() -> None:
     assert rows.bootstrap_steps.max() == 3 and rows.bootstrap_steps.min() >= 1
     assert all(len(b) >= 32 for b in sink.batches[:-1])  # full batches, the rest at the end
     assert sink.flushed == 1 and stats.records[-1] == last
+    # half the episodes guided: the controller's own actions come marked as demonstrations
+    assert rows.demo is not None and 0 < int(rows.demo.sum()) < len(rows)
     # epsilon is the annealing's at the learner step the weights came from (Sec. V)
     assert last["actor/epsilon"] == pytest.approx(max(0.1, np.exp(-50 / 100.0)))
     assert last["actor/learner_step"] == 50 and last["actor/acting_randomly"] is False
