@@ -204,8 +204,9 @@ def _jsonl_curve(run: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _run_eval_curve(run: Path) -> dict[str, np.ndarray] | None:
-    """``step``, ``success_rate`` and ``within_10cm`` of a run's evaluator records (None: none)."""
-    rows: dict[int, tuple[float, float]] = {}
+    """``step``, ``success_rate``, ``within_10cm`` and ``wall_s`` (the run's active seconds) of
+    a run's evaluator records (None: none)."""
+    rows: dict[int, tuple[float, float, float]] = {}
     for path in sorted(run.glob("*.jsonl")):
         for line in path.read_text().splitlines():
             try:
@@ -216,9 +217,11 @@ def _run_eval_curve(run: Path) -> dict[str, np.ndarray] | None:
                 continue
             step = rec.get("evaluator/learner_step")
             if isinstance(step, int | float):
+                wall = rec.get("wall_s")
                 rows[int(step)] = (
                     float(rec["evaluator/success_rate"]),
                     float(rec.get("evaluator/within_10cm", np.nan)),
+                    float(wall) if isinstance(wall, int | float) else np.nan,
                 )
     if not rows:
         return None
@@ -227,6 +230,7 @@ def _run_eval_curve(run: Path) -> dict[str, np.ndarray] | None:
         "step": steps,
         "success_rate": np.array([rows[k][0] for k in steps]),
         "within_10cm": np.array([rows[k][1] for k in steps]),
+        "wall_s": np.array([rows[k][2] for k in steps]),  # NaN: exported before it was kept
     }
 
 

@@ -41,7 +41,14 @@ from app.report.load import (
     pool_seeds,
 )
 from app.report.stats import CONFIDENCE, N_BOOT
-from app.report.tables import markdown_table, reference_results, runs_table, summary_rows
+from app.report.tables import (
+    markdown_table,
+    reference_results,
+    runs_table,
+    summary_rows,
+    time_to_quality_rows,
+    time_to_quality_table,
+)
 
 __all__ = ["DISCUSSION", "STARTS", "find_starts", "records_starts", "write_report"]
 
@@ -78,9 +85,11 @@ def write_report(
     if curves:
         fig3_avg_max_q(curves, figdir / FIGURES["fig3"])
         written["fig3"] = str(figdir / FIGURES["fig3"])
+    time_to = []
     if runs_dir is not None and (eval_curves := load_seed_curves(runs_dir)):
         fig_training_curves(eval_curves, figdir / FIGURES["curves"])
         written["curves"] = str(figdir / FIGURES["curves"])
+        time_to = time_to_quality_rows(eval_curves)
     if analysis is not None:
         fig_profiles(analysis, figdir / FIGURES["profiles"])
         written["profiles"] = str(figdir / FIGURES["profiles"])
@@ -103,6 +112,7 @@ def write_report(
         rows, claims, seeds, curves, written, runs, discussion,
         intervals=intervals, by_stratum=by_stratum, missing=missing, analysis=analysis,
         starts_from=None if found is None else (_shown(found[1]), len(found[0])),
+        time_to=time_to,
     )  # fmt: skip
     (out / name).write_text(page)
     summary = {
@@ -114,6 +124,7 @@ def write_report(
         "figures": written,
         "curves": [c.label for c in curves],
         "runs": runs,
+        "time_to_quality": time_to,
     }
     (out / "results_summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     return {"markdown": str(out / name), **summary}
@@ -184,6 +195,7 @@ def _page(
     missing: list[str],
     analysis: Analysis | None,
     starts_from: tuple[str, int] | None = None,
+    time_to: list[dict[str, Any]] | None = None,
 ) -> str:
     level = f"{100 * CONFIDENCE:.0f}%"
     parts = [
@@ -276,6 +288,16 @@ def _page(
     ]
     parts += ["", "## Training runs", ""]
     parts += [runs_table(runs) if runs else "_No run summaries found._"]
+    if time_to:
+        parts += [
+            "", "### Time to quality", "",
+            "The first evaluation at which each run's greedy policy gripped in at least half,"
+            " and in at least 80%, of the evaluator's own starts (not the starts above): how"
+            " many runs got there, the median [range] of the active wall time (the run's"
+            " training, on the machine it ran on) and of the updates. A run exported before"
+            " the wall time was kept counts by updates only.", "",
+            time_to_quality_table(time_to),
+        ]  # fmt: skip
     parts += ["", "## Figures", ""]
     captions = {
         "fig3": "Fig. 3: average max Q per minibatch during training"

@@ -8,9 +8,20 @@ from typing import Any
 import numpy as np
 
 from actors.evaluation import EvalResult
-from app.report.load import Key, order_keys
+from app.report.load import Key, model_rank, order_keys
 
-__all__ = ["markdown_table", "reference_results", "runs_table", "summary_rows"]
+__all__ = [
+    "QUALITY_BARS",
+    "markdown_table",
+    "reference_results",
+    "runs_table",
+    "summary_rows",
+    "time_to_quality_rows",
+    "time_to_quality_table",
+]
+
+# The grip rates of issue 25's time to quality, on the evaluator's own starts.
+QUALITY_BARS = (0.5, 0.8)
 
 
 def reference_results(
@@ -116,4 +127,66 @@ def runs_table(rows: list[dict[str, Any]]) -> str:
             f"{num(r['env_steps_per_s'], '.0f')} | {r['ended_by']} "
             f"| {'-' if r.get('seed') is None else r['seed']} |"
         )
+    return "\n".join(lines)
+
+
+def time_to_quality_rows(
+    curves: dict[str, list[dict[str, np.ndarray]]], bars: tuple[float, ...] = QUALITY_BARS
+) -> list[dict[str, Any]]:
+    """Per model, for each grip rate in ``bars``: how many of its runs (seeds) reached it on
+    the evaluator's starts, and the median (and range) of the learner steps and of the active
+    wall seconds at the first evaluation that did. A run exported before ``wall_s`` was kept
+    counts by steps only."""
+    out = []
+    for label in sorted(curves, key=model_rank):
+        runs = curves[label]
+        row: dict[str, Any] = {"model": label, "runs": len(runs)}
+        for bar in bars:
+            steps, walls = [], []
+            for c in runs:
+                hit = np.flatnonzero(np.asarray(c["success_rate"]) >= bar)
+                if hit.size:
+                    steps.append(float(c["step"][hit[0]]))
+                    wall = float(np.asarray(c.get("wall_s", [np.nan] * len(c["step"])))[hit[0]])
+                    if np.isfinite(wall):
+                        walls.append(wall)
+            key = f"{round(100 * bar)}"
+            row[f"reached_{key}"] = len(steps)
+            row[f"steps_{key}"] = _spread(steps)
+            row[f"wall_s_{key}"] = _spread(walls)
+        out.append(row)
+    return out
+
+
+def _spread(values: list[float]) -> dict[str, float] | None:
+    if not values:
+        return None
+    v = np.asarray(values)
+    return {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max()),
+            "n": int(v.size)}  # fmt: skip
+
+
+def time_to_quality_table(
+    rows: list[dict[str, Any]], bars: tuple[float, ...] = QUALITY_BARS
+) -> str:
+    """:func:`time_to_quality_rows` as markdown: per bar, runs that reached it, then the median
+    [range] of minutes (active wall time) and of thousands of updates."""
+
+    def cell(row: dict[str, Any], key: str) -> str:
+        n, total = row[f"reached_{key}"], row["runs"]
+        if not n:
+            return f"0 of {total}"
+        wall, steps = row[f"wall_s_{key}"], row[f"steps_{key}"]
+        text = f"{n} of {total}: "
+        if wall is not None:
+            text += (f"{wall['median'] / 60:.1f} min [{wall['min'] / 60:.1f}, "
+                     f"{wall['max'] / 60:.1f}], ")  # fmt: skip
+        return text + (f"{steps['median'] / 1000:.0f}k updates [{steps['min'] / 1000:.0f}k, "
+                       f"{steps['max'] / 1000:.0f}k]")  # fmt: skip
+
+    keys = [f"{round(100 * b)}" for b in bars]
+    head = "| model | " + " | ".join(f"to {k}% grips" for k in keys) + " |"
+    lines = [head, "| --- |" + " --- |" * len(keys)]
+    for r in rows:
+        lines.append(f"| {r['model']} | " + " | ".join(cell(r, k) for k in keys) + " |")
     return "\n".join(lines)

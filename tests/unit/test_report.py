@@ -290,9 +290,9 @@ def test_export_run_keeps_what_the_report_needs_and_nothing_else(tmp_path: Path)
     kept = [json.loads(line) for line in (dest / "scalars.jsonl").read_text().splitlines()]
     assert [r.get("learner/learner_steps") for r in kept] == [1, 10, 20, None]
     assert kept[1] == {"role": "learner", "learner/learner_steps": 10,
-                       "learner/avg_max_q": round(10 / 3, 6)}  # fmt: skip
+                       "learner/avg_max_q": round(10 / 3, 6), "wall_s": 0.0}  # fmt: skip
     assert kept[3] == {"role": "evaluator", "evaluator/learner_step": 10,
-                       "evaluator/success_rate": 0.5}  # fmt: skip
+                       "evaluator/success_rate": 0.5, "wall_s": 0.0}  # fmt: skip
     # the report reads the export as it reads the run
     assert report.load_runs(dest.parent) == report.load_runs(run.parent)
     (exported,) = report.load_q_curves(dest.parent)
@@ -364,3 +364,37 @@ def test_the_page_names_the_starts_its_records_ran_on(evals_dir: Path, tmp_path:
     report.write_report(sweep / "evals", None, tmp_path / "docs2")
     head = (tmp_path / "docs2" / "results.md").read_text().splitlines()[2]
     assert "the 5 fixed start configurations of `" in head and "starts.json`" in head
+
+
+def test_an_exported_run_keeps_its_active_wall_time_and_the_report_its_time_to_quality(
+    tmp_path: Path,
+) -> None:
+    from app.report.export import MAX_GAP_S, export_run
+    from app.report.load import load_seed_curves
+    from app.report.tables import time_to_quality_rows, time_to_quality_table
+
+    run = tmp_path / "work" / "late-acc-s0"
+    run.mkdir(parents=True)
+    (run / "summary.json").write_text(json.dumps({"architecture": "late-acc", "mode": "dqn"}))
+    recs, t = [], 1000.0
+    for k, rate in enumerate([0.1, 0.3, 0.55, 0.6, 0.85]):
+        t += 30.0 if k != 3 else MAX_GAP_S + 500  # stopped before the fourth, then resumed
+        recs.append({"role": "learner", "time_s": t - 1, "learner/learner_steps": 5000 * k + 1})
+        recs.append({"role": "evaluator", "time_s": t, "evaluator/learner_step": 5000 * (k + 1),
+                     "evaluator/success_rate": rate, "evaluator/within_10cm": rate})  # fmt: skip
+    (run / "stats.jsonl").write_text("\n".join(json.dumps(r) for r in recs) + "\n")
+    dest = export_run(run, tmp_path / "runs")
+    lines = (dest / "scalars.jsonl").read_text().splitlines()
+    walls = [json.loads(line)["wall_s"] for line in lines if "evaluator/success_rate" in line]
+    # from the first record; the stopped stretch counts as nothing (its learner record 1 s on)
+    assert walls == [1.0, 31.0, 61.0, 62.0, 92.0]
+    curves = load_seed_curves(tmp_path / "runs")
+    (row,) = time_to_quality_rows(curves)
+    assert row["model"] == "late-acc" and row["runs"] == 1
+    assert row["reached_50"] == 1 and row["steps_50"]["median"] == 15000
+    assert row["wall_s_50"]["median"] == 61.0 and row["wall_s_80"]["median"] == 92.0
+    table = time_to_quality_table([row])
+    assert "1 of 1: 1.0 min" in table and "25k updates" in table
+    never = time_to_quality_rows({"single": [{"step": np.array([5000]),
+                                              "success_rate": np.array([0.2])}]})  # fmt: skip
+    assert never[0]["reached_50"] == 0 and "0 of 1" in time_to_quality_table(never)
