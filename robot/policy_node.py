@@ -224,6 +224,8 @@ class _Stats:
             d = inbox.deadlines
             for i, name in enumerate(SENSORS):
                 rec[f"policy/deadline_ms[{name}]"] = 1000 * d.offset_s(i)
+                rec[f"policy/link_loss[{name}]"] = d.loss(i)
+                rec[f"policy/deadline_level[{name}]"] = d.level(i)
                 rec[f"policy/late_scans[{name}]"] = d.late[i]
                 rec[f"policy/silent[{name}]"] = d.silent(i, d.next_tick)
         self.inference_s.clear()

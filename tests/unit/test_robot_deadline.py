@@ -238,6 +238,11 @@ def test_the_realtime_loop_waits_for_a_lost_scan_only_as_long_as_its_link_needs(
     assert record["policy/deadline_ms[corner2]"] < 45
     assert record["policy/deadline_ms[robot]"] < 45
     assert set(record) >= {f"policy/late_scans[{s}]" for s in ("robot", "corner1", "corner2")}
+    # corner 2 lost every other tick of the last ten: its loss learned, its level lowered
+    assert 0.2 <= record["policy/link_loss[corner2]"] <= 0.5
+    assert record["policy/link_loss[robot]"] == 0.0
+    assert record["policy/deadline_level[robot]"] == 0.99
+    assert record["policy/deadline_level[corner2]"] < 0.99
 
 
 def _lossy(d: LinkDeadlines, *, loss: float, ticks: int, seed: int = 0) -> None:
