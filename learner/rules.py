@@ -385,13 +385,13 @@ def dqn_update(
         if cfg.advantage_alpha:
             y = advantage_learning_target(y, q_target_now, batch.action, cfg.advantage_alpha)
     loss, q_taken, td, grad_q = pseudo_huber_td(q, batch.action, y, cfg.huber_delta, batch.weight)
-    margin_extra = torch.zeros((2,), device=q.device, dtype=q.dtype)  # margin loss, demo share
+    margin_stats = None  # (margin loss, demo share), only for a batch with demonstrations
     if batch.demo is not None:
-        margin_extra[1] = batch.demo.to(q.dtype).mean()
+        m_loss = torch.zeros((), device=q.device, dtype=q.dtype)
         if cfg.margin_weight > 0.0:
             m_loss, m_grad = margin_loss(q.detach(), batch.action, batch.demo, cfg.margin)
             grad_q = grad_q + cfg.margin_weight * m_grad
-            margin_extra[0] = m_loss
+        margin_stats = torch.stack((m_loss, batch.demo.to(q.dtype).mean()))
     with torch.no_grad():
         # the metrics are of the batch before the step; computed here, next to the loss's
         # small ops, they run on warm caches (after the step's 7 MB of traffic they cost 4x)
@@ -405,7 +405,10 @@ def dqn_update(
     grad_norm = _grad_norm(optimizer) if cfg.grad_norm else torch.full((), float("nan"))
     optimizer.step()
 
-    stats = torch.cat((before_step, grad_norm.view(1).to(before_step), margin_extra)).tolist()
+    parts = [before_step, grad_norm.view(1).to(before_step)]
+    stats = torch.cat(parts if margin_stats is None else [*parts, margin_stats]).tolist()
+    if margin_stats is None:
+        stats += [0.0, 0.0]  # no demonstrations: no margin loss, none of the batch
     return dict(zip(DQN_METRICS, stats, strict=True))  # one device->host sync for all
 
 
