@@ -50,6 +50,7 @@ from fusion.lifecycle import stop_on_signals
 from fusion.spec import SENSORS
 from robot.bus import declare_publisher, wait_matching
 from robot.config import RobotConfig
+from robot.quantiles import quantile_summary
 from robot.scan import ActionMessage, Scan, ScanError, decode_action, encode_scan
 
 if TYPE_CHECKING:
@@ -127,18 +128,6 @@ class _Twists:
             else:  # the newest command that answered this tick
                 got = book.take_newest(since_s)
         return None if got is None else _Command(got.action, got.arrival_s, None)
-
-
-def _quantiles(values: list[float]) -> dict[str, float | None]:
-    if not values:
-        return {"p50": None, "p99": None, "max": None, "n": 0}
-    v = np.asarray(values)
-    return {
-        "p50": float(np.quantile(v, 0.5)),
-        "p99": float(np.quantile(v, 0.99)),
-        "max": float(v.max()),
-        "n": int(v.size),
-    }
 
 
 def run_plant(
@@ -231,8 +220,8 @@ def run_plant(
                     "plant/last_return": ep["return"],
                     "plant/missed_actions": sum(e["missed_actions"] for e in episodes),
                     "plant/stalled_episodes": sum(e["stalled"] for e in episodes),
-                    "plant/latency_s_p50": _quantiles(latency)["p50"],
-                    "plant/latency_s_p99": _quantiles(latency)["p99"],
+                    "plant/latency_s_p50": quantile_summary(latency)["p50"],
+                    "plant/latency_s_p99": quantile_summary(latency)["p99"],
                 })  # fmt: skip
         finally:
             env.close()
@@ -260,10 +249,10 @@ def run_plant(
                 "mode": "lockstep" if config.lockstep else "realtime",
                 "config": config.model_dump(),
                 "wall_s": round(time.monotonic() - t_start, 2),
-                "latency_s": _quantiles(latency),
-                "capture_to_fused_s": _quantiles(fused_s),
-                "decided_to_plant_s": _quantiles(back_s),
-                "inference_s": _quantiles(inference),
+                "latency_s": quantile_summary(latency),
+                "capture_to_fused_s": quantile_summary(fused_s),
+                "decided_to_plant_s": quantile_summary(back_s),
+                "inference_s": quantile_summary(inference),
                 "missed_actions": sum(e["missed_actions"] for e in episodes),
                 "stalled_episodes": sum(e["stalled"] for e in episodes),
                 "plant_input": config.plant_input,

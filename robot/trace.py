@@ -24,10 +24,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-import numpy as np
-
 from fusion.spec import NUM_SENSORS, SENSORS
 from robot.deadline import DEFAULT_QUANTILE, LinkDeadlines
+from robot.quantiles import quantile_summary
 
 __all__ = [
     "TRACE_SCHEMA",
@@ -150,13 +149,7 @@ def read_trace(path: str | Path) -> tuple[dict[str, Any], list[TickRecord]]:
 
 
 def _q(values: Iterable[float]) -> dict[str, float | None]:
-    v = np.asarray(list(values), dtype=float)
-    if v.size == 0:
-        return {"p50": None, "p90": None, "p99": None, "max": None, "n": 0}
-    out: dict[str, float | None] = {
-        f"p{round(100 * q)}": float(np.quantile(v, q)) for q in (0.5, 0.9, 0.99)
-    }
-    return {**out, "max": float(v.max()), "n": int(v.size)}
+    return quantile_summary(values, (0.5, 0.9, 0.99))
 
 
 def _ended_by(rec: TickRecord) -> str:
