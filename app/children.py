@@ -52,6 +52,55 @@ _LAUNCHER = (
 )
 
 
+class CpuLedger:
+    """CPU seconds each supervised child has used over a whole run, by name, and the machine's.
+
+    :meth:`observe` reads a child's process (``read``: pid -> CPU seconds, None when gone); a
+    child restarted under the same name keeps its earlier processes' last readings, so a name's
+    figure only grows (what a process used after its last reading, under one tick, is lost).
+    :meth:`host` gives the machine's busy and elapsed CPU seconds over the same time, which
+    tells the run's part from what other processes took (``app.summary.cpu_shares``).
+    """
+
+    def __init__(
+        self,
+        read: Callable[[int], float | None],
+        host: Callable[[], tuple[float, float] | None] = lambda: None,
+    ) -> None:
+        self._read = read
+        self._host = host
+        self._host0 = host()
+        self._host_last = self._host0
+        self._last: dict[str, tuple[int, float]] = {}
+        self._done: dict[str, float] = {}
+
+    def observe(self, name: str, pid: int | None) -> None:
+        used = None if pid is None else self._read(pid)
+        if pid is None or used is None:
+            return
+        last = self._last.get(name)
+        if last is not None and last[0] != pid:  # restarted: the old process's part is done
+            self._done[name] = self._done.get(name, 0.0) + last[1]
+        self._last[name] = (pid, used)
+
+    def observe_host(self) -> None:
+        self._host_last = self._host() or self._host_last
+
+    def totals(self) -> dict[str, float]:
+        """CPU seconds by child name so far."""
+        return {
+            name: round(self._done.get(name, 0.0) + used, 2)
+            for name, (_, used) in sorted(self._last.items())
+        }
+
+    def host(self) -> dict[str, float] | None:
+        """The machine's busy and elapsed CPU seconds (all cores) since the ledger started."""
+        if self._host0 is None or self._host_last is None:
+            return None
+        busy, total = (b - a for a, b in zip(self._host0, self._host_last, strict=True))
+        return {"busy_s": round(busy, 2), "capacity_s": round(total, 2)}
+
+
 class ClusterError(RuntimeError):
     """The local run cannot go on (router never came up, a critical role keeps crashing)."""
 

@@ -19,7 +19,7 @@ import numpy as np
 from app.supervisor import RunResult
 from fusion.config import Settings
 
-__all__ = ["finish_run", "learner_series", "rates", "write_plot"]
+__all__ = ["cpu_shares", "finish_run", "learner_series", "rates", "write_plot"]
 
 
 def _records(stats_path: Path) -> Iterator[Any]:
@@ -84,6 +84,40 @@ def rates(stats_path: Path, *, learner_steps: int, env_steps: int) -> dict[str, 
         "updates_per_s": per_s(learner_steps, spans["learner"]),
         "env_steps_per_s": per_s(env_steps, spans["actor"]),
     }
+
+
+def cpu_shares(cpu_s: dict[str, float], host: dict[str, float] | None) -> dict[str, Any]:
+    """Where a run's CPU went: seconds by role (``actor-0``, ``actor-1`` ... summed as ``actor``)
+    and, where the machine's figures are known, each role's share of the machine's capacity
+    over the run (cores x wall) beside what other processes took and what stayed idle."""
+    by_role: dict[str, float] = {}
+    for name, used in cpu_s.items():
+        role = name.rsplit("-", 1)[0] if name.rsplit("-", 1)[-1].isdigit() else name
+        by_role[role] = round(by_role.get(role, 0.0) + used, 2)
+    run_s = round(sum(by_role.values()), 2)
+    out: dict[str, Any] = {"by_role_s": by_role, "run_s": run_s}
+    if host and host.get("capacity_s"):
+        cap, busy = host["capacity_s"], host["busy_s"]
+        out |= {
+            "host_busy_s": busy,
+            "host_capacity_s": cap,
+            "share": {
+                **{role: round(v / cap, 3) for role, v in by_role.items()},
+                "other processes": round(max(0.0, busy - run_s) / cap, 3),
+                "idle": round(max(0.0, cap - busy) / cap, 3),
+            },
+        }
+    return out
+
+
+def _cpu_line(cpu: dict[str, Any]) -> str | None:
+    share = cpu.get("share")
+    if not share:
+        return None
+    parts = ", ".join(
+        f"{k} {100 * v:.0f}%" for k, v in sorted(share.items(), key=lambda kv: -kv[1])
+    )
+    return f"the machine's CPU over training ({cpu['host_capacity_s']:.0f} core-s): {parts}"
 
 
 def _evaluate(settings: Settings, policy_path: Path) -> dict[str, Any]:
@@ -289,6 +323,7 @@ def finish_run(
         "env_steps": result.env_steps,
         **rates(result.stats_path, learner_steps=result.learner_steps, env_steps=result.env_steps),
         "restarts": {k: v for k, v in result.restarts.items() if v},
+        "cpu": cpu_shares(result.cpu_s, result.host_cpu),
         "policy": str(delivered) if delivered else None,
         "final_policy": str(result.policy_path) if result.policy_path else None,
         "plot": str(plot_path),
@@ -301,6 +336,8 @@ def finish_run(
         f"wall {summary['wall_s']} s, {summary['updates_per_s']} updates/s, "
         f"{summary['env_steps_per_s']} env steps/s"
     )
+    if (line := _cpu_line(summary["cpu"])) is not None:
+        console.print(line)
     if evaluation is not None:
         _print_quality(console, evaluation)
     console.print(f"summary: {run_dir / 'summary.json'}   plot: {plot_path}")

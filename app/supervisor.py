@@ -20,7 +20,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +28,7 @@ from app.children import (
     Backoff,
     Child,
     ClusterError,
+    CpuLedger,
     RoleCommands,
     child_env,
     plan_scaling,
@@ -97,6 +98,10 @@ class RunResult:
     endpoint: str
     # the weights the evaluator scored best on its own starts (the run's policy), if it ran
     best_path: Path | None = None
+    # CPU seconds by child name (the supervisor's own as "supervisor"), and the machine's busy
+    # and elapsed CPU seconds over the run (app.children.CpuLedger)
+    cpu_s: dict[str, float] = field(default_factory=dict)
+    host_cpu: dict[str, float] | None = None
 
 
 class StatsTracker:
@@ -218,7 +223,7 @@ def run_local(
     runs the real roles, tests pass fakes. ``log`` receives one line per lifecycle event.
     """
     from fusion.session import open_session
-    from fusion.stats import Announcer
+    from fusion.stats import Announcer, host_cpu_seconds, process_cpu_seconds
 
     t0 = time.monotonic()
     cfg = settings.cluster
@@ -232,7 +237,14 @@ def run_local(
     children: dict[str, Child] = {}
     control = ActorControl(cfg.actors, keys, max_actors=cfg.max_actors)
     tracker = StatsTracker(keys, run_dir / "stats.jsonl")
+    cpu = CpuLedger(process_cpu_seconds, host_cpu_seconds)
     reason = "interrupted"
+
+    def cpu_seconds() -> dict[str, float]:
+        for c in children.values():
+            cpu.observe(c.name, c.pid)
+        cpu.observe_host()
+        return {**cpu.totals(), "supervisor": round(time.process_time(), 2)}
 
     def make(name: str, role: str, argv: list[str], index: int | None = None) -> Child:
         backoff = Backoff(cfg.restart_backoff_s, cfg.restart_backoff_max_s, cfg.healthy_after_s)
@@ -295,13 +307,18 @@ def run_local(
                     log(f"wall limit of {cfg.wall_limit_s} s reached")
                     break
                 status = _status(settings, tracker, control, children, now - t0)
+                used = cpu_seconds()
                 if announcer.due(cfg.stats_period_s):
+                    host = cpu.host() or {}
                     announcer.publish(
                         {
                             "supervisor/actors_target": status.actors_target,
                             "supervisor/actors_running": status.actors_running,
                             "supervisor/restarts": status.restarts,
                             "supervisor/uptime_s": round(now - t0, 1),
+                            **{f"supervisor/cpu_s[{k}]": v for k, v in used.items()},
+                            "supervisor/host_busy_s": host.get("busy_s"),
+                            "supervisor/host_capacity_s": host.get("capacity_s"),
                         }
                     )
                 if on_status is not None:
@@ -338,6 +355,8 @@ def run_local(
         policy_path=policy_path,
         stats_path=run_dir / "stats.jsonl",
         endpoint=endpoint,
+        cpu_s={**cpu.totals(), "supervisor": round(time.process_time(), 2)},
+        host_cpu=cpu.host(),
     )
 
 

@@ -18,7 +18,13 @@ import zenoh
 
 from fusion.keys import Keys
 
-__all__ = ["Announcer", "Members", "resident_memory_bytes"]
+__all__ = [
+    "Announcer",
+    "Members",
+    "host_cpu_seconds",
+    "process_cpu_seconds",
+    "resident_memory_bytes",
+]
 
 
 class Announcer:
@@ -122,3 +128,29 @@ def resident_memory_bytes() -> int:
         return pages * os.sysconf("SC_PAGE_SIZE")
     except (OSError, ValueError):
         return 0
+
+
+def process_cpu_seconds(pid: int) -> float | None:
+    """CPU seconds (user + system, all threads) process ``pid`` has used, from
+    /proc/<pid>/stat (Linux); None when it is gone or unreadable."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = (
+                f.read().rsplit(")", 1)[1].split()
+            )  # after the command name, which may hold spaces
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def host_cpu_seconds() -> tuple[float, float] | None:
+    """(busy, total) CPU seconds of the whole machine since boot, all cores, from /proc/stat
+    (busy: every state but idle and iowait); None where it is unreadable."""
+    try:
+        with open("/proc/stat") as f:
+            ticks = [int(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    hz = os.sysconf("SC_CLK_TCK")
+    total = sum(ticks[:8])  # user nice system idle iowait irq softirq steal (guest is in user)
+    return (total - ticks[3] - ticks[4]) / hz, total / hz

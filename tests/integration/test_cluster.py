@@ -301,6 +301,16 @@ def test_sigterm_stops_every_child_cleanly(cluster: Cluster) -> None:
     summary = json.loads((cluster.run_dir / "summary.json").read_text())
     assert summary["ended_by"] == "interrupted" and summary["evaluation"] is None
     assert summary["learner_steps"] > 0 and summary["env_steps"] > 0
+    # where the CPU went, read from /proc by the supervisor: every real child used some, the
+    # learner and the actors most of the run's, and the shares of the machine add up to one
+    cpu = summary["cpu"]
+    for role in ("router", "replay", "learner", "actor", "supervisor"):
+        assert cpu["by_role_s"][role] > 0, (role, cpu)
+    assert cpu["by_role_s"]["learner"] > cpu["by_role_s"]["router"]
+    assert sum(cpu["share"].values()) == pytest.approx(1.0, abs=0.02)
+    records = [json.loads(line) for line in (cluster.run_dir / "stats.jsonl").open()]
+    published = [r for r in records if "supervisor/cpu_s[learner]" in r]
+    assert published and published[-1]["supervisor/cpu_s[learner]"] <= cpu["by_role_s"]["learner"]
     # where the run came from (app/provenance.py): the commit of this checkout, the versions
     assert summary["git"]["commit"] == git_state()["commit"]
     assert isinstance(summary["git"]["dirty"], bool)
