@@ -46,6 +46,7 @@ __all__ = [
     "CORES_PER_RUN",
     "Job",
     "SweepPlan",
+    "check_recipe",
     "check_starts",
     "default_jobs",
     "job_state",
@@ -267,6 +268,40 @@ def check_starts(plan: SweepPlan) -> None:
                          "records already there (one sweep, one set of starts)")  # fmt: skip
 
 
+# what the runs of one results folder must share: the recipe, not which of its jobs run now
+RECIPE_OPTIONS: Final = {
+    "preset": "--preset",
+    "updates": "--updates",
+    "refine_updates": "--refine-updates",
+    "refine_samples": "--refine-samples",
+    "episodes": "--episodes",
+    "config": "--config",
+    "sets": "--set",
+}
+
+
+def _plan_doc(plan: SweepPlan) -> dict[str, Any]:
+    return {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v)
+            for k, v in plan.__dict__.items() if k != "fusion"}  # fmt: skip
+
+
+def check_recipe(plan: SweepPlan) -> None:
+    """Fail (naming the option) where this plan's recipe differs from the one the runs already
+    in the results folder were trained with: a sweep run again on a subset of models or seeds
+    is fine, a different ``--set`` or preset into the same folder would mix two recipes."""
+    try:
+        old = json.loads((plan.out / "sweep.json").read_text()).get("plan", {})
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return
+    new = _plan_doc(plan)
+    for key, option in RECIPE_OPTIONS.items():
+        if key in old and old[key] != new[key]:
+            raise SweepError(
+                f"{option}: {new[key]!r} differs from {old[key]!r}, the recipe of the runs "
+                f"already in {plan.out} (one sweep, one recipe: use another --out)"
+            )
+
+
 def _keep_starts(plan: SweepPlan) -> None:
     """Copy ``--configs`` into the results folder (once), where the report finds them."""
     if plan.configs is None or (plan.out / STARTS).is_file():
@@ -325,18 +360,28 @@ class _Progress:
         self.t0 = time.monotonic()
         self.lock = threading.Lock()
         self.path = plan.out / "sweep.json"
-        old = self._read()
+        doc = self._read()
+        old: dict[str, dict[str, Any]] = doc.get("jobs", {})
+        # the jobs of earlier runs of the sweep that this one does not plan keep their entries
         self.state: dict[str, dict[str, Any]] = {
-            j.run: old.get(j.run, {"model": j.model, "seed": j.seed, "state": "pending"})
-            for j in jobs
-        }
+            **old,
+            **{j.run: old.get(j.run, {"model": j.model, "seed": j.seed, "state": "pending"})
+               for j in jobs},
+        }  # fmt: skip
+        self.runs = {j.run for j in jobs}
+        self.plan_doc = _plan_doc(plan)
+        for key in ("models", "seeds"):  # every model and seed the folder's jobs cover
+            before = doc.get("plan", {}).get(key, [])
+            self.plan_doc[key] = [*before, *(v for v in self.plan_doc[key] if v not in before)]
 
     def _read(self) -> dict[str, Any]:
         try:
-            jobs = json.loads(self.path.read_text()).get("jobs", {})
-        except (OSError, json.JSONDecodeError, AttributeError):
+            doc = json.loads(self.path.read_text())
+        except (OSError, json.JSONDecodeError):
             return {}
-        return jobs if isinstance(jobs, dict) else {}
+        if not isinstance(doc, dict) or not isinstance(doc.get("jobs", {}), dict):
+            return {}
+        return doc
 
     def say(self, message: str) -> None:
         self._say(message)
@@ -350,10 +395,8 @@ class _Progress:
                 if k.endswith("_s") and isinstance(v, float):
                     v = round(entry.get(k, 0.0) + v, 1)  # summed over the sittings
                 entry[k] = v
-            done = sum(1 for e in self.state.values() if e["state"] in ("done", "skipped"))
-            plan = {k: (str(v) if isinstance(v, Path) else v)
-                    for k, v in self.plan.__dict__.items() if k != "fusion"}  # fmt: skip
-            doc = {"plan": plan, "jobs": self.state}
+            done = sum(1 for run in self.runs if self.state[run]["state"] in ("done", "skipped"))
+            doc = {"plan": self.plan_doc, "jobs": self.state}
             atomic_write_text(self.path, json.dumps(doc, indent=1, default=list) + "\n")
             if message is not None:
                 elapsed = time.monotonic() - self.t0
@@ -454,6 +497,7 @@ def _run_sweep(
     for folder in (plan.out / "evals", plan.out / "runs", plan.work):
         folder.mkdir(parents=True, exist_ok=True)
     check_starts(plan)
+    check_recipe(plan)
     _keep_starts(plan)
     progress = _Progress(plan, jobs, say)
     _baseline(plan, progress, execute)
@@ -501,4 +545,4 @@ def _run_sweep(
         while t.is_alive():
             t.join(0.5)  # the main thread stays free for the signal handler
     with progress.lock:
-        return {"jobs": dict(progress.state), "stopped": stop.is_set()}
+        return {"jobs": {j.run: progress.state[j.run] for j in jobs}, "stopped": stop.is_set()}

@@ -300,3 +300,28 @@ def test_a_stop_reaches_the_running_job_although_the_signal_went_to_the_sweep_al
     assert "ready" in (tmp_path / "job.log").read_text() and cpu >= 0.0
     code, _ = execute_process([sys.executable, "-c", "pass"], tmp_path / "ok.log")
     assert code == 0
+
+
+def test_a_sweep_run_again_on_a_subset_keeps_the_other_jobs_and_refuses_another_recipe(
+    tmp_path: Path,
+) -> None:
+    run_sweep(_plan(tmp_path, models=("single",), seeds=(0, 1)), execute=FakeFusion(),
+              say=lambda _: None)  # fmt: skip
+    fake = FakeFusion()
+    result = run_sweep(_plan(tmp_path, models=("late-acc",), seeds=(2,)), execute=fake,
+                       say=lambda _: None)  # fmt: skip
+    assert list(result["jobs"]) == ["late-acc-s2"] and _trained(fake) == ["late-acc-s2"]
+    doc = json.loads((tmp_path / "results" / "sweep.json").read_text())
+    # the first run's jobs keep their state and their CPU time; the plan covers both runs
+    assert doc["jobs"]["single-s1"]["state"] == "done"
+    assert doc["jobs"]["single-s1"]["train_cpu_s"] == 1.5
+    assert set(doc["jobs"]) == {"single-s0", "single-s1", "late-acc-s2"}
+    assert doc["plan"]["models"] == ["single", "late-acc"] and doc["plan"]["seeds"] == [0, 1, 2]
+    # one folder, one recipe: another --set (or preset, or budget) into it fails at once
+    for other, option in (({"sets": ("learner.gamma=0.9",)}, "--set"),
+                          ({"updates": 400}, "--updates"),
+                          ({"preset": "quality"}, "--preset")):  # fmt: skip
+        fake = FakeFusion()
+        with pytest.raises(SweepError, match=option):
+            run_sweep(_plan(tmp_path, **other), execute=fake, say=lambda _: None)
+        assert fake.calls == []
