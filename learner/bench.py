@@ -27,8 +27,11 @@ from learner.step import Learner
 from models import ARCHITECTURES, parameter_count
 
 
-def synthetic_batch(batch_size: int, device: torch.device, seed: int = 0) -> Batch:
-    """A fixed random minibatch in metres (URG-04LX range 0.02-5.6 m), 10% terminated."""
+def synthetic_batch(
+    batch_size: int, device: torch.device, seed: int = 0, demo_share: float = 0.0
+) -> Batch:
+    """A fixed random minibatch in metres (URG-04LX range 0.02-5.6 m), 10% terminated, and
+    where ``demo_share`` > 0 that share of it marked as demonstrations (at least one)."""
     g = torch.Generator().manual_seed(seed)
     b = batch_size
 
@@ -44,7 +47,18 @@ def synthetic_batch(batch_size: int, device: torch.device, seed: int = 0) -> Bat
         next_present=torch.ones(b, 3, dtype=torch.bool, device=device),
         terminated=(torch.rand(b, generator=g) < 0.1).to(device),
         truncated=torch.zeros(b, dtype=torch.bool, device=device),
+        demo=_demo_marks(b, demo_share, g, device),
     )
+
+
+def _demo_marks(
+    b: int, share: float, g: torch.Generator, device: torch.device
+) -> torch.Tensor | None:
+    if share <= 0:
+        return None
+    marks = torch.rand(b, generator=g) < share
+    marks[0] = True
+    return marks.to(device)
 
 
 def _rounds(
@@ -74,11 +88,11 @@ def _summary(seconds: list[float], per_call: int = 1) -> dict[str, Any]:
     }
 
 
-def update_flops(architecture: str, batch_size: int) -> int:
+def update_flops(architecture: str, batch_size: int, config: LearnerConfig | None = None) -> int:
     """Floating-point operations of one update, counted by torch's FlopCounterMode."""
     from torch.utils.flop_counter import FlopCounterMode
 
-    update, _ = learner_step(architecture, batch_size, torch.device("cpu"))
+    update, _ = learner_step(architecture, batch_size, torch.device("cpu"), config=config)
     with FlopCounterMode(display=False) as counter:
         update()
     return int(counter.get_total_flops())
@@ -107,14 +121,32 @@ def reference_gemm_gflops(device: torch.device, size: int = 1024, reps: int = 10
     return 2.0 * size**3 / best / 1e9
 
 
+# The batches' share of demonstrations with 25% guided episodes (learner/demo_share in the
+# local preset's runs: 0.077-0.079, docs/learning.md, Round 6); the bench marks as many.
+DEMO_SHARE = 0.08
+
+
 def learner_step(
-    architecture: str, batch_size: int, device: torch.device, tau: float = 0.005
+    architecture: str,
+    batch_size: int,
+    device: torch.device,
+    tau: float = 0.005,
+    *,
+    config: LearnerConfig | None = None,
 ) -> tuple[Callable[[], None], torch.nn.Module]:
-    """(one learner update as a call, its online network): :meth:`Learner.step` (double DQN,
-    soft target) on a fixed synthetic batch, what the bench times and ``--profile`` profiles."""
-    cfg = LearnerConfig(architecture=architecture, batch_size=batch_size, target_tau=tau, seed=0)
+    """(one learner update as a call, its online network): :meth:`Learner.step` on a fixed
+    synthetic batch, what the bench times and ``--profile`` profiles. Without ``config``:
+    double DQN with the default settings and a soft target; with it (a preset's learner
+    settings, ``--set``): that recipe's update (advantage learning, the margin loss on
+    :data:`DEMO_SHARE` demonstrations where its weight is set, ...)."""
+    if config is None:
+        cfg = LearnerConfig(architecture=architecture, batch_size=batch_size, target_tau=tau)
+    else:
+        cfg = config.model_copy(update={"architecture": architecture, "batch_size": batch_size})
+    cfg = cfg.model_copy(update={"seed": 0})
     learner = Learner(cfg, device=device)
-    batch = synthetic_batch(batch_size, device)
+    demos = DEMO_SHARE if cfg.demo_margin_weight > 0 else 0.0
+    batch = synthetic_batch(batch_size, device, demo_share=demos)
 
     def update() -> None:
         learner.step(batch)
@@ -132,6 +164,7 @@ def bench_architecture(
     warmup: int,
     inference_batches: tuple[int, ...],
     tau: float = 0.005,
+    config: LearnerConfig | None = None,
 ) -> dict[str, Any]:
     """Time the full update and batched no-grad inference of one architecture."""
 
@@ -139,13 +172,18 @@ def bench_architecture(
         if device.type == "cuda":
             torch.cuda.synchronize(device)
 
-    update, online = learner_step(architecture, batch_size, device, tau)
+    update, online = learner_step(architecture, batch_size, device, tau, config=config)
+    cpu0 = time.process_time()
     upd = _rounds(update, per_round=per_round, rounds=rounds, warmup=warmup, sync=sync)
-    flops = update_flops(architecture, batch_size)
+    cpu_per_update = (time.process_time() - cpu0) / (warmup + rounds * per_round)
+    flops = update_flops(architecture, batch_size, config)
     result: dict[str, Any] = {
         "parameters": parameter_count(online),
         "updates_per_s": _summary(upd),
         "ms_per_update_best": round(min(upd) * 1e3, 3),
+        # CPU (all threads) per update over warm-up and rounds: beside a run's learner, whose
+        # CPU seconds over its updates the supervisor's figures give (docs/models.md)
+        "cpu_ms_per_update": round(cpu_per_update * 1e3, 3),
         "mflop_per_update": round(flops / 1e6, 1),
         "gflop_per_s_best": round(flops / min(upd) / 1e9, 1),
         "inference_samples_per_s": {},
@@ -172,6 +210,7 @@ def profile_update(
     updates: int = 50,
     warmup: int = 100,
     rows: int = 25,
+    config: LearnerConfig | None = None,
 ) -> str:
     """torch.profiler's table of one architecture's update: aten calls by self time.
 
@@ -182,7 +221,7 @@ def profile_update(
 
     torch.set_num_threads(threads)
     dev = device or torch.device("cpu")
-    update, _ = learner_step(architecture, batch_size, dev)
+    update, _ = learner_step(architecture, batch_size, dev, config=config)
     for _ in range(warmup):
         update()
     activities = [ProfilerActivity.CPU]
@@ -207,8 +246,11 @@ def run_bench(
     warmup: int = 30,
     inference_batches: tuple[int, ...] = (64, 256),
     progress: Callable[[str], None] | None = None,
+    config: LearnerConfig | None = None,
+    recipe: str = "default",
 ) -> dict[str, Any]:
-    """Benchmark every architecture; returns one JSON-ready dict."""
+    """Benchmark every architecture; returns one JSON-ready dict. ``config``: the learner
+    settings whose update is timed (None: the defaults' double DQN); ``recipe`` says which."""
     torch.set_num_threads(threads)
     dev = torch.device("cuda" if device == "auto" and torch.cuda.is_available() else device)
     if device == "auto" and dev.type != "cuda":
@@ -216,6 +258,7 @@ def run_bench(
     say = progress or (lambda _m: None)
     out: dict[str, Any] = {
         "bench": "learner",
+        "recipe": recipe,
         "device": str(dev),
         "threads": torch.get_num_threads(),
         "batch_size": batch_size,
@@ -239,6 +282,7 @@ def run_bench(
             per_round=per_round,
             warmup=warmup,
             inference_batches=inference_batches,
+            config=config,
         )
         # the arithmetic limit: the update's FLOPs at the reference GEMM's rate
         limit = out["reference_gemm_gflop_per_s"] * 1e9 / (r["mflop_per_update"] * 1e6)

@@ -148,7 +148,23 @@ def bench_learner(
         list[str] | None,
         typer.Option("--architecture", help="Q-network of Table I (repeatable); default all."),
     ] = None,
-    threads: Annotated[int, typer.Option(help="torch intra-op threads.")] = 2,
+    threads: Annotated[
+        int | None,
+        typer.Option(
+            help="torch intra-op threads (default: 2; with --preset, --config or --set: the "
+            "learner's own setting, learner.threads, 1 unless set)."
+        ),
+    ] = None,
+    preset: Annotated[
+        str | None,
+        typer.Option(
+            "--preset",
+            help="Time this preset's update (local, quality, paper: fusion train --preset) "
+            "instead of the defaults' double DQN.",
+        ),
+    ] = None,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
     batch_size: Annotated[int, typer.Option(help="Minibatch size (paper: 32).")] = 32,
     device: Annotated[str, typer.Option(help="cpu, cuda or auto.")] = "cpu",
     rounds: Annotated[int, typer.Option(help="Timed rounds per figure.")] = 7,
@@ -167,6 +183,20 @@ def bench_learner(
     from models import ARCHITECTURES
 
     names = tuple(architecture) if architecture else ARCHITECTURES
+    recipe_given = preset is not None or config is not None or bool(set_)
+    learner_cfg = (
+        settings_or_exit(config, preset=preset, sets=set_).learner if recipe_given else None
+    )
+    if threads is None:
+        threads = learner_cfg.threads if learner_cfg is not None else 2
+    recipe = (
+        " ".join(
+            [f"preset {preset}"] * (preset is not None)
+            + [f"config {config}"] * (config is not None)
+            + [f"--set {item}" for item in set_ or ()]
+        )
+        or "default"
+    )
     bad = [a for a in names if a not in ARCHITECTURES]
     if bad:
         typer.echo(f"error: unknown architecture(s) {bad}; known: {ARCHITECTURES}", err=True)
@@ -194,7 +224,10 @@ def bench_learner(
             raise typer.Exit(2)
         dev = torch.device("cuda" if device != "cpu" and torch.cuda.is_available() else "cpu")
         for name in names:
-            typer.echo(profile_update(name, batch_size=batch_size, device=dev, threads=threads))
+            table = profile_update(
+                name, batch_size=batch_size, device=dev, threads=threads, config=learner_cfg
+            )
+            typer.echo(table)
         return
 
     from learner.bench import run_bench  # the bench times learner.rules' update
@@ -208,12 +241,15 @@ def bench_learner(
         per_round=per_round,
         warmup=max(0, warmup),
         progress=lambda m: typer.echo(m, err=True),
+        config=learner_cfg,
+        recipe=recipe,
     )
     if json_out:
         typer.echo(json.dumps(result))
         return
     typer.echo(
-        f"learner bench: {result['device']}, {result['threads']} threads, batch "
+        f"learner bench: {result['recipe']} update, {result['device']}, "
+        f"{result['threads']} threads, batch "
         f"{result['batch_size']}, load avg {result['load_avg_1m_before']} -> "
         f"{result['load_avg_1m_after']} (best of {rounds} rounds; median in brackets)"
     )

@@ -389,6 +389,43 @@ def test_bench_learner_json_is_one_object() -> None:
     assert bad.exit_code == 2
 
 
+def test_bench_learner_times_a_presets_update_with_the_learners_threads() -> None:
+    import json
+
+    from typer.testing import CliRunner
+
+    from app.cli import app
+
+    before = torch.get_num_threads()
+    tiny = ["--architecture", "late-acc", "--rounds", "1", "--per-round", "2", "--warmup", "1"]
+    runs = {}
+    for name, extra in (("default", ["--threads", "1"]),
+                        ("recipe", ["--preset", "local",
+                                    "--set", "learner.demo_margin_weight=1.0"])):  # fmt: skip
+        result = CliRunner().invoke(app, ["bench", "learner", "--json", *tiny, *extra])
+        assert result.exit_code == 0, result.output
+        runs[name] = json.loads([ln for ln in result.stdout.splitlines() if ln.startswith("{")][-1])
+    torch.set_num_threads(before)
+    recipe = runs["recipe"]
+    assert recipe["recipe"] == "preset local --set learner.demo_margin_weight=1.0"
+    assert runs["default"]["recipe"] == "default"
+    assert recipe["threads"] == 1  # learner.threads, what the learner runs with
+    late, base = recipe["architectures"]["late-acc"], runs["default"]["architectures"]["late-acc"]
+    # the local preset's advantage learning adds a target forward on s: more FLOPs per update
+    assert late["mflop_per_update"] > 1.1 * base["mflop_per_update"]
+    assert late["cpu_ms_per_update"] > 0
+    bad = CliRunner().invoke(
+        app, ["bench", "learner", "--preset", "local", "--set", "learner.gamma=2"]
+    )
+    assert bad.exit_code == 2 and "learner.gamma" in bad.output
+
+
+def test_the_benchs_batch_marks_demonstrations_only_when_asked() -> None:
+    assert synthetic_batch(32, torch.device("cpu")).demo is None
+    marks = synthetic_batch(32, torch.device("cpu"), demo_share=0.08).demo
+    assert marks is not None and marks.dtype == torch.bool and 1 <= int(marks.sum()) < 16
+
+
 def test_td_loss_equals_pseudo_huber_and_autograd_gradient() -> None:
     from learner.rules import td_loss
 
