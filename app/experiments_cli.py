@@ -273,6 +273,83 @@ def report_command(
         typer.echo(f"wrote {written['markdown']} and {len(written['figures'])} figures")
 
 
+def _evals_folder(path: Path, option: str) -> Path:
+    """A sweep's results folder (its ``evals/``) or a folder of records itself."""
+    folder = path / "evals" if (path / "evals").is_dir() else path
+    if not folder.is_dir():
+        typer.echo(f"error: {option} {path}: not a folder of evaluation records", err=True)
+        raise typer.Exit(2)
+    return folder
+
+
+def compare_command(
+    base: Annotated[
+        Path,
+        typer.Option(
+            "--base", help="Results folder of the recipe compared against (or its evals/)."
+        ),
+    ],
+    against: Annotated[
+        Path,
+        typer.Option(
+            "--against", help="Results folder of the recipe with the lever (or its evals/)."
+        ),
+    ],
+    model: Annotated[
+        str, typer.Option("--architecture", help="The Table I model both folders trained.")
+    ] = "late-acc",
+    sensors: Annotated[
+        str, typer.Option("--sensors", help="Sensor set of the records (all, robot, ...).")
+    ] = "all",
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Also write the table to this markdown file.")
+    ] = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """Two recipes of one model on the same starts: grips, within 10 cm, median and IQM return,
+    loops and collisions of each, and the paired difference with a 95% interval (a bootstrap
+    over each recipe's seeds and the shared starts, stratified as the report's), with a verdict
+    (better, worse, undecided) that only an interval clear of zero decides."""
+    from actors.evaluation import EvalError
+    from app.report.compare import compare, comparison_table
+    from app.report.load import load_eval_seeds
+    from app.report.page import find_starts
+    from app.report.strata import start_strata
+
+    folders = {
+        "--base": _evals_folder(base, "--base"),
+        "--against": _evals_folder(against, "--against"),
+    }
+    try:
+        loaded = {opt: load_eval_seeds(folder) for opt, folder in folders.items()}
+        for opt, seeds in loaded.items():
+            if (model, sensors) not in seeds:
+                have = sorted({f"{m} ({s})" for m, s in seeds})
+                typer.echo(f"error: {opt} {folders[opt]}: no records of {model} ({sensors}); "
+                           f"it has {', '.join(have) or 'none'}", err=True)  # fmt: skip
+                raise typer.Exit(2)
+        pair = {opt: seeds[(model, sensors)] for opt, seeds in loaded.items()}
+        found = find_starts({(model, sensors): pair["--base"]}, None, folders["--base"])
+        strata = start_strata(found[0]) if found is not None else None
+        result = compare(pair["--base"], pair["--against"], model=model, sensors=sensors,
+                         strata=strata)  # fmt: skip
+    except EvalError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from exc
+    names = (str(base), str(against))
+    table = comparison_table(result, *names)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(table)
+    if json_out:
+        typer.echo(json.dumps({**result.to_dict(), "base": names[0], "against": names[1],
+                               "stratified": strata is not None}))  # fmt: skip
+    else:
+        typer.echo(table, nl=False)
+        if strata is None:
+            typer.echo("(starts not found beside the records: the bootstrap is not stratified)")
+
+
 class RefineData(StrEnum):
     """Who fills the refinement pool (``fusion refine --data``)."""
 
@@ -573,4 +650,5 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
     app.command("eval")(eval_command)
     app.command("starts")(starts_command)
     app.command("report")(report_command)
+    app.command("compare")(compare_command)
     app.command("refine")(refine_command)
