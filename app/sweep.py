@@ -5,7 +5,8 @@ from the delivered weights of the ``late-acc`` job of the same seed), then ``fus
 four sensor sets, then the run cut down to what the report reads (``app.report.export_run``).
 The layout under ``--out``::
 
-    runs/<model>-s<seed>/                  summary.json, config.toml, scalars.jsonl (exported)
+    runs/<model>-s<seed>/                  summary.json, config.toml, scalars.jsonl (exported);
+                                           late-acc's also policy.safetensors (acc-dp's teacher)
     evals/<model>__s<seed>__<sensors>.json the evaluation records (``train_seed`` = seed)
     evals/random__all.json                 the random baseline on the same starts
     starts.json                            the starts, where --configs gave them (else the
@@ -13,7 +14,11 @@ The layout under ``--out``::
     sweep.json                             the plan and each job's state, wall and CPU time
 
 so that ``fusion report --evals OUT/evals --runs OUT/runs`` draws the page from it alone. Full run
-folders (checkpoints, weights, logs) stay under ``--work``.
+folders (checkpoints, weights, logs) stay under ``--work``; only a teacher's delivered weights
+(late-acc, which acc-dp of the same seed refines from) are kept with the results too, because the
+work folder is not committed and a later sitting, on another checkout, must still refine from them.
+A late-acc found complete in the results whose weights are in neither place, while acc-dp of its
+seed still has to be refined, is trained again (its results replaced) rather than left unrefinable.
 
 Resuming: a job whose exported ``summary.json`` records a finished run and whose evaluation
 records all exist is skipped; a run that started and did not finish is continued with
@@ -140,6 +145,15 @@ class Job:
         return self.model == "acc-dp"
 
     @property
+    def teaches(self) -> bool:
+        return self.model == "late-acc"
+
+    @property
+    def kept_weights(self) -> Path:
+        """A teacher's delivered weights kept with the exported run (see the module's text)."""
+        return self.exported / "policy.safetensors"
+
+    @property
     def weights(self) -> Path:
         """The delivered weights: a refinement's final weights (its --out, as the single-seed
         reproduction delivered acc-dp); else the weights the run's evaluator scored best on its
@@ -182,12 +196,33 @@ def plan_jobs(plan: SweepPlan) -> list[Job]:
     return [Job(m, s, plan.work, plan.out) for s in plan.seeds for m in models]
 
 
+def teacher_weights(plan: SweepPlan, seed: int) -> Path:
+    """The weights acc-dp of ``seed`` refines from: its late-acc's in the work folder, else the
+    copy kept with the results (a later sitting on another checkout)."""
+    teacher = Job("late-acc", seed, plan.work, plan.out)
+    return teacher.weights if teacher.weights.is_file() else teacher.kept_weights
+
+
+def _teacher_lost(plan: SweepPlan, job: Job) -> bool:
+    """Whether ``job`` is a late-acc complete in the results whose weights are nowhere while
+    the plan still has its seed's acc-dp to refine."""
+    if not job.teaches or "acc-dp" not in plan.models:
+        return False
+    student = Job("acc-dp", job.seed, plan.work, plan.out)
+    return job_state(student) != "done" and not teacher_weights(plan, job.seed).is_file()
+
+
 def _summary(path: Path) -> dict[str, Any] | None:
     try:
         doc = json.loads((path / SUMMARY).read_text())
     except (OSError, json.JSONDecodeError):
         return None
     return doc if isinstance(doc, dict) else None
+
+
+def _trained(job: Job) -> bool:
+    """Whether the job's run in the work folder finished and left its weights."""
+    return _finished(_summary(job.run_dir), job) and job.weights.is_file()
 
 
 def _finished(doc: dict[str, Any] | None, job: Job) -> bool:
@@ -202,7 +237,7 @@ def job_state(job: Job) -> str:
     records = all(job.record(s).is_file() for s in SENSOR_SETS)
     if records and _finished(_summary(job.exported), job):
         return "done"
-    if _finished(_summary(job.run_dir), job) and job.weights.is_file():
+    if _trained(job):
         return "evaluate"
     if (job.run_dir / "config.toml").is_file():
         return "resume"
@@ -225,7 +260,7 @@ def train_command(plan: SweepPlan, job: Job, *, resume: bool) -> list[str]:
     """``fusion train`` (or, for acc-dp, ``fusion refine --data student`` from the same seed's
     late-acc) of ``job``."""
     if job.refines:
-        teacher = Job("late-acc", job.seed, plan.work, plan.out).weights
+        teacher = teacher_weights(plan, job.seed)
         argv = [*plan.fusion, "refine", "--teacher", str(teacher), "--data", "student",
                 "--out", str(job.weights), *_common(plan, job, resume=resume)]  # fmt: skip
         # one budget for every model unless the refinement's is given
@@ -415,14 +450,20 @@ def run_job(
     whose process ended while ``stop`` was set (Ctrl-C, SIGTERM) is interrupted, not failed:
     the next run resumes it."""
     from app.report import export_run
+    from fusion.fileio import atomic_write_bytes
 
     state = job_state(job)
+    if state == "done" and _teacher_lost(plan, job):
+        progress.update(job, f"complete in the results but its weights are lost (neither "
+                        f"{job.weights} nor {job.kept_weights}): trained again for "
+                        f"acc-dp-s{job.seed}, its results replaced")  # fmt: skip
+        state = "resume" if (job.run_dir / "config.toml").is_file() else "new"
     if state == "done":
         progress.update(job, "complete in the results: skipped", state="skipped")
         return True
     log = job.run_dir.with_name(f"{job.run}.log")
     if state in ("new", "resume"):
-        if job.refines and not Job("late-acc", job.seed, plan.work, plan.out).weights.is_file():
+        if job.refines and not teacher_weights(plan, job.seed).is_file():
             progress.update(job, "no late-acc of this seed to refine from", state="failed")
             return False
         argv = train_command(plan, job, resume=state == "resume")
@@ -436,7 +477,7 @@ def run_job(
             progress.update(job, f"{verb} interrupted: the next run resumes it",
                             state="interrupted")  # fmt: skip
             return False
-        if code != 0 or job_state(job) != "evaluate":
+        if code != 0 or not _trained(job):
             progress.update(job, f"{verb} ended with exit code {code}: see {log}", state="failed")
             return False
     progress.update(job, "evaluating on every sensor set", state="evaluating")
@@ -454,6 +495,8 @@ def run_job(
         return False
     _copy_records(job, scratch)
     export_run(job.run_dir, plan.out / "runs")
+    if job.teaches:
+        atomic_write_bytes(job.kept_weights, job.weights.read_bytes())
     progress.update(job, "done", state="done")
     return True
 

@@ -325,3 +325,43 @@ def test_a_sweep_run_again_on_a_subset_keeps_the_other_jobs_and_refuses_another_
         with pytest.raises(SweepError, match=option):
             run_sweep(_plan(tmp_path, **other), execute=fake, say=lambda _: None)
         assert fake.calls == []
+
+
+def test_a_teachers_weights_are_kept_with_the_results_for_a_later_sitting(tmp_path: Path) -> None:
+    """The work folder is not committed: a later sitting on another checkout has only the
+    results. acc-dp refines from the late-acc weights kept there; where they are lost too, the
+    late-acc is trained again rather than acc-dp left without a teacher."""
+    import shutil
+
+    plan = _plan(tmp_path, models=("late-acc", "acc-dp"), seeds=(0,))
+    run_sweep(plan, execute=FakeFusion(), say=lambda _: None)
+    late, student = plan_jobs(plan)
+    assert late.kept_weights.read_bytes() == b"weights"  # the fake's best.safetensors
+    assert not (plan.out / "runs" / "acc-dp-s0" / "policy.safetensors").exists()
+    # a new checkout: no work folder, and acc-dp's results not there yet
+    shutil.rmtree(plan.work)
+    shutil.rmtree(student.exported)
+    later = FakeFusion()
+    result = run_sweep(plan, execute=later, say=lambda _: None)
+    assert _trained(later) == ["acc-dp-s0"]
+    refine = next(c for c in later.calls if c[3] == "refine")
+    assert _opt(refine, "--teacher") == str(late.kept_weights)
+    assert result["jobs"]["acc-dp-s0"]["state"] == "done"
+    # the teacher's weights lost everywhere: late-acc trained again, then acc-dp from it
+    shutil.rmtree(plan.work)
+    shutil.rmtree(student.exported)
+    late.kept_weights.unlink()
+    lines: list[str] = []
+    again = FakeFusion()
+    result = run_sweep(plan, execute=again, say=lines.append)
+    assert _trained(again) == ["late-acc-s0", "acc-dp-s0"]
+    assert any("weights are lost" in x for x in lines)
+    assert {e["state"] for e in result["jobs"].values()} == {"done"}
+    assert late.kept_weights.is_file()
+    # without acc-dp to refine, a late-acc without weights stays complete
+    shutil.rmtree(plan.work)
+    late.kept_weights.unlink()
+    alone = FakeFusion()
+    run_sweep(_plan(tmp_path, models=("late-acc",), seeds=(0,)), execute=alone,
+              say=lambda _: None)  # fmt: skip
+    assert _trained(alone) == []
