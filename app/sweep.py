@@ -203,6 +203,15 @@ def teacher_weights(plan: SweepPlan, seed: int) -> Path:
     return teacher.weights if teacher.weights.is_file() else teacher.kept_weights
 
 
+def planned_state(plan: SweepPlan, job: Job) -> str:
+    """:func:`job_state`, except that a teacher whose weights are lost while the plan still has
+    its seed's acc-dp to refine is trained again (``new``, or ``resume`` of a started run)."""
+    state = job_state(job)
+    if state == "done" and _teacher_lost(plan, job):
+        return "resume" if (job.run_dir / "config.toml").is_file() else "new"
+    return state
+
+
 def _teacher_lost(plan: SweepPlan, job: Job) -> bool:
     """Whether ``job`` is a late-acc complete in the results whose weights are nowhere while
     the plan still has its seed's acc-dp to refine."""
@@ -452,12 +461,11 @@ def run_job(
     from app.report import export_run
     from fusion.fileio import atomic_write_bytes
 
-    state = job_state(job)
-    if state == "done" and _teacher_lost(plan, job):
+    state = planned_state(plan, job)
+    if state != "done" and job_state(job) == "done":
         progress.update(job, f"complete in the results but its weights are lost (neither "
                         f"{job.weights} nor {job.kept_weights}): trained again for "
                         f"acc-dp-s{job.seed}, its results replaced")  # fmt: skip
-        state = "resume" if (job.run_dir / "config.toml").is_file() else "new"
     if state == "done":
         progress.update(job, "complete in the results: skipped", state="skipped")
         return True

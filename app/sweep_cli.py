@@ -101,10 +101,10 @@ def sweep_command(
         SweepPlan,
         check_starts,
         default_jobs,
-        job_state,
         parse_models,
         parse_seeds,
         plan_jobs,
+        planned_state,
         run_sweep,
         train_command,
     )
@@ -131,7 +131,7 @@ def sweep_command(
         raise typer.Exit(2) from exc
     if dry_run:
         for job in plan_jobs(plan):
-            state = job_state(job)
+            state = planned_state(plan, job)
             typer.echo(f"{job.run:<18} {state:<9} " + (
                 " ".join(train_command(plan, job, resume=state == "resume"))
                 if state in ("new", "resume") else ""
