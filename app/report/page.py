@@ -9,7 +9,7 @@ from typing import Any, Final
 
 import numpy as np
 
-from actors.evaluation import EvalResult
+from actors.evaluation import EvalError, EvalResult
 from app.report.analysis import (
     TARGET_SEEDS,
     Analysis,
@@ -70,6 +70,7 @@ def write_report(
     beside ``evals_dir`` (what ``fusion sweep --configs`` keeps) and the shipped configurations
     whose digest matches the records' (:func:`records_starts`)."""
     out = Path(out_dir)
+    _check_one_page(out, name)
     figdir = out / "figures"
     figdir.mkdir(parents=True, exist_ok=True)
     seeds = load_eval_seeds(evals_dir)
@@ -116,6 +117,7 @@ def write_report(
     )  # fmt: skip
     (out / name).write_text(page)
     summary = {
+        "page": name,
         "rows": rows,
         "intervals": intervals,
         "claims": claims,
@@ -128,6 +130,20 @@ def write_report(
     }
     (out / "results_summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     return {"markdown": str(out / name), **summary}
+
+
+def _check_one_page(out: Path, name: str) -> None:
+    """One page per folder: its figures and ``results_summary.json`` have fixed names, so a
+    second page drawn into the same ``--out`` would overwrite the first one's."""
+    try:
+        other = json.loads((out / "results_summary.json").read_text()).get("page")
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return  # no page there yet (or one that predates the record)
+    if isinstance(other, str) and other != name and (out / other).is_file():
+        raise EvalError(
+            f"--out {out} holds the page {other}, whose figures/ and results_summary.json a "
+            f"page --name {name} would overwrite: give it its own --out folder"
+        )
 
 
 STARTS: Final = "starts.json"  # a sweep's own starts, beside its evals/ (fusion sweep --configs)

@@ -398,3 +398,21 @@ def test_an_exported_run_keeps_its_active_wall_time_and_the_report_its_time_to_q
     never = time_to_quality_rows({"single": [{"step": np.array([5000]),
                                               "success_rate": np.array([0.2])}]})  # fmt: skip
     assert never[0]["reached_50"] == 0 and "0 of 1" in time_to_quality_table(never)
+
+
+def test_a_second_page_into_the_same_folder_is_refused(evals_dir: Path, tmp_path: Path) -> None:
+    """Figures and results_summary.json have fixed names: a second --name into one --out would
+    overwrite the first page's figures, so it fails naming the options; the same page again
+    and a page into its own folder are fine."""
+    from actors.evaluation import EvalError
+
+    out = tmp_path / "docs"
+    report.write_report(evals_dir, None, out, name="first.md")
+    assert json.loads((out / "results_summary.json").read_text())["page"] == "first.md"
+    report.write_report(evals_dir, None, out, name="first.md")  # rebuilt in place
+    with pytest.raises(EvalError, match="--out .* holds the page first.md.*--name second.md"):
+        report.write_report(evals_dir, None, out, name="second.md")
+    assert not (out / "second.md").exists()
+    report.write_report(evals_dir, None, tmp_path / "other", name="second.md")
+    (out / "first.md").unlink()  # the first page gone: the folder is free again
+    report.write_report(evals_dir, None, out, name="second.md")
