@@ -173,6 +173,7 @@ def actor_loop(
             "actor/weights_source": policy.source,
             "actor/acting_randomly": not policy.ready,
             "actor/guided_share": round(acting.guided_share(), 4),
+            "actor/rescue_share": round(acting.guide.rescue_share(), 4),
             "actor/budget_share": round(share, 4),
             **(extra_stats() if extra_stats is not None else {}),
         })  # fmt: skip

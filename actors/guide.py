@@ -15,6 +15,15 @@ against a wall, hovering beside the can), not only from the start configurations
 the learner, roll out with the expert", as in AggreVaTe, Ross and Bagnell 2014). H = 0 is
 guidance from the first step.
 
+A rescue (``actor.guided_rescue_steps`` = W > 0): in an episode the policy drives, when the grip
+spot has come no nearer to the can by ``actor.guided_rescue_progress_m`` over the last W steps
+(cycling between a few poses, pressing on a wall, hovering beside the can without gripping), the
+controller takes over for the rest of the episode. Its actions there are demonstrations like a
+guided episode's (:attr:`Guide.expert`), so the margin loss (``learner.demo_margin_weight``)
+learns the way out on exactly the states where the greedy policy gets stuck, as an expert who
+intervenes when the learner fails does in HG-DAgger (Kelly et al. 2019). The guided episodes'
+draw is unchanged, and so is their random stream.
+
 This exists only in simulation, where the poses are known.
 """
 
@@ -24,6 +33,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from actors.arena import world
 from actors.scripted import ScriptedDriver
 from fusion.spec import NUM_ACTIONS
 
@@ -45,11 +55,17 @@ class Guide:
         until_updates: int | None,
         rng: np.random.Generator,
         handover_steps: int = 0,
+        rescue_steps: int = 0,
+        rescue_progress_m: float = 0.06,
     ) -> None:
         if not 0.0 <= episode_p <= 1.0:
             raise ValueError(f"guided_episode_p: need a probability, got {episode_p}")
         if handover_steps < 0:
             raise ValueError(f"guided_handover_steps: need >= 0, got {handover_steps}")
+        if rescue_steps < 0:
+            raise ValueError(f"guided_rescue_steps: need >= 0, got {rescue_steps}")
+        if rescue_progress_m <= 0:
+            raise ValueError(f"guided_rescue_progress_m: need > 0, got {rescue_progress_m}")
         self.episode_p = episode_p
         self.epsilon = epsilon
         self.until_updates = until_updates
@@ -63,9 +79,16 @@ class Guide:
         self.driving = np.zeros(num_envs, dtype=bool)
         self.take_over_at = np.zeros(num_envs, dtype=np.int64)
         self.steps = np.zeros(num_envs, dtype=np.int64)
-        self.can: list[np.ndarray | None] = [None] * num_envs  # each guided episode's can
+        self.can = np.zeros((num_envs, 2))  # each episode's can
         self.episodes = 0
         self.guided_episodes = 0
+        self.rescue_steps = rescue_steps
+        self.rescue_progress_m = rescue_progress_m
+        # the last rescue_steps + 1 grip-spot distances of each arena, by step modulo their count
+        self.distances = np.zeros((num_envs, rescue_steps + 1))
+        self.rescued = np.zeros(num_envs, dtype=bool)  # this episode was taken over by a rescue
+        self.rescues = 0
+        self.rescuing = False  # guidance active at the last new episodes (guided_until_updates)
 
     @classmethod
     def from_config(cls, num_envs: int, cfg: ActorConfig, rng: np.random.Generator) -> Guide:
@@ -76,12 +99,14 @@ class Guide:
             epsilon=cfg.guided_epsilon,
             until_updates=cfg.guided_until_updates,
             handover_steps=cfg.guided_handover_steps,
+            rescue_steps=cfg.guided_rescue_steps,
+            rescue_progress_m=cfg.guided_rescue_progress_m,
             rng=rng,
         )
 
     @property
     def enabled(self) -> bool:
-        return self.episode_p > 0.0
+        return self.episode_p > 0.0 or self.rescue_steps > 0
 
     def active(self, learner_step: int) -> bool:
         return self.enabled and (self.until_updates is None or learner_step < self.until_updates)
@@ -90,14 +115,20 @@ class Guide:
         self, rows: np.ndarray, robot: np.ndarray, can: np.ndarray, *, learner_step: int
     ) -> None:
         """Arenas ``rows`` start episodes from these poses: draw which of them are guided."""
+        self.rescuing = self.rescue_steps > 0 and self.active(learner_step)
         for i in np.asarray(rows, dtype=np.int64):
             self.episodes += 1
             self.steps[i] = 0
             self.driving[i] = False
-            self.guided[i] = self.active(learner_step) and self.rng.random() < self.episode_p
+            self.rescued[i] = False
+            self.can[i] = np.asarray(can[i], dtype=float)
+            self.guided[i] = (
+                self.episode_p > 0.0
+                and self.active(learner_step)
+                and self.rng.random() < self.episode_p
+            )
             if self.guided[i]:
                 self.guided_episodes += 1
-                self.can[i] = np.asarray(can[i], dtype=float)
                 self.take_over_at[i] = (
                     self.rng.integers(0, self.handover_steps + 1) if self.handover_steps else 0
                 )
@@ -105,15 +136,31 @@ class Guide:
                     self._take_over(int(i), robot[i])
 
     def _take_over(self, i: int, robot: np.ndarray) -> None:
-        can = self.can[i]
-        assert can is not None  # set by new_episodes for every guided episode
-        self.driver.start(i, robot, can)
+        self.driver.start(i, robot, self.can[i])
         self.driving[i] = True
+
+    def _rescue(self, robot: np.ndarray) -> None:
+        """Take over the policy's episodes that made no progress over the last W steps."""
+        rows = np.flatnonzero(~self.guided)
+        if rows.size == 0:
+            return
+        w = self.rescue_steps
+        steps = self.steps[rows]
+        d = world.can_distances(np.asarray(robot, float)[rows], self.can[rows])
+        self.distances[rows, steps % (w + 1)] = d
+        before = self.distances[rows, (steps - w) % (w + 1)]  # w steps ago (this episode's)
+        stuck = (steps >= w) & (before - d < self.rescue_progress_m)
+        for i in rows[stuck]:
+            self.guided[i] = self.rescued[i] = True
+            self.rescues += 1
+            self._take_over(int(i), robot[i])
 
     def override(self, actions: np.ndarray, robot: np.ndarray) -> np.ndarray:
         """The actions with the driven arenas' replaced by the controller's (or a random one);
         :attr:`expert` marks the arenas whose action is now the controller's own."""
         self.expert[:] = False
+        if self.rescuing:
+            self._rescue(robot)
         if not self.guided.any():
             return actions
         for i in np.flatnonzero(self.guided & ~self.driving):
@@ -136,3 +183,7 @@ class Guide:
 
     def share(self) -> float:
         return self.guided_episodes / self.episodes if self.episodes else 0.0
+
+    def rescue_share(self) -> float:
+        """The share of episodes a rescue took over."""
+        return self.rescues / self.episodes if self.episodes else 0.0

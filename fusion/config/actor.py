@@ -138,6 +138,21 @@ class ActorConfig(RoleConfig):
         "controller takes over from where the robot is (actors/guide.py); 0: guided from the "
         "first step.",
     )
+    guided_rescue_steps: int = Field(
+        0,
+        ge=0,
+        le=1000,
+        description="In an episode the policy drives, the controller takes over for the rest of "
+        "it when the grip spot came no nearer to the can by guided_rescue_progress_m over this "
+        "many steps (a loop, a wall, hovering; its actions are demonstrations; "
+        "actors/guide.py); 0: no rescue.",
+    )
+    guided_rescue_progress_m: float = Field(
+        0.06,
+        gt=0,
+        le=10,
+        description="The progress a rescue waits for, metres (0.06: one translation step).",
+    )
     n_step: int = Field(
         1,
         ge=1,

@@ -163,3 +163,33 @@ def test_the_actor_bench_times_the_step() -> None:
     assert case["env_steps"] > 0 and case["env_steps"] % 2 == 0
     assert set(case["share"]) == {"act", "env_step", "assemble", "encode"}
     assert 0.0 < sum(case["share"].values()) <= 1.01  # each share rounded to 0.001
+
+
+def test_the_step_rescues_a_looping_policy_and_marks_the_rescue_as_demonstrations() -> None:
+    """actor.guided_rescue_steps through the shipped step: a policy that steps forward and back
+    is taken over after W steps, and from then on its arenas' transitions are demonstrations."""
+    cfg = _settings(guided_episode_p=0.0, guided_rescue_steps=6, guided_epsilon=0.0,
+                    n_step=1).actor  # fmt: skip
+    t = [0]
+
+    class Looping(NetworkPolicy):
+        def act(self, obs: Any, epsilon: float, rng: np.random.Generator) -> np.ndarray:
+            t[0] += 1
+            return np.full(len(obs["present"]), t[0] % 2, dtype=np.int64)  # forward, backward
+
+    env = VectorArena(4, seed=0)
+    step = ActorStep(env, cfg, gamma=0.9, rng=np.random.default_rng(0), episode_block=0)
+    step.reset(seed=0)
+    marks, ended = [], np.zeros(4, bool)
+    for i in range(12):
+        result = step.step(Looping(NUM_ACTIONS), learner_step=0)
+        assert result.transitions is not None
+        demo = np.asarray(result.transitions.demo, bool)
+        if i < 6:  # the policy's own first W steps
+            assert not demo.any()
+        else:  # the controller's after the rescue, until the episode ends (a grip)
+            marks.append(demo[~ended])
+        ended |= np.asarray(result.transitions.terminated, bool)
+    env.close()
+    assert np.concatenate(marks).all() and len(np.concatenate(marks)) > 12
+    assert step.guide.rescues == 4

@@ -182,3 +182,75 @@ def test_a_hand_over_lets_the_policy_act_first_then_the_controller_fetches_the_c
     with pytest.raises(ValueError, match="handover"):
         Guide(2, episode_p=1.0, epsilon=0.1, until_updates=None, rng=np.random.default_rng(0),
               handover_steps=-1)  # fmt: skip
+
+
+def test_a_rescue_takes_over_a_stuck_episode_and_its_actions_are_demonstrations() -> None:
+    """A policy that steps forward and back makes no progress: after W steps the controller
+    takes over (its actions marked expert) and fetches the can; a policy that drives towards
+    the can is left alone, and without guidance active no rescue happens."""
+    k, w = 16, 10
+    guide = Guide(k, episode_p=0.0, epsilon=0.0, until_updates=None,
+                  rng=np.random.default_rng(2), rescue_steps=w)  # fmt: skip
+    assert guide.enabled
+    env = VectorArena(k, seed=2)
+    env.reset(seed=2)
+    guide.new_episodes(np.arange(k), *env.poses(), learner_step=0)
+    done = np.zeros(k, bool)
+    success = np.zeros(k, bool)
+    for t in range(world.MAX_EPISODE_STEPS):
+        loop = world.FORWARD if t % 2 == 0 else world.BACKWARD  # a two-pose loop
+        actions = guide.override(np.full(k, loop), env.poses()[0])
+        live = ~done
+        if t < w:  # too early to judge: the policy's own actions
+            assert (actions[live] == loop).all() and not guide.expert.any()
+        else:  # every arena stuck since step 0: rescued at step w, the controller drives
+            assert guide.rescued[live].all() and guide.expert[live].all()
+        _, _, term, trunc, info = env.step(actions)
+        guide.observe(actions, info["collision"])
+        success |= np.asarray(info["success"]) & ~done
+        ended = np.asarray(term) | np.asarray(trunc)
+        done |= ended  # an ended arena stays guided: no second rescue in this test
+        if done.all():
+            break
+    assert success.mean() >= 0.9 and guide.rescues == k
+    assert guide.share() == 0.0 and guide.rescue_share() == 1.0  # none drawn, all rescued
+
+
+def test_a_rescue_leaves_progress_alone_and_stops_with_the_guidance() -> None:
+    k, w = 8, 10
+    guide = Guide(k, episode_p=0.0, epsilon=0.0, until_updates=100,
+                  rng=np.random.default_rng(4), rescue_steps=w)  # fmt: skip
+    env = VectorArena(k, seed=4)
+    env.reset(seed=4)
+    guide.new_episodes(np.arange(k), *env.poses(), learner_step=0)
+    # the scripted controller's own moves, played as the policy's: progress, so no rescue
+    from actors.scripted import ScriptedDriver
+
+    driver = ScriptedDriver(k)
+    robot, can = env.poses()
+    for i in range(k):
+        driver.start(i, robot[i], can[i])
+    for _ in range(w + 5):
+        robot = env.poses()[0]
+        policy = np.array([driver.act(i, robot[i]) for i in range(k)])
+        guide.override(policy, robot)
+        _, _, _, _, info = env.step(policy)
+        for i in range(k):
+            driver.done(i, int(policy[i]), bool(info["collision"][i]))
+        guide.observe(policy, info["collision"])
+    assert guide.rescues < k // 2  # turning first can stall a few; driving to the can does not
+    # guidance over (guided_until_updates): episodes that start now are never rescued
+    env.reset(seed=5)
+    guide.new_episodes(np.arange(k), *env.poses(), learner_step=100)
+    before = guide.rescues
+    for _ in range(3 * w):
+        actions = guide.override(np.full(k, world.ROTATE_CW), env.poses()[0])
+        assert (actions == world.ROTATE_CW).all()
+        _, _, _, _, info = env.step(actions)
+        guide.observe(actions, info["collision"])
+    assert guide.rescues == before
+    for bad, match in (({"rescue_steps": -1}, "rescue_steps"),
+                       ({"rescue_steps": 5, "rescue_progress_m": 0.0}, "progress")):  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            Guide(2, episode_p=0.0, epsilon=0.1, until_updates=None,
+                  rng=np.random.default_rng(0), **bad)  # fmt: skip
