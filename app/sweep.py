@@ -430,6 +430,14 @@ class _Progress:
     def say(self, message: str) -> None:
         self._say(message)
 
+    def restart(self, job: Job) -> None:
+        """A job trained again from nothing: its seconds so far move to ``replaced_*`` (what the
+        sweep spent on runs it no longer has), so its own count only this run's."""
+        with self.lock:
+            entry = self.state[job.run]
+            for k in [k for k in entry if k.endswith("_s") and not k.startswith("replaced_")]:
+                entry[f"replaced_{k}"] = round(entry.get(f"replaced_{k}", 0.0) + entry.pop(k), 1)
+
     def update(self, job: Job, message: str | None = None, **fields: Any) -> None:
         from fusion.fileio import atomic_write_text
 
@@ -463,6 +471,7 @@ def run_job(
 
     state = planned_state(plan, job)
     if state != "done" and job_state(job) == "done":
+        progress.restart(job)
         progress.update(job, f"complete in the results but its weights are lost (neither "
                         f"{job.weights} nor {job.kept_weights}): trained again for "
                         f"acc-dp-s{job.seed}, its results replaced")  # fmt: skip

@@ -356,6 +356,8 @@ def test_a_teachers_weights_are_kept_with_the_results_for_a_later_sitting(tmp_pa
     result = run_sweep(plan, execute=again, say=lines.append)
     assert _trained(again) == ["late-acc-s0", "acc-dp-s0"]
     assert any("weights are lost" in x for x in lines)
+    entry = result["jobs"]["late-acc-s0"]  # the lost run's seconds kept apart from the new one's
+    assert entry["train_cpu_s"] == 1.5 and entry["replaced_train_cpu_s"] == 1.5
     assert {e["state"] for e in result["jobs"].values()} == {"done"}
     assert late.kept_weights.is_file()
     # without acc-dp to refine, a late-acc without weights stays complete
