@@ -61,7 +61,9 @@ def break_learning(which: str) -> None:
 def main() -> None:
     which = sys.argv[1] if len(sys.argv) > 1 else ""
     break_learning(which)
-    settings = load_settings(preset="local")
+    # as the learning test: the local recipe without the margin, which would teach the
+    # controller's actions by imitation alone and hide a broken TD update
+    settings = load_settings(preset="local", overrides={"learner": {"demo_margin_weight": 0.0}})
     configs = draw_configs(50, 4242)
     start = float(np.median(world.can_distances(configs[:, :3], configs[:, 3:])))
     for r in probe(settings, updates=10_000, eval_every=10_000, eval_episodes=50,

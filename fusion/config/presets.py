@@ -43,11 +43,17 @@ RECIPE: dict[str, dict[str, Any]] = {
         # optimal policy is the same, the gap between gripping and hovering 20x wider (0.9 in
         # rounds 3-4; 0.95 ended higher on 5 seeds of 5, docs/learning.md round 5)
         "advantage_alpha": 0.95,
+        # DQfD's large margin on the scripted controller's own actions (lambda 1, margin 0.8;
+        # docs/learning.md rounds 6-7)
+        "demo_margin_weight": 1.0,
     },
     "actor": {
         "n_step": 3,  # 3-step returns, cut at a grip, bootstrapped with gamma^k at the limit
         "guided_episode_p": 0.25,  # a quarter of the episodes driven by the scripted controller
         "guided_epsilon": 0.1,
+        # ... and the rest of an episode the policy drives, once the grip spot came no nearer
+        # to the can over 20 steps (a loop, a wall, hovering): demonstrations where it gets stuck
+        "guided_rescue_steps": 20,
         # pacing: 4 env steps per update per actor (2 actors: 8 env steps per minibatch of 32,
         # 4 samples per inserted transition), whatever the machine's speed
         "env_steps_per_update": 4.0,
@@ -118,7 +124,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 REFINE_RECIPE: dict[str, dict[str, Any]] = {
     "learner": {"mode": "refine", "architecture": "acc-dp"},
     # the pool is the acting policy's own experience (Sec. V-C), no scripted episodes
-    "actor": {"policy": "greedy", "guided_episode_p": 0.0},
+    "actor": {"policy": "greedy", "guided_episode_p": 0.0, "guided_rescue_steps": 0},
     # the learning curve on every sensor and on the robot's lidar alone (Fig. 5)
     "evaluator": {"sensors": ["all", "robot"]},
 }

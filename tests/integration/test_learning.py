@@ -1,7 +1,8 @@
 """Learning works: the shipped recipe, trained briefly, fetches the can where standing still
 cannot.
 
-The recipe is the ``local`` preset's (the one ``make run`` trains with), in ``fusion probe``'s
+The recipe is the ``local`` preset's (the one ``make run`` trains with) less its large-margin
+loss on the scripted controller's actions, in ``fusion probe``'s
 single process with its exact acting/learning ratio, so the result depends on the code and the
 seed, not on the machine's speed. The probe runs the shipped steps, the ones ``fusion train``'s
 actors and learner loop over (``actors.acting.ActorStep``, ``learner.step.Learner``;
@@ -36,7 +37,10 @@ STARTS_SEED = 4242
 
 
 def test_a_short_training_fetches_the_can_where_standing_still_does_not() -> None:
-    settings = load_settings(preset="local")
+    # the margin off: on the controller's demonstrations it teaches by imitation alone, and a
+    # policy trained with it grips even when the TD target's sign is wrong (the margin's own
+    # loss and gradient: tests/unit/test_demonstrations.py)
+    settings = load_settings(preset="local", overrides={"learner": {"demo_margin_weight": 0.0}})
     done: list[ProbeResult] = []
     records = list(
         probe(settings, updates=UPDATES, eval_every=UPDATES, eval_episodes=STARTS,
