@@ -33,6 +33,7 @@ The commands run through one injectable function (``execute``), so a test swaps 
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
 import os
 import signal
@@ -325,8 +326,18 @@ RECIPE_OPTIONS: Final = {
 
 
 def _plan_doc(plan: SweepPlan) -> dict[str, Any]:
-    return {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v)
-            for k, v in plan.__dict__.items() if k != "fusion"}  # fmt: skip
+    doc = {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v)
+           for k, v in plan.__dict__.items() if k != "fusion"}  # fmt: skip
+    return {**doc, "preset_sha256": preset_digest(plan.preset)}
+
+
+def preset_digest(preset: str) -> str:
+    """The digest of a preset's settings (``fusion.config.presets``): the same name with other
+    values (the recipe changed since a folder's runs) is another recipe."""
+    from fusion.config.presets import PRESETS
+
+    text = json.dumps(PRESETS.get(preset, {}), sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def check_recipe(plan: SweepPlan) -> None:
@@ -344,6 +355,12 @@ def check_recipe(plan: SweepPlan) -> None:
                 f"{option}: {new[key]!r} differs from {old[key]!r}, the recipe of the runs "
                 f"already in {plan.out} (one sweep, one recipe: use another --out)"
             )
+    if old.get("preset_sha256", new["preset_sha256"]) != new["preset_sha256"]:
+        raise SweepError(
+            f"--preset {plan.preset}: its settings changed since the runs already in {plan.out} "
+            f"were trained (digest {new['preset_sha256']}, theirs {old['preset_sha256']}; "
+            f"one sweep, one recipe: use another --out)"
+        )
 
 
 def _keep_starts(plan: SweepPlan) -> None:

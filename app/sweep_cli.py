@@ -99,6 +99,7 @@ def sweep_command(
     from app.sweep import (
         SweepError,
         SweepPlan,
+        check_recipe,
         check_starts,
         default_jobs,
         parse_models,
@@ -126,6 +127,7 @@ def sweep_command(
             configs=configs,
         )  # fmt: skip
         check_starts(plan)
+        check_recipe(plan)
     except SweepError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from exc

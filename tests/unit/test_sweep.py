@@ -303,7 +303,7 @@ def test_a_stop_reaches_the_running_job_although_the_signal_went_to_the_sweep_al
 
 
 def test_a_sweep_run_again_on_a_subset_keeps_the_other_jobs_and_refuses_another_recipe(
-    tmp_path: Path,
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     run_sweep(_plan(tmp_path, models=("single",), seeds=(0, 1)), execute=FakeFusion(),
               say=lambda _: None)  # fmt: skip
@@ -325,6 +325,17 @@ def test_a_sweep_run_again_on_a_subset_keeps_the_other_jobs_and_refuses_another_
         with pytest.raises(SweepError, match=option):
             run_sweep(_plan(tmp_path, **other), execute=fake, say=lambda _: None)
         assert fake.calls == []
+    # the same preset name whose settings changed since (the recipe moved on) is refused too
+    from fusion.config import presets
+
+    local = presets.PRESETS["local"]
+    monkeypatch.setitem(
+        presets.PRESETS, "local", {**local, "learner": {**local["learner"], "gamma": 0.9}}
+    )
+    fake = FakeFusion()
+    with pytest.raises(SweepError, match="--preset local: its settings changed"):
+        run_sweep(_plan(tmp_path, models=("single",)), execute=fake, say=lambda _: None)
+    assert fake.calls == []
 
 
 def test_a_teachers_weights_are_kept_with_the_results_for_a_later_sitting(tmp_path: Path) -> None:
