@@ -54,8 +54,10 @@ def eval_command(
         str,
         typer.Option(
             "--weights",
-            help="The policy: a weights file (safetensors), or 'random' or 'scripted' (the "
-            "controller that knows the true poses).",
+            help="The policy: a weights file (safetensors), 'random' or 'scripted' (the "
+            "controller that knows the true poses), or a fusion sweep results folder: every "
+            "policy it keeps, each record marked with its training seed, into --out-dir "
+            "(evals/ and starts.json, for fusion compare and fusion report).",
         ),
     ],
     sensors: SensorsOpt = "all",
@@ -114,6 +116,11 @@ def eval_command(
     if out is not None and (out_dir is not None or len(sets) > 1):
         typer.echo("error: --out takes one sensor set; use --out-dir for several", err=True)
         raise typer.Exit(2)
+    results = Path(policy) if Path(policy).is_dir() else None
+    if results is not None and (out_dir is None or label is not None or out is not None):
+        typer.echo(f"error: --weights {policy} is a results folder: give --out-dir (a results "
+                   "folder of its own) and neither --out nor --label", err=True)  # fmt: skip
+        raise typer.Exit(2)
     records = []
     try:
         cfgs = load_configs(configs)
@@ -125,6 +132,13 @@ def eval_command(
                 )
             cfgs = cfgs[:episodes]
         refs = None if no_references else reference_runs(cfgs, seed=seed, arena=arena)
+        if results is not None:
+            assert out_dir is not None
+            records = _eval_kept(
+                results, out_dir, cfgs, sets, refs, configs=configs, seed=seed, arena=arena,
+                device=device, skip_existing=skip_existing,
+            )  # fmt: skip
+            sets = []
         for sensor_set in sets:
             dest = out if out_dir is None else out_dir / f"{model}__{sensor_set}.json"
             if dest is not None and skip_existing and dest.exists():
@@ -152,6 +166,70 @@ def eval_command(
     else:
         for record in records:
             _print_summary(record)
+
+
+def _eval_kept(
+    results: Path,
+    out: Path,
+    cfgs: Any,
+    sets: list[str],
+    refs: dict[str, Any] | None,
+    *,
+    configs: Path | None,
+    seed: int,
+    arena: Any,
+    device: str,
+    skip_existing: bool,
+) -> list[dict[str, Any]]:
+    """``--weights RESULTS``: each policy a sweep's results folder keeps, on these starts, into
+    ``out/evals/<model>__s<seed>__<sensors>.json`` marked with its training seed, the starts into
+    ``out/starts.json``: a results folder that fusion compare and fusion report read as a
+    sweep's, for the check on starts that nothing was tuned on."""
+    from actors.evaluation import (
+        EvalError,
+        configs_digest,
+        evaluate,
+        load_configs,
+        quality,
+        save_configs,
+    )
+    from app.sweep import STARTS, kept_policies
+    from fusion.fileio import atomic_write_text
+
+    kept = kept_policies(results)
+    starts = out / STARTS
+    if starts.is_file() and configs_digest(load_configs(starts)) != configs_digest(cfgs):
+        raise EvalError(f"--out-dir {out}: its {STARTS} holds other starts than these")
+    out.mkdir(parents=True, exist_ok=True)
+    if not starts.is_file():  # the file as given (its seed and generator) unless cut down
+        whole = configs is not None and len(load_configs(configs)) == len(cfgs)
+        if whole:
+            assert configs is not None
+            starts.write_bytes(configs.read_bytes())
+        else:
+            save_configs(starts, cfgs)
+    records = []
+    for i, policy in enumerate(kept, 1):
+        for sensor_set in sets:
+            dest = policy.record(out, sensor_set)
+            if skip_existing and dest.exists():
+                typer.echo(f"{dest} exists: skipped", err=True)
+                records.append(json.loads(dest.read_text()))
+                continue
+            result = evaluate(str(policy.weights), configs=cfgs, sensors=sensor_set, seed=seed,
+                              arena=arena, device=device)  # fmt: skip
+            result.meta.update(model=policy.model, train_seed=policy.seed, run=policy.run)
+            result.meta["command"] = _eval_line(
+                str(policy.weights), sensor_set, None, configs, seed, policy.model
+            )
+            record = result.to_dict()
+            if refs is not None:
+                record["quality"] = quality(result, refs)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(dest, json.dumps(record) + "\n", durable=False)
+            typer.echo(f"[{i}/{len(kept)}] {policy.run} {sensor_set}: wrote {dest}", err=True)
+            records.append(record)
+    return records
 
 
 def _eval_line(

@@ -56,6 +56,7 @@ __all__ = [
     "check_starts",
     "default_jobs",
     "job_state",
+    "kept_policies",
     "parse_models",
     "parse_seeds",
     "plan_jobs",
@@ -163,6 +164,42 @@ class Job:
             return self.run_dir / "acc-dp.safetensors"
         best = self.run_dir / "checkpoints" / "best.safetensors"
         return best if best.is_file() else self.run_dir / "checkpoints" / "policy.safetensors"
+
+
+@dataclass(frozen=True)
+class KeptPolicy:
+    """A delivered policy a results folder keeps: its run, model and training seed."""
+
+    run: str
+    model: str
+    seed: int
+    weights: Path
+
+    def record(self, out: Path, sensors: str) -> Path:
+        """Where its evaluation on other starts goes: a sweep's own naming under ``out``."""
+        return Job(self.model, self.seed, Path(), out).record(sensors)
+
+
+def kept_policies(results: Path) -> list[KeptPolicy]:
+    """Every delivered policy under a sweep's ``results`` folder (``runs/<run>/policy.safetensors``,
+    today the late-acc teachers'), its model and seed read from the run's ``summary.json``:
+    what ``fusion eval --weights RESULTS`` evaluates on starts the sweep never saw."""
+    from actors.evaluation import EvalError
+
+    found = []
+    for weights in sorted((results / "runs").glob("*/policy.safetensors")):
+        summary = weights.parent / SUMMARY
+        try:
+            doc = json.loads(summary.read_text())
+            model, seed = str(doc["architecture"]), doc["seed"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise EvalError(f"{summary}: no readable architecture and seed ({exc})") from exc
+        if not isinstance(seed, int):
+            raise EvalError(f"{summary}: seed {seed!r} is not an integer")
+        found.append(KeptPolicy(weights.parent.name, model, seed, weights))
+    if not found:
+        raise EvalError(f"{results}: no runs/*/policy.safetensors (not a sweep's results folder)")
+    return found
 
 
 @dataclass(frozen=True)

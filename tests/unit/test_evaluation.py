@@ -380,3 +380,82 @@ def test_eval_cli_scripted_prints_the_references(tmp_path: Any) -> None:
     assert q["normalised_score"] == pytest.approx(1.0)
     assert q["scripted_success_rate"] == record["summary"]["success_rate"] >= 0.9
     assert q["random_median_return"] < q["stand_still_median_return"]
+
+
+def _kept_results(root: Any, seeds: tuple[int, ...]) -> Any:
+    """A sweep's results folder as fusion sweep leaves it: late-acc's kept weights per seed."""
+    from models import weights
+
+    for s in seeds:
+        run = root / "runs" / f"late-acc-s{s}"
+        run.mkdir(parents=True)
+        net = make_q_network("late-acc", seed=s)
+        weights.save(run / "policy.safetensors", net, architecture="late-acc", version=1,
+                     learner_step=10)  # fmt: skip
+        (run / "summary.json").write_text(json.dumps({"architecture": "late-acc", "seed": s}))
+    return root
+
+
+def test_eval_cli_of_a_results_folder_marks_each_kept_policy_with_its_seed(
+    fake_arena: None, tmp_path: Any
+) -> None:
+    """`fusion eval --weights RESULTS --configs NEW --out-dir D`: every policy the sweep kept on
+    the new starts, records named and marked as a sweep's, the starts beside them, so that
+    `fusion compare` pairs two such folders without any hand editing."""
+    from typer.testing import CliRunner
+
+    from app.cli import app
+    from app.report.load import load_eval_seeds
+
+    cfg_file = tmp_path / "new-starts.json"
+    ev.save_configs(cfg_file, _configs(4), seed=7)
+    base = _kept_results(tmp_path / "base", (0, 2))
+    against = _kept_results(tmp_path / "against", (1, 3, 4))
+    args = ["eval", "--configs", str(cfg_file), "--sensors", "all,robot", "--no-references"]
+    for results in (base, against):
+        res = CliRunner().invoke(
+            app,
+            [*args, "--weights", str(results), "--out-dir", str(tmp_path / f"{results.name}-new")],
+        )
+        assert res.exit_code == 0, res.output
+    evals = tmp_path / "base-new" / "evals"
+    assert sorted(p.name for p in evals.iterdir()) == [
+        "late-acc__s0__all.json", "late-acc__s0__robot.json",
+        "late-acc__s2__all.json", "late-acc__s2__robot.json",
+    ]  # fmt: skip
+    assert (tmp_path / "base-new" / "starts.json").read_bytes() == cfg_file.read_bytes()
+    seeds = load_eval_seeds(tmp_path / "against-new" / "evals")
+    assert sorted(seeds[("late-acc", "robot")]) == [1, 3, 4]
+    record = seeds[("late-acc", "all")][3]
+    assert record.meta["run"] == "late-acc-s3" and len(record.returns) == 4
+    assert record.meta["command"].startswith(
+        f"fusion eval --weights {against / 'runs' / 'late-acc-s3' / 'policy.safetensors'}"
+    )
+    # each seed's own network: two seeds' untrained policies need not act alike, but the
+    # records are the evaluation of that file (the same file evaluated again agrees)
+    again = ev.evaluate(str(against / "runs" / "late-acc-s3" / "policy.safetensors"),
+                        configs=_configs(4), sensors="all")  # fmt: skip
+    np.testing.assert_array_equal(again.returns, record.returns)
+
+    pair = ["--base", str(tmp_path / "base-new"), "--against", str(tmp_path / "against-new")]
+    cmp = CliRunner().invoke(app, ["compare", *pair, "--json"])
+    assert cmp.exit_code == 0, cmp.output
+    doc = json.loads(cmp.stdout)
+    assert doc["base_seeds"] == [0, 2] and doc["against_seeds"] == [1, 3, 4]
+    assert doc["starts"] == 4 and doc["stratified"]  # the starts found beside the records
+    assert {row["figure"] for row in doc["rows"]} >= {"success_rate", "loop_rate"}
+
+    # misuse fails at once, naming what is wrong
+    no_out = CliRunner().invoke(app, [*args, "--weights", str(base)])
+    assert no_out.exit_code == 2 and "--out-dir" in no_out.output
+    other = tmp_path / "other-starts.json"
+    ev.save_configs(other, _configs(3), seed=8)
+    clash_args = ["eval", "--configs", str(other), "--no-references", "--weights", str(base)]
+    clash = CliRunner().invoke(app, [*clash_args, "--out-dir", str(tmp_path / "base-new")])
+    assert clash.exit_code == 2 and "other starts" in clash.output
+    empty = tmp_path / "empty"
+    (empty / "runs").mkdir(parents=True)
+    none = CliRunner().invoke(
+        app, [*args, "--weights", str(empty), "--out-dir", str(tmp_path / "e")]
+    )
+    assert none.exit_code == 2 and "no runs/*/policy.safetensors" in none.output
