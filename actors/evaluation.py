@@ -317,9 +317,25 @@ def summarize(
 
 
 def resolve_policy(
-    policy: Any, *, device: str = "cpu", seed: int = 0
+    policy: Any, *, device: str = "cpu", seed: int = 0, rule: str = "greedy"
 ) -> tuple[PolicyFn, dict[str, Any]]:
-    """Turn what the caller gave into ``fn(scans, present) -> actions`` plus metadata."""
+    """Turn what the caller gave into ``fn(scans, present) -> actions`` plus metadata; a
+    network acts under the action ``rule`` (``models.policy.choose``), anything else only
+    as itself."""
+    from models.policy import ACTION_RULES
+
+    if rule not in ACTION_RULES:
+        raise EvalError(f"action rule {rule!r}: choose one of {', '.join(ACTION_RULES)}")
+    fn, meta = _resolve(policy, device=device, seed=seed, rule=rule)
+    if rule != "greedy" and meta["policy_kind"] != "greedy":
+        raise EvalError(f"action rule {rule!r} applies to a network's Q-values, not to "
+                        f"the {meta['policy_kind']} policy")  # fmt: skip
+    if meta["policy_kind"] == "greedy":
+        meta = {**meta, "action_rule": rule}
+    return fn, meta
+
+
+def _resolve(policy: Any, *, device: str, seed: int, rule: str) -> tuple[PolicyFn, dict[str, Any]]:
     if isinstance(policy, str) and policy == "scripted":
         return _no_observation_policy, {"policy_kind": "scripted", "architecture": None}
     if isinstance(policy, str) and policy == "random":
@@ -339,12 +355,12 @@ def resolve_policy(
             loaded = weights.load(path)
         except ValueError as exc:  # models.weights.WeightsError: not a weights file we can use
             raise EvalError(f"weights file {path}: {exc}") from exc
-        fn, meta = resolve_policy(loaded, device=device)
+        fn, meta = _resolve(loaded, device=device, seed=seed, rule=rule)
         return fn, {**meta, "weights": str(path)}
     import torch
 
     if isinstance(policy, torch.nn.Module):
-        return _greedy(policy, device), {"policy_kind": "greedy", "architecture": None}
+        return _greedy(policy, device, rule), {"policy_kind": "greedy", "architecture": None}
     if hasattr(policy, "state_dict") and hasattr(policy, "architecture"):  # LoadedWeights
         from models import weights
 
@@ -355,7 +371,7 @@ def resolve_policy(
             "weights_version": int(policy.version),
             "learner_step": int(policy.learner_step),
         }
-        return _greedy(net, device), meta
+        return _greedy(net, device, rule), meta
     if callable(policy):
         return policy, {"policy_kind": "function", "architecture": None}
     raise EvalError(
@@ -368,10 +384,10 @@ def _no_observation_policy(scans: np.ndarray, present: np.ndarray) -> np.ndarray
     raise EvalError("the scripted controller acts from the true poses, not from observations")
 
 
-def _greedy(net: torch.nn.Module, device: str) -> PolicyFn:
+def _greedy(net: torch.nn.Module, device: str, rule: str) -> PolicyFn:
     from models.policy import greedy
 
-    return greedy(net, device=device)
+    return greedy(net, device=device, rule=rule)
 
 
 # ----------------------------------------------------------------------------- rollouts
@@ -410,11 +426,13 @@ def evaluate(
     seed: int = 0,
     arena: ArenaConfig | None = None,
     device: str = "cpu",
+    rule: str = "greedy",
 ) -> EvalResult:
     """Run ``policy`` once from every configuration, all at once, and collect the outcomes.
 
     ``policy``: a weights path, ``models.weights.LoadedWeights``, a torch module called as
-    ``net(scans, present) -> (B, 7)`` (acted on greedily), a function returning actions, or
+    ``net(scans, present) -> (B, 7)`` (acted on under the action ``rule``: ``greedy``, the
+    paper's argmax, or ``no-undo``, ``models.policy.choose``), a function returning actions, or
     ``"random"`` (uniform actions from ``seed``). ``arena`` (default: the arena's defaults) sets
     the rules, time limit and grip tolerance; its fault probabilities are set to 0 whatever they
     were, so that only ``sensors`` decides what is missing.
@@ -423,7 +441,7 @@ def evaluate(
 
     configs = _check_configs(configs, where="configs")
     mask = sensor_mask(sensors)
-    act, meta = resolve_policy(policy, device=device, seed=seed)
+    act, meta = resolve_policy(policy, device=device, seed=seed, rule=rule)
     random_policy = meta["policy_kind"] == "random"
     scripted = None
     if meta["policy_kind"] == "scripted":

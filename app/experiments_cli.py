@@ -49,6 +49,13 @@ SensorsOpt = Annotated[
 ]
 
 
+class ActionRule(StrEnum):
+    """How a network's Q-values become an action (``fusion eval --rule``; models.policy)."""
+
+    greedy = "greedy"
+    no_undo = "no-undo"
+
+
 def eval_command(
     policy: Annotated[
         str,
@@ -92,6 +99,15 @@ def eval_command(
             "--no-references", help="Skip the random, scripted and stand-still references."
         ),
     ] = False,
+    rule: Annotated[
+        ActionRule,
+        typer.Option(
+            "--rule",
+            help="How a network's Q-values become an action: greedy (the paper's argmax) or "
+            "no-undo (the argmax among the moves that do not undo the last one); a rule other "
+            "than greedy names the rows MODEL+RULE.",
+        ),
+    ] = ActionRule.greedy,
     config: ConfigOpt = None,
     set_: SetOpt = None,
     json_out: JsonOpt = False,
@@ -113,6 +129,11 @@ def eval_command(
 
     sets = list(SENSOR_SETS) if sensors == "each" else [x.strip() for x in sensors.split(",")]
     model = label or (policy if policy in ("random", "scripted") else Path(policy).stem)
+    if rule is not ActionRule.greedy and policy in ("random", "scripted"):
+        typer.echo(f"error: --rule {rule.value} applies to a network, not to {policy}", err=True)
+        raise typer.Exit(2)
+    if rule is not ActionRule.greedy and label is None:
+        model = f"{model}+{rule.value}"
     if out is not None and (out_dir is not None or len(sets) > 1):
         typer.echo("error: --out takes one sensor set; use --out-dir for several", err=True)
         raise typer.Exit(2)
@@ -136,7 +157,7 @@ def eval_command(
             assert out_dir is not None
             records = _eval_kept(
                 results, out_dir, cfgs, sets, refs, configs=configs, seed=seed, arena=arena,
-                device=device, skip_existing=skip_existing,
+                device=device, skip_existing=skip_existing, rule=rule.value,
             )  # fmt: skip
             sets = []
         for sensor_set in sets:
@@ -146,10 +167,13 @@ def eval_command(
                 records.append(json.loads(dest.read_text()))
                 continue
             result = evaluate(
-                policy, configs=cfgs, sensors=sensor_set, seed=seed, arena=arena, device=device
-            )
+                policy, configs=cfgs, sensors=sensor_set, seed=seed, arena=arena, device=device,
+                rule=rule.value,
+            )  # fmt: skip
             result.meta["model"] = model
-            result.meta["command"] = _eval_line(policy, sensor_set, episodes, configs, seed, label)
+            result.meta["command"] = _eval_line(
+                policy, sensor_set, episodes, configs, seed, label, rule.value
+            )
             record = result.to_dict()
             if refs is not None:  # the references always run with every sensor (they see all)
                 record["quality"] = quality(result, refs)
@@ -180,6 +204,7 @@ def _eval_kept(
     arena: Any,
     device: str,
     skip_existing: bool,
+    rule: str,
 ) -> list[dict[str, Any]]:
     """``--weights RESULTS``: each policy a sweep's results folder keeps, on these starts, into
     ``out/evals/<model>__s<seed>__<sensors>.json`` marked with its training seed, the starts into
@@ -211,16 +236,17 @@ def _eval_kept(
     records = []
     for i, policy in enumerate(kept, 1):
         for sensor_set in sets:
-            dest = policy.record(out, sensor_set)
+            model = policy.model if rule == "greedy" else f"{policy.model}+{rule}"
+            dest = policy.record(out, sensor_set, model=model)
             if skip_existing and dest.exists():
                 typer.echo(f"{dest} exists: skipped", err=True)
                 records.append(json.loads(dest.read_text()))
                 continue
             result = evaluate(str(policy.weights), configs=cfgs, sensors=sensor_set, seed=seed,
-                              arena=arena, device=device)  # fmt: skip
-            result.meta.update(model=policy.model, train_seed=policy.seed, run=policy.run)
+                              arena=arena, device=device, rule=rule)  # fmt: skip
+            result.meta.update(model=model, train_seed=policy.seed, run=policy.run)
             result.meta["command"] = _eval_line(
-                str(policy.weights), sensor_set, None, configs, seed, policy.model
+                str(policy.weights), sensor_set, None, configs, seed, model, rule
             )
             record = result.to_dict()
             if refs is not None:
@@ -239,9 +265,12 @@ def _eval_line(
     configs: Path | None,
     seed: int,
     label: str | None,
+    rule: str = "greedy",
 ) -> str:
     """The command that reproduces one record (the report lists it beside the table)."""
     parts = ["fusion", "eval", "--weights", policy, "--sensors", sensors]
+    if rule != "greedy":
+        parts += ["--rule", rule]
     if episodes is not None:
         parts += ["--episodes", str(episodes)]
     if configs is not None:
@@ -379,6 +408,14 @@ def compare_command(
     sensors: Annotated[
         str, typer.Option("--sensors", help="Sensor set of the records (all, robot, ...).")
     ] = "all",
+    against_model: Annotated[
+        str | None,
+        typer.Option(
+            "--against-model",
+            help="The row name in --against where it is not --architecture's: MODEL+RULE, the "
+            "same model acting under another action rule (fusion eval --rule).",
+        ),
+    ] = None,
     out: Annotated[
         Path | None, typer.Option("--out", help="Also write the table to this markdown file.")
     ] = None,
@@ -400,13 +437,14 @@ def compare_command(
     }
     try:
         loaded = {opt: load_eval_seeds(folder) for opt, folder in folders.items()}
+        rows = {"--base": model, "--against": against_model or model}
         for opt, seeds in loaded.items():
-            if (model, sensors) not in seeds:
+            if (rows[opt], sensors) not in seeds:
                 have = sorted({f"{m} ({s})" for m, s in seeds})
-                typer.echo(f"error: {opt} {folders[opt]}: no records of {model} ({sensors}); "
+                typer.echo(f"error: {opt} {folders[opt]}: no records of {rows[opt]} ({sensors}); "
                            f"it has {', '.join(have) or 'none'}", err=True)  # fmt: skip
                 raise typer.Exit(2)
-        pair = {opt: seeds[(model, sensors)] for opt, seeds in loaded.items()}
+        pair = {opt: seeds[(rows[opt], sensors)] for opt, seeds in loaded.items()}
         found = find_starts({(model, sensors): pair["--base"]}, None, folders["--base"])
         strata = start_strata(found[0]) if found is not None else None
         result = compare(pair["--base"], pair["--against"], model=model, sensors=sensors,

@@ -175,9 +175,10 @@ class KeptPolicy:
     seed: int
     weights: Path
 
-    def record(self, out: Path, sensors: str) -> Path:
-        """Where its evaluation on other starts goes: a sweep's own naming under ``out``."""
-        return Job(self.model, self.seed, Path(), out).record(sensors)
+    def record(self, out: Path, sensors: str, *, model: str | None = None) -> Path:
+        """Where its evaluation on other starts goes: a sweep's own naming under ``out``
+        (``model``: the row name, where it is not the run's model, as MODEL+RULE)."""
+        return Job(model or self.model, self.seed, Path(), out).record(sensors)
 
 
 def kept_policies(results: Path) -> list[KeptPolicy]:

@@ -20,6 +20,7 @@ __all__ = [
     "NUM_SENSORS",
     "POLICY_FILE",
     "SENSORS",
+    "UNDOES",
 ]
 
 # Sensors in the observation's order: the robot's own lidar, then the two corner lidars.
@@ -31,6 +32,10 @@ NUM_BEAMS: Final = 128  # Sec. V: "limit the resolution ... to 128 scan points"
 ACTIONS: Final = ("forward", "backward", "left", "right", "rotate_cw", "rotate_ccw", "grip")
 NUM_ACTIONS: Final = len(ACTIONS)
 GRIP: Final = ACTIONS.index("grip")
+# The move that undoes each action: translations (6 cm in the body frame) and turns (10 degrees
+# about the base's centre) are exact inverses in pairs, so an action followed by its undo returns
+# the robot to the pose it left (unless a collision stopped one of them). Grip undoes nothing.
+UNDOES: Final[tuple[int | None, ...]] = (1, 0, 3, 2, 5, 4, None)
 
 # The seven Q-networks of Table I, in its order: the one list of names in the project.
 Architecture = Literal[

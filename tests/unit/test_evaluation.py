@@ -459,3 +459,61 @@ def test_eval_cli_of_a_results_folder_marks_each_kept_policy_with_its_seed(
         app, [*args, "--weights", str(empty), "--out-dir", str(tmp_path / "e")]
     )
     assert none.exit_code == 2 and "no runs/*/policy.safetensors" in none.output
+
+
+class Dither(torch.nn.Module):
+    """Forward, then backward on odd tenths of the gap (a 2-cycle under greedy), forward second
+    best there; grip once the gap is under 5 cm."""
+
+    def forward(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
+        gap = scans[:, 0, 0] - 0.2
+        odd = (torch.round(scans[:, 0, 0] * 10) % 2 == 1).float()
+        q = torch.zeros(scans.shape[0], 7)
+        q[:, 0] = 0.5  # forward
+        q[:, 1] = odd  # backward wins on odd tenths
+        q[:, 6] = torch.where(gap.abs() < 0.05, 2.0, -1.0)
+        return q
+
+
+def test_no_undo_rule_breaks_the_greedy_two_cycle(fake_arena: None) -> None:
+    cfg = np.zeros((4, 5))
+    cfg[:, 3] = 0.2 + 0.1 * np.array([2, 4, 6, 8])  # even tenths: forward first
+    greedy = ev.evaluate(Dither(), configs=cfg)
+    ruled = ev.evaluate(Dither(), configs=cfg, rule="no-undo")
+    assert not greedy.successes.any() and greedy.loops.all()  # F, B, F, B, ... to the limit
+    assert ruled.successes.all() and not ruled.loops.any()
+    np.testing.assert_array_equal(ruled.lengths, [3, 5, 7, 9])  # k forward moves and the grip
+    assert ruled.meta["action_rule"] == "no-undo" and greedy.meta["action_rule"] == "greedy"
+    with pytest.raises(ev.EvalError, match="applies to a network"):
+        ev.evaluate("random", configs=cfg, rule="no-undo")
+    with pytest.raises(ev.EvalError, match="action rule 'sticky'"):
+        ev.evaluate(Dither(), configs=cfg, rule="sticky")
+
+
+def test_eval_cli_rule_names_its_rows_and_compare_pairs_them(
+    fake_arena: None, tmp_path: Any
+) -> None:
+    from typer.testing import CliRunner
+
+    from app.cli import app
+
+    cfg_file = tmp_path / "new-starts.json"
+    ev.save_configs(cfg_file, _configs(4), seed=7)
+    results = _kept_results(tmp_path / "sweep", (0, 1))
+    args = ["eval", "--weights", str(results), "--configs", str(cfg_file), "--no-references"]
+    plain = CliRunner().invoke(app, [*args, "--out-dir", str(tmp_path / "plain")])
+    ruled = CliRunner().invoke(app, [*args, "--rule", "no-undo", "--out-dir", str(tmp_path / "r")])
+    assert plain.exit_code == 0 and ruled.exit_code == 0, plain.output + ruled.output
+    record = json.loads((tmp_path / "r" / "evals" / "late-acc+no-undo__s1__all.json").read_text())
+    assert record["model"] == "late-acc+no-undo" and record["action_rule"] == "no-undo"
+    assert " --rule no-undo" in record["command"] and record["train_seed"] == 1
+    pair = ["--base", str(tmp_path / "plain"), "--against", str(tmp_path / "r")]
+    missing = CliRunner().invoke(app, ["compare", *pair])
+    assert missing.exit_code == 2 and "late-acc+no-undo (all)" in missing.output
+    cmp = CliRunner().invoke(
+        app, ["compare", *pair, "--against-model", "late-acc+no-undo", "--json"]
+    )
+    assert cmp.exit_code == 0, cmp.output
+    assert json.loads(cmp.stdout)["against_seeds"] == [0, 1]
+    bad = CliRunner().invoke(app, ["eval", "--weights", "random", "--rule", "no-undo"])
+    assert bad.exit_code == 2 and "applies to a network" in bad.output

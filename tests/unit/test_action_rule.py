@@ -1,0 +1,61 @@
+"""The no-undo action rule: its undo table is the arena's own kinematics, and the choice excludes
+exactly the move that undoes each row's last one (models.policy.choose, fusion.spec.UNDOES)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from actors.arena import world
+from fusion.spec import ACTIONS, GRIP, NUM_ACTIONS, UNDOES
+from models.policy import choose
+
+
+def test_each_move_and_its_undo_return_the_robot_to_its_pose() -> None:
+    rng = np.random.default_rng(0)
+    poses = np.column_stack([rng.uniform(-1, 1, 50), rng.uniform(-1, 1, 50),
+                             rng.uniform(-np.pi, np.pi, 50)])  # fmt: skip
+    for a, undo in enumerate(UNDOES):
+        moved = world.apply_actions(poses, np.full(50, a))
+        if undo is None:
+            assert a == GRIP  # only the grip has no undo, and it does not move
+            np.testing.assert_allclose(moved, poses)
+            continue
+        assert not np.allclose(moved, poses), ACTIONS[a]
+        back = world.apply_actions(moved, np.full(50, undo))
+        np.testing.assert_allclose(back[:, :2], poses[:, :2], atol=1e-12)
+        np.testing.assert_allclose(world.wrap_angle(back[:, 2] - poses[:, 2]), 0.0, atol=1e-12)
+        assert UNDOES[undo] == a  # the pairs are symmetric
+
+
+def test_no_undo_takes_the_best_move_that_does_not_undo_the_last() -> None:
+    q = np.array([
+        [0.0, 0.0, 0.0, 0.0, 1.0, 0.9, -5.0],  # CW best; after CCW it is banned: CCW next
+        [0.0, 0.0, 0.0, 0.0, 1.0, 0.9, -5.0],  # after CW: CW again (its undo, CCW, is not best)
+        [2.0, 1.0, 0.0, 0.0, 0.0, 0.0, -5.0],  # F best, after B it is banned: B (second)
+        [2.0, 1.0, 0.0, 0.0, 0.0, 0.0, -5.0],  # at the episode's start nothing is banned
+        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.0],  # after a grip nothing is banned
+    ])  # fmt: skip
+    last = np.array([5, 4, 1, -1, GRIP])
+    assert choose(q, last, rule="no-undo").tolist() == [5, 4, 1, 0, GRIP]
+    assert choose(q, last, rule="greedy").tolist() == [4, 4, 0, 0, GRIP]
+    assert choose(q, None, rule="no-undo").tolist() == [4, 4, 0, 0, GRIP]
+    # every action's undo is the one excluded, whatever the values
+    for a in range(NUM_ACTIONS):
+        qq = np.random.default_rng(a).normal(size=(200, NUM_ACTIONS))
+        chosen = choose(qq, np.full(200, a), rule="no-undo")
+        if UNDOES[a] is not None:
+            assert not (chosen == UNDOES[a]).any()
+            masked = qq.copy()
+            masked[:, UNDOES[a]] = -np.inf
+            np.testing.assert_array_equal(chosen, masked.argmax(axis=1))
+        else:
+            np.testing.assert_array_equal(chosen, qq.argmax(axis=1))
+
+
+def test_bad_rule_or_shapes_are_named() -> None:
+    q = np.zeros((2, NUM_ACTIONS))
+    with pytest.raises(ValueError, match="action rule 'sticky'"):
+        choose(q, None, rule="sticky")
+    with pytest.raises(ValueError, match=r"need shape \(2,\)"):
+        choose(q, np.zeros(3, int), rule="no-undo")
