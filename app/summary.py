@@ -158,13 +158,14 @@ def _record(
         return None
 
 
-def _summary_of(settings: Settings, path: Path) -> dict[str, Any]:
-    """The evaluation summary of another weights file on the same starts (the final weights
-    beside the delivered best ones)."""
+def _summary_of(settings: Settings, path: Path, *, rule: str = "greedy") -> dict[str, Any]:
+    """The evaluation summary of a weights file on the same starts under an action rule (the
+    final weights beside the delivered best ones; the delivered ones under ``no-undo``,
+    ``models.policy.choose``)."""
     from actors.evaluation import evaluate, load_configs
 
     configs = load_configs()[: settings.cluster.eval_episodes]
-    result = evaluate(str(path), configs=configs, sensors="all", arena=settings.arena)
+    result = evaluate(str(path), configs=configs, sensors="all", arena=settings.arena, rule=rule)
     return {k: _plain(v) for k, v in result.summary().items()}
 
 
@@ -192,10 +193,13 @@ def _print_quality(console: Any, evaluation: dict[str, Any]) -> None:
         f"{100 * q['within_10cm']:.0f}%",
         f"{100 * q['success_rate']:.0f}%",
     )
-    if "final" in evaluation:
-        f = evaluation["final"]
+    for key, name in (("final", "trained (final)"),
+                      ("no_undo", "trained, no-undo rule (no move undoes the last)")):  # fmt: skip
+        if key not in evaluation:
+            continue
+        f = evaluation[key]
         table.add_row(
-            "trained (final)",
+            name,
             f"{f['median_return']:.2f}",
             f"{100 * f['within_10cm']:.0f}%",
             f"{100 * f['success_rate']:.0f}%",
@@ -297,6 +301,7 @@ def finish_run(
             )
             evaluation = _evaluate(settings, delivered)
             evaluation["choice"] = "best" if result.best_path else "final"
+            evaluation["no_undo"] = _summary_of(settings, delivered, rule="no-undo")
             if result.best_path is not None and result.policy_path is not None:
                 evaluation["final"] = _summary_of(settings, result.policy_path)
     eval_s = time.monotonic() - t0

@@ -461,5 +461,12 @@ def test_the_final_evaluation_compares_policy_and_random_on_the_same_starts(tmp_
     assert np.abs(gap).min() > 1e-9 and q["normalised_score"] == pytest.approx(score)
     assert q["scripted_median_return"] > q["stand_still_median_return"] > q["random_median_return"]
     assert q["median_return"] == pytest.approx(np.median(returns["policy"]))
+    # beside it, the same weights under the no-undo rule on the same starts
+    from actors.evaluation import evaluate
+
+    ruled = evaluate(str(policy), configs=starts, sensors="all", rule="no-undo")
+    assert evaluation["no_undo"]["mean_return"] == pytest.approx(float(ruled.returns.mean()))
+    assert evaluation["no_undo"]["episodes"] == 4
     text = console.export_text()
     assert "greedy evaluation on 4 fixed starts" in text and "stand-still" in text
+    assert "no-undo rule" in text
