@@ -152,6 +152,12 @@ class RobotConfig(RoleConfig):
         "clock (t x tick_s), without sleeping; otherwise every process keeps wall-clock time.",
     )
     seed: int = Field(0, ge=0, description="Seed of the link models (each sensor its own).")
+    action_rule: Literal["greedy", "no-undo"] = Field(
+        "greedy",
+        description="How the policy node turns Q-values into an action: greedy (argmax, the "
+        "paper's) or no-undo (the argmax among the moves that do not undo the last one, "
+        "models.policy.choose; its memory is cleared at each episode the plant reports).",
+    )
     action_timeout_s: float = Field(
         10.0, gt=0.0, description="The plant stops an episode as stalled after this long "
         "without an action (s)."

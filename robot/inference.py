@@ -2,9 +2,11 @@
 safetensors weights file (torch): one observation in, the greedy action out.
 
 Both take ``scans`` (1, 3, 128) float32 metres and ``present`` (1, 3) and act on argmax Q, ties
-to the lowest action (as ``models.policy.greedy`` and ``fusion eval`` do). Each runs on one
-thread: the robot's computer also runs the nodes, and on this 2-core machine more threads only
-contend (measured in docs/robot.md).
+to the lowest action (as ``models.policy.greedy`` and ``fusion eval`` do), or under the
+``no-undo`` rule (``robot.action_rule``, ``models.policy.choose``): the argmax among the moves
+that do not undo the last one, the last one forgotten at :meth:`Policy.new_episode`. Each runs
+on one thread: the robot's computer also runs the nodes, and on this 2-core machine more threads
+only contend (measured in docs/robot.md).
 """
 
 from __future__ import annotations
@@ -22,18 +24,46 @@ class Policy(Protocol):
     kind: str
 
     def __call__(self, scans: npt.NDArray[np.float32], present: npt.NDArray[np.bool_]) -> int:
-        """The greedy action for one observation (scans (3, 128), present (3,))."""
+        """The action for one observation (scans (3, 128), present (3,)) under the rule."""
+        ...
+
+    def new_episode(self) -> None:
+        """An episode ended: the next action follows no earlier one."""
         ...
 
 
-class OnnxPolicy:
+class _Rule:
+    """The action rule of one policy: the Q-values' argmax, or under ``no-undo`` the argmax
+    among the moves that do not undo the last action taken since :meth:`new_episode`."""
+
+    def __init__(self, rule: str) -> None:
+        from models.policy import ACTION_RULES
+
+        if rule not in ACTION_RULES:
+            raise ValueError(f"action rule {rule!r}: choose one of {', '.join(ACTION_RULES)}")
+        self.rule = rule
+        self.last = -1
+
+    def act(self, q: npt.NDArray[np.float32]) -> int:
+        from models.policy import choose
+
+        action = int(choose(q.reshape(1, -1), np.array([self.last]), rule=self.rule)[0])
+        self.last = action
+        return action
+
+    def new_episode(self) -> None:
+        self.last = -1
+
+
+class OnnxPolicy(_Rule):
     """An ONNX graph of ``models.export`` (inputs scans, present; output q)."""
 
     kind = "onnx"
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, rule: str = "greedy") -> None:
         import onnxruntime as ort
 
+        super().__init__(rule)
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = 1
         opts.inter_op_num_threads = 1
@@ -55,17 +85,18 @@ class OnnxPolicy:
         (q,) = self._session.run(
             None, {"scans": scans.reshape(1, *scans.shape).astype(np.float32), "present": mask}
         )
-        return int(np.argmax(q[0]))
+        return self.act(np.asarray(q[0]))
 
 
-class TorchPolicy:
+class TorchPolicy(_Rule):
     """A fusionrl weights file (``models.weights``), on the CPU with one thread."""
 
     kind = "torch"
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, rule: str = "greedy") -> None:
         import torch
 
+        super().__init__(rule)
         from models import weights
 
         torch.set_num_threads(1)
@@ -76,16 +107,16 @@ class TorchPolicy:
         from models.policy import q_values
 
         q = q_values(self._net, scans.reshape(1, *scans.shape), present.reshape(1, -1))
-        return int(np.argmax(q[0]))
+        return self.act(q[0])
 
 
-def load_policy(path: str | Path) -> Policy:
-    """By suffix: ``.onnx`` -> onnxruntime, ``.safetensors`` -> torch."""
+def load_policy(path: str | Path, rule: str = "greedy") -> Policy:
+    """By suffix: ``.onnx`` -> onnxruntime, ``.safetensors`` -> torch; acting under ``rule``."""
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"--weights {p}: no such file")
     if p.suffix == ".onnx":
-        return OnnxPolicy(p)
+        return OnnxPolicy(p, rule)
     if p.suffix == ".safetensors":
-        return TorchPolicy(p)
+        return TorchPolicy(p, rule)
     raise ValueError(f"--weights {p}: expected a .onnx or .safetensors file")

@@ -246,7 +246,9 @@ def run_policy_node(
     from fusion.session import open_session
     from fusion.stats import Announcer, Members
 
-    policy = load_policy(weights)  # ValueError names the file: before any session opens
+    # ValueError names the file or the rule: before any session opens
+    policy = load_policy(weights, config.action_rule)
+    episode_ended = threading.Event()  # the plant reported an episode: the rule's memory goes
     stop = stop or threading.Event()
     stop_on_signals(stop)
     keys = Keys(zenoh_cfg.run)
@@ -282,7 +284,15 @@ def run_policy_node(
             alive = Members.subscribe(session, keys)
         announcer = Announcer(session, keys, role="policy", ident=ident)
 
+        if config.action_rule != "greedy":
+            subs.append(session.declare_subscriber(
+                keys.robot_episode, lambda _sample: episode_ended.set()
+            ))  # fmt: skip
+
         def decide(tick: int, fused: Fused) -> None:
+            if episode_ended.is_set():
+                episode_ended.clear()
+                policy.new_episode()
             t0 = time.perf_counter()
             action = policy(fused.scans, fused.present)
             inference_s = time.perf_counter() - t0

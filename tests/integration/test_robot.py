@@ -41,8 +41,9 @@ def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return save(path, net, architecture="acc-dp", version=1, learner_step=0)
 
 
+@pytest.mark.parametrize("rule", ["greedy", "no-undo"])
 def test_fusion_robot_lockstep_runs_episodes_like_fusion_eval(
-    tmp_path: Path, weights: Path
+    tmp_path: Path, weights: Path, rule: str
 ) -> None:
     from actors.evaluation import evaluate, load_configs
     from fusion.config import ArenaConfig
@@ -52,7 +53,7 @@ def test_fusion_robot_lockstep_runs_episodes_like_fusion_eval(
         fusion_cmd(
             "robot", "--weights", str(weights), "--lockstep", "--episodes", "3",
             "--out", str(out), "--log-dir", str(tmp_path / "logs"), "--timeout-s", "90",
-            "--run", f"rb-{uuid.uuid4().hex[:6]}",
+            "--run", f"rb-{uuid.uuid4().hex[:6]}", "--set", f"robot.action_rule={rule}",
         ),
         # a 40-step time limit keeps the untrained network's episodes short
         env={**child_env(), "FUSION_ARENA__MAX_EPISODE_STEPS": "40"},
@@ -67,7 +68,7 @@ def test_fusion_robot_lockstep_runs_episodes_like_fusion_eval(
     assert record["robot"]["present_share"] == [1.0, 1.0, 1.0]
     ref = evaluate(
         weights, configs=load_configs()[:3], sensors="all",
-        arena=ArenaConfig(max_episode_steps=40),
+        arena=ArenaConfig(max_episode_steps=40), rule=rule,
     )  # fmt: skip
     assert ref.lengths.max() <= 40
     np.testing.assert_allclose(record["returns"], ref.returns, rtol=0, atol=1e-9)
