@@ -29,6 +29,7 @@ from app.report.stats import (
     verdict_below,
     verdict_within,
 )
+from fusion.spec import ARCHITECTURES
 
 __all__ = ["check_claims"]
 
@@ -126,7 +127,9 @@ def check_claims(analysis: Analysis) -> list[dict[str, Any]]:
             add(claim, criterion, "not measured", f"needs {key[0]} ({key[1]}) and {ref[0]}")
 
     # 7. More than half of the episodes end within 10 cm (Fig. 6)
-    trained = [k for k in a.scores if k[0] != "random" and k[1] == "all"]
+    # the paper's claim is about Table I's models acting greedily: rows of another action rule
+    # (MODEL+no-undo, fusion eval --rule) are shown in the tables, not judged here
+    trained = [k for k in a.scores if k[0] in ARCHITECTURES and k[1] == "all"]
     claim = f"More than half of the episodes end within {WITHIN_M * 100:.0f} cm (Fig. 6)"
     criterion = "every trained model (all sensors): share within 10 cm above 0.5"
     if trained:

@@ -174,6 +174,24 @@ def test_claims_are_checked_against_the_fixture(evals_dir: Path) -> None:
     )
 
 
+def test_rows_of_another_action_rule_are_shown_but_not_judged(tmp_path: Path) -> None:
+    """A MODEL+no-undo row (fusion eval --rule) is in the table; the paper's claims judge the
+    Table I models acting greedily, so a rule row does not change a verdict."""
+    d = tmp_path / "evals"
+    d.mkdir()
+    near = ([-3.0] * 5, [0.02, 0.03, 0.04, 0.05, 0.06], [True] * 5)
+    far = ([-30.0] * 5, [0.9] * 5, [False] * 5)
+    for model, (r, dist, succ) in {"late-acc": near, "late-acc+no-undo": far}.items():
+        (d / f"{model}__all.json").write_text(json.dumps(_record(model, "all", r, dist, succ)))
+    rows = {(r["model"], r["sensors"]) for r in report.summary_rows(report.load_evals(d))}
+    assert ("late-acc+no-undo", "all") in rows
+    claims = {
+        c["claim"]: c for c in report.check_claims(report.Analysis(report.load_eval_seeds(d)))
+    }
+    half = claims["More than half of the episodes end within 10 cm (Fig. 6)"]
+    assert half["verdict"] == "holds" and "no-undo" not in half["detail"]
+
+
 def test_curves_from_jsonl_and_tensorboard(runs_dir: Path) -> None:
     curves = {c.label: c for c in report.load_q_curves(runs_dir)}
     assert set(curves) == {"single", "late-acc", "acc-dp (refine)"}
