@@ -2,10 +2,11 @@
 
 ``REFINE_RECIPE`` (:func:`refine_recipe`) is what ``fusion refine`` lays over its base preset.
 
-``local`` is the embedded default of ``fusion train`` / ``make run``: it must finish, install and
-evaluation included, within 15 minutes on a 2-core machine. ``quality`` is the same recipe with
-2.5 times the budget, meant to reach the paper's quality (within 10 cm and a grip in at least
-half of the episodes) in well under an hour on that machine. ``paper`` is Sec. V exactly.
+``local`` is the embedded default of ``fusion train`` / ``make run``: 35,000 updates, about 5
+minutes of training on a 2-core machine (7 minutes with the install and the evaluation).
+``quality`` is the same recipe with 90,000 updates, within 15 minutes on that machine. Under the
+no-undo action rule (``models.policy.choose``) their policies grip in about 9 of 10 unseen
+starts, greedily in about 7 of 10 (docs/learning.md, round 8). ``paper`` is Sec. V exactly.
 README and docs/learning.md give what each measured.
 docs/learning.md measures every choice of the recipe below, one lever at a time, with its
 learning curve.
@@ -88,7 +89,9 @@ LOCAL_PRESET: dict[str, dict[str, Any]] = merge_sections(
     RECIPE,
     {
         "learner": {
-            "total_updates": 60_000,
+            # 35,000 updates grip as often as 60,000 on 200 unseen starts (round 8: -0% [-6, +5]
+            # greedy, -1% [-5, +2] under the no-undo rule) in a bit over half the time
+            "total_updates": 35_000,
             "publish_period_updates": 100,
             "checkpoint_period_s": 30.0,
             # One torch thread: on 2 busy cores two intra-op threads ran 20x slower.
@@ -102,11 +105,12 @@ LOCAL_PRESET: dict[str, dict[str, Any]] = merge_sections(
     },
 )
 
-# The quality run: the same recipe with 2.5x the budget (docs/learning.md measures it).
+# The quality run: the same recipe with 90,000 updates (docs/learning.md, round 8: under the
+# no-undo rule 92% grips on 200 unseen starts in each of 3 seeds, +3% [-1, +6] over local's).
 QUALITY_PRESET: dict[str, dict[str, Any]] = merge_sections(
     LOCAL_PRESET,
     {
-        "learner": {"total_updates": 150_000},
+        "learner": {"total_updates": 90_000},
         "replay": {"capacity": 300_000},
         "evaluator": {"period_updates": 10_000, "episodes": 100},
         "cluster": {"wall_limit_s": 3_300.0},
