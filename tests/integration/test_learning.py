@@ -7,7 +7,7 @@ single process with its exact acting/learning ratio, so the result depends on th
 seed, not on the machine's speed. The probe runs the shipped steps, the ones ``fusion train``'s
 actors and learner loop over (``actors.acting.ActorStep``, ``learner.step.Learner``;
 tests/unit/test_one_step.py holds that there is no other). It trains the first 10,000 updates
-of that run's 60,000 (its epsilon and learning-rate schedules), about a minute on one core. It
+of that run's 35,000 (its epsilon and learning-rate schedules), about a minute on one core. It
 is judged on 50 fixed starts drawn for this test (not the shipped 100), beside standing still on the
 same starts: the final distance from the can to the grip spot (Fig. 6's measure), the share of
 episodes that end within 10 cm, and grips. Returns are not the criterion at this budget: the
