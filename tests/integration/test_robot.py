@@ -182,17 +182,20 @@ def test_the_policy_node_survives_a_dead_corner_and_drops_malformed_scans(
                 stop_process(proc)
             for sub in subs:
                 sub.undeclare()
-    _check_trace(trace, t_kill=t_kill, t_restart=t_restart)
+    _check_trace(trace, t_kill=t_kill, t_restart=t_restart, published=len(watch.since(0)))
 
 
-def _check_trace(path: Path, *, t_kill: float, t_restart: float) -> None:
+def _check_trace(path: Path, *, t_kill: float, t_restart: float, published: int) -> None:
     """The policy node's tick trace (written at its exit) holds every tick it decided with the
-    arrivals it saw: corner 2 never, corner 1 not between its death and its restart."""
+    arrivals it saw: corner 2 never, corner 1 not between its death and its restart. Every
+    action the test received was decided, so the trace has at least that many ticks (how many
+    there are depends on how long the restart took: no fixed count)."""
     from robot.trace import read_trace, summarize
 
     head, ticks = read_trace(path)
     assert head["settings"]["adaptive"] is True and head["wait_s"] == 0.05
-    assert len(ticks) >= 30 and all(r.arrivals[2] is None for r in ticks)
+    assert published >= 20 and len(ticks) >= published, (published, len(ticks))
+    assert all(r.arrivals[2] is None for r in ticks)
     dead = [r for r in ticks if t_kill + 0.1 < r.tick * head["tick_s"] < t_restart]
     assert len(dead) >= 10 and all(r.arrivals[1] is None for r in dead)
     assert all(r.arrivals[0] is not None for r in dead)
