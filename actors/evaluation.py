@@ -320,9 +320,9 @@ def resolve_policy(
     policy: Any, *, device: str = "cpu", seed: int = 0, rule: str = "greedy"
 ) -> tuple[PolicyFn, dict[str, Any]]:
     """Turn what the caller gave into ``fn(scans, present) -> actions`` plus metadata; a
-    network acts under the action ``rule`` (``models.policy.choose``), anything else only
+    network acts under the action ``rule`` (``fusion.action_rule.choose``), anything else only
     as itself."""
-    from models.policy import ACTION_RULES
+    from fusion.action_rule import ACTION_RULES
 
     if rule not in ACTION_RULES:
         raise EvalError(f"action rule {rule!r}: choose one of {', '.join(ACTION_RULES)}")
@@ -432,7 +432,7 @@ def evaluate(
 
     ``policy``: a weights path, ``models.weights.LoadedWeights``, a torch module called as
     ``net(scans, present) -> (B, 7)`` (acted on under the action ``rule``: ``greedy``, the
-    paper's argmax, or ``no-undo``, ``models.policy.choose``), a function returning actions, or
+    paper's argmax, or ``no-undo``, ``fusion.action_rule.choose``), a function returning actions, or
     ``"random"`` (uniform actions from ``seed``). ``arena`` (default: the arena's defaults) sets
     the rules, time limit and grip tolerance; its fault probabilities are set to 0 whatever they
     were, so that only ``sensors`` decides what is missing.

@@ -161,7 +161,7 @@ def _record(
 def _summary_of(settings: Settings, path: Path, *, rule: str = "greedy") -> dict[str, Any]:
     """The evaluation summary of a weights file on the same starts under an action rule (the
     final weights beside the delivered best ones; the delivered ones under ``no-undo``,
-    ``models.policy.choose``)."""
+    ``fusion.action_rule.choose``)."""
     from actors.evaluation import evaluate, load_configs
 
     configs = load_configs()[: settings.cluster.eval_episodes]

@@ -4,15 +4,8 @@ The one adapter from observations (scans (B, 3, 128) float32 metres, present (B,
 a network's Q-values, used by the actors (epsilon-greedy), evaluation and episode recording.
 Greedy ties go to the lowest action index (``argmax``).
 
-An action rule decides how Q-values become an action: ``greedy`` (the paper's argmax) or
-``no-undo``: the argmax among the actions that do not undo the row's last move
-(:data:`fusion.spec.UNDOES`). In this arena a move and its undo return the robot to the pose it
-left, and with it (sensor noise aside) the observation, so a memoryless greedy policy that takes
-them in turn repeats them for the rest of the episode: the rotate-clockwise, rotate-anticlockwise
-cycle in which most failed episodes of the greedy policy end, facing away from the can where the
-two turns' values nearly tie (docs/learning.md, round 8). An optimal policy of a deterministic
-arena never returns to a pose it just left, so the rule removes only choices no optimal policy
-makes; it costs a memory of one action per arena.
+The action rule (greedy, or no-undo) is :func:`fusion.action_rule.choose`, which needs no torch
+(the robot's policy node runs it without).
 """
 
 from __future__ import annotations
@@ -22,9 +15,9 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-__all__ = ["ACTION_RULES", "GreedyFn", "choose", "greedy", "q_values"]
+from fusion.action_rule import ACTION_RULES, choose
 
-ACTION_RULES = ("greedy", "no-undo")
+__all__ = ["GreedyFn", "greedy", "q_values"]
 
 # (scans (B, 3, 128) float32, present (B, 3) bool) -> actions (B,) int64
 GreedyFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -43,27 +36,6 @@ def q_values(
             torch.as_tensor(np.asarray(present, dtype=bool), device=device),
         )
     return q.cpu().numpy()
-
-
-def choose(q: np.ndarray, last: np.ndarray | None = None, *, rule: str = "greedy") -> np.ndarray:
-    """(B,) int64 actions from (B, 7) Q-values under ``rule``; ``last`` (B,) the rows' previous
-    actions (negative: none yet, as at an episode's start), which only ``no-undo`` reads."""
-    if rule not in ACTION_RULES:
-        raise ValueError(f"action rule {rule!r}: choose one of {', '.join(ACTION_RULES)}")
-    q = np.asarray(q)
-    if rule == "greedy" or last is None:
-        return q.argmax(axis=1).astype(np.int64)
-    from fusion.spec import UNDOES
-
-    last = np.asarray(last, dtype=np.int64)
-    if last.shape != (q.shape[0],):
-        raise ValueError(f"last actions: need shape ({q.shape[0]},), got {last.shape}")
-    undo = np.array([-1 if u is None else u for u in UNDOES], dtype=np.int64)
-    banned = np.where(last >= 0, undo[np.clip(last, 0, len(undo) - 1)], -1)
-    masked = np.array(q, dtype=np.float64, copy=True)
-    rows = np.flatnonzero(banned >= 0)
-    masked[rows, banned[rows]] = -np.inf
-    return masked.argmax(axis=1).astype(np.int64)
 
 
 def greedy(net: torch.nn.Module, *, device: str = "cpu", rule: str = "greedy") -> GreedyFn:

@@ -156,7 +156,7 @@ class RobotConfig(RoleConfig):
         "greedy",
         description="How the policy node turns Q-values into an action: greedy (argmax, the "
         "paper's) or no-undo (the argmax among the moves that do not undo the last one, "
-        "models.policy.choose; its memory is cleared at each episode the plant reports).",
+        "fusion.action_rule.choose; its memory is cleared at each episode the plant reports).",
     )
     action_timeout_s: float = Field(
         10.0, gt=0.0, description="The plant stops an episode as stalled after this long "

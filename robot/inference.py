@@ -3,7 +3,7 @@ safetensors weights file (torch): one observation in, the greedy action out.
 
 Both take ``scans`` (1, 3, 128) float32 metres and ``present`` (1, 3) and act on argmax Q, ties
 to the lowest action (as ``models.policy.greedy`` and ``fusion eval`` do), or under the
-``no-undo`` rule (``robot.action_rule``, ``models.policy.choose``): the argmax among the moves
+``no-undo`` rule (``robot.action_rule``, ``fusion.action_rule.choose``): the argmax among the moves
 that do not undo the last one, the last one forgotten at :meth:`Policy.new_episode`. Each runs
 on one thread: the robot's computer also runs the nodes, and on this 2-core machine more threads
 only contend (measured in docs/robot.md).
@@ -37,7 +37,7 @@ class _Rule:
     among the moves that do not undo the last action taken since :meth:`new_episode`."""
 
     def __init__(self, rule: str) -> None:
-        from models.policy import ACTION_RULES
+        from fusion.action_rule import ACTION_RULES
 
         if rule not in ACTION_RULES:
             raise ValueError(f"action rule {rule!r}: choose one of {', '.join(ACTION_RULES)}")
@@ -45,7 +45,7 @@ class _Rule:
         self.last = -1
 
     def act(self, q: npt.NDArray[np.float32]) -> int:
-        from models.policy import choose
+        from fusion.action_rule import choose
 
         action = int(choose(q.reshape(1, -1), np.array([self.last]), rule=self.rule)[0])
         self.last = action

@@ -5,7 +5,7 @@
 ``local`` is the embedded default of ``fusion train`` / ``make run``: 35,000 updates, about 5
 minutes of training on a 2-core machine (7 minutes with the install and the evaluation).
 ``quality`` is the same recipe with 90,000 updates, within 15 minutes on that machine. Under the
-no-undo action rule (``models.policy.choose``) their policies grip in about 9 of 10 unseen
+no-undo action rule (``fusion.action_rule.choose``) their policies grip in about 9 of 10 unseen
 starts, greedily in about 7 of 10 (docs/learning.md, round 8). ``paper`` is Sec. V exactly.
 README and docs/learning.md give what each measured.
 docs/learning.md measures every choice of the recipe below, one lever at a time, with its

@@ -1,5 +1,5 @@
 """The no-undo action rule: its undo table is the arena's own kinematics, and the choice excludes
-exactly the move that undoes each row's last one (models.policy.choose, fusion.spec.UNDOES)."""
+exactly the move that undoes each row's last one (fusion.action_rule.choose, fusion.spec.UNDOES)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from actors.arena import world
+from fusion.action_rule import choose
 from fusion.spec import ACTIONS, GRIP, NUM_ACTIONS, UNDOES
-from models.policy import choose
 
 
 def test_each_move_and_its_undo_return_the_robot_to_its_pose() -> None:

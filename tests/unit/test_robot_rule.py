@@ -26,8 +26,9 @@ def test_no_undo_keeps_turning_where_greedy_turns_back_and_forgets_at_an_episode
 
 
 def test_a_weights_file_acts_under_its_rule(tmp_path: Path) -> None:
+    from fusion.action_rule import choose
     from models import make_q_network
-    from models.policy import choose, q_values
+    from models.policy import q_values
     from models.weights import save
 
     net = make_q_network("late-acc", seed=5).eval()
