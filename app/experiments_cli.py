@@ -119,9 +119,8 @@ def eval_command(
     The arena's rules come from the settings ([arena] of --config, FUSION_ARENA__*); its
     fault model is off, so only --sensors decides which sensors are missing.
     """
-    from actors.evaluation import SENSOR_SETS, EvalError, evaluate, load_configs, quality
+    from actors.evaluation import SENSOR_SETS, EvalError, load_configs
     from actors.evaluation import references as reference_runs
-    from fusion.fileio import atomic_write_text
     from fusion.options import settings_or_exit
 
     arena = settings_or_exit(config, sets=set_).arena
@@ -161,27 +160,13 @@ def eval_command(
             )  # fmt: skip
             sets = []
         for sensor_set in sets:
-            dest = out if out_dir is None else out_dir / f"{model}__{sensor_set}.json"
-            if dest is not None and skip_existing and dest.exists():
-                typer.echo(f"{dest} exists: skipped", err=True)
-                records.append(json.loads(dest.read_text()))
-                continue
-            result = evaluate(
-                policy, configs=cfgs, sensors=sensor_set, seed=seed, arena=arena, device=device,
-                rule=rule.value,
-            )  # fmt: skip
-            result.meta["model"] = model
-            result.meta["command"] = _eval_line(
-                policy, sensor_set, episodes, configs, seed, label, rule.value
-            )
-            record = result.to_dict()
-            if refs is not None:  # the references always run with every sensor (they see all)
-                record["quality"] = quality(result, refs)
-            if dest is not None:
-                # atomic: a stopped reproduction never leaves half a record
-                atomic_write_text(dest, json.dumps(record) + "\n", durable=False)
-                typer.echo(f"wrote {dest}", err=True)
-            records.append(record)
+            records.append(_one_record(
+                policy, sensor_set, cfgs, refs,
+                dest=out if out_dir is None else out_dir / f"{model}__{sensor_set}.json",
+                meta={"model": model}, skip_existing=skip_existing, seed=seed, arena=arena,
+                device=device, rule=rule.value,
+                command=_eval_line(policy, sensor_set, episodes, configs, seed, label, rule.value),
+            ))  # fmt: skip
     except EvalError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from exc
@@ -213,13 +198,10 @@ def _eval_kept(
     from actors.evaluation import (
         EvalError,
         configs_digest,
-        evaluate,
         load_configs,
-        quality,
         save_configs,
     )
     from app.sweep import STARTS, kept_policies
-    from fusion.fileio import atomic_write_text
 
     kept = kept_policies(results)
     starts = out / STARTS
@@ -237,25 +219,55 @@ def _eval_kept(
     for i, policy in enumerate(kept, 1):
         for sensor_set in sets:
             model = policy.model if rule == "greedy" else f"{policy.model}+{rule}"
-            dest = policy.record(out, sensor_set, model=model)
-            if skip_existing and dest.exists():
-                typer.echo(f"{dest} exists: skipped", err=True)
-                records.append(json.loads(dest.read_text()))
-                continue
-            result = evaluate(str(policy.weights), configs=cfgs, sensors=sensor_set, seed=seed,
-                              arena=arena, device=device, rule=rule)  # fmt: skip
-            result.meta.update(model=model, train_seed=policy.seed, run=policy.run)
-            result.meta["command"] = _eval_line(
-                str(policy.weights), sensor_set, None, configs, seed, model, rule
-            )
-            record = result.to_dict()
-            if refs is not None:
-                record["quality"] = quality(result, refs)
-            dest.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write_text(dest, json.dumps(record) + "\n", durable=False)
-            typer.echo(f"[{i}/{len(kept)}] {policy.run} {sensor_set}: wrote {dest}", err=True)
-            records.append(record)
+            weights = str(policy.weights)
+            records.append(_one_record(
+                weights, sensor_set, cfgs, refs, dest=policy.record(out, sensor_set, model=model),
+                meta={"model": model, "train_seed": policy.seed, "run": policy.run},
+                skip_existing=skip_existing, seed=seed, arena=arena, device=device, rule=rule,
+                command=_eval_line(weights, sensor_set, None, configs, seed, model, rule),
+                progress=f"[{i}/{len(kept)}] {policy.run} {sensor_set}: ",
+            ))  # fmt: skip
     return records
+
+
+def _one_record(
+    policy: str,
+    sensors: str,
+    cfgs: Any,
+    refs: dict[str, Any] | None,
+    *,
+    dest: Path | None,
+    meta: dict[str, Any],
+    command: str,
+    skip_existing: bool,
+    seed: int,
+    arena: Any,
+    device: str,
+    rule: str,
+    progress: str = "",
+) -> dict[str, Any]:
+    """One evaluation record of ``fusion eval``: read back where ``skip_existing`` finds it,
+    else evaluated, marked with ``meta`` and its command, scored against the references (they
+    always run with every sensor: they see all) and written atomically to ``dest`` (a stopped
+    reproduction never leaves half a record)."""
+    from actors.evaluation import evaluate, quality
+    from fusion.fileio import atomic_write_text
+
+    if dest is not None and skip_existing and dest.exists():
+        typer.echo(f"{dest} exists: skipped", err=True)
+        doc: dict[str, Any] = json.loads(dest.read_text())
+        return doc
+    result = evaluate(policy, configs=cfgs, sensors=sensors, seed=seed, arena=arena,
+                      device=device, rule=rule)  # fmt: skip
+    result.meta.update(meta, command=command)
+    record = result.to_dict()
+    if refs is not None:
+        record["quality"] = quality(result, refs)
+    if dest is not None:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(dest, json.dumps(record) + "\n", durable=False)
+        typer.echo(f"{progress}wrote {dest}", err=True)
+    return record
 
 
 def _eval_line(
