@@ -322,10 +322,12 @@ def resolve_policy(
     """Turn what the caller gave into ``fn(scans, present) -> actions`` plus metadata; a
     network acts under the action ``rule`` (``fusion.action_rule.choose``), anything else only
     as itself."""
-    from fusion.action_rule import ACTION_RULES
+    from fusion.action_rule import check_rule
 
-    if rule not in ACTION_RULES:
-        raise EvalError(f"action rule {rule!r}: choose one of {', '.join(ACTION_RULES)}")
+    try:
+        check_rule(rule)
+    except ValueError as exc:
+        raise EvalError(str(exc)) from None
     fn, meta = _resolve(policy, device=device, seed=seed, rule=rule)
     if rule != "greedy" and meta["policy_kind"] != "greedy":
         raise EvalError(f"action rule {rule!r} applies to a network's Q-values, not to "

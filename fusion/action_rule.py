@@ -17,16 +17,22 @@ import numpy as np
 
 from fusion.spec import UNDOES
 
-__all__ = ["ACTION_RULES", "choose"]
+__all__ = ["ACTION_RULES", "check_rule", "choose"]
 
 ACTION_RULES = ("greedy", "no-undo")
+
+
+def check_rule(rule: str) -> str:
+    """``rule`` if it is one of :data:`ACTION_RULES`, else a ValueError naming the choices."""
+    if rule not in ACTION_RULES:
+        raise ValueError(f"action rule {rule!r}: choose one of {', '.join(ACTION_RULES)}")
+    return rule
 
 
 def choose(q: np.ndarray, last: np.ndarray | None = None, *, rule: str = "greedy") -> np.ndarray:
     """(B,) int64 actions from (B, 7) Q-values under ``rule``; ``last`` (B,) the rows' previous
     actions (negative: none yet, as at an episode's start), which only ``no-undo`` reads."""
-    if rule not in ACTION_RULES:
-        raise ValueError(f"action rule {rule!r}: choose one of {', '.join(ACTION_RULES)}")
+    check_rule(rule)
     q = np.asarray(q)
     if rule == "greedy" or last is None:
         return q.argmax(axis=1).astype(np.int64)

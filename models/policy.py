@@ -15,7 +15,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from fusion.action_rule import ACTION_RULES, choose
+from fusion.action_rule import check_rule, choose
 
 __all__ = ["GreedyFn", "greedy", "q_values"]
 
@@ -42,8 +42,7 @@ def greedy(net: torch.nn.Module, *, device: str = "cpu", rule: str = "greedy") -
     """``fn(scans, present) -> actions`` of ``net`` (put in eval mode on ``device``) under the
     action ``rule`` (:func:`choose`). Under ``no-undo`` the function remembers its rows' last
     actions: one function per batch of episodes that start together (as an evaluation's)."""
-    if rule not in ACTION_RULES:
-        raise ValueError(f"action rule {rule!r}: choose one of {', '.join(ACTION_RULES)}")
+    check_rule(rule)
     net = net.to(device).eval()
     last: np.ndarray | None = None
 

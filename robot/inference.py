@@ -37,11 +37,9 @@ class _Rule:
     among the moves that do not undo the last action taken since :meth:`new_episode`."""
 
     def __init__(self, rule: str) -> None:
-        from fusion.action_rule import ACTION_RULES
+        from fusion.action_rule import check_rule
 
-        if rule not in ACTION_RULES:
-            raise ValueError(f"action rule {rule!r}: choose one of {', '.join(ACTION_RULES)}")
-        self.rule = rule
+        self.rule = check_rule(rule)
         self.last = -1
 
     def act(self, q: npt.NDArray[np.float32]) -> int:
