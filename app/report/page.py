@@ -232,7 +232,7 @@ def _page(
         " replacement within each stratum of starts (what the robot's lidar sees at the start,"
         " below), the same start draw for every model, so that every difference between two"
         " models is paired on the shared starts (`app/report/stats.py`). With one seed a"
-        " model's interval is over the starts alone: it says how well 100 starts pin down"
+        " model's interval is over the starts alone: it says how well the starts pin down"
         " that policy, not what another seed would train. IQM is the interquartile mean"
         " (the mean of the middle half of the episodes' returns; Agarwal et al. 2021).",
         "",
