@@ -5,7 +5,9 @@
 #   2. refine acc-dp from the trained late-acc (Eq. 3, `fusion refine`),
 #   3. evaluate every model on every sensor set, and the random baseline (`fusion eval`),
 #   4. export each run's summary and scalars to results/runs/ (small, committed), then draw
-#      the figures and write the results page from results/ alone (`fusion report`).
+#      the figures and write its page from results/ alone (`fusion report`), by default
+#      docs/sweep/single-seed/single-seed.md: docs/results.md is the five-seed sweep's page
+#      (`fusion sweep`, docs/experiments.md), which this one-seed-per-model run must not overwrite.
 #
 # Every step skips what already exists (results/<model>.safetensors, results/evals/*.json), and
 # a stopped training run resumes from its checkpoint (--resume), so the script can be stopped
@@ -37,7 +39,8 @@ ARCHS=${ARCHS:-"single early-small early-large late-concat late-conv late-acc"}
 SENSOR_SETS=${SENSOR_SETS:-"all robot robot+corner1 robot+corner2"}
 RESULTS=${RESULTS:-results}
 RUNS=${RUNS:-runs/reproduce}
-DOCS=${DOCS:-docs}
+DOCS=${DOCS:-docs/sweep/single-seed}
+PAGE=${PAGE:-single-seed.md}
 if [[ -z "${FUSION:-}" ]]; then
     if [[ -x .venv/bin/fusion ]]; then FUSION=.venv/bin/fusion; else FUSION=fusion; fi
 fi
@@ -110,5 +113,5 @@ done
 # 4. Figures 3-6, the table and the claims check.
 # The runs' summaries and scalars go to $RESULTS/runs (committed): the page rebuilds from them.
 "$FUSION" report --evals "$RESULTS/evals" --runs "$RESULTS/runs" --export-from "$RUNS" \
-    --out "$DOCS"
-log "done: $DOCS/results.md"
+    --out "$DOCS" --name "$PAGE"
+log "done: $DOCS/$PAGE"
