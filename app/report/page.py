@@ -113,7 +113,7 @@ def write_report(
         rows, claims, seeds, curves, written, runs, discussion,
         intervals=intervals, by_stratum=by_stratum, missing=missing, analysis=analysis,
         starts_from=None if found is None else (_shown(found[1]), len(found[0])),
-        time_to=time_to,
+        time_to=time_to, runs_dir=None if runs_dir is None else Path(runs_dir),
     )  # fmt: skip
     (out / name).write_text(page)
     summary = {
@@ -212,6 +212,7 @@ def _page(
     analysis: Analysis | None,
     starts_from: tuple[str, int] | None = None,
     time_to: list[dict[str, Any]] | None = None,
+    runs_dir: Path | None = None,
 ) -> str:
     level = f"{100 * CONFIDENCE:.0f}%"
     parts = [
@@ -334,10 +335,28 @@ def _page(
     parts += ["## Reproduce a row", "", "```sh"]
     for m, s in order_keys(seeds):
         for res in seeds[(m, s)].values():
-            cmd = res.meta.get("command") or (
-                f"fusion eval --weights {res.policy or m} --sensors {s} "
-                f"--episodes {len(res.returns)}"
-            )
-            parts.append(cmd)
+            parts.append(reproduce_command(res, m, s, runs_dir))
     parts += ["```", ""]
     return "\n".join(parts)
+
+
+def reproduce_command(res: EvalResult, model: str, sensors: str, runs_dir: Path | None) -> str:
+    """The command that evaluates a record's row again: the one the record names, its weights
+    replaced by the copy the results keep of that run (``runs_dir/<run>/policy.safetensors``,
+    what ``fusion sweep`` keeps of late-acc), because the run folder the record was evaluated
+    from does not outlive the session that trained it."""
+    cmd = res.meta.get("command") or (
+        f"fusion eval --weights {res.policy or model} --sensors {sensors} "
+        f"--episodes {len(res.returns)}"
+    )
+    run, weights = res.meta.get("run"), res.meta.get("weights")
+    if runs_dir is None or not isinstance(run, str) or not weights or Path(run).name != run:
+        return cmd
+    kept = runs_dir / run / "policy.safetensors"
+    if not kept.is_file():
+        return cmd
+    words = cmd.split(" ")
+    return " ".join(
+        str(kept) if i and words[i - 1] == "--weights" and w == weights else w
+        for i, w in enumerate(words)
+    )

@@ -434,3 +434,31 @@ def test_a_second_page_into_the_same_folder_is_refused(evals_dir: Path, tmp_path
     report.write_report(evals_dir, None, tmp_path / "other", name="second.md")
     (out / "first.md").unlink()  # the first page gone: the folder is free again
     report.write_report(evals_dir, None, out, name="second.md")
+
+
+def test_reproduce_a_row_names_the_weights_the_results_keep(tmp_path: Path) -> None:
+    """A sweep's record names the run folder it was evaluated from, which a fresh clone lacks;
+    where the results keep that run's weights (runs/<run>/policy.safetensors), the page's
+    command names the kept copy, and where they do not it stays the record's own."""
+    evals, runs = tmp_path / "evals", tmp_path / "runs"
+    evals.mkdir()
+    for model, seed in (("late-acc", 0), ("single", 0)):
+        r, dist, s = FIXTURE[("late-acc", "all")]
+        doc = _record(model, "all", r, dist, [bool(x) for x in s])
+        weights = f"runs/sweep/x/{model}-s{seed}/checkpoints/best.safetensors"
+        doc.update(
+            weights=weights,
+            run=f"{model}-s{seed}",
+            train_seed=seed,
+            command=f"fusion eval --weights {weights} --sensors all --label {model}",
+        )
+        (evals / f"{model}__s{seed}__all.json").write_text(json.dumps(doc))
+    (runs / "late-acc-s0").mkdir(parents=True)
+    (runs / "late-acc-s0" / "policy.safetensors").write_bytes(b"kept")
+    report.write_report(evals, runs, tmp_path / "docs")
+    page = (tmp_path / "docs" / "results.md").read_text()
+    kept = runs / "late-acc-s0" / "policy.safetensors"
+    assert f"fusion eval --weights {kept} --sensors all --label late-acc" in page
+    assert "runs/sweep/x/late-acc-s0/checkpoints" not in page
+    single = "runs/sweep/x/single-s0/checkpoints/best.safetensors"
+    assert f"fusion eval --weights {single} --sensors all --label single" in page
