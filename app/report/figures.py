@@ -125,6 +125,8 @@ def fig_training_curves(curves: dict[str, list[dict[str, np.ndarray]]], path: Pa
 
 
 def _boxes(keys: list[Key], evals: dict[Key, EvalResult], path: Path, title: str) -> None:
+    if not keys:  # none of the figure's rows among the records: nothing to draw
+        return
     fig = _figure(max(5.0, 1.0 + 0.9 * len(keys)), 4.2)
     ax = fig.add_subplot()
     labels = [m if s == "all" or m == "random" else f"{m}\n({s})" for m, s in keys]
@@ -164,6 +166,8 @@ def fig6_distance_cdf(evals: dict[Key, EvalResult], path: Path) -> list[Key]:
     # remote sensors, so its robot-only curve would repeat its own).
     keys = [k for k in order_keys(evals) if k[1] == "all" or k in (DP_ROBOT, LA_ROBOT)]
     keys = [k for k in keys if k[0] != "random"] + [k for k in keys if k[0] == "random"][:1]
+    if not keys:
+        return keys
     fig = _figure()
     ax = fig.add_subplot()
     for k in keys:
@@ -215,7 +219,8 @@ def fig_profiles(analysis: Any, path: Path, *, points: int = 60) -> list[Key]:
         ax.set_title(title)
         ax.set_xlabel("return threshold tau")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        if shown:  # a panel with no rows (no robot-only records) has nothing to name
+            ax.legend(fontsize=7)
     axes[0].set_ylabel("share of episodes with return > tau")
     fig.tight_layout()
     fig.savefig(path)

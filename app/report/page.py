@@ -100,8 +100,8 @@ def write_report(
             ("fig5", fig5_droppath),
             ("fig6", fig6_distance_cdf),
         ):
-            fn(evals, figdir / FIGURES[fig])
-            written[fig] = str(figdir / FIGURES[fig])
+            if fn(evals, figdir / FIGURES[fig]):  # drawn from the rows it found, if any
+                written[fig] = str(figdir / FIGURES[fig])
     rows = summary_rows(evals, reference_results(evals, starts) if starts is not None else None)
     claims = check_claims(analysis) if analysis is not None else []
     intervals = interval_rows(analysis) if analysis is not None else []

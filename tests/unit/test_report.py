@@ -462,3 +462,23 @@ def test_reproduce_a_row_names_the_weights_the_results_keep(tmp_path: Path) -> N
     assert "runs/sweep/x/late-acc-s0/checkpoints" not in page
     single = "runs/sweep/x/single-s0/checkpoints/best.safetensors"
     assert f"fusion eval --weights {single} --sensors all --label single" in page
+
+
+def test_report_on_records_without_figure_5s_rows(tmp_path: Path) -> None:
+    """Records of a model Fig. 5 does not show (late-acc under another action rule alone):
+    the page is written, Fig. 5 says it has no data, and the other figures are drawn."""
+    evals = tmp_path / "evals"
+    evals.mkdir()
+    r, dist, s = FIXTURE[("late-acc", "all")]
+    doc = _record("late-acc+no-undo", "all", r, dist, [bool(x) for x in s])
+    (evals / "late-acc+no-undo__all.json").write_text(json.dumps(doc))
+    out = tmp_path / "docs"
+    written = report.write_report(evals, None, out)
+    page = (out / "results.md").read_text()
+    assert "fig5" not in written["figures"]
+    assert (
+        "Fig. 5: late-acc and acc-dp, all sensors and robot only, beside single and random: no data"
+        in page
+    )
+    for fig in ("fig4", "fig6"):
+        assert (out / "figures" / report.FIGURES[fig]).stat().st_size > 1000
