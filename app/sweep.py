@@ -47,6 +47,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from fusion.config.learner import ARCHITECTURES
+from fusion.spec import POLICY_FILE
 
 __all__ = [
     "CORES_PER_RUN",
@@ -153,7 +154,7 @@ class Job:
     @property
     def kept_weights(self) -> Path:
         """A teacher's delivered weights kept with the exported run (see the module's text)."""
-        return self.exported / "policy.safetensors"
+        return self.exported / POLICY_FILE
 
     @property
     def weights(self) -> Path:
@@ -163,7 +164,7 @@ class Job:
         if self.refines:
             return self.run_dir / "acc-dp.safetensors"
         best = self.run_dir / "checkpoints" / "best.safetensors"
-        return best if best.is_file() else self.run_dir / "checkpoints" / "policy.safetensors"
+        return best if best.is_file() else self.run_dir / "checkpoints" / POLICY_FILE
 
 
 @dataclass(frozen=True)
@@ -188,7 +189,7 @@ def kept_policies(results: Path) -> list[KeptPolicy]:
     from actors.evaluation import EvalError
 
     found = []
-    for weights in sorted((results / "runs").glob("*/policy.safetensors")):
+    for weights in sorted((results / "runs").glob(f"*/{POLICY_FILE}")):
         summary = weights.parent / SUMMARY
         try:
             doc = json.loads(summary.read_text())

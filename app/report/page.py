@@ -49,6 +49,7 @@ from app.report.tables import (
     time_to_quality_rows,
     time_to_quality_table,
 )
+from fusion.spec import POLICY_FILE
 
 __all__ = ["DISCUSSION", "STARTS", "find_starts", "records_starts", "write_report"]
 
@@ -352,7 +353,7 @@ def reproduce_command(res: EvalResult, model: str, sensors: str, runs_dir: Path 
     run, weights = res.meta.get("run"), res.meta.get("weights")
     if runs_dir is None or not isinstance(run, str) or not weights or Path(run).name != run:
         return cmd
-    kept = runs_dir / run / "policy.safetensors"
+    kept = runs_dir / run / POLICY_FILE
     if not kept.is_file():
         return cmd
     words = cmd.split(" ")
