@@ -21,7 +21,7 @@ test: $(STAMP)
 	$(BIN)/pytest -q
 
 test-unit: $(STAMP)
-	$(BIN)/pytest -q -m "not integration and not netns"
+	$(BIN)/pytest -q -m "not integration and not netns and not cluster"
 
 test-integration: $(STAMP)
 	$(BIN)/pytest -q -m "integration or netns"
@@ -45,7 +45,7 @@ bench: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/mypy fusion actors learner replay models robot
+	$(BIN)/mypy fusionrl
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -14,11 +14,11 @@
 # port is published on, default 127.0.0.1; 0.0.0.0 lets actors on other machines connect),
 # FUSION_ROUTER_PORT (default 7447), FUSION_IMAGE (default fusionrl:cpu). Any role setting
 # goes in as FUSION_<SECTION>__<FIELD>, e.g. in a docker-compose.override.yml (see
-# deploy/compose.override.example.yml); the defaults live in fusion/config only.
+# deploy/compose.override.example.yml); the defaults live in fusionrl/core/config only.
 #
 # Traffic: every role is a zenoh client of `router` over TLS (tls/router:7447), logs in with
 # its role's user and password, and may do only what deploy/zenoh/router-secure.json5 allows
-# it (app/security.py). Multicast scouting is off everywhere: roles connect by name.
+# it (fusionrl/app/security/). Multicast scouting is off everywhere: roles connect by name.
 
 x-role: &role
   image: ${FUSION_IMAGE:-fusionrl:cpu}
@@ -38,7 +38,7 @@ x-role: &role
 
 x-zenoh-env: &zenoh-env
   # One recipe for every role (the replay's sampling ratio and the actors' pacing must agree):
-  # the `local` preset of fusion/config/presets.py unless FUSION_PRESET names another.
+  # the `local` preset of fusionrl/core/config/presets.py unless FUSION_PRESET names another.
   FUSION_PRESET: ${FUSION_PRESET:-local}
   FUSION_ZENOH__RUN: ${FUSION_RUN:-default}
   FUSION_ZENOH__CONNECT: tls/router:7447
@@ -54,7 +54,7 @@ x-certs: &certs
 
 services:
   router:
-    # The secured router: TLS, a password per role, access control per role (app/security.py),
+    # The secured router: TLS, a password per role, access control per role (fusionrl/app/security/),
     # run by our own image (`fusion deploy router`, the zenoh runtime of eclipse-zenoh==1.10.2).
     # It starts as root only to hand the router's private key to the unprivileged user
     # (deploy/entrypoint.sh). `-f deploy/compose.zenohd.yml` runs the official eclipse/zenoh

@@ -92,18 +92,12 @@ RUN chmod 0755 /usr/local/bin/fusion-entrypoint \
 
 WORKDIR /app
 COPY pyproject.toml README.md ./
-COPY fusion ./fusion
-COPY actors ./actors
-COPY models ./models
-COPY replay ./replay
-COPY learner ./learner
-COPY robot ./robot
-COPY app ./app
+COPY fusionrl ./fusionrl
 # Dependencies are in place (torch==2.13.0 is satisfied by 2.13.0+cpu): the package alone, no
 # index needed.
 RUN pip install --no-cache-dir --no-deps --no-build-isolation --no-index . \
     && rm -rf build ./*.egg-info \
-    && cd / && python -c "import torch, zenoh, pybullet, app.cli; print('torch', torch.__version__)"
+    && cd / && python -c "import torch, zenoh, pybullet, fusionrl.app.cli; print('torch', torch.__version__)"
 
 # A non-root user; named volumes mounted on /data/* inherit its ownership.
 USER fusion

@@ -1,6 +1,6 @@
 # Copy to docker-compose.override.yml (next to docker-compose.yml; compose reads it by itself)
-# to change role settings. Every setting is FUSION_<SECTION>__<FIELD> (fusion/config/*.py);
-# what is not set here keeps the default of fusion/config.
+# to change role settings. Every setting is FUSION_<SECTION>__<FIELD> (fusionrl/core/config/*.py);
+# what is not set here keeps the default of fusionrl/core/config.
 services:
   replay:
     environment:

@@ -1,7 +1,7 @@
 # The official zenoh router instead of our own, where Docker Hub is reachable:
 #   docker compose -f docker-compose.yml -f deploy/compose.zenohd.yml up -d
 # Same version as our Python wheel (eclipse-zenoh==1.10.2), same secured configuration
-# (deploy/zenoh/router-secure.json5, rendered from app/security.py), the password list written
+# (deploy/zenoh/router-secure.json5, rendered from fusionrl/app/security/), the password list written
 # into a tmpfs at start (deploy/zenoh/router-entrypoint.sh). Not run by make cluster-test: the
 # image cannot be pulled on our machines (docs/cluster.md).
 services:

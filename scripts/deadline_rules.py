@@ -4,12 +4,12 @@ of the warm-up was made.
     .venv/bin/python scripts/deadline_rules.py results/robot/latency/traces/choosing/*.jsonl
 
 For each trace (written by the policy node with --set robot.trace_path=FILE) it replays the
-same arrivals through each rule (robot.trace.replay, no warm-up ticks left out: a run pays its
-warm-up once, and a 30-start run's p99 counts it) and prints the decision time after the tick's
+same arrivals through each rule (fusionrl.robot.trace.replay, no warm-up ticks left out: a run pays
+its warm-up once, and a 30-start run's p99 counts it) and prints the decision time after the tick's
 opening, p50 / p99 / max in ms, the ticks past 20 ms and the late scans per lidar. A tick with a
 scan captured before its opening (the plant's off-grid capture after a slow reset, fixed in
-robot.plant.first_grid_tick) is left out, as the fixed plant no longer makes it. docs/robot.md
-("Where the tail came from") quotes it.
+fusionrl.robot.plant.first_grid_tick) is left out, as the fixed plant no longer makes it.
+docs/robot.md ("Where the tail came from") quotes it.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from robot.deadline import LinkDeadlines
-from robot.trace import read_trace, replay
+from fusionrl.robot.deadline import LinkDeadlines
+from fusionrl.robot.trace import read_trace, replay
 
 RULES: dict[str, dict[str, Any]] = {
     "q0.99, warm-up 10": {"worth": 0.0, "warmup": 10},  # the rule the traces were recorded with

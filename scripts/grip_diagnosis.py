@@ -16,10 +16,10 @@ import argparse
 
 import numpy as np
 
-from actors.arena import VectorArena
-from actors.arena.world import GRIP
-from actors.evaluation import WITHIN_M, draw_configs, resolve_policy
-from fusion.config import ArenaConfig
+from fusionrl.arena import VectorArena
+from fusionrl.arena.world import GRIP
+from fusionrl.core.config import ArenaConfig
+from fusionrl.evaluation import WITHIN_M, draw_configs, resolve_policy
 
 
 def main() -> None:

@@ -3,10 +3,10 @@
     python scripts/learning_mutants.py none|sign|action|cut
 
 Each case monkeypatches one function of the shipped steps, the ones `fusion train`'s actor and
-learner loops call (actors.acting.ActorStep, learner.step.Learner and the rules under it), then
-trains the `local` recipe through `fusion probe` (the same two steps joined in one process) for
-the learning test's 10,000 updates (tests/integration/test_learning.py) and prints the test's
-three criteria. docs/learning.md, "The learning test", has the measured figures.
+learner loops call (fusionrl.actors.acting.ActorStep, fusionrl.learner.step.Learner and the rules
+under it), then trains the `local` recipe through `fusion probe` (the same two steps joined in one
+process) for the learning test's 10,000 updates (tests/integration/test_learning.py) and prints the
+test's three criteria. docs/learning.md, "The learning test", has the measured figures.
 """
 
 from __future__ import annotations
@@ -15,17 +15,17 @@ import sys
 
 import numpy as np
 
-from actors.arena import world
-from actors.evaluation import draw_configs
-from app.probe import probe
-from fusion.config import load_settings
+from fusionrl.app.probe import probe
+from fusionrl.arena import world
+from fusionrl.core.config import load_settings
+from fusionrl.evaluation import draw_configs
 
 
 def break_learning(which: str) -> None:
     if which == "none":  # the figures of the unbroken code, for comparison
         return
     if which == "sign":  # y = r - gamma V(s') instead of r + gamma V(s')
-        import learner.rules as rules
+        import fusionrl.learner.rules as rules
 
         target = rules.double_dqn_target
 
@@ -36,7 +36,7 @@ def break_learning(which: str) -> None:
 
         rules.double_dqn_target = flipped  # type: ignore[assignment]
     elif which == "action":  # the stored action is one index off
-        import actors.acting as acting
+        import fusionrl.actors.acting as acting
 
         assemble = acting.assemble_transitions
 
@@ -45,7 +45,7 @@ def break_learning(which: str) -> None:
 
         acting.assemble_transitions = shifted  # type: ignore[assignment]
     elif which == "cut":  # a grip no longer ends the n-step return (nor the bootstrap)
-        import actors.nstep as nstep
+        import fusionrl.actors.nstep as nstep
 
         push = nstep.NStepReturns.push
 

@@ -31,10 +31,10 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from fusion.config import ZenohConfig  # noqa: E402
-from fusion.keys import Keys  # noqa: E402
-from fusion.lifecycle import stop_process  # noqa: E402
-from fusion.session import open_session  # noqa: E402
+from fusionrl.core.config import ZenohConfig  # noqa: E402
+from fusionrl.core.keys import Keys  # noqa: E402
+from fusionrl.core.lifecycle import stop_process  # noqa: E402
+from fusionrl.core.session import open_session  # noqa: E402
 
 CONFIG = """
 [replay]
@@ -206,7 +206,7 @@ def main() -> int:
     wall_s = 120.0 + args.measure_s + 60.0
     config.write_text(CONFIG.format(envs=args.envs, start=args.start, wall_s=wall_s))
     run = f"load{os.getpid()}"
-    fusion = [sys.executable, "-m", "app"]
+    fusion = [sys.executable, "-m", "fusionrl"]
     env = {k: v for k, v in os.environ.items() if not k.startswith("FUSION_")}
     env["PYTHONPATH"] = str(REPO)
     t0 = time.monotonic()

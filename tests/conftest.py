@@ -14,9 +14,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from fusion.lifecycle import stop_process
-from fusion.net import free_port, listening
-from fusion.wire import Transitions
+from fusionrl.core.lifecycle import stop_process
+from fusionrl.core.net import free_port, listening
+from fusionrl.core.wire import Transitions
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -57,7 +57,7 @@ def wait_for(pred: Callable[[], Any], timeout_s: float, what: str, every_s: floa
 
 def fusion_cmd(*args: str) -> list[str]:
     """The `fusion` CLI of this checkout, run by this interpreter."""
-    return [sys.executable, "-m", "app", *args]
+    return [sys.executable, "-m", "fusionrl", *args]
 
 
 @contextmanager
@@ -81,7 +81,7 @@ def secured_router(passwords: dict[str, str], *extra: str) -> Iterator[str]:
     """A real `fusion deploy router` on a free loopback port (plain TCP) with these users'
     passwords in its environment and the options ``extra`` (``--actors N``, ``--robot``); its
     endpoint, and the router stopped on leaving."""
-    from app.security import password_env
+    from fusionrl.app.security import password_env
 
     env = {k: v for k, v in child_env().items() if not k.startswith("FUSIONRL_")}
     env.update({password_env(user): pw for user, pw in passwords.items()})

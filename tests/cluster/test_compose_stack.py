@@ -40,7 +40,7 @@ import numpy as np
 import pytest
 from conftest import wait_for
 
-from fusion.net import free_port
+from fusionrl.core.net import free_port
 
 pytestmark = pytest.mark.cluster
 
@@ -273,8 +273,8 @@ def test_scale_to_four_actors_and_back_from_the_command_line(stack: Stack) -> No
         w = _window(stack, 20)
         assert w["updates"] > 0, f"the learner stalled with {n} actors: {w}"
         ratio = w["env_steps"] / w["updates"]
-        # one budget for the run, whatever the number of actors (actors/pacing.py); the margin
-        # covers an actor's batch of K arenas and the snapshots' staleness
+        # one budget for the run, whatever the number of actors (fusionrl/actors/pacing.py); the
+        # margin covers an actor's batch of K arenas and the snapshots' staleness
         assert ratio <= 1.5 * budget_per_update, f"{n} actors took {ratio:.1f} per update: {w}"
         figure(
             f"compose_{n}_actors",
@@ -411,8 +411,8 @@ def test_down_then_up_resumes_the_run_with_a_new_budget(stack: Stack) -> None:
 
 
 def test_the_run_ends_by_its_budget_and_its_policy_beats_standing_still(stack: Stack) -> None:
-    from actors.arena import world
-    from actors.evaluation import draw_configs, save_configs
+    from fusionrl.arena import world
+    from fusionrl.evaluation import draw_configs, save_configs
 
     cid = stack.container("learner")
     poll(lambda: stack.inspect(cid, "{{.State.Status}}") == "exited", 900, "the budget", 5.0)

@@ -11,9 +11,9 @@ from __future__ import annotations
 import json
 import time
 
-from fusion.config import load_settings
-from fusion.keys import Keys
-from fusion.session import open_session
+from fusionrl.core.config import load_settings
+from fusionrl.core.keys import Keys
+from fusionrl.core.session import open_session
 
 MARKER = b"fusionrl-cluster-test: not weights"
 

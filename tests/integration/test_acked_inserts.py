@@ -24,14 +24,14 @@ import zenoh
 from conftest import child_env, wait_for
 from conftest import replay_process as _replay_process
 
-from fusion.config import ReplayConfig, ZenohConfig
-from fusion.keys import Keys
-from fusion.session import open_session
-from fusion.wire import ACK_LOGGED, KIND_EXPERIENCE, Acks, Transitions, decode, encode_ack
-from replay.client import InfoTimeout, Inserter, info
-from replay.log import IngestLog
-from replay.snapshot import restore_latest
-from replay.table import Table
+from fusionrl.core.config import ReplayConfig, ZenohConfig
+from fusionrl.core.keys import Keys
+from fusionrl.core.session import open_session
+from fusionrl.core.wire import ACK_LOGGED, KIND_EXPERIENCE, Acks, Transitions, decode, encode_ack
+from fusionrl.replay.client import InfoTimeout, Inserter, info
+from fusionrl.replay.log import IngestLog
+from fusionrl.replay.snapshot import restore_latest
+from fusionrl.replay.table import Table
 
 pytestmark = pytest.mark.integration
 
@@ -44,11 +44,11 @@ PER_MESSAGE = 64
 # listens). Exits 0 only when flush() saw every message acknowledged.
 PUBLISHER = """
 import json, os, sys, threading, time, numpy as np
-from fusion.config import ZenohConfig
-from fusion.keys import Keys
-from fusion.session import open_session
-from fusion.wire import Transitions
-from replay.client import Inserter
+from fusionrl.core.config import ZenohConfig
+from fusionrl.core.keys import Keys
+from fusionrl.core.session import open_session
+from fusionrl.core.wire import Transitions
+from fusionrl.replay.client import Inserter
 endpoint, actor, first, second, go, stats = sys.argv[1:7]
 first, second = int(first), int(second)
 def write(ins):

@@ -3,7 +3,7 @@ epsilon the actor acts with.
 
 Two `fusion actor` processes act with a fixed weights file whose metadata says learner step
 ``STEP`` (so their epsilon is the schedule's value at that step), in the real
-:class:`actors.arena.VectorArena`, and publish to a real `fusion replay` over a real router on
+:class:`fusionrl.arena.VectorArena`, and publish to a real `fusion replay` over a real router on
 loopback. The test also subscribes to ``experience/**`` and keeps every message: actor-0 acts
 epsilon-greedily; actor-1 is driven by the scripted controller with some random actions, so its
 episodes end by a grip, a failed grip, a collision or the time limit.
@@ -32,16 +32,16 @@ import numpy as np
 import pytest
 from conftest import child_env, free_port, fusion_cmd, stop_process, wait_port
 
-from actors.arena import world
-from actors.exploration import EpsilonSchedule
-from fusion.config import ZenohConfig
-from fusion.keys import Keys
-from fusion.session import open_session
-from fusion.wire import KIND_EXPERIENCE, Transitions, decode
-from models import make_q_network
-from models import weights as model_weights
-from models.policy import q_values
-from replay.client import BatchFetcher
+from fusionrl.actors.exploration import EpsilonSchedule
+from fusionrl.arena import world
+from fusionrl.core.config import ZenohConfig
+from fusionrl.core.keys import Keys
+from fusionrl.core.session import open_session
+from fusionrl.core.wire import KIND_EXPERIENCE, Transitions, decode
+from fusionrl.models import make_q_network
+from fusionrl.models import weights as model_weights
+from fusionrl.models.policy import q_values
+from fusionrl.replay.client import BatchFetcher
 
 pytestmark = pytest.mark.integration
 

@@ -20,10 +20,10 @@ from typing import Any
 import pytest
 from conftest import child_env, fusion_cmd
 
-from actors.exploration import annealed_epsilon
-from fusion.config import ZenohConfig
-from fusion.session import open_session
-from learner.checkpoint import list_checkpoints
+from fusionrl.actors.exploration import annealed_epsilon
+from fusionrl.core.config import ZenohConfig
+from fusionrl.core.session import open_session
+from fusionrl.learner.checkpoint import list_checkpoints
 
 pytestmark = pytest.mark.integration
 

@@ -1,4 +1,4 @@
-"""Real `fusion actor` processes share one experience budget (actors/pacing.py).
+"""Real `fusion actor` processes share one experience budget (fusionrl/actors/pacing.py).
 
 Two actors with ``budget_actors = 1`` on one router: each counts the other's liveliness token,
 so together they take the warm-up of one actor, not one each. Each process runs with a gate on
@@ -21,9 +21,9 @@ from typing import Any
 import pytest
 from conftest import child_env, wait_for
 
-from fusion.config import ZenohConfig
-from fusion.keys import Keys
-from fusion.session import open_session
+from fusionrl.core.config import ZenohConfig
+from fusionrl.core.keys import Keys
+from fusionrl.core.session import open_session
 
 pytestmark = pytest.mark.integration
 
@@ -56,7 +56,7 @@ class Gate(importlib.abc.MetaPathFinder):
         return None
 sys.meta_path.insert(0, Gate())
 sys.argv = ["fusion", *sys.argv[2:]]
-from app.cli import main
+from fusionrl.app.cli import main
 main()
 """
 

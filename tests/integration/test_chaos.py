@@ -1,4 +1,4 @@
-"""The fault suite's short version (app/chaos.py; `fusion chaos` runs the long one): a real
+"""The fault suite's short version (fusionrl/app/chaos.py; `fusion chaos` runs the long one): a real
 `fusion train` with the newest replay snapshot corrupted and the replay SIGKILLed, an actor
 SIGKILLed, the router SIGKILLed and restarted, and (as root) the snapshot folder's disk full,
 each at a random learner step. What must hold is checked inside ``run_chaos``, which raises
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from app.chaos import run_chaos
+from fusionrl.app.chaos import run_chaos
 
 pytestmark = pytest.mark.integration
 

@@ -7,7 +7,7 @@ import subprocess
 import pytest
 from conftest import child_env, free_port, fusion_cmd
 
-from app.cli import zenoh_error_message
+from fusionrl.app.cli import zenoh_error_message
 
 pytestmark = pytest.mark.integration
 

@@ -22,14 +22,14 @@ from typing import Any
 import pytest
 from conftest import child_env, fusion_cmd, stop_process
 
-from app.children import ClusterError, RoleCommands
-from app.control import request_actors
-from app.monitor import ClusterView
-from app.supervisor import run_local
-from fusion.config import ZenohConfig, load_settings
-from fusion.keys import Keys
-from fusion.provenance import git_state
-from fusion.session import open_session
+from fusionrl.app.children import ClusterError, RoleCommands
+from fusionrl.app.control import request_actors
+from fusionrl.app.monitor import ClusterView
+from fusionrl.app.supervisor import run_local
+from fusionrl.core.config import ZenohConfig, load_settings
+from fusionrl.core.keys import Keys
+from fusionrl.core.provenance import git_state
+from fusionrl.core.session import open_session
 
 pytestmark = pytest.mark.integration
 
@@ -311,7 +311,8 @@ def test_sigterm_stops_every_child_cleanly(cluster: Cluster) -> None:
     records = [json.loads(line) for line in (cluster.run_dir / "stats.jsonl").open()]
     published = [r for r in records if "supervisor/cpu_s[learner]" in r]
     assert published and published[-1]["supervisor/cpu_s[learner]"] <= cpu["by_role_s"]["learner"]
-    # where the run came from (app/provenance.py): the commit of this checkout, the versions
+    # where the run came from (fusionrl/app/provenance.py): the commit of this checkout, the
+    # versions
     assert summary["git"]["commit"] == git_state()["commit"]
     assert isinstance(summary["git"]["dirty"], bool)
     assert summary["versions"]["fusionrl"] and summary["versions"]["torch"].startswith("2.13")
@@ -321,11 +322,11 @@ def test_sigterm_stops_every_child_cleanly(cluster: Cluster) -> None:
 
 FAKE_ROLE = """
 import signal, sys, time
-from fusion.config import load_settings
-from fusion.keys import Keys
-from fusion.provenance import git_state
-from fusion.session import open_session
-from fusion.stats import Announcer
+from fusionrl.core.config import load_settings
+from fusionrl.core.keys import Keys
+from fusionrl.core.provenance import git_state
+from fusionrl.core.session import open_session
+from fusionrl.core.stats import Announcer
 
 config, role, ident = sys.argv[1], sys.argv[2], sys.argv[3]
 s = load_settings(config)
@@ -411,13 +412,13 @@ def test_the_final_evaluation_compares_policy_and_random_on_the_same_starts(tmp_
     import numpy as np
     from rich.console import Console
 
-    from actors.arena import SearchPickEnv, world
-    from actors.evaluation import load_configs, references
-    from app.summary import finish_run
-    from app.supervisor import RunResult
-    from models import make_q_network
-    from models import weights as model_weights
-    from models.policy import q_values
+    from fusionrl.app.summary import finish_run
+    from fusionrl.app.supervisor import RunResult
+    from fusionrl.arena import SearchPickEnv, world
+    from fusionrl.evaluation import load_configs, references
+    from fusionrl.models import make_q_network
+    from fusionrl.models import weights as model_weights
+    from fusionrl.models.policy import q_values
 
     policy = tmp_path / "policy.safetensors"
     net = make_q_network("late-acc").eval()
@@ -462,7 +463,7 @@ def test_the_final_evaluation_compares_policy_and_random_on_the_same_starts(tmp_
     assert q["scripted_median_return"] > q["stand_still_median_return"] > q["random_median_return"]
     assert q["median_return"] == pytest.approx(np.median(returns["policy"]))
     # beside it, the same weights under the no-undo rule on the same starts
-    from actors.evaluation import evaluate
+    from fusionrl.evaluation import evaluate
 
     ruled = evaluate(str(policy), configs=starts, sensors="all", rule="no-undo")
     assert evaluation["no_undo"]["mean_return"] == pytest.approx(float(ruled.returns.mean()))

@@ -53,8 +53,8 @@ def test_monitor_and_train_run_with_every_compose_variable_exported(router_endpo
 
 
 def test_the_preset_variable_is_still_read(monkeypatch: pytest.MonkeyPatch) -> None:
-    from fusion.config import load_settings
-    from fusion.config.presets import PRESETS
+    from fusionrl.core.config import load_settings
+    from fusionrl.core.config.presets import PRESETS
 
     for name, value in documented_variables().items():
         monkeypatch.setenv(name, value)

@@ -12,9 +12,9 @@ from typing import Any
 
 import pytest
 
-from fusion.config import load_settings
-from fusion.keys import Keys
-from fusion.session import open_session
+from fusionrl.core.config import load_settings
+from fusionrl.core.keys import Keys
+from fusionrl.core.session import open_session
 
 pytestmark = pytest.mark.integration
 
@@ -22,10 +22,10 @@ pytestmark = pytest.mark.integration
 def test_the_evaluator_scores_each_period_and_keeps_the_best(
     router_endpoint: str, tmp_path: Path
 ) -> None:
-    from actors.evaluator_process import run_evaluator
-    from learner.learner import WeightsPublisher
-    from models import make_q_network
-    from models import weights as model_weights
+    from fusionrl.actors.evaluator_process import run_evaluator
+    from fusionrl.learner.learner import WeightsPublisher
+    from fusionrl.models import make_q_network
+    from fusionrl.models import weights as model_weights
 
     run = f"ev-{uuid.uuid4().hex[:6]}"
     best = tmp_path / "best.safetensors"

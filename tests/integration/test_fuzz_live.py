@@ -17,14 +17,14 @@ import pytest
 import zenoh
 from conftest import child_env, fusion_cmd, stop_process, wait_for
 
-from fusion.config import ReplayConfig, ZenohConfig
-from fusion.keys import Keys
-from fusion.session import open_session
-from fusion.wire import KIND_EXPERIENCE, Priorities, Transitions, encode, encode_priorities
-from replay.client import BatchFetcher, InfoTimeout, info
-from replay.plausible import Plausibility
-from replay.service import ServiceState, _apply_priorities, _ingest, _parse
-from replay.table import Table
+from fusionrl.core.config import ReplayConfig, ZenohConfig
+from fusionrl.core.keys import Keys
+from fusionrl.core.session import open_session
+from fusionrl.core.wire import KIND_EXPERIENCE, Priorities, Transitions, encode, encode_priorities
+from fusionrl.replay.client import BatchFetcher, InfoTimeout, info
+from fusionrl.replay.plausible import Plausibility
+from fusionrl.replay.service import ServiceState, _apply_priorities, _ingest, _parse
+from fusionrl.replay.table import Table
 
 pytestmark = pytest.mark.integration
 

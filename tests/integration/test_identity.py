@@ -16,11 +16,11 @@ import pytest
 import zenoh
 from conftest import secured_router
 
-from app.control import ActorControl, ControlError, request_actors
-from app.security import actor_user, users_for
-from fusion.config import ZenohConfig
-from fusion.keys import Keys
-from fusion.session import open_session
+from fusionrl.app.control import ActorControl, ControlError, request_actors
+from fusionrl.app.security import actor_user, users_for
+from fusionrl.core.config import ZenohConfig
+from fusionrl.core.keys import Keys
+from fusionrl.core.session import open_session
 
 pytestmark = pytest.mark.integration
 

@@ -29,11 +29,11 @@ from conftest import (
     wait_port,
 )
 
-from fusion.config import ZenohConfig
-from fusion.keys import Keys
-from fusion.session import open_session
-from learner.checkpoint import list_checkpoints, load_checkpoint
-from replay.client import InfoTimeout, Inserter, info
+from fusionrl.core.config import ZenohConfig
+from fusionrl.core.keys import Keys
+from fusionrl.core.session import open_session
+from fusionrl.learner.checkpoint import list_checkpoints, load_checkpoint
+from fusionrl.replay.client import InfoTimeout, Inserter, info
 
 pytestmark = pytest.mark.integration
 

@@ -5,14 +5,14 @@ The recipe is the ``local`` preset's (the one ``make run`` trains with) less its
 loss on the scripted controller's actions, in ``fusion probe``'s
 single process with its exact acting/learning ratio, so the result depends on the code and the
 seed, not on the machine's speed. The probe runs the shipped steps, the ones ``fusion train``'s
-actors and learner loop over (``actors.acting.ActorStep``, ``learner.step.Learner``;
-tests/unit/test_one_step.py holds that there is no other). It trains the first 10,000 updates
-of that run's 35,000 (its epsilon and learning-rate schedules), about a minute on one core. It
-is judged on 50 fixed starts drawn for this test (not the shipped 100), beside standing still on the
-same starts: the final distance from the can to the grip spot (Fig. 6's measure), the share of
-episodes that end within 10 cm, and grips. Returns are not the criterion at this budget: the
-policy is bimodal (most episodes fetch the can, the rest wander), so the median return still
-moves a lot from one evaluation to the next.
+actors and learner loop over (``fusionrl.actors.acting.ActorStep``,
+``fusionrl.learner.step.Learner``; tests/unit/test_one_step.py holds that there is no other). It
+trains the first 10,000 updates of that run's 35,000 (its epsilon and learning-rate schedules),
+about a minute on one core. It is judged on 50 fixed starts drawn for this test (not the shipped
+100), beside standing still on the same starts: the final distance from the can to the grip spot
+(Fig. 6's measure), the share of episodes that end within 10 cm, and grips. Returns are not the
+criterion at this budget: the policy is bimodal (most episodes fetch the can, the rest wander), so
+the median return still moves a lot from one evaluation to the next.
 
 It fails when learning is broken: a target with the wrong sign, actions stored under the wrong
 index, or n-step returns that run across a grip or an episode's end leave the policy near
@@ -24,10 +24,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from actors.arena import world
-from actors.evaluation import draw_configs
-from app.probe import ProbeResult, probe
-from fusion.config import load_settings
+from fusionrl.app.probe import ProbeResult, probe
+from fusionrl.arena import world
+from fusionrl.core.config import load_settings
+from fusionrl.evaluation import draw_configs
 
 pytestmark = pytest.mark.integration
 

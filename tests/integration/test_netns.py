@@ -32,7 +32,7 @@ from typing import IO, Any
 import pytest
 from conftest import REPO, child_env
 
-from app.security import ROLE_USERS, make_dev_certificates, password_env
+from fusionrl.app.security import ROLE_USERS, make_dev_certificates, password_env
 
 pytestmark = [pytest.mark.integration, pytest.mark.netns]
 
@@ -75,9 +75,9 @@ LEASE_JSON5 = "{ transport: { link: { tx: { lease: 3000, keep_alive: 4 } } } }"
 
 OBSERVER = r"""
 import json, sys, threading
-from fusion.config import load_settings
-from fusion.keys import Keys
-from fusion.session import open_session
+from fusionrl.core.config import load_settings
+from fusionrl.core.keys import Keys
+from fusionrl.core.session import open_session
 
 lock = threading.Lock()
 def emit(obj):
@@ -310,7 +310,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
         procs.append(proc)
         return proc
 
-    fusion = ["-m", "app"]
+    fusion = ["-m", "fusionrl"]
     common = ["--run", RUN, "--config", str(config)]
     try:
         lab.build()
@@ -412,7 +412,7 @@ def test_training_across_hosts_survives_an_actor_link_cut(cluster: Cluster) -> N
             [
                 sys.executable,
                 "-m",
-                "app",
+                "fusionrl",
                 "monitor",
                 "--run",
                 RUN,

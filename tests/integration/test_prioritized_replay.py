@@ -18,11 +18,11 @@ import pytest
 import zenoh
 from conftest import child_env, fusion_cmd, stop_process, wait_for
 
-from fusion.config import ZenohConfig
-from fusion.keys import Keys
-from fusion.session import open_session
-from fusion.wire import Transitions
-from replay.client import BatchFetcher, InfoTimeout, Inserter, PrioritySender, info
+from fusionrl.core.config import ZenohConfig
+from fusionrl.core.keys import Keys
+from fusionrl.core.session import open_session
+from fusionrl.core.wire import Transitions
+from fusionrl.replay.client import BatchFetcher, InfoTimeout, Inserter, PrioritySender, info
 
 pytestmark = pytest.mark.integration
 

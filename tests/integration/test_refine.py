@@ -19,9 +19,9 @@ import pytest
 import torch
 from conftest import child_env, free_port, fusion_cmd
 
-from actors.arena import VectorArena
-from models import make_q_network
-from models import weights as model_weights
+from fusionrl.arena import VectorArena
+from fusionrl.models import make_q_network
+from fusionrl.models import weights as model_weights
 
 pytestmark = pytest.mark.integration
 

@@ -21,14 +21,14 @@ import zenoh
 from conftest import child_env, fusion_cmd, wait_for
 from conftest import replay_process as _replay_process
 
-from fusion.config import ReplayConfig, ZenohConfig
-from fusion.keys import Keys
-from fusion.session import open_session
-from fusion.wire import KIND_EXPERIENCE, Transitions, decode, encode
-from replay.client import BackPressureTimeout, BatchFetcher, InfoTimeout, Inserter, info
-from replay.log import IngestLog
-from replay.snapshot import complete_snapshots, restore_latest
-from replay.table import Table
+from fusionrl.core.config import ReplayConfig, ZenohConfig
+from fusionrl.core.keys import Keys
+from fusionrl.core.session import open_session
+from fusionrl.core.wire import KIND_EXPERIENCE, Transitions, decode, encode
+from fusionrl.replay.client import BackPressureTimeout, BatchFetcher, InfoTimeout, Inserter, info
+from fusionrl.replay.log import IngestLog
+from fusionrl.replay.snapshot import complete_snapshots, restore_latest
+from fusionrl.replay.table import Table
 
 pytestmark = pytest.mark.integration
 
@@ -39,11 +39,11 @@ KEYS = Keys(RUN)
 # (episode id, step) so a sampled transition can be checked end to end.
 PUBLISHER = """
 import sys, numpy as np
-from fusion.config import ZenohConfig
-from fusion.keys import Keys
-from fusion.session import open_session
-from fusion.wire import Transitions
-from replay.client import Inserter
+from fusionrl.core.config import ZenohConfig
+from fusionrl.core.keys import Keys
+from fusionrl.core.session import open_session
+from fusionrl.core.wire import Transitions
+from fusionrl.replay.client import Inserter
 endpoint, actor, messages, base = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
 def fill(eid, step):
     return (eid * 37 + step * 11) % 5600
@@ -367,8 +367,8 @@ def test_settings_that_could_deadlock_or_lose_a_snapshot_fail_at_start(tmp_path:
     assert bad.returncode == 2
     assert "min_size_to_sample=8 exceeds half the capacity" in bad.stderr
 
-    from replay.snapshot import write_snapshot
-    from replay.storage import Storage
+    from fusionrl.replay.snapshot import write_snapshot
+    from fusionrl.replay.storage import Storage
 
     st = Storage(100, obs_rows=105)
     st.insert(Transitions.empty(3))

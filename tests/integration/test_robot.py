@@ -21,10 +21,10 @@ import numpy as np
 import pytest
 from conftest import child_env, fusion_cmd, stop_process, wait_for
 
-from fusion.config import load_settings
-from fusion.keys import Keys
-from fusion.session import open_session
-from robot.scan import Scan, decode_action, encode_scan
+from fusionrl.core.config import load_settings
+from fusionrl.core.keys import Keys
+from fusionrl.core.session import open_session
+from fusionrl.robot.scan import Scan, decode_action, encode_scan
 
 pytestmark = pytest.mark.integration
 
@@ -33,8 +33,8 @@ pytestmark = pytest.mark.integration
 def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """An acc-dp network of its own (the tests do not depend on results/, which a reproduction
     rewrites): untrained, so its episodes mostly run to the 100-step limit."""
-    from models import make_q_network
-    from models.weights import save
+    from fusionrl.models import make_q_network
+    from fusionrl.models.weights import save
 
     path = tmp_path_factory.mktemp("robot") / "acc-dp.safetensors"
     net = make_q_network("acc-dp", seed=3)
@@ -45,8 +45,8 @@ def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_fusion_robot_lockstep_runs_episodes_like_fusion_eval(
     tmp_path: Path, weights: Path, rule: str
 ) -> None:
-    from actors.evaluation import evaluate, load_configs
-    from fusion.config import ArenaConfig
+    from fusionrl.core.config import ArenaConfig
+    from fusionrl.evaluation import evaluate, load_configs
 
     out = tmp_path / "record.json"
     done = subprocess.run(
@@ -190,7 +190,7 @@ def _check_trace(path: Path, *, t_kill: float, t_restart: float, published: int)
     arrivals it saw: corner 2 never, corner 1 not between its death and its restart. Every
     action the test received was decided, so the trace has at least that many ticks (how many
     there are depends on how long the restart took: no fixed count)."""
-    from robot.trace import read_trace, summarize
+    from fusionrl.robot.trace import read_trace, summarize
 
     head, ticks = read_trace(path)
     assert head["settings"]["adaptive"] is True and head["wait_s"] == 0.05

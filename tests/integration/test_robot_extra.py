@@ -22,16 +22,15 @@ import numpy as np
 import pytest
 from conftest import REPO, child_env, stop_process, wait_for
 
-from fusion.config import load_settings
-from fusion.keys import Keys
-from fusion.session import open_session
-from robot.scan import Scan, decode_action, decode_scan, encode_scan
+from fusionrl.core.config import load_settings
+from fusionrl.core.keys import Keys
+from fusionrl.core.session import open_session
+from fusionrl.robot.scan import Scan, decode_action, decode_scan, encode_scan
 
 pytestmark = pytest.mark.integration
 
 # What the package is built from (the rest of the checkout stays out of the copy).
-SOURCES = ("pyproject.toml", "README.md", "LICENSE", "fusion", "actors", "learner", "replay",
-           "models", "robot", "app")  # fmt: skip
+SOURCES = ("pyproject.toml", "README.md", "LICENSE", "fusionrl")
 HEAVY = ("torch", "pybullet", "matplotlib", "tensorboard", "safetensors")
 
 
@@ -100,8 +99,8 @@ class _Watch:
 def test_the_onnx_policy_and_sensor_nodes_run_with_the_robot_extra_only(
     robot_venv: Path, router_endpoint: str, tmp_path: Path
 ) -> None:
-    from models import make_q_network
-    from models.export import export_onnx
+    from fusionrl.models import make_q_network
+    from fusionrl.models.export import export_onnx
 
     onnx = tmp_path / "acc-dp.onnx"
     export_onnx(make_q_network("acc-dp", seed=3), onnx, present_dtype="bool")

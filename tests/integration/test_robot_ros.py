@@ -23,12 +23,12 @@ import numpy as np
 import pytest
 from conftest import wait_for
 
-from fusion.config import load_settings
-from fusion.keys import Keys
-from fusion.session import open_session
-from robot.config import build_config
-from robot.ros.cdr import TwistMsg, decode_twist, decode_uint8, encode_laserscan
-from robot.ros.names import (
+from fusionrl.core.config import load_settings
+from fusionrl.core.keys import Keys
+from fusionrl.core.session import open_session
+from fusionrl.robot.config import build_config
+from fusionrl.robot.ros.cdr import TwistMsg, decode_twist, decode_uint8, encode_laserscan
+from fusionrl.robot.ros.names import (
     LASER_SCAN,
     TWIST,
     UINT8,
@@ -37,9 +37,9 @@ from robot.ros.names import (
     encode_attachment,
     topic_key,
 )
-from robot.ros.scans import to_laserscan
-from robot.ros.topics import ACTION_TWISTS
-from robot.scan import Scan, decode_action, encode_scan
+from fusionrl.robot.ros.scans import to_laserscan
+from fusionrl.robot.ros.topics import ACTION_TWISTS
+from fusionrl.robot.scan import Scan, decode_action, encode_scan
 
 pytestmark = pytest.mark.integration
 
@@ -48,8 +48,8 @@ DOMAIN = 7
 
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from models import make_q_network
-    from models.weights import save
+    from fusionrl.models import make_q_network
+    from fusionrl.models.weights import save
 
     path = tmp_path_factory.mktemp("robot-ros") / "acc-dp.safetensors"
     return save(path, make_q_network("acc-dp", seed=3), architecture="acc-dp", version=1,
@@ -74,8 +74,8 @@ def _attachment(sample: Any) -> Attachment:
 
 
 def test_sensor_and_policy_nodes_over_rmw_zenoh_topics(router_endpoint: str, weights: Path) -> None:
-    from robot.policy_node import run_policy_node
-    from robot.sensor_node import run_sensor_node
+    from fusionrl.robot.policy_node import run_policy_node
+    from fusionrl.robot.sensor_node import run_sensor_node
 
     run = f"ros-{uuid.uuid4().hex[:6]}"
     settings = load_settings(None, {"zenoh": {"run": run, "connect": (router_endpoint,)}})
@@ -189,8 +189,8 @@ def test_fusion_robot_lockstep_over_ros_runs_episodes_like_fusion_eval(
 
     from conftest import child_env, fusion_cmd
 
-    from actors.evaluation import evaluate, load_configs
-    from fusion.config import ArenaConfig
+    from fusionrl.core.config import ArenaConfig
+    from fusionrl.evaluation import evaluate, load_configs
 
     out = tmp_path / "record.json"
     done = subprocess.run(
@@ -220,10 +220,10 @@ def test_record_writes_a_rosbag2_the_mcap_reader_reads(
 ) -> None:
     mcap_reader = pytest.importorskip("mcap.reader")
     decoder = pytest.importorskip("mcap_ros2.decoder")
-    from robot.ros.bag import record
-    from robot.ros.bus import RosNode
-    from robot.ros.cdr import encode_twist
-    from robot.ros.names import CMD_VEL_QOS, SENSOR_DATA_QOS
+    from fusionrl.robot.ros.bag import record
+    from fusionrl.robot.ros.bus import RosNode
+    from fusionrl.robot.ros.cdr import encode_twist
+    from fusionrl.robot.ros.names import CMD_VEL_QOS, SENSOR_DATA_QOS
 
     settings = load_settings(None, {"zenoh": {"connect": (router_endpoint,)}})
     bag = tmp_path / "bag"

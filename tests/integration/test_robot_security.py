@@ -1,4 +1,5 @@
-"""The robot side under the secured router (app/security/grants.py, ``robot=True``; docs/robot.md).
+"""The robot side under the secured router (fusionrl/app/security/grants.py, ``robot=True``;
+docs/robot.md).
 
 One ``fusion deploy router --robot`` for the module, on a free loopback port (plain TCP: the
 access rules are the same with TLS, tests/integration/test_security.py covers TLS):
@@ -33,11 +34,11 @@ from conftest import (
     wait_for,
 )
 
-from app.security import password_env, sensor_user, users_for
-from fusion.config import ZenohConfig
-from fusion.keys import Keys
-from fusion.session import open_session
-from fusion.spec import SENSORS
+from fusionrl.app.security import password_env, sensor_user, users_for
+from fusionrl.core.config import ZenohConfig
+from fusionrl.core.keys import Keys
+from fusionrl.core.session import open_session
+from fusionrl.core.spec import SENSORS
 
 pytestmark = pytest.mark.integration
 
@@ -96,8 +97,8 @@ def test_a_sensor_user_puts_only_its_own_lidar_and_no_action(endpoint: str) -> N
 
 
 def test_a_sensor_user_puts_only_its_own_ros_topic_and_no_command(endpoint: str) -> None:
-    from robot.ros.names import LASER_SCAN, TWIST, topic_key
-    from robot.ros.topics import scan_subscription_key
+    from fusionrl.robot.ros.names import LASER_SCAN, TWIST, topic_key
+    from fusionrl.robot.ros.topics import scan_subscription_key
 
     scans: list[tuple[str, bytes]] = []
     commands: list[bytes] = []
@@ -140,8 +141,8 @@ def test_a_sensor_user_puts_only_its_own_ros_topic_and_no_command(endpoint: str)
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """An untrained acc-dp network of the test's own (tests/integration/test_robot.py)."""
-    from models import make_q_network
-    from models.weights import save
+    from fusionrl.models import make_q_network
+    from fusionrl.models.weights import save
 
     path = tmp_path_factory.mktemp("robotsec") / "acc-dp.safetensors"
     return save(path, make_q_network("acc-dp", seed=3), architecture="acc-dp", version=1,
@@ -156,12 +157,12 @@ def test_the_robot_side_runs_an_episode_each_part_under_its_own_user(
     episode ends with every sensor present on every tick and no stall; on the ROS wire the
     scans are LaserScans and the plant takes its commands from /cmd_vel, so the episode is
     the one ``fusion eval`` gives on the same start."""
-    from actors.evaluation import load_configs
-    from fusion.config import ArenaConfig
-    from robot.config import RobotConfig
-    from robot.plant import run_plant
-    from robot.policy_node import run_policy_node
-    from robot.sensor_node import run_sensor_node
+    from fusionrl.core.config import ArenaConfig
+    from fusionrl.evaluation import load_configs
+    from fusionrl.robot.config import RobotConfig
+    from fusionrl.robot.plant import run_plant
+    from fusionrl.robot.policy_node import run_policy_node
+    from fusionrl.robot.sensor_node import run_sensor_node
 
     ros = {"wire": "ros2", "plant_input": "cmd_vel"} if wire == "ros2" else {}
     config = RobotConfig(lockstep=True, action_timeout_s=5.0, **ros)
@@ -211,7 +212,7 @@ def test_the_robot_side_runs_an_episode_each_part_under_its_own_user(
         assert rb["present_share"] == [1.0, 1.0, 1.0]
         return
     # from /cmd_vel: no present mask, but the episode of fusion eval with every sensor present
-    from actors.evaluation import evaluate
+    from fusionrl.evaluation import evaluate
 
     assert rb["plant_input"] == "cmd_vel" and rb["present_share"] == [None, None, None]
     ref = evaluate(weights, configs=load_configs()[:1], sensors="all",

@@ -1,7 +1,7 @@
 """The secured router (`fusion deploy router`): user/password, TLS, access control per role.
 
 One router for the module, on a free loopback port with TLS; each test opens client sessions
-with a role's credentials, as the roles do (fusion.session.open_session).
+with a role's credentials, as the roles do (fusionrl.core.session.open_session).
 """
 
 from __future__ import annotations
@@ -16,11 +16,11 @@ import pytest
 import zenoh
 from conftest import child_env, free_port, fusion_cmd, stop_process, wait_port
 
-from app.security import ROLE_USERS, make_dev_certificates, password_env
-from fusion.config import ZenohConfig
-from fusion.keys import Keys
-from fusion.session import open_session
-from fusion.stats import Announcer
+from fusionrl.app.security import ROLE_USERS, make_dev_certificates, password_env
+from fusionrl.core.config import ZenohConfig
+from fusionrl.core.keys import Keys
+from fusionrl.core.session import open_session
+from fusionrl.core.stats import Announcer
 
 pytestmark = pytest.mark.integration
 
@@ -252,7 +252,7 @@ def test_monitor_only_reads(secured: tuple[str, Path]) -> None:
 def test_without_credentials_the_router_refuses_to_start(monkeypatch: pytest.MonkeyPatch) -> None:
     from typer.testing import CliRunner
 
-    from app.cli import app
+    from fusionrl.app.cli import app
 
     for role, pw in PASSWORDS.items():
         monkeypatch.setenv(password_env(role), pw)

@@ -1,6 +1,6 @@
-"""The actor's side of acknowledged inserts (replay/ack_window.py), alone: no zenoh, no threads,
-the test passes the times. A full window has no room until an ack frees one; a message skipped
-by a later message's ack is due at once; a silent replay gets its messages again after
+"""The actor's side of acknowledged inserts (fusionrl/replay/ack_window.py), alone: no zenoh, no
+threads, the test passes the times. A full window has no room until an ack frees one; a message
+skipped by a later message's ack is due at once; a silent replay gets its messages again after
 ack_timeout_s, then 2x, 4x... capped at 16x; a replay that subscribes again gets everything; the
 acks' statuses are counted."""
 
@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import pytest
 
-from fusion.wire import ACK_HELD, ACK_LOGGED, ACK_REFUSED, ACK_STORED
-from replay.ack_window import MAX_BACKOFF, AckWindow
+from fusionrl.core.wire import ACK_HELD, ACK_LOGGED, ACK_REFUSED, ACK_STORED
+from fusionrl.replay.ack_window import MAX_BACKOFF, AckWindow
 
 TIMEOUT_S = 5.0
 

@@ -1,14 +1,15 @@
 """The no-undo action rule: its undo table is the arena's own kinematics, and the choice excludes
-exactly the move that undoes each row's last one (fusion.action_rule.choose, fusion.spec.UNDOES)."""
+exactly the move that undoes each row's last one (fusionrl.core.action_rule.choose,
+fusionrl.core.spec.UNDOES)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from actors.arena import world
-from fusion.action_rule import choose
-from fusion.spec import ACTIONS, GRIP, NUM_ACTIONS, UNDOES
+from fusionrl.arena import world
+from fusionrl.core.action_rule import choose
+from fusionrl.core.spec import ACTIONS, GRIP, NUM_ACTIONS, UNDOES
 
 
 def test_each_move_and_its_undo_return_the_robot_to_its_pose() -> None:

@@ -12,16 +12,16 @@ from typing import Any
 import numpy as np
 import pytest
 
-from actors.acting import (
+from fusionrl.actors.acting import (
     EpisodeBook,
     assemble_transitions,
     ended_values,
     successor_obs,
 )
-from actors.actor import ActorStats
-from actors.weights_client import WeightsClient
-from fusion.keys import Keys
-from fusion.wire import KIND_EXPERIENCE, decode, encode
+from fusionrl.actors.actor import ActorStats
+from fusionrl.actors.weights_client import WeightsClient
+from fusionrl.core.keys import Keys
+from fusionrl.core.wire import KIND_EXPERIENCE, decode, encode
 
 
 class FakeSameStepEnv:
@@ -248,7 +248,7 @@ def test_pace_sleeps_until_due_and_forgives_long_stalls() -> None:
     import threading
     import time
 
-    from actors.actor import _pace
+    from fusionrl.actors.actor import _pace
 
     stop = threading.Event()
     now = time.monotonic()
@@ -267,7 +267,7 @@ def test_pace_sleeps_until_due_and_forgives_long_stalls() -> None:
 def test_wait_for_replay_looks_for_a_replay_token() -> None:
     import threading
 
-    from actors.actor import _wait_for_replay
+    from fusionrl.actors.actor import _wait_for_replay
 
     class Live:
         def __init__(self, keys: list[str]) -> None:
@@ -291,7 +291,7 @@ def test_wait_for_replay_looks_for_a_replay_token() -> None:
 
 
 def test_actor_config_names_bad_fields() -> None:
-    from fusion.config import ConfigError, load_settings
+    from fusionrl.core.config import ConfigError, load_settings
 
     with pytest.raises(ConfigError, match="actor.architecture"):
         load_settings(overrides={"actor": {"architecture": "nope"}})

@@ -1,8 +1,8 @@
 """The actor's step and loop without zenoh: in-memory experience sink, weights source, stats.
 
-``actors.actor.actor_loop`` is the loop ``fusion actor`` runs; here it takes stand-ins for the
-seams of ``fusion/seams.py``. ``actors.acting.ActorStep`` is the step the loop, the probe and
-``fusion bench actor`` share.
+``fusionrl.actors.actor.actor_loop`` is the loop ``fusion actor`` runs; here it takes stand-ins for
+the seams of ``fusionrl/core/seams.py``. ``fusionrl.actors.acting.ActorStep`` is the step the loop,
+the probe and ``fusion bench actor`` share.
 """
 
 from __future__ import annotations
@@ -13,15 +13,15 @@ from typing import Any
 import numpy as np
 import pytest
 
-from actors.acting import ActorStep, NetworkPolicy
-from actors.actor import actor_loop
-from actors.arena import VectorArena
-from fusion.config import load_settings
-from fusion.seams import ExperienceSink, StatsSink, WeightsSource
-from fusion.spec import NUM_ACTIONS
-from fusion.wire import Transitions
-from models import make_q_network
-from models import weights as model_weights
+from fusionrl.actors.acting import ActorStep, NetworkPolicy
+from fusionrl.actors.actor import actor_loop
+from fusionrl.arena import VectorArena
+from fusionrl.core.config import load_settings
+from fusionrl.core.seams import ExperienceSink, StatsSink, WeightsSource
+from fusionrl.core.spec import NUM_ACTIONS
+from fusionrl.core.wire import Transitions
+from fusionrl.models import make_q_network
+from fusionrl.models import weights as model_weights
 
 
 class Sink:
@@ -157,7 +157,7 @@ def test_the_step_is_repeatable_for_a_seed() -> None:
 
 
 def test_the_actor_bench_times_the_step() -> None:
-    from actors.actor import bench_actor_loop
+    from fusionrl.actors.actor import bench_actor_loop
 
     case = bench_actor_loop(num_envs=2, seconds=0.2)
     assert case["env_steps"] > 0 and case["env_steps"] % 2 == 0

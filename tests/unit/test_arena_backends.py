@@ -14,11 +14,11 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from actors.arena import world
-from actors.arena.core import ArenaBatch
-from actors.arena.pybullet_backend import PybulletBackend
-from actors.arena.vector_backend import VectorBackend
-from fusion.config import ArenaConfig
+from fusionrl.arena import world
+from fusionrl.arena.core import ArenaBatch
+from fusionrl.arena.pybullet_backend import PybulletBackend
+from fusionrl.arena.vector_backend import VectorBackend
+from fusionrl.core.config import ArenaConfig
 
 MM = 1e-3
 

@@ -11,7 +11,7 @@ from conftest import child_env, fusion_cmd
 from PIL import Image
 from typer.testing import CliRunner
 
-from app.cli import app
+from fusionrl.app.cli import app
 
 
 def test_render_writes_gif_and_png(tmp_path: Path) -> None:
@@ -54,7 +54,7 @@ def test_bench_env_json_is_one_object() -> None:
 
 @pytest.mark.integration
 def test_render_greedy_on_a_weights_file(tmp_path: Path) -> None:
-    from models import make_q_network, weights
+    from fusionrl.models import make_q_network, weights
 
     path = tmp_path / "w.safetensors"
     weights.save(path, make_q_network("single"), architecture="single", version=3, learner_step=0)

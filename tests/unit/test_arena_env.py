@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import actors  # noqa: F401  (registers fusion/SearchPick-v0)
-from actors.arena import SearchPickEnv, world
-from fusion.config import ArenaConfig
+import fusionrl.actors  # noqa: F401  (registers fusion/SearchPick-v0)
+from fusionrl.arena import SearchPickEnv, world
+from fusionrl.core.config import ArenaConfig
 
 BACKENDS = ("vector", "pybullet")
 L = world.ROBOT_LIDAR_OFFSET_M
@@ -168,7 +168,7 @@ def test_grip_elsewhere_gives_minus_one_and_goes_on(env: SearchPickEnv) -> None:
 
 
 def test_without_the_grip_penalty_a_failed_grip_is_a_step_that_changes_nothing() -> None:
-    from fusion.config import ArenaConfig
+    from fusionrl.core.config import ArenaConfig
 
     free = SearchPickEnv(backend="vector", config=ArenaConfig(failed_grip_penalty=False))
     pose = (0.0, 0.0, 0.0)
@@ -284,14 +284,15 @@ def test_render_rgb_array() -> None:
     e.close()
 
 
-def test_importing_actors_pulls_neither_zenoh_nor_pybullet() -> None:
+def test_importing_the_arena_pulls_neither_zenoh_nor_pybullet() -> None:
     """docs/architecture.md, "Layers": the arena does not import zenoh; pybullet loads only with
     its backend."""
     import subprocess
     import sys
 
     code = (
-        "import sys, actors, gymnasium as gym; gym.make('fusion/SearchPick-v0', backend='vector');"
+        "import sys, fusionrl.arena, gymnasium as gym; "
+        "gym.make('fusion/SearchPick-v0', backend='vector');"
         "print(sorted(m for m in ('zenoh', 'pybullet', 'torch') if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
@@ -307,8 +308,8 @@ def test_gymnasium_makes_the_env_by_module_and_id_in_a_fresh_interpreter() -> No
 
     code = (
         "import gymnasium as gym, sys; "
-        "env = gym.make('actors:fusion/SearchPick-v0', backend='vector'); "
-        "obs, _ = env.reset(seed=0); print(sorted(obs), 'actors' in sys.modules)"
+        "env = gym.make('fusionrl.arena:fusion/SearchPick-v0', backend='vector'); "
+        "obs, _ = env.reset(seed=0); print(sorted(obs), 'fusionrl.arena' in sys.modules)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr

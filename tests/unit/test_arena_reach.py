@@ -1,18 +1,18 @@
 """The step sizes let 100 steps fetch the can from any start (paper Sec. V's claim).
 
-The scripted controller of :mod:`actors.scripted` knows the true poses; it fetches the can from
-every start but rare tight spots between the can and a wall.
+The scripted controller of :mod:`fusionrl.arena.scripted` knows the true poses; it fetches the can
+from every start but rare tight spots between the can and a wall.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from actors.arena import world
-from actors.arena.core import ArenaBatch
-from actors.arena.vector_backend import VectorBackend
-from actors.scripted import Controller
-from fusion.config import ArenaConfig
+from fusionrl.arena import world
+from fusionrl.arena.core import ArenaBatch
+from fusionrl.arena.scripted import Controller
+from fusionrl.arena.vector_backend import VectorBackend
+from fusionrl.core.config import ArenaConfig
 
 
 def test_scripted_controller_fetches_the_can_within_100_steps() -> None:

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
 
-import actors  # noqa: F401  (registers fusion/SearchPick-v0)
-from actors.arena import SearchPickEnv, VectorArena, world
-from fusion.config import ArenaConfig
+import fusionrl.actors  # noqa: F401  (registers fusion/SearchPick-v0)
+from fusionrl.arena import SearchPickEnv, VectorArena, world
+from fusionrl.core.config import ArenaConfig
 
 
 def test_make_vec_gives_a_vector_arena() -> None:
@@ -31,7 +31,7 @@ def test_make_vec_gives_a_vector_arena() -> None:
 
 def _scans_at(robot: np.ndarray, can: np.ndarray) -> np.ndarray:
     """What the three lidars read at these poses (no faults): the observation they must give."""
-    from actors.arena.vector_backend import VectorBackend
+    from fusionrl.arena.vector_backend import VectorBackend
 
     return world.ranges_to_readings(VectorBackend().scan(robot, can))
 
@@ -125,7 +125,7 @@ def test_seeded_vector_resets_repeat() -> None:
 def test_vector_starts_are_collision_free_and_spread() -> None:
     env = VectorArena(256, seed=3)
     _, info = env.reset()
-    from actors.arena.vector_backend import VectorBackend
+    from fusionrl.arena.vector_backend import VectorBackend
 
     assert not VectorBackend().collides(info["robot"], info["can"]).any()
     assert np.ptp(info["robot"][:, 0]) > 2.0 and np.ptp(info["can"][:, 1]) > 1.5

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from actors.arena import world
-from actors.arena.vector_backend import VectorBackend
+from fusionrl.arena import world
+from fusionrl.arena.vector_backend import VectorBackend
 
 
 def test_action_names_and_counts() -> None:

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from learner.checkpoint import (
+from fusionrl.learner.checkpoint import (
     CheckpointError,
     latest_checkpoint,
     list_checkpoints,
@@ -145,9 +145,9 @@ def test_same_step_twice_and_architecture_mismatch(tmp_path: Path) -> None:
 
 
 def _late_acc_run(tmp_path: Path) -> tuple[Path, list[torch.nn.Module], torch.optim.Optimizer]:
-    from learner.bench import synthetic_batch
-    from learner.rules import dqn_update, make_optimizer
-    from models import make_q_network
+    from fusionrl.learner.bench import synthetic_batch
+    from fusionrl.learner.rules import dqn_update, make_optimizer
+    from fusionrl.models import make_q_network
 
     online = make_q_network("late-acc", seed=0)
     target = make_q_network("late-acc", seed=1)
@@ -181,8 +181,8 @@ def test_format_2_flat_optimizer_state_is_upgraded(tmp_path: Path) -> None:
     """Format 2 held the former FlatRMSprop's state: one flat mean square for the network."""
     from safetensors.torch import load_file, save_file
 
-    from learner.rules import make_optimizer
-    from models import make_q_network
+    from fusionrl.learner.rules import make_optimizer
+    from fusionrl.models import make_q_network
 
     path, (online, target), opt = _late_acc_run(tmp_path)
     tensors = load_file(str(path / "tensors.safetensors"))

@@ -13,8 +13,8 @@ import typer
 from typer.core import TyperArgument, TyperGroup, TyperOption
 from typer.testing import CliRunner
 
-from app.aliases import POSITIONAL, RENAMED, rewrite
-from app.cli import app
+from fusionrl.app.aliases import POSITIONAL, RENAMED, rewrite
+from fusionrl.app.cli import app
 
 # One idea, one name: every other spelling here fails wherever it appears.
 IDEAS = {
@@ -164,7 +164,7 @@ def test_a_bad_set_fails_at_start_naming_it(item: str, message: str) -> None:
 def test_set_lays_a_field_over_the_file_and_under_the_commands_own_options(
     tmp_path: Any, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from fusion.options import settings_or_exit
+    from fusionrl.core.options import settings_or_exit
 
     cfg = tmp_path / "c.toml"
     cfg.write_text("[learner]\ngamma = 0.9\nbatch_size = 16\n[robot]\ntick_s = 0.2\n")
@@ -184,12 +184,12 @@ def test_set_lays_a_field_over_the_file_and_under_the_commands_own_options(
 
 
 def test_ctrl_c_ends_any_command_with_130(monkeypatch: pytest.MonkeyPatch) -> None:
-    import actors.evaluation
+    import fusionrl.evaluation
 
     def interrupted(*args: Any, **kwargs: Any) -> Any:
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(actors.evaluation, "load_configs", interrupted)
+    monkeypatch.setattr(fusionrl.evaluation, "load_configs", interrupted)
     result = CliRunner().invoke(app, ["eval", "--weights", "random", "--no-references"])
     assert result.exit_code == 130
     assert result.stderr == "interrupted\n"

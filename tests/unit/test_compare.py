@@ -1,5 +1,5 @@
-"""fusion compare (app/report/compare.py): two recipes of one model on the same starts, each
-figure's paired difference with its interval and a verdict only a clear interval decides."""
+"""fusion compare (fusionrl/app/report/compare.py): two recipes of one model on the same starts,
+each figure's paired difference with its interval and a verdict only a clear interval decides."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from actors.evaluation import EvalError, EvalResult
-from app.report.compare import compare, comparison_table
+from fusionrl.app.report.compare import compare, comparison_table
+from fusionrl.evaluation import EvalError, EvalResult
 
 
 def _record(rng: np.random.Generator, grip_p: float, n: int = 60, digest: str = "d") -> EvalResult:
@@ -69,7 +69,7 @@ def test_records_on_other_starts_or_without_loops_are_refused_or_left_out() -> N
 
 
 def test_the_command_reads_two_sweeps_and_names_what_is_missing(tmp_path: Path) -> None:
-    from app.cli import app
+    from fusionrl.app.cli import app
 
     for name, p in (("base", 0.3), ("lever", 0.9)):
         evals = tmp_path / name / "evals"

@@ -1,5 +1,5 @@
 """The compose deployment: docker-compose.yml validates, refuses to run without credentials,
-has the shape scaling needs; the router configs match app/security/; the entry scripts
+has the shape scaling needs; the router configs match fusionrl/app/security/; the entry scripts
 do what docker-compose.yml relies on; the scale command line."""
 
 from __future__ import annotations
@@ -16,8 +16,13 @@ import pytest
 import yaml
 import zenoh
 
-from app.compose import ComposeError, compose_scale_command, find_compose, run_compose_scale
-from app.security import ROLE_USERS, access_control, password_env, render_router_json5
+from fusionrl.app.compose import (
+    ComposeError,
+    compose_scale_command,
+    find_compose,
+    run_compose_scale,
+)
+from fusionrl.app.security import ROLE_USERS, access_control, password_env, render_router_json5
 
 REPO = Path(__file__).resolve().parents[2]
 COMPOSE_FILE = REPO / "docker-compose.yml"
@@ -25,7 +30,7 @@ PASSWORDS = {password_env(role): f"{role}-pw-0123456789" for role in ROLE_USERS}
 
 
 def _compose_cli() -> list[str]:
-    """The compose CLI the project runs (app.compose.find_compose): the Docker plugin
+    """The compose CLI the project runs (fusionrl.app.compose.find_compose): the Docker plugin
     (`docker compose`, v2) where it answers, else Debian's `docker-compose` (v1.29). Only a
     machine with neither skips (docs/developers.md, "Skips")."""
     try:
@@ -245,7 +250,7 @@ def test_find_compose_prefers_the_plugin(monkeypatch: pytest.MonkeyPatch) -> Non
 
 
 def test_passwords_come_from_env_and_a_missing_one_is_named() -> None:
-    from app.security import SecurityError, dictionary_text, passwords_from_env
+    from fusionrl.app.security import SecurityError, dictionary_text, passwords_from_env
 
     assert passwords_from_env(PASSWORDS)["actor"] == "actor-pw-0123456789"
     env = {k: v for k, v in PASSWORDS.items() if "MONITOR" not in k and "REPLAY" not in k}
@@ -280,7 +285,7 @@ def test_access_control_is_default_deny_with_one_subject_per_role() -> None:
 def test_dev_certificates_chain_to_the_ca(tmp_path: Path) -> None:
     from cryptography import x509
 
-    from app.security import SecurityError, make_dev_certificates
+    from fusionrl.app.security import SecurityError, make_dev_certificates
 
     paths = make_dev_certificates(tmp_path, hosts=["10.77.0.1", "gpu-box"])
     ca = x509.load_pem_x509_certificate(paths["ca"].read_bytes())

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from fusion.config import ConfigError, Settings, load_settings
+from fusionrl.core.config import ConfigError, Settings, load_settings
 
 
 def test_defaults_are_the_papers_learning_rule() -> None:

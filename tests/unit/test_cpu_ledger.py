@@ -1,5 +1,5 @@
 """Where a local run's CPU goes: the /proc readers, the supervisor's ledger and the summary's
-shares (app.children.CpuLedger, app.summary.cpu_shares, fusion.stats)."""
+shares (fusionrl.app.children.CpuLedger, fusionrl.app.summary.cpu_shares, fusionrl.core.stats)."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import time
 
 import pytest
 
-from app.children import CpuLedger
-from app.summary import cpu_shares
-from fusion.stats import host_cpu_seconds, process_cpu_seconds
+from fusionrl.app.children import CpuLedger
+from fusionrl.app.summary import cpu_shares
+from fusionrl.core.stats import host_cpu_seconds, process_cpu_seconds
 
 # spins until it has used 0.3 CPU seconds of its own, says so, then sleeps
 SPINNER = (

@@ -12,15 +12,15 @@ import numpy as np
 import pytest
 import torch
 
-from actors.arena import VectorArena
-from actors.guide import Guide
-from actors.nstep import NStepReturns
-from fusion import wire
-from fusion.wire import KIND_EXPERIENCE, KIND_SAMPLE, Transitions, WireError, decode, encode
-from learner.rules import Batch, DQNConfig, dqn_update, make_optimizer, margin_loss
-from models import make_q_network
-from replay.snapshot import load_snapshot, write_snapshot
-from replay.storage import Storage
+from fusionrl.actors.guide import Guide
+from fusionrl.actors.nstep import NStepReturns
+from fusionrl.arena import VectorArena
+from fusionrl.core import wire
+from fusionrl.core.wire import KIND_EXPERIENCE, KIND_SAMPLE, Transitions, WireError, decode, encode
+from fusionrl.learner.rules import Batch, DQNConfig, dqn_update, make_optimizer, margin_loss
+from fusionrl.models import make_q_network
+from fusionrl.replay.snapshot import load_snapshot, write_snapshot
+from fusionrl.replay.storage import Storage
 
 
 def _batch(n: int, *, demo: np.ndarray | None, seed: int = 0) -> Transitions:

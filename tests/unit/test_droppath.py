@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from models import DropPath, RayDropout
+from fusionrl.models import DropPath, RayDropout
 
 
 def test_never_drops_sensor_0_and_rate_is_p() -> None:

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import torch
 
-from actors import evaluation as ev
-from models import make_q_network
+from fusionrl import evaluation as ev
+from fusionrl.models import make_q_network
 
 
 class FakeVectorArena:
@@ -191,7 +191,7 @@ def test_configs_round_trip(tmp_path: Any) -> None:
 def test_eval_cli_writes_record_and_skips_existing(fake_arena: None, tmp_path: Any) -> None:
     from typer.testing import CliRunner
 
-    from app.cli import app
+    from fusionrl.app.cli import app
 
     cfg_file = tmp_path / "configs.json"
     ev.save_configs(cfg_file, _configs(5), seed=None)
@@ -224,7 +224,7 @@ def test_eval_cli_writes_record_and_skips_existing(fake_arena: None, tmp_path: A
 
 
 def test_shipped_configs_are_valid_placements() -> None:
-    from actors.arena import VectorArena
+    from fusionrl.arena import VectorArena
 
     configs = ev.load_configs()
     assert configs.shape == (100, 5)
@@ -252,7 +252,7 @@ def one_thread() -> Any:
 
 def test_real_arena_greedy_network_matches_single_env_rollouts(one_thread: None) -> None:
     """Batched evaluation equals stepping each configuration alone in the single env."""
-    from actors.arena import SearchPickEnv
+    from fusionrl.arena import SearchPickEnv
 
     net = make_q_network("late-acc", seed=0).eval()
     configs = ev.load_configs()[:4]
@@ -289,7 +289,7 @@ def test_real_arena_random_baseline_reproducible() -> None:
 def test_eval_cli_each_sensor_set_into_a_folder(fake_arena: None, tmp_path: Any) -> None:
     from typer.testing import CliRunner
 
-    from app.cli import app
+    from fusionrl.app.cli import app
 
     cfg_file = tmp_path / "configs.json"
     ev.save_configs(cfg_file, _configs(3), seed=None)
@@ -320,7 +320,7 @@ def test_eval_cli_each_sensor_set_into_a_folder(fake_arena: None, tmp_path: Any)
 
 
 def test_arena_fault_model_is_off_in_evaluation() -> None:
-    from fusion.config import ArenaConfig
+    from fusionrl.core.config import ArenaConfig
 
     seen: list[np.ndarray] = []
 
@@ -349,7 +349,7 @@ def test_references_rank_scripted_over_random_and_score_them_0_and_1() -> None:
     assert q_scripted["normalised_score"] == pytest.approx(1.0)
     assert q_random["normalised_score"] == pytest.approx(0.0)
     # standing still: the start's reward every step, computed from the start alone
-    from actors.arena import world
+    from fusionrl.arena import world
 
     d0 = world.can_distances(configs[:, :3], configs[:, 3:])
     np.testing.assert_allclose(refs["stand-still"], world.distance_rewards(d0) * 100)
@@ -366,7 +366,7 @@ def test_quality_refuses_references_of_other_starts() -> None:
 def test_eval_cli_scripted_prints_the_references(tmp_path: Any) -> None:
     from typer.testing import CliRunner
 
-    from app.cli import app
+    from fusionrl.app.cli import app
 
     cfg_file = tmp_path / "configs.json"
     ev.save_configs(cfg_file, ev.draw_configs(12, seed=8), seed=8)
@@ -384,7 +384,7 @@ def test_eval_cli_scripted_prints_the_references(tmp_path: Any) -> None:
 
 def _kept_results(root: Any, seeds: tuple[int, ...]) -> Any:
     """A sweep's results folder as fusion sweep leaves it: late-acc's kept weights per seed."""
-    from models import weights
+    from fusionrl.models import weights
 
     for s in seeds:
         run = root / "runs" / f"late-acc-s{s}"
@@ -404,8 +404,8 @@ def test_eval_cli_of_a_results_folder_marks_each_kept_policy_with_its_seed(
     `fusion compare` pairs two such folders without any hand editing."""
     from typer.testing import CliRunner
 
-    from app.cli import app
-    from app.report.load import load_eval_seeds
+    from fusionrl.app.cli import app
+    from fusionrl.app.report.load import load_eval_seeds
 
     cfg_file = tmp_path / "new-starts.json"
     ev.save_configs(cfg_file, _configs(4), seed=7)
@@ -495,7 +495,7 @@ def test_eval_cli_rule_names_its_rows_and_compare_pairs_them(
 ) -> None:
     from typer.testing import CliRunner
 
-    from app.cli import app
+    from fusionrl.app.cli import app
 
     cfg_file = tmp_path / "new-starts.json"
     ev.save_configs(cfg_file, _configs(4), seed=7)

@@ -7,14 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from actors.exploration import (
+from fusionrl.actors.exploration import (
     EpsilonSchedule,
     annealed_epsilon,
     apex_epsilon,
     epsilon_greedy,
     schedule_from_config,
 )
-from fusion.config import ActorConfig
+from fusionrl.core.config import ActorConfig
 
 
 def test_annealing_starts_at_one_and_floors_at_end() -> None:
@@ -83,7 +83,7 @@ def test_epsilon_greedy_extremes_and_rate() -> None:
 
 
 def test_sensor_hiding_never_hides_the_robot_lidar_and_hides_corners_at_rate_p() -> None:
-    from actors.exploration import SensorHiding
+    from fusionrl.actors.exploration import SensorHiding
 
     hiding = SensorHiding(4000, p=0.5, rng=np.random.default_rng(0))
     assert hiding.shown[:, 0].all()
@@ -94,7 +94,7 @@ def test_sensor_hiding_never_hides_the_robot_lidar_and_hides_corners_at_rate_p()
 
 
 def test_sensor_hiding_masks_only_what_the_policy_sees_and_keeps_it_for_the_episode() -> None:
-    from actors.exploration import SensorHiding
+    from fusionrl.actors.exploration import SensorHiding
 
     hiding = SensorHiding(64, p=0.5, rng=np.random.default_rng(1))
     shown = hiding.shown.copy()
@@ -114,7 +114,7 @@ def test_sensor_hiding_masks_only_what_the_policy_sees_and_keeps_it_for_the_epis
 
 
 def test_sensor_hiding_off_shows_everything_and_draws_nothing() -> None:
-    from actors.exploration import SensorHiding
+    from fusionrl.actors.exploration import SensorHiding
 
     rng = np.random.default_rng(5)
     hiding = SensorHiding(8, p=0.0, rng=rng)

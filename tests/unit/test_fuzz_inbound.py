@@ -18,16 +18,16 @@ import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from app.control import ActorControl, ControlError, _control_get
-from fusion import wire
-from fusion.config import ReplayConfig
-from fusion.keys import Keys
-from fusion.wire import KIND_EXPERIENCE, Priorities, Transitions, encode, encode_priorities
-from models import weights as model_weights
-from models.weights import WeightsError
-from replay.plausible import Plausibility
-from replay.service import ServiceState, _apply_priorities, _ingest, _parse
-from replay.table import Table
+from fusionrl.app.control import ActorControl, ControlError, _control_get
+from fusionrl.core import wire
+from fusionrl.core.config import ReplayConfig
+from fusionrl.core.keys import Keys
+from fusionrl.core.wire import KIND_EXPERIENCE, Priorities, Transitions, encode, encode_priorities
+from fusionrl.models import weights as model_weights
+from fusionrl.models.weights import WeightsError
+from fusionrl.replay.plausible import Plausibility
+from fusionrl.replay.service import ServiceState, _apply_priorities, _ingest, _parse
+from fusionrl.replay.table import Table
 
 KEYS = Keys("fuzz")
 CHECK = Plausibility(reward_min_per_step=-1.0, reward_max_per_step=0.0, max_episode_steps=100)
@@ -186,7 +186,7 @@ def test_fuzz_acks_decode_or_raise_wire_error(junk: bytes, pos: int, value: int)
 # ---- weights: what every actor decodes -----------------------------------------------------
 @pytest.fixture(scope="module")
 def weights_bytes() -> bytes:
-    from models import make_q_network
+    from fusionrl.models import make_q_network
 
     net = make_q_network("single", seed=0)
     return model_weights.to_bytes(net, architecture="single", version=3, learner_step=7)

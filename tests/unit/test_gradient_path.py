@@ -15,8 +15,8 @@ import pytest
 import torch
 from torch import nn
 
-from learner.bench import synthetic_batch
-from learner.rules import (
+from fusionrl.learner.bench import synthetic_batch
+from fusionrl.learner.rules import (
     Batch,
     DQNConfig,
     double_dqn_target,
@@ -24,8 +24,8 @@ from learner.rules import (
     make_optimizer,
     pseudo_huber,
 )
-from models import ARCHITECTURES, late_acc, make_q_network
-from models.networks import LateAcc, QNetwork
+from fusionrl.models import ARCHITECTURES, late_acc, make_q_network
+from fusionrl.models.networks import LateAcc, QNetwork
 
 
 @pytest.fixture(autouse=True)

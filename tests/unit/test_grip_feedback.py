@@ -1,14 +1,14 @@
 """The grip with lidar feedback (paper Sec. V-D), an arena option: the can estimated from the
-robot lidar's last scan (actors/arena/world.py:estimate_cans), and the grip it makes succeed."""
+robot lidar's last scan (fusionrl/arena/world.py:estimate_cans), and the grip it makes succeed."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from actors.arena import VectorArena, world
-from actors.arena.core import make_backend
-from fusion.config import ArenaConfig
+from fusionrl.arena import VectorArena, world
+from fusionrl.arena.core import make_backend
+from fusionrl.core.config import ArenaConfig
 
 
 def _scan(robot: np.ndarray, can: np.ndarray) -> np.ndarray:

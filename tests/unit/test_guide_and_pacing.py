@@ -1,13 +1,14 @@
-"""Guided exploration (actors/guide.py) and acting paced to learning (actors/actor.py)."""
+"""Guided exploration (fusionrl/actors/guide.py) and acting paced to learning
+(fusionrl/actors/actor.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from actors.arena import VectorArena, world
-from actors.guide import Guide
-from actors.pacing import ExperienceBudget, share_of, shared_batch
+from fusionrl.actors.guide import Guide
+from fusionrl.actors.pacing import ExperienceBudget, share_of, shared_batch
+from fusionrl.arena import VectorArena, world
 
 
 def _spend_all(budget: ExperienceBudget, k: int = 1) -> int:
@@ -224,7 +225,7 @@ def test_a_rescue_leaves_progress_alone_and_stops_with_the_guidance() -> None:
     env.reset(seed=4)
     guide.new_episodes(np.arange(k), *env.poses(), learner_step=0)
     # the scripted controller's own moves, played as the policy's: progress, so no rescue
-    from actors.scripted import ScriptedDriver
+    from fusionrl.arena.scripted import ScriptedDriver
 
     driver = ScriptedDriver(k)
     robot, can = env.poses()

@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import pytest
 
-from fusion.keys import Keys
+from fusionrl.core.keys import Keys
 
 
 def test_keys_of_a_run() -> None:

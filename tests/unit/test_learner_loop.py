@@ -1,8 +1,8 @@
 """The learner's step and loop without zenoh: in-memory batch source, weights and stats sinks.
 
-``learner.learner.learner_loop`` is the loop ``fusion learner`` runs; here it takes stand-ins
-for the seams of ``fusion/seams.py``, so what it publishes, when, and what a checkpoint holds
-are checked without a router.
+``fusionrl.learner.learner.learner_loop`` is the loop ``fusion learner`` runs; here it takes
+stand-ins for the seams of ``fusionrl/core/seams.py``, so what it publishes, when, and what a
+checkpoint holds are checked without a router.
 """
 
 from __future__ import annotations
@@ -15,15 +15,15 @@ import pytest
 import torch
 from conftest import random_transitions
 
-from fusion.config import LearnerConfig
-from fusion.seams import BatchSource, PrioritySink, StatsSink, WeightsSink
-from fusion.wire import Transitions
-from learner.checkpoint import Checkpoints
-from learner.learner import learner_loop
-from learner.rules import DQN_METRICS, REFINE_METRICS, Batch
-from learner.step import Learner
-from models import make_q_network
-from models import weights as model_weights
+from fusionrl.core.config import LearnerConfig
+from fusionrl.core.seams import BatchSource, PrioritySink, StatsSink, WeightsSink
+from fusionrl.core.wire import Transitions
+from fusionrl.learner.checkpoint import Checkpoints
+from fusionrl.learner.learner import learner_loop
+from fusionrl.learner.rules import DQN_METRICS, REFINE_METRICS, Batch
+from fusionrl.learner.step import Learner
+from fusionrl.models import make_q_network
+from fusionrl.models import weights as model_weights
 
 BATCH = 8
 

@@ -1,13 +1,13 @@
-"""The learner's summary.json (learner/cli.py:write_summary): what a compose learner leaves in
-its volume when it stops, with every credential of the settings redacted."""
+"""The learner's summary.json (fusionrl/learner/cli.py:write_summary): what a compose learner leaves
+in its volume when it stops, with every credential of the settings redacted."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from fusion.config import load_settings, redact_secrets
-from learner.cli import write_summary
+from fusionrl.core.config import load_settings, redact_secrets
+from fusionrl.learner.cli import write_summary
 
 
 def test_redact_secrets_replaces_every_credential_that_is_set() -> None:

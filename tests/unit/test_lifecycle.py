@@ -1,4 +1,4 @@
-"""fusion.lifecycle: SIGINT and SIGTERM set a stop event, for a with block or for good."""
+"""fusionrl.core.lifecycle: SIGINT and SIGTERM set a stop event, for a with block or for good."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import os
 import signal
 import threading
 
-from fusion.lifecycle import signals_stop
+from fusionrl.core.lifecycle import signals_stop
 
 
 def test_a_signal_in_the_block_sets_stop_and_the_handlers_before_come_back() -> None:

@@ -1,11 +1,11 @@
-"""The greedy policy's loops (actors/evaluation.py:LoopBook): revisits of an observation-action
+"""The greedy policy's loops (fusionrl/evaluation/:LoopBook): revisits of an observation-action
 pair, episodes that fail in a loop, and in a collision loop."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from actors.evaluation import LOOP_WINDOW, EvalResult, LoopBook
+from fusionrl.evaluation import LOOP_WINDOW, EvalResult, LoopBook
 
 
 def _scan(value: float) -> np.ndarray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from models import (
+from fusionrl.models import (
     ARCHITECTURES,
     PARAMETER_COUNTS,
     make_q_network,
@@ -30,7 +30,7 @@ def _inputs(b: int = 5, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def test_registry_names_match_config() -> None:
-    from fusion.config import ARCHITECTURES as CONFIG_ARCHITECTURES
+    from fusionrl.core.config import ARCHITECTURES as CONFIG_ARCHITECTURES
 
     assert ARCHITECTURES == tuple(TABLE_I) == CONFIG_ARCHITECTURES
 

@@ -1,12 +1,13 @@
-"""n-step returns in the actor (actors/nstep.py): returns, bootstrap steps and episode cuts."""
+"""n-step returns in the actor (fusionrl/actors/nstep.py): returns, bootstrap steps and
+episode cuts."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from actors.nstep import NStepReturns
-from fusion.wire import KIND_EXPERIENCE, Transitions, decode, encode
+from fusionrl.actors.nstep import NStepReturns
+from fusionrl.core.wire import KIND_EXPERIENCE, Transitions, decode, encode
 
 G = 0.9
 
@@ -126,7 +127,7 @@ def test_bad_arguments_fail_naming_them() -> None:
 
 
 def test_the_learner_discounts_each_transition_by_gamma_to_its_k() -> None:
-    from learner.rules import Batch, DQNConfig, double_dqn_target
+    from fusionrl.learner.rules import Batch, DQNConfig, double_dqn_target
 
     acc = NStepReturns(1, n=3, gamma=G)
     rows = [acc.push(step(t, [-0.1])) for t in range(3)]

@@ -1,6 +1,6 @@
 """The algorithm is written once: each part of the actor's and the learner's step is called
-from one place only, the step (``actors/acting.py``, ``learner/step.py``), which every loop,
-the probe and the benches share. A second acting or update loop fails here by name."""
+from one place only, the step (``fusionrl/actors/acting.py``, ``fusionrl/learner/step.py``), which
+every loop, the probe and the benches share. A second acting or update loop fails here by name."""
 
 from __future__ import annotations
 
@@ -11,20 +11,20 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-PACKAGES = ("fusion", "actors", "learner", "replay", "models", "robot", "app", "scripts")
+PACKAGES = ("fusionrl", "scripts")
 
 # callee -> the one file that may call it
 ONE_CALLER = {
-    "NStepReturns": "actors/acting.py",
-    "SensorHiding": "actors/acting.py",
-    "assemble_transitions": "actors/acting.py",
-    "epsilon_greedy": "actors/acting.py",
-    "from_config": "actors/acting.py",  # Guide.from_config (PrioritizedSampler's is below)
-    "dqn_update": "learner/step.py",
-    "refine_update": "learner/step.py",
-    "soft_update": "learner/step.py",
-    "hard_update": "learner/step.py",
-    "learning_rate": "learner/step.py",
+    "NStepReturns": "fusionrl/actors/acting.py",
+    "SensorHiding": "fusionrl/actors/acting.py",
+    "assemble_transitions": "fusionrl/actors/acting.py",
+    "epsilon_greedy": "fusionrl/actors/acting.py",
+    "from_config": "fusionrl/actors/acting.py",  # Guide.from_config (PrioritizedSampler's is below)
+    "dqn_update": "fusionrl/learner/step.py",
+    "refine_update": "fusionrl/learner/step.py",
+    "soft_update": "fusionrl/learner/step.py",
+    "hard_update": "fusionrl/learner/step.py",
+    "learning_rate": "fusionrl/learner/step.py",
 }
 
 
@@ -56,8 +56,12 @@ def test_each_part_of_a_step_has_one_caller(callee: str) -> None:
 
 def test_the_loops_the_probe_and_the_benches_take_the_steps() -> None:
     users = {
-        "ActorStep": {"actors/actor.py", "app/probe.py"},
-        "Learner": {"learner/learner.py", "learner/bench.py", "app/probe.py"},
+        "ActorStep": {"fusionrl/actors/actor.py", "fusionrl/app/probe.py"},
+        "Learner": {
+            "fusionrl/learner/learner.py",
+            "fusionrl/learner/bench.py",
+            "fusionrl/app/probe.py",
+        },
     }
     for name, files in users.items():
         for file in files:
@@ -68,5 +72,5 @@ def test_the_loops_the_probe_and_the_benches_take_the_steps() -> None:
                 if isinstance(n, ast.Call) and isinstance(n.func, ast.Name)
             }
             assert name in called, f"{file} does not build a {name}"
-    probe = (REPO / "app/probe.py").read_text()
+    probe = (REPO / "fusionrl/app/probe.py").read_text()
     assert "act_and_store" not in probe and "_probe_update" not in probe

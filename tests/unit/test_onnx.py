@@ -9,8 +9,8 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from models import ARCHITECTURES, make_q_network
-from models.export import export_onnx
+from fusionrl.models import ARCHITECTURES, make_q_network
+from fusionrl.models.export import export_onnx
 
 
 def _session(data: bytes) -> object:
@@ -68,8 +68,8 @@ def test_bool_present_is_the_default_input_type() -> None:
 def test_fusion_export_cli(tmp_path: Path) -> None:
     from typer.testing import CliRunner
 
-    from app.cli import app
-    from models.weights import save
+    from fusionrl.app.cli import app
+    from fusionrl.models.weights import save
 
     net = make_q_network("late-conv", seed=2)
     weights = save(

@@ -1,4 +1,4 @@
-"""learner.optimizer: RMSProp (Sec. V-A) as fused Adam on public torch APIs.
+"""fusionrl.learner.optimizer: RMSProp (Sec. V-A) as fused Adam on public torch APIs.
 
 Its steps equal RMSprop written out in plain torch, its state dict is torch's RMSprop one with
 one entry per network parameter, it resumes bit for bit through a checkpoint, and it reads the
@@ -16,11 +16,11 @@ import pytest
 import torch
 from torch import nn
 
-from learner.bench import synthetic_batch
-from learner.checkpoint import load_checkpoint, restore, save_checkpoint
-from learner.optimizer import RMSPROP_ALPHA, RMSPROP_EPS, FusedRMSprop, make_optimizer
-from learner.rules import dqn_update
-from models import make_q_network
+from fusionrl.learner.bench import synthetic_batch
+from fusionrl.learner.checkpoint import load_checkpoint, restore, save_checkpoint
+from fusionrl.learner.optimizer import RMSPROP_ALPHA, RMSPROP_EPS, FusedRMSprop, make_optimizer
+from fusionrl.learner.rules import dqn_update
+from fusionrl.models import make_q_network
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -126,8 +126,8 @@ def test_state_dict_has_one_entry_per_parameter() -> None:
 
 
 def test_checkpoint_round_trip_resumes_bit_for_bit(tmp_path: Path) -> None:
-    """Saved mid-run and restored through learner/checkpoint.py: the same steps, bit for bit,
-    before the next mean square floor and through it (step 128)."""
+    """Saved mid-run and restored through fusionrl/learner/checkpoint.py: the same steps, bit for
+    bit, before the next mean square floor and through it (step 128)."""
     batch = synthetic_batch(8, torch.device("cpu"), seed=2)
     target = make_q_network("late-acc", seed=1)
 

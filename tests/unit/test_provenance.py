@@ -8,8 +8,8 @@ import importlib.metadata
 from pathlib import Path
 from typing import Any
 
-from fusion.config import load_settings
-from fusion.provenance import git_state, hparams
+from fusionrl.core.config import load_settings
+from fusionrl.core.provenance import git_state, hparams
 
 
 class _Sink:
@@ -40,7 +40,7 @@ def test_the_learner_writes_them_into_its_tensorboard_run(tmp_path: Path) -> Non
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
     from tensorboard.plugins.hparams import plugin_data_pb2
 
-    from learner.learner import _TensorBoard
+    from fusionrl.learner.learner import _TensorBoard
 
     values = hparams(load_settings(None, {"learner": {"gamma": 0.97}}))
     board = _TensorBoard(_Sink(), str(tmp_path), hparams=values)

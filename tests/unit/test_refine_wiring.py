@@ -11,8 +11,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from learner.rules import Batch, make_optimizer, refine_update
-from models import DropPath, RayDropout, make_q_network
+from fusionrl.learner.rules import Batch, make_optimizer, refine_update
+from fusionrl.models import DropPath, RayDropout, make_q_network
 
 
 def _batch(n: int = 64, seed: int = 0) -> Batch:
@@ -136,9 +136,9 @@ def test_fusion_refine_wires_learner_and_actors(tmp_path, monkeypatch) -> None:
     end to end in tests/integration/test_refine.py."""
     from typer.testing import CliRunner
 
-    from app import experiments_cli
-    from app.cli import app
-    from models import weights
+    from fusionrl.app import experiments_cli
+    from fusionrl.app.cli import app
+    from fusionrl.models import weights
 
     teacher = tmp_path / "late-acc.safetensors"
     weights.save(
@@ -190,9 +190,9 @@ def test_fusion_refine_wires_learner_and_actors(tmp_path, monkeypatch) -> None:
 def test_learner_in_refine_mode_starts_the_student_from_the_teacher(tmp_path) -> None:
     """What `fusion refine` asks of the learner: mode=refine builds an acc-dp student equal to
     the late-acc teacher and keeps the teacher frozen."""
-    from fusion.config import LearnerConfig
-    from learner.step import Learner
-    from models import weights
+    from fusionrl.core.config import LearnerConfig
+    from fusionrl.learner.step import Learner
+    from fusionrl.models import weights
 
     teacher_net = make_q_network("late-acc", seed=4)
     path = tmp_path / "late-acc.safetensors"

@@ -1,6 +1,6 @@
-"""What the replay acknowledges (replay/acks.py): logged only once the log holds the message,
-in memory only without a log or when the append fails, a repeat as held, a message the window
-refuses for good as refused, and nothing at all for a message that fails validation."""
+"""What the replay acknowledges (fusionrl/replay/acks.py): logged only once the log holds the
+message, in memory only without a log or when the append fails, a repeat as held, a message the
+window refuses for good as refused, and nothing at all for a message that fails validation."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fusion.config import ReplayConfig
-from fusion.keys import Keys
-from fusion.wire import (
+from fusionrl.core.config import ReplayConfig
+from fusionrl.core.keys import Keys
+from fusionrl.core.wire import (
     ACK_HELD,
     ACK_LOGGED,
     ACK_REFUSED,
@@ -21,11 +21,11 @@ from fusion.wire import (
     encode,
     encode_ack,
 )
-from replay.acks import AckBook
-from replay.log import IngestLog, read_segment
-from replay.plausible import Plausibility
-from replay.service import ServiceState, _ingest
-from replay.table import Table
+from fusionrl.replay.acks import AckBook
+from fusionrl.replay.log import IngestLog, read_segment
+from fusionrl.replay.plausible import Plausibility
+from fusionrl.replay.service import ServiceState, _ingest
+from fusionrl.replay.table import Table
 
 KEYS = Keys("t")
 CHECK = Plausibility(reward_min_per_step=-1.0, reward_max_per_step=0.0, max_episode_steps=100)

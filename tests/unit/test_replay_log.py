@@ -1,5 +1,5 @@
-"""The replay's append-only log (replay/log.py): records round-trip, a torn tail is dropped and
-counted, and a table rebuilt from its last snapshot plus the log equals the table that was never
+"""The replay's append-only log (fusionrl/replay/log.py): records round-trip, a torn tail is dropped
+and counted, and a table rebuilt from its last snapshot plus the log equals the table that was never
 stopped: every accepted transition, the totals and the sequence baselines."""
 
 from __future__ import annotations
@@ -9,13 +9,13 @@ from typing import Any
 
 import numpy as np
 
-from fusion.config import ReplayConfig
-from fusion.keys import Keys
-from fusion.wire import KIND_EXPERIENCE, Transitions, decode, encode, field_names
-from replay.log import IngestLog, read_segment, segments
-from replay.plausible import Plausibility
-from replay.service import ServiceState, _ingest, _snapshot, open_state
-from replay.table import Table
+from fusionrl.core.config import ReplayConfig
+from fusionrl.core.keys import Keys
+from fusionrl.core.wire import KIND_EXPERIENCE, Transitions, decode, encode, field_names
+from fusionrl.replay.log import IngestLog, read_segment, segments
+from fusionrl.replay.plausible import Plausibility
+from fusionrl.replay.service import ServiceState, _ingest, _snapshot, open_state
+from fusionrl.replay.table import Table
 
 KEYS = Keys("t")
 CHECK = Plausibility(reward_min_per_step=-1.0, reward_max_per_step=0.0, max_episode_steps=100)

@@ -1,5 +1,5 @@
 """Values that passed the wire schema but no arena can produce are refused with their own
-reason and counted (replay/plausible.py, docs/replay.md): an absurd reward (3e38 passes the
+reason and counted (fusionrl/replay/plausible.py, docs/replay.md): an absurd reward (3e38 passes the
 schema), a return beyond -k..0, a step past the time limit, both end flags at once."""
 
 from __future__ import annotations
@@ -7,13 +7,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from actors.arena import world
-from actors.nstep import NStepReturns
-from fusion.config import ReplayConfig, Settings
-from fusion.wire import KIND_EXPERIENCE, Transitions, WireError, encode
-from replay.plausible import Plausibility
-from replay.service import ServiceState, _ingest
-from replay.table import Table
+from fusionrl.actors.nstep import NStepReturns
+from fusionrl.arena import world
+from fusionrl.core.config import ReplayConfig, Settings
+from fusionrl.core.wire import KIND_EXPERIENCE, Transitions, WireError, encode
+from fusionrl.replay.plausible import Plausibility
+from fusionrl.replay.service import ServiceState, _ingest
+from fusionrl.replay.table import Table
 
 CHECK = Plausibility(reward_min_per_step=-1.0, reward_max_per_step=0.0, max_episode_steps=100)
 

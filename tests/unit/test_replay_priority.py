@@ -7,12 +7,12 @@ import queue
 import numpy as np
 import pytest
 
-from fusion.config import ConfigError, ReplayConfig, load_settings
-from fusion.wire import Header, Priorities, Transitions, encode_priorities
-from replay.sampling import PrioritizedSampler
-from replay.storage import Storage
-from replay.sumtree import SumTree
-from replay.table import Table
+from fusionrl.core.config import ConfigError, ReplayConfig, load_settings
+from fusionrl.core.wire import Header, Priorities, Transitions, encode_priorities
+from fusionrl.replay.sampling import PrioritizedSampler
+from fusionrl.replay.storage import Storage
+from fusionrl.replay.sumtree import SumTree
+from fusionrl.replay.table import Table
 
 
 # ---- the sum tree -------------------------------------------------------------------------
@@ -230,7 +230,7 @@ def test_a_prioritized_table_follows_the_learners_priorities() -> None:
 
 
 def test_malformed_priority_messages_are_counted_and_dropped() -> None:
-    from replay.service import _apply_priorities
+    from fusionrl.replay.service import _apply_priorities
 
     table = _table(sampling="prioritized")
     _insert(table, 0, 20)

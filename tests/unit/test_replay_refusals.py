@@ -8,10 +8,10 @@ import queue
 import threading
 from typing import Any
 
-from fusion.config import ReplayConfig
-from fusion.keys import Keys
-from replay.service import _accept_query, _sample_worker
-from replay.table import Table
+from fusionrl.core.config import ReplayConfig
+from fusionrl.core.keys import Keys
+from fusionrl.replay.service import _accept_query, _sample_worker
+from fusionrl.replay.table import Table
 
 
 class FakeQuery:

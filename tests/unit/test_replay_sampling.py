@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from fusion.config import ReplayConfig
-from fusion.wire import Header, Transitions
-from replay.sampling import Admission, RateLimiter, UniformSampler
-from replay.table import Table
+from fusionrl.core.config import ReplayConfig
+from fusionrl.core.wire import Header, Transitions
+from fusionrl.replay.sampling import Admission, RateLimiter, UniformSampler
+from fusionrl.replay.table import Table
 
 
 def test_uniform_sampler_covers_every_offset_evenly() -> None:

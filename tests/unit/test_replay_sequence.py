@@ -1,4 +1,4 @@
-"""Sequence accounting that one message cannot poison (replay/sequence.py): any
+"""Sequence accounting that one message cannot poison (fusionrl/replay/sequence.py): any
 repeat inside the window is a duplicate, a huge jump is a suspect message and not 10^19 lost
 batches, a restart is a new epoch and not seq 0, and the baselines survive a restart of the
 replay through its snapshot."""
@@ -7,11 +7,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fusion.config import ReplayConfig
-from fusion.wire import Header, Transitions
-from replay.sequence import EPOCHS_KEPT, REJECTED, SenderTrack
-from replay.snapshot import restore_latest, write_snapshot
-from replay.table import Table
+from fusionrl.core.config import ReplayConfig
+from fusionrl.core.wire import Header, Transitions
+from fusionrl.replay.sequence import EPOCHS_KEPT, REJECTED, SenderTrack
+from fusionrl.replay.snapshot import restore_latest, write_snapshot
+from fusionrl.replay.table import Table
 
 E = 0x5EED
 

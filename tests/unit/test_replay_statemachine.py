@@ -21,10 +21,10 @@ from hypothesis import settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
 
-from fusion.wire import Transitions
-from replay.sampling import UniformSampler
-from replay.snapshot import restore_latest, write_snapshot
-from replay.storage import Storage
+from fusionrl.core.wire import Transitions
+from fusionrl.replay.sampling import UniformSampler
+from fusionrl.replay.snapshot import restore_latest, write_snapshot
+from fusionrl.replay.storage import Storage
 
 SENSORS, BEAMS, ENVS = 1, 4, 2
 

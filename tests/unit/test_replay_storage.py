@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fusion.wire import Transitions
-from replay.snapshot import (
+from fusionrl.core.wire import Transitions
+from fusionrl.replay.snapshot import (
     SnapshotMismatch,
     complete_snapshots,
     restore_latest,
     write_snapshot,
 )
-from replay.storage import Storage
+from fusionrl.replay.storage import Storage
 
 
 class Episodes:

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from actors.evaluation import EvalResult
-from app import report
+from fusionrl.app import report
+from fusionrl.evaluation import EvalResult
 
 
 def _record(
@@ -234,7 +234,7 @@ def test_report_without_runs_skips_fig3(evals_dir: Path, tmp_path: Path) -> None
 def test_report_cli(evals_dir: Path, runs_dir: Path, tmp_path: Path) -> None:
     from typer.testing import CliRunner
 
-    from app.cli import app
+    from fusionrl.app.cli import app
 
     out = tmp_path / "docs"
     args = ["report", "--evals", str(evals_dir), "--runs", str(runs_dir), "--out", str(out)]
@@ -254,8 +254,8 @@ def test_report_cli(evals_dir: Path, runs_dir: Path, tmp_path: Path) -> None:
 
 def test_the_table_shows_the_references_on_the_shipped_starts(tmp_path: Path) -> None:
     """Records of the shipped starts get the scripted and stand-still rows and a score."""
-    from actors.evaluation import evaluate, load_configs
-    from app.report import markdown_table, reference_results, summary_rows
+    from fusionrl.app.report import markdown_table, reference_results, summary_rows
+    from fusionrl.evaluation import evaluate, load_configs
 
     configs = load_configs()[:12]
     rec = evaluate("random", configs=configs, seed=4)
@@ -334,8 +334,8 @@ def test_the_page_links_the_hand_written_discussion_and_leaves_it_alone(
 def test_the_report_finds_the_starts_its_records_ran_on(tmp_path: Path) -> None:
     """References and strata are computed on the records' own starts: --configs, a sweep's
     starts.json beside evals/, or the shipped file, whichever has the records' digest."""
-    from actors.evaluation import EvalResult, configs_digest, draw_configs, save_configs
-    from app.report.page import STARTS, records_starts
+    from fusionrl.app.report.page import STARTS, records_starts
+    from fusionrl.evaluation import EvalResult, configs_digest, draw_configs, save_configs
 
     fresh = draw_configs(5, seed=11)
     evals_dir = tmp_path / "sweep" / "evals"
@@ -357,7 +357,7 @@ def test_the_report_finds_the_starts_its_records_ran_on(tmp_path: Path) -> None:
     save_configs(evals_dir.parent / STARTS, fresh, seed=11)
     got = records_starts(records, None, evals_dir)
     assert got is not None and np.array_equal(got, fresh)
-    from actors.evaluation import load_configs
+    from fusionrl.evaluation import load_configs
 
     shipped = load_configs()[:5]
     got = records_starts(seeds_on(shipped), None, evals_dir)
@@ -365,8 +365,8 @@ def test_the_report_finds_the_starts_its_records_ran_on(tmp_path: Path) -> None:
 
 
 def test_the_page_names_the_starts_its_records_ran_on(evals_dir: Path, tmp_path: Path) -> None:
-    from actors.evaluation import configs_digest, draw_configs, save_configs
-    from app.report.page import STARTS
+    from fusionrl.app.report.page import STARTS
+    from fusionrl.evaluation import configs_digest, draw_configs, save_configs
 
     report.write_report(evals_dir, None, tmp_path / "docs")
     head = (tmp_path / "docs" / "results.md").read_text().splitlines()[2]
@@ -387,9 +387,9 @@ def test_the_page_names_the_starts_its_records_ran_on(evals_dir: Path, tmp_path:
 def test_an_exported_run_keeps_its_active_wall_time_and_the_report_its_time_to_quality(
     tmp_path: Path,
 ) -> None:
-    from app.report.export import MAX_GAP_S, export_run
-    from app.report.load import load_seed_curves
-    from app.report.tables import time_to_quality_rows, time_to_quality_table
+    from fusionrl.app.report.export import MAX_GAP_S, export_run
+    from fusionrl.app.report.load import load_seed_curves
+    from fusionrl.app.report.tables import time_to_quality_rows, time_to_quality_table
 
     run = tmp_path / "work" / "late-acc-s0"
     run.mkdir(parents=True)
@@ -422,7 +422,7 @@ def test_a_second_page_into_the_same_folder_is_refused(evals_dir: Path, tmp_path
     """Figures and results_summary.json have fixed names: a second --name into one --out would
     overwrite the first page's figures, so it fails naming the options; the same page again
     and a page into its own folder are fine."""
-    from actors.evaluation import EvalError
+    from fusionrl.evaluation import EvalError
 
     out = tmp_path / "docs"
     report.write_report(evals_dir, None, out, name="first.md")

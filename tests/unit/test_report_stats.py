@@ -1,14 +1,13 @@
-"""The report's statistics (app/report/stats.py, app/report/analysis.py): IQM, the bootstrap
-over seeds and starts, the three-way verdicts at their thresholds."""
+"""The report's statistics (fusionrl/app/report/stats.py, fusionrl/app/report/analysis.py): IQM, the
+bootstrap over seeds and starts, the three-way verdicts at their thresholds."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from actors.evaluation import EvalResult
-from app.report.analysis import Analysis, coverage
-from app.report.stats import (
+from fusionrl.app.report.analysis import Analysis, coverage
+from fusionrl.app.report.stats import (
     STATISTICS,
     Bootstrap,
     Interval,
@@ -19,6 +18,7 @@ from app.report.stats import (
     verdict_below,
     verdict_within,
 )
+from fusionrl.evaluation import EvalResult
 
 
 def test_iqm_of_known_data() -> None:

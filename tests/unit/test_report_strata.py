@@ -1,4 +1,5 @@
-"""The starts by what the robot's lidar sees (app/report/strata.py), on hand-built starts."""
+"""The starts by what the robot's lidar sees (fusionrl/app/report/strata.py), on hand-built
+starts."""
 
 from __future__ import annotations
 
@@ -6,8 +7,8 @@ import math
 
 import numpy as np
 
-from actors.evaluation import load_configs
-from app.report.strata import STRATA, start_strata
+from fusionrl.app.report.strata import STRATA, start_strata
+from fusionrl.evaluation import load_configs
 
 
 def test_strata_of_hand_built_starts() -> None:

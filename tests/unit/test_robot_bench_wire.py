@@ -1,5 +1,5 @@
-"""``fusion bench wire`` (robot.bench.bench_wire): it counts the bytes each wire puts on the link
-and checks every scan's round trip; its times are printed, never asserted."""
+"""``fusion bench wire`` (fusionrl.robot.bench.bench_wire): it counts the bytes each wire puts on
+the link and checks every scan's round trip; its times are printed, never asserted."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import json
 
 from typer.testing import CliRunner
 
-from robot.bench import bench_wire
+from fusionrl.robot.bench import bench_wire
 
 
 def test_the_bytes_per_scan_are_each_wires_message() -> None:
@@ -22,7 +22,7 @@ def test_the_bytes_per_scan_are_each_wires_message() -> None:
 
 
 def test_the_command_prints_json() -> None:
-    from app.cli import app
+    from fusionrl.app.cli import app
 
     done = CliRunner().invoke(app, ["bench", "wire", "--calls", "10", "--json"])
     assert done.exit_code == 0, done.output

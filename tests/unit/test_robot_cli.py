@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from app.cli import app
+from fusionrl.app.cli import app
 
 
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """An acc-dp network of the test's own (results/ is rewritten by a reproduction)."""
-    from models import make_q_network
-    from models.weights import save
+    from fusionrl.models import make_q_network
+    from fusionrl.models.weights import save
 
     path = tmp_path_factory.mktemp("robot") / "acc-dp.safetensors"
     return save(path, make_q_network("acc-dp", seed=1), architecture="acc-dp", version=1,
@@ -54,9 +54,9 @@ def test_a_missing_or_foreign_policy_file_fails_at_start(tmp_path: Path) -> None
 
 
 def test_onnx_and_torch_policies_choose_the_same_actions(tmp_path: Path, weights: Path) -> None:
-    from models.export import export_onnx
-    from models.weights import build, load
-    from robot.inference import load_policy
+    from fusionrl.models.export import export_onnx
+    from fusionrl.models.weights import build, load
+    from fusionrl.robot.inference import load_policy
 
     onnx = tmp_path / "acc-dp.onnx"
     export_onnx(build(load(weights)), onnx)
@@ -76,7 +76,7 @@ def test_the_link_options_are_one_set_that_a_part_receives_as_forwarded() -> Non
     same LinkOptions: the four commands share one set of options."""
     import typer
 
-    from robot.cli import LinkOptions, _forward, with_link_options
+    from fusionrl.robot.cli import LinkOptions, _forward, with_link_options
 
     got: list[LinkOptions] = []
     part = typer.Typer()
@@ -103,8 +103,8 @@ def test_the_robot_section_reads_toml_env_and_set_under_the_options(
 ) -> None:
     """defaults < TOML [robot] < FUSION_ROBOT__* < --set robot.* < the command's options, a
     link option over that corner's fields of the section only."""
-    from fusion.options import settings_or_exit
-    from robot.cli import LinkOptions
+    from fusionrl.core.options import settings_or_exit
+    from fusionrl.robot.cli import LinkOptions
 
     cfg = tmp_path / "robot.toml"
     cfg.write_text(

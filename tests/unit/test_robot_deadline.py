@@ -1,5 +1,5 @@
-"""Each lidar's learned fusion deadline (robot.deadline), pure logic with synthetic arrivals, its
-settings, and the policy node's real-time loop waiting on it."""
+"""Each lidar's learned fusion deadline (fusionrl.robot.deadline), pure logic with synthetic
+arrivals, its settings, and the policy node's real-time loop waiting on it."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from fusion.config import ConfigError
-from robot.config import build_config
-from robot.deadline import LinkDeadlines
+from fusionrl.core.config import ConfigError
+from fusionrl.robot.config import build_config
+from fusionrl.robot.deadline import LinkDeadlines
 
 TICK = 0.1
 WAIT = 0.05
@@ -173,7 +173,7 @@ def test_bad_deadline_settings_fail_naming_the_field(values: dict[str, Any], fie
 
 
 def test_the_settings_reach_the_deadlines() -> None:
-    from robot.policy_node import link_deadlines
+    from fusionrl.robot.policy_node import link_deadlines
 
     cfg = build_config({})
     assert cfg.deadline == "adaptive"
@@ -187,8 +187,8 @@ def _run_loop(config: Any, lost: Any, ticks: int) -> tuple[list[float], dict[str
     """The real-time loop for ``ticks`` ticks on the wall clock, the robot lidar and corner 1
     arriving 1 ms after each tick opens, corner 2 too except on ticks where ``lost(n)``;
     returns each decision's time after its tick opened and the policy's stats record."""
-    from robot.policy_node import _Inbox, _realtime_loop, _Stats, link_deadlines
-    from robot.scan import Scan
+    from fusionrl.robot.policy_node import _Inbox, _realtime_loop, _Stats, link_deadlines
+    from fusionrl.robot.scan import Scan
 
     inbox = _Inbox(config.max_age_s, deadlines=link_deadlines(config))
     stats, stop = _Stats(), threading.Event()

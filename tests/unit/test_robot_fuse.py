@@ -1,5 +1,5 @@
-"""Fusion of what arrived (robot.fuse), the messages (robot.scan), and the policy node's
-lock-step bookkeeping: pure logic, no zenoh."""
+"""Fusion of what arrived (fusionrl.robot.fuse), the messages (fusionrl.robot.scan), and the policy
+node's lock-step bookkeeping: pure logic, no zenoh."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from robot.fuse import SensorTable
-from robot.scan import (
+from fusionrl.robot.fuse import SensorTable
+from fusionrl.robot.scan import (
     NO_SEQ,
     ActionMessage,
     Scan,
@@ -148,7 +148,7 @@ def _sample(key: str, payload: bytes) -> SimpleNamespace:
 
 
 def test_lockstep_a_tick_passes_when_the_mark_and_its_scans_are_in() -> None:
-    from robot.policy_node import _Inbox
+    from fusionrl.robot.policy_node import _Inbox
 
     inbox = _Inbox(max_age_s=0.1)
     key = "fusion/r/robot/{}/corner1"

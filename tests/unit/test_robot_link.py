@@ -1,14 +1,14 @@
-"""The corner lidars' link model (robot.link) and its options (robot.config): seeded, so every
-figure below is exact for its seed; the tolerances are a few standard errors."""
+"""The corner lidars' link model (fusionrl.robot.link) and its options (fusionrl.robot.config):
+seeded, so every figure below is exact for its seed; the tolerances are a few standard errors."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from fusion.config import ConfigError
-from robot.config import LinkConfig, RobotConfig, build_config, parse_links
-from robot.link import DelayLine, Link
+from fusionrl.core.config import ConfigError
+from fusionrl.robot.config import LinkConfig, RobotConfig, build_config, parse_links
+from fusionrl.robot.link import DelayLine, Link
 
 
 def _losses(cfg: LinkConfig, n: int, seed: int = 0, period_s: float = 0.1) -> np.ndarray:

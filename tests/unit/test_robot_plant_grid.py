@@ -1,10 +1,10 @@
-"""The plant's real-time captures stay on the 100 ms grid across episodes (robot.plant)."""
+"""The plant's real-time captures stay on the 100 ms grid across episodes (fusionrl.robot.plant)."""
 
 from __future__ import annotations
 
 import math
 
-from robot.plant import first_grid_tick
+from fusionrl.robot.plant import first_grid_tick
 
 TICK = 0.1
 

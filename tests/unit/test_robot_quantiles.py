@@ -1,10 +1,11 @@
-"""robot.quantiles: the percentile summary the plant's records and the tick traces share."""
+"""fusionrl.robot.quantiles: the percentile summary the plant's records and the tick traces
+share."""
 
 from __future__ import annotations
 
 import pytest
 
-from robot.quantiles import quantile_summary
+from fusionrl.robot.quantiles import quantile_summary
 
 
 def test_the_summary_gives_the_asked_quantiles_the_max_and_the_count():

@@ -1,5 +1,5 @@
 """The policy node's action rule (robot.action_rule): greedy, or no-undo with a memory of one
-action that an episode's end clears (robot/inference.py)."""
+action that an episode's end clears (fusionrl/robot/inference.py)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fusion.spec import NUM_ACTIONS
-from robot.inference import TorchPolicy, _Rule, load_policy
+from fusionrl.core.spec import NUM_ACTIONS
+from fusionrl.robot.inference import TorchPolicy, _Rule, load_policy
 
 CW_BEST = np.array([0, 0, 0, 0, 1.0, 0.9, -1], dtype=np.float32)
 CCW_BEST = np.array([0, 0, 0, 0, 0.9, 1.0, -1], dtype=np.float32)
@@ -26,10 +26,10 @@ def test_no_undo_keeps_turning_where_greedy_turns_back_and_forgets_at_an_episode
 
 
 def test_a_weights_file_acts_under_its_rule(tmp_path: Path) -> None:
-    from fusion.action_rule import choose
-    from models import make_q_network
-    from models.policy import q_values
-    from models.weights import save
+    from fusionrl.core.action_rule import choose
+    from fusionrl.models import make_q_network
+    from fusionrl.models.policy import q_values
+    from fusionrl.models.weights import save
 
     net = make_q_network("late-acc", seed=5).eval()
     path = save(tmp_path / "p.safetensors", net, architecture="late-acc", version=1,
@@ -50,7 +50,7 @@ def test_a_weights_file_acts_under_its_rule(tmp_path: Path) -> None:
 
 
 def test_a_bad_rule_in_the_settings_fails_naming_the_field() -> None:
-    from robot.config import build_config
+    from fusionrl.robot.config import build_config
 
     with pytest.raises(ValueError, match=r"robot\.action_rule: .*\(got 'sticky'\)"):
         build_config({"action_rule": "sticky"})

@@ -1,5 +1,6 @@
-"""The policy node's tick trace (robot.trace): what it writes, what it says about where a tick's
-time went, and deadline rules replayed on recorded arrivals. Pure logic, synthetic arrivals."""
+"""The policy node's tick trace (fusionrl.robot.trace): what it writes, what it says about where a
+tick's time went, and deadline rules replayed on recorded arrivals. Pure logic, synthetic
+arrivals."""
 
 from __future__ import annotations
 
@@ -10,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot.deadline import LinkDeadlines
-from robot.trace import TRACE_SCHEMA, TickRecord, TickTrace, read_trace, replay, summarize
+from fusionrl.robot.deadline import LinkDeadlines
+from fusionrl.robot.trace import TRACE_SCHEMA, TickRecord, TickTrace, read_trace, replay, summarize
 
 TICK = 0.1
 WAIT = 0.05
@@ -117,7 +118,7 @@ def test_replay_of_the_adaptive_rule_trades_late_scans_for_latency() -> None:
 
 
 def test_compare_rules_replays_the_rule_that_ran_and_its_loss_aware_levels() -> None:
-    from robot.trace import WORTHS, compare_rules
+    from fusionrl.robot.trace import WORTHS, compare_rules
 
     ticks = _lossy_ticks(600, loss=0.3)
     ran = {"adaptive": True, "quantile": 0.99, "worth": 0.2, "margin_s": 0.002}

@@ -1,5 +1,5 @@
-"""Replaying a rosbag2 (robot.ros.bag.replay) into a stand-in policy: the scans go through the
-policy node's fusion, every recorded action is compared, a malformed scan is refused. The bag
+"""Replaying a rosbag2 (fusionrl.robot.ros.bag.replay) into a stand-in policy: the scans go through
+the policy node's fusion, every recorded action is compared, a malformed scan is refused. The bag
 is written with rosbags and read back with the mcap reader, an implementation of its own."""
 
 from __future__ import annotations
@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot.ros.bag import TOPICS, replay, topic_of_key
-from robot.ros.cdr import encode_laserscan, encode_uint8
-from robot.ros.names import LASER_SCAN, topic_key
-from robot.ros.scans import to_laserscan
+from fusionrl.robot.ros.bag import TOPICS, replay, topic_of_key
+from fusionrl.robot.ros.cdr import encode_laserscan, encode_uint8
+from fusionrl.robot.ros.names import LASER_SCAN, topic_key
+from fusionrl.robot.ros.scans import to_laserscan
 
 rosbag2 = pytest.importorskip("rosbags.rosbag2")
 typesys = pytest.importorskip("rosbags.typesys")

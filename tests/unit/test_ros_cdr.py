@@ -1,5 +1,5 @@
-"""The ROS 2 messages' CDR bytes (robot.ros.cdr): golden bytes from rosbags' serializer, our
-bytes read by mcap-ros2-support's decoder (independent of both), round trips and refusals."""
+"""The ROS 2 messages' CDR bytes (fusionrl.robot.ros.cdr): golden bytes from rosbags' serializer,
+our bytes read by mcap-ros2-support's decoder (independent of both), round trips and refusals."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from robot.ros.cdr import (
+from fusionrl.robot.ros.cdr import (
     CdrError,
     LaserScanMsg,
     TwistMsg,
@@ -21,7 +21,7 @@ from robot.ros.cdr import (
     encode_twist,
     encode_uint8,
 )
-from robot.ros.topics import ACTION_TWISTS
+from fusionrl.robot.ros.topics import ACTION_TWISTS
 
 rosbags_typesys = pytest.importorskip("rosbags.typesys")
 mcap_records = pytest.importorskip("mcap.records")

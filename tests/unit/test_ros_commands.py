@@ -1,5 +1,5 @@
-"""The base's view of the policy's ROS 2 commands (robot/ros/commands.py), pure: each Twist back
-to the arena's motion, a zero Twist with /robot/action 6 a grip, every refusal by reason."""
+"""The base's view of the policy's ROS 2 commands (fusionrl/robot/ros/commands.py), pure: each Twist
+back to the arena's motion, a zero Twist with /robot/action 6 a grip, every refusal by reason."""
 
 from __future__ import annotations
 
@@ -7,13 +7,13 @@ import dataclasses
 
 import pytest
 
-from fusion.config import ConfigError
-from fusion.spec import ACTIONS
-from robot.config import build_config
-from robot.ros.cdr import TwistMsg, encode_twist, encode_uint8
-from robot.ros.commands import GRIP, CommandBook, motion_of_twist
-from robot.ros.names import Attachment, encode_attachment
-from robot.ros.topics import ACTION_TWISTS
+from fusionrl.core.config import ConfigError
+from fusionrl.core.spec import ACTIONS
+from fusionrl.robot.config import build_config
+from fusionrl.robot.ros.cdr import TwistMsg, encode_twist, encode_uint8
+from fusionrl.robot.ros.commands import GRIP, CommandBook, motion_of_twist
+from fusionrl.robot.ros.names import Attachment, encode_attachment
+from fusionrl.robot.ros.topics import ACTION_TWISTS
 
 
 def _att(seq: int, epoch: int = 5) -> bytes:

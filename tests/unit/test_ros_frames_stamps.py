@@ -1,5 +1,5 @@
-"""The lidars' frames (robot.ros.frames) against the arena's geometry and docs/robot.md, and the
-policy node's stamp check (robot.stamps): pure."""
+"""The lidars' frames (fusionrl.robot.ros.frames) against the arena's geometry and docs/robot.md,
+and the policy node's stamp check (fusionrl.robot.stamps): pure."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from actors.arena import world
-from robot.ros.frames import launch_lines, static_transforms
-from robot.stamps import StampCheck
+from fusionrl.arena import world
+from fusionrl.robot.ros.frames import launch_lines, static_transforms
+from fusionrl.robot.stamps import StampCheck
 
 DOCS = Path(__file__).resolve().parents[2] / "docs" / "robot.md"
 

@@ -1,5 +1,6 @@
-"""The policy node's ROS 2 intake (robot.policy_node._Inbox.on_ros_scan) with stand-in samples:
-the topic names the lidar, the attachment's GID the publisher, and every refusal is counted."""
+"""The policy node's ROS 2 intake (fusionrl.robot.policy_node._Inbox.on_ros_scan) with stand-in
+samples: the topic names the lidar, the attachment's GID the publisher, and every refusal is
+counted."""
 
 from __future__ import annotations
 
@@ -8,10 +9,10 @@ from typing import Any
 
 import numpy as np
 
-from robot.policy_node import _Inbox
-from robot.ros.cdr import encode_laserscan
-from robot.ros.names import LASER_SCAN, Attachment, encode_attachment, topic_key
-from robot.ros.scans import to_laserscan
+from fusionrl.robot.policy_node import _Inbox
+from fusionrl.robot.ros.cdr import encode_laserscan
+from fusionrl.robot.ros.names import LASER_SCAN, Attachment, encode_attachment, topic_key
+from fusionrl.robot.ros.scans import to_laserscan
 
 
 def _bytes(data: bytes | None) -> Any:

@@ -1,4 +1,4 @@
-"""rmw_zenoh's names (robot.ros.names): its design document's examples byte for byte, the
+"""rmw_zenoh's names (fusionrl.robot.ros.names): its design document's examples byte for byte, the
 type hashes against rosbags, the attachment against zenoh-ext's own serializer."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import struct
 
 import pytest
 
-from robot.ros.names import (
+from fusionrl.robot.ros.names import (
     LASER_SCAN,
     TWIST,
     UINT8,
@@ -22,7 +22,7 @@ from robot.ros.names import (
     node_token,
     topic_key,
 )
-from robot.ros.topics import scan_subscription_key, sensor_of_key
+from fusionrl.robot.ros.topics import scan_subscription_key, sensor_of_key
 
 STRING = MsgType(
     "std_msgs/msg/String",

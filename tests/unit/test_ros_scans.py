@@ -1,5 +1,5 @@
-"""Our scans as LaserScan and back (robot.ros.scans), the policy's decode of a ROS sample and the
-action-to-Twist table (robot.ros.topics): pure, no zenoh."""
+"""Our scans as LaserScan and back (fusionrl.robot.ros.scans), the policy's decode of a ROS sample
+and the action-to-Twist table (fusionrl.robot.ros.topics): pure, no zenoh."""
 
 from __future__ import annotations
 
@@ -10,12 +10,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from actors.arena import world
-from robot.ros.cdr import LaserScanMsg, encode_laserscan
-from robot.ros.names import Attachment, encode_attachment
-from robot.ros.scans import from_laserscan, to_laserscan
-from robot.ros.topics import ACTION_TWISTS, decode_ros_scan
-from robot.scan import ANGLE_INCREMENT_RAD, ANGLE_MIN_RAD, ScanError
+from fusionrl.arena import world
+from fusionrl.robot.ros.cdr import LaserScanMsg, encode_laserscan
+from fusionrl.robot.ros.names import Attachment, encode_attachment
+from fusionrl.robot.ros.scans import from_laserscan, to_laserscan
+from fusionrl.robot.ros.topics import ACTION_TWISTS, decode_ros_scan
+from fusionrl.robot.scan import ANGLE_INCREMENT_RAD, ANGLE_MIN_RAD, ScanError
 
 
 def _ours(seed: int = 0) -> np.ndarray:

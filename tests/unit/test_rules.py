@@ -10,9 +10,9 @@ import pytest
 import torch
 from torch import nn
 
-from fusion.wire import Transitions
-from learner.bench import synthetic_batch
-from learner.rules import (
+from fusionrl.core.wire import Transitions
+from fusionrl.learner.bench import synthetic_batch
+from fusionrl.learner.rules import (
     Batch,
     DQNConfig,
     advantage_learning_target,
@@ -24,8 +24,8 @@ from learner.rules import (
     refine_update,
     soft_update,
 )
-from models import DropPath, RayDropout, make_q_network
-from models.networks import PairPath
+from fusionrl.models import DropPath, RayDropout, make_q_network
+from fusionrl.models.networks import PairPath
 
 
 class TableQ(PairPath):
@@ -276,7 +276,7 @@ def test_soft_and_hard_update() -> None:
 def test_soft_update_of_packed_networks_moves_every_parameter_the_network_uses() -> None:
     """The learner's case: make_optimizer packs the online network into one flat buffer, and
     soft_update packs the target on first use and takes one lerp_ over the two buffers."""
-    from learner.optimizer import packed
+    from fusionrl.learner.optimizer import packed
 
     online = make_q_network("late-acc", seed=0)
     target = make_q_network("late-acc", seed=1)
@@ -307,9 +307,9 @@ def test_soft_update_of_packed_networks_moves_every_parameter_the_network_uses()
 
 
 def test_make_optimizer_is_rmsprop_lr_1e4() -> None:
-    from learner.optimizer import FusedRMSprop
-    from learner.rules import RMSPROP_ALPHA, RMSPROP_EPS
-    from learner.rules import FusedRMSprop as reexported
+    from fusionrl.learner.optimizer import FusedRMSprop
+    from fusionrl.learner.rules import RMSPROP_ALPHA, RMSPROP_EPS
+    from fusionrl.learner.rules import FusedRMSprop as reexported
 
     opt = make_optimizer(make_q_network("single"))
     assert isinstance(opt, FusedRMSprop) and reexported is FusedRMSprop
@@ -351,7 +351,7 @@ def test_bench_learner_json_is_one_object() -> None:
 
     from typer.testing import CliRunner
 
-    from app.cli import app
+    from fusionrl.app.cli import app
 
     before = torch.get_num_threads()
     args = [
@@ -394,7 +394,7 @@ def test_bench_learner_times_a_presets_update_with_the_learners_threads() -> Non
 
     from typer.testing import CliRunner
 
-    from app.cli import app
+    from fusionrl.app.cli import app
 
     before = torch.get_num_threads()
     tiny = ["--architecture", "late-acc", "--rounds", "1", "--per-round", "2", "--warmup", "1"]
@@ -427,7 +427,7 @@ def test_the_benchs_batch_marks_demonstrations_only_when_asked() -> None:
 
 
 def test_td_loss_equals_pseudo_huber_and_autograd_gradient() -> None:
-    from learner.rules import td_loss
+    from fusionrl.learner.rules import td_loss
 
     g = torch.Generator().manual_seed(3)
     q = (torch.randn(16, 7, generator=g, dtype=torch.float64) * 3).requires_grad_(True)
@@ -465,7 +465,7 @@ def test_pair_backward_accumulates_like_backward() -> None:
 def test_bench_learner_profile_prints_the_aten_table() -> None:
     from typer.testing import CliRunner
 
-    from app.cli import app
+    from fusionrl.app.cli import app
 
     before = torch.get_num_threads()
     args = ["bench", "learner", "--profile", "--architecture", "acc-dp", "--threads", "1"]
@@ -479,7 +479,7 @@ def test_bench_learner_profile_prints_the_aten_table() -> None:
 
 
 def test_the_learning_rate_anneals_linearly_to_its_final_value() -> None:
-    from learner.rules import learning_rate, set_learning_rate
+    from fusionrl.learner.rules import learning_rate, set_learning_rate
 
     assert learning_rate(500, lr=3e-4, lr_final=None, total_updates=1000) == 3e-4
     assert learning_rate(0, lr=3e-4, lr_final=1e-4, total_updates=1000) == pytest.approx(3e-4)
@@ -526,7 +526,7 @@ def test_importance_weights_scale_loss_and_gradient_by_hand() -> None:
 
 
 def test_weighted_td_loss_equals_autograd_and_unit_weights_change_nothing() -> None:
-    from learner.rules import pseudo_huber_td, td_loss
+    from fusionrl.learner.rules import pseudo_huber_td, td_loss
 
     g = torch.Generator().manual_seed(4)
     q = (torch.randn(16, 7, generator=g, dtype=torch.float64) * 3).requires_grad_(True)

@@ -1,5 +1,5 @@
 """Per-actor users, the operator and the robot side's users in the access rules
-(app/security/grants.py)."""
+(fusionrl/app/security/grants.py)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from app.security import (
+from fusionrl.app.security import (
     ROBOT_USERS,
     ROLE_USERS,
     SecurityError,
@@ -19,7 +19,7 @@ from app.security import (
     sensor_user,
     users_for,
 )
-from fusion.spec import SENSORS
+from fusionrl.core.spec import SENSORS
 
 
 def _grants(acl: dict, user: str) -> set[tuple[str, str, str]]:
@@ -73,7 +73,7 @@ def test_per_actor_passwords_are_required_and_named() -> None:
 
 
 def test_deploy_secrets_writes_one_password_per_actor(tmp_path: Path) -> None:
-    from app.cli import app
+    from fusionrl.app.cli import app
 
     out = tmp_path / ".env"
     result = CliRunner().invoke(app, ["deploy", "secrets", "--env-file", str(out), "--actors", "3"])
@@ -90,8 +90,8 @@ def test_deploy_secrets_writes_one_password_per_actor(tmp_path: Path) -> None:
 
 def test_an_actor_under_a_per_actor_user_must_use_that_id() -> None:
     """The router drops everything actor-1 puts under another id; say so at start instead."""
-    from actors.actor import run_actor
-    from fusion.config import load_settings
+    from fusionrl.actors.actor import run_actor
+    from fusionrl.core.config import load_settings
 
     settings = load_settings(None, {"zenoh": {"user": "actor-1", "password": "p" * 12}})
     with pytest.raises(ValueError, match="actor id 'actor-0' differs from its zenoh user"):
@@ -170,7 +170,7 @@ def test_robot_users_only_when_asked_for() -> None:
 
 
 def test_deploy_secrets_writes_the_robot_passwords(tmp_path: Path) -> None:
-    from app.cli import app
+    from fusionrl.app.cli import app
 
     out = tmp_path / ".env"
     result = CliRunner().invoke(app, ["deploy", "secrets", "--env-file", str(out), "--robot"])
@@ -187,9 +187,10 @@ def test_deploy_secrets_writes_the_robot_passwords(tmp_path: Path) -> None:
 
 
 def test_the_launcher_logs_its_parts_in_as_the_robot_users() -> None:
-    """`fusion robot --users`: robot/launch.py names its children as app/security/grants.py names
-    the users (robot/ does not import app/), and reads the same password variables."""
-    from robot.launch import PART_USERS, login_env, run_robot
+    """`fusion robot --users`: fusionrl/robot/launch.py names its children as
+    fusionrl/app/security/grants.py names the users (fusionrl/robot/ does not import fusionrl/app/),
+    and reads the same password variables."""
+    from fusionrl.robot.launch import PART_USERS, login_env, run_robot
 
     assert set(PART_USERS) == set(ROBOT_USERS)
     env = {password_env(u): f"{u}-pw-0123456789" for u in ROBOT_USERS}
@@ -212,8 +213,9 @@ def _included(granted: set[str], key: str) -> bool:
 
 
 def _node_tokens(sensor_or_node: str, zid: str = "a1b2c3d4e5f60718") -> dict[str, list[str]]:
-    """The tokens our ROS nodes declare (robot/ros/bus.py's layout), by node, in domain 3."""
-    from robot.ros.names import (
+    """The tokens our ROS nodes declare (fusionrl/robot/ros/bus.py's layout), by node, in domain
+    3."""
+    from fusionrl.robot.ros.names import (
         CMD_VEL_QOS,
         LASER_SCAN,
         SENSOR_DATA_QOS,
@@ -250,8 +252,8 @@ def _node_tokens(sensor_or_node: str, zid: str = "a1b2c3d4e5f60718") -> dict[str
 
 
 def test_the_ros_wire_grants_each_robot_user_its_own_topics_and_tokens() -> None:
-    from robot.ros.names import LASER_SCAN, TWIST, UINT8, topic_key
-    from robot.ros.topics import scan_subscription_key
+    from fusionrl.robot.ros.names import LASER_SCAN, TWIST, UINT8, topic_key
+    from fusionrl.robot.ros.topics import scan_subscription_key
 
     acl = access_control(run="r", robot=True)
     tokens = _node_tokens("all")
@@ -283,6 +285,6 @@ def test_the_ros_wire_grants_each_robot_user_its_own_topics_and_tokens() -> None
     for user in ROLE_USERS:
         assert not _ros(acl, user), user
     with pytest.raises(SecurityError, match="no ROS 2 grants"):
-        from app.security import ros_grants
+        from fusionrl.app.security import ros_grants
 
         ros_grants("learner")

@@ -1,5 +1,5 @@
-"""One run seed, every role's seed: fusion.config.seeds, `--seed` of train and refine, and the
-provenance a run summary records."""
+"""One run seed, every role's seed: fusionrl.core.config.seeds, `--seed` of train and refine, and
+the provenance a run summary records."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from app.cli import app
-from fusion.config import load_settings
-from fusion.config.seeds import SEEDED_ROLES, role_seeds, seed_overrides, settings_seeds
+from fusionrl.app.cli import app
+from fusionrl.core.config import load_settings
+from fusionrl.core.config.seeds import SEEDED_ROLES, role_seeds, seed_overrides, settings_seeds
 
 
 def test_role_seeds_are_fixed_distinct_and_never_collide_across_run_seeds() -> None:
@@ -37,7 +37,7 @@ def test_seed_overrides_set_every_role_and_none_leaves_the_settings_alone() -> N
 
 
 def test_fusion_train_seed_reaches_every_role(tmp_path: Path, monkeypatch) -> None:
-    from app import cluster_cli
+    from fusionrl.app import cluster_cli
 
     seen = {}
 
@@ -54,7 +54,7 @@ def test_fusion_train_seed_reaches_every_role(tmp_path: Path, monkeypatch) -> No
 
 
 def test_provenance_records_seed_commit_versions_and_redacted_settings() -> None:
-    from app.provenance import provenance
+    from fusionrl.app.provenance import provenance
 
     settings = load_settings(
         None, {**seed_overrides(1), "zenoh": {"user": "u", "password": "hunter2"}}, preset="local"

@@ -14,7 +14,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from app.children import (
+from fusionrl.app.children import (
     Backoff,
     Child,
     ClusterError,
@@ -24,10 +24,10 @@ from app.children import (
     stop_children,
     write_settings,
 )
-from app.control import ActorControl
-from app.supervisor import StatsTracker, prepare_run
-from fusion.config import Settings, load_settings
-from fusion.keys import Keys
+from fusionrl.app.control import ActorControl
+from fusionrl.app.supervisor import StatsTracker, prepare_run
+from fusionrl.core.config import Settings, load_settings
+from fusionrl.core.keys import Keys
 
 SLEEPER = [sys.executable, "-c", "import time; time.sleep(60)"]
 # Ignores SIGTERM: only SIGKILL ends it.
@@ -253,7 +253,7 @@ def test_children_die_with_a_sigkilled_supervisor(tmp_path: Path) -> None:
     script = (
         "import sys, time\n"
         "from pathlib import Path\n"
-        "from app.children import Backoff, Child, child_env\n"
+        "from fusionrl.app.children import Backoff, Child, child_env\n"
         f"c = Child('a', 'actor', {SLEEPER!r}, Path({str(tmp_path / 'a.log')!r}),"
         " Backoff(1, 1, 1), child_env())\n"
         "c.start()\n"
@@ -286,7 +286,7 @@ def _live(key: str, kind: str) -> SimpleNamespace:
 
 
 def test_cluster_view_tracks_liveliness_and_stats() -> None:
-    from app.monitor import ClusterView
+    from fusionrl.app.monitor import ClusterView
 
     keys = Keys("r")
     view = ClusterView(keys)
@@ -308,7 +308,7 @@ def test_cluster_view_tracks_liveliness_and_stats() -> None:
 def test_render_fills_the_tables_from_the_real_keys() -> None:
     from rich.console import Console
 
-    from app.monitor import render
+    from fusionrl.app.monitor import render
 
     snap = {
         "roles": {
@@ -338,7 +338,7 @@ def test_render_fills_the_tables_from_the_real_keys() -> None:
 def test_train_rejects_a_bad_value_before_anything_starts(tmp_path: Path) -> None:
     from typer.testing import CliRunner
 
-    from app.cli import app
+    from fusionrl.app.cli import app
 
     res = CliRunner().invoke(app, ["train", "--envs", "0", "--runs-dir", str(tmp_path)])
     assert res.exit_code == 2
@@ -351,23 +351,23 @@ def test_scale_compose_without_the_compose_module_says_so(monkeypatch: pytest.Mo
 
     from typer.testing import CliRunner
 
-    from app.cli import app
+    from fusionrl.app.cli import app
 
     real_import = builtins.__import__
 
     def no_compose(name: str, *args: object, **kw: object) -> object:
-        if name == "app.compose":
+        if name == "fusionrl.app.compose":
             raise ModuleNotFoundError(name=name)
         return real_import(name, *args, **kw)
 
     monkeypatch.setattr(builtins, "__import__", no_compose)
     res = CliRunner().invoke(app, ["scale", "actors", "3", "--compose"])
     assert res.exit_code == 2
-    assert "app.compose" in res.output
+    assert "fusionrl.app.compose" in res.output
 
 
 def test_scale_and_monitor_find_the_run_through_its_endpoint_file(tmp_path: Path) -> None:
-    from app.cluster_cli import _connect_to_run
+    from fusionrl.app.cluster_cli import _connect_to_run
 
     settings = load_settings(None, {"zenoh": {"run": "r"}, "cluster": {"runs_dir": str(tmp_path)}})
     assert _connect_to_run(settings, None).connect == ("tcp/127.0.0.1:7447",)
@@ -379,7 +379,7 @@ def test_scale_and_monitor_find_the_run_through_its_endpoint_file(tmp_path: Path
 
 
 def test_an_earlier_run_folder_is_moved_aside_not_deleted(tmp_path: Path) -> None:
-    from app.cluster_cli import _archive
+    from fusionrl.app.cluster_cli import _archive
 
     run_dir = tmp_path / "default"
     assert _archive(run_dir) is None  # nothing there
@@ -391,7 +391,7 @@ def test_an_earlier_run_folder_is_moved_aside_not_deleted(tmp_path: Path) -> Non
 
 
 def test_toml_values_of_every_kind() -> None:
-    from app.children import _toml_value
+    from fusionrl.app.children import _toml_value
 
     assert _toml_value(True) == "true"
     assert _toml_value(3) == "3"
@@ -423,8 +423,8 @@ def test_stop_children_hurries_when_asked(tmp_path: Path) -> None:
 def test_finish_run_writes_summary_and_plot_from_the_recorded_stats(tmp_path: Path) -> None:
     from rich.console import Console
 
-    from app.summary import finish_run
-    from app.supervisor import RunResult
+    from fusionrl.app.summary import finish_run
+    from fusionrl.app.supervisor import RunResult
 
     stats = tmp_path / "stats.jsonl"
     with stats.open("w") as f:

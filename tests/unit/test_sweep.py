@@ -1,4 +1,4 @@
-"""`fusion sweep` (app/sweep.py) over a fake trainer: the plan, skipping what is complete,
+"""`fusion sweep` (fusionrl/app/sweep.py) over a fake trainer: the plan, skipping what is complete,
 resuming what was interrupted, refining acc-dp from the same seed's late-acc, the records and
 exports the report reads. The real commands run in tests/integration/test_sweep_train.py."""
 
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from app.sweep import (
+from fusionrl.app.sweep import (
     SENSOR_SETS,
     SweepError,
     SweepPlan,
@@ -38,7 +38,7 @@ class FakeFusion:
 
     def __call__(self, argv: list[str], log: Path) -> tuple[int, float]:
         self.calls.append(argv)
-        command = argv[3]  # python -m app <command>
+        command = argv[3]  # python -m fusionrl <command>
         if command in ("train", "refine"):
             return self._train(argv, command), 1.5
         return self._eval(argv), 0.5
@@ -141,7 +141,7 @@ def test_a_sweep_trains_evaluates_and_exports_every_job(tmp_path: Path) -> None:
     assert progress["plan"]["seeds"] == [0, 1]
     assert any(line.startswith("[6/6 done,") for line in lines)
     # the report reads the sweep's results folder as it is
-    from app import report
+    from fusionrl.app import report
 
     seeds = report.load_eval_seeds(out / "evals")
     assert sorted(seeds[("late-acc", "all")]) == [0, 1]
@@ -175,7 +175,7 @@ def test_an_interrupted_sweep_skips_what_is_complete_and_resumes_the_rest(
 
 
 def test_sweep_cli_dry_run_and_bad_values(tmp_path: Path) -> None:
-    from app.cli import app
+    from fusionrl.app.cli import app
 
     out = tmp_path / "results"
     res = CliRunner().invoke(app, ["sweep", "--models", "late-acc", "--seeds", "0-1",
@@ -203,8 +203,8 @@ def test_no_job_starts_after_stop_after_s_and_the_next_run_does_them(tmp_path: P
 def test_fresh_starts_are_kept_with_the_results_and_every_evaluation_runs_on_them(
     tmp_path: Path,
 ) -> None:
-    from actors.evaluation import draw_configs, save_configs
-    from app.sweep import STARTS, check_starts, eval_command
+    from fusionrl.app.sweep import STARTS, check_starts, eval_command
+    from fusionrl.evaluation import draw_configs, save_configs
 
     starts = tmp_path / "fresh.json"
     save_configs(starts, draw_configs(4, seed=7), seed=7)
@@ -232,8 +232,8 @@ def test_fresh_starts_are_kept_with_the_results_and_every_evaluation_runs_on_the
 
 
 def test_fusion_starts_draws_a_fresh_set_that_fusion_eval_reads(tmp_path: Path) -> None:
-    from actors.evaluation import draw_configs, load_configs
-    from app.cli import app
+    from fusionrl.app.cli import app
+    from fusionrl.evaluation import draw_configs, load_configs
 
     out = tmp_path / "starts.json"
     res = CliRunner().invoke(app, ["starts", "--episodes", "3", "--seed", "5", "--out", str(out)])
@@ -284,7 +284,7 @@ def test_a_stop_reaches_the_running_job_although_the_signal_went_to_the_sweep_al
     import threading
     import time
 
-    from app.sweep import execute_process
+    from fusionrl.app.sweep import execute_process
 
     script = (
         "import signal, sys, time\n"
@@ -326,7 +326,7 @@ def test_a_sweep_run_again_on_a_subset_keeps_the_other_jobs_and_refuses_another_
             run_sweep(_plan(tmp_path, **other), execute=fake, say=lambda _: None)
         assert fake.calls == []
     # the same preset name whose settings changed since (the recipe moved on) is refused too
-    from fusion.config import presets
+    from fusionrl.core.config import presets
 
     local = presets.PRESETS["local"]
     monkeypatch.setitem(

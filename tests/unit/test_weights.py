@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from models import ARCHITECTURES, make_q_network
-from models.weights import (
+from fusionrl.models import ARCHITECTURES, make_q_network
+from fusionrl.models.weights import (
     WeightsError,
     build,
     from_bytes,

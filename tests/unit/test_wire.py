@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fusion import wire
-from fusion.wire import KIND_EXPERIENCE, KIND_SAMPLE, Transitions, WireError, decode, encode
+from fusionrl.core import wire
+from fusionrl.core.wire import KIND_EXPERIENCE, KIND_SAMPLE, Transitions, WireError, decode, encode
 
 
 def random_batch(n: int, seed: int = 0) -> Transitions:

@@ -1,0 +1,129 @@
+"""The `fusion` command: the CLI root. Each role's ``cli.py`` and the application's command
+modules add their commands with ``register(app, bench_app)``.
+
+Three hops to the flow: console script -> this module -> a ``cli.py`` -> ``run_*()``. The shared
+options live in the core (:mod:`fusionrl.core.options`), so a role's CLI never imports this module.
+Heavy imports (torch, pybullet) happen inside commands, so ``fusion --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.metadata
+import re
+from typing import Annotated
+
+import typer
+
+from fusionrl.app.aliases import DeprecatedNames
+from fusionrl.core.options import (
+    ConfigOpt,
+    ConnectOpt,
+    ListenOpt,
+    RunOpt,
+    SetOpt,
+    settings_or_exit,
+    zenoh_overrides,
+)
+
+app = typer.Typer(
+    name="fusion",
+    cls=DeprecatedNames,
+    help="fusionrl: sensor-fusion deep RL over Eclipse Zenoh (Bohez et al., IROS 2017). "
+    "Exit codes: 0 done, 1 failed, 2 bad usage or settings, 130 interrupted (docs/cli.md).",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"fusionrl {importlib.metadata.version('fusionrl')}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def fusion(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
+    """The options of ``fusion`` itself (the help text is the Typer's)."""
+
+
+bench_app = typer.Typer(help="Benchmarks: print figures (--json: one JSON object on stdout).")
+app.add_typer(bench_app, name="bench")
+
+# Every module that adds commands, roles first, then the application's own.
+COMMAND_MODULES = (
+    "fusionrl.actors.cli",
+    "fusionrl.models.cli",
+    "fusionrl.replay.cli",
+    "fusionrl.learner.cli",
+    "fusionrl.robot.cli",
+    "fusionrl.app.cluster_cli",
+    "fusionrl.app.deploy_cli",
+    "fusionrl.app.experiments_cli",
+    "fusionrl.app.sweep_cli",
+    "fusionrl.app.chaos",
+)
+
+
+@app.command()
+def router(
+    run: RunOpt = None,
+    connect: ConnectOpt = None,
+    listen: ListenOpt = None,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Run a zenoh router (mode router) in this process until SIGTERM or Ctrl-C."""
+    from fusionrl.core.router import run_router
+
+    settings = settings_or_exit(config, {"zenoh": zenoh_overrides(run, connect, listen)}, sets=set_)
+    try:
+        run_router(settings.zenoh)
+    except ValueError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from exc
+
+
+for _name in COMMAND_MODULES:
+    importlib.import_module(_name).register(app, bench_app)
+
+
+# What a failed zenoh.open() most often means, and the settings that decide it.
+ZENOH_OPEN_HINT = (
+    "no router answered: check that it runs and the endpoint (zenoh.connect, --connect); "
+    "under a secured router also zenoh.user, zenoh.password (FUSION_ZENOH__USER, "
+    "FUSION_ZENOH__PASSWORD) and the TLS files (zenoh.tls_*); zenoh.open_timeout_s is how "
+    "long it tried"
+)
+
+
+def zenoh_error_message(exc: BaseException) -> str:
+    """zenoh's error in one line, without the Rust source location it ends with."""
+    text = re.sub(r"\s+at\s+\S+\.rs:\d+\.?\s*$", "", str(exc).strip())
+    hint = f"\n{ZENOH_OPEN_HINT}" if "connect" in text.lower() else ""
+    return f"error: zenoh: {text}{hint}"
+
+
+def main() -> None:
+    """Run the CLI; a zenoh error that reaches the top (a router that cannot be reached, a
+    refused login) ends the command with one clear message and exit code 2, not a traceback."""
+    try:
+        app(prog_name="fusion")
+    except Exception as exc:
+        import zenoh
+
+        if not isinstance(exc, zenoh.ZError):
+            raise
+        typer.echo(zenoh_error_message(exc), err=True)
+        raise SystemExit(2) from None
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

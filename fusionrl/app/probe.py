@@ -1,0 +1,187 @@
+"""``fusion probe``: a learning probe, the whole training loop in one process without zenoh.
+
+It runs the same two steps as ``fusion train``, joined by an in-process replay table: the
+actor's step (:class:`fusionrl.actors.acting.ActorStep`: exploration, guidance, sensor hiding,
+n-step returns), the replay's storage and its sampling (uniform or prioritized as
+``fusionrl.replay.sampling`` says), the learner's step (:class:`fusionrl.learner.step.Learner`: the
+rule of ``learner.mode``, the schedules, the target update, the priorities) on the same settings,
+but in one loop with an exact ratio of acting to learning:
+``cluster.actors x actor.env_steps_per_update`` env steps per update (with
+``actor.budget_actors`` = B, B x, the run's budget shared among its actors, as
+``fusionrl/actors/pacing.py`` shares it; one actor of ``cluster.actors x actor.num_envs`` arenas).
+So a recipe's learning curve is a function of its settings and seed alone, not of the machine's
+speed, and two probes can run side by side on two cores. Learning research (docs/learning.md)
+compares recipes with it; the recipe that wins is then checked with ``fusion train``.
+
+Every ``eval_every`` updates it evaluates the greedy policy on fixed starts drawn with
+``eval_seed`` (never the shipped 100) and yields one record: success rate, share within 10 cm,
+median return, normalised score, wall time, env steps.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from fusionrl.core.config import ReplayConfig, Settings
+from fusionrl.core.spec import NUM_ACTIONS
+from fusionrl.core.wire import Transitions
+
+__all__ = ["ProbeResult", "probe"]
+
+
+@dataclass
+class ProbeResult:
+    """The probe's trained network and its last evaluation record."""
+
+    net: Any
+    record: dict[str, Any]
+
+
+class _Table:
+    """The in-process replay table between the two steps: the actor step's experience sink,
+    the learner step's batch source and its priority sink (the replay service's storage and
+    sampling, uniform or prioritized as ``fusionrl.replay.sampling`` says, without the network)."""
+
+    def __init__(self, rc: ReplayConfig, *, batch_size: int, seed: int) -> None:
+        from fusionrl.replay.sampling import PrioritizedSampler, UniformSampler
+        from fusionrl.replay.storage import Storage
+
+        self.storage = Storage(rc.capacity, obs_rows=rc.obs_rows)
+        self.batch_size = batch_size
+        self._uniform = UniformSampler(rc.seed + seed)
+        self._per = (
+            PrioritizedSampler.from_config(rc, seed=rc.seed + seed)
+            if rc.sampling == "prioritized"
+            else None
+        )
+
+    def insert(self, t: Transitions) -> None:
+        s = self.storage
+        head, tail = s.head, s.tail
+        s.insert(t, sender="probe")
+        if self._per is not None:
+            self._per.track(head_before=head, tail_before=tail, head=s.head, tail=s.tail)
+
+    def flush(self, timeout_s: float = 10.0) -> bool:
+        return True  # nothing in flight
+
+    def sample(self, timeout_s: float | None = None) -> Transitions:
+        s = self.storage
+        if self._per is None:
+            return s.gather(self._uniform.offsets(s.size, self.batch_size))
+        index, weight = self._per.sample(self.batch_size, head=s.head, tail=s.tail)
+        sampled = s.gather(index - s.head)
+        sampled.sample_index, sampled.sample_weight = index, weight
+        return sampled
+
+    def send(
+        self, index: np.ndarray, td_abs: np.ndarray, *, learner_step: int, total_updates: int
+    ) -> None:
+        if self._per is not None:  # beta anneals on the progress the learner sends, as there
+            self._per.update(index, td_abs, head=self.storage.head, tail=self.storage.tail)
+            self._per.set_progress(learner_step, total_updates)
+
+
+def probe(
+    settings: Settings,
+    *,
+    updates: int | None = None,
+    eval_every: int = 5_000,
+    eval_episodes: int = 100,
+    eval_seed: int = 101,
+    seed: int = 0,
+    result: list[ProbeResult] | None = None,
+) -> Iterator[dict[str, Any]]:
+    """Train in-process; yield an evaluation record every ``eval_every`` updates (and at the end).
+
+    ``updates`` (default ``learner.total_updates``) may stop the run early; the schedules
+    (epsilon, the learning rate's annealing) are those of the configured run either way.
+
+    ``result``, if given, receives the trained network and last record when the loop ends.
+    """
+    import torch
+
+    from fusionrl.actors.acting import ActorStep, NetworkPolicy
+    from fusionrl.arena import VectorArena
+    from fusionrl.evaluation import draw_configs, evaluate, quality, references
+    from fusionrl.learner.learner import pick_device
+    from fusionrl.learner.rules import Batch
+    from fusionrl.learner.step import Learner
+
+    lc, ac = settings.learner, settings.actor
+    total = updates or lc.total_updates
+    torch.set_num_threads(lc.threads)
+    k = ac.num_envs * max(1, settings.cluster.actors)
+    # fusionrl/actors/pacing.py: with a budget the run takes budget_actors x the rate whatever its
+    # number of actors (each takes budget_actors / alive of it); without, each actor the rate
+    paced_actors = ac.budget_actors or max(1, settings.cluster.actors)
+    per_update = (ac.env_steps_per_update or 1.0) * paced_actors
+    table = _Table(settings.replay, batch_size=lc.batch_size, seed=seed)
+    device = pick_device(lc.device)  # learner.device, as fusion learner (auto: CUDA if present)
+    learner = Learner(lc, seed=lc.seed + seed, priorities=table, device=device)
+    policy = NetworkPolicy(NUM_ACTIONS)
+    policy.net = learner.state.online  # no lag: the actors act with the learner's network
+    env = VectorArena(k, config=settings.arena, seed=seed)
+    acting = ActorStep(env, ac, gamma=lc.gamma, rng=np.random.default_rng(seed), episode_block=0)
+    acting.reset(seed=seed)
+    configs = draw_configs(eval_episodes, eval_seed)
+    refs = references(configs, seed=eval_seed, arena=settings.arena)
+    t0 = time.monotonic()
+
+    def act(learner_step: int) -> None:
+        if (done := acting.step(policy, learner_step=learner_step).transitions) is not None:
+            table.insert(done)
+
+    while table.storage.size < settings.replay.min_size_to_sample:
+        act(0)
+    credit = 0.0
+    meters = {"loss": 0.0, "avg_max_q": 0.0}
+    n_meter = 0
+    record: dict[str, Any] = {}
+    for step in range(1, total + 1):
+        credit += per_update
+        while credit >= k:  # the exact ratio: per_update env steps per update
+            act(step)
+            credit -= k
+        metrics = learner.step(Batch.from_transitions(table.sample(), gamma=lc.gamma))
+        for name in meters:
+            meters[name] += metrics[name]
+        n_meter += 1
+        if step % eval_every == 0 or step == total:
+            online = learner.state.online
+            q = quality(
+                evaluate(online, configs=configs, arena=settings.arena, device=str(device)), refs
+            )
+            record = {
+                "update": step,
+                "wall_s": round(time.monotonic() - t0, 1),
+                "env_steps": acting.env_steps,
+                "epsilon": round(acting.schedule(step), 4),
+                "guided_share": round(acting.guided_share(), 3),
+                "loss": meters["loss"] / max(n_meter, 1),
+                "avg_max_q": meters["avg_max_q"] / max(n_meter, 1),
+                **{key: q[key] for key in (
+                    "success_rate", "within_10cm", "median_return", "normalised_score",
+                    "median_final_distance_m", "stand_still_median_return",
+                )},
+            }  # fmt: skip
+            meters = dict.fromkeys(meters, 0.0)
+            n_meter = 0
+            yield record
+    env.close()
+    if result is not None:
+        result.append(ProbeResult(learner.state.online, record))
+
+
+def time_to(records: list[dict[str, Any]], key: str, level: float) -> float | None:
+    """Wall seconds of the first record whose ``key`` reaches ``level`` (None: never)."""
+    for rec in records:
+        if rec.get(key, -math.inf) >= level:
+            return float(rec["wall_s"])
+    return None

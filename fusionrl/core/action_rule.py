@@ -1,0 +1,47 @@
+"""How Q-values become an action: the action rule, without torch (the robot side runs it too).
+
+An action rule decides how Q-values become an action: ``greedy`` (the paper's argmax) or
+``no-undo``: the argmax among the actions that do not undo the row's last move
+(:data:`fusionrl.core.spec.UNDOES`). In this arena a move and its undo return the robot to the pose
+it left, and with it (sensor noise aside) the observation, so a memoryless greedy policy that takes
+them in turn repeats them for the rest of the episode: the rotate-clockwise, rotate-anticlockwise
+cycle in which most failed episodes of the greedy policy end, facing away from the can where the
+two turns' values nearly tie (docs/learning.md, round 8). An optimal policy of a deterministic
+arena never returns to a pose it just left, so the rule removes only choices no optimal policy
+makes; it costs a memory of one action per arena.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fusionrl.core.spec import UNDOES
+
+__all__ = ["ACTION_RULES", "check_rule", "choose"]
+
+ACTION_RULES = ("greedy", "no-undo")
+
+
+def check_rule(rule: str) -> str:
+    """``rule`` if it is one of :data:`ACTION_RULES`, else a ValueError naming the choices."""
+    if rule not in ACTION_RULES:
+        raise ValueError(f"action rule {rule!r}: choose one of {', '.join(ACTION_RULES)}")
+    return rule
+
+
+def choose(q: np.ndarray, last: np.ndarray | None = None, *, rule: str = "greedy") -> np.ndarray:
+    """(B,) int64 actions from (B, 7) Q-values under ``rule``; ``last`` (B,) the rows' previous
+    actions (negative: none yet, as at an episode's start), which only ``no-undo`` reads."""
+    check_rule(rule)
+    q = np.asarray(q)
+    if rule == "greedy" or last is None:
+        return q.argmax(axis=1).astype(np.int64)
+    last = np.asarray(last, dtype=np.int64)
+    if last.shape != (q.shape[0],):
+        raise ValueError(f"last actions: need shape ({q.shape[0]},), got {last.shape}")
+    undo = np.array([-1 if u is None else u for u in UNDOES], dtype=np.int64)
+    banned = np.where(last >= 0, undo[np.clip(last, 0, len(undo) - 1)], -1)
+    masked = np.array(q, dtype=np.float64, copy=True)
+    rows = np.flatnonzero(banned >= 0)
+    masked[rows, banned[rows]] = -np.inf
+    return masked.argmax(axis=1).astype(np.int64)

@@ -1,0 +1,103 @@
+"""The learner: architecture, the double-DQN rule of Sec. V, publishing and checkpoints."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from fusionrl.core.config.base import RoleConfig
+from fusionrl.core.spec import ARCHITECTURES, Architecture
+
+__all__ = ["ARCHITECTURES", "Architecture", "LearnerConfig"]
+
+
+class LearnerConfig(RoleConfig):
+    architecture: Architecture = Field("late-acc", description="Q-network of Table I.")
+    mode: Literal["dqn", "refine"] = Field(
+        "dqn", description="dqn: Eq. 2 with double Q-learning; refine: Eq. 3 from a teacher."
+    )
+    teacher: str | None = Field(None, description="Teacher weights (safetensors) for mode=refine.")
+    total_updates: int = Field(1_500_000, ge=1, description="Budget in minibatches (paper: 1.5M).")
+    batch_size: int = Field(32, ge=1, description="Minibatch size (paper: 32).")
+    lr: float = Field(1e-4, gt=0, description="RMSProp learning rate (paper: 1e-4).")
+    lr_final: float | None = Field(
+        None,
+        gt=0,
+        description="Anneal the learning rate linearly from lr to this over total_updates "
+        "(None: a constant lr, as the paper).",
+    )
+    lr_warmup_updates: int = Field(
+        0,
+        ge=0,
+        description="Raise the learning rate linearly from lr / N over the first N updates "
+        "(RMSProp's first steps are up to 3x lr while its mean square fills; "
+        "fusionrl/learner/rules.py). "
+        "0: none, as the paper.",
+    )
+    gamma: float = Field(0.99, ge=0, le=1, description="Discount factor.")
+    huber_delta: float = Field(1.0, gt=0, description="Pseudo-Huber delta.")
+    advantage_alpha: float = Field(
+        0.0,
+        ge=0,
+        lt=1,
+        description="Advantage learning (Bellemare et al. 2016): the target less alpha times "
+        "the target network's action gap at s; it keeps the optimal policy and widens the gap "
+        "between the best action and the rest. 0: Eq. 2 as the paper.",
+    )
+    demo_margin_weight: float = Field(
+        0.0,
+        ge=0,
+        description="DQfD's large-margin loss (Hester et al. 2018), weighted by this: on each "
+        "sampled demonstration (a guided episode's step that the scripted controller chose), "
+        "max_a [Q(s, a) + demo_margin if a differs from its action] - Q(s, its action), so the "
+        "controller's action stays ahead of the rest by a margin. 0: off, as the paper.",
+    )
+    demo_margin: float = Field(
+        0.8, gt=0, description="The margin of demo_margin_weight's loss (DQfD: 0.8)."
+    )
+    target_update: Literal["soft", "hard"] = Field("soft", description="Slow-moving target kind.")
+    target_tau: float = Field(0.005, gt=0, le=1, description="Soft target update rate per update.")
+    target_period_updates: int = Field(2_000, ge=1, description="Hard target copy period.")
+    droppath_p: float = Field(
+        0.5, ge=0, le=1, description="DropPath rate per remote sensor (refine)."
+    )
+    ray_dropout_p: float = Field(
+        0.025, ge=0, le=1, description="Input ray dropout (refine, Sec. V-C)."
+    )
+    publish_period_updates: int = Field(
+        100, ge=1, description="Weights are broadcast every N updates."
+    )
+    checkpoint_period_s: float = Field(60.0, gt=0, description="Seconds between checkpoints.")
+    checkpoint_dir: str | None = Field(None, description="Where checkpoints go; None: none.")
+    checkpoint_keep: int = Field(
+        3, ge=1, description="Newest checkpoints kept; older ones are deleted."
+    )
+    tensorboard_dir: str | None = Field(None, description="TensorBoard log folder; None: none.")
+    batches_per_fetch: int = Field(16, ge=1, description="Batches fetched per replay query.")
+    prefetch_fetches: int = Field(4, ge=1, description="Queries kept in flight / queued.")
+    sample_timeout_s: float = Field(
+        1.0, gt=0, description="Longest one wait for a sampled batch before stats are refreshed."
+    )
+    priority_period_updates: int = Field(
+        8,
+        ge=1,
+        description="With a prioritized replay: the new |TD| of this many updates' minibatches "
+        "go back in one message on replay/priorities (one put, not one per update).",
+    )
+    stats_period_s: float = Field(1.0, gt=0, description="Seconds between stats records.")
+    device: str = Field("auto", description="auto (CUDA when present), cpu or cuda.")
+    threads: int = Field(
+        1,
+        ge=1,
+        description="torch intra-op threads on CPU. 1 by default: with the router, replay and "
+        "actors on the same cores, 2 OpenMP threads ran an update 2-50x slower (busy-waiting "
+        "threads that lose their core; docs/actor-learner.md).",
+    )
+    seed: int = Field(0, description="Seed of the networks' initialisation.")
+
+    @model_validator(mode="after")
+    def _teacher_for_refine(self) -> LearnerConfig:
+        if self.mode == "refine" and not self.teacher:
+            raise ValueError("mode=refine needs teacher (a late-acc weights file)")
+        return self

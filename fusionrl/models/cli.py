@@ -1,0 +1,43 @@
+"""CLI of the models package: ``fusion export``.
+
+Heavy imports (torch, onnx) happen inside the commands so ``fusion --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def register(app: typer.Typer, bench_app: typer.Typer) -> None:
+    """Add ``export`` to the root app (``fusion bench learner`` lives in
+    :mod:`fusionrl.learner.cli`)."""
+    app.command("export")(export)
+
+
+def export(
+    weights: Annotated[
+        Path, typer.Option("--weights", help="Weights file (safetensors, fusionrl format).")
+    ],
+    onnx: Annotated[Path, typer.Option("--onnx", help="Where to write the ONNX model.")],
+    float_mask: Annotated[
+        bool, typer.Option("--float-mask", help="Make 'present' a float32 0/1 input, not bool.")
+    ] = False,
+) -> None:
+    """Export a weights file to ONNX (inputs scans, present; output q; dynamic batch)."""
+    from fusionrl.models.export import export_onnx
+    from fusionrl.models.weights import WeightsError, build, load
+
+    try:
+        loaded = load(weights)
+    except WeightsError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from exc
+    net = build(loaded)
+    data = export_onnx(net, onnx, present_dtype="float" if float_mask else "bool")
+    typer.echo(
+        f"wrote {onnx} ({len(data)} bytes): {loaded.architecture}, version {loaded.version}, "
+        f"learner step {loaded.learner_step}"
+    )

@@ -1,0 +1,80 @@
+"""ONNX export of any Table I network, with the ``present`` mask as a graph input.
+
+The graph has two inputs and one output, all with a dynamic batch dimension ``batch``:
+
+    scans    float32 (batch, 3, 128)  ranges in metres
+    present  bool    (batch, 3)       (``present_dtype="float"``: float32 0/1, > 0.5 is present)
+    q        float32 (batch, 7)       Q-values, ``fusionrl.core.wire`` action order
+
+It uses torch's TorchScript-based exporter (``dynamo=False``): the dynamo exporter needs
+``onnxscript`` rewrites and is slower for no gain on these small static graphs; the legacy one
+works offline with torch 2.13 and gives a graph onnxruntime matches within 1e-5 (the test).
+"""
+
+from __future__ import annotations
+
+import io
+import warnings
+from pathlib import Path
+from typing import Literal
+
+import torch
+from torch import nn
+
+from fusionrl.models.networks import NUM_BEAMS, NUM_SENSORS
+
+OPSET = 17
+INPUT_NAMES = ("scans", "present")
+OUTPUT_NAMES = ("q",)
+
+
+class _FloatMask(nn.Module):
+    """Wraps a network so the exported ``present`` input is float32 (for runtimes without bool)."""
+
+    def __init__(self, net: nn.Module) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
+        return self.net(scans, present > 0.5)
+
+
+def export_onnx(
+    net: nn.Module,
+    out: str | Path | None = None,
+    *,
+    present_dtype: Literal["bool", "float"] = "bool",
+    opset: int = OPSET,
+) -> bytes:
+    """Export ``net`` (eval mode) to ONNX; write it to ``out`` if given; return the bytes."""
+    if present_dtype not in ("bool", "float"):
+        raise ValueError(f"present_dtype must be 'bool' or 'float', got {present_dtype!r}")
+    was_training = net.training
+    net.eval()
+    module: nn.Module = _FloatMask(net) if present_dtype == "float" else net
+    scans = torch.rand(2, NUM_SENSORS, NUM_BEAMS)
+    present = torch.ones(2, NUM_SENSORS, dtype=torch.bool)
+    example = (scans, present.float() if present_dtype == "float" else present)
+    buf = io.BytesIO()
+    try:
+        with warnings.catch_warnings():
+            # the input-shape checks in forward() are constant under tracing: that is intended
+            warnings.simplefilter("ignore", torch.jit.TracerWarning)
+            torch.onnx.export(
+                module,
+                example,
+                buf,  # type: ignore[arg-type]  # a file object works: the bytes go to it
+                input_names=list(INPUT_NAMES),
+                output_names=list(OUTPUT_NAMES),
+                dynamic_axes={"scans": {0: "batch"}, "present": {0: "batch"}, "q": {0: "batch"}},
+                opset_version=opset,
+                dynamo=False,
+            )
+    finally:
+        net.train(was_training)
+    data = buf.getvalue()
+    if out is not None:
+        path = Path(out)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(data)
+    return data

@@ -1,0 +1,210 @@
+"""Weights files and messages: safetensors with metadata, never pickle (docs/architecture.md).
+
+The same bytes travel on ``fusion/<run>/weights`` and sit in checkpoint files. The safetensors
+header's ``__metadata__`` (string to string) carries::
+
+    format          "fusionrl-weights"
+    format_version  "2" (format 1 files still load; see :func:`upgrade_state_dict`)
+    architecture    one of models.ARCHITECTURES
+    version         weights version (int, counts publications)
+    learner_step    learner updates done when these weights were taken (int)
+    parameter_count sum of tensor sizes, as in Table I
+
+Loading validates the header, the architecture (against ``expect_architecture`` when given)
+and every tensor's name and shape against the architecture, and raises :class:`WeightsError`
+with a message naming what was expected and what was found.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
+
+import torch
+from safetensors.torch import load as _st_load
+from safetensors.torch import save as _st_save
+from torch import nn
+
+from fusionrl.core.fileio import atomic_write_bytes
+from fusionrl.models.networks import ARCHITECTURES, FEATURE_LEN, QNetwork, make_q_network
+
+FORMAT = "fusionrl-weights"
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+# Format 1 (until 2026-12-13): late-acc and acc-dp flattened their merged 32x32 map
+# channel-major (fc1 column o*32 + l). Format 2: every network flattens position-major
+# (l*32 + o), the channels-last memory order, which saves a copy per forward and backward.
+_CHANNEL_MAJOR_IN_V1 = ("late-acc", "acc-dp")
+MAX_HEADER_BYTES = 1 << 20  # our headers are ~2 kB; a bigger one is not ours
+
+
+class WeightsError(ValueError):
+    """A weights file or message that is corrupt, foreign, or of another architecture."""
+
+
+@dataclass
+class LoadedWeights:
+    """Decoded weights: the tensors and what the metadata says about them."""
+
+    architecture: str
+    version: int
+    learner_step: int
+    state_dict: dict[str, torch.Tensor]
+    metadata: dict[str, str] = field(default_factory=dict)
+
+
+@cache
+def expected_shapes(architecture: str) -> dict[str, tuple[int, ...]]:
+    net = make_q_network(architecture)
+    return {k: tuple(v.shape) for k, v in net.state_dict().items()}
+
+
+def fc1_columns_to_position_major(weight: torch.Tensor) -> torch.Tensor:
+    """fc1 weight (256, 1024) with columns o*32 + l -> columns l*32 + o (same network)."""
+    rows = weight.shape[0]
+    side = FEATURE_LEN  # the merged map: 32 filters x 32 positions
+    return weight.reshape(rows, side, side).transpose(1, 2).reshape(rows, side * side)
+
+
+def fc1_layout_changed(architecture: str, format_version: int) -> bool:
+    """Whether fc1's columns of ``architecture`` were ordered differently in that format."""
+    return format_version < 2 and architecture in _CHANNEL_MAJOR_IN_V1
+
+
+def upgrade_state_dict(
+    architecture: str, state: dict[str, torch.Tensor], format_version: int
+) -> dict[str, torch.Tensor]:
+    """A state dict written under ``format_version`` in today's layout (a new dict if changed).
+
+    Format 1 late-acc / acc-dp weights get fc1's columns reordered to position-major; the
+    network computes the same Q-values (tested). Every other case is returned as it is.
+    """
+    if not fc1_layout_changed(architecture, format_version):
+        return state
+    upgraded = dict(state)
+    upgraded["fc1.weight"] = fc1_columns_to_position_major(state["fc1.weight"]).contiguous()
+    return upgraded
+
+
+def to_bytes(net: nn.Module, *, architecture: str, version: int, learner_step: int) -> bytes:
+    """Serialise ``net``'s state dict as safetensors bytes with our metadata."""
+    if architecture not in ARCHITECTURES:
+        raise WeightsError(f"unknown architecture {architecture!r}; known: {ARCHITECTURES}")
+    if isinstance(net, QNetwork) and net.architecture not in (architecture,):
+        raise WeightsError(
+            f"network is {net.architecture!r} but metadata would say {architecture!r}"
+        )
+    if version < 0 or learner_step < 0:
+        raise WeightsError(f"version and learner_step must be >= 0, got {version}, {learner_step}")
+    # clone: parameters may share one flat storage (fusionrl.learner.rules flat optimiser), which
+    # safetensors refuses; detached contiguous copies on the CPU are what travels.
+    tensors = {k: v.detach().to("cpu").contiguous().clone() for k, v in net.state_dict().items()}
+    metadata = {
+        "format": FORMAT,
+        "format_version": str(FORMAT_VERSION),
+        "architecture": architecture,
+        "version": str(int(version)),
+        "learner_step": str(int(learner_step)),
+        "parameter_count": str(sum(t.numel() for t in tensors.values())),
+    }
+    return _st_save(tensors, metadata=metadata)
+
+
+def _read_metadata(data: bytes) -> dict[str, str]:
+    if len(data) < 8:
+        raise WeightsError(f"corrupt weights: {len(data)} bytes is shorter than a header")
+    (n,) = struct.unpack("<Q", data[:8])
+    if n > MAX_HEADER_BYTES or 8 + n > len(data):
+        raise WeightsError(f"corrupt weights: header length {n} does not fit {len(data)} bytes")
+    try:
+        header = json.loads(data[8 : 8 + n])
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise WeightsError(f"corrupt weights: header is not JSON ({exc})") from exc
+    meta = header.get("__metadata__") if isinstance(header, dict) else None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        found = meta.get("format") if isinstance(meta, dict) else None
+        raise WeightsError(f"not fusionrl weights: expected format {FORMAT!r}, found {found!r}")
+    return {str(k): str(v) for k, v in meta.items()}
+
+
+def _int_field(meta: dict[str, str], name: str) -> int:
+    try:
+        value = int(meta[name])
+    except (KeyError, ValueError) as exc:
+        raise WeightsError(f"weights metadata: {name} missing or not an int") from exc
+    if value < 0:
+        raise WeightsError(f"weights metadata: {name} must be >= 0, found {value}")
+    return value
+
+
+def from_bytes(data: bytes, *, expect_architecture: str | None = None) -> LoadedWeights:
+    """Decode and validate safetensors bytes made by :func:`to_bytes`."""
+    meta = _read_metadata(bytes(data))
+    fmt_version = _int_field(meta, "format_version")
+    if fmt_version not in READABLE_VERSIONS:
+        raise WeightsError(
+            f"weights format_version: expected one of {READABLE_VERSIONS}, found {fmt_version}"
+        )
+    arch = meta.get("architecture", "")
+    if arch not in ARCHITECTURES:
+        raise WeightsError(f"weights architecture: expected one of {ARCHITECTURES}, found {arch!r}")
+    if expect_architecture is not None and arch != expect_architecture:
+        raise WeightsError(
+            f"weights architecture: expected {expect_architecture!r}, found {arch!r}"
+        )
+    try:
+        state = _st_load(bytes(data))
+    except Exception as exc:  # safetensors raises its own error types on bad bytes
+        raise WeightsError(f"corrupt weights: {exc}") from exc
+    expected = expected_shapes(arch)
+    if set(state) != set(expected):
+        missing = sorted(set(expected) - set(state))
+        extra = sorted(set(state) - set(expected))
+        raise WeightsError(f"weights of {arch!r}: missing tensors {missing}, unexpected {extra}")
+    for name, shape in expected.items():
+        t = state[name]
+        if tuple(t.shape) != shape or t.dtype != torch.float32:
+            raise WeightsError(
+                f"weights of {arch!r}: {name} expected float32 {shape}, "
+                f"found {t.dtype} {tuple(t.shape)}"
+            )
+        if not bool(torch.isfinite(t).all()):
+            raise WeightsError(f"weights of {arch!r}: {name} holds NaN or inf")
+    return LoadedWeights(
+        architecture=arch,
+        version=_int_field(meta, "version"),
+        learner_step=_int_field(meta, "learner_step"),
+        state_dict=upgrade_state_dict(arch, state, fmt_version),
+        metadata=meta,
+    )
+
+
+def save(
+    path: str | Path, net: nn.Module, *, architecture: str, version: int, learner_step: int
+) -> Path:
+    """Write weights atomically (a temporary file in the same folder, then rename)."""
+    data = to_bytes(net, architecture=architecture, version=version, learner_step=learner_step)
+    return atomic_write_bytes(path, data)
+
+
+def load(path: str | Path, *, expect_architecture: str | None = None) -> LoadedWeights:
+    """Read and validate a weights file; :class:`WeightsError` names the file on failure."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise WeightsError(f"cannot read weights file {path}: {exc.strerror or exc}") from exc
+    try:
+        return from_bytes(data, expect_architecture=expect_architecture)
+    except WeightsError as exc:
+        raise WeightsError(f"{path}: {exc}") from exc
+
+
+def build(loaded: LoadedWeights) -> QNetwork:
+    """The network of ``loaded.architecture`` with these weights, in eval mode."""
+    net = make_q_network(loaded.architecture)
+    net.load_state_dict(loaded.state_dict, strict=True)
+    return net.eval()
