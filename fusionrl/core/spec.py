@@ -28,6 +28,18 @@ SENSORS: Final = ("robot", "corner1", "corner2")
 NUM_SENSORS: Final = len(SENSORS)
 NUM_BEAMS: Final = 128  # Sec. V: "limit the resolution ... to 128 scan points"
 
+# The sensor sets an evaluation runs with (Fig. 5: all sensors, or the robot's lidar alone; and
+# each corner beside the robot), from most to fewest sensors; each keeps (robot, corner 1,
+# corner 2) in the observation's sensor order.
+SensorSet = Literal["all", "robot+corner1", "robot+corner2", "robot"]
+SENSOR_SETS: Final[dict[str, tuple[bool, bool, bool]]] = dict(
+    zip(
+        get_args(SensorSet),
+        ((True, True, True), (True, True, False), (True, False, True), (True, False, False)),
+        strict=True,
+    )
+)
+
 # The seven discrete actions of Sec. V, in the networks' output order.
 ACTIONS: Final = ("forward", "backward", "left", "right", "rotate_cw", "rotate_ccw", "grip")
 NUM_ACTIONS: Final = len(ACTIONS)

@@ -15,6 +15,7 @@ import pytest
 import torch
 
 from fusionrl import evaluation as ev
+from fusionrl.evaluation import rollout
 from fusionrl.models import make_q_network
 
 
@@ -82,7 +83,9 @@ class TinyPolicy(torch.nn.Module):
 
 @pytest.fixture
 def fake_arena(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(ev, "_make_vector_env", lambda n, cfg, seed: FakeVectorArena(n, cfg, seed))
+    monkeypatch.setattr(
+        rollout, "_make_vector_env", lambda n, cfg, seed: FakeVectorArena(n, cfg, seed)
+    )
 
 
 def _configs(n: int = 6) -> np.ndarray:
@@ -313,7 +316,7 @@ def test_eval_cli_each_sensor_set_into_a_folder(fake_arena: None, tmp_path: Any)
     )
     assert (
         records[1]["command"]
-        == f"fusion eval --weights random --sensors robot --configs {cfg_file}"
+        == f"fusion eval --weights random --sensors {list(ev.SENSOR_SETS)[1]} --configs {cfg_file}"
     )
     both = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "x.json")])
     assert both.exit_code == 2 and "--out-dir" in both.output

@@ -13,10 +13,10 @@ import numpy as np
 from fusionrl.app.report.load import MODEL_ORDER, Key, Seed, order_keys
 from fusionrl.app.report.stats import N_BOOT, STATISTICS, Bootstrap, Interval, interval
 from fusionrl.app.report.strata import STRATA
+from fusionrl.core.spec import SENSOR_SETS
 from fusionrl.evaluation import WITHIN_M, EvalError, EvalResult
 
 __all__ = [
-    "SENSOR_SETS",
     "TARGET_SEEDS",
     "Analysis",
     "Scores",
@@ -30,7 +30,6 @@ __all__ = [
 # What a full reproduction holds (issue 21): every model of Table I on every sensor set of
 # Fig. 5, at least five seeds each (Agarwal et al. 2021 report 3-10 runs; 5 is this project's).
 TARGET_SEEDS: Final = 5
-SENSOR_SETS: Final = ("all", "robot+corner1", "robot+corner2", "robot")
 FUSED: Final = ("early-small", "early-large", "late-concat", "late-conv", "late-acc", "acc-dp")
 
 

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from fusionrl.core.config.learner import ARCHITECTURES
+from fusionrl.core.spec import SENSOR_SETS
 from fusionrl.evaluation import EvalError, EvalResult
 
 __all__ = [
@@ -295,7 +296,7 @@ def load_runs(runs_dir: str | Path | None) -> list[dict[str, Any]]:
 
 def order_keys(keys: Iterable[Key]) -> list[Key]:
     """(model, sensors) keys in Table I's order of models, all sensors before fewer."""
-    sensor_order = ("all", "robot+corner1", "robot+corner2", "robot")
+    sensor_order = tuple(SENSOR_SETS)
 
     def rank(k: Key) -> tuple[int, str, int, str]:
         m = MODEL_ORDER.index(k[0]) if k[0] in MODEL_ORDER else len(MODEL_ORDER)

@@ -2,14 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Literal
-
 from pydantic import Field
 
 from fusionrl.core.config.base import RoleConfig
-
-# The sensor sets of Fig. 5 (fusionrl.evaluation.SENSOR_SETS has their masks).
-SensorSet = Literal["all", "robot", "robot+corner1", "robot+corner2"]
+from fusionrl.core.spec import SensorSet
 
 
 class EvaluatorConfig(RoleConfig):
