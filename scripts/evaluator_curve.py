@@ -9,7 +9,7 @@ one evaluator record per evaluated learner step and writes one JSON line per ste
 ``success_rate``, ``median_return``, ``normalised_score`` and ``median_final_distance_m``. With
 ``--sensors robot`` it takes ``evaluator/robot/*``, the figures of a further sensor set of
 ``evaluator.sensors`` (fusion refine evaluates all and robot); without it, the plain
-``evaluator/*`` ones. docs/learning.md (round 4) draws the refinement's curves from these files.
+``evaluator/*`` ones. docs/learning.md draws the refinement's curves from these files.
 """
 
 from __future__ import annotations

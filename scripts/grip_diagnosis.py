@@ -7,7 +7,7 @@ step's distance from the can to the grip spot, and prints per kind of episode:
 - within 10 cm at the end without a grip: how many were inside the grip tolerance at some step,
   how many steps they spent there without gripping, how many grips they tried;
 - farther than 10 cm at the end: how many, and their collisions per episode.
-docs/learning.md quotes it ("Round 2's diagnosis").
+docs/learning.md quotes it.
 """
 
 from __future__ import annotations

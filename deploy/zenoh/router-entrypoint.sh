@@ -2,7 +2,7 @@
 # Starts the official zenohd (eclipse/zenoh image, Alpine) with the secured configuration.
 # The user/password dictionary is written here, from the environment, into a tmpfs: it is
 # never part of the image, the repository or a volume. A missing password stops the router
-# before it listens, naming the variable (issue 7: no default passwords).
+# before it listens, naming the variable (no default passwords).
 set -eu
 umask 077
 

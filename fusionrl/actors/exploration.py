@@ -10,7 +10,7 @@ Ape-X (Horgan et al. 2018) instead gives actor i of N a fixed epsilon
 
 :class:`SensorHiding` hides remote sensors from the policy's input for whole episodes: with it a
 refinement student gathers its own experience the way it will be used, on the robot's lidar
-alone or with one corner (``fusion refine --data student``, docs/learning.md, round 4).
+alone or with one corner (``fusion refine --data student``, docs/learning.md).
 """
 
 from __future__ import annotations

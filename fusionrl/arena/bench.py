@@ -1,6 +1,6 @@
 """Env steps per second on one core: the pybullet single env and the vector backend at K arenas.
 
-Issue 2's floors: pybullet >= 1,000 env steps/s, vector with K = 64 >= 20,000 env steps/s, each
+The floors: pybullet >= 1,000 env steps/s, vector with K = 64 >= 20,000 env steps/s, each
 on one core. Uniformly random actions, episodes reset as they end (that cost is counted).
 
 Each case reports two rates: per wall-clock second, and per CPU second of this process

@@ -6,20 +6,23 @@ An action rule decides how Q-values become an action: ``greedy`` (the paper's ar
 it left, and with it (sensor noise aside) the observation, so a memoryless greedy policy that takes
 them in turn repeats them for the rest of the episode: the rotate-clockwise, rotate-anticlockwise
 cycle in which most failed episodes of the greedy policy end, facing away from the can where the
-two turns' values nearly tie (docs/learning.md, round 8). An optimal policy of a deterministic
+two turns' values nearly tie (docs/learning.md). An optimal policy of a deterministic
 arena never returns to a pose it just left, so the rule removes only choices no optimal policy
 makes; it costs a memory of one action per arena.
 """
 
 from __future__ import annotations
 
+from typing import Literal, get_args
+
 import numpy as np
 
 from fusionrl.core.spec import UNDOES
 
-__all__ = ["ACTION_RULES", "check_rule", "choose"]
+__all__ = ["ACTION_RULES", "ActionRule", "check_rule", "choose"]
 
-ACTION_RULES = ("greedy", "no-undo")
+ActionRule = Literal["greedy", "no-undo"]
+ACTION_RULES: tuple[ActionRule, ...] = get_args(ActionRule)
 
 
 def check_rule(rule: str) -> str:

@@ -35,7 +35,7 @@ def test_pacing_allows_warmup_then_a_fixed_ratio_per_update() -> None:
 
 def test_a_late_joiner_gets_no_burst_of_the_updates_before_it() -> None:
     """An actor whose first weights come at step 50,000 may take its warm-up, then 4 per update,
-    not 1500 + 4 x 50,000 at once (the cumulative rule before issue 13)."""
+    not 1500 + 4 x 50,000 at once (a cumulative rule)."""
     budget = ExperienceBudget(env_steps_per_update=4.0, warmup_env_steps=1500)
     budget.advance(50_000)
     assert _spend_all(budget) == 1500
@@ -72,7 +72,7 @@ def test_the_warm_up_follows_the_actor_count_until_the_first_update() -> None:
 
 def test_forty_actors_share_the_budget_of_two() -> None:
     """budget_actors = 2 with 40 actors alive: the run's total per update is what 2 actors take,
-    8 per update, not 40 x 4 = 160 (issue 13: 40 actors starved the learner)."""
+    8 per update, not 40 x 4 = 160 (40 actors starved the learner under that rule)."""
     assert share_of(None, 40) == 1.0
     assert share_of(2, 2) == 1.0 and share_of(2, 1) == 2.0
     assert share_of(2, 40) == pytest.approx(0.05)

@@ -11,7 +11,7 @@ What each figure is (paper Sec. V):
 - Fig. 5, late-acc and acc-dp with all sensors and with the robot's alone, beside single, random.
 - Fig. 6, the cumulative distribution of the final can-to-grip-spot distance.
 
-Beside them (issue 21's standard, Agarwal et al. 2021): every figure with a 95% interval from a
+Beside them (the standard of Agarwal et al. 2021): every figure with a 95% interval from a
 bootstrap over training seeds and starts (:mod:`~fusionrl.app.report.stats`), the starts stratified
 by what the robot's lidar sees (:mod:`~fusionrl.app.report.strata`), performance profiles, learning
 curves with a band over seeds, and each claim's verdict (holds, does not hold, undecided).

@@ -27,7 +27,7 @@ __all__ = [
     "stratum_table",
 ]
 
-# What a full reproduction holds (issue 21): every model of Table I on every sensor set of
+# What a full reproduction holds: every model of Table I on every sensor set of
 # Fig. 5, at least five seeds each (Agarwal et al. 2021 report 3-10 runs; 5 is this project's).
 TARGET_SEEDS: Final = 5
 FUSED: Final = ("early-small", "early-large", "late-concat", "late-conv", "late-acc", "acc-dp")

@@ -1,4 +1,4 @@
-"""Two recipes of one model, side by side: ``fusion compare`` (issue 25's "one lever at a time,
+"""Two recipes of one model, side by side: ``fusion compare`` ("one lever at a time,
 over seeds, with an interval").
 
 Both results folders hold a sweep's evaluation records of the same model on the same starts

@@ -20,7 +20,7 @@ __all__ = [
     "time_to_quality_table",
 ]
 
-# The grip rates of issue 25's time to quality, on the evaluator's own starts.
+# The grip rates of the time to quality, on the evaluator's own starts.
 QUALITY_BARS = (0.5, 0.8)
 
 

@@ -6,7 +6,7 @@
 minutes of training on a 2-core machine (7 minutes with the install and the evaluation).
 ``quality`` is the same recipe with 90,000 updates, within 15 minutes on that machine. Under the
 no-undo action rule (``fusionrl.core.action_rule.choose``) their policies grip in about 9 of 10
-unseen starts, greedily in about 7 of 10 (docs/learning.md, round 8). ``paper`` is Sec. V exactly.
+unseen starts, greedily in about 7 of 10 (docs/learning.md). ``paper`` is Sec. V exactly.
 README and docs/learning.md give what each measured.
 docs/learning.md measures every choice of the recipe below, one lever at a time, with its
 learning curve.
@@ -41,11 +41,11 @@ RECIPE: dict[str, dict[str, Any]] = {
         "lr": 3e-4,  # RMSProp as Sec. V, 3x the paper's step at first,
         "lr_final": 5e-5,  # annealed linearly over the budget: the greedy policy swings less
         # advantage learning: the target less 0.95 x the target net's action gap at s; the
-        # optimal policy is the same, the gap between gripping and hovering 20x wider (0.9 in
-        # rounds 3-4; 0.95 ended higher on 5 seeds of 5, docs/learning.md round 5)
+        # optimal policy is the same, the gap between gripping and hovering 20x wider (0.95 ended
+        # higher than 0.9 on 5 seeds of 5, docs/learning.md)
         "advantage_alpha": 0.95,
         # DQfD's large margin on the scripted controller's own actions (lambda 1, margin 0.8;
-        # docs/learning.md rounds 6-7)
+        # docs/learning.md)
         "demo_margin_weight": 1.0,
     },
     "actor": {
@@ -60,7 +60,7 @@ RECIPE: dict[str, dict[str, Any]] = {
         "env_steps_per_update": 4.0,
         "warmup_env_steps": 1_500,
         # ... as one budget for the run, sized for 2 actors: with 40 actors each takes 1/20 of
-        # it and the learner keeps its share of the cores (issue 13; docs/reliability.md)
+        # it and the learner keeps its share of the cores (docs/reliability.md)
         "budget_actors": 2,
         "epsilon_decay_updates": 12_000.0,
     },
@@ -89,7 +89,7 @@ LOCAL_PRESET: dict[str, dict[str, Any]] = merge_sections(
     RECIPE,
     {
         "learner": {
-            # 35,000 updates grip as often as 60,000 on 200 unseen starts (round 8: -0% [-6, +5]
+            # 35,000 updates grip as often as 60,000 on 200 unseen starts (docs/learning.md: -0% [-6, +5]
             # greedy, -1% [-5, +2] under the no-undo rule) in a bit over half the time
             "total_updates": 35_000,
             "publish_period_updates": 100,
@@ -105,7 +105,7 @@ LOCAL_PRESET: dict[str, dict[str, Any]] = merge_sections(
     },
 )
 
-# The quality run: the same recipe with 90,000 updates (docs/learning.md, round 8: under the
+# The quality run: the same recipe with 90,000 updates (docs/learning.md: under the
 # no-undo rule 92% grips on 200 unseen starts in each of 3 seeds, +3% [-1, +6] over local's).
 QUALITY_PRESET: dict[str, dict[str, Any]] = merge_sections(
     LOCAL_PRESET,
