@@ -66,9 +66,11 @@ COMMAND_MODULES = (
     "fusionrl.robot.cli",
     "fusionrl.app.cluster_cli",
     "fusionrl.app.deploy_cli",
-    "fusionrl.app.experiments_cli",
+    "fusionrl.app.probe_cli",
+    "fusionrl.app.eval_cli",
+    "fusionrl.app.report_cli",
+    "fusionrl.app.refine_cli",
     "fusionrl.app.sweep_cli",
-    "fusionrl.app.chaos",
 )
 
 

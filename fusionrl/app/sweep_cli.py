@@ -107,7 +107,7 @@ def sweep_command(
         plan_jobs,
         planned_state,
         run_sweep,
-        train_command,
+        train_argv,
     )
     from fusionrl.core.config.presets import PRESETS
     from fusionrl.core.options import settings_or_exit
@@ -119,13 +119,22 @@ def sweep_command(
             raise SweepError(f"--config {config}: no such file")
         settings_or_exit(config, preset=preset, sets=set_)  # a bad --set fails here, not per job
         plan = SweepPlan(
-            models=tuple(parse_models(models)), seeds=tuple(parse_seeds(seeds)), out=out,
-            work=work if work is not None else Path("runs/sweep") / out.name, preset=preset,
-            updates=updates, refine_updates=refine_updates, refine_samples=refine_samples,
-            episodes=episodes, wall_limit_s=wall_limit, jobs=jobs or default_jobs(),
-            config=config, stop_after_s=stop_after_s, sets=tuple(set_ or ()),
+            models=tuple(parse_models(models)),
+            seeds=tuple(parse_seeds(seeds)),
+            out=out,
+            work=work if work is not None else Path("runs/sweep") / out.name,
+            preset=preset,
+            updates=updates,
+            refine_updates=refine_updates,
+            refine_samples=refine_samples,
+            episodes=episodes,
+            wall_limit_s=wall_limit,
+            jobs=jobs or default_jobs(),
+            config=config,
+            stop_after_s=stop_after_s,
+            sets=tuple(set_ or ()),
             configs=configs,
-        )  # fmt: skip
+        )
         check_starts(plan)
         check_recipe(plan)
     except SweepError as exc:
@@ -134,10 +143,14 @@ def sweep_command(
     if dry_run:
         for job in plan_jobs(plan):
             state = planned_state(plan, job)
-            typer.echo(f"{job.run:<18} {state:<9} " + (
-                " ".join(train_command(plan, job, resume=state == "resume"))
-                if state in ("new", "resume") else ""
-            ))  # fmt: skip
+            typer.echo(
+                f"{job.run:<18} {state:<9} "
+                + (
+                    " ".join(train_argv(plan, job, resume=state == "resume"))
+                    if state in ("new", "resume")
+                    else ""
+                )
+            )
         return
     typer.echo(
         f"sweep: {len(plan_jobs(plan))} runs ({', '.join(plan.models)} x seeds "

@@ -136,7 +136,7 @@ def test_fusion_refine_wires_learner_and_actors(tmp_path, monkeypatch) -> None:
     end to end in tests/integration/test_refine.py."""
     from typer.testing import CliRunner
 
-    from fusionrl.app import experiments_cli
+    from fusionrl.app import refine_cli
     from fusionrl.app.cli import app
     from fusionrl.models import weights
 
@@ -154,7 +154,7 @@ def test_fusion_refine_wires_learner_and_actors(tmp_path, monkeypatch) -> None:
         seen.update(settings=settings, out=out, resume=resume, seed=seed)
         return 0
 
-    monkeypatch.setattr(experiments_cli, "_run_refine", fake_run)
+    monkeypatch.setattr(refine_cli, "_run_refine", fake_run)
     args = [
         "refine",
         "--teacher",

@@ -1,4 +1,4 @@
-"""`fusion sweep` (fusionrl/app/sweep.py) over a fake trainer: the plan, skipping what is complete,
+"""`fusion sweep` (fusionrl/app/sweep/) over a fake trainer: the plan, skipping what is complete,
 resuming what was interrupted, refining acc-dp from the same seed's late-acc, the records and
 exports the report reads. The real commands run in tests/integration/test_sweep_train.py."""
 
@@ -53,19 +53,29 @@ class FakeFusion:
             (run_dir / "summary.json").write_text(json.dumps({"ended_by": "interrupted"}))
             return 130
         (run_dir / "checkpoints" / "best.safetensors").write_bytes(b"weights")
-        summary = {"ended_by": "budget", "learner_steps": 300, "env_steps": 2400,
-                   "seed": int(_opt(argv, "--seed")),
-                   "architecture": "acc-dp" if command == "refine" else _opt(
-                       argv, "--architecture")}  # fmt: skip
+        summary = {
+            "ended_by": "budget",
+            "learner_steps": 300,
+            "env_steps": 2400,
+            "seed": int(_opt(argv, "--seed")),
+            "architecture": "acc-dp" if command == "refine" else _opt(argv, "--architecture"),
+        }
         if command == "refine":
             Path(_opt(argv, "--out")).write_bytes(b"refined")
             summary["refined_weights"] = _opt(argv, "--out")
             summary["mode"] = "refine"
         (run_dir / "summary.json").write_text(json.dumps(summary))
         (run_dir / "stats.jsonl").write_text(
-            json.dumps({"role": "evaluator", "evaluator/learner_step": 300,
-                        "evaluator/success_rate": 0.5, "evaluator/within_10cm": 0.6}) + "\n"
-        )  # fmt: skip
+            json.dumps(
+                {
+                    "role": "evaluator",
+                    "evaluator/learner_step": 300,
+                    "evaluator/success_rate": 0.5,
+                    "evaluator/within_10cm": 0.6,
+                }
+            )
+            + "\n"
+        )
         return 0
 
     def _eval(self, argv: list[str]) -> int:
@@ -76,25 +86,40 @@ class FakeFusion:
         rng = np.random.default_rng(len(self.calls))
         for sensors in sets:
             n = 6
-            doc = {"schema": "fusion.eval/1", "policy": argv[4], "sensors": sensors,
-                   "model": label, "configs_sha256": "fixed", "episodes": n,
-                   "returns": rng.normal(-20, 5, n).tolist(), "successes": [True, False] * 3,
-                   "final_distances_m": [0.05, 0.5] * 3, "lengths": [100] * n}  # fmt: skip
+            doc = {
+                "schema": "fusion.eval/1",
+                "policy": argv[4],
+                "sensors": sensors,
+                "model": label,
+                "configs_sha256": "fixed",
+                "episodes": n,
+                "returns": rng.normal(-20, 5, n).tolist(),
+                "successes": [True, False] * 3,
+                "final_distances_m": [0.05, 0.5] * 3,
+                "lengths": [100] * n,
+            }
             (dest / f"{label}__{sensors}.json").write_text(json.dumps(doc))
         return 0
 
 
 def _plan(tmp_path: Path, **kw: object) -> SweepPlan:
-    base: dict[str, object] = {"models": ("single", "late-acc", "acc-dp"), "seeds": (0, 1),
-                               "out": tmp_path / "results", "work": tmp_path / "work",
-                               "updates": 300}  # fmt: skip
+    base: dict[str, object] = {
+        "models": ("single", "late-acc", "acc-dp"),
+        "seeds": (0, 1),
+        "out": tmp_path / "results",
+        "work": tmp_path / "work",
+        "updates": 300,
+    }
     base.update(kw)
     return SweepPlan(**base)  # type: ignore[arg-type]
 
 
 def _trained(fake: FakeFusion) -> list[str]:
-    return [_opt(c, "--run") + (" resume" if "--resume" in c else "")
-            for c in fake.calls if c[3] in ("train", "refine")]  # fmt: skip
+    return [
+        _opt(c, "--run") + (" resume" if "--resume" in c else "")
+        for c in fake.calls
+        if c[3] in ("train", "refine")
+    ]
 
 
 def test_options_are_parsed_and_bad_ones_name_the_option() -> None:
@@ -132,7 +157,10 @@ def test_a_sweep_trains_evaluates_and_exports_every_job(tmp_path: Path) -> None:
     out = plan.out
     for run in ("single-s0", "acc-dp-s1"):
         assert sorted(p.name for p in (out / "runs" / run).iterdir()) == [
-            "config.toml", "scalars.jsonl", "summary.json"]  # fmt: skip
+            "config.toml",
+            "scalars.jsonl",
+            "summary.json",
+        ]
     record = json.loads((out / "evals" / "late-acc__s1__robot.json").read_text())
     assert record["train_seed"] == 1 and record["model"] == "late-acc"
     assert (out / "evals" / "random__all.json").is_file()
@@ -178,8 +206,9 @@ def test_sweep_cli_dry_run_and_bad_values(tmp_path: Path) -> None:
     from fusionrl.app.cli import app
 
     out = tmp_path / "results"
-    res = CliRunner().invoke(app, ["sweep", "--models", "late-acc", "--seeds", "0-1",
-                                   "--out", str(out), "--dry-run"])  # fmt: skip
+    res = CliRunner().invoke(
+        app, ["sweep", "--models", "late-acc", "--seeds", "0-1", "--out", str(out), "--dry-run"]
+    )
     assert res.exit_code == 0, res.output
     assert "late-acc-s1" in res.output and "--seed 1" in res.output
     bad = CliRunner().invoke(app, ["sweep", "--seeds", "x", "--out", str(out)])
@@ -203,7 +232,7 @@ def test_no_job_starts_after_stop_after_s_and_the_next_run_does_them(tmp_path: P
 def test_fresh_starts_are_kept_with_the_results_and_every_evaluation_runs_on_them(
     tmp_path: Path,
 ) -> None:
-    from fusionrl.app.sweep import STARTS, check_starts, eval_command
+    from fusionrl.app.sweep import STARTS, check_starts, eval_argv
     from fusionrl.evaluation import draw_configs, save_configs
 
     starts = tmp_path / "fresh.json"
@@ -218,7 +247,7 @@ def test_fresh_starts_are_kept_with_the_results_and_every_evaluation_runs_on_the
     assert all(_opt(c, "--configs") == str(kept) for c in evals)
     # the same command later, without --configs, stays on the folder's starts
     later = _plan(tmp_path, models=("single",), seeds=(0,))
-    assert _opt(eval_command(later, "w", tmp_path, label="x"), "--configs") == str(kept)
+    assert _opt(eval_argv(later, "w", tmp_path, label="x"), "--configs") == str(kept)
     # other starts into the same results folder are refused, naming the option
     other = tmp_path / "other.json"
     save_configs(other, draw_configs(4, seed=8), seed=8)
@@ -228,7 +257,7 @@ def test_fresh_starts_are_kept_with_the_results_and_every_evaluation_runs_on_the
         check_starts(_plan(tmp_path, configs=tmp_path / "missing.json"))
     # without --configs and no starts.json, the shipped starts: no --configs at all
     shipped = _plan(tmp_path / "elsewhere", models=("single",))
-    assert "--configs" not in eval_command(shipped, "w", tmp_path, label="x")
+    assert "--configs" not in eval_argv(shipped, "w", tmp_path, label="x")
 
 
 def test_fusion_starts_draws_a_fresh_set_that_fusion_eval_reads(tmp_path: Path) -> None:
@@ -305,11 +334,13 @@ def test_a_stop_reaches_the_running_job_although_the_signal_went_to_the_sweep_al
 def test_a_sweep_run_again_on_a_subset_keeps_the_other_jobs_and_refuses_another_recipe(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    run_sweep(_plan(tmp_path, models=("single",), seeds=(0, 1)), execute=FakeFusion(),
-              say=lambda _: None)  # fmt: skip
+    run_sweep(
+        _plan(tmp_path, models=("single",), seeds=(0, 1)), execute=FakeFusion(), say=lambda _: None
+    )
     fake = FakeFusion()
-    result = run_sweep(_plan(tmp_path, models=("late-acc",), seeds=(2,)), execute=fake,
-                       say=lambda _: None)  # fmt: skip
+    result = run_sweep(
+        _plan(tmp_path, models=("late-acc",), seeds=(2,)), execute=fake, say=lambda _: None
+    )
     assert list(result["jobs"]) == ["late-acc-s2"] and _trained(fake) == ["late-acc-s2"]
     doc = json.loads((tmp_path / "results" / "sweep.json").read_text())
     # the first run's jobs keep their state and their CPU time; the plan covers both runs
@@ -318,9 +349,11 @@ def test_a_sweep_run_again_on_a_subset_keeps_the_other_jobs_and_refuses_another_
     assert set(doc["jobs"]) == {"single-s0", "single-s1", "late-acc-s2"}
     assert doc["plan"]["models"] == ["single", "late-acc"] and doc["plan"]["seeds"] == [0, 1, 2]
     # one folder, one recipe: another --set (or preset, or budget) into it fails at once
-    for other, option in (({"sets": ("learner.gamma=0.9",)}, "--set"),
-                          ({"updates": 400}, "--updates"),
-                          ({"preset": "quality"}, "--preset")):  # fmt: skip
+    for other, option in (
+        ({"sets": ("learner.gamma=0.9",)}, "--set"),
+        ({"updates": 400}, "--updates"),
+        ({"preset": "quality"}, "--preset"),
+    ):
         fake = FakeFusion()
         with pytest.raises(SweepError, match=option):
             run_sweep(_plan(tmp_path, **other), execute=fake, say=lambda _: None)
@@ -375,6 +408,5 @@ def test_a_teachers_weights_are_kept_with_the_results_for_a_later_sitting(tmp_pa
     shutil.rmtree(plan.work)
     late.kept_weights.unlink()
     alone = FakeFusion()
-    run_sweep(_plan(tmp_path, models=("late-acc",), seeds=(0,)), execute=alone,
-              say=lambda _: None)  # fmt: skip
+    run_sweep(_plan(tmp_path, models=("late-acc",), seeds=(0,)), execute=alone, say=lambda _: None)
     assert _trained(alone) == []

@@ -1,4 +1,7 @@
-"""`fusion chaos`: a fault suite against a real `fusion train` run (docs/reliability.md).
+"""The fault suite: faults against a real `fusion train` run (docs/reliability.md). Test
+tooling, not part of the wheel: ``scripts/chaos.sh`` runs the long version
+(``python tests/tooling/chaos.py --help`` for its options), tests/integration/test_chaos.py the
+short one.
 
 :func:`run_chaos` starts ``fusion train`` with a small budget and, at random learner steps, does
 one fault at a time, then checks what must hold before it goes on:
@@ -36,7 +39,6 @@ import random
 import re
 import signal
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -46,7 +48,9 @@ from typing import Annotated, Any
 
 import typer
 
-__all__ = ["FAULTS", "ChaosError", "ChaosReport", "run_chaos"]
+from fusionrl.core.command import fusion_argv
+
+__all__ = ["FAULTS", "ChaosError", "ChaosReport", "main", "run_chaos"]
 
 FAULTS = (
     "kill_replay",
@@ -520,8 +524,16 @@ class _Train:
             self._thread = threading.Thread(target=target, name="chaos-supervisor", daemon=True)
             self._thread.start()
             return
-        argv = [sys.executable, "-m", "fusionrl", "train", "--run", run, "--config", str(config),
-                "--runs-dir", str(run_dir.parent), "--no-eval"]  # fmt: skip
+        argv = fusion_argv(
+            "train",
+            "--run",
+            run,
+            "--config",
+            str(config),
+            "--runs-dir",
+            str(run_dir.parent),
+            "--no-eval",
+        )
         env = {k: v for k, v in os.environ.items() if not k.startswith("FUSION_")}
         self._out = open(self._out_path, "w")  # noqa: SIM115 - closed in close()
         self._proc = subprocess.Popen(argv, env=env, stdout=self._out, stderr=subprocess.STDOUT)
@@ -628,34 +640,37 @@ def _final_pool(snap_dir: Path) -> int:
     return size + extra
 
 
-def register(app: Any, bench_app: Any) -> None:
-    """Adds ``fusion chaos``."""
+def main(
+    faults: Annotated[
+        int, typer.Option(help="Faults in all, of random kinds (each kind once first).")
+    ] = 20,
+    updates: Annotated[int, typer.Option(help="The run's learner budget.")] = 6_000,
+    seed: Annotated[int, typer.Option(help="Seed of the fault plan.")] = 0,
+    runs_dir: Annotated[str, typer.Option(help="Folder of the chaos run.")] = "runs",
+    as_json: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")] = False,
+) -> None:
+    """kill -9 of every role, a router restart, corrupt snapshots and checkpoints and a full
+    disk at random moments of a real `fusion train`, with the invariants checked."""
+    rng = random.Random(seed)
+    plan = list(FAULTS) + [rng.choice(FAULTS[:-1]) for _ in range(max(0, faults - len(FAULTS)))]
+    rng.shuffle(plan)
+    try:
+        report = run_chaos(
+            runs_dir=Path(runs_dir),
+            faults=plan,
+            updates=updates,
+            seed=seed,
+            log=lambda m: typer.echo(m, err=True),
+        )
+    except ChaosError as exc:
+        typer.echo(f"chaos: FAILED: {exc}", err=True)
+        raise typer.Exit(1) from exc
+    if as_json:
+        typer.echo(json.dumps(report.as_dict()))
+    else:
+        for k, v in report.as_dict().items():
+            typer.echo(f"{k:24s} {v}")
 
-    @app.command("chaos")
-    def chaos_cmd(
-        faults: Annotated[
-            int, typer.Option(help="Faults in all, of random kinds (each kind once first).")
-        ] = 20,
-        updates: Annotated[int, typer.Option(help="The run's learner budget.")] = 6_000,
-        seed: Annotated[int, typer.Option(help="Seed of the fault plan.")] = 0,
-        runs_dir: Annotated[str, typer.Option(help="Folder of the chaos run.")] = "runs",
-        as_json: Annotated[bool, typer.Option("--json", help="One JSON object on stdout.")] = False,
-    ) -> None:
-        """kill -9 of every role, a router restart, corrupt snapshots and checkpoints and a full
-        disk at random moments of a real `fusion train`, with the invariants checked."""
-        rng = random.Random(seed)
-        plan = list(FAULTS) + [rng.choice(FAULTS[:-1]) for _ in range(max(0, faults - len(FAULTS)))]
-        rng.shuffle(plan)
-        try:
-            report = run_chaos(
-                runs_dir=Path(runs_dir), faults=plan, updates=updates, seed=seed,
-                log=lambda m: typer.echo(m, err=True),
-            )  # fmt: skip
-        except ChaosError as exc:
-            typer.echo(f"chaos: FAILED: {exc}", err=True)
-            raise typer.Exit(1) from exc
-        if as_json:
-            typer.echo(json.dumps(report.as_dict()))
-        else:
-            for k, v in report.as_dict().items():
-                typer.echo(f"{k:24s} {v}")
+
+if __name__ == "__main__":
+    typer.run(main)

@@ -1,0 +1,370 @@
+"""`fusion eval` and `fusion starts`: a policy run greedily from fixed start configurations
+beside the references (Sec. V-B), and fresh starts drawn for it.
+
+``eval --out FILE --skip-existing`` does nothing when FILE exists, so a long reproduction
+resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from fusionrl.core.action_rule import ActionRule
+from fusionrl.core.options import ConfigOpt, JsonOpt, SetOpt
+
+__all__ = ["register"]
+
+SensorsOpt = Annotated[
+    str,
+    typer.Option(
+        "--sensors",
+        help="Sensors present: all, robot, robot+corner1 or robot+corner2 (Fig. 5); several "
+        "comma-separated, or 'each' for all four (with --out-dir).",
+    ),
+]
+
+
+def eval_command(
+    policy: Annotated[
+        str,
+        typer.Option(
+            "--weights",
+            help="The policy: a weights file (safetensors), 'random' or 'scripted' (the "
+            "controller that knows the true poses), or a fusion sweep results folder: every "
+            "policy it keeps, each record marked with its training seed, into --out-dir "
+            "(evals/ and starts.json, for fusion compare and fusion report).",
+        ),
+    ],
+    sensors: SensorsOpt = "all",
+    episodes: Annotated[
+        int | None, typer.Option("--episodes", min=1, help="The first N configurations (all).")
+    ] = None,
+    configs: Annotated[
+        Path | None,
+        typer.Option("--configs", help="Start configurations (default: the shipped 100)."),
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the random policy.")] = 0,
+    label: Annotated[
+        str | None, typer.Option("--label", help="Model name in the report (file stem).")
+    ] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="Write the full record here.")] = None,
+    out_dir: Annotated[
+        Path | None,
+        typer.Option("--out-dir", help="Write each record to DIR/<model>__<sensors>.json."),
+    ] = None,
+    skip_existing: Annotated[
+        bool, typer.Option("--skip-existing", help="Skip a sensor set whose record exists.")
+    ] = False,
+    device: Annotated[
+        str,
+        typer.Option(
+            "--device", help="Where the network runs: auto (CUDA when present), cpu, cuda."
+        ),
+    ] = "auto",
+    no_references: Annotated[
+        bool,
+        typer.Option(
+            "--no-references", help="Skip the random, scripted and stand-still references."
+        ),
+    ] = False,
+    rule: Annotated[
+        ActionRule,
+        typer.Option(
+            "--rule",
+            help="How a network's Q-values become an action: greedy (the paper's argmax) or "
+            "no-undo (the argmax among the moves that do not undo the last one); a rule other "
+            "than greedy names the rows MODEL+RULE.",
+        ),
+    ] = "greedy",
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """Run a policy greedily from the fixed start configurations (Sec. V-B), beside the
+    references on the same starts: random actions, the scripted controller and standing still,
+    with the normalised score (0: random, 1: scripted).
+
+    The arena's rules come from the settings ([arena] of --config, FUSION_ARENA__*); its
+    fault model is off, so only --sensors decides which sensors are missing.
+    """
+    from fusionrl.core.options import settings_or_exit
+    from fusionrl.evaluation import SENSOR_SETS, EvalError, load_configs
+    from fusionrl.evaluation import references as reference_runs
+
+    arena = settings_or_exit(config, sets=set_).arena
+    device = _torch_device(device)
+
+    sets = list(SENSOR_SETS) if sensors == "each" else [x.strip() for x in sensors.split(",")]
+    model = label or (policy if policy in ("random", "scripted") else Path(policy).stem)
+    if rule != "greedy" and policy in ("random", "scripted"):
+        typer.echo(f"error: --rule {rule} applies to a network, not to {policy}", err=True)
+        raise typer.Exit(2)
+    if rule != "greedy" and label is None:
+        model = f"{model}+{rule}"
+    if out is not None and (out_dir is not None or len(sets) > 1):
+        typer.echo("error: --out takes one sensor set; use --out-dir for several", err=True)
+        raise typer.Exit(2)
+    results = Path(policy) if Path(policy).is_dir() else None
+    if results is not None and (out_dir is None or label is not None or out is not None):
+        typer.echo(
+            f"error: --weights {policy} is a results folder: give --out-dir (a results "
+            "folder of its own) and neither --out nor --label",
+            err=True,
+        )
+        raise typer.Exit(2)
+    records = []
+    try:
+        cfgs = load_configs(configs)
+        if episodes is not None:
+            if episodes > len(cfgs):
+                raise EvalError(
+                    f"--episodes {episodes} exceeds the {len(cfgs)} configurations of "
+                    f"{configs or 'the shipped file'}"
+                )
+            cfgs = cfgs[:episodes]
+        refs = None if no_references else reference_runs(cfgs, seed=seed, arena=arena)
+        if results is not None:
+            assert out_dir is not None
+            records = _eval_kept(
+                results,
+                out_dir,
+                cfgs,
+                sets,
+                refs,
+                configs=configs,
+                seed=seed,
+                arena=arena,
+                device=device,
+                skip_existing=skip_existing,
+                rule=rule,
+            )
+            sets = []
+        for sensor_set in sets:
+            records.append(
+                _one_record(
+                    policy,
+                    sensor_set,
+                    cfgs,
+                    refs,
+                    dest=out if out_dir is None else out_dir / f"{model}__{sensor_set}.json",
+                    meta={"model": model},
+                    skip_existing=skip_existing,
+                    seed=seed,
+                    arena=arena,
+                    device=device,
+                    rule=rule,
+                    command=_eval_line(policy, sensor_set, episodes, configs, seed, label, rule),
+                )
+            )
+    except EvalError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from exc
+    if json_out:
+        typer.echo(json.dumps(records[0] if len(records) == 1 else {"evaluations": records}))
+    else:
+        for record in records:
+            _print_summary(record)
+
+
+def _eval_kept(
+    results: Path,
+    out: Path,
+    cfgs: Any,
+    sets: list[str],
+    refs: dict[str, Any] | None,
+    *,
+    configs: Path | None,
+    seed: int,
+    arena: Any,
+    device: str,
+    skip_existing: bool,
+    rule: str,
+) -> list[dict[str, Any]]:
+    """``--weights RESULTS``: each policy a sweep's results folder keeps, on these starts, into
+    ``out/evals/<model>__s<seed>__<sensors>.json`` marked with its training seed, the starts into
+    ``out/starts.json``: a results folder that fusion compare and fusion report read as a
+    sweep's, for the check on starts that nothing was tuned on."""
+    from fusionrl.app.sweep import STARTS, kept_policies
+    from fusionrl.evaluation import (
+        EvalError,
+        configs_digest,
+        load_configs,
+        save_configs,
+    )
+
+    kept = kept_policies(results)
+    starts = out / STARTS
+    if starts.is_file() and configs_digest(load_configs(starts)) != configs_digest(cfgs):
+        raise EvalError(f"--out-dir {out}: its {STARTS} holds other starts than these")
+    out.mkdir(parents=True, exist_ok=True)
+    if not starts.is_file():  # the file as given (its seed and generator) unless cut down
+        whole = configs is not None and len(load_configs(configs)) == len(cfgs)
+        if whole:
+            assert configs is not None
+            starts.write_bytes(configs.read_bytes())
+        else:
+            save_configs(starts, cfgs)
+    records = []
+    for i, policy in enumerate(kept, 1):
+        for sensor_set in sets:
+            model = policy.model if rule == "greedy" else f"{policy.model}+{rule}"
+            weights = str(policy.weights)
+            records.append(
+                _one_record(
+                    weights,
+                    sensor_set,
+                    cfgs,
+                    refs,
+                    dest=policy.record(out, sensor_set, model=model),
+                    meta={"model": model, "train_seed": policy.seed, "run": policy.run},
+                    skip_existing=skip_existing,
+                    seed=seed,
+                    arena=arena,
+                    device=device,
+                    rule=rule,
+                    command=_eval_line(weights, sensor_set, None, configs, seed, model, rule),
+                    progress=f"[{i}/{len(kept)}] {policy.run} {sensor_set}: ",
+                )
+            )
+    return records
+
+
+def _one_record(
+    policy: str,
+    sensors: str,
+    cfgs: Any,
+    refs: dict[str, Any] | None,
+    *,
+    dest: Path | None,
+    meta: dict[str, Any],
+    command: str,
+    skip_existing: bool,
+    seed: int,
+    arena: Any,
+    device: str,
+    rule: str,
+    progress: str = "",
+) -> dict[str, Any]:
+    """One evaluation record of ``fusion eval``: read back where ``skip_existing`` finds it,
+    else evaluated, marked with ``meta`` and its command, scored against the references (they
+    always run with every sensor: they see all) and written atomically to ``dest`` (a stopped
+    reproduction never leaves half a record)."""
+    from fusionrl.core.fileio import atomic_write_text
+    from fusionrl.evaluation import evaluate, quality
+
+    if dest is not None and skip_existing and dest.exists():
+        typer.echo(f"{dest} exists: skipped", err=True)
+        doc: dict[str, Any] = json.loads(dest.read_text())
+        return doc
+    result = evaluate(
+        policy, configs=cfgs, sensors=sensors, seed=seed, arena=arena, device=device, rule=rule
+    )
+    result.meta.update(meta, command=command)
+    record = result.to_dict()
+    if refs is not None:
+        record["quality"] = quality(result, refs)
+    if dest is not None:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(dest, json.dumps(record) + "\n", durable=False)
+        typer.echo(f"{progress}wrote {dest}", err=True)
+    return record
+
+
+def _eval_line(
+    policy: str,
+    sensors: str,
+    episodes: int | None,
+    configs: Path | None,
+    seed: int,
+    label: str | None,
+    rule: str = "greedy",
+) -> str:
+    """The command that reproduces one record (the report lists it beside the table)."""
+    parts = ["fusion", "eval", "--weights", policy, "--sensors", sensors]
+    if rule != "greedy":
+        parts += ["--rule", rule]
+    if episodes is not None:
+        parts += ["--episodes", str(episodes)]
+    if configs is not None:
+        parts += ["--configs", str(configs)]
+    if policy == "random" and seed != 0:
+        parts += ["--seed", str(seed)]
+    if label is not None:
+        parts += ["--label", label]
+    return " ".join(shlex.quote(p) for p in parts)
+
+
+def _torch_device(name: str) -> str:
+    """``auto``: CUDA when present, else CPU (as the learner's ``learner.device``); a device
+    that is not there ends the command with exit code 2."""
+    from fusionrl.learner.learner import pick_device
+
+    try:
+        return str(pick_device(name))
+    except (ValueError, RuntimeError) as exc:
+        typer.echo(f"error: --device: {exc}", err=True)
+        raise typer.Exit(2) from exc
+
+
+def _print_summary(record: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    s = record["summary"]
+    q = record.get("quality")
+    title = f"{record['model']} · sensors {record['sensors']} · {int(s['episodes'])} starts"
+    if q is not None:
+        title += f" · normalised score {q['normalised_score']:.2f} (0 random, 1 scripted)"
+    table = Table(title=title)
+    for col in ("policy", "median return", "IQR", "mean return", "grips", "within 10 cm"):
+        table.add_column(col, justify="right")
+    table.add_row(
+        str(record["model"]),
+        f"{s['median_return']:.2f}",
+        f"{s['iqr_return']:.2f}",
+        f"{s['mean_return']:.2f}",
+        f"{100 * s['success_rate']:.0f}%",
+        f"{100 * s['within_10cm']:.0f}%",
+    )
+    if q is not None:
+        for name in ("stand_still", "random", "scripted"):
+            grips = q.get(f"{name}_success_rate")
+            near = q.get(f"{name}_within_10cm")
+            table.add_row(
+                name.replace("_", "-"),
+                f"{q[f'{name}_median_return']:.2f}",
+                "",
+                "",
+                "" if grips is None else f"{100 * grips:.0f}%",
+                "" if near is None else f"{100 * near:.0f}%",
+            )
+    Console().print(table)
+
+
+def starts_command(
+    out: Annotated[Path, typer.Option("--out", help="JSON file of the starts (overwritten).")],
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the draw.")],
+    episodes: Annotated[
+        int, typer.Option("--episodes", min=1, help="How many starts (one per episode).")
+    ] = 100,
+) -> None:
+    """Draw fresh start configurations with the arena's own sampler (as an episode's reset
+    draws them) into a file for fusion eval --configs and fusion sweep --configs: starts that
+    nothing was tuned on. The draw depends on (--episodes, --seed) only;
+    the first k of a longer draw equal a draw of k."""
+    from fusionrl.evaluation import configs_digest, draw_configs, save_configs
+
+    configs = draw_configs(episodes, seed=seed)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_configs(out, configs, seed=seed)
+    typer.echo(f"wrote {episodes} starts (seed {seed}, digest {configs_digest(configs)}) to {out}")
+
+
+def register(app: typer.Typer, bench_app: typer.Typer) -> None:
+    app.command("eval")(eval_command)
+    app.command("starts")(starts_command)
