@@ -43,8 +43,11 @@ bench: $(STAMP)
 	$(BIN)/fusion bench replay
 	$(BIN)/fusion bench wire
 
+## make lint: ruff check and ruff format --check over the whole tree, mypy over fusionrl/ (.ci/run
+## runs it before make test)
 lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/mypy fusionrl
 
 clean:

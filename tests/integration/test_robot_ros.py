@@ -21,7 +21,10 @@ from typing import Any
 
 import numpy as np
 import pytest
+import rosbags.rosbag2  # noqa: F401  (the recorder and the replay, in child processes)
 from conftest import wait_for
+from mcap import reader as mcap_reader
+from mcap_ros2 import decoder as mcap_ros2_decoder
 
 from fusionrl.core.config import load_settings
 from fusionrl.core.keys import Keys
@@ -52,19 +55,24 @@ def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from fusionrl.models.weights import save
 
     path = tmp_path_factory.mktemp("robot-ros") / "acc-dp.safetensors"
-    return save(path, make_q_network("acc-dp", seed=3), architecture="acc-dp", version=1,
-                learner_step=0)  # fmt: skip
+    return save(
+        path, make_q_network("acc-dp", seed=3), architecture="acc-dp", version=1, learner_step=0
+    )
 
 
 def _foreign_scan(now: float) -> bytes:
     """Corner 1 as another lidar would send it: 256 beams over the same 180 degrees."""
-    ours = to_laserscan(np.full(128, 1.2, np.float32), capture_time_s=now, frame_id="c1",
-                        scan_time_s=0.1)  # fmt: skip
+    ours = to_laserscan(
+        np.full(128, 1.2, np.float32), capture_time_s=now, frame_id="c1", scan_time_s=0.1
+    )
     inc = math.pi / 256
     msg = dataclasses.replace(
-        ours, ranges=np.full(256, 1.2, np.float32), angle_min=-math.pi / 2 + inc / 2,
-        angle_increment=inc, angle_max=math.pi / 2 - inc / 2,
-    )  # fmt: skip
+        ours,
+        ranges=np.full(256, 1.2, np.float32),
+        angle_min=-math.pi / 2 + inc / 2,
+        angle_increment=inc,
+        angle_max=math.pi / 2 - inc / 2,
+    )
     return encode_laserscan(msg)
 
 
@@ -187,22 +195,38 @@ def test_fusion_robot_lockstep_over_ros_runs_episodes_like_fusion_eval(
     import json
     import subprocess
 
-    from conftest import child_env, fusion_cmd
+    from conftest import child_env, fusion_argv
 
     from fusionrl.core.config import ArenaConfig
     from fusionrl.evaluation import evaluate, load_configs
 
     out = tmp_path / "record.json"
     done = subprocess.run(
-        fusion_cmd(
-            "robot", "--weights", str(weights), "--lockstep", "--wire", "ros2",
-            "--ros-domain-id", "9", "--episodes", "2", "--out", str(out),
-            "--log-dir", str(tmp_path / "logs"), "--timeout-s", "90",
-            "--run", f"rr-{uuid.uuid4().hex[:6]}",
+        fusion_argv(
+            "robot",
+            "--weights",
+            str(weights),
+            "--lockstep",
+            "--wire",
+            "ros2",
+            "--ros-domain-id",
+            "9",
+            "--episodes",
+            "2",
+            "--out",
+            str(out),
+            "--log-dir",
+            str(tmp_path / "logs"),
+            "--timeout-s",
+            "90",
+            "--run",
+            f"rr-{uuid.uuid4().hex[:6]}",
         ),
         env={**child_env(), "FUSION_ARENA__MAX_EPISODE_STEPS": "40"},
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     logs = {p.name: p.read_text()[-2000:] for p in (tmp_path / "logs").glob("*.log")}
     assert done.returncode == 0, (done.stderr, logs)
     record = json.loads(out.read_text())
@@ -218,8 +242,6 @@ def test_fusion_robot_lockstep_over_ros_runs_episodes_like_fusion_eval(
 def test_record_writes_a_rosbag2_the_mcap_reader_reads(
     router_endpoint: str, tmp_path: Path
 ) -> None:
-    mcap_reader = pytest.importorskip("mcap.reader")
-    decoder = pytest.importorskip("mcap_ros2.decoder")
     from fusionrl.robot.ros.bag import record
     from fusionrl.robot.ros.bus import RosNode
     from fusionrl.robot.ros.cdr import encode_twist
@@ -242,8 +264,9 @@ def test_record_writes_a_rosbag2_the_mcap_reader_reads(
             wait_for(lambda: scan.matching and cmd.matching, 20.0, "the recorder")
             for k in range(5):
                 r = np.full(128, 0.5 + k, np.float32)
-                msg = to_laserscan(r, capture_time_s=50.0 + k, frame_id="corner2_laser",
-                                   scan_time_s=0.1)  # fmt: skip
+                msg = to_laserscan(
+                    r, capture_time_s=50.0 + k, frame_id="corner2_laser", scan_time_s=0.1
+                )
                 scan.put(encode_laserscan(msg))
                 cmd.put(encode_twist(ACTION_TWISTS[k]))
             time.sleep(1.0)  # the samples reach the recorder before it stops
@@ -257,7 +280,7 @@ def test_record_writes_a_rosbag2_the_mcap_reader_reads(
     assert counts["/corner2/scan"] == 5 and counts["/cmd_vel"] == 5
     (mcap_file,) = bag.glob("*.mcap")
     with mcap_file.open("rb") as f:
-        reader = mcap_reader.make_reader(f, decoder_factories=[decoder.DecoderFactory()])
+        reader = mcap_reader.make_reader(f, decoder_factories=[mcap_ros2_decoder.DecoderFactory()])
         got = [(ch.topic, m) for _, ch, _, m in reader.iter_decoded_messages()]
     scans = [m for topic, m in got if topic == "/corner2/scan"]
     assert [s.header.stamp.sec for s in scans] == [50, 51, 52, 53, 54]
@@ -276,29 +299,57 @@ def test_a_recorded_lockstep_run_replays_to_the_same_actions(
     import signal
     import subprocess
 
-    pytest.importorskip("rosbags.rosbag2")
-    from conftest import child_env, fusion_cmd
+    from conftest import child_env, fusion_argv
 
     bag = tmp_path / "bag"
     recorder = subprocess.Popen(
-        fusion_cmd("robot", "record", "--out", str(bag), "--connect", router_endpoint,
-                   "--ros-domain-id", "11"),
-        env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+        fusion_argv(
+            "robot",
+            "record",
+            "--out",
+            str(bag),
+            "--connect",
+            router_endpoint,
+            "--ros-domain-id",
+            "11",
+        ),
+        env=child_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         time.sleep(3.0)  # the recorder's subscriptions are declared before the run publishes
         assert recorder.poll() is None, recorder.communicate()
         out = tmp_path / "record.json"
         done = subprocess.run(
-            fusion_cmd(
-                "robot", "--weights", str(weights), "--lockstep", "--wire", "ros2",
-                "--ros-domain-id", "11", "--episodes", "2", "--out", str(out),
-                "--connect", router_endpoint, "--log-dir", str(tmp_path / "logs"),
-                "--timeout-s", "90", "--run", f"rb-{uuid.uuid4().hex[:6]}",
+            fusion_argv(
+                "robot",
+                "--weights",
+                str(weights),
+                "--lockstep",
+                "--wire",
+                "ros2",
+                "--ros-domain-id",
+                "11",
+                "--episodes",
+                "2",
+                "--out",
+                str(out),
+                "--connect",
+                router_endpoint,
+                "--log-dir",
+                str(tmp_path / "logs"),
+                "--timeout-s",
+                "90",
+                "--run",
+                f"rb-{uuid.uuid4().hex[:6]}",
             ),
             env={**child_env(), "FUSION_ARENA__MAX_EPISODE_STEPS": "30"},
-            capture_output=True, text=True, timeout=120,
-        )  # fmt: skip
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert done.returncode == 0, done.stderr[-2000:]
         time.sleep(1.0)  # the last samples reach the recorder
     finally:
@@ -310,9 +361,12 @@ def test_a_recorded_lockstep_run_replays_to_the_same_actions(
     ticks = sum(record["lengths"])
     assert counts["/robot/action"] >= ticks and counts["/robot/scan"] >= ticks
     replayed = subprocess.run(
-        fusion_cmd("robot", "replay", str(bag), "--weights", str(weights)),
-        env=child_env(), capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+        fusion_argv("robot", "replay", str(bag), "--weights", str(weights)),
+        env=child_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert replayed.returncode == 0, replayed.stderr[-2000:]
     report = json.loads(replayed.stdout.strip().splitlines()[-1])
     assert report["mode"] == "lockstep"

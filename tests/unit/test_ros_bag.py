@@ -8,16 +8,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap import reader as mcap_reader
+from mcap_ros2 import decoder as mcap_ros2_decoder
+from rosbags import rosbag2, typesys
 
-from fusionrl.robot.ros.bag import TOPICS, replay, topic_of_key
+from fusionrl.robot.ros.bag import TOPICS, replay_bag, topic_of_key
 from fusionrl.robot.ros.cdr import encode_laserscan, encode_uint8
 from fusionrl.robot.ros.names import LASER_SCAN, topic_key
 from fusionrl.robot.ros.scans import to_laserscan
-
-rosbag2 = pytest.importorskip("rosbags.rosbag2")
-typesys = pytest.importorskip("rosbags.typesys")
-mcap_reader = pytest.importorskip("mcap.reader")
-mcap_ros2_decoder = pytest.importorskip("mcap_ros2.decoder")
 
 
 def _scan(t: float, value: float) -> bytes:
@@ -52,7 +50,7 @@ def test_replay_agrees_where_the_policy_would_and_refuses_what_the_node_would(
 ) -> None:
     bag = tmp_path / "run"
     recorded = _write_bag(bag)
-    report = replay(bag, _policy)
+    report = replay_bag(bag, _policy)
     assert report["actions"] == 10 and report["agreeing"] == 9
     assert report["agreement"] == pytest.approx(0.9)
     assert report["disagreements"][0]["recorded"] == 4 and recorded[5] == 4
@@ -104,6 +102,6 @@ def test_a_lockstep_scan_logged_after_its_action_is_in_that_actions_observation(
                 w.write(conns["/corner1/scan"], ns + 2_000_000, _scan(0.1 * k, 1.0))
             else:
                 w.write(conns["/robot/action"], ns + 1_000_000, encode_uint8(0))
-    report = replay(bag, _policy)
+    report = replay_bag(bag, _policy)
     assert report["actions"] == 6 and report["agreement"] == 1.0, report
     assert report["scans"] == 9

@@ -9,6 +9,9 @@ from typing import Any
 
 import numpy as np
 import pytest
+from mcap import records as mcap_records
+from mcap_ros2 import decoder as mcap_ros2_decoder
+from rosbags import typesys as rosbags_typesys
 
 from fusionrl.robot.ros.cdr import (
     CdrError,
@@ -23,10 +26,6 @@ from fusionrl.robot.ros.cdr import (
 )
 from fusionrl.robot.ros.topics import ACTION_TWISTS
 
-rosbags_typesys = pytest.importorskip("rosbags.typesys")
-mcap_records = pytest.importorskip("mcap.records")
-mcap_ros2_decoder = pytest.importorskip("mcap_ros2.decoder")
-
 LASER = "sensor_msgs/msg/LaserScan"
 TWIST = "geometry_msgs/msg/Twist"
 UINT8 = "std_msgs/msg/UInt8"
@@ -39,12 +38,19 @@ def store() -> Any:
 
 def _scan(frame_id: str, ranges: list[float], intensities: Sequence[float] = ()) -> LaserScanMsg:
     return LaserScanMsg(
-        stamp_sec=1_766_000_000, stamp_nanosec=123_456_789, frame_id=frame_id,
-        angle_min=-math.pi / 2 + math.pi / 256, angle_max=math.pi / 2 - math.pi / 256,
-        angle_increment=math.pi / 128, time_increment=0.0, scan_time=0.1, range_min=0.02,
-        range_max=5.6, ranges=np.asarray(ranges, dtype=np.float32),
+        stamp_sec=1_766_000_000,
+        stamp_nanosec=123_456_789,
+        frame_id=frame_id,
+        angle_min=-math.pi / 2 + math.pi / 256,
+        angle_max=math.pi / 2 - math.pi / 256,
+        angle_increment=math.pi / 128,
+        time_increment=0.0,
+        scan_time=0.1,
+        range_min=0.02,
+        range_max=5.6,
+        ranges=np.asarray(ranges, dtype=np.float32),
         intensities=np.asarray(intensities, dtype=np.float32),
-    )  # fmt: skip
+    )
 
 
 def _rosbags_scan(store: Any, msg: LaserScanMsg) -> bytes:
@@ -54,10 +60,16 @@ def _rosbags_scan(store: Any, msg: LaserScanMsg) -> bytes:
             stamp=t["builtin_interfaces/msg/Time"](sec=msg.stamp_sec, nanosec=msg.stamp_nanosec),
             frame_id=msg.frame_id,
         ),
-        angle_min=msg.angle_min, angle_max=msg.angle_max, angle_increment=msg.angle_increment,
-        time_increment=msg.time_increment, scan_time=msg.scan_time, range_min=msg.range_min,
-        range_max=msg.range_max, ranges=msg.ranges, intensities=msg.intensities,
-    )  # fmt: skip
+        angle_min=msg.angle_min,
+        angle_max=msg.angle_max,
+        angle_increment=msg.angle_increment,
+        time_increment=msg.time_increment,
+        scan_time=msg.scan_time,
+        range_min=msg.range_min,
+        range_max=msg.range_max,
+        ranges=msg.ranges,
+        intensities=msg.intensities,
+    )
     return bytes(store.serialize_cdr(ros, LASER))
 
 

@@ -6,6 +6,8 @@ from __future__ import annotations
 import struct
 
 import pytest
+import zenoh.ext as ext
+from rosbags import typesys
 
 from fusionrl.robot.ros.names import (
     LASER_SCAN,
@@ -53,18 +55,32 @@ def test_liveliness_tokens_of_the_design_document() -> None:
         "@ros2_lv/2/aac3178e146ba6f1fc6e6a4085e77f21/0/0/NN/%/%/listener"
     )
     sub = entity_token(
-        2, "aac3178e146ba6f1fc6e6a4085e77f21", 0, 10, kind="MS", node="listener",
-        topic="/chatter", msgtype=STRING, qos=Qos(depth=10),
-    )  # fmt: skip
+        2,
+        "aac3178e146ba6f1fc6e6a4085e77f21",
+        0,
+        10,
+        kind="MS",
+        node="listener",
+        topic="/chatter",
+        msgtype=STRING,
+        qos=Qos(depth=10),
+    )
     assert sub == (
         "@ros2_lv/2/aac3178e146ba6f1fc6e6a4085e77f21/0/10/MS/%/%/listener/%chatter/"
         "std_msgs::msg::dds_::String_/"
         "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18/::,10:,:,:,,"
     )
     pub = entity_token(
-        2, "8b20917502ee955ac4476e0266340d5c", 0, 10, kind="MP", node="talker",
-        topic="/chatter", msgtype=STRING, qos=Qos(depth=7),
-    )  # fmt: skip
+        2,
+        "8b20917502ee955ac4476e0266340d5c",
+        0,
+        10,
+        kind="MP",
+        node="talker",
+        topic="/chatter",
+        msgtype=STRING,
+        qos=Qos(depth=7),
+    )
     assert pub == (
         "@ros2_lv/2/8b20917502ee955ac4476e0266340d5c/0/10/MP/%/%/talker/%chatter/"
         "std_msgs::msg::dds_::String_/"
@@ -94,7 +110,6 @@ def test_our_scan_topic_and_the_policys_subscription() -> None:
 
 
 def test_type_hashes_equal_rosbags() -> None:
-    typesys = pytest.importorskip("rosbags.typesys")
     store = typesys.get_typestore(typesys.Stores.ROS2_JAZZY)
     for t in (LASER_SCAN, TWIST, UINT8, STRING):
         assert store.hash_rihs01(t.name) == t.hash, t.name
@@ -102,7 +117,6 @@ def test_type_hashes_equal_rosbags() -> None:
 
 
 def test_attachment_equals_zenoh_ext_serializer() -> None:
-    ext = pytest.importorskip("zenoh.ext")
     gid = bytes(range(16))
     att = Attachment(sequence_number=7, source_timestamp_ns=1_766_000_000_123_456_789, gid=gid)
     ours = encode_attachment(att)
@@ -116,11 +130,17 @@ def test_attachment_equals_zenoh_ext_serializer() -> None:
 
 
 def test_the_labelled_attachment_before_rmw_zenoh_601_is_read() -> None:
-    ext = pytest.importorskip("zenoh.ext")
     gid = bytes(range(16, 32))
-    old = ext.z_serialize((
-        "sequence_number", ext.Int64(3), "source_timestamp", ext.Int64(99), "source_gid", gid,
-    )).to_bytes()  # fmt: skip
+    old = ext.z_serialize(
+        (
+            "sequence_number",
+            ext.Int64(3),
+            "source_timestamp",
+            ext.Int64(99),
+            "source_gid",
+            gid,
+        )
+    ).to_bytes()
     assert decode_attachment(old) == Attachment(3, 99, gid)
 
 
