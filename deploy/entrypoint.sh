@@ -58,7 +58,7 @@ case "$role" in
     ;;
   healthcheck)
     shift
-    exec python -c 'import sys; from fusionrl.app.deploy_cli import probe_main; sys.exit(probe_main(sys.argv[1:]))' "$@"
+    exec python -c 'import sys; from fusionrl.app.deploy_cli import healthcheck_main; sys.exit(healthcheck_main(sys.argv[1:]))' "$@"
     ;;
   "")
     exec fusion --help

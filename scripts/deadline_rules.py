@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from fusionrl.robot.deadline import LinkDeadlines
-from fusionrl.robot.trace import read_trace, replay
+from fusionrl.robot.trace import read_trace, replay_trace
 
 RULES: dict[str, dict[str, Any]] = {
     "q0.99, warm-up 10": {"worth": 0.0, "warmup": 10},  # the rule the traces were recorded with
@@ -45,7 +45,7 @@ def main() -> None:
         print(f"{path.name}: {len(ticks)} ticks ({len(off_grid)} off the grid left out)")
         for name, kw in RULES.items():
             rule = {"tick_s": head["tick_s"], "wait_s": head["wait_s"], **kw}
-            out = replay(ticks, lambda rule=rule: LinkDeadlines(**rule), settle_ticks=0)
+            out = replay_trace(ticks, lambda rule=rule: LinkDeadlines(**rule), settle_ticks=0)
             d = 1000 * np.asarray(out.decided_s)
             print(
                 f"  {name:<22} {np.quantile(d, 0.5):5.1f} / {np.quantile(d, 0.99):5.1f} / "

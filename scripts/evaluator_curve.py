@@ -18,8 +18,13 @@ import argparse
 import json
 from pathlib import Path
 
-FIELDS = ("within_10cm", "success_rate", "median_return", "normalised_score",
-          "median_final_distance_m")  # fmt: skip
+FIELDS = (
+    "within_10cm",
+    "success_rate",
+    "median_return",
+    "normalised_score",
+    "median_final_distance_m",
+)
 
 
 def curve(stats: Path, sensors: str | None) -> list[dict[str, float]]:

@@ -66,15 +66,17 @@ def main() -> None:
     settings = load_settings(preset="local", overrides={"learner": {"demo_margin_weight": 0.0}})
     configs = draw_configs(50, 4242)
     start = float(np.median(world.can_distances(configs[:, :3], configs[:, 3:])))
-    for r in probe(settings, updates=10_000, eval_every=10_000, eval_episodes=50,
-                   eval_seed=4242, seed=0):  # fmt: skip
+    for r in probe(
+        settings, updates=10_000, eval_every=10_000, eval_episodes=50, eval_seed=4242, seed=0
+    ):
         ok = (
             r["median_final_distance_m"] < 0.8 * start,
             r["within_10cm"] >= 0.25,
             r["success_rate"] >= 0.06,
         )
-        shown = {k: round(r[k], 3) for k in ("within_10cm", "success_rate",
-                                            "median_final_distance_m")}  # fmt: skip
+        shown = {
+            k: round(r[k], 3) for k in ("within_10cm", "success_rate", "median_final_distance_m")
+        }
         print(which, shown, "criteria", ok, "test passes" if all(ok) else "TEST FAILS")
 
 

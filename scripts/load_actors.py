@@ -31,6 +31,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from fusionrl.core.command import fusion_argv  # noqa: E402
 from fusionrl.core.config import ZenohConfig  # noqa: E402
 from fusionrl.core.keys import Keys  # noqa: E402
 from fusionrl.core.lifecycle import stop_process  # noqa: E402
@@ -162,19 +163,26 @@ def sample(stats: Stats, train_pid: int) -> dict[str, Any]:
                 "rss_total": sup[0] if sup else 0,
                 "pss_total": sup[1] if sup else 0,
             }
-        },  # fmt: skip
+        },
     }
 
 
-def summarise(samples: list[dict[str, Any]]) -> dict[str, Any]:
+def summarize_samples(samples: list[dict[str, Any]]) -> dict[str, Any]:
     def series(key: str) -> list[float]:
         return [s[key] for s in samples if s.get(key) is not None]
 
     out: dict[str, Any] = {"samples": len(samples)}
     for key in ("updates_per_s", "inserts_per_s", "env_steps_per_s", "load_1m"):
         v = series(key)
-        out[key] = {"median": round(statistics.median(v), 1), "min": round(min(v), 1),
-                    "max": round(max(v), 1)} if v else None  # fmt: skip
+        out[key] = (
+            {
+                "median": round(statistics.median(v), 1),
+                "min": round(min(v), 1),
+                "max": round(max(v), 1),
+            }
+            if v
+            else None
+        )
     for key in ("ingest_queue", "actor_send_queue_max", "actor_unacked_max", "replay_size"):
         v = series(key)
         out[key + "_peak"] = max(v) if v else None
@@ -206,15 +214,18 @@ def main() -> int:
     wall_s = 120.0 + args.measure_s + 60.0
     config.write_text(CONFIG.format(envs=args.envs, start=args.start, wall_s=wall_s))
     run = f"load{os.getpid()}"
-    fusion = [sys.executable, "-m", "fusionrl"]
+    fusion = fusion_argv()
     env = {k: v for k, v in os.environ.items() if not k.startswith("FUSION_")}
     env["PYTHONPATH"] = str(REPO)
     t0 = time.monotonic()
     log = open(runs / "train.out", "wb")  # noqa: SIM115 - closed below
     train = subprocess.Popen(
         [*fusion, "train", "--run", run, "--config", str(config), "--runs-dir", str(runs)],
-        env=env, stdout=log, stderr=subprocess.STDOUT, cwd=REPO,
-    )  # fmt: skip
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        cwd=REPO,
+    )
     result: dict[str, Any] = {
         "command": " ".join(sys.argv),
         "start_actors": args.start,
@@ -241,10 +252,25 @@ def main() -> int:
             result["before_scale"] = sample(stats, train.pid)
             t_scale = time.monotonic()
             scale = subprocess.run(
-                [*fusion, "scale", "actors", str(args.actors), "--run", run, "--connect",
-                 endpoint, "--json", "--timeout-s", "120"],
-                env=env, capture_output=True, text=True, timeout=150, cwd=REPO,
-            )  # fmt: skip
+                [
+                    *fusion,
+                    "scale",
+                    "actors",
+                    str(args.actors),
+                    "--run",
+                    run,
+                    "--connect",
+                    endpoint,
+                    "--json",
+                    "--timeout-s",
+                    "120",
+                ],
+                env=env,
+                capture_output=True,
+                text=True,
+                timeout=150,
+                cwd=REPO,
+            )
             result["scale"] = {
                 "wall_s": round(time.monotonic() - t_scale, 1),
                 "exit": scale.returncode,
@@ -256,7 +282,7 @@ def main() -> int:
                 time.sleep(args.period_s)
                 samples.append(sample(stats, train.pid))
             sub.undeclare()
-        result["during"] = summarise(samples)
+        result["during"] = summarize_samples(samples)
     finally:
         stop_process(train, 90.0)
         log.close()

@@ -14,8 +14,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+from fusionrl.core.command import fusion_argv
 from fusionrl.core.lifecycle import stop_process
-from fusionrl.core.net import free_port, listening
+from fusionrl.core.net import free_port, wait_port
 from fusionrl.core.wire import Transitions
 
 REPO = Path(__file__).resolve().parents[1]
@@ -36,15 +37,6 @@ def random_transitions(n: int, seed: int) -> Transitions:
     return t
 
 
-def wait_port(port: int, timeout_s: float = 15.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if listening(port):
-            return
-        time.sleep(0.05)
-    raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout_s} s")
-
-
 def wait_for(pred: Callable[[], Any], timeout_s: float, what: str, every_s: float = 0.1) -> Any:
     """Poll ``pred`` every ``every_s`` until it returns something truthy (returned), or fail."""
     deadline = time.monotonic() + timeout_s
@@ -55,17 +47,12 @@ def wait_for(pred: Callable[[], Any], timeout_s: float, what: str, every_s: floa
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
-def fusion_cmd(*args: str) -> list[str]:
-    """The `fusion` CLI of this checkout, run by this interpreter."""
-    return [sys.executable, "-m", "fusionrl", *args]
-
-
 @contextmanager
 def replay_process(endpoint: str, *extra: str, run: str) -> Iterator[subprocess.Popen[bytes]]:
     """A real `fusion replay` of ``run`` on the router at ``endpoint`` with the options ``extra``;
     stopped (SIGTERM, then SIGKILL) on leaving, whatever happened."""
     proc = subprocess.Popen(
-        fusion_cmd("replay", "--run", run, "--connect", endpoint, *extra),
+        fusion_argv("replay", "--run", run, "--connect", endpoint, *extra),
         env=child_env(),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.STDOUT,
@@ -87,7 +74,7 @@ def secured_router(passwords: dict[str, str], *extra: str) -> Iterator[str]:
     env.update({password_env(user): pw for user, pw in passwords.items()})
     port = free_port()
     proc = subprocess.Popen(
-        fusion_cmd("deploy", "router", "--listen", f"tcp/127.0.0.1:{port}", *extra),
+        fusion_argv("deploy", "router", "--listen", f"tcp/127.0.0.1:{port}", *extra),
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
@@ -112,7 +99,7 @@ def router_endpoint() -> Iterator[str]:
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     proc = subprocess.Popen(
-        fusion_cmd("router", "--listen", endpoint),
+        fusion_argv("router", "--listen", endpoint),
         env=child_env(),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,

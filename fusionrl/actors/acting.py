@@ -33,8 +33,8 @@ __all__ = [
     "Episode",
     "EpisodeBook",
     "NetworkPolicy",
-    "Policy",
-    "StepResult",
+    "ActorPolicy",
+    "ActorStepResult",
     "assemble_transitions",
     "ended_values",
     "successor_obs",
@@ -149,7 +149,7 @@ class EpisodeBook:
         return finished
 
 
-class Policy(Protocol):
+class ActorPolicy(Protocol):
     """What the step acts with: ``act`` on (K, ...) observations; ``version`` labels the
     transitions; while not ``ready`` (no weights yet) the step explores with epsilon 1."""
 
@@ -218,7 +218,7 @@ class Episode:
 
 
 @dataclass
-class StepResult:
+class ActorStepResult:
     """What one vector step gave: the n-step transitions now complete (None: none yet), the
     episodes that ended, the epsilon acted with, the sensors as recorded and as the policy saw
     them (K, S)."""
@@ -278,7 +278,7 @@ class ActorStep:
         self.obs, _info = self.env.reset(seed=seed)
         self.guide.new_episodes(np.arange(self.num_envs), *self.env.poses(), learner_step=0)
 
-    def step(self, policy: Policy, *, learner_step: int) -> StepResult:
+    def step(self, policy: ActorPolicy, *, learner_step: int) -> ActorStepResult:
         """Act once in every arena with ``policy`` at the learner's ``learner_step``."""
         t0 = time.perf_counter()
         obs, guide, hiding = self.obs, self.guide, self.hiding
@@ -302,10 +302,17 @@ class ActorStep:
                     np.flatnonzero(ended), *self.env.poses(), learner_step=learner_step
                 )
         one_step = assemble_transitions(
-            obs, actions, reward, successor_obs(next_obs, info), terminated, truncated,
-            weights_version=policy.version, episode_ids=self.book.ids,
-            episode_steps=self.book.steps, demo=demo,
-        )  # fmt: skip
+            obs,
+            actions,
+            reward,
+            successor_obs(next_obs, info),
+            terminated,
+            truncated,
+            weights_version=policy.version,
+            episode_ids=self.book.ids,
+            episode_steps=self.book.steps,
+            demo=demo,
+        )
         complete = self.returns.push(one_step)  # the n-step rows now complete
         successes = ended_values(info, "success", ended)
         episodes = [
@@ -319,7 +326,7 @@ class ActorStep:
         self.seconds.act += t1 - t0
         self.seconds.env_step += t2 - t1
         self.seconds.assemble += time.perf_counter() - t2
-        return StepResult(
+        return ActorStepResult(
             transitions=complete,
             episodes=episodes,
             epsilon=epsilon,

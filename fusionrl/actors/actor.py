@@ -146,8 +146,13 @@ def actor_loop(
     torch.set_num_threads(1)
     seed = cfg.seed + actor_index
     env = VectorArena(cfg.num_envs, config=settings.arena, seed=seed)
-    acting = ActorStep(env, cfg, gamma=settings.learner.gamma,
-                       rng=np.random.default_rng(seed), actor_index=actor_index)  # fmt: skip
+    acting = ActorStep(
+        env,
+        cfg,
+        gamma=settings.learner.gamma,
+        rng=np.random.default_rng(seed),
+        actor_index=actor_index,
+    )
     stats = ActorStats()
     budget = ExperienceBudget(
         env_steps_per_update=cfg.env_steps_per_update, warmup_env_steps=cfg.warmup_env_steps
@@ -166,17 +171,19 @@ def actor_loop(
 
     def record() -> dict[str, Any]:
         rec = stats.record()
-        rec.update({
-            "actor/epsilon": epsilon,
-            "actor/weights_version": policy.version,
-            "actor/learner_step": policy.learner_step,
-            "actor/weights_source": policy.source,
-            "actor/acting_randomly": not policy.ready,
-            "actor/guided_share": round(acting.guided_share(), 4),
-            "actor/rescue_share": round(acting.guide.rescue_share(), 4),
-            "actor/budget_share": round(share, 4),
-            **(extra_stats() if extra_stats is not None else {}),
-        })  # fmt: skip
+        rec.update(
+            {
+                "actor/epsilon": epsilon,
+                "actor/weights_version": policy.version,
+                "actor/learner_step": policy.learner_step,
+                "actor/weights_source": policy.source,
+                "actor/acting_randomly": not policy.ready,
+                "actor/guided_share": round(acting.guided_share(), 4),
+                "actor/rescue_share": round(acting.guide.rescue_share(), 4),
+                "actor/budget_share": round(share, 4),
+                **(extra_stats() if extra_stats is not None else {}),
+            }
+        )
         return rec
 
     def take_weights() -> None:
@@ -330,10 +337,16 @@ def run_actor(
                 return rec
 
             return actor_loop(
-                settings, actor_index=actor_index, policy=policy, sink=inserter,
-                weights=client, stats_sink=announcer, stop=stop, alive_actors=peers.count,
+                settings,
+                actor_index=actor_index,
+                policy=policy,
+                sink=inserter,
+                weights=client,
+                stats_sink=announcer,
+                stop=stop,
+                alive_actors=peers.count,
                 extra_stats=transport_stats,
-            )  # fmt: skip
+            )
         finally:
             inserter.flush(timeout_s=5.0)
             inserter.close()

@@ -98,10 +98,12 @@ def run_evaluator(settings: Settings, *, stop: threading.Event | None = None) ->
                 if cfg.best_path and (best is None or score > best):
                     best = score
                     model_weights.save(
-                        cfg.best_path, model_weights.build(newest),
-                        architecture=newest.architecture, version=int(newest.version),
+                        cfg.best_path,
+                        model_weights.build(newest),
+                        architecture=newest.architecture,
+                        version=int(newest.version),
                         learner_step=int(newest.learner_step),
-                    )  # fmt: skip
+                    )
                     record["evaluator/best_learner_step"] = int(newest.learner_step)
                 elif best_step is not None:
                     record["evaluator/best_learner_step"] = best_step
@@ -109,9 +111,12 @@ def run_evaluator(settings: Settings, *, stop: threading.Event | None = None) ->
                 announcer.publish(record)
                 log.info(
                     "step %d: success %.0f%%, within 10 cm %.0f%%, median return %.2f, score %.2f",
-                    newest.learner_step, 100 * q["success_rate"], 100 * q["within_10cm"],
-                    q["median_return"], q["normalised_score"],
-                )  # fmt: skip
+                    newest.learner_step,
+                    100 * q["success_rate"],
+                    100 * q["within_10cm"],
+                    q["median_return"],
+                    q["normalised_score"],
+                )
                 if writer is not None:
                     for k, v in record.items():
                         writer.add_scalar(k, v, int(newest.learner_step))
@@ -126,6 +131,11 @@ def run_evaluator(settings: Settings, *, stop: threading.Event | None = None) ->
 
 def _figures(prefix: str, q: dict[str, Any]) -> dict[str, Any]:
     """One sensor set's learning-curve figures under ``prefix`` (docs/stats.md, evaluator)."""
-    names = ("success_rate", "within_10cm", "median_return", "normalised_score",
-             "median_final_distance_m")  # fmt: skip
+    names = (
+        "success_rate",
+        "within_10cm",
+        "median_return",
+        "normalised_score",
+        "median_final_distance_m",
+    )
     return {f"{prefix}/{name}": q[name] for name in names}

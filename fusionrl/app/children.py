@@ -23,9 +23,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from fusionrl.core.command import fusion_argv
 from fusionrl.core.config import Settings
 from fusionrl.core.fileio import atomic_write_text
-from fusionrl.core.net import listening
 from fusionrl.core.spec import BEST_POLICY_FILE
 
 __all__ = [
@@ -37,7 +37,6 @@ __all__ = [
     "plan_scaling",
     "settings_to_toml",
     "stop_children",
-    "wait_port",
     "write_settings",
 ]
 
@@ -146,17 +145,6 @@ def plan_scaling(running: Iterable[int], target: int) -> tuple[list[int], list[i
     return start, []
 
 
-def wait_port(port: int, timeout_s: float, *, alive: Callable[[], bool] = lambda: True) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if listening(port):
-            return
-        if not alive():
-            raise ClusterError(f"the router exited before listening on 127.0.0.1:{port}")
-        time.sleep(0.05)
-    raise ClusterError(f"nothing listens on 127.0.0.1:{port} after {timeout_s} s")
-
-
 def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
@@ -213,42 +201,74 @@ class RoleCommands:
     python: str = sys.executable
 
     def _fusion(self, *args: str) -> list[str]:
-        return [self.python, "-m", "fusionrl", *args]
+        return fusion_argv(*args, python=self.python)
 
     def router(self, endpoint: str) -> list[str]:
         return self._fusion("router", "--run", self.run, "--listen", endpoint)
 
     def replay(self, endpoint: str) -> list[str]:
         return self._fusion(
-            "replay", "--run", self.run, "--connect", endpoint, "--config", str(self.config_path),
-            "--snapshot-dir", str(self.run_dir / "snapshots"),
-        )  # fmt: skip
+            "replay",
+            "--run",
+            self.run,
+            "--connect",
+            endpoint,
+            "--config",
+            str(self.config_path),
+            "--snapshot-dir",
+            str(self.run_dir / "snapshots"),
+        )
 
     def learner(self, endpoint: str) -> list[str]:
         return self._fusion(
-            "learner", "--run", self.run, "--connect", endpoint, "--config", str(self.config_path),
-            "--checkpoint-dir", str(self.run_dir / "checkpoints"),
-            "--tensorboard-dir", str(self.run_dir / "tensorboard"),
-        )  # fmt: skip
+            "learner",
+            "--run",
+            self.run,
+            "--connect",
+            endpoint,
+            "--config",
+            str(self.config_path),
+            "--checkpoint-dir",
+            str(self.run_dir / "checkpoints"),
+            "--tensorboard-dir",
+            str(self.run_dir / "tensorboard"),
+        )
 
     def evaluator(self, endpoint: str) -> list[str]:
         return self._fusion(
-            "evaluator", "--run", self.run, "--connect", endpoint, "--config",
-            str(self.config_path), "--tensorboard-dir", str(self.run_dir / "tensorboard" / "eval"),
-            "--best", str(self.run_dir / "checkpoints" / BEST_POLICY_FILE),
-        )  # fmt: skip
+            "evaluator",
+            "--run",
+            self.run,
+            "--connect",
+            endpoint,
+            "--config",
+            str(self.config_path),
+            "--tensorboard-dir",
+            str(self.run_dir / "tensorboard" / "eval"),
+            "--best",
+            str(self.run_dir / "checkpoints" / BEST_POLICY_FILE),
+        )
 
     def actor(self, endpoint: str, index: int) -> list[str]:
         return self._fusion(
-            "actor", "--run", self.run, "--connect", endpoint, "--config", str(self.config_path),
-            "--index", str(index), "--id", f"actor-{index}",
-        )  # fmt: skip
+            "actor",
+            "--run",
+            self.run,
+            "--connect",
+            endpoint,
+            "--config",
+            str(self.config_path),
+            "--index",
+            str(index),
+            "--id",
+            f"actor-{index}",
+        )
 
 
 def child_env(*, threads: int | None = 1) -> dict[str, str]:
     """The supervisor's environment without ``FUSION_*`` (already resolved into config.toml)."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("FUSION_")}
-    repo = str(Path(__file__).resolve().parents[1])
+    repo = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = repo + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     env["PYTHONUNBUFFERED"] = "1"
     if threads is not None:

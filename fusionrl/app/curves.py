@@ -12,7 +12,7 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-__all__ = ["load_curves", "plot_curves", "summarise"]
+__all__ = ["load_curves", "plot_curves", "summarize_curves"]
 
 METRICS = (
     ("within_10cm", "share within 10 cm"),
@@ -38,7 +38,7 @@ def _first(rows: list[dict[str, Any]], key: str, level: float, unit: str) -> flo
     return None
 
 
-def summarise(curves: dict[str, list[list[dict[str, Any]]]]) -> list[dict[str, Any]]:
+def summarize_curves(curves: dict[str, list[list[dict[str, Any]]]]) -> list[dict[str, Any]]:
     """One row per recipe: seeds, final figures (mean over seeds) and the first update and
     wall time at which a seed reached 25% and 50% within 10 cm and grips (median over seeds,
     None when a seed never did)."""
@@ -76,8 +76,13 @@ def plot_curves(curves: dict[str, list[list[dict[str, Any]]]], out: Path) -> Pat
         colour = colours[n % len(colours)]
         for ax, (key, title) in zip(axes, METRICS, strict=True):
             for rows in runs:
-                ax.plot([r["update"] for r in rows], [r[key] for r in rows], color=colour,
-                        lw=0.7, alpha=0.45)  # fmt: skip
+                ax.plot(
+                    [r["update"] for r in rows],
+                    [r[key] for r in rows],
+                    color=colour,
+                    lw=0.7,
+                    alpha=0.45,
+                )
             steps = sorted({r["update"] for rows in runs for r in rows})
             mean = []
             for s in steps:

@@ -28,7 +28,7 @@ from fusionrl.core.options import (
     zenoh_overrides,
 )
 
-REPO_DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
+REPO_DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 
 deploy_app = typer.Typer(help="Deployment: the secured router, secrets, healthchecks, configs.")
 
@@ -200,7 +200,7 @@ def render_router_config(
     typer.echo(f"wrote {out_dir / 'router-secure.json5'} and {out_dir / 'acl.json5'}")
 
 
-def probe(
+def check_health(
     role: str,
     ident: str | None = None,
     *,
@@ -233,13 +233,13 @@ def probe(
             time.sleep(0.2)
 
 
-def probe_main(argv: list[str]) -> int:
+def healthcheck_main(argv: list[str]) -> int:
     """``ROLE [ID]`` -> exit status 0 (healthy) or 1; the image's ``healthcheck`` entry."""
     if not 1 <= len(argv) <= 2:
         print("usage: healthcheck ROLE [ID]", file=sys.stderr)
         return 2
     try:
-        key = probe(argv[0], argv[1] if len(argv) == 2 else None)
+        key = check_health(argv[0], argv[1] if len(argv) == 2 else None)
     except Exception as exc:  # zenoh's ZError, a timeout, a bad setting: all mean unhealthy
         print(f"unhealthy: {exc}", file=sys.stderr)
         return 1
@@ -259,7 +259,7 @@ def healthcheck(
 ) -> None:
     """Exit 0 when a ``ROLE`` (or ``ROLE/ID``) liveliness token is alive; 1 otherwise."""
     try:
-        key = probe(role, ident, config=config, sets=set_, timeout_s=timeout_s)
+        key = check_health(role, ident, config=config, sets=set_, timeout_s=timeout_s)
     except Exception as exc:
         typer.echo(f"unhealthy: {exc}", err=True)
         raise typer.Exit(1) from exc

@@ -43,49 +43,37 @@ class ProbeResult:
     record: dict[str, Any]
 
 
-class _Table:
-    """The in-process replay table between the two steps: the actor step's experience sink,
-    the learner step's batch source and its priority sink (the replay service's storage and
-    sampling, uniform or prioritized as ``fusionrl.replay.sampling`` says, without the network)."""
+class _Replay:
+    """The replay between the two steps, in process: the replay service's own table
+    (:class:`fusionrl.replay.table.Table`, uniform or prioritized as ``fusionrl.replay.sampling``
+    says, without the network) as the actor step's experience sink, the learner step's batch
+    source and its priority sink. The probe paces acting against learning itself, so the table's
+    samples-per-insert limiter is off."""
 
     def __init__(self, rc: ReplayConfig, *, batch_size: int, seed: int) -> None:
-        from fusionrl.replay.sampling import PrioritizedSampler, UniformSampler
-        from fusionrl.replay.storage import Storage
+        from fusionrl.replay.table import Table
 
-        self.storage = Storage(rc.capacity, obs_rows=rc.obs_rows)
+        self.table = Table(rc.model_copy(update={"samples_per_insert": None}), seed=rc.seed + seed)
         self.batch_size = batch_size
-        self._uniform = UniformSampler(rc.seed + seed)
-        self._per = (
-            PrioritizedSampler.from_config(rc, seed=rc.seed + seed)
-            if rc.sampling == "prioritized"
-            else None
-        )
 
     def insert(self, t: Transitions) -> None:
-        s = self.storage
-        head, tail = s.head, s.tail
-        s.insert(t, sender="probe")
-        if self._per is not None:
-            self._per.track(head_before=head, tail_before=tail, head=s.head, tail=s.tail)
+        self.table.store(t, sender="probe")
 
     def flush(self, timeout_s: float = 10.0) -> bool:
         return True  # nothing in flight
 
     def sample(self, timeout_s: float | None = None) -> Transitions:
-        s = self.storage
-        if self._per is None:
-            return s.gather(self._uniform.offsets(s.size, self.batch_size))
-        index, weight = self._per.sample(self.batch_size, head=s.head, tail=s.tail)
-        sampled = s.gather(index - s.head)
-        sampled.sample_index, sampled.sample_weight = index, weight
-        return sampled
+        got = self.table.sample(self.batch_size, wait_s=0.0)
+        if not isinstance(got, Transitions):
+            raise RuntimeError(f"the probe's replay refused a sample: {got.reason} {got.detail}")
+        return got
 
     def send(
         self, index: np.ndarray, td_abs: np.ndarray, *, learner_step: int, total_updates: int
     ) -> None:
-        if self._per is not None:  # beta anneals on the progress the learner sends, as there
-            self._per.update(index, td_abs, head=self.storage.head, tail=self.storage.tail)
-            self._per.set_progress(learner_step, total_updates)
+        self.table.apply_priorities(
+            index, td_abs, learner_step=learner_step, total_updates=total_updates
+        )
 
 
 def probe(
@@ -122,7 +110,7 @@ def probe(
     # number of actors (each takes budget_actors / alive of it); without, each actor the rate
     paced_actors = ac.budget_actors or max(1, settings.cluster.actors)
     per_update = (ac.env_steps_per_update or 1.0) * paced_actors
-    table = _Table(settings.replay, batch_size=lc.batch_size, seed=seed)
+    table = _Replay(settings.replay, batch_size=lc.batch_size, seed=seed)
     device = pick_device(lc.device)  # learner.device, as fusion learner (auto: CUDA if present)
     learner = Learner(lc, seed=lc.seed + seed, priorities=table, device=device)
     policy = NetworkPolicy(NUM_ACTIONS)
@@ -138,7 +126,7 @@ def probe(
         if (done := acting.step(policy, learner_step=learner_step).transitions) is not None:
             table.insert(done)
 
-    while table.storage.size < settings.replay.min_size_to_sample:
+    while table.table.storage.size < settings.replay.min_size_to_sample:
         act(0)
     credit = 0.0
     meters = {"loss": 0.0, "avg_max_q": 0.0}
@@ -166,11 +154,18 @@ def probe(
                 "guided_share": round(acting.guided_share(), 3),
                 "loss": meters["loss"] / max(n_meter, 1),
                 "avg_max_q": meters["avg_max_q"] / max(n_meter, 1),
-                **{key: q[key] for key in (
-                    "success_rate", "within_10cm", "median_return", "normalised_score",
-                    "median_final_distance_m", "stand_still_median_return",
-                )},
-            }  # fmt: skip
+                **{
+                    key: q[key]
+                    for key in (
+                        "success_rate",
+                        "within_10cm",
+                        "median_return",
+                        "normalised_score",
+                        "median_final_distance_m",
+                        "stand_still_median_return",
+                    )
+                },
+            }
             meters = dict.fromkeys(meters, 0.0)
             n_meter = 0
             yield record

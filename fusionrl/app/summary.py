@@ -18,6 +18,7 @@ import numpy as np
 
 from fusionrl.app.supervisor import RunResult
 from fusionrl.core.config import Settings
+from fusionrl.core.summary import SUMMARY_FILE, RunSummary, run_summary, write_summary
 
 __all__ = ["cpu_shares", "finish_run", "learner_series", "rates", "write_plot"]
 
@@ -36,9 +37,15 @@ def _records(stats_path: Path) -> Iterator[Any]:
 def evaluator_series(stats_path: Path) -> dict[str, list[float]]:
     """The learning curve: the evaluator's records (learner step, grips, within 10 cm, ...)."""
     out: dict[str, list[float]] = {
-        k: [] for k in ("learner_step", "success_rate", "within_10cm", "median_return",
-                        "normalised_score")
-    }  # fmt: skip
+        k: []
+        for k in (
+            "learner_step",
+            "success_rate",
+            "within_10cm",
+            "median_return",
+            "normalised_score",
+        )
+    }
     seen: set[int] = set()
     for rec in _records(stats_path):
         step = rec.get("evaluator/learner_step")
@@ -131,8 +138,11 @@ def _evaluate(settings: Settings, policy_path: Path) -> dict[str, Any]:
     policy = evaluate(str(policy_path), configs=configs, sensors="all", arena=settings.arena)
     policy_s = time.monotonic() - t0
     refs = references(configs, seed=0, arena=settings.arena)
-    for name, result in (("policy", policy), ("random", refs["random"]),
-                         ("scripted", refs["scripted"])):  # fmt: skip
+    for name, result in (
+        ("policy", policy),
+        ("random", refs["random"]),
+        ("scripted", refs["scripted"]),
+    ):
         out[name] = {
             **{k: _plain(v) for k, v in result.summary().items()},
             "returns": [float(r) for r in result.returns],
@@ -193,8 +203,10 @@ def _print_quality(console: Any, evaluation: dict[str, Any]) -> None:
         f"{100 * q['within_10cm']:.0f}%",
         f"{100 * q['success_rate']:.0f}%",
     )
-    for key, name in (("final", "trained (final)"),
-                      ("no_undo", "trained, no-undo rule (no move undoes the last)")):  # fmt: skip
+    for key, name in (
+        ("final", "trained (final)"),
+        ("no_undo", "trained, no-undo rule (no move undoes the last)"),
+    ):
         if key not in evaluation:
             continue
         f = evaluation[key]
@@ -241,8 +253,13 @@ def write_plot(
         ax = axes[3]
         ax.plot(curve["learner_step"], curve["within_10cm"], marker="o", label="within 10 cm")
         ax.plot(curve["learner_step"], curve["success_rate"], marker="o", label="grips the can")
-        ax.plot(curve["learner_step"], curve["normalised_score"], marker=".", ls="--",
-                label="normalised score")  # fmt: skip
+        ax.plot(
+            curve["learner_step"],
+            curve["normalised_score"],
+            marker=".",
+            ls="--",
+            label="normalised score",
+        )
         ax.set(title="learning curve (evaluator, greedy)", xlabel="learner steps", ylim=(-0.05, 1))
         ax.legend(loc="upper left")
     else:
@@ -279,13 +296,11 @@ def finish_run(
     console: Any,
     evaluate: bool = True,
     seed: int | None = None,
-) -> dict[str, Any]:
+) -> RunSummary:
     """Evaluate (unless ``cluster.evaluate`` or ``evaluate`` is off), write ``summary.json``
     and the plot. ``seed`` is the run seed the role seeds were derived from (``--seed``);
-    the summary also records the git commit, the package versions and every setting
-    (:func:`fusionrl.app.provenance.provenance`)."""
-    from fusionrl.app.provenance import provenance
-    from fusionrl.core.fileio import atomic_write_text
+    the summary (:class:`fusionrl.core.summary.RunSummary`) also records the git commit, the
+    package versions and every setting (:func:`fusionrl.core.provenance.provenance`)."""
 
     evaluation: dict[str, Any] | None = None
     t0 = time.monotonic()
@@ -309,34 +324,39 @@ def finish_run(
     series = learner_series(result.stats_path)
     plot_path = run_dir / "plots" / "training.png"
     write_plot(plot_path, series, evaluation, evaluator_series(result.stats_path))
-    summary: dict[str, Any] = {
-        "run": settings.zenoh.run,
-        "architecture": settings.learner.architecture,
-        "budget": {
-            "total_updates": settings.learner.total_updates,
-            "actors": settings.cluster.actors,
-            "envs_per_actor": settings.actor.num_envs,
-            "replay_capacity": settings.replay.capacity,
-            "min_size_to_sample": settings.replay.min_size_to_sample,
-            "wall_limit_s": settings.cluster.wall_limit_s,
-        },
-        "ended_by": result.reason,
-        "wall_s": round(result.wall_s + eval_s, 1),
-        "train_wall_s": round(result.wall_s, 1),
-        "eval_s": round(eval_s, 1),
-        "learner_steps": result.learner_steps,
-        "env_steps": result.env_steps,
-        **rates(result.stats_path, learner_steps=result.learner_steps, env_steps=result.env_steps),
-        "restarts": {k: v for k, v in result.restarts.items() if v},
-        "cpu": cpu_shares(result.cpu_s, result.host_cpu),
-        "policy": str(delivered) if delivered else None,
-        "final_policy": str(result.policy_path) if result.policy_path else None,
-        "plot": str(plot_path),
-        "episode": episode,
-        "evaluation": evaluation,
-        **provenance(settings, seed=seed),
-    }
-    atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+    speed = rates(result.stats_path, learner_steps=result.learner_steps, env_steps=result.env_steps)
+    summary = run_summary(
+        settings,
+        ended_by=result.reason,
+        learner_steps=result.learner_steps,
+        policy=delivered,
+        seed=seed,
+    )
+    summary.update(
+        {
+            "budget": {
+                "total_updates": settings.learner.total_updates,
+                "actors": settings.cluster.actors,
+                "envs_per_actor": settings.actor.num_envs,
+                "replay_capacity": settings.replay.capacity,
+                "min_size_to_sample": settings.replay.min_size_to_sample,
+                "wall_limit_s": settings.cluster.wall_limit_s,
+            },
+            "wall_s": round(result.wall_s + eval_s, 1),
+            "train_wall_s": round(result.wall_s, 1),
+            "eval_s": round(eval_s, 1),
+            "env_steps": result.env_steps,
+            "updates_per_s": speed["updates_per_s"],
+            "env_steps_per_s": speed["env_steps_per_s"],
+            "restarts": {k: v for k, v in result.restarts.items() if v},
+            "cpu": cpu_shares(result.cpu_s, result.host_cpu),
+            "final_policy": str(result.policy_path) if result.policy_path else None,
+            "plot": str(plot_path),
+            "episode": episode,
+            "evaluation": evaluation,
+        }
+    )
+    write_summary(run_dir / SUMMARY_FILE, summary)
     console.print(
         f"wall {summary['wall_s']} s, {summary['updates_per_s']} updates/s, "
         f"{summary['env_steps_per_s']} env steps/s"
@@ -345,7 +365,7 @@ def finish_run(
         console.print(line)
     if evaluation is not None:
         _print_quality(console, evaluation)
-    console.print(f"summary: {run_dir / 'summary.json'}   plot: {plot_path}")
+    console.print(f"summary: {run_dir / SUMMARY_FILE}   plot: {plot_path}")
     if episode is not None:
         console.print(f"episode of the trained policy: {episode['gif']}")
     return summary

@@ -33,13 +33,12 @@ from fusionrl.app.children import (
     child_env,
     plan_scaling,
     stop_children,
-    wait_port,
     write_settings,
 )
 from fusionrl.app.control import ActorControl
 from fusionrl.core.config import Settings
 from fusionrl.core.keys import Keys
-from fusionrl.core.net import free_port, port_busy
+from fusionrl.core.net import free_port, port_busy, wait_port
 from fusionrl.core.spec import BEST_POLICY_FILE, POLICY_FILE
 
 __all__ = [
@@ -267,7 +266,10 @@ def run_local(
     with contextlib.ExitStack() as stack, _Signals(stop) as sigs:
         try:
             router = make("router", "router", cmds.router(endpoint))
-            wait_port(port, cfg.startup_timeout_s, alive=router.running)
+            try:
+                wait_port(port, cfg.startup_timeout_s, alive=router.running)
+            except (TimeoutError, ChildProcessError) as exc:
+                raise ClusterError(f"the router: {exc}") from exc
             session = stack.enter_context(open_session(settings.zenoh))
             subs: list[Any] = [
                 session.declare_subscriber(keys.stats_all, tracker.on_sample),
@@ -293,9 +295,12 @@ def run_local(
                     break
                 _restart_due(children, now, log)
                 _apply_scaling(
-                    children, actors, control.describe()["target"], log,
+                    children,
+                    actors,
+                    control.describe()["target"],
+                    log,
                     start=lambda i: make(f"actor-{i}", "actor", cmds.actor(endpoint, i), i),
-                )  # fmt: skip
+                )
                 control.set_running(sorted(c.name for c in actors().values()))
                 if tracker.learner_steps() >= settings.learner.total_updates:
                     budget_seen_at = budget_seen_at or now

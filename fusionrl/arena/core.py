@@ -42,7 +42,7 @@ def make_backend(name: str) -> Backend:
 
 
 @dataclass
-class StepResult:
+class ArenaStep:
     """Per-arena outcome of one step (all arrays of length K)."""
 
     reward: npt.NDArray[np.float32]
@@ -140,7 +140,7 @@ class ArenaBatch:
             self.last_readings[rows] = readings
         return self.faults.apply(rng, readings, rows)
 
-    def step(self, actions: npt.ArrayLike) -> StepResult:
+    def step(self, actions: npt.ArrayLike) -> ArenaStep:
         """Apply one action per arena (Sec. V rules); the caller observes afterwards."""
         a = np.asarray(actions)
         if a.shape != (self.num_envs,) or not np.issubdtype(a.dtype, np.integer):
@@ -164,7 +164,7 @@ class ArenaBatch:
         reward = np.where(penalty, world.COLLISION_REWARD, world.distance_rewards(distance))
         self.elapsed_steps += 1
         truncated = ~success & (self.elapsed_steps >= self.max_episode_steps)
-        return StepResult(
+        return ArenaStep(
             reward=reward.astype(np.float32),
             terminated=success,
             truncated=truncated,

@@ -17,7 +17,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from fusionrl.arena import world
-from fusionrl.arena.core import ArenaBatch, StepResult, make_backend
+from fusionrl.arena.core import ArenaBatch, ArenaStep, make_backend
 from fusionrl.core.config import ArenaConfig
 
 ObsDict = dict[str, Any]  # {"scans": (3,128) float32, "present": (3,) bool}, batched in K
@@ -64,7 +64,7 @@ class SearchPickEnv(gym.Env[ObsDict, np.int64]):
         self.action_space = spaces.Discrete(world.NUM_ACTIONS)
         self._batch = ArenaBatch(make_backend(self.backend_name), 1, self.config)
         self._present = np.ones((1, world.NUM_SENSORS), dtype=bool)
-        self._last = StepResult(
+        self._last = ArenaStep(
             reward=np.zeros(1, np.float32),
             terminated=np.zeros(1, bool),
             truncated=np.zeros(1, bool),

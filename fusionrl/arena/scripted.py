@@ -144,8 +144,9 @@ class ScriptedDriver:
 
     def start(self, i: int, robot: np.ndarray, can: np.ndarray) -> None:
         """A new episode in arena ``i`` from these poses (world frame)."""
-        self.controllers[i] = Controller(np.asarray(robot, float), np.asarray(can, float),
-                                         self.backend)  # fmt: skip
+        self.controllers[i] = Controller(
+            np.asarray(robot, float), np.asarray(can, float), self.backend
+        )
 
     def act(self, i: int, robot: np.ndarray) -> int:
         ctrl = self.controllers[i]

@@ -10,9 +10,17 @@ import re
 from dataclasses import dataclass
 
 ROLES = (
-    "router", "replay", "learner", "actor", "evaluator", "monitor", "supervisor",
-    "sensor", "policy", "plant",  # the robot side (fusionrl/robot/, docs/robot.md)
-)  # fmt: skip
+    "router",
+    "replay",
+    "learner",
+    "actor",
+    "evaluator",
+    "monitor",
+    "supervisor",
+    "sensor",
+    "policy",
+    "plant",  # the robot side (fusionrl/robot/, docs/robot.md)
+)
 
 _NAME = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 

@@ -1,9 +1,9 @@
 """Where a run came from: the package's version, the git commit of the checkout the code runs
 from (and whether it had changes), the versions of the packages that change what a run
-computes, and the resolved settings flattened for TensorBoard's hparams.
-
-Core: the learner writes these into its TensorBoard run (:func:`hparams`), and the application's
-run summary (``fusionrl.app.provenance``) records the same commit and versions.
+computes, and the resolved settings: flattened for TensorBoard's hparams (:func:`hparams`, the
+learner's TensorBoard run) and as the provenance fields of every ``summary.json``
+(:func:`provenance`, :mod:`fusionrl.core.summary`). A result in ``results/`` can then be traced
+to the code and the configuration that produced it.
 """
 
 from __future__ import annotations
@@ -15,12 +15,13 @@ from pathlib import Path
 from typing import Any
 
 from fusionrl.core.config import Settings, redact_secrets
+from fusionrl.core.config.seeds import settings_seeds
 
-__all__ = ["PACKAGES", "git_state", "hparams", "package_versions"]
+__all__ = ["PACKAGES", "git_state", "hparams", "package_versions", "provenance"]
 
 # The distributions whose versions change what a run computes.
 PACKAGES = ("fusionrl", "torch", "numpy", "pybullet", "eclipse-zenoh", "pydantic")
-_REPO = Path(__file__).resolve().parents[1]
+_REPO = Path(__file__).resolve().parents[2]
 
 
 def package_versions() -> dict[str, str | None]:
@@ -77,3 +78,16 @@ def hparams(settings: Settings) -> dict[str, str | int | float | bool]:
 
     flatten("", doc)
     return out
+
+
+def provenance(settings: Settings, *, seed: int | None) -> dict[str, Any]:
+    """A run summary's provenance fields: ``seed`` (the run seed of ``--seed``, None when the
+    settings' own seeds ran), ``seeds`` (each role's, as resolved), ``git``, ``versions`` and
+    ``settings`` (every field, credentials redacted)."""
+    return {
+        "seed": seed,
+        "seeds": settings_seeds(settings),
+        "git": git_state(),
+        "versions": package_versions(),
+        "settings": redact_secrets(settings.model_dump(mode="json")),
+    }

@@ -307,13 +307,15 @@ def encode_priorities(p: Priorities, *, sender: str, seq: int) -> bytes:
     n = index.shape[0]
     if index.shape != (n,) or td_abs.shape != (n,):
         raise ValueError(f"index {index.shape} and td_abs {td_abs.shape} must be (N,) alike")
-    return b"".join((
-        _HEADER.pack(MAGIC, SCHEMA_VERSION, KIND_PRIORITIES, 0, 0, 0, n, seq, 0, len(sender_b)),
-        sender_b,
-        _PROGRESS.pack(p.learner_step, p.total_updates),
-        index.tobytes(),
-        td_abs.tobytes(),
-    ))  # fmt: skip
+    return b"".join(
+        (
+            _HEADER.pack(MAGIC, SCHEMA_VERSION, KIND_PRIORITIES, 0, 0, 0, n, seq, 0, len(sender_b)),
+            sender_b,
+            _PROGRESS.pack(p.learner_step, p.total_updates),
+            index.tobytes(),
+            td_abs.tobytes(),
+        )
+    )
 
 
 def encode_ack(acks: Acks, *, sender: str, seq: int, epoch: int) -> bytes:
@@ -325,12 +327,14 @@ def encode_ack(acks: Acks, *, sender: str, seq: int, epoch: int) -> bytes:
     n = seqs.shape[0]
     if seqs.shape != (n,) or status.shape != (n,):
         raise ValueError(f"seq {seqs.shape} and status {status.shape} must be (N,) alike")
-    return b"".join((
-        _HEADER.pack(MAGIC, SCHEMA_VERSION, KIND_ACK, 0, 0, 0, n, seq, epoch, len(sender_b)),
-        sender_b,
-        seqs.tobytes(),
-        status.tobytes(),
-    ))  # fmt: skip
+    return b"".join(
+        (
+            _HEADER.pack(MAGIC, SCHEMA_VERSION, KIND_ACK, 0, 0, 0, n, seq, epoch, len(sender_b)),
+            sender_b,
+            seqs.tobytes(),
+            status.tobytes(),
+        )
+    )
 
 
 def decode_ack(data: bytes | bytearray | memoryview) -> tuple[Header, Acks]:

@@ -38,8 +38,10 @@ def resolve_policy(
         raise EvalError(str(exc)) from None
     fn, meta = _resolve(policy, device=device, seed=seed, rule=rule)
     if rule != "greedy" and meta["policy_kind"] != "greedy":
-        raise EvalError(f"action rule {rule!r} applies to a network's Q-values, not to "
-                        f"the {meta['policy_kind']} policy")  # fmt: skip
+        raise EvalError(
+            f"action rule {rule!r} applies to a network's Q-values, not to "
+            f"the {meta['policy_kind']} policy"
+        )
     if meta["policy_kind"] == "greedy":
         meta = {**meta, "action_rule": rule}
     return fn, meta

@@ -77,9 +77,12 @@ class LoopBook:
     def loops(self, successes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(ended in a loop, ended in a collision loop), per episode; a success is neither."""
         loop = np.array(
-            [len(r) == LOOP_WINDOW and len({k for k, _ in r}) <= LOOP_DISTINCT
-             for r in self._recent], dtype=bool,
-        ) & ~np.asarray(successes, dtype=bool)  # fmt: skip
+            [
+                len(r) == LOOP_WINDOW and len({k for k, _ in r}) <= LOOP_DISTINCT
+                for r in self._recent
+            ],
+            dtype=bool,
+        ) & ~np.asarray(successes, dtype=bool)
         hit = np.array([any(h for _, h in r) for r in self._recent], dtype=bool)
         return loop, loop & hit
 
@@ -218,10 +221,18 @@ def evaluate(
     )
     loops, collision_loops = book.loops(successes)
     return EvalResult(
-        returns, successes, final_d, lengths, sensors=sensors, policy=label, meta=meta,
-        revisits=book.revisits, collisions=book.collisions, loops=loops,
+        returns,
+        successes,
+        final_d,
+        lengths,
+        sensors=sensors,
+        policy=label,
+        meta=meta,
+        revisits=book.revisits,
+        collisions=book.collisions,
+        loops=loops,
         collision_loops=collision_loops,
-    )  # fmt: skip
+    )
 
 
 def _final_values(info: dict[str, Any], n: int) -> tuple[np.ndarray, np.ndarray]:

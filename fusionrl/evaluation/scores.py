@@ -42,12 +42,14 @@ class EvalResult:
         loop and in a collision loop, the mean collisions per episode."""
         out = summarize(self.returns, self.successes, self.final_distances)
         if len(self.revisits) and len(self.lengths):
-            out.update({
-                "revisit_share": float(self.revisits.sum() / max(1, self.lengths.sum())),
-                "loop_rate": float(np.mean(self.loops)),
-                "collision_loop_rate": float(np.mean(self.collision_loops)),
-                "mean_collisions": float(np.mean(self.collisions)),
-            })  # fmt: skip
+            out.update(
+                {
+                    "revisit_share": float(self.revisits.sum() / max(1, self.lengths.sum())),
+                    "loop_rate": float(np.mean(self.loops)),
+                    "collision_loop_rate": float(np.mean(self.collision_loops)),
+                    "mean_collisions": float(np.mean(self.collisions)),
+                }
+            )
         return out
 
     def to_dict(self) -> dict[str, Any]:

@@ -27,6 +27,8 @@ from fusionrl.learner.rules import Batch
 from fusionrl.learner.step import Learner
 from fusionrl.models import ARCHITECTURES, parameter_count
 
+_BATCH_SIZE: int = LearnerConfig.model_fields["batch_size"].default
+
 
 def synthetic_batch(
     batch_size: int, device: torch.device, seed: int = 0, demo_share: float = 0.0
@@ -123,7 +125,7 @@ def reference_gemm_gflops(device: torch.device, size: int = 1024, reps: int = 10
 
 
 # The batches' share of demonstrations with 25% guided episodes (learner/demo_share in the
-# local preset's runs: 0.077-0.079, docs/learning.md, Round 6); the bench marks as many.
+# local preset's runs: 0.077-0.079, docs/learning.md); the bench marks as many.
 DEMO_SHARE = 0.08
 
 
@@ -205,7 +207,7 @@ def bench_architecture(
 def profile_update(
     architecture: str,
     *,
-    batch_size: int = 32,
+    batch_size: int = _BATCH_SIZE,
     device: torch.device | None = None,
     threads: int = 2,
     updates: int = 50,
@@ -240,7 +242,7 @@ def run_bench(
     *,
     architectures: tuple[str, ...] = ARCHITECTURES,
     threads: int = 2,
-    batch_size: int = 32,
+    batch_size: int = _BATCH_SIZE,
     device: str = "cpu",
     rounds: int = 7,
     per_round: int = 40,

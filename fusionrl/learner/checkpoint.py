@@ -261,8 +261,13 @@ class Checkpoints:
         found = load_latest(self.directory)
         if found is None:
             return None
-        restore(found, online=state.online, target=state.target, optimizer=state.optimizer,
-                architecture=self.architecture)  # fmt: skip
+        restore(
+            found,
+            online=state.online,
+            target=state.target,
+            optimizer=state.optimizer,
+            architecture=self.architecture,
+        )
         state.learner_step = self.resumed_from = found.learner_step
         state.weights_version = int(found.counters.get("weights_version", 0))
         self.last_s = found.created_s
@@ -270,10 +275,15 @@ class Checkpoints:
 
     def save(self, state: LearnerState) -> Path:
         path = save_checkpoint(
-            self.directory, learner_step=state.learner_step, architecture=self.architecture,
-            online=state.online, target=state.target, optimizer=state.optimizer,
-            counters={"weights_version": state.weights_version}, keep=self.keep,
-        )  # fmt: skip
+            self.directory,
+            learner_step=state.learner_step,
+            architecture=self.architecture,
+            online=state.online,
+            target=state.target,
+            optimizer=state.optimizer,
+            counters={"weights_version": state.weights_version},
+            keep=self.keep,
+        )
         self.last_s = time.time()
         return path
 

@@ -10,7 +10,7 @@ from typing import Annotated, Any
 
 import typer
 
-from fusionrl.core.config import Settings, redact_secrets
+from fusionrl.core.config import LearnerConfig, Settings
 from fusionrl.core.options import (
     ConfigOpt,
     ConnectOpt,
@@ -22,44 +22,29 @@ from fusionrl.core.options import (
     settings_or_exit,
     zenoh_overrides,
 )
+from fusionrl.core.summary import SUMMARY_FILE, RunSummary, run_summary, write_summary
+
+_BATCH_SIZE: int = LearnerConfig.model_fields["batch_size"].default
 
 
-def write_summary(path: Path, settings: Settings, record: dict[str, Any]) -> dict[str, Any]:
-    """``summary.json`` beside the checkpoints: what a learner run that stopped leaves for a
-    person or a script (the cluster's counterpart of `fusion train`'s run summary).
+def learner_summary(path: Path, settings: Settings, record: dict[str, Any]) -> RunSummary:
+    """Write ``summary.json`` (:mod:`fusionrl.core.summary`) at ``path`` beside the checkpoints:
+    what a learner run that stopped leaves for a person or a script, from its last stats
+    ``record`` (the cluster's counterpart of `fusion train`'s run summary); returns it.
 
     The settings are written in full except every credential (``zenoh.password`` and the like).
     """
-    import importlib.metadata
-
-    from fusionrl.core.fileio import atomic_write_text
     from fusionrl.core.spec import POLICY_FILE
 
-    def versions() -> dict[str, str | None]:
-        out: dict[str, str | None] = {}
-        for dist in ("fusionrl", "torch", "eclipse-zenoh", "pybullet", "numpy"):
-            try:
-                out[dist] = importlib.metadata.version(dist)
-            except importlib.metadata.PackageNotFoundError:
-                out[dist] = None
-        return out
-
-    steps = record.get("learner/learner_steps")
-    done = bool(record.get("learner/done"))
     policy = path.parent / POLICY_FILE
-    summary = {
-        "run": settings.zenoh.run,
-        "architecture": settings.learner.architecture,
-        "mode": settings.learner.mode,
-        "ended_by": "budget" if done else "signal",
-        "learner_steps": steps,
-        "total_updates": settings.learner.total_updates,
-        "weights_version": record.get("learner/weights_version"),
-        "policy": policy.name if policy.is_file() else None,
-        "versions": versions(),
-        "settings": redact_secrets(settings.model_dump(mode="json")),
-    }
-    atomic_write_text(path, json.dumps(summary, indent=2) + "\n")
+    summary = run_summary(
+        settings,
+        ended_by="budget" if record.get("learner/done") else "signal",
+        learner_steps=record.get("learner/learner_steps"),
+        policy=policy if policy.is_file() else None,
+    )
+    summary["weights_version"] = record.get("learner/weights_version")
+    write_summary(path, summary)
     return summary
 
 
@@ -132,7 +117,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from exc
         if settings.learner.checkpoint_dir:
-            write_summary(Path(settings.learner.checkpoint_dir) / "summary.json", settings, record)
+            learner_summary(Path(settings.learner.checkpoint_dir) / SUMMARY_FILE, settings, record)
         typer.echo(
             f"learner stopped at learner step {record.get('learner/learner_steps')} "
             f"(weights version {record.get('learner/weights_version')})",
@@ -165,7 +150,7 @@ def bench_learner(
     ] = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
-    batch_size: Annotated[int, typer.Option(help="Minibatch size (paper: 32).")] = 32,
+    batch_size: Annotated[int, typer.Option(help="Minibatch size (paper: 32).")] = _BATCH_SIZE,
     device: Annotated[str, typer.Option(help="cpu, cuda or auto.")] = "cpu",
     rounds: Annotated[int, typer.Option(help="Timed rounds per figure.")] = 7,
     per_round: Annotated[int, typer.Option(help="Updates (or forwards) per round.")] = 40,

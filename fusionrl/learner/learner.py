@@ -220,17 +220,20 @@ def learner_loop(
 
     def record() -> dict[str, Any]:
         rec: dict[str, Any] = {f"learner/{k}": v for k, v in meter.take().items()}
-        rec.update({
-            "learner/learner_steps": learner.learner_step,
-            "learner/total_updates": cfg.total_updates,
-            "learner/weights_version": learner.state.weights_version,
-            "learner/checkpoint_age_s": None if checkpoints is None else checkpoints.age_s(),
-            "learner/resumed_from_step": None if checkpoints is None
-            else checkpoints.resumed_from,
-            **{f"learner/{k}": v for k, v in learner.describe().items()},
-            **(extra_stats() if extra_stats is not None else {}),
-            "learner/done": learner.done,
-        })  # fmt: skip
+        rec.update(
+            {
+                "learner/learner_steps": learner.learner_step,
+                "learner/total_updates": cfg.total_updates,
+                "learner/weights_version": learner.state.weights_version,
+                "learner/checkpoint_age_s": None if checkpoints is None else checkpoints.age_s(),
+                "learner/resumed_from_step": None
+                if checkpoints is None
+                else checkpoints.resumed_from,
+                **{f"learner/{k}": v for k, v in learner.describe().items()},
+                **(extra_stats() if extra_stats is not None else {}),
+                "learner/done": learner.done,
+            }
+        )
         return rec
 
     weights.publish(learner.next_weights())
@@ -245,8 +248,9 @@ def learner_loop(
         meter.sample_wait_s += time.monotonic() - t0
         if sampled is not None:
             # 2. One update (gamma^k of n-step transitions; Eq. 2's gamma for k = 1).
-            meter.add(learner.step(Batch.from_transitions(sampled, learner.device,
-                                                          gamma=cfg.gamma)))  # fmt: skip
+            meter.add(
+                learner.step(Batch.from_transitions(sampled, learner.device, gamma=cfg.gamma))
+            )
             # 3. Weights to the actors every N updates.
             if learner.learner_step % cfg.publish_period_updates == 0:
                 weights.publish(learner.next_weights())
@@ -298,8 +302,9 @@ def run_learner(
         ckpt_dir = Path(cfg.checkpoint_dir) if cfg.checkpoint_dir else None
         checkpoints = None
         if ckpt_dir is not None:
-            checkpoints = Checkpoints(ckpt_dir, architecture=cfg.architecture,
-                                      keep=cfg.checkpoint_keep)  # fmt: skip
+            checkpoints = Checkpoints(
+                ckpt_dir, architecture=cfg.architecture, keep=cfg.checkpoint_keep
+            )
             if (found := checkpoints.restore_latest(learner.state)) is not None:
                 log.info("resumed from %s at learner step %d", found.path, found.learner_step)
             if (ckpt_dir / POLICY_FILE).is_file():
@@ -319,15 +324,24 @@ def run_learner(
         publisher = WeightsPublisher(
             session, keys, policy_file=ckpt_dir / POLICY_FILE if ckpt_dir else None
         )
-        sampler = BatchFetcher(session, keys, batch_size=cfg.batch_size,
-                          batches_per_fetch=cfg.batches_per_fetch, prefetch=cfg.prefetch_fetches,
-                          timeout_s=max(cfg.sample_timeout_s, 2.0))  # fmt: skip
+        sampler = BatchFetcher(
+            session,
+            keys,
+            batch_size=cfg.batch_size,
+            batches_per_fetch=cfg.batches_per_fetch,
+            prefetch=cfg.prefetch_fetches,
+            timeout_s=max(cfg.sample_timeout_s, 2.0),
+        )
         try:
             return learner_loop(
-                learner, batches=sampler, weights=publisher, stats_sink=stats, stop=stop,
+                learner,
+                batches=sampler,
+                weights=publisher,
+                stats_sink=stats,
+                stop=stop,
                 checkpoints=checkpoints,
                 extra_stats=lambda: {"learner/priority_messages_sent": priorities.sent_messages},
-            )  # fmt: skip
+            )
         finally:
             sampler.close()
             priorities.close()

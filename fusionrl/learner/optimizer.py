@@ -31,6 +31,10 @@ import torch
 from torch import nn
 from torch.optim.adam import adam as functional_adam  # public: torch.optim.adam.__all__
 
+from fusionrl.core.config import LearnerConfig
+
+_LR: float = LearnerConfig.model_fields["lr"].default
+
 # RMSProp (Sec. V-A: "RMSProp with a learning rate of 0.0001"). The paper's DIANNE and TF's
 # RMSProp use a decay of 0.9; torch's default alpha 0.99 averages over ~100 steps instead of
 # ~10. TF adds epsilon inside the square root (1e-10 -> a floor of 1e-5 on the denominator);
@@ -234,7 +238,7 @@ def _from_flat_layout(state_dict: dict[str, Any], params: list[torch.Tensor]) ->
     return {"state": state, "param_groups": [group]}
 
 
-def make_optimizer(net: nn.Module, lr: float = 1e-4) -> FusedRMSprop:
+def make_optimizer(net: nn.Module, lr: float = _LR) -> FusedRMSprop:
     """RMSProp of Sec. V-A (lr 1e-4, alpha 0.9, eps 1e-5) over ``net``'s parameters.
 
     Packs ``net``'s parameters into one buffer first (:func:`pack_parameters`: the soft target

@@ -59,9 +59,15 @@ __all__ = [
 ]
 
 DQN_METRICS = (
-    "loss", "avg_max_q", "avg_q_taken", "avg_target", "td_abs", "grad_norm", "margin_loss",
+    "loss",
+    "avg_max_q",
+    "avg_q_taken",
+    "avg_target",
+    "td_abs",
+    "grad_norm",
+    "margin_loss",
     "demo_share",
-)  # fmt: skip
+)
 REFINE_METRICS = ("loss", "avg_max_q", "teacher_avg_max_q", "kept_remote_frac")
 
 

@@ -109,8 +109,12 @@ class _PriorityBuffer:
             return
         if self._sink is not None:
             td_abs = self._td[: self._filled].cpu().numpy()
-            self._sink.send(np.concatenate(self._index), td_abs,
-                            learner_step=learner_step, total_updates=total_updates)  # fmt: skip
+            self._sink.send(
+                np.concatenate(self._index),
+                td_abs,
+                learner_step=learner_step,
+                total_updates=total_updates,
+            )
         self._index.clear()
         self._filled = 0
 
@@ -124,8 +128,9 @@ def _dqn_rule(
 ) -> dict[str, float]:
     """Eq. 2 (double DQN), then the slow target's move (soft every update, or a hard copy)."""
     s, cfg = learner.state, learner.cfg
-    metrics = rules.dqn_update(s.online, s.target, s.optimizer, batch, learner.dqn,
-                               td_abs_out=td_abs)  # fmt: skip
+    metrics = rules.dqn_update(
+        s.online, s.target, s.optimizer, batch, learner.dqn, td_abs_out=td_abs
+    )
     if cfg.target_update == "soft":
         rules.soft_update(s.target, s.online, cfg.target_tau)
     elif (s.learner_step + 1) % cfg.target_period_updates == 0:
@@ -141,9 +146,14 @@ def _refine_rule(
     if learner.teacher is None:
         raise ValueError("learner.mode=refine needs its teacher network")
     return rules.refine_update(
-        s.online, learner.teacher, s.optimizer, batch, droppath=learner.droppath,
-        ray_dropout=learner.ray_dropout, huber_delta=cfg.huber_delta,
-    )  # fmt: skip
+        s.online,
+        learner.teacher,
+        s.optimizer,
+        batch,
+        droppath=learner.droppath,
+        ray_dropout=learner.ray_dropout,
+        huber_delta=cfg.huber_delta,
+    )
 
 
 _RULES: dict[str, _Rule] = {"dqn": _dqn_rule, "refine": _refine_rule}
@@ -192,10 +202,16 @@ class Learner:
         ``rules.REFINE_METRICS``)."""
         cfg, s = self.cfg, self.state
         if self._scheduled:  # annealed, or warmed up: the configured run's schedule
-            rules.set_learning_rate(s.optimizer, rules.learning_rate(
-                s.learner_step, lr=cfg.lr, lr_final=cfg.lr_final,
-                total_updates=cfg.total_updates, warmup_updates=cfg.lr_warmup_updates,
-            ))  # fmt: skip
+            rules.set_learning_rate(
+                s.optimizer,
+                rules.learning_rate(
+                    s.learner_step,
+                    lr=cfg.lr,
+                    lr_final=cfg.lr_final,
+                    total_updates=cfg.total_updates,
+                    warmup_updates=cfg.lr_warmup_updates,
+                ),
+            )
         td_abs = None
         if self._prioritized and batch.index is not None:  # prioritized: |TD| goes back
             td_abs = self._priorities.slot(batch.index)
@@ -220,5 +236,8 @@ class Learner:
 
     def describe(self) -> dict[str, Any]:
         """The learner's fixed facts for its stats record."""
-        return {"mode": self.cfg.mode, "architecture": self.cfg.architecture,
-                "device": str(self.device)}  # fmt: skip
+        return {
+            "mode": self.cfg.mode,
+            "architecture": self.cfg.architecture,
+            "device": str(self.device),
+        }

@@ -1,7 +1,7 @@
 """The Q-networks of Table I (Sec. IV), DropPath (Sec. IV-C), weights files and ONNX export.
 
-``models`` imports torch and nothing of ours but ``fusion``. Heavy work happens only when a
-function is called; importing this package builds nothing.
+``models`` imports torch and nothing of ours but the core (:mod:`fusionrl.core`). Heavy work
+happens only when a function is called; importing this package builds nothing.
 """
 
 from __future__ import annotations

@@ -31,8 +31,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from fusionrl.core.command import fusion_argv
 from fusionrl.core.config import ZenohConfig
 from fusionrl.core.keys import Keys
+from fusionrl.core.net import free_port, wait_port
 from fusionrl.core.session import open_session
 
 RUN = "bench-replay"
@@ -83,30 +85,10 @@ def _log(msg: str) -> None:
 
 def _env() -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("FUSION_")}
-    root = str(Path(__file__).resolve().parents[1])
+    root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
     env.setdefault("OMP_NUM_THREADS", "1")
     return env
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _wait_port(port: int, timeout_s: float) -> None:
-    import socket
-
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.1)
-    raise TimeoutError(f"the router did not listen on port {port} within {timeout_s} s")
 
 
 def _start_replay(
@@ -169,19 +151,19 @@ def run_bench(
 
     work = Path(tempfile.mkdtemp(prefix="fusion-bench-replay-"))
     snap, log = work / "snapshots", work / "replay.log"
-    port = _free_port()
+    port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     procs: list[subprocess.Popen[bytes]] = []
     result: dict[str, Any] = {"publishers": publishers, "message_transitions": BATCH}
     try:
         router = subprocess.Popen(
-            [sys.executable, "-m", "fusionrl", "router", "--listen", endpoint],
+            fusion_argv("router", "--listen", endpoint),
             env=_env(),
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
         procs.append(router)
-        _wait_port(port, 120.0)
+        wait_port(port, 120.0, every_s=0.1)
         replay = _start_replay(endpoint, transitions, snap, log)
         procs.append(replay)
         with open_session(ZenohConfig(run=RUN, connect=(endpoint,))) as session:
@@ -209,7 +191,6 @@ def run_bench(
             with BatchFetcher(
                 session,
                 Keys(RUN),
-                batch_size=32,
                 batches_per_fetch=batches_per_fetch,
                 prefetch=4,
                 timeout_s=10.0,
@@ -221,7 +202,7 @@ def run_bench(
                     sampler.sample()
                     n += 1
                 result["sample_batches_per_s"] = n / (time.perf_counter() - t0)
-            result["sample_batch_size"] = 32
+            result["sample_batch_size"] = sampler.batch_size
             result["sample_batches_per_fetch"] = batches_per_fetch
             _log(f"sampling {result['sample_batches_per_s']:.0f} batches/s")
             # (3b) both at once, as in training: one publisher streams while the learner samples
@@ -250,10 +231,15 @@ def run_bench(
             if log_cost_transitions > 0:
                 result.update(
                     _log_cost(
-                        session, endpoint, work, publishers, log_cost_transitions,
-                        rounds=log_cost_rounds, procs=procs,
+                        session,
+                        endpoint,
+                        work,
+                        publishers,
+                        log_cost_transitions,
+                        rounds=log_cost_rounds,
+                        procs=procs,
                     )
-                )  # fmt: skip
+                )
     finally:
         for p in reversed(procs):
             if p.poll() is None:
@@ -393,7 +379,6 @@ def _mixed(
         with BatchFetcher(
             session,
             Keys(RUN),
-            batch_size=32,
             batches_per_fetch=batches_per_fetch,
             prefetch=4,
             timeout_s=10.0,

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from fusionrl.core.config import LearnerConfig
 from fusionrl.core.keys import Keys
 from fusionrl.core.wire import (
     KIND_EXPERIENCE,
@@ -36,6 +37,8 @@ from fusionrl.core.wire import (
     encode_priorities,
 )
 from fusionrl.replay.ack_window import AckWindow
+
+_BATCH_SIZE: int = LearnerConfig.model_fields["batch_size"].default
 
 
 class BackPressureTimeout(TimeoutError):
@@ -330,7 +333,7 @@ class BatchFetcher:
         session: zenoh.Session,
         keys: Keys,
         *,
-        batch_size: int = 32,
+        batch_size: int = _BATCH_SIZE,
         batches_per_fetch: int = 16,
         prefetch: int = 4,
         timeout_s: float = 5.0,

@@ -39,7 +39,7 @@ from typing import Any
 
 import zenoh
 
-from fusionrl.core.config import ReplayConfig, Settings
+from fusionrl.core.config import LearnerConfig, ReplayConfig, Settings
 from fusionrl.core.keys import Keys
 from fusionrl.core.lifecycle import stop_on_signals
 from fusionrl.core.session import open_session
@@ -59,6 +59,9 @@ from fusionrl.replay.plausible import Plausibility
 from fusionrl.replay.sampling import Admission
 from fusionrl.replay.snapshot import complete_snapshots, restore_latest, write_snapshot
 from fusionrl.replay.table import Table
+
+# A sample query without batch_size draws the learner's default minibatch.
+_BATCH_SIZE: int = LearnerConfig.model_fields["batch_size"].default
 
 # Priority messages held before they are applied (each is ~6 KB: 8 updates x 32 draws).
 PRIORITY_QUEUE_MESSAGES = 64
@@ -359,7 +362,7 @@ def _accept_query(queries: queue.Queue[zenoh.Query], query: zenoh.Query, table: 
 def _parse(query: zenoh.Query, cfg: ReplayConfig) -> tuple[int, int]:
     params = query.parameters
     try:
-        batch_size = int(params.get("batch_size", "32") or "32")
+        batch_size = int(params.get("batch_size", "") or _BATCH_SIZE)
         num_batches = int(params.get("num_batches", "1") or "1")
     except ValueError as exc:
         raise ValueError(f"batch_size and num_batches must be integers ({exc})") from exc
@@ -453,13 +456,15 @@ def _record(state: ServiceState, *, advance: bool = False) -> dict[str, Any]:
         }
         if table.priorities is not None:
             record.update({f"replay/{k}": v for k, v in table.priorities.stats(s.size).items()})
-            record.update({
-                "replay/priority_messages": c.priority_messages,
-                "replay/priority_messages_lost": c.priority_messages_lost,
-                "replay/priority_messages_dropped": state.priority_messages_dropped,
-                "replay/priority_updates_applied": c.priority_updates_applied,
-                "replay/priority_updates_stale": c.priority_updates_stale,
-            })  # fmt: skip
+            record.update(
+                {
+                    "replay/priority_messages": c.priority_messages,
+                    "replay/priority_messages_lost": c.priority_messages_lost,
+                    "replay/priority_messages_dropped": state.priority_messages_dropped,
+                    "replay/priority_updates_applied": c.priority_updates_applied,
+                    "replay/priority_updates_stale": c.priority_updates_stale,
+                }
+            )
         return record
 
 
@@ -536,7 +541,7 @@ def _snapshot(state: ServiceState) -> None:
         if log is not None:
             kept = complete_snapshots(cfg.snapshot_dir)
             # Only once an older snapshot is there to fall back to: with the first snapshot
-            # alone, a corrupt one would otherwise leave nothing before it (fusion chaos's
+            # alone, a corrupt one would otherwise leave nothing before it (scripts/chaos.sh's
             # damaged-snapshot fault).
             if len(kept) >= min(2, cfg.snapshots_kept):
                 log.prune(keep_from_tail=min(int(p.name.rsplit("-", 1)[1]) for p in kept))

@@ -203,8 +203,8 @@ def restore_latest(
 
     A damaged snapshot is skipped (its problem is returned) and renamed ``damaged-<name>``, kept
     for a look but no longer complete: counted among the ``keep`` newest it would push out the
-    good older one and, with it, the log since then (``fusion chaos`` damages one). One of another
-    geometry raises :class:`SnapshotMismatch`, because starting empty over it would silently
+    good older one and, with it, the log since then (``scripts/chaos.sh`` damages one). One of
+    another geometry raises :class:`SnapshotMismatch`, because starting empty over it would silently
     drop the data.
     """
     clean_temporaries(directory)

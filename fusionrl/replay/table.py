@@ -39,15 +39,20 @@ class Counters:
 
 class Table:
     """FIFO storage, uniform or prioritized sampling, and the min-size gate / samples-per-insert
-    limiter."""
+    limiter.
 
-    def __init__(self, cfg: ReplayConfig) -> None:
+    The service inserts decoded messages (:meth:`insert`: a wire header's sequence checks, then
+    :meth:`store`); an in-process user (``fusion probe``) stores transitions directly
+    (:meth:`store`, :meth:`apply_priorities`). ``seed`` (default ``cfg.seed``) seeds the samplers.
+    """
+
+    def __init__(self, cfg: ReplayConfig, *, seed: int | None = None) -> None:
         self.cfg = cfg
+        seed = cfg.seed if seed is None else seed
         self.storage = Storage(cfg.capacity, obs_rows=cfg.obs_rows)
-        self.sampler = UniformSampler(cfg.seed)
-        self.priorities = (
-            PrioritizedSampler.from_config(cfg) if cfg.sampling == "prioritized" else None
-        )
+        self.sampler = UniformSampler(seed)
+        prioritized = cfg.sampling == "prioritized"
+        self.priorities = PrioritizedSampler.from_config(cfg, seed=seed) if prioritized else None
         self.limiter = RateLimiter(
             min_size_to_sample=cfg.min_size_to_sample,
             samples_per_insert=cfg.samples_per_insert,
@@ -89,18 +94,27 @@ class Table:
                 self.storage.forget_chains(header.sender)
             if journal is not None:
                 journal()
-            n = len(batch)
-            s = self.storage
-            head, tail = s.head, s.tail
-            s.insert(batch, sender=header.sender)
-            if self.priorities is not None:
-                self.priorities.track(head_before=head, tail_before=tail, head=s.head, tail=s.tail)
-            self.limiter.on_insert(n)
-            track.inserted_transitions += n
-            self.counters.inserted_transitions += n
-            self.counters.inserted_messages += 1
-            self.changed.notify_all()
+            self._store(batch, sender=header.sender)
+            track.inserted_transitions += len(batch)
             return verdict
+
+    def store(self, batch: Transitions, *, sender: str) -> None:
+        """Store ``batch`` as one message of ``sender``, without a wire header: no sequence
+        checks, for an in-process producer that cannot lose or repeat a message."""
+        with self.changed:
+            self._store(batch, sender=sender)
+
+    def _store(self, batch: Transitions, *, sender: str) -> None:  # under self.changed
+        n = len(batch)
+        s = self.storage
+        head, tail = s.head, s.tail
+        s.insert(batch, sender=sender)
+        if self.priorities is not None:
+            self.priorities.track(head_before=head, tail_before=tail, head=s.head, tail=s.tail)
+        self.limiter.on_insert(n)
+        self.counters.inserted_transitions += n
+        self.counters.inserted_messages += 1
+        self.changed.notify_all()
 
     # ---- sample --------------------------------------------------------------------------
     def sample(
@@ -147,11 +161,27 @@ class Table:
             if c.last_priority_seq >= 0 and header.seq > c.last_priority_seq + 1:
                 c.priority_messages_lost += header.seq - c.last_priority_seq - 1
             c.last_priority_seq = header.seq
-            s = self.storage
-            applied, stale = self.priorities.update(p.index, p.td_abs, head=s.head, tail=s.tail)
-            self.priorities.set_progress(p.learner_step, p.total_updates)
-            c.priority_updates_applied += applied
-            c.priority_updates_stale += stale
+            self._apply_priorities(p.index, p.td_abs, p.learner_step, p.total_updates)
+
+    def apply_priorities(
+        self, index: np.ndarray, td_abs: np.ndarray, *, learner_step: int, total_updates: int
+    ) -> None:
+        """New |TD| of the draws at insert indices ``index`` and the learner's progress (beta
+        anneals on it), without a wire header (prioritized only; stale entries counted)."""
+        if self.priorities is None:
+            return
+        with self.lock:
+            self._apply_priorities(index, td_abs, learner_step, total_updates)
+
+    def _apply_priorities(  # under self.lock, prioritized
+        self, index: np.ndarray, td_abs: np.ndarray, learner_step: int, total_updates: int
+    ) -> None:
+        assert self.priorities is not None
+        s, c = self.storage, self.counters
+        applied, stale = self.priorities.update(index, td_abs, head=s.head, tail=s.tail)
+        self.priorities.set_progress(learner_step, total_updates)
+        c.priority_updates_applied += applied
+        c.priority_updates_stale += stale
 
     # ---- state for snapshots and info ----------------------------------------------------
     def restored(self, extra: dict[str, Any]) -> None:

@@ -80,8 +80,12 @@ def bench_wire(*, calls: int = 5000) -> dict[str, Any]:
         return decode_scan(payload, expect_sensor=1).ranges
 
     def ros_encode(i: int) -> tuple[bytes, bytes | None]:
-        msg = to_laserscan(ranges[i], capture_time_s=100.0 + 0.1 * i,
-                           frame_id=FRAME_IDS["corner1"], scan_time_s=0.1)  # fmt: skip
+        msg = to_laserscan(
+            ranges[i],
+            capture_time_s=100.0 + 0.1 * i,
+            frame_id=FRAME_IDS["corner1"],
+            scan_time_s=0.1,
+        )
         return encode_laserscan(msg), encode_attachment(Attachment(i + 1, time.time_ns(), gid))
 
     def ros_decode(i: int, payload: bytes, att: bytes | None) -> np.ndarray:

@@ -48,11 +48,12 @@ WaitOpt = Annotated[
 DeadlineOpt = Annotated[
     Optional_Str,
     typer.Option(
-        "--deadline", help="Policy, real time: adaptive (each lidar waited for as long as its "
+        "--deadline",
+        help="Policy, real time: adaptive (each lidar waited for as long as its "
         "link's recent scans took, at most --wait-s; default) or fixed (--wait-s for every "
-        "lidar)."
+        "lidar).",
     ),
-]  # fmt: skip
+]
 MaxAgeOpt = Annotated[
     Optional_Float,
     typer.Option("--max-age-s", help="Policy: a scan older than this is absent (s), 0.1."),
@@ -73,10 +74,11 @@ LossOpt = Annotated[
 BurstOpt = Annotated[
     Strs,
     typer.Option(
-        "--burst", help="SENSOR=ENTER:EXIT: Gilbert-Elliott bursts, per-scan probabilities of "
-        "entering and leaving the bad state (which loses every scan)."
+        "--burst",
+        help="SENSOR=ENTER:EXIT: Gilbert-Elliott bursts, per-scan probabilities of "
+        "entering and leaving the bad state (which loses every scan).",
     ),
-]  # fmt: skip
+]
 DelayOpt = Annotated[Strs, typer.Option("--delay", help="SENSOR=S: fixed link delay (s).")]
 JitterOpt = Annotated[
     Strs, typer.Option("--jitter", help="SENSOR=S: mean exponential extra delay (s).")
@@ -84,30 +86,32 @@ JitterOpt = Annotated[
 OutageOpt = Annotated[
     Strs,
     typer.Option(
-        "--outage", help="SENSOR=EVERY:LENGTH: outages of LENGTH s starting on average every "
-        "EVERY s."
+        "--outage",
+        help="SENSOR=EVERY:LENGTH: outages of LENGTH s starting on average every EVERY s.",
     ),
-]  # fmt: skip
+]
 StatsOpt = Annotated[
     Optional_Float, typer.Option("--stats-period-s", help="Period of stats records (s).")
 ]
 WireOpt = Annotated[
     Optional_Str,
     typer.Option(
-        "--wire", help="fusion (our scan and action messages, default) or ros2 (LaserScan, "
-        "Twist on /cmd_vel and the action as ROS 2 topics, the rmw_zenoh way; docs/robot.md)."
+        "--wire",
+        help="fusion (our scan and action messages, default) or ros2 (LaserScan, "
+        "Twist on /cmd_vel and the action as ROS 2 topics, the rmw_zenoh way; docs/robot.md).",
     ),
-]  # fmt: skip
+]
 RosDomainOpt = Annotated[
     Optional_Int, typer.Option("--ros-domain-id", help="ROS_DOMAIN_ID with --wire ros2 (0).")
 ]
 PlantInputOpt = Annotated[
     Optional_Str,
     typer.Option(
-        "--plant-input", help="Plant: action (robot/action, default) or cmd_vel (with --wire "
-        "ros2: the Twist on /cmd_vel, the grip from /robot/action, as a real base)."
+        "--plant-input",
+        help="Plant: action (robot/action, default) or cmd_vel (with --wire "
+        "ros2: the Twist on /cmd_vel, the grip from /robot/action, as a real base).",
     ),
-]  # fmt: skip
+]
 
 
 # The LinkOptions fields that describe a corner link (fusionrl.robot.config.parse_links); the rest
@@ -293,7 +297,9 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         timeout_s: Annotated[
             Optional_Float, typer.Option("--timeout-s", help="Stop everything after this.")
         ] = None,
-        run: RunOpt = None, connect: ConnectOpt = None, config: ConfigOpt = None,
+        run: RunOpt = None,
+        connect: ConnectOpt = None,
+        config: ConfigOpt = None,
         set_: SetOpt = None,
         link: LinkOptions = LinkOptions(),
         json_out: Annotated[bool, typer.Option("--json", help="Print the record as JSON.")] = False,
@@ -306,7 +312,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
                 "FUSIONRL_<USER>_PASSWORD.",
             ),
         ] = False,
-    ) -> None:  # fmt: skip
+    ) -> None:
         """Start the router, the three sensor nodes, the policy node and the plant; run the
         episodes; stop everything; print the outcome."""
         if ctx.invoked_subcommand is not None:
@@ -341,9 +347,14 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         plant_args = _forward(episodes=episodes, configs=configs, out=record_path)
         plant_args += ["--label", Path(weights).stem]
         rc = run_robot(
-            common=common, weights=str(weights), plant_args=plant_args, connect=connect,
-            log_dir=log_dir, timeout_s=timeout_s, users=users,
-        )  # fmt: skip
+            common=common,
+            weights=str(weights),
+            plant_args=plant_args,
+            connect=connect,
+            log_dir=log_dir,
+            timeout_s=timeout_s,
+            users=users,
+        )
         if rc != 0:
             typer.echo(f"error: the plant exited with {rc} (logs in {log_dir})", err=True)
             raise typer.Exit(rc if 0 < rc < 256 else 1)
@@ -357,10 +368,12 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
     @with_link_options
     def sensor_cmd(
         sensor: Annotated[str, typer.Option("--sensor", help="robot, corner1 or corner2.")],
-        run: RunOpt = None, connect: ConnectOpt = None, config: ConfigOpt = None,
+        run: RunOpt = None,
+        connect: ConnectOpt = None,
+        config: ConfigOpt = None,
         set_: SetOpt = None,
         link: LinkOptions = LinkOptions(),
-    ) -> None:  # fmt: skip
+    ) -> None:
         """One lidar's node: frames in, scans out at 10 Hz (a corner one through its link)."""
         from fusionrl.core.spec import SENSORS
         from fusionrl.robot.sensor_node import run_sensor_node
@@ -379,10 +392,12 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
     @with_link_options
     def policy_cmd(
         weights: Annotated[Path, typer.Option("--weights", help="Policy: .onnx or .safetensors.")],
-        run: RunOpt = None, connect: ConnectOpt = None, config: ConfigOpt = None,
+        run: RunOpt = None,
+        connect: ConnectOpt = None,
+        config: ConfigOpt = None,
         set_: SetOpt = None,
         link: LinkOptions = LinkOptions(),
-    ) -> None:  # fmt: skip
+    ) -> None:
         """The onboard computer: fuse what arrived each tick, run the network, publish."""
         from fusionrl.robot.policy_node import run_policy_node
 
@@ -411,10 +426,12 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         require: Annotated[
             Strs, typer.Option("--require", help="Sensor nodes to wait for (default: all three).")
         ] = None,
-        run: RunOpt = None, connect: ConnectOpt = None, config: ConfigOpt = None,
+        run: RunOpt = None,
+        connect: ConnectOpt = None,
+        config: ConfigOpt = None,
         set_: SetOpt = None,
         link: LinkOptions = LinkOptions(),
-    ) -> None:  # fmt: skip
+    ) -> None:
         """The arena applying actions at 10 Hz from the starts of ``fusion eval``."""
         from fusionrl.core.spec import SENSORS
         from fusionrl.evaluation import EvalError, load_configs
@@ -441,9 +458,14 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         _logging()
         try:
             record = run_plant(
-                settings.zenoh, settings.arena, cfg, configs=starts, out=out, label=label,
+                settings.zenoh,
+                settings.arena,
+                cfg,
+                configs=starts,
+                out=out,
+                label=label,
                 require=tuple(require) if require else SENSORS,
-            )  # fmt: skip
+            )
         except PlantError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(1) from exc
@@ -487,9 +509,14 @@ def _register_table(robot_app: typer.Typer) -> None:
             typer.echo(f"error: weights: no such file {missing}", err=True)
             raise typer.Exit(2)
         table = run_table(
-            weights=weights, conditions=conds, episodes=episodes, out_dir=out_dir,
-            lockstep=lockstep, seed=seed, log_dir=log_dir,
-        )  # fmt: skip
+            weights=weights,
+            conditions=conds,
+            episodes=episodes,
+            out_dir=out_dir,
+            lockstep=lockstep,
+            seed=seed,
+            log_dir=log_dir,
+        )
         typer.echo(table.read_text())
 
 
@@ -501,14 +528,14 @@ def _register_trace(robot_app: typer.Typer) -> None:
     ) -> None:
         """Where a real-time run's ticks spent their time (the policy node's trace, written with
         --set robot.trace_path=FILE), and the deadline rules replayed on the same arrivals."""
-        from fusionrl.robot.trace import compare_rules, read_trace, summarize
+        from fusionrl.robot.trace import compare_rules, read_trace, summarize_ticks
 
         try:
             head, ticks = read_trace(path)
         except (OSError, ValueError) as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from exc
-        summary = summarize(ticks)
+        summary = summarize_ticks(ticks)
         rules = compare_rules(ticks, head)
         if json_out:
             typer.echo(json.dumps({"summary": summary, "rules": rules}))
@@ -517,19 +544,25 @@ def _register_trace(robot_app: typer.Typer) -> None:
         def ms(q: dict[str, Any], key: str) -> str:
             return "-" if q[key] is None else f"{1000 * q[key]:.1f}"
 
-        typer.echo(f"{summary['ticks']} ticks with scans ({summary['ticks_without_scans']} "
-                   "without): ms after the tick opened, p50 / p99 / max")  # fmt: skip
+        typer.echo(
+            f"{summary['ticks']} ticks with scans ({summary['ticks_without_scans']} "
+            "without): ms after the tick opened, p50 / p99 / max"
+        )
         for name in ("first_scan_s", "wait_after_first_s", "decided_s"):
             q = summary[name]
             typer.echo(f"  {name[:-2]:<18} {ms(q, 'p50')} / {ms(q, 'p99')} / {ms(q, 'max')}")
         typer.echo("what ended the wait:")
         for what, q in summary["ended_by"].items():
-            typer.echo(f"  {what:<18} {q['ticks']:>5} ticks, decided at {ms(q, 'p50')} / "
-                       f"{ms(q, 'p99')} / {ms(q, 'max')}")  # fmt: skip
+            typer.echo(
+                f"  {what:<18} {q['ticks']:>5} ticks, decided at {ms(q, 'p50')} / "
+                f"{ms(q, 'p99')} / {ms(q, 'max')}"
+            )
         for name, s in summary["sensors"].items():
-            typer.echo(f"  {name:<8} arrived {s['arrival_s']['n']}, lost {s['lost']}, late "
-                       f"{s['late']}; arrival {ms(s['arrival_s'], 'p50')} / "
-                       f"{ms(s['arrival_s'], 'p99')} ms")  # fmt: skip
+            typer.echo(
+                f"  {name:<8} arrived {s['arrival_s']['n']}, lost {s['lost']}, late "
+                f"{s['late']}; arrival {ms(s['arrival_s'], 'p50')} / "
+                f"{ms(s['arrival_s'], 'p99')} ms"
+            )
         typer.echo("the rules on these arrivals: decided at p50 / p90 / p99 ms, late scans")
         for name, r in rules.items():
             d = r["decided_s"]

@@ -13,6 +13,7 @@ from typing import Any, Literal
 
 from pydantic import Field, ValidationError, ValidationInfo, field_validator, model_validator
 
+from fusionrl.core.action_rule import ActionRule
 from fusionrl.core.config import ConfigError
 from fusionrl.core.config.base import RoleConfig
 from fusionrl.core.spec import SENSORS
@@ -37,19 +38,26 @@ class LinkConfig(RoleConfig):
     outages."""
 
     loss: float = Field(
-        0.0, ge=0.0, le=1.0, description="Probability that a scan is lost (independent, the "
-        "Gilbert-Elliott model's good state)."
-    )  # fmt: skip
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="Probability that a scan is lost (independent, the "
+        "Gilbert-Elliott model's good state).",
+    )
     burst_enter_p: float = Field(
-        0.0, ge=0.0, le=1.0,
+        0.0,
+        ge=0.0,
+        le=1.0,
         description="Gilbert-Elliott: per scan, probability of going from the good state to "
         "the bad one (0: no bursts).",
-    )  # fmt: skip
+    )
     burst_exit_p: float = Field(
-        0.25, gt=0.0, le=1.0,
+        0.25,
+        gt=0.0,
+        le=1.0,
         description="Gilbert-Elliott: per scan, probability of leaving the bad state (mean "
         "burst 1/p scans).",
-    )  # fmt: skip
+    )
     burst_loss: float = Field(
         1.0, ge=0.0, le=1.0, description="Probability that a scan is lost in the bad state."
     )
@@ -155,7 +163,7 @@ class RobotConfig(RoleConfig):
         "clock (t x tick_s), without sleeping; otherwise every process keeps wall-clock time.",
     )
     seed: int = Field(0, ge=0, description="Seed of the link models (each sensor its own).")
-    action_rule: Literal["greedy", "no-undo"] = Field(
+    action_rule: ActionRule = Field(
         "greedy",
         description="How the policy node turns Q-values into an action: greedy (argmax, the "
         "paper's) or no-undo (the argmax among the moves that do not undo the last one, "
@@ -163,9 +171,10 @@ class RobotConfig(RoleConfig):
         "reports).",
     )
     action_timeout_s: float = Field(
-        10.0, gt=0.0, description="The plant stops an episode as stalled after this long "
-        "without an action (s)."
-    )  # fmt: skip
+        10.0,
+        gt=0.0,
+        description="The plant stops an episode as stalled after this long without an action (s).",
+    )
     stats_period_s: float = Field(1.0, gt=0.0, description="Period of stats records (s).")
     wire: Literal["fusion", "ros2"] = Field(
         "fusion",

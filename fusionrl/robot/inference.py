@@ -4,9 +4,9 @@ safetensors weights file (torch): one observation in, the greedy action out.
 Both take ``scans`` (1, 3, 128) float32 metres and ``present`` (1, 3) and act on argmax Q, ties
 to the lowest action (as ``fusionrl.models.policy.greedy`` and ``fusion eval`` do), or under the
 ``no-undo`` rule (``robot.action_rule``, ``fusionrl.core.action_rule.choose``): the argmax among the
-moves that do not undo the last one, the last one forgotten at :meth:`Policy.new_episode`. Each runs
-on one thread: the robot's computer also runs the nodes, and on this 2-core machine more threads
-only contend (measured in docs/robot.md).
+moves that do not undo the last one, the last one forgotten at :meth:`RobotPolicy.new_episode`. Each
+runs on one thread: the robot's computer also runs the nodes, and on this 2-core machine more
+threads only contend (measured in docs/robot.md).
 """
 
 from __future__ import annotations
@@ -17,10 +17,10 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["OnnxPolicy", "Policy", "TorchPolicy", "load_policy"]
+__all__ = ["OnnxPolicy", "RobotPolicy", "TorchPolicy", "load_policy"]
 
 
-class Policy(Protocol):
+class RobotPolicy(Protocol):
     kind: str
 
     def __call__(self, scans: npt.NDArray[np.float32], present: npt.NDArray[np.bool_]) -> int:
@@ -108,7 +108,7 @@ class TorchPolicy(_Rule):
         return self.act(q[0])
 
 
-def load_policy(path: str | Path, rule: str = "greedy") -> Policy:
+def load_policy(path: str | Path, rule: str = "greedy") -> RobotPolicy:
     """By suffix: ``.onnx`` -> onnxruntime, ``.safetensors`` -> torch; acting under ``rule``."""
     p = Path(path)
     if not p.is_file():

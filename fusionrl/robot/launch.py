@@ -23,30 +23,17 @@ import time
 from collections.abc import Mapping
 from pathlib import Path
 
+from fusionrl.core.command import fusion_argv
 from fusionrl.core.lifecycle import stop_process
-from fusionrl.core.net import free_port, listening
+from fusionrl.core.net import free_port, wait_port
 from fusionrl.core.spec import SENSORS
 
-__all__ = ["PART_USERS", "fusion_cmd", "login_env", "run_robot"]
+__all__ = ["PART_USERS", "login_env", "run_robot"]
 
 # The launcher's children, by name: also their zenoh users on a secured router
 # (fusionrl/app/security/grants.py, ROBOT_USERS, holds the same names;
 # tests/unit/test_security_identity.py checks they agree).
 PART_USERS = ("policy", "plant", *(f"sensor-{s}" for s in SENSORS))
-
-
-def fusion_cmd(*args: str) -> list[str]:
-    """The ``fusion`` CLI of this installation, by this interpreter."""
-    return [sys.executable, "-m", "fusionrl", *args]
-
-
-def _wait_port(port: int, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not listening(port):
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.05)
-    return True
 
 
 def login_env(user: str, environ: Mapping[str, str]) -> dict[str, str]:
@@ -96,16 +83,19 @@ def run_robot(
         else:
             port = free_port()
             endpoint = f"tcp/127.0.0.1:{port}"
-            start("router", fusion_cmd("router", "--listen", endpoint))
-            if not _wait_port(port, 20.0):
-                raise RuntimeError(f"the router did not listen on {endpoint} within 20 s")
+            start("router", fusion_argv("router", "--listen", endpoint))
+            try:
+                wait_port(port, 20.0)
+            except TimeoutError as exc:
+                raise RuntimeError(f"the router did not listen on {endpoint} within 20 s") from exc
             endpoints = ["--connect", endpoint]
         for sensor in SENSORS:
-            start(f"sensor-{sensor}", fusion_cmd(
-                "robot", "sensor", "--sensor", sensor, *endpoints, *common
-            ))  # fmt: skip
-        start("policy", fusion_cmd("robot", "policy", "--weights", weights, *endpoints, *common))
-        plant = start("plant", fusion_cmd("robot", "plant", *endpoints, *common, *plant_args))
+            start(
+                f"sensor-{sensor}",
+                fusion_argv("robot", "sensor", "--sensor", sensor, *endpoints, *common),
+            )
+        start("policy", fusion_argv("robot", "policy", "--weights", weights, *endpoints, *common))
+        plant = start("plant", fusion_argv("robot", "plant", *endpoints, *common, *plant_args))
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while plant.poll() is None:
             for name, proc in procs:

@@ -152,10 +152,14 @@ def run_plant(
     stop = stop or threading.Event()
     stop_on_signals(stop)
     keys = Keys(zenoh_cfg.run)
-    cfg = arena.model_copy(update={
-        "backend": "vector", "sensor_offline_episode_p": 0.0, "sensor_offline_step_p": 0.0,
-        "ray_dropout_p": 0.0,
-    })  # fmt: skip
+    cfg = arena.model_copy(
+        update={
+            "backend": "vector",
+            "sensor_offline_episode_p": 0.0,
+            "sensor_offline_step_p": 0.0,
+            "ray_dropout_p": 0.0,
+        }
+    )
     env = SearchPickEnv(backend="vector", config=cfg)
     actions: Any = _Actions()
     episodes: list[dict[str, Any]] = []
@@ -204,9 +208,16 @@ def run_plant(
                     break
                 obs, info = env.reset(options={"robot": row[:3], "can": row[3:]})
                 ep, tick = runner(
-                    env, obs, info, config, actions, publish_frames, tick, stop,
+                    env,
+                    obs,
+                    info,
+                    config,
+                    actions,
+                    publish_frames,
+                    tick,
+                    stop,
                     (latency, inference, fused_s, back_s),
-                )  # fmt: skip
+                )
                 ep["episode"] = i
                 episodes.append(ep)
                 if ep["stalled"] and not alive.has("policy", "policy"):
@@ -214,16 +225,22 @@ def run_plant(
                 episode_pub.put(json.dumps(ep))
                 log.info(
                     "episode %d: return %.2f, success %s, final distance %.3f m, %d steps",
-                    i, ep["return"], ep["success"], ep["final_distance_m"], ep["length"],
-                )  # fmt: skip
-                announcer.publish({
-                    "plant/episodes": len(episodes),
-                    "plant/last_return": ep["return"],
-                    "plant/missed_actions": sum(e["missed_actions"] for e in episodes),
-                    "plant/stalled_episodes": sum(e["stalled"] for e in episodes),
-                    "plant/latency_s_p50": quantile_summary(latency)["p50"],
-                    "plant/latency_s_p99": quantile_summary(latency)["p99"],
-                })  # fmt: skip
+                    i,
+                    ep["return"],
+                    ep["success"],
+                    ep["final_distance_m"],
+                    ep["length"],
+                )
+                announcer.publish(
+                    {
+                        "plant/episodes": len(episodes),
+                        "plant/last_return": ep["return"],
+                        "plant/missed_actions": sum(e["missed_actions"] for e in episodes),
+                        "plant/stalled_episodes": sum(e["stalled"] for e in episodes),
+                        "plant/latency_s_p50": quantile_summary(latency)["p50"],
+                        "plant/latency_s_p99": quantile_summary(latency)["p99"],
+                    }
+                )
         finally:
             env.close()
             announcer.close()
@@ -275,9 +292,13 @@ def run_plant(
 
 
 def _episode_record(
-    reward_sum: float, info: dict[str, Any], steps: int, missed: int, stalled: bool,
+    reward_sum: float,
+    info: dict[str, Any],
+    steps: int,
+    missed: int,
+    stalled: bool,
     present: list[tuple[bool, bool, bool]] | None,
-) -> dict[str, Any]:  # fmt: skip
+) -> dict[str, Any]:
     """``present`` None: the commands told no present mask (``/cmd_vel``)."""
     share = None
     if present is not None:
@@ -295,9 +316,16 @@ def _episode_record(
 
 
 def _lockstep_episode(
-    env: Any, obs: dict[str, Any], info: dict[str, Any], config: RobotConfig, actions: _Actions,
-    publish_frames: Any, tick: int, stop: threading.Event, timings: tuple[list[float], ...],
-) -> tuple[dict[str, Any], int]:  # fmt: skip
+    env: Any,
+    obs: dict[str, Any],
+    info: dict[str, Any],
+    config: RobotConfig,
+    actions: _Actions,
+    publish_frames: Any,
+    tick: int,
+    stop: threading.Event,
+    timings: tuple[list[float], ...],
+) -> tuple[dict[str, Any], int]:
     inference = timings[1]
     ret, steps, missed, stalled = 0.0, 0, 0, False
     present: list[tuple[bool, bool, bool]] | None = None if config.plant_input == "cmd_vel" else []
@@ -307,8 +335,11 @@ def _lockstep_episode(
         tick += 1
         if got is None:
             stalled = True
-            log.warning("no action for tick %d within %.1f s: episode stalled", tick - 1,
-                        config.action_timeout_s)  # fmt: skip
+            log.warning(
+                "no action for tick %d within %.1f s: episode stalled",
+                tick - 1,
+                config.action_timeout_s,
+            )
             break
         if got.meta is not None and present is not None:
             inference.append(got.meta.inference_s)
@@ -333,9 +364,16 @@ def first_grid_tick(tick: int, now_s: float, tick_s: float) -> int:
 
 
 def _realtime_episode(
-    env: Any, obs: dict[str, Any], info: dict[str, Any], config: RobotConfig, actions: _Actions,
-    publish_frames: Any, tick: int, stop: threading.Event, timings: tuple[list[float], ...],
-) -> tuple[dict[str, Any], int]:  # fmt: skip
+    env: Any,
+    obs: dict[str, Any],
+    info: dict[str, Any],
+    config: RobotConfig,
+    actions: _Actions,
+    publish_frames: Any,
+    tick: int,
+    stop: threading.Event,
+    timings: tuple[list[float], ...],
+) -> tuple[dict[str, Any], int]:
     latency, inference, fused_s, back_s = timings
     tick_s = config.tick_s
     tick = first_grid_tick(tick, time.time(), tick_s)

@@ -52,7 +52,7 @@ from fusionrl.robot.bus import declare_publisher
 from fusionrl.robot.config import RobotConfig
 from fusionrl.robot.deadline import LinkDeadlines
 from fusionrl.robot.fuse import Fused, SensorTable
-from fusionrl.robot.inference import Policy, load_policy
+from fusionrl.robot.inference import RobotPolicy, load_policy
 from fusionrl.robot.scan import (
     NO_SEQ,
     ActionMessage,
@@ -260,11 +260,15 @@ def run_policy_node(
         config.max_age_s,
         stamps=None if config.lockstep else StampCheck(max_age_s=config.max_age_s),
         deadlines=None if config.lockstep else link_deadlines(config),
-        trace=None if trace_file is None else TickTrace(
-            trace_file, tick_s=config.tick_s, wait_s=config.wait_s,
+        trace=None
+        if trace_file is None
+        else TickTrace(
+            trace_file,
+            tick_s=config.tick_s,
+            wait_s=config.wait_s,
             settings=deadline_settings(config),
         ),
-    )  # fmt: skip
+    )
     stats = _Stats()
     record: dict[str, Any] = {}
     with open_session(zenoh_cfg) as session:
@@ -286,9 +290,9 @@ def run_policy_node(
         announcer = Announcer(session, keys, role="policy", ident=ident)
 
         if config.action_rule != "greedy":
-            subs.append(session.declare_subscriber(
-                keys.robot_episode, lambda _sample: episode_ended.set()
-            ))  # fmt: skip
+            subs.append(
+                session.declare_subscriber(keys.robot_episode, lambda _sample: episode_ended.set())
+            )
 
         def decide(tick: int, fused: Fused) -> None:
             if episode_ended.is_set():
@@ -298,11 +302,18 @@ def run_policy_node(
             action = policy(fused.scans, fused.present)
             inference_s = time.perf_counter() - t0
             capture = float(fused.capture_s[0]) if fused.present[0] else 0.0
-            action_pub.put(encode_action(ActionMessage(
-                action=action, present=tuple(bool(p) for p in fused.present),  # type: ignore[arg-type]
-                tick=tick, capture_time_s=capture, decided_time_s=time.time(),
-                inference_s=inference_s,
-            )))  # fmt: skip
+            action_pub.put(
+                encode_action(
+                    ActionMessage(
+                        action=action,
+                        present=tuple(bool(p) for p in fused.present),  # type: ignore[arg-type]
+                        tick=tick,
+                        capture_time_s=capture,
+                        decided_time_s=time.time(),
+                        inference_s=inference_s,
+                    )
+                )
+            )
             if ros is not None:
                 ros.command(action)
             stats.add(fused, inference_s)
@@ -337,11 +348,14 @@ def run_policy_node(
 def deadline_settings(config: RobotConfig) -> dict[str, Any]:
     """The settings of :class:`LinkDeadlines` other than the tick and the window's length."""
     return {
-        "adaptive": config.deadline == "adaptive", "window": config.deadline_window,
-        "quantile": config.deadline_quantile, "margin_s": config.deadline_margin_s,
-        "floor_s": config.deadline_floor_s, "silent_ticks": config.deadline_silent_ticks,
+        "adaptive": config.deadline == "adaptive",
+        "window": config.deadline_window,
+        "quantile": config.deadline_quantile,
+        "margin_s": config.deadline_margin_s,
+        "floor_s": config.deadline_floor_s,
+        "silent_ticks": config.deadline_silent_ticks,
         "worth": config.deadline_worth,
-    }  # fmt: skip
+    }
 
 
 def link_deadlines(config: RobotConfig) -> LinkDeadlines:
@@ -359,9 +373,14 @@ def _publish_due(
 
 
 def _realtime_loop(
-    config: RobotConfig, inbox: _Inbox, stats: _Stats, decide: Any, stop: threading.Event,
-    announcer: Any, policy: Policy,
-) -> None:  # fmt: skip
+    config: RobotConfig,
+    inbox: _Inbox,
+    stats: _Stats,
+    decide: Any,
+    stop: threading.Event,
+    announcer: Any,
+    policy: RobotPolicy,
+) -> None:
     tick_s = config.tick_s
     deadlines = inbox.deadlines
     assert deadlines is not None
@@ -396,9 +415,15 @@ def _realtime_loop(
 
 
 def _lockstep_loop(
-    config: RobotConfig, inbox: _Inbox, alive: Members, stats: _Stats, decide: Any,
-    stop: threading.Event, announcer: Any, policy: Policy,
-) -> None:  # fmt: skip
+    config: RobotConfig,
+    inbox: _Inbox,
+    alive: Members,
+    stats: _Stats,
+    decide: Any,
+    stop: threading.Event,
+    announcer: Any,
+    policy: RobotPolicy,
+) -> None:
     decided = -1
     while not stop.is_set():
         with inbox.cond:

@@ -115,9 +115,19 @@ class ActionMessage:
 def encode_scan(scan: Scan) -> bytes:
     ranges = np.ascontiguousarray(scan.ranges, dtype="<f4")
     head = _SCAN.pack(
-        SCAN_MAGIC, VERSION, scan.sensor, 0, ranges.size, scan.seq, scan.epoch,
-        scan.capture_time_s, ANGLE_MIN_RAD, ANGLE_INCREMENT_RAD, RANGE_MIN_M, RANGE_MAX_M,
-    )  # fmt: skip
+        SCAN_MAGIC,
+        VERSION,
+        scan.sensor,
+        0,
+        ranges.size,
+        scan.seq,
+        scan.epoch,
+        scan.capture_time_s,
+        ANGLE_MIN_RAD,
+        ANGLE_INCREMENT_RAD,
+        RANGE_MIN_M,
+        RANGE_MAX_M,
+    )
     return head + ranges.tobytes()
 
 
@@ -157,9 +167,15 @@ def decode_scan(data: bytes, *, expect_sensor: int | None = None) -> Scan:
 def encode_action(msg: ActionMessage) -> bytes:
     bits = sum(1 << i for i, p in enumerate(msg.present) if p)
     return _ACTION.pack(
-        ACTION_MAGIC, VERSION, msg.action, bits, msg.tick, msg.capture_time_s,
-        msg.decided_time_s, msg.inference_s,
-    )  # fmt: skip
+        ACTION_MAGIC,
+        VERSION,
+        msg.action,
+        bits,
+        msg.tick,
+        msg.capture_time_s,
+        msg.decided_time_s,
+        msg.inference_s,
+    )
 
 
 def decode_action(data: bytes) -> ActionMessage:

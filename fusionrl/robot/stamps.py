@@ -57,9 +57,11 @@ class StampCheck:
             log.warning(
                 "%s: a scan stamped %.1f ms %s its arrival (%d such so far): check the clocks "
                 "(NTP or PTP) of the sensor's host and this one",
-                SENSORS[sensor], 1000 * abs(lag), "after" if kind == "future" else "before",
+                SENSORS[sensor],
+                1000 * abs(lag),
+                "after" if kind == "future" else "before",
                 counts[sensor],
-            )  # fmt: skip
+            )
         return kind
 
     def record(self) -> dict[str, Any]:

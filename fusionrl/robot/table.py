@@ -61,9 +61,12 @@ def run_table(
             if episodes is not None:
                 plant += ["--episodes", str(episodes)]
             rc = run_robot(
-                common=common, weights=str(path), plant_args=plant, connect=None,
+                common=common,
+                weights=str(path),
+                plant_args=plant,
+                connect=None,
                 log_dir=log_dir / f"{path.stem}__{cond}",
-            )  # fmt: skip
+            )
             if rc != 0:
                 raise RuntimeError(f"{path.stem} under {cond}: the plant exited with {rc}")
     table = out_dir / "table.md"

@@ -7,9 +7,9 @@ tick left the trace), what each lidar was waited for until, and when the node de
 that came after the decision is in it too: the trace tells a lost scan from a late one. The
 lines are JSON, one tick each (:data:`TRACE_SCHEMA`).
 
-:func:`summarize` says where the time went: the first scan's delay, the wait after it, which
+:func:`summarize_ticks` says where the time went: the first scan's delay, the wait after it, which
 lidar ended the wait (its scan, or its deadline passing while it was missing), and the
-percentiles of each. :func:`replay` runs a deadline rule on the same arrivals, as if the node
+percentiles of each. :func:`replay_trace` runs a deadline rule on the same arrivals, as if the node
 had used it: the decision time of every tick and the scans it would have missed. The arrivals
 do not depend on the rule (the sensors send when they send), so one recorded run compares any
 number of rules on identical traffic, which two runs on a shared machine never give.
@@ -36,8 +36,8 @@ __all__ = [
     "TickTrace",
     "compare_rules",
     "read_trace",
-    "replay",
-    "summarize",
+    "replay_trace",
+    "summarize_ticks",
 ]
 
 TRACE_SCHEMA = "fusion.tick-trace/1"
@@ -53,8 +53,12 @@ class TickRecord:
     decided: float | None = None
 
     def to_json(self) -> dict[str, Any]:
-        return {"tick": self.tick, "arrivals": self.arrivals, "until": self.until,
-                "decided": self.decided}  # fmt: skip
+        return {
+            "tick": self.tick,
+            "arrivals": self.arrivals,
+            "until": self.until,
+            "decided": self.decided,
+        }
 
     @classmethod
     def from_json(cls, doc: dict[str, Any]) -> TickRecord:
@@ -64,10 +68,11 @@ class TickRecord:
         until = doc.get("until")
         decided = doc.get("decided")
         return cls(
-            tick=int(doc["tick"]), arrivals=arrivals,
+            tick=int(doc["tick"]),
+            arrivals=arrivals,
             until=None if until is None else [float(u) for u in until],
             decided=None if decided is None else float(decided),
-        )  # fmt: skip
+        )
 
 
 def _us(seconds: float) -> float:
@@ -88,8 +93,13 @@ class TickTrace:
         self._ticks: dict[int, TickRecord] = {}
         self._done = -math.inf  # every tick up to this one is written
         self.written = 0
-        head = {"schema": TRACE_SCHEMA, "tick_s": tick_s, "wait_s": wait_s, "sensors": SENSORS,
-                "settings": settings or {}}  # fmt: skip
+        head = {
+            "schema": TRACE_SCHEMA,
+            "tick_s": tick_s,
+            "wait_s": wait_s,
+            "sensors": SENSORS,
+            "settings": settings or {},
+        }
         out.write(json.dumps(head))
         out.write("\n")
 
@@ -167,7 +177,7 @@ def _ended_by(rec: TickRecord) -> str:
     return what
 
 
-def summarize(ticks: Sequence[TickRecord]) -> dict[str, Any]:
+def summarize_ticks(ticks: Sequence[TickRecord]) -> dict[str, Any]:
     """Where the time of the decided ticks went (seconds after each tick opened); a tick that
     no scan came for (the plant between episodes) is only counted."""
     decided: list[tuple[TickRecord, float, float]] = []  # (tick, its first scan, its decision)
@@ -209,7 +219,7 @@ class Replayed:
         return {"decided_s": _q(self.decided_s), "late": dict(zip(SENSORS, self.late, strict=True))}
 
 
-def replay(
+def replay_trace(
     ticks: Sequence[TickRecord],
     make: Callable[[], LinkDeadlines],
     *,
@@ -264,7 +274,7 @@ WORTHS = (0.05, 0.1, 0.2, 0.3)
 def compare_rules(ticks: Sequence[TickRecord], head: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """The fixed window, the rule the node ran (its settings in the trace's head) without the
     loss-aware level (worth 0) and with each of :data:`WORTHS`, replayed on the same arrivals
-    (:func:`replay`)."""
+    (:func:`replay_trace`)."""
     tick_s, wait_s = float(head["tick_s"]), float(head["wait_s"])
     ran = {k: v for k, v in head.get("settings", {}).items() if k not in ("adaptive", "worth")}
 
@@ -274,4 +284,4 @@ def compare_rules(ticks: Sequence[TickRecord], head: dict[str, Any]) -> dict[str
     q = f"q{ran.get('quantile', DEFAULT_QUANTILE):g}"
     rules = {"fixed": make(adaptive=False), f"{q}, worth 0": make(worth=0.0)}
     rules.update({f"worth {w:g}": make(worth=w) for w in WORTHS})
-    return {name: replay(ticks, m).figures() for name, m in rules.items()}
+    return {name: replay_trace(ticks, m).figures() for name, m in rules.items()}

@@ -215,8 +215,11 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
         subprocess.run(["docker", "rm", "-f", f"{s.project}-remote-actor"], capture_output=True)
         subprocess.run(
             ["docker-compose", "--profile", "robot", "down", "-v", "--remove-orphans", "-t", "5"],
-            env=s.compose_env, cwd=REPO, capture_output=True, timeout=180,
-        )  # fmt: skip
+            env=s.compose_env,
+            cwd=REPO,
+            capture_output=True,
+            timeout=180,
+        )
         subprocess.run(["docker", "network", "rm", s.remote_net], capture_output=True)
         FIGURES_FILE.parent.mkdir(exist_ok=True)
         FIGURES_FILE.write_text(json.dumps(FIGURES, indent=2) + "\n")
@@ -232,8 +235,9 @@ def test_up_every_role_is_seen_from_the_host_and_the_learner_learns(stack: Stack
         assert f"{stack.project}_{service}_1" in states, states
     first = poll(
         lambda: (stack.one("learner").get("learner/learner_steps") or 0) > 0,
-        240, "the learner's first update",
-    )  # fmt: skip
+        240,
+        "the learner's first update",
+    )
     assert first
     figure("up_to_first_update_s", round(time.monotonic() - t0, 1))
     snap = stack.snapshot()
@@ -244,8 +248,9 @@ def test_up_every_role_is_seen_from_the_host_and_the_learner_learns(stack: Stack
     steps = stack.one("learner", snap)["learner/learner_steps"]
     poll(
         lambda: stack.one("learner").get("learner/learner_steps", 0) > steps + 100,
-        120, "the learner's update count to rise",
-    )  # fmt: skip
+        120,
+        "the learner's update count to rise",
+    )
 
 
 def _window(stack: Stack, seconds: float) -> dict[str, float]:
@@ -278,17 +283,22 @@ def test_scale_to_four_actors_and_back_from_the_command_line(stack: Stack) -> No
         assert ratio <= 1.5 * budget_per_update, f"{n} actors took {ratio:.1f} per update: {w}"
         figure(
             f"compose_{n}_actors",
-            {"updates_per_s": round(w["updates"] / w["dt_s"], 1),
-             "env_steps_per_s": round(w["env_steps"] / w["dt_s"], 1),
-             "env_steps_per_update": round(ratio, 2)},
-        )  # fmt: skip
+            {
+                "updates_per_s": round(w["updates"] / w["dt_s"], 1),
+                "env_steps_per_s": round(w["env_steps"] / w["dt_s"], 1),
+                "env_steps_per_update": round(ratio, 2),
+            },
+        )
         if n == 4:
             stats = docker("stats", "--no-stream", "--format", "{{.Name}} {{.MemUsage}}").stdout
             figure(
                 "memory",
-                {line.split()[0]: line.split()[1] for line in stats.splitlines()
-                 if line.startswith(stack.project)},
-            )  # fmt: skip
+                {
+                    line.split()[0]: line.split()[1]
+                    for line in stats.splitlines()
+                    if line.startswith(stack.project)
+                },
+            )
     gone = stack.snapshot()["roles"]["actor"]
     assert sum(m["alive"] for m in gone.values()) == 1
 
@@ -296,9 +306,13 @@ def test_scale_to_four_actors_and_back_from_the_command_line(stack: Stack) -> No
 def test_a_wrong_password_is_refused_and_an_actor_cannot_publish_weights(stack: Stack) -> None:
     env = {**stack.host_env("operator"), "FUSION_ZENOH__PASSWORD": "not-the-password-1234"}
     done = subprocess.run(
-        [FUSION, "monitor", "--once", "--json"], env=env, capture_output=True, text=True,
-        timeout=120, check=False,
-    )  # fmt: skip
+        [FUSION, "monitor", "--once", "--json"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert done.returncode == 2 and "zenoh" in done.stderr, done.stderr
     # The shared actor user (compose replicas share it, docs/cluster.md "Identity in compose")
     # may receive weights, never publish them: a marker put as `actor` reaches no subscriber.
@@ -312,29 +326,67 @@ def test_a_wrong_password_is_refused_and_an_actor_cannot_publish_weights(stack: 
 def test_an_actor_on_another_network_joins_through_the_published_port_only(stack: Stack) -> None:
     name = f"{stack.project}-remote-actor"
     docker(
-        "run", "-d", "--init", "--name", name, "--network", stack.remote_net,
-        "--sysctl", "net.ipv4.tcp_retries2=5",
-        "-e", "FUSION_PRESET=local", "-e", f"FUSION_ZENOH__RUN={RUN}",
-        "-e", f"FUSION_ZENOH__CONNECT={stack.endpoint}", "-e", "FUSION_ZENOH__MODE=client",
-        "-e", "FUSION_ZENOH__USER=actor",
-        "-e", f"FUSION_ZENOH__PASSWORD={stack.passwords['FUSIONRL_ACTOR_PASSWORD']}",
-        "-e", "FUSION_ZENOH__TLS_ROOT_CA=/certs/ca.pem", "-e", "FUSION_ACTOR__NUM_ENVS=4",
-        "-v", f"{stack.certs / 'ca.pem'}:/certs/ca.pem:ro",
-        IMAGE, "actor", "--id", "actor-remote", "--index", "900",
-    )  # fmt: skip
+        "run",
+        "-d",
+        "--init",
+        "--name",
+        name,
+        "--network",
+        stack.remote_net,
+        "--sysctl",
+        "net.ipv4.tcp_retries2=5",
+        "-e",
+        "FUSION_PRESET=local",
+        "-e",
+        f"FUSION_ZENOH__RUN={RUN}",
+        "-e",
+        f"FUSION_ZENOH__CONNECT={stack.endpoint}",
+        "-e",
+        "FUSION_ZENOH__MODE=client",
+        "-e",
+        "FUSION_ZENOH__USER=actor",
+        "-e",
+        f"FUSION_ZENOH__PASSWORD={stack.passwords['FUSIONRL_ACTOR_PASSWORD']}",
+        "-e",
+        "FUSION_ZENOH__TLS_ROOT_CA=/certs/ca.pem",
+        "-e",
+        "FUSION_ACTOR__NUM_ENVS=4",
+        "-v",
+        f"{stack.certs / 'ca.pem'}:/certs/ca.pem:ro",
+        IMAGE,
+        "actor",
+        "--id",
+        "actor-remote",
+        "--index",
+        "900",
+    )
     # compose's network and its names are out of reach: only the published port leads in
     reach = docker(
-        "run", "--rm", "--network", stack.remote_net, "--entrypoint", "python", IMAGE, "-c",
+        "run",
+        "--rm",
+        "--network",
+        stack.remote_net,
+        "--entrypoint",
+        "python",
+        IMAGE,
+        "-c",
         "import socket\n"
         "try:\n socket.create_connection(('router', 7447), 3); print('reached')\n"
         "except OSError as e: print('unreachable', type(e).__name__)",
-    ).stdout  # fmt: skip
+    ).stdout
     assert reach.startswith("unreachable"), reach
     stats = poll(
-        lambda: (stack.members("actor").get("actor-remote") or {}).get(
-            "actor/insert_acked_transitions", 0) > 0 and stack.members("actor")["actor-remote"],
-        180, "the remote actor's experience acknowledged by the replay", 2.0,
-    )  # fmt: skip
+        lambda: (
+            (stack.members("actor").get("actor-remote") or {}).get(
+                "actor/insert_acked_transitions", 0
+            )
+            > 0
+            and stack.members("actor")["actor-remote"]
+        ),
+        180,
+        "the remote actor's experience acknowledged by the replay",
+        2.0,
+    )
     assert stats["actor/insert_acked_transitions"] > 0
     docker("rm", "-f", name)
     poll(lambda: "actor-remote" not in stack.members("actor"), 60, "the remote actor gone", 2.0)
@@ -362,9 +414,15 @@ def test_a_killed_replay_comes_back_with_everything_it_acknowledged(stack: Stack
     # transition an actor had seen acknowledged, as far as FIFO eviction kept them
     assert held_at_start >= held_before, (held_at_start, held_before, rec)
     assert held_at_start >= min(acked, rec["replay/capacity"]), (held_at_start, acked, rec)
-    figure("replay_restored", {"transitions": held_at_start, "held_before_kill": held_before,
-                               "restore_s": rec.get("replay/restore_s"),
-                               "log_replay_s": rec.get("replay/log_replay_s")})  # fmt: skip
+    figure(
+        "replay_restored",
+        {
+            "transitions": held_at_start,
+            "held_before_kill": held_before,
+            "restore_s": rec.get("replay/restore_s"),
+            "log_replay_s": rec.get("replay/log_replay_s"),
+        },
+    )
 
 
 def _newest_checkpoint(stack: Stack) -> int:
@@ -382,8 +440,10 @@ def test_a_killed_learner_resumes_from_its_checkpoint(stack: Stack) -> None:
     poll(lambda: int(stack.inspect(cid, "{{.RestartCount}}")) > restarts, 60, "a restart")
     rec = poll(
         lambda: (r := stack.one("learner")).get("learner/resumed_from_step") is not None and r,
-        180, "the restarted learner's stats", 2.0,
-    )  # fmt: skip
+        180,
+        "the restarted learner's stats",
+        2.0,
+    )
     figure("learner_kill_heal_s", round(time.monotonic() - t0, 1))
     assert rec["learner/resumed_from_step"] >= newest > 0, (rec, newest)
     assert rec["learner/learner_steps"] >= rec["learner/resumed_from_step"]
@@ -400,12 +460,18 @@ def test_down_then_up_resumes_the_run_with_a_new_budget(stack: Stack) -> None:
     stack.compose("up", "-d")
     rec = poll(
         lambda: (r := stack.one("learner")).get("learner/resumed_from_step") is not None and r,
-        240, "the learner back", 2.0,
-    )  # fmt: skip
+        240,
+        "the learner back",
+        2.0,
+    )
     assert rec["learner/resumed_from_step"] >= steps, (rec, steps)
     assert rec["learner/total_updates"] == stack.budget
-    replay = poll(lambda: stack.one("replay").get("replay/restored_from") and stack.one("replay"),
-                  120, "the replay back", 2.0)  # fmt: skip
+    replay = poll(
+        lambda: stack.one("replay").get("replay/restored_from") and stack.one("replay"),
+        120,
+        "the replay back",
+        2.0,
+    )
     assert replay["replay/restored_transitions"] >= size, (replay, size)
     figure("down_up_resume_s", round(time.monotonic() - t0, 1))
 
@@ -429,10 +495,17 @@ def test_the_run_ends_by_its_budget_and_its_policy_beats_standing_still(stack: S
     configs = draw_configs(EVAL_STARTS, EVAL_SEED)
     save_configs(stack.tmp / "starts.json", configs, seed=EVAL_SEED)
     done = run(
-        [FUSION, "eval", "--weights", str(out / "policy.safetensors"), "--configs",
-         str(stack.tmp / "starts.json"), "--json"],
+        [
+            FUSION,
+            "eval",
+            "--weights",
+            str(out / "policy.safetensors"),
+            "--configs",
+            str(stack.tmp / "starts.json"),
+            "--json",
+        ],
         timeout_s=600,
-    )  # fmt: skip
+    )
     quality = json.loads(done.stdout)["quality"]
     start = world.can_distances(configs[:, :3], configs[:, 3:])
     still_within = float(np.mean(start <= 0.10))
@@ -451,20 +524,41 @@ def test_the_robot_profile_runs_under_the_secured_router(stack: Stack) -> None:
     parts = ["robot-sensor-robot", "robot-sensor-corner1", "robot-sensor-corner2", "robot-policy"]
     stack.compose("--profile", "robot", "up", "-d", *parts)
     done = stack.compose(
-        "--profile", "robot", "run", "--rm", "robot-plant",
-        "robot", "plant", "--episodes", "3", "--out", "/data/runs/robot.json", timeout_s=600,
-    )  # fmt: skip
+        "--profile",
+        "robot",
+        "run",
+        "--rm",
+        "robot-plant",
+        "robot",
+        "plant",
+        "--episodes",
+        "3",
+        "--out",
+        "/data/runs/robot.json",
+        timeout_s=600,
+    )
     print(done.stdout[-600:])
     record = json.loads(
         docker(
-            "run", "--rm", "-v", f"{stack.project}_robot-runs:/runs", "--entrypoint", "cat",
-            IMAGE, "/runs/robot.json",
+            "run",
+            "--rm",
+            "-v",
+            f"{stack.project}_robot-runs:/runs",
+            "--entrypoint",
+            "cat",
+            IMAGE,
+            "/runs/robot.json",
         ).stdout
-    )  # fmt: skip
+    )
     assert int(record["summary"]["episodes"]) == 3, record["summary"]
     assert record["robot"]["stalled_episodes"] == 0, record["robot"]
-    figure("robot_profile", {"success_rate": record["summary"]["success_rate"],
-                             "latency_p50_s": record["robot"]["latency_s"]["p50"]})  # fmt: skip
+    figure(
+        "robot_profile",
+        {
+            "success_rate": record["summary"]["success_rate"],
+            "latency_p50_s": record["robot"]["latency_s"]["p50"],
+        },
+    )
 
 
 def test_down_removes_everything_it_made(stack: Stack) -> None:

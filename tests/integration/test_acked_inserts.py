@@ -111,10 +111,19 @@ def test_kill9_of_the_replay_loses_no_acknowledged_transition(
         with replay_process(router_endpoint, *args) as proc:
             wait_for(lambda: try_info(session), 60, "the replay")
             pub = subprocess.Popen(
-                [sys.executable, "-c", PUBLISHER, router_endpoint, "a0", str(first),
-                 str(second), str(go), str(stats)],
+                [
+                    sys.executable,
+                    "-c",
+                    PUBLISHER,
+                    router_endpoint,
+                    "a0",
+                    str(first),
+                    str(second),
+                    str(go),
+                    str(stats),
+                ],
                 env=child_env(),
-            )  # fmt: skip
+            )
             # 1. Everything put so far is acknowledged; SIGKILL; the restored pool is exactly
             # the acknowledged count.
             quiet = wait_for(

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import child_env, free_port, fusion_cmd, stop_process, wait_port
+from conftest import child_env, free_port, fusion_argv, stop_process, wait_port
 
 from fusionrl.actors.exploration import EpsilonSchedule
 from fusionrl.arena import world
@@ -120,7 +120,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Run]:
 
     procs: list[subprocess.Popen[bytes]] = []
     router = subprocess.Popen(
-        fusion_cmd("router", "--listen", endpoint), env=child_env(), stderr=subprocess.DEVNULL
+        fusion_argv("router", "--listen", endpoint), env=child_env(), stderr=subprocess.DEVNULL
     )
     try:
         wait_port(port)
@@ -164,7 +164,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Run]:
 def _start(args: list[str], log: Path) -> subprocess.Popen[bytes]:
     with log.open("ab") as out:
         return subprocess.Popen(
-            fusion_cmd(*args), env=child_env(), stdout=out, stderr=subprocess.STDOUT
+            fusion_argv(*args), env=child_env(), stdout=out, stderr=subprocess.STDOUT
         )
 
 
@@ -201,8 +201,11 @@ def test_successors_at_episode_ends_are_final_observations(run: Run) -> None:
     assert len(ends) >= 100 and grips >= 10, (len(ends), grips)
     # The s' of a last step is never the first observation of another episode (the one the
     # arena reset to); it is its own first one only after a grip at step 0.
-    reset = [(e, int(t.episode_step[i])) for t, i, e in ends
-             if firsts.get(t.next_scans_mm[i].tobytes(), e) != e]  # fmt: skip
+    reset = [
+        (e, int(t.episode_step[i]))
+        for t, i, e in ends
+        if firsts.get(t.next_scans_mm[i].tobytes(), e) != e
+    ]
     assert not reset, reset
 
 

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import child_env, fusion_cmd
+from conftest import child_env, fusion_argv
 
 from fusionrl.actors.exploration import annealed_epsilon
 from fusionrl.core.config import ZenohConfig
@@ -89,7 +89,7 @@ class StatsWatch:
 def _start(args: list[str], log: Path) -> subprocess.Popen[bytes]:
     with log.open("ab") as out:
         return subprocess.Popen(
-            fusion_cmd(*args), env=child_env(), stdout=out, stderr=subprocess.STDOUT
+            fusion_argv(*args), env=child_env(), stdout=out, stderr=subprocess.STDOUT
         )
 
 

@@ -96,7 +96,7 @@ def test_actors_join_before_torch_and_share_one_warmup(
             env=child_env(),
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
-        )  # fmt: skip
+        )
         for i in range(2)
     ]
     try:

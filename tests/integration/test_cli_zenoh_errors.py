@@ -5,7 +5,7 @@ from __future__ import annotations
 import subprocess
 
 import pytest
-from conftest import child_env, free_port, fusion_cmd
+from conftest import child_env, free_port, fusion_argv
 
 from fusionrl.app.cli import zenoh_error_message
 
@@ -16,9 +16,13 @@ def test_an_unreachable_router_is_one_error_line_with_exit_code_2() -> None:
     port = free_port()  # nothing listens there
     env = {**child_env(), "FUSION_ZENOH__OPEN_TIMEOUT_S": "1"}
     proc = subprocess.run(
-        fusion_cmd("monitor", "--connect", f"tcp/127.0.0.1:{port}"),
-        capture_output=True, text=True, timeout=60, env=env, check=False,
-    )  # fmt: skip
+        fusion_argv("monitor", "--connect", f"tcp/127.0.0.1:{port}"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+        check=False,
+    )
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr
     first, hint = proc.stderr.strip().splitlines()[:2]

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import child_env, fusion_cmd, stop_process
+from conftest import child_env, fusion_argv, stop_process
 
 from fusionrl.app.children import ClusterError, RoleCommands
 from fusionrl.app.control import request_actors
@@ -118,7 +118,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
     run = f"itest-{uuid.uuid4().hex[:8]}"
     out = open(runs / "train.out", "wb")  # noqa: SIM115 - closed below
     proc = subprocess.Popen(
-        fusion_cmd("train", "--run", run, "--config", str(config), "--runs-dir", str(runs)),
+        fusion_argv("train", "--run", run, "--config", str(config), "--runs-dir", str(runs)),
         env=child_env(),
         stdout=out,
         stderr=subprocess.STDOUT,
@@ -188,7 +188,7 @@ def test_monitor_once_json_reports_every_role(cluster: Cluster) -> None:
 
     _wait("every role's first stats record", joined, 90)
     res = subprocess.run(
-        fusion_cmd(
+        fusion_argv(
             "monitor",
             "--run",
             cluster.run,
@@ -198,7 +198,7 @@ def test_monitor_once_json_reports_every_role(cluster: Cluster) -> None:
             "--json",
             "--timeout-s",
             "10",
-        ),  # fmt: skip
+        ),
         env=child_env(),
         capture_output=True,
         timeout=60,
@@ -214,17 +214,18 @@ def test_scale_actors_up_then_down(cluster: Cluster) -> None:
     # Above cluster.max_actors (64 by default) the supervisor refuses, naming the bound: anyone
     # on the host reaches the local router, so control/actors must not accept any n.
     res = subprocess.run(
-        fusion_cmd("scale", "actors", "65", "--run", cluster.run,
-                   "--connect", cluster.zcfg.connect[0]),
+        fusion_argv(
+            "scale", "actors", "65", "--run", cluster.run, "--connect", cluster.zcfg.connect[0]
+        ),
         env=child_env(),
         capture_output=True,
         timeout=60,
-    )  # fmt: skip
+    )
     assert res.returncode == 1, (res.stdout, res.stderr.decode())
     assert "n=65 is above cluster.max_actors=64" in res.stderr.decode()
     for n in (3, 1):
         res = subprocess.run(
-            fusion_cmd(
+            fusion_argv(
                 "scale",
                 "actors",
                 str(n),
@@ -235,15 +236,23 @@ def test_scale_actors_up_then_down(cluster: Cluster) -> None:
                 "--json",
                 "--timeout-s",
                 "90",
-            ),  # fmt: skip
+            ),
             env=child_env(),
             capture_output=True,
             timeout=120,
         )
         assert res.returncode == 0, (res.stdout, res.stderr.decode())
         assert json.loads(res.stdout)["alive"] == n
-        assert len(_wait(f"{n} live actors", lambda n=n: len(cluster.alive("actor")) == n
-                         and cluster.alive("actor"), 30)) == n  # fmt: skip
+        assert (
+            len(
+                _wait(
+                    f"{n} live actors",
+                    lambda n=n: len(cluster.alive("actor")) == n and cluster.alive("actor"),
+                    30,
+                )
+            )
+            == n
+        )
     assert set(cluster.alive("actor")) == {"actor-0"}
     # The learner went on through it all.
     steps = cluster.steps()
@@ -291,8 +300,14 @@ def test_sigterm_stops_every_child_cleanly(cluster: Cluster) -> None:
     assert rc == 130, cluster.log()[-3000:]
     orphans = {p for p in children if _pid_alive(p)}
     assert not orphans, f"children left running: {orphans}"
-    for sub in ("config.toml", "logs/learner.log", "logs/replay.log", "logs/router.log",
-                "logs/actor-0.log", "stats.jsonl"):  # fmt: skip
+    for sub in (
+        "config.toml",
+        "logs/learner.log",
+        "logs/replay.log",
+        "logs/router.log",
+        "logs/actor-0.log",
+        "stats.jsonl",
+    ):
         assert (cluster.run_dir / sub).exists(), sub
     assert list((cluster.run_dir / "checkpoints").glob("*")), "the learner wrote no checkpoint"
     assert list((cluster.run_dir / "snapshots").glob("*")), "the replay wrote no snapshot"
@@ -311,7 +326,7 @@ def test_sigterm_stops_every_child_cleanly(cluster: Cluster) -> None:
     records = [json.loads(line) for line in (cluster.run_dir / "stats.jsonl").open()]
     published = [r for r in records if "supervisor/cpu_s[learner]" in r]
     assert published and published[-1]["supervisor/cpu_s[learner]"] <= cpu["by_role_s"]["learner"]
-    # where the run came from (fusionrl/app/provenance.py): the commit of this checkout, the
+    # where the run came from (fusionrl/core/provenance.py): the commit of this checkout, the
     # versions
     assert summary["git"]["commit"] == git_state()["commit"]
     assert isinstance(summary["git"]["dirty"], bool)
@@ -425,9 +440,16 @@ def test_the_final_evaluation_compares_policy_and_random_on_the_same_starts(tmp_
     model_weights.save(policy, net, architecture="late-acc", version=1, learner_step=0)
     settings = load_settings(None, {"cluster": {"eval_episodes": 4}})
     result = RunResult(
-        reason="budget", wall_s=1.0, learner_steps=0, env_steps=0, restarts={}, exit_codes={},
-        policy_path=policy, stats_path=tmp_path / "stats.jsonl", endpoint="tcp/127.0.0.1:1",
-    )  # fmt: skip
+        reason="budget",
+        wall_s=1.0,
+        learner_steps=0,
+        env_steps=0,
+        restarts={},
+        exit_codes={},
+        policy_path=policy,
+        stats_path=tmp_path / "stats.jsonl",
+        endpoint="tcp/127.0.0.1:1",
+    )
     console = Console(record=True, width=200)
     summary = finish_run(settings, result, run_dir=tmp_path, console=console)
     evaluation = summary["evaluation"]

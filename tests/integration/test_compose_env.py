@@ -10,14 +10,18 @@ import re
 import subprocess
 
 import pytest
-from conftest import REPO, child_env, fusion_cmd
+from conftest import REPO, child_env, fusion_argv
 
 pytestmark = pytest.mark.integration
 
 # A value of the documented kind for the variables whose value is checked somewhere.
-VALUES = {"FUSION_PRESET": "quality", "FUSION_ROUTER_PORT": "7447",
-          "FUSION_TENSORBOARD_PORT": "6006", "FUSION_ROUTER_BIND": "0.0.0.0",
-          "FUSION_ROBOT_CORNER1_LOSS": "0.3"}  # fmt: skip
+VALUES = {
+    "FUSION_PRESET": "quality",
+    "FUSION_ROUTER_PORT": "7447",
+    "FUSION_TENSORBOARD_PORT": "6006",
+    "FUSION_ROUTER_BIND": "0.0.0.0",
+    "FUSION_ROBOT_CORNER1_LOSS": "0.3",
+}
 
 
 def documented_variables() -> dict[str, str]:
@@ -32,22 +36,42 @@ def documented_variables() -> dict[str, str]:
 
 def test_the_compose_file_documents_the_variables_of_the_issue() -> None:
     names = set(documented_variables())
-    expected = {"FUSION_RUN", "FUSION_IMAGE", "FUSION_CERTS_DIR", "FUSION_ROUTER_BIND",
-                "FUSION_ROUTER_PORT", "FUSION_PRESET", "FUSION_TENSORBOARD_PORT",
-                "FUSION_ROBOT_WEIGHTS", "FUSION_ROBOT_CORNER1_LOSS"}  # fmt: skip
+    expected = {
+        "FUSION_RUN",
+        "FUSION_IMAGE",
+        "FUSION_CERTS_DIR",
+        "FUSION_ROUTER_BIND",
+        "FUSION_ROUTER_PORT",
+        "FUSION_PRESET",
+        "FUSION_TENSORBOARD_PORT",
+        "FUSION_ROBOT_WEIGHTS",
+        "FUSION_ROBOT_CORNER1_LOSS",
+    }
     assert expected <= names, expected - names
 
 
 def test_monitor_and_train_run_with_every_compose_variable_exported(router_endpoint: str) -> None:
     env = {**child_env(), **documented_variables()}
     monitor = subprocess.run(
-        fusion_cmd("monitor", "--once", "--json", "--timeout-s", "1", "--connect", router_endpoint),
-        env=env, capture_output=True, text=True, timeout=120, cwd=REPO,
-    )  # fmt: skip
+        fusion_argv(
+            "monitor", "--once", "--json", "--timeout-s", "1", "--connect", router_endpoint
+        ),
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=REPO,
+    )
     assert monitor.returncode == 0, monitor.stderr
     assert isinstance(json.loads(monitor.stdout), dict)
-    train = subprocess.run(fusion_cmd("train", "--help"), env=env, capture_output=True,
-                           text=True, timeout=120, cwd=REPO)  # fmt: skip
+    train = subprocess.run(
+        fusion_argv("train", "--help"),
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=REPO,
+    )
     assert train.returncode == 0, train.stderr
     assert "--wall-limit-s" in train.stdout and "error" not in train.stderr
 

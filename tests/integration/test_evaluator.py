@@ -38,7 +38,7 @@ def test_the_evaluator_scores_each_period_and_keeps_the_best(
                 "episodes": 6,
                 "best_path": str(best),
                 "sensors": ["all", "robot"],
-            },  # fmt: skip
+            },
         },
     )
     keys = Keys(run)
@@ -56,9 +56,11 @@ def test_the_evaluator_scores_each_period_and_keeps_the_best(
             net = make_q_network("late-acc", seed=0)
 
             def publish_and_wait(version: int, step: int, expect: bool) -> None:
-                publisher.publish(model_weights.to_bytes(
-                    net, architecture="late-acc", version=version, learner_step=step
-                ))  # fmt: skip
+                publisher.publish(
+                    model_weights.to_bytes(
+                        net, architecture="late-acc", version=version, learner_step=step
+                    )
+                )
                 deadline = time.monotonic() + (30 if expect else 3)
                 while time.monotonic() < deadline:
                     if any(r.get("evaluator/learner_step") == step for r in records):

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
-from conftest import child_env, fusion_cmd, stop_process, wait_for
+from conftest import child_env, fusion_argv, stop_process, wait_for
 
 from fusionrl.core.config import ReplayConfig, ZenohConfig
 from fusionrl.core.keys import Keys
@@ -114,12 +114,21 @@ def test_a_live_replay_keeps_serving_and_counts_every_bad_message(router_endpoin
     env = child_env()
     env["FUSION_REPLAY__SAMPLING"] = "prioritized"
     proc = subprocess.Popen(
-        fusion_cmd("replay", "--run", RUN, "--connect", router_endpoint,
-                   "--capacity", str(CAPACITY), "--min-size", str(MIN_SIZE)),
+        fusion_argv(
+            "replay",
+            "--run",
+            RUN,
+            "--connect",
+            router_endpoint,
+            "--capacity",
+            str(CAPACITY),
+            "--min-size",
+            str(MIN_SIZE),
+        ),
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.STDOUT,
-    )  # fmt: skip
+    )
     cfg = ReplayConfig(capacity=CAPACITY, min_size_to_sample=MIN_SIZE, sampling="prioritized")
     mirror = Table(cfg)  # the reference: the replay's own steps, run here
     check = Plausibility(reward_min_per_step=-1.0, reward_max_per_step=0.0, max_episode_steps=100)

@@ -23,7 +23,7 @@ import torch
 from conftest import (
     child_env,
     free_port,
-    fusion_cmd,
+    fusion_argv,
     random_transitions,
     stop_process,
     wait_port,
@@ -66,13 +66,13 @@ def filled_replay(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[st
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     router = subprocess.Popen(
-        fusion_cmd("router", "--listen", endpoint), env=child_env(), stderr=subprocess.DEVNULL
+        fusion_argv("router", "--listen", endpoint), env=child_env(), stderr=subprocess.DEVNULL
     )
     replay = None
     try:
         wait_port(port)
         replay = subprocess.Popen(
-            fusion_cmd("replay", "--run", RUN, "--connect", endpoint, "--config", str(config)),
+            fusion_argv("replay", "--run", RUN, "--connect", endpoint, "--config", str(config)),
             env=child_env(),
             stdout=subprocess.DEVNULL,
             stderr=subprocess.STDOUT,
@@ -118,7 +118,7 @@ def _with(config: Path, tmp_path: Path, **learner: Any) -> Path:
 def _run_learner(endpoint: str, config: Path, ckpt_dir: Path, *extra: str) -> dict[int, Any]:
     """One learner run to its budget; returns {learner step: checkpoint}."""
     done = subprocess.run(
-        fusion_cmd(
+        fusion_argv(
             "learner",
             "--run",
             RUN,

@@ -43,9 +43,16 @@ def test_a_short_training_fetches_the_can_where_standing_still_does_not() -> Non
     settings = load_settings(preset="local", overrides={"learner": {"demo_margin_weight": 0.0}})
     done: list[ProbeResult] = []
     records = list(
-        probe(settings, updates=UPDATES, eval_every=UPDATES, eval_episodes=STARTS,
-              eval_seed=STARTS_SEED, seed=0, result=done)
-    )  # fmt: skip
+        probe(
+            settings,
+            updates=UPDATES,
+            eval_every=UPDATES,
+            eval_episodes=STARTS,
+            eval_seed=STARTS_SEED,
+            seed=0,
+            result=done,
+        )
+    )
     final = records[-1]
     configs = draw_configs(STARTS, STARTS_SEED)
     start_distance = world.can_distances(configs[:, :3], configs[:, 3:])

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import pytest
-from conftest import REPO, child_env
+from conftest import REPO, child_env, fusion_argv
 
 from fusionrl.app.security import ROLE_USERS, make_dev_certificates, password_env
 
@@ -409,10 +409,7 @@ def test_training_across_hosts_survives_an_actor_link_cut(cluster: Cluster) -> N
     done = subprocess.run(
         cluster.lab.exec_cmd(
             "observer",
-            [
-                sys.executable,
-                "-m",
-                "fusionrl",
+            fusion_argv(
                 "monitor",
                 "--run",
                 RUN,
@@ -422,7 +419,7 @@ def test_training_across_hosts_survives_an_actor_link_cut(cluster: Cluster) -> N
                 "--json",
                 "--timeout-s",
                 "15",
-            ],
+            ),
         ),
         env=env,
         capture_output=True,

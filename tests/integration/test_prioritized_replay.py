@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
-from conftest import child_env, fusion_cmd, stop_process, wait_for
+from conftest import child_env, fusion_argv, stop_process, wait_for
 
 from fusionrl.core.config import ZenohConfig
 from fusionrl.core.keys import Keys
@@ -41,8 +41,17 @@ def try_info(session: zenoh.Session) -> dict[str, Any] | None:
 
 def test_samples_follow_the_priorities_the_learner_sends(router_endpoint: str) -> None:
     env = {**child_env(), "FUSION_REPLAY__SAMPLING": "prioritized"}
-    cmd = fusion_cmd("replay", "--run", RUN, "--connect", router_endpoint, "--capacity", "1000",
-                     "--min-size", "100")  # fmt: skip
+    cmd = fusion_argv(
+        "replay",
+        "--run",
+        RUN,
+        "--connect",
+        router_endpoint,
+        "--capacity",
+        "1000",
+        "--min-size",
+        "100",
+    )
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
     try:
         with open_session(ZenohConfig(run=RUN, connect=(router_endpoint,))) as session:
@@ -128,7 +137,7 @@ def test_a_learner_trains_with_the_weights_and_sends_priorities_back(
     config = tmp_path / "config.toml"
     config.write_text(LEARNER_CONFIG)
     replay = subprocess.Popen(
-        fusion_cmd("replay", "--run", RUN, "--connect", router_endpoint, "--config", str(config)),
+        fusion_argv("replay", "--run", RUN, "--connect", router_endpoint, "--config", str(config)),
         env=child_env(),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.STDOUT,
@@ -150,9 +159,9 @@ def test_a_learner_trains_with_the_weights_and_sends_priorities_back(
                 assert inserter.flush(60.0)
             wait_for(lambda: (r := try_info(session)) and r["replay/size"] == 512, 30, "inserts")
             done = subprocess.run(
-                fusion_cmd(
+                fusion_argv(
                     "learner", "--run", RUN, "--connect", router_endpoint, "--config", str(config)
-                ),  # fmt: skip
+                ),
                 env=child_env(),
                 capture_output=True,
                 text=True,

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import child_env, free_port, fusion_cmd
+from conftest import child_env, free_port, fusion_argv
 
 from fusionrl.arena import VectorArena
 from fusionrl.models import make_q_network
@@ -57,20 +57,30 @@ def test_fusion_refine_moves_the_student_towards_the_teacher(tmp_path: Path, dat
     # seed 11: not the learner's own initialisation (seed 0), which a student that failed to
     # start from the teacher would have
     teacher = make_q_network("late-acc", seed=11).eval()
-    model_weights.save(teacher_path, teacher, architecture="late-acc",
-                       version=TEACHER_VERSION, learner_step=1000)  # fmt: skip
+    model_weights.save(
+        teacher_path, teacher, architecture="late-acc", version=TEACHER_VERSION, learner_step=1000
+    )
     config = tmp_path / "refine.toml"
     config.write_text(CONFIG)
     out = tmp_path / "acc-dp.safetensors"
     runs = tmp_path / "runs"
     options = {
-        "--teacher": teacher_path, "--out": out, "--updates": UPDATES, "--samples": 4000,
-        "--min-size": 256, "--actors": 1, "--envs": 8, "--runs-dir": runs, "--run": "itest-refine",
-        "--listen": f"tcp/127.0.0.1:{free_port()}", "--config": config, "--data": data,
-    }  # fmt: skip
+        "--teacher": teacher_path,
+        "--out": out,
+        "--updates": UPDATES,
+        "--samples": 4000,
+        "--min-size": 256,
+        "--actors": 1,
+        "--envs": 8,
+        "--runs-dir": runs,
+        "--run": "itest-refine",
+        "--listen": f"tcp/127.0.0.1:{free_port()}",
+        "--config": config,
+        "--data": data,
+    }
     args = [part for name, value in options.items() for part in (name, str(value))]
     done = subprocess.run(
-        fusion_cmd("refine", *args, "--no-eval", "--json"),
+        fusion_argv("refine", *args, "--no-eval", "--json"),
         env=child_env(),
         capture_output=True,
         text=True,

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
-from conftest import child_env, fusion_cmd, wait_for
+from conftest import child_env, fusion_argv, wait_for
 from conftest import replay_process as _replay_process
 
 from fusionrl.core.config import ReplayConfig, ZenohConfig
@@ -358,7 +358,7 @@ def test_inserter_pushes_back_when_nobody_listens(router_endpoint: str) -> None:
 
 def test_settings_that_could_deadlock_or_lose_a_snapshot_fail_at_start(tmp_path: Path) -> None:
     bad = subprocess.run(
-        fusion_cmd("replay", "--capacity", "10", "--min-size", "8"),
+        fusion_argv("replay", "--capacity", "10", "--min-size", "8"),
         env=child_env(),
         capture_output=True,
         text=True,
@@ -374,7 +374,7 @@ def test_settings_that_could_deadlock_or_lose_a_snapshot_fail_at_start(tmp_path:
     st.insert(Transitions.empty(3))
     write_snapshot(st, tmp_path)
     other = subprocess.run(
-        fusion_cmd(
+        fusion_argv(
             "replay", "--capacity", "200", "--min-size", "10", "--snapshot-dir", str(tmp_path)
         ),
         env=child_env(),

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import child_env, fusion_cmd, stop_process, wait_for
+from conftest import child_env, fusion_argv, stop_process, wait_for
 
 from fusionrl.core.config import load_settings
 from fusionrl.core.keys import Keys
@@ -50,15 +50,30 @@ def test_fusion_robot_lockstep_runs_episodes_like_fusion_eval(
 
     out = tmp_path / "record.json"
     done = subprocess.run(
-        fusion_cmd(
-            "robot", "--weights", str(weights), "--lockstep", "--episodes", "3",
-            "--out", str(out), "--log-dir", str(tmp_path / "logs"), "--timeout-s", "90",
-            "--run", f"rb-{uuid.uuid4().hex[:6]}", "--set", f"robot.action_rule={rule}",
+        fusion_argv(
+            "robot",
+            "--weights",
+            str(weights),
+            "--lockstep",
+            "--episodes",
+            "3",
+            "--out",
+            str(out),
+            "--log-dir",
+            str(tmp_path / "logs"),
+            "--timeout-s",
+            "90",
+            "--run",
+            f"rb-{uuid.uuid4().hex[:6]}",
+            "--set",
+            f"robot.action_rule={rule}",
         ),
         # a 40-step time limit keeps the untrained network's episodes short
         env={**child_env(), "FUSION_ARENA__MAX_EPISODE_STEPS": "40"},
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     logs = {p.name: p.read_text()[-2000:] for p in (tmp_path / "logs").glob("*.log")}
     assert done.returncode == 0, (done.stderr, logs)
     assert "acc-dp · lockstep · 3 starts" in done.stdout
@@ -67,9 +82,12 @@ def test_fusion_robot_lockstep_runs_episodes_like_fusion_eval(
     assert record["robot"]["stalled_episodes"] == 0
     assert record["robot"]["present_share"] == [1.0, 1.0, 1.0]
     ref = evaluate(
-        weights, configs=load_configs()[:3], sensors="all",
-        arena=ArenaConfig(max_episode_steps=40), rule=rule,
-    )  # fmt: skip
+        weights,
+        configs=load_configs()[:3],
+        sensors="all",
+        arena=ArenaConfig(max_episode_steps=40),
+        rule=rule,
+    )
     assert ref.lengths.max() <= 40
     np.testing.assert_allclose(record["returns"], ref.returns, rtol=0, atol=1e-9)
     assert record["successes"] == ref.successes.tolist()
@@ -110,9 +128,11 @@ def test_the_policy_node_survives_a_dead_corner_and_drops_malformed_scans(
 
     def start(name: str, *args: str) -> None:
         procs[name] = subprocess.Popen(
-            fusion_cmd("robot", *args, *common), env=child_env(),
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        )  # fmt: skip
+            fusion_argv("robot", *args, *common),
+            env=child_env(),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
 
     with open_session(settings.zenoh) as session:
         subs = [
@@ -122,15 +142,17 @@ def test_the_policy_node_survives_a_dead_corner_and_drops_malformed_scans(
         try:
             # corner 2 has no node: only the test's malformed scans arrive on its key
             trace = tmp_path / "trace.jsonl"
-            start("policy", "policy", "--weights", str(weights),
-                  "--set", f"robot.trace_path={trace}")  # fmt: skip
+            start(
+                "policy", "policy", "--weights", str(weights), "--set", f"robot.trace_path={trace}"
+            )
             start("robot", "sensor", "--sensor", "robot")
             start("corner1", "sensor", "--sensor", "corner1")
             start("plant", "plant", "--require", "robot", "--require", "corner1")
             wait_for(
                 lambda: sum(m.present == (True, True, False) for m in watch.since(0)) >= 5,
-                60, "actions fused from the robot lidar and corner 1",
-            )  # fmt: skip
+                60,
+                "actions fused from the robot lidar and corner 1",
+            )
 
             # malformed scans on corner 2's key: counted by reason, never used
             for i in range(3):
@@ -143,10 +165,13 @@ def test_the_policy_node_survives_a_dead_corner_and_drops_malformed_scans(
                     keys.robot_scan("corner2"), encode_scan(Scan(2, 3 + i, 1, time.time(), nan))
                 )
             wait_for(
-                lambda: watch.stats.get("policy/rejected[corner2.bad_shape]") == 3
-                and watch.stats.get("policy/rejected[corner2.bad_value]") == 2,
-                10, "the policy's count of corner 2's malformed scans",
-            )  # fmt: skip
+                lambda: (
+                    watch.stats.get("policy/rejected[corner2.bad_shape]") == 3
+                    and watch.stats.get("policy/rejected[corner2.bad_value]") == 2
+                ),
+                10,
+                "the policy's count of corner 2's malformed scans",
+            )
             assert not any(m.present[2] for m in watch.since(0))
 
             # corner 1's node dies: every tick goes on, on the robot's lidar alone
@@ -171,9 +196,10 @@ def test_the_policy_node_survives_a_dead_corner_and_drops_malformed_scans(
             t_restart = time.time()
             start("corner1", "sensor", "--sensor", "corner1")
             wait_for(
-                lambda: any(m.present[1] for m in watch.since(t_restart)), 60,
+                lambda: any(m.present[1] for m in watch.since(t_restart)),
+                60,
                 "corner 1 present again after its restart",
-            )  # fmt: skip
+            )
             wait_for(lambda: watch.stats.get("policy/restarts[corner1]") == 1, 5, "a restart")
             assert watch.stats["policy/missed_ticks"] <= 2
             assert procs["plant"].poll() is None and procs["policy"].poll() is None
@@ -190,7 +216,7 @@ def _check_trace(path: Path, *, t_kill: float, t_restart: float, published: int)
     arrivals it saw: corner 2 never, corner 1 not between its death and its restart. Every
     action the test received was decided, so the trace has at least that many ticks (how many
     there are depends on how long the restart took: no fixed count)."""
-    from fusionrl.robot.trace import read_trace, summarize
+    from fusionrl.robot.trace import read_trace, summarize_ticks
 
     head, ticks = read_trace(path)
     assert head["settings"]["adaptive"] is True and head["wait_s"] == 0.05
@@ -199,10 +225,15 @@ def _check_trace(path: Path, *, t_kill: float, t_restart: float, published: int)
     dead = [r for r in ticks if t_kill + 0.1 < r.tick * head["tick_s"] < t_restart]
     assert len(dead) >= 10 and all(r.arrivals[1] is None for r in dead)
     assert all(r.arrivals[0] is not None for r in dead)
-    summary = summarize(ticks)
+    summary = summarize_ticks(ticks)
     assert summary["sensors"]["robot"]["arrival_s"]["n"] >= len(dead)
-    out = subprocess.run(fusion_cmd("robot", "trace", str(path), "--json"), env=child_env(),
-                         capture_output=True, text=True, check=True)  # fmt: skip
+    out = subprocess.run(
+        fusion_argv("robot", "trace", str(path), "--json"),
+        env=child_env(),
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     doc = json.loads(out.stdout)
     assert doc["summary"]["ticks"] == summary["ticks"]
     assert set(doc["rules"]) >= {"fixed", "q0.99, worth 0", "worth 0.2"}

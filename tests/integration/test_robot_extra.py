@@ -42,8 +42,10 @@ def robot_extra() -> list[str]:
 def pip(venv: Path, *args: str) -> None:
     out = subprocess.run(
         [str(venv / "bin" / "python"), "-m", "pip", "install", "--quiet", *args],
-        capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert out.returncode == 0, out.stdout + out.stderr
 
 
@@ -76,8 +78,12 @@ def test_the_robot_extra_leaves_out_the_training_stack(robot_venv: Path) -> None
     probe = f"import importlib.util as u; print([m for m in {HEAVY!r} if u.find_spec(m)])"
     out = subprocess.run(
         [str(robot_venv / "bin" / "python"), "-c", probe],
-        capture_output=True, text=True, env=venv_env(), cwd=robot_venv, check=True,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        env=venv_env(),
+        cwd=robot_venv,
+        check=True,
+    )
     assert out.stdout.strip() == "[]"
 
 
@@ -116,10 +122,15 @@ def test_the_onnx_policy_and_sensor_nodes_run_with_the_robot_extra_only(
 
     def start(name: str, *args: str) -> None:
         with (logs / f"{name}.log").open("wb") as log:
-            procs.append(subprocess.Popen(
-                [fusion, "robot", *args, *common], env=venv_env(), cwd=tmp_path,
-                stdout=log, stderr=subprocess.STDOUT,
-            ))  # fmt: skip
+            procs.append(
+                subprocess.Popen(
+                    [fusion, "robot", *args, *common],
+                    env=venv_env(),
+                    cwd=tmp_path,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                )
+            )
 
     def log_text() -> str:
         return "\n".join(f"{p.name}:\n{p.read_text()}" for p in sorted(logs.iterdir()))

@@ -29,7 +29,7 @@ import pytest
 import zenoh
 from conftest import (
     child_env,
-    fusion_cmd,
+    fusion_argv,
     secured_router,
     wait_for,
 )
@@ -121,10 +121,12 @@ def test_a_sensor_user_puts_only_its_own_ros_topic_and_no_command(endpoint: str)
         ]
         try:
             time.sleep(0.3)  # declarations reach the router
-            corner1.put(topic_key(4, "/corner2/scan", LASER_SCAN), b"forged",
-                        congestion_control=block)  # fmt: skip
-            corner1.put(topic_key(4, "/robot/scan", LASER_SCAN), b"forged",
-                        congestion_control=block)  # fmt: skip
+            corner1.put(
+                topic_key(4, "/corner2/scan", LASER_SCAN), b"forged", congestion_control=block
+            )
+            corner1.put(
+                topic_key(4, "/robot/scan", LASER_SCAN), b"forged", congestion_control=block
+            )
             corner1.put(cmd_vel, b"forged", congestion_control=block)
             own = topic_key(4, "/corner1/scan", LASER_SCAN)
             corner1.put(own, b"own", congestion_control=block)
@@ -145,8 +147,9 @@ def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from fusionrl.models.weights import save
 
     path = tmp_path_factory.mktemp("robotsec") / "acc-dp.safetensors"
-    return save(path, make_q_network("acc-dp", seed=3), architecture="acc-dp", version=1,
-                learner_step=0)  # fmt: skip
+    return save(
+        path, make_q_network("acc-dp", seed=3), architecture="acc-dp", version=1, learner_step=0
+    )
 
 
 @pytest.mark.parametrize("wire", ["fusion", "ros2"])
@@ -192,9 +195,13 @@ def test_the_robot_side_runs_an_episode_each_part_under_its_own_user(
         part(run_policy_node, _cfg(endpoint, "policy"), config, weights=str(weights), stop=stop)
     )
     plant = part(
-        run_plant, _cfg(endpoint, "plant"), ArenaConfig(max_episode_steps=8), config,
-        configs=load_configs()[:1], stop=threading.Event(),
-    )  # fmt: skip
+        run_plant,
+        _cfg(endpoint, "plant"),
+        ArenaConfig(max_episode_steps=8),
+        config,
+        configs=load_configs()[:1],
+        stop=threading.Event(),
+    )
     try:
         plant.join(timeout=60)
     finally:
@@ -215,8 +222,9 @@ def test_the_robot_side_runs_an_episode_each_part_under_its_own_user(
     from fusionrl.evaluation import evaluate
 
     assert rb["plant_input"] == "cmd_vel" and rb["present_share"] == [None, None, None]
-    ref = evaluate(weights, configs=load_configs()[:1], sensors="all",
-                   arena=ArenaConfig(max_episode_steps=8))  # fmt: skip
+    ref = evaluate(
+        weights, configs=load_configs()[:1], sensors="all", arena=ArenaConfig(max_episode_steps=8)
+    )
     assert record["returns"] == pytest.approx(ref.returns.tolist(), abs=1e-9)
     assert record["lengths"] == ref.lengths.tolist()
     assert record["successes"] == ref.successes.tolist()
@@ -233,13 +241,30 @@ def test_fusion_robot_users_logs_each_part_in_as_its_own_user(
     env.update({password_env(user): pw for user, pw in PASSWORDS.items()})
     env["FUSION_ARENA__MAX_EPISODE_STEPS"] = "8"
     done = subprocess.run(
-        fusion_cmd(
-            "robot", "--weights", str(weights), "--lockstep", "--episodes", "1", "--users",
-            "--connect", endpoint, "--run", "robotsec-cli", "--out", str(out),
-            "--log-dir", str(tmp_path / "logs"), "--timeout-s", "60",
+        fusion_argv(
+            "robot",
+            "--weights",
+            str(weights),
+            "--lockstep",
+            "--episodes",
+            "1",
+            "--users",
+            "--connect",
+            endpoint,
+            "--run",
+            "robotsec-cli",
+            "--out",
+            str(out),
+            "--log-dir",
+            str(tmp_path / "logs"),
+            "--timeout-s",
+            "60",
         ),
-        env=env, capture_output=True, text=True, timeout=90,
-    )  # fmt: skip
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=90,
+    )
     logs = {p.name: p.read_text()[-1500:] for p in (tmp_path / "logs").glob("*.log")}
     assert done.returncode == 0, (done.stderr, logs)
     record = json.loads(out.read_text())
@@ -248,7 +273,10 @@ def test_fusion_robot_users_logs_each_part_in_as_its_own_user(
     # without the passwords the launcher refuses before it starts anything
     del env[password_env("sensor-corner2")]
     refused = subprocess.run(
-        fusion_cmd("robot", "--weights", str(weights), "--users", "--connect", endpoint),
-        env=env, capture_output=True, text=True, timeout=60,
-    )  # fmt: skip
+        fusion_argv("robot", "--weights", str(weights), "--users", "--connect", endpoint),
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert refused.returncode == 2 and "FUSIONRL_SENSOR_CORNER2_PASSWORD" in refused.stderr

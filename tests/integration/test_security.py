@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import child_env, free_port, fusion_cmd, stop_process, wait_port
+from conftest import child_env, free_port, fusion_argv, stop_process, wait_port
 
 from fusionrl.app.security import ROLE_USERS, make_dev_certificates, password_env
 from fusionrl.core.config import ZenohConfig
@@ -42,7 +42,7 @@ def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Pat
     port = free_port()
     endpoint = f"tls/127.0.0.1:{port}"
     proc = subprocess.Popen(
-        fusion_cmd("deploy", "router", "--listen", endpoint, "--certs", str(certs)),
+        fusion_argv("deploy", "router", "--listen", endpoint, "--certs", str(certs)),
         env=_router_env(PASSWORDS),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
@@ -282,7 +282,7 @@ def test_compose_router_config_file_works_as_is(tmp_path: Path) -> None:
     port = free_port()
     env = _router_env({}) | {"FUSION_ZENOH__ZENOH_CONFIG_FILE": str(conf_file)}
     proc = subprocess.Popen(
-        fusion_cmd("router", "--listen", f"tls/127.0.0.1:{port}"),
+        fusion_argv("router", "--listen", f"tls/127.0.0.1:{port}"),
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
@@ -315,7 +315,7 @@ def test_mutual_tls_demands_a_client_certificate(tmp_path: Path) -> None:
     port = free_port()
     endpoint = f"tls/127.0.0.1:{port}"
     proc = subprocess.Popen(
-        fusion_cmd("deploy", "router", "--listen", endpoint, "--certs", str(certs), "--mtls"),
+        fusion_argv("deploy", "router", "--listen", endpoint, "--certs", str(certs), "--mtls"),
         env=_router_env(PASSWORDS),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,

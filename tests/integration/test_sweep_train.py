@@ -10,7 +10,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from conftest import child_env, fusion_cmd
+from conftest import child_env, fusion_argv
 
 pytestmark = pytest.mark.integration
 
@@ -30,24 +30,53 @@ def test_fusion_sweep_trains_evaluates_exports_and_then_skips(tmp_path: Path) ->
     config = tmp_path / "tiny.toml"
     config.write_text(CONFIG)
     out, work = tmp_path / "results", tmp_path / "work"
-    args = ["sweep", "--models", "single", "--seeds", "0", "--updates", "200",
-            "--episodes", "5", "--config", str(config), "--out", str(out), "--work", str(work),
-            "--json"]  # fmt: skip
-    done = subprocess.run(fusion_cmd(*args), env=child_env(), capture_output=True, text=True,
-                          timeout=200, cwd=tmp_path)  # fmt: skip
+    args = [
+        "sweep",
+        "--models",
+        "single",
+        "--seeds",
+        "0",
+        "--updates",
+        "200",
+        "--episodes",
+        "5",
+        "--config",
+        str(config),
+        "--out",
+        str(out),
+        "--work",
+        str(work),
+        "--json",
+    ]
+    done = subprocess.run(
+        fusion_argv(*args),
+        env=child_env(),
+        capture_output=True,
+        text=True,
+        timeout=200,
+        cwd=tmp_path,
+    )
     assert done.returncode == 0, done.stderr[-4000:]
     state = json.loads(done.stdout.strip().splitlines()[-1])["jobs"]["single-s0"]
     assert state["state"] == "done" and state["train_cpu_s"] > 0
     summary = json.loads((out / "runs" / "single-s0" / "summary.json").read_text())
     assert summary["ended_by"] == "budget" and summary["learner_steps"] >= 200
-    assert summary["seed"] == 0 and summary["seeds"]["learner"] == summary["settings"][
-        "learner"]["seed"]  # fmt: skip
+    assert (
+        summary["seed"] == 0
+        and summary["seeds"]["learner"] == summary["settings"]["learner"]["seed"]
+    )
     assert len(summary["git"]["commit"]) == 40
     for sensors in ("all", "robot+corner1", "robot+corner2", "robot"):
         record = json.loads((out / "evals" / f"single__s0__{sensors}.json").read_text())
         assert record["train_seed"] == 0 and len(record["returns"]) == 5
     assert (out / "evals" / "random__all.json").is_file()
-    again = subprocess.run(fusion_cmd(*args), env=child_env(), capture_output=True, text=True,
-                           timeout=120, cwd=tmp_path)  # fmt: skip
+    again = subprocess.run(
+        fusion_argv(*args),
+        env=child_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
     assert again.returncode == 0, again.stderr[-4000:]
     assert "skipped" in again.stderr and "training" not in again.stderr

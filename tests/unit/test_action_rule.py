@@ -14,8 +14,9 @@ from fusionrl.core.spec import ACTIONS, GRIP, NUM_ACTIONS, UNDOES
 
 def test_each_move_and_its_undo_return_the_robot_to_its_pose() -> None:
     rng = np.random.default_rng(0)
-    poses = np.column_stack([rng.uniform(-1, 1, 50), rng.uniform(-1, 1, 50),
-                             rng.uniform(-np.pi, np.pi, 50)])  # fmt: skip
+    poses = np.column_stack(
+        [rng.uniform(-1, 1, 50), rng.uniform(-1, 1, 50), rng.uniform(-np.pi, np.pi, 50)]
+    )
     for a, undo in enumerate(UNDOES):
         moved = world.apply_actions(poses, np.full(50, a))
         if undo is None:
@@ -30,13 +31,15 @@ def test_each_move_and_its_undo_return_the_robot_to_its_pose() -> None:
 
 
 def test_no_undo_takes_the_best_move_that_does_not_undo_the_last() -> None:
-    q = np.array([
-        [0.0, 0.0, 0.0, 0.0, 1.0, 0.9, -5.0],  # CW best; after CCW it is banned: CCW next
-        [0.0, 0.0, 0.0, 0.0, 1.0, 0.9, -5.0],  # after CW: CW again (its undo, CCW, is not best)
-        [2.0, 1.0, 0.0, 0.0, 0.0, 0.0, -5.0],  # F best, after B it is banned: B (second)
-        [2.0, 1.0, 0.0, 0.0, 0.0, 0.0, -5.0],  # at the episode's start nothing is banned
-        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.0],  # after a grip nothing is banned
-    ])  # fmt: skip
+    q = np.array(
+        [
+            [0.0, 0.0, 0.0, 0.0, 1.0, 0.9, -5.0],  # CW best; after CCW it is banned: CCW next
+            [0.0, 0.0, 0.0, 0.0, 1.0, 0.9, -5.0],  # after CW: CW again (its undo, CCW, is not best)
+            [2.0, 1.0, 0.0, 0.0, 0.0, 0.0, -5.0],  # F best, after B it is banned: B (second)
+            [2.0, 1.0, 0.0, 0.0, 0.0, 0.0, -5.0],  # at the episode's start nothing is banned
+            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.0],  # after a grip nothing is banned
+        ]
+    )
     last = np.array([5, 4, 1, -1, GRIP])
     assert choose(q, last, rule="no-undo").tolist() == [5, 4, 1, 0, GRIP]
     assert choose(q, last, rule="greedy").tolist() == [4, 4, 0, 0, GRIP]

@@ -41,8 +41,12 @@ class OneVersion:
     """A learner that published once: version ``version`` at ``learner_step``."""
 
     def __init__(self, *, version: int, learner_step: int) -> None:
-        data = model_weights.to_bytes(make_q_network("late-acc", seed=0), architecture="late-acc",
-                                      version=version, learner_step=learner_step)  # fmt: skip
+        data = model_weights.to_bytes(
+            make_q_network("late-acc", seed=0),
+            architecture="late-acc",
+            version=version,
+            learner_step=learner_step,
+        )
         self._pending: Any = model_weights.from_bytes(data)
         self.taken = 0
 
@@ -69,8 +73,14 @@ class Stats:
 
 
 def _settings(**actor: Any) -> Any:
-    base = {"num_envs": 4, "max_env_steps": 200, "publish_batch": 32, "n_step": 3,
-            "guided_episode_p": 0.5, "epsilon_decay_updates": 100.0}  # fmt: skip
+    base = {
+        "num_envs": 4,
+        "max_env_steps": 200,
+        "publish_batch": 32,
+        "n_step": 3,
+        "guided_episode_p": 0.5,
+        "epsilon_decay_updates": 100.0,
+    }
     return load_settings(overrides={"actor": {**base, **actor}})
 
 
@@ -82,8 +92,15 @@ def test_the_stand_ins_are_the_seams() -> None:
 
 def test_the_loop_puts_every_step_it_acted_with_the_weights_it_took() -> None:
     sink, weights, stats = Sink(), OneVersion(version=3, learner_step=50), Stats()
-    last = actor_loop(_settings(), actor_index=0, policy=NetworkPolicy(NUM_ACTIONS), sink=sink,
-                      weights=weights, stats_sink=stats, stop=threading.Event())  # fmt: skip
+    last = actor_loop(
+        _settings(),
+        actor_index=0,
+        policy=NetworkPolicy(NUM_ACTIONS),
+        sink=sink,
+        weights=weights,
+        stats_sink=stats,
+        stop=threading.Event(),
+    )
     rows = Transitions.concat(sink.batches)
     # n-step returns emit one row per env step taken, the pending ones at the end (flush)
     assert len(rows) == 200 == last["actor/env_steps"]
@@ -105,9 +122,15 @@ def test_a_fixed_policy_is_acted_with_as_given() -> None:
     assert loaded is not None
     policy.load(loaded[0], source="file")
     sink = Sink()
-    last = actor_loop(_settings(policy="greedy", greedy_epsilon=0.0, max_env_steps=40),
-                      actor_index=1, policy=policy, sink=sink, weights=None, stats_sink=Stats(),
-                      stop=threading.Event())  # fmt: skip
+    last = actor_loop(
+        _settings(policy="greedy", greedy_epsilon=0.0, max_env_steps=40),
+        actor_index=1,
+        policy=policy,
+        sink=sink,
+        weights=None,
+        stats_sink=Stats(),
+        stop=threading.Event(),
+    )
     rows = Transitions.concat(sink.batches)
     assert set(rows.weights_version.tolist()) == {7} and last["actor/weights_source"] == "file"
     assert last["actor/epsilon"] == 0.0
@@ -168,8 +191,7 @@ def test_the_actor_bench_times_the_step() -> None:
 def test_the_step_rescues_a_looping_policy_and_marks_the_rescue_as_demonstrations() -> None:
     """actor.guided_rescue_steps through the shipped step: a policy that steps forward and back
     is taken over after W steps, and from then on its arenas' transitions are demonstrations."""
-    cfg = _settings(guided_episode_p=0.0, guided_rescue_steps=6, guided_epsilon=0.0,
-                    n_step=1).actor  # fmt: skip
+    cfg = _settings(guided_episode_p=0.0, guided_rescue_steps=6, guided_epsilon=0.0, n_step=1).actor
     t = [0]
 
     class Looping(NetworkPolicy):

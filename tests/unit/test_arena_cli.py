@@ -7,7 +7,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from conftest import child_env, fusion_cmd
+from conftest import child_env, fusion_argv
 from PIL import Image
 from typer.testing import CliRunner
 
@@ -38,7 +38,7 @@ def test_render_rejects_an_unknown_backend(tmp_path: Path) -> None:
 @pytest.mark.integration
 def test_bench_env_json_is_one_object() -> None:
     proc = subprocess.run(
-        fusion_cmd("bench", "env", "--json", "--duration-s", "0.05"),
+        fusion_argv("bench", "env", "--json", "--duration-s", "0.05"),
         env=child_env(),
         capture_output=True,
         text=True,

@@ -28,8 +28,22 @@ IDEAS = {
     "the wall-clock budget": ("--wall-limit-s", ("--wall-limit",)),
 }
 # A numeric option whose name says time must end with its unit.
-TIME_WORDS = ("timeout", "period", "wall", "limit", "seconds", "tick", "wait", "age", "every",
-              "interval", "duration", "delay", "jitter", "days")  # fmt: skip
+TIME_WORDS = (
+    "timeout",
+    "period",
+    "wall",
+    "limit",
+    "seconds",
+    "tick",
+    "wait",
+    "age",
+    "every",
+    "interval",
+    "duration",
+    "delay",
+    "jitter",
+    "days",
+)
 UNITS = ("s", "ms", "updates", "days")
 # What runs a network (train, refine, probe, eval, learner) takes --device.
 NETWORK_COMMANDS = (("train",), ("refine",), ("probe",), ("eval",), ("learner",))
@@ -58,8 +72,11 @@ def test_every_idea_has_one_name_across_the_subcommands() -> None:
     found = []
     for path, cmd in commands():
         for idea, (name, others) in IDEAS.items():
-            found += [f"fusion {' '.join(path)} {o} (the {idea} is {name})"
-                      for o in others if o in names(cmd)]  # fmt: skip
+            found += [
+                f"fusion {' '.join(path)} {o} (the {idea} is {name})"
+                for o in others
+                if o in names(cmd)
+            ]
     assert not found, "\n".join(found)
 
 
@@ -89,19 +106,28 @@ def test_every_time_option_names_its_unit() -> None:
 
 def test_set_wherever_settings_are_read_and_device_wherever_a_network_runs() -> None:
     cmds = dict(commands())
-    no_set = [" ".join(p) for p, c in cmds.items() if "--config" in names(c)
-              and "--set" not in names(c)]  # fmt: skip
+    no_set = [
+        " ".join(p) for p, c in cmds.items() if "--config" in names(c) and "--set" not in names(c)
+    ]
     assert not no_set
     assert [p for p in NETWORK_COMMANDS if "--device" not in names(cmds[p])] == []
 
 
 def test_every_option_says_what_it_does() -> None:
-    silent = [f"fusion {' '.join(path)} {p.opts[0]}" for path, cmd in commands()
-              for p in options(cmd) if not (p.help or "").strip()]  # fmt: skip
+    silent = [
+        f"fusion {' '.join(path)} {p.opts[0]}"
+        for path, cmd in commands()
+        for p in options(cmd)
+        if not (p.help or "").strip()
+    ]
     assert not silent
     # rich reads [word] as markup and drops it from the help: "TOML file with  tables"
-    swallowed = [f"fusion {' '.join(path)} {p.opts[0]}" for path, cmd in commands()
-                 for p in options(cmd) if re.search(r"\[[a-z/]", p.help or "")]  # fmt: skip
+    swallowed = [
+        f"fusion {' '.join(path)} {p.opts[0]}"
+        for path, cmd in commands()
+        for p in options(cmd)
+        if re.search(r"\[[a-z/]", p.help or "")
+    ]
     assert not swallowed
 
 
@@ -172,9 +198,14 @@ def test_set_lays_a_field_over_the_file_and_under_the_commands_own_options(
     s = settings_or_exit(
         cfg,
         {"learner": {"batch_size": 64, "architecture": None}},
-        sets=["learner.gamma=0.97", "learner.batch_size=8", "learner.lr=0.002",
-              "replay.sampling=prioritized", "zenoh.connect=[\"tcp/10.0.0.1:7447\"]"],
-    )  # fmt: skip
+        sets=[
+            "learner.gamma=0.97",
+            "learner.batch_size=8",
+            "learner.lr=0.002",
+            "replay.sampling=prioritized",
+            'zenoh.connect=["tcp/10.0.0.1:7447"]',
+        ],
+    )
     assert s.learner.gamma == 0.97  # --set over the file
     assert s.learner.lr == 0.002  # --set over the environment
     assert s.learner.batch_size == 64  # the command's own option over --set

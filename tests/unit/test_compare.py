@@ -39,8 +39,14 @@ def test_a_clearly_better_recipe_is_better_on_every_figure_and_the_same_is_undec
     base, better = _seeds(0.3, range(3)), _seeds(0.9, range(3), offset=1)
     c = compare(base, better, model="late-acc", n_boot=500)
     rows = {r.figure: r for r in c.rows}
-    assert set(rows) == {"success_rate", "within_10cm", "median_return", "iqm_return",
-                         "loop_rate", "mean_collisions"}  # fmt: skip
+    assert set(rows) == {
+        "success_rate",
+        "within_10cm",
+        "median_return",
+        "iqm_return",
+        "loop_rate",
+        "mean_collisions",
+    }
     assert all(r.outcome == "better" for r in rows.values()), rows
     g = rows["success_rate"]
     assert g.difference.point == pytest.approx(g.against.point - g.base.point)
@@ -64,8 +70,12 @@ def test_records_on_other_starts_or_without_loops_are_refused_or_left_out() -> N
         object.__setattr__(r, "loops", np.zeros(0, dtype=bool))
         object.__setattr__(r, "collisions", np.zeros(0, dtype=np.int64))
     c = compare(old, _seeds(0.5, range(2), offset=1), model="m", n_boot=200)
-    assert {r.figure for r in c.rows} == {"success_rate", "within_10cm", "median_return",
-                                         "iqm_return"}  # fmt: skip
+    assert {r.figure for r in c.rows} == {
+        "success_rate",
+        "within_10cm",
+        "median_return",
+        "iqm_return",
+    }
 
 
 def test_the_command_reads_two_sweeps_and_names_what_is_missing(tmp_path: Path) -> None:

@@ -108,8 +108,11 @@ def test_both_builders_filter_the_context_alike() -> None:
     assert (REPO / ".dockerignore").read_text() == (
         REPO / "deploy" / "Dockerfile.dockerignore"
     ).read_text()
-    allowed = {line[1:].split("/")[0] for line in (REPO / ".dockerignore").read_text().splitlines()
-               if line.startswith("!")}  # fmt: skip
+    allowed = {
+        line[1:].split("/")[0]
+        for line in (REPO / ".dockerignore").read_text().splitlines()
+        if line.startswith("!")
+    }
     for line in (REPO / "deploy" / "Dockerfile").read_text().splitlines():
         if line.startswith("COPY ") and "--from" not in line:
             for src in line.split()[1:-1]:
@@ -208,8 +211,14 @@ def test_image_entrypoint_gives_each_actor_replica_its_own_id(tmp_path: Path) ->
 def test_compose_scale_command() -> None:
     # no -f: compose's own rules (COMPOSE_FILE, else the file and its override) pick the files
     assert compose_scale_command(40) == [
-        "docker", "compose", "up", "-d", "--scale", "actor=40", "--no-recreate",
-    ]  # fmt: skip
+        "docker",
+        "compose",
+        "up",
+        "-d",
+        "--scale",
+        "actor=40",
+        "--no-recreate",
+    ]
     cmd = compose_scale_command(0, files=["x.yml", "y.yml"], compose=["docker-compose"])
     assert cmd[:5] == ["docker-compose", "-f", "x.yml", "-f", "y.yml"] and "actor=0" in cmd
     for bad in (-1, 2.5, True):

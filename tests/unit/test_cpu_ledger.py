@@ -75,8 +75,12 @@ def test_the_shares_sum_actors_by_role_and_say_what_others_took() -> None:
     assert cpu["by_role_s"] == {"learner": 40.0, "actor": 30.0, "router": 5.0, "supervisor": 5.0}
     assert cpu["run_s"] == 80.0
     assert cpu["share"] == {
-        "learner": 0.4, "actor": 0.3, "router": 0.05, "supervisor": 0.05,
-        "other processes": 0.1, "idle": 0.1,
-    }  # fmt: skip
+        "learner": 0.4,
+        "actor": 0.3,
+        "router": 0.05,
+        "supervisor": 0.05,
+        "other processes": 0.1,
+        "idle": 0.1,
+    }
     assert sum(cpu["share"].values()) == pytest.approx(1.0)
     assert "share" not in cpu_shares({"learner": 1.0}, None)  # no machine figures: seconds only

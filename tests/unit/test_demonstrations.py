@@ -75,8 +75,9 @@ def test_the_wire_carries_demonstrations_and_a_message_without_them_has_none(kin
         batch.sample_index = np.arange(5, dtype=np.uint64)
         batch.sample_weight = np.full(5, 0.5, dtype=np.float32)
     data = encode(batch, kind=kind, sender="a", seq=1)
-    assert len(data) == wire.message_bytes(5, sender="a", sample_info=kind == KIND_SAMPLE,
-                                           demo=True)  # fmt: skip
+    assert len(data) == wire.message_bytes(
+        5, sender="a", sample_info=kind == KIND_SAMPLE, demo=True
+    )
     _, out = decode(data, expect_kind=kind)
     assert out.demo is not None and out.demo.dtype == np.bool_
     np.testing.assert_array_equal(out.demo, demo)
@@ -129,8 +130,9 @@ def test_margin_loss_and_its_gradient_by_hand_and_by_autograd() -> None:
     taken = q.gather(1, action.view(-1, 1)).squeeze(1)
     ((upper - taken) * demo.float()).sum().div(3).backward()
     torch.testing.assert_close(grad, q.grad)
-    agreed, none = margin_loss(torch.tensor([[5.0, 0.0]]), torch.tensor([0]),
-                               torch.tensor([True]), margin=0.8)  # fmt: skip
+    agreed, none = margin_loss(
+        torch.tensor([[5.0, 0.0]]), torch.tensor([0]), torch.tensor([True]), margin=0.8
+    )
     assert float(agreed) == 0.0 and not none.any()  # ahead by more than the margin: nothing
 
 
@@ -146,10 +148,16 @@ def test_dqn_update_with_the_margin_puts_the_demonstrated_action_ahead() -> None
     def batch(demo: bool) -> Batch:
         everyone = torch.ones(b, 3, dtype=torch.bool)
         return Batch(
-            scans=scans, present=everyone, action=demo_action, reward=torch.zeros(b),
-            next_scans=scans, next_present=everyone, terminated=torch.ones(b, dtype=torch.bool),
-            truncated=torch.zeros(b, dtype=torch.bool), demo=torch.full((b,), demo),
-        )  # fmt: skip
+            scans=scans,
+            present=everyone,
+            action=demo_action,
+            reward=torch.zeros(b),
+            next_scans=scans,
+            next_present=everyone,
+            terminated=torch.ones(b, dtype=torch.bool),
+            truncated=torch.zeros(b, dtype=torch.bool),
+            demo=torch.full((b,), demo),
+        )
 
     def gap(net: torch.nn.Module) -> float:
         with torch.no_grad():

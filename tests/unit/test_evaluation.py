@@ -393,8 +393,9 @@ def _kept_results(root: Any, seeds: tuple[int, ...]) -> Any:
         run = root / "runs" / f"late-acc-s{s}"
         run.mkdir(parents=True)
         net = make_q_network("late-acc", seed=s)
-        weights.save(run / "policy.safetensors", net, architecture="late-acc", version=1,
-                     learner_step=10)  # fmt: skip
+        weights.save(
+            run / "policy.safetensors", net, architecture="late-acc", version=1, learner_step=10
+        )
         (run / "summary.json").write_text(json.dumps({"architecture": "late-acc", "seed": s}))
     return root
 
@@ -423,9 +424,11 @@ def test_eval_cli_of_a_results_folder_marks_each_kept_policy_with_its_seed(
         assert res.exit_code == 0, res.output
     evals = tmp_path / "base-new" / "evals"
     assert sorted(p.name for p in evals.iterdir()) == [
-        "late-acc__s0__all.json", "late-acc__s0__robot.json",
-        "late-acc__s2__all.json", "late-acc__s2__robot.json",
-    ]  # fmt: skip
+        "late-acc__s0__all.json",
+        "late-acc__s0__robot.json",
+        "late-acc__s2__all.json",
+        "late-acc__s2__robot.json",
+    ]
     assert (tmp_path / "base-new" / "starts.json").read_bytes() == cfg_file.read_bytes()
     seeds = load_eval_seeds(tmp_path / "against-new" / "evals")
     assert sorted(seeds[("late-acc", "robot")]) == [1, 3, 4]
@@ -436,8 +439,11 @@ def test_eval_cli_of_a_results_folder_marks_each_kept_policy_with_its_seed(
     )
     # each seed's own network: two seeds' untrained policies need not act alike, but the
     # records are the evaluation of that file (the same file evaluated again agrees)
-    again = ev.evaluate(str(against / "runs" / "late-acc-s3" / "policy.safetensors"),
-                        configs=_configs(4), sensors="all")  # fmt: skip
+    again = ev.evaluate(
+        str(against / "runs" / "late-acc-s3" / "policy.safetensors"),
+        configs=_configs(4),
+        sensors="all",
+    )
     np.testing.assert_array_equal(again.returns, record.returns)
 
     pair = ["--base", str(tmp_path / "base-new"), "--against", str(tmp_path / "against-new")]

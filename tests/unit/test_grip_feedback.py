@@ -50,12 +50,15 @@ def _grip_once(offset: tuple[float, float], reach: float) -> bool:
     return bool(info["success"][0])
 
 
-@pytest.mark.parametrize(("offset", "fixed", "feedback"), [
-    ((0.0, 0.0), True, True),     # on the spot: both grips
-    ((0.0, 0.08), False, True),   # 8 cm to the side: only the grip that looks first
-    ((0.09, -0.06), False, True),
-    ((0.25, 0.0), False, False),  # beyond the reach: neither
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("offset", "fixed", "feedback"),
+    [
+        ((0.0, 0.0), True, True),  # on the spot: both grips
+        ((0.0, 0.08), False, True),  # 8 cm to the side: only the grip that looks first
+        ((0.09, -0.06), False, True),
+        ((0.25, 0.0), False, False),  # beyond the reach: neither
+    ],
+)
 def test_feedback_grips_where_the_fixed_grip_misses(
     offset: tuple[float, float], fixed: bool, feedback: bool
 ) -> None:

@@ -153,9 +153,13 @@ def test_guidance_stops_after_its_last_update_and_counts_its_share() -> None:
 def test_a_hand_over_lets_the_policy_act_first_then_the_controller_fetches_the_can() -> None:
     k = 16
     guide = Guide(
-        k, episode_p=1.0, epsilon=0.0, until_updates=None, rng=np.random.default_rng(5),
+        k,
+        episode_p=1.0,
+        epsilon=0.0,
+        until_updates=None,
+        rng=np.random.default_rng(5),
         handover_steps=30,
-    )  # fmt: skip
+    )
     env = VectorArena(k, seed=5)
     env.reset(seed=5)
     guide.new_episodes(np.arange(k), *env.poses(), learner_step=0)
@@ -181,8 +185,14 @@ def test_a_hand_over_lets_the_policy_act_first_then_the_controller_fetches_the_c
     # backed up for up to 30 steps (into a wall, often), the controller still fetches the can
     assert success.mean() >= 0.9  # 1.0 for seeds 5, 6, 7 with 64 arenas
     with pytest.raises(ValueError, match="handover"):
-        Guide(2, episode_p=1.0, epsilon=0.1, until_updates=None, rng=np.random.default_rng(0),
-              handover_steps=-1)  # fmt: skip
+        Guide(
+            2,
+            episode_p=1.0,
+            epsilon=0.1,
+            until_updates=None,
+            rng=np.random.default_rng(0),
+            handover_steps=-1,
+        )
 
 
 def test_a_rescue_takes_over_a_stuck_episode_and_its_actions_are_demonstrations() -> None:
@@ -190,8 +200,14 @@ def test_a_rescue_takes_over_a_stuck_episode_and_its_actions_are_demonstrations(
     takes over (its actions marked expert) and fetches the can; a policy that drives towards
     the can is left alone, and without guidance active no rescue happens."""
     k, w = 16, 10
-    guide = Guide(k, episode_p=0.0, epsilon=0.0, until_updates=None,
-                  rng=np.random.default_rng(2), rescue_steps=w)  # fmt: skip
+    guide = Guide(
+        k,
+        episode_p=0.0,
+        epsilon=0.0,
+        until_updates=None,
+        rng=np.random.default_rng(2),
+        rescue_steps=w,
+    )
     assert guide.enabled
     env = VectorArena(k, seed=2)
     env.reset(seed=2)
@@ -219,8 +235,14 @@ def test_a_rescue_takes_over_a_stuck_episode_and_its_actions_are_demonstrations(
 
 def test_a_rescue_leaves_progress_alone_and_stops_with_the_guidance() -> None:
     k, w = 8, 10
-    guide = Guide(k, episode_p=0.0, epsilon=0.0, until_updates=100,
-                  rng=np.random.default_rng(4), rescue_steps=w)  # fmt: skip
+    guide = Guide(
+        k,
+        episode_p=0.0,
+        epsilon=0.0,
+        until_updates=100,
+        rng=np.random.default_rng(4),
+        rescue_steps=w,
+    )
     env = VectorArena(k, seed=4)
     env.reset(seed=4)
     guide.new_episodes(np.arange(k), *env.poses(), learner_step=0)
@@ -250,8 +272,16 @@ def test_a_rescue_leaves_progress_alone_and_stops_with_the_guidance() -> None:
         _, _, _, _, info = env.step(actions)
         guide.observe(actions, info["collision"])
     assert guide.rescues == before
-    for bad, match in (({"rescue_steps": -1}, "rescue_steps"),
-                       ({"rescue_steps": 5, "rescue_progress_m": 0.0}, "progress")):  # fmt: skip
+    for bad, match in (
+        ({"rescue_steps": -1}, "rescue_steps"),
+        ({"rescue_steps": 5, "rescue_progress_m": 0.0}, "progress"),
+    ):
         with pytest.raises(ValueError, match=match):
-            Guide(2, episode_p=0.0, epsilon=0.1, until_updates=None,
-                  rng=np.random.default_rng(0), **bad)  # fmt: skip
+            Guide(
+                2,
+                episode_p=0.0,
+                epsilon=0.1,
+                until_updates=None,
+                rng=np.random.default_rng(0),
+                **bad,
+            )

@@ -81,8 +81,13 @@ class Priorities:
 
 
 def _cfg(**kw: Any) -> LearnerConfig:
-    base: dict[str, Any] = {"architecture": "single", "batch_size": BATCH, "device": "cpu",
-                            "total_updates": 5, "publish_period_updates": 2}  # fmt: skip
+    base: dict[str, Any] = {
+        "architecture": "single",
+        "batch_size": BATCH,
+        "device": "cpu",
+        "total_updates": 5,
+        "publish_period_updates": 2,
+    }
     return LearnerConfig(**{**base, **kw})
 
 
@@ -97,8 +102,14 @@ def test_the_loop_publishes_at_start_every_period_and_at_the_end(tmp_path) -> No
     learner = Learner(_cfg())
     weights, stats, batches = Weights(), Stats(), Batches(timeout_every=3)
     ckpts = Checkpoints(tmp_path, architecture="single")
-    last = learner_loop(learner, batches=batches, weights=weights, stats_sink=stats,
-                        stop=threading.Event(), checkpoints=ckpts)  # fmt: skip
+    last = learner_loop(
+        learner,
+        batches=batches,
+        weights=weights,
+        stats_sink=stats,
+        stop=threading.Event(),
+        checkpoints=ckpts,
+    )
     assert last["learner/learner_steps"] == 5 and last["learner/done"] is True
     assert last["learner/mode"] == "dqn" and stats.records[-1] == last
     # versions only rise; each carries the learner step it was taken at
@@ -109,8 +120,9 @@ def test_the_loop_publishes_at_start_every_period_and_at_the_end(tmp_path) -> No
     again = Learner(_cfg())
     assert Checkpoints(tmp_path, architecture="single").restore_latest(again.state) is not None
     assert again.learner_step == 5 and again.state.weights_version == 4
-    for a, b in zip(again.state.online.parameters(), learner.state.online.parameters(),
-                    strict=True):  # fmt: skip
+    for a, b in zip(
+        again.state.online.parameters(), learner.state.online.parameters(), strict=True
+    ):
         torch.testing.assert_close(a, b)
 
 
@@ -118,8 +130,9 @@ def test_the_loop_stops_when_asked() -> None:
     stop = threading.Event()
     stop.set()
     weights = Weights()
-    last = learner_loop(Learner(_cfg()), batches=Batches(), weights=weights, stats_sink=Stats(),
-                        stop=stop)  # fmt: skip
+    last = learner_loop(
+        Learner(_cfg()), batches=Batches(), weights=weights, stats_sink=Stats(), stop=stop
+    )
     assert last["learner/learner_steps"] == 0 and last["learner/done"] is False
     assert [w.version for w in weights.published] == [1, 2]  # the first and the last
 
@@ -127,8 +140,13 @@ def test_the_loop_stops_when_asked() -> None:
 def test_prioritized_batches_send_their_td_every_period() -> None:
     sink = Priorities()
     learner = Learner(_cfg(priority_period_updates=2), priorities=sink)
-    learner_loop(learner, batches=Batches(prioritized=True), weights=Weights(), stats_sink=Stats(),
-                 stop=threading.Event())  # fmt: skip
+    learner_loop(
+        learner,
+        batches=Batches(prioritized=True),
+        weights=Weights(),
+        stats_sink=Stats(),
+        stop=threading.Event(),
+    )
     assert [(len(i), step, total) for i, _td, step, total in sink.sent] == [
         (2 * BATCH, 2, 5),
         (2 * BATCH, 4, 5),
@@ -140,8 +158,13 @@ def test_prioritized_batches_send_their_td_every_period() -> None:
 
 def test_uniform_batches_send_no_priorities() -> None:
     sink = Priorities()
-    learner_loop(Learner(_cfg(), priorities=sink), batches=Batches(), weights=Weights(),
-                 stats_sink=Stats(), stop=threading.Event())  # fmt: skip
+    learner_loop(
+        Learner(_cfg(), priorities=sink),
+        batches=Batches(),
+        weights=Weights(),
+        stats_sink=Stats(),
+        stop=threading.Event(),
+    )
     assert sink.sent == []
 
 
@@ -154,8 +177,9 @@ def test_the_hard_target_moves_only_every_period() -> None:
     for a, b in zip(learner.state.target.parameters(), before, strict=True):
         torch.testing.assert_close(a, b)
     learner.step(batch)  # the third update copies the online network
-    for a, b in zip(learner.state.target.parameters(), learner.state.online.parameters(),
-                    strict=True):  # fmt: skip
+    for a, b in zip(
+        learner.state.target.parameters(), learner.state.online.parameters(), strict=True
+    ):
         torch.testing.assert_close(a, b)
 
 
@@ -172,7 +196,8 @@ def test_the_rule_is_chosen_by_the_mode(tmp_path) -> None:
     dqn = Learner(_cfg()).step(Batch.from_transitions(_transitions(BATCH, 1)))
     assert set(dqn) == set(DQN_METRICS)
     path = tmp_path / "teacher.safetensors"
-    model_weights.save(path, make_q_network("late-acc", seed=1), architecture="late-acc",
-                       version=1, learner_step=0)  # fmt: skip
+    model_weights.save(
+        path, make_q_network("late-acc", seed=1), architecture="late-acc", version=1, learner_step=0
+    )
     refine = Learner(_cfg(mode="refine", architecture="acc-dp", teacher=str(path)))
     assert set(refine.step(Batch.from_transitions(_transitions(BATCH, 1)))) == set(REFINE_METRICS)

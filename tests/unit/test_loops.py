@@ -21,8 +21,9 @@ def _run(book: LoopBook, scans: list[np.ndarray], actions: list[int], hits: list
 def test_a_two_step_cycle_is_a_loop_and_its_revisits_are_counted() -> None:
     book = LoopBook(1)
     n = 30
-    _run(book, [_scan(1.0 + 0.5 * (k % 2)) for k in range(n)], [k % 2 for k in range(n)],
-         [False] * n)  # fmt: skip
+    _run(
+        book, [_scan(1.0 + 0.5 * (k % 2)) for k in range(n)], [k % 2 for k in range(n)], [False] * n
+    )
     assert book.revisits[0] == n - 2  # all but the first visit of each of the two pairs
     loops, collision_loops = book.loops(np.array([False]))
     assert loops[0] and not collision_loops[0]
@@ -64,11 +65,15 @@ def test_the_same_scans_with_another_action_or_a_missing_sensor_differ() -> None
 
 def test_the_record_keeps_the_loops_and_old_records_still_load() -> None:
     r = EvalResult(
-        returns=np.array([-1.0, -2.0]), successes=np.array([True, False]),
-        final_distances=np.array([0.01, 0.5]), lengths=np.array([10, 100]),
-        revisits=np.array([0, 60]), collisions=np.array([0, 3]),
-        loops=np.array([False, True]), collision_loops=np.array([False, True]),
-    )  # fmt: skip
+        returns=np.array([-1.0, -2.0]),
+        successes=np.array([True, False]),
+        final_distances=np.array([0.01, 0.5]),
+        lengths=np.array([10, 100]),
+        revisits=np.array([0, 60]),
+        collisions=np.array([0, 3]),
+        loops=np.array([False, True]),
+        collision_loops=np.array([False, True]),
+    )
     s = r.summary()
     assert s["revisit_share"] == 60 / 110 and s["loop_rate"] == 0.5
     assert s["collision_loop_rate"] == 0.5 and s["mean_collisions"] == 1.5

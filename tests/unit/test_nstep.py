@@ -141,8 +141,9 @@ def test_the_learner_discounts_each_transition_by_gamma_to_its_k() -> None:
     import torch
 
     v = torch.ones(len(t), 7)
-    y = double_dqn_target(v, v, batch.reward, batch.terminated, DQNConfig(gamma=G).gamma,
-                          discount=batch.discount)  # fmt: skip
+    y = double_dqn_target(
+        v, v, batch.reward, batch.terminated, DQNConfig(gamma=G).gamma, discount=batch.discount
+    )
     np.testing.assert_allclose(y.numpy(), t.reward + G**t.bootstrap_steps, rtol=1e-6)
     # one-step batches keep the scalar gamma (the paper's Eq. 2 exactly)
     assert Batch.from_transitions(step(0, [-0.1]), gamma=G).discount is None

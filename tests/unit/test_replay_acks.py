@@ -70,8 +70,11 @@ def test_with_a_log_an_ack_says_logged_and_the_record_is_on_disk_first(tmp_path:
     assert book.acked == {"logged": 6, "stored": 0, "held": 1, "refused": 1}
     assert book.acked_transitions == table.storage.size == 6 * 4
     assert table.counters.rejects == {
-        "duplicate": 1, "stale_seq": 1, "bad_magic": 1, "sender_mismatch": 1
-    }  # fmt: skip
+        "duplicate": 1,
+        "stale_seq": 1,
+        "bad_magic": 1,
+        "sender_mismatch": 1,
+    }
     assert list(book.take()) == []  # taken once
 
 
@@ -92,8 +95,11 @@ def test_without_a_log_or_when_its_append_fails_an_ack_says_in_memory_only(tmp_p
     assert acked(book) == {("a", 7): [(0, ACK_STORED), (1, ACK_STORED)]}
     assert failing.log_write_errors == 1 and table.storage.size == 8
     assert book.stats()["replay/acked_messages"] == {
-        "logged": 0, "stored": 2, "held": 0, "refused": 0
-    }  # fmt: skip
+        "logged": 0,
+        "stored": 2,
+        "held": 0,
+        "refused": 0,
+    }
 
 
 def test_a_suspect_jump_is_refused_so_the_sender_stops_resending_it() -> None:

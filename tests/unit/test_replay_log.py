@@ -112,7 +112,7 @@ def test_segments_older_than_every_kept_snapshot_are_deleted(tmp_path: Path) -> 
 
 def test_a_corrupt_first_snapshot_still_has_the_log_before_it(tmp_path: Path) -> None:
     # With snapshots_kept = 2 and only one snapshot written, the segments before it stay: if it
-    # is damaged, the start falls back to nothing and the log alone (fusion chaos damages one).
+    # is damaged, the start falls back to nothing and the log alone (scripts/chaos.sh damages one).
     cfg = _cfg(tmp_path)
     table, log, state = _start(cfg)
     for seq in range(3):

@@ -75,9 +75,9 @@ def test_the_service_counts_each_reason_and_stores_only_the_plausible() -> None:
     state = ServiceState(table, CHECK)
     sent = [batch(reward=3e38), batch(k=2, step=99), batch(reward=-2.0, k=2, step=98)]
     for seq, t in enumerate(sent):
-        _ingest(state, "fusion/t/experience/a", encode(
-            t, kind=KIND_EXPERIENCE, sender="a", seq=seq
-        ))  # fmt: skip
+        _ingest(
+            state, "fusion/t/experience/a", encode(t, kind=KIND_EXPERIENCE, sender="a", seq=seq)
+        )
     assert table.counters.rejects == {"bad_reward_range": 1, "bad_episode_step": 1}
     assert table.counters.inserted_transitions == 4
     assert float(table.storage.gather(np.arange(4)).reward.max()) == -2.0

@@ -92,10 +92,16 @@ def runs_dir(tmp_path: Path) -> Path:
     (jl / "summary.json").write_text(json.dumps(summary))
     lines = [json.dumps({"learner_steps": s, "learner/avg_max_q": 0.01 * s}) for s in range(50)]
     lines += [
-        json.dumps({"role": "evaluator", "evaluator/learner_step": step,
-                    "evaluator/success_rate": rate, "evaluator/within_10cm": 2 * rate})
+        json.dumps(
+            {
+                "role": "evaluator",
+                "evaluator/learner_step": step,
+                "evaluator/success_rate": rate,
+                "evaluator/within_10cm": 2 * rate,
+            }
+        )
         for step, rate in ((10_000, 0.1), (20_000, 0.3), (30_000, 0.25))
-    ]  # fmt: skip
+    ]
     (jl / "metrics.jsonl").write_text("\n".join(lines) + '\n{"learner_st')
     # A run that logged TensorBoard scalars.
     from tensorboard.compat.proto import event_pb2, summary_pb2
@@ -287,16 +293,33 @@ def test_export_run_keeps_what_the_report_needs_and_nothing_else(tmp_path: Path)
     run = tmp_path / "runs" / "repro-late-acc"
     (run / "checkpoints").mkdir(parents=True)
     (run / "checkpoints" / "policy.safetensors").write_bytes(b"weights")
-    summary = {"architecture": "late-acc", "learner_steps": 20, "env_steps": 160,
-               "ended_by": "budget", "train_wall_s": 1.5}  # fmt: skip
+    summary = {
+        "architecture": "late-acc",
+        "learner_steps": 20,
+        "env_steps": 160,
+        "ended_by": "budget",
+        "train_wall_s": 1.5,
+    }
     (run / "summary.json").write_text(json.dumps(summary))
     (run / "config.toml").write_text('[learner]\narchitecture = "late-acc"\n')
     records = [{"role": "supervisor", "supervisor/uptime_s": 1.0}]
     for step in (1, 10, 10, 20):  # the step-10 record is republished unchanged
-        records.append({"role": "learner", "learner/learner_steps": step,
-                        "learner/avg_max_q": step / 3, "learner/updates_per_s": 9.0})  # fmt: skip
-    records.append({"role": "evaluator", "evaluator/learner_step": 10,
-                    "evaluator/success_rate": 0.5, "evaluator/episodes": 50})  # fmt: skip
+        records.append(
+            {
+                "role": "learner",
+                "learner/learner_steps": step,
+                "learner/avg_max_q": step / 3,
+                "learner/updates_per_s": 9.0,
+            }
+        )
+    records.append(
+        {
+            "role": "evaluator",
+            "evaluator/learner_step": 10,
+            "evaluator/success_rate": 0.5,
+            "evaluator/episodes": 50,
+        }
+    )
     (run / "stats.jsonl").write_text("\n".join(json.dumps(r) for r in records) + '\n{"role": "lear')
     dest = report.export_run(run, tmp_path / "results" / "runs")
     assert dest == tmp_path / "results" / "runs" / "repro-late-acc"
@@ -307,10 +330,18 @@ def test_export_run_keeps_what_the_report_needs_and_nothing_else(tmp_path: Path)
     ]
     kept = [json.loads(line) for line in (dest / "scalars.jsonl").read_text().splitlines()]
     assert [r.get("learner/learner_steps") for r in kept] == [1, 10, 20, None]
-    assert kept[1] == {"role": "learner", "learner/learner_steps": 10,
-                       "learner/avg_max_q": round(10 / 3, 6), "wall_s": 0.0}  # fmt: skip
-    assert kept[3] == {"role": "evaluator", "evaluator/learner_step": 10,
-                       "evaluator/success_rate": 0.5, "wall_s": 0.0}  # fmt: skip
+    assert kept[1] == {
+        "role": "learner",
+        "learner/learner_steps": 10,
+        "learner/avg_max_q": round(10 / 3, 6),
+        "wall_s": 0.0,
+    }
+    assert kept[3] == {
+        "role": "evaluator",
+        "evaluator/learner_step": 10,
+        "evaluator/success_rate": 0.5,
+        "wall_s": 0.0,
+    }
     # the report reads the export as it reads the run
     assert report.load_runs(dest.parent) == report.load_runs(run.parent)
     (exported,) = report.load_q_curves(dest.parent)
@@ -342,10 +373,14 @@ def test_the_report_finds_the_starts_its_records_ran_on(tmp_path: Path) -> None:
     evals_dir.mkdir(parents=True)
 
     def seeds_on(configs: np.ndarray) -> dict:
-        res = EvalResult(policy="p", sensors="all", returns=np.zeros(len(configs)),
-                         successes=np.zeros(len(configs), bool),
-                         final_distances=np.ones(len(configs)),
-                         lengths=np.ones(len(configs), int))  # fmt: skip
+        res = EvalResult(
+            policy="p",
+            sensors="all",
+            returns=np.zeros(len(configs)),
+            successes=np.zeros(len(configs), bool),
+            final_distances=np.ones(len(configs)),
+            lengths=np.ones(len(configs), int),
+        )
         res.meta.update(configs_sha256=configs_digest(configs), episodes=len(configs))
         return {("single", "all"): {0: res}}
 
@@ -398,8 +433,15 @@ def test_an_exported_run_keeps_its_active_wall_time_and_the_report_its_time_to_q
     for k, rate in enumerate([0.1, 0.3, 0.55, 0.6, 0.85]):
         t += 30.0 if k != 3 else MAX_GAP_S + 500  # stopped before the fourth, then resumed
         recs.append({"role": "learner", "time_s": t - 1, "learner/learner_steps": 5000 * k + 1})
-        recs.append({"role": "evaluator", "time_s": t, "evaluator/learner_step": 5000 * (k + 1),
-                     "evaluator/success_rate": rate, "evaluator/within_10cm": rate})  # fmt: skip
+        recs.append(
+            {
+                "role": "evaluator",
+                "time_s": t,
+                "evaluator/learner_step": 5000 * (k + 1),
+                "evaluator/success_rate": rate,
+                "evaluator/within_10cm": rate,
+            }
+        )
     (run / "stats.jsonl").write_text("\n".join(json.dumps(r) for r in recs) + "\n")
     dest = export_run(run, tmp_path / "runs")
     lines = (dest / "scalars.jsonl").read_text().splitlines()
@@ -413,8 +455,9 @@ def test_an_exported_run_keeps_its_active_wall_time_and_the_report_its_time_to_q
     assert row["wall_s_50"]["median"] == 61.0 and row["wall_s_80"]["median"] == 92.0
     table = time_to_quality_table([row])
     assert "1 of 1: 1.0 min" in table and "25k updates" in table
-    never = time_to_quality_rows({"single": [{"step": np.array([5000]),
-                                              "success_rate": np.array([0.2])}]})  # fmt: skip
+    never = time_to_quality_rows(
+        {"single": [{"step": np.array([5000]), "success_rate": np.array([0.2])}]}
+    )
     assert never[0]["reached_50"] == 0 and "0 of 1" in time_to_quality_table(never)
 
 

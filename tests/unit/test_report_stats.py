@@ -69,11 +69,17 @@ def test_differences_are_paired_on_the_starts() -> None:
 
     def record(returns: np.ndarray) -> EvalResult:
         n = returns.shape[1]
-        return EvalResult(returns=returns[0], successes=np.zeros(n, bool),
-                          final_distances=np.ones(n), lengths=np.full(n, 100))  # fmt: skip
+        return EvalResult(
+            returns=returns[0],
+            successes=np.zeros(n, bool),
+            final_distances=np.ones(n),
+            lengths=np.full(n, 100),
+        )
 
-    analysis = Analysis({("single", "all"): {0: record(base)},
-                         ("late-acc", "all"): {0: record(base + 1.0)}}, n_boot=300)  # fmt: skip
+    analysis = Analysis(
+        {("single", "all"): {0: record(base)}, ("late-acc", "all"): {0: record(base + 1.0)}},
+        n_boot=300,
+    )
     d = analysis.difference(("late-acc", "all"), ("single", "all"), "iqm_return")
     # the starts' own spread (sd 10) cancels: the difference is 1 in every replicate
     assert (d.point, d.lo, d.hi) == pytest.approx((1.0, 1.0, 1.0))
@@ -102,8 +108,12 @@ def test_verdicts_at_their_thresholds() -> None:
 
 def test_coverage_says_what_a_partial_sweep_lacks() -> None:
     n = 4
-    rec = EvalResult(returns=np.zeros(n), successes=np.zeros(n, bool),
-                     final_distances=np.ones(n), lengths=np.full(n, 100))  # fmt: skip
+    rec = EvalResult(
+        returns=np.zeros(n),
+        successes=np.zeros(n, bool),
+        final_distances=np.ones(n),
+        lengths=np.full(n, 100),
+    )
     sets = ("all", "robot+corner1", "robot+corner2", "robot")
     evals = {("late-acc", s): {0: rec, 1: rec} for s in sets}
     evals[("late-acc", "robot")] = {0: rec}

@@ -12,18 +12,25 @@ from fusionrl.evaluation import load_configs
 
 
 def test_strata_of_hand_built_starts() -> None:
-    configs = np.array([
-        [0.0, 0.0, 0.0, 0.8, 0.0],  # the can straight ahead: seen
-        [0.0, 0.0, 0.0, -0.8, 0.0],  # straight behind: behind
-        [0.0, 0.0, math.pi, -0.8, 0.0],  # turned round: seen
-        [0.0, 0.0, math.pi / 2, 0.8, 0.0],  # to the right of a robot facing +y: behind
-        [0.0, -0.2, math.pi / 2, 0.5, 0.7],  # ahead and to the right, within 90 degrees: seen
-        # in the field of view but beyond the wall in front: no beam reaches it
-        [0.0, 0.0, 0.0, 3.0, 0.0],
-    ])  # fmt: skip
+    configs = np.array(
+        [
+            [0.0, 0.0, 0.0, 0.8, 0.0],  # the can straight ahead: seen
+            [0.0, 0.0, 0.0, -0.8, 0.0],  # straight behind: behind
+            [0.0, 0.0, math.pi, -0.8, 0.0],  # turned round: seen
+            [0.0, 0.0, math.pi / 2, 0.8, 0.0],  # to the right of a robot facing +y: behind
+            [0.0, -0.2, math.pi / 2, 0.5, 0.7],  # ahead and to the right, within 90 degrees: seen
+            # in the field of view but beyond the wall in front: no beam reaches it
+            [0.0, 0.0, 0.0, 3.0, 0.0],
+        ]
+    )
     assert start_strata(configs).tolist() == [
-        "seen", "behind", "seen", "behind", "seen", "hidden",
-    ]  # fmt: skip
+        "seen",
+        "behind",
+        "seen",
+        "behind",
+        "seen",
+        "hidden",
+    ]
 
 
 def test_every_shipped_start_has_a_stratum() -> None:

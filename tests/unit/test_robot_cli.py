@@ -18,8 +18,9 @@ def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from fusionrl.models.weights import save
 
     path = tmp_path_factory.mktemp("robot") / "acc-dp.safetensors"
-    return save(path, make_q_network("acc-dp", seed=1), architecture="acc-dp", version=1,
-                learner_step=0)  # fmt: skip
+    return save(
+        path, make_q_network("acc-dp", seed=1), architecture="acc-dp", version=1, learner_step=0
+    )
 
 
 @pytest.mark.parametrize(
@@ -87,9 +88,15 @@ def test_the_link_options_are_one_set_that_a_part_receives_as_forwarded() -> Non
         got.append(link)
 
     sent = LinkOptions(
-        tick_s=0.2, wait_s=0.05, lockstep=False, seed=7, loss=["corner1=0.3"],
-        burst=["corners=0.1:0.5"], delay=["corner2=0.02"], outage=["corner1=5:1"],
-    )  # fmt: skip
+        tick_s=0.2,
+        wait_s=0.05,
+        lockstep=False,
+        seed=7,
+        loss=["corner1=0.3"],
+        burst=["corners=0.1:0.5"],
+        delay=["corner2=0.02"],
+        outage=["corner1=5:1"],
+    )
     result = CliRunner().invoke(part, _forward(**sent.values()))
     assert result.exit_code == 0, result.output
     assert got == [sent]

@@ -200,9 +200,16 @@ def _run_loop(config: Any, lost: Any, ticks: int) -> tuple[list[float], dict[str
 
     loop = threading.Thread(
         target=_realtime_loop,
-        args=(config, inbox, stats, decide, stop, SimpleNamespace(due=lambda _: False),
-              SimpleNamespace(kind="onnx")),
-    )  # fmt: skip
+        args=(
+            config,
+            inbox,
+            stats,
+            decide,
+            stop,
+            SimpleNamespace(due=lambda _: False),
+            SimpleNamespace(kind="onnx"),
+        ),
+    )
     loop.start()
     try:
         k = int(time.time() / config.tick_s) + 2

@@ -87,8 +87,11 @@ def test_a_scan_round_trips() -> None:
     assert len(data) == 50 + 4 * 128
     got = decode_scan(data, expect_sensor=1)
     assert (got.sensor, got.seq, got.epoch, got.capture_time_s) == (
-        1, 42, 2**63 + 5, 1_765_000_000.125,
-    )  # fmt: skip
+        1,
+        42,
+        2**63 + 5,
+        1_765_000_000.125,
+    )
     assert np.array_equal(got.ranges, ranges)
 
 
@@ -120,9 +123,14 @@ def test_malformed_scans_are_refused_with_their_reason(data: bytes, reason: str)
 
 @pytest.mark.parametrize(
     ("value", "reason"),
-    [(math.nan, "bad_value"), (math.inf, "bad_value"), (-1.0, "bad_range"), (7.0, "bad_range"),
-     (0.01, "bad_range")],
-)  # fmt: skip
+    [
+        (math.nan, "bad_value"),
+        (math.inf, "bad_value"),
+        (-1.0, "bad_range"),
+        (7.0, "bad_range"),
+        (0.01, "bad_range"),
+    ],
+)
 def test_a_scan_with_a_bad_range_is_refused(value: float, reason: str) -> None:
     ranges = np.ones(128, dtype=np.float32)
     ranges[17] = value

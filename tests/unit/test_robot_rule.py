@@ -32,8 +32,7 @@ def test_a_weights_file_acts_under_its_rule(tmp_path: Path) -> None:
     from fusionrl.models.weights import save
 
     net = make_q_network("late-acc", seed=5).eval()
-    path = save(tmp_path / "p.safetensors", net, architecture="late-acc", version=1,
-                learner_step=0)  # fmt: skip
+    path = save(tmp_path / "p.safetensors", net, architecture="late-acc", version=1, learner_step=0)
     rng = np.random.default_rng(0)
     obs = [(rng.uniform(0, 3, (3, 128)).astype(np.float32), np.ones(3, bool)) for _ in range(20)]
     policy = load_policy(path, "no-undo")

@@ -12,7 +12,14 @@ import numpy as np
 import pytest
 
 from fusionrl.robot.deadline import LinkDeadlines
-from fusionrl.robot.trace import TRACE_SCHEMA, TickRecord, TickTrace, read_trace, replay, summarize
+from fusionrl.robot.trace import (
+    TRACE_SCHEMA,
+    TickRecord,
+    TickTrace,
+    read_trace,
+    replay_trace,
+    summarize_ticks,
+)
 
 TICK = 0.1
 WAIT = 0.05
@@ -59,7 +66,7 @@ def test_summarize_says_which_lidar_ended_each_wait(tmp_path: Path) -> None:
     path = _trace(tmp_path, plan, decide=[0.005, 0.009, 0.004])
     head, ticks = read_trace(path)
     assert head["tick_s"] == TICK and head["wait_s"] == WAIT and len(ticks) == 3
-    s = summarize(ticks)
+    s = summarize_ticks(ticks)
     assert s["ticks"] == 3
     assert s["ended_by"]["scan:corner2"]["ticks"] == 2
     assert s["ended_by"]["deadline:corner1"]["ticks"] == 1
@@ -86,16 +93,20 @@ def _lossy_ticks(n: int, *, loss: float, seed: int = 0) -> list[TickRecord]:
         arrivals: list[float | None] = [base, None, None]
         for i in (1, 2):
             if rng.random() >= loss:
-                arrivals[i] = base + 0.001 + (rng.uniform(0.005, 0.01) if rng.random() < 0.05
-                                              else rng.exponential(0.0005))  # fmt: skip
+                arrivals[i] = (
+                    base
+                    + 0.001
+                    + (rng.uniform(0.005, 0.01) if rng.random() < 0.05 else rng.exponential(0.0005))
+                )
         out.append(TickRecord(tick=10_000 + k, arrivals=arrivals, until=[0.0] * 3, decided=0.0))
     return out
 
 
 def test_replay_of_the_fixed_window_waits_it_out_whenever_a_scan_is_lost() -> None:
     ticks = _lossy_ticks(400, loss=0.3)
-    out = replay(ticks, lambda: LinkDeadlines(tick_s=TICK, wait_s=WAIT, adaptive=False),
-                 settle_ticks=0)  # fmt: skip
+    out = replay_trace(
+        ticks, lambda: LinkDeadlines(tick_s=TICK, wait_s=WAIT, adaptive=False), settle_ticks=0
+    )
     assert len(out.decided_s) == 400 and out.late == [0, 0, 0]
     lost = [any(a is None for a in r.arrivals) for r in ticks]
     for decided, missing, rec in zip(out.decided_s, lost, ticks, strict=True):
@@ -105,11 +116,13 @@ def test_replay_of_the_fixed_window_waits_it_out_whenever_a_scan_is_lost() -> No
 
 def test_replay_of_the_adaptive_rule_trades_late_scans_for_latency() -> None:
     ticks = _lossy_ticks(1500, loss=0.3)
-    fixed = replay(ticks, lambda: LinkDeadlines(tick_s=TICK, wait_s=WAIT, adaptive=False))
-    q99 = replay(ticks, lambda: LinkDeadlines(tick_s=TICK, wait_s=WAIT, worth=0.0))
-    worth = replay(ticks, lambda: LinkDeadlines(tick_s=TICK, wait_s=WAIT, worth=0.2))
-    p99 = {n: float(np.quantile(r.decided_s, 0.99)) for n, r in
-           (("fixed", fixed), ("q99", q99), ("worth", worth))}  # fmt: skip
+    fixed = replay_trace(ticks, lambda: LinkDeadlines(tick_s=TICK, wait_s=WAIT, adaptive=False))
+    q99 = replay_trace(ticks, lambda: LinkDeadlines(tick_s=TICK, wait_s=WAIT, worth=0.0))
+    worth = replay_trace(ticks, lambda: LinkDeadlines(tick_s=TICK, wait_s=WAIT, worth=0.2))
+    p99 = {
+        n: float(np.quantile(r.decided_s, 0.99))
+        for n, r in (("fixed", fixed), ("q99", q99), ("worth", worth))
+    }
     assert p99["fixed"] == pytest.approx(WAIT)
     assert p99["worth"] < p99["q99"] < p99["fixed"]
     assert sum(worth.late) > sum(q99.late)  # the slow twentieth is given up on

@@ -21,9 +21,10 @@ def _bytes(data: bytes | None) -> Any:
 
 def _sample(topic: str, payload: bytes, attachment: bytes | None) -> Any:
     return SimpleNamespace(
-        key_expr=topic_key(0, topic, LASER_SCAN), payload=_bytes(payload),
+        key_expr=topic_key(0, topic, LASER_SCAN),
+        payload=_bytes(payload),
         attachment=_bytes(attachment),
-    )  # fmt: skip
+    )
 
 
 def test_ros_scans_are_taken_refused_or_ignored_by_topic() -> None:

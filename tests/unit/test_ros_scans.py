@@ -29,9 +29,13 @@ def _foreign(ranges: np.ndarray, angle_min: float, inc: float, **kw: Any) -> Las
         np.zeros(128, np.float32), capture_time_s=10.0, frame_id="x", scan_time_s=0.1
     )
     return dataclasses.replace(
-        msg, ranges=np.asarray(ranges, np.float32), angle_min=angle_min, angle_increment=inc,
-        angle_max=angle_min + (len(ranges) - 1) * inc, **kw,
-    )  # fmt: skip
+        msg,
+        ranges=np.asarray(ranges, np.float32),
+        angle_min=angle_min,
+        angle_increment=inc,
+        angle_max=angle_min + (len(ranges) - 1) * inc,
+        **kw,
+    )
 
 
 def test_out_no_echo_is_inf_and_the_geometry_is_the_networks() -> None:

@@ -399,9 +399,10 @@ def test_bench_learner_times_a_presets_update_with_the_learners_threads() -> Non
     before = torch.get_num_threads()
     tiny = ["--architecture", "late-acc", "--rounds", "1", "--per-round", "2", "--warmup", "1"]
     runs = {}
-    for name, extra in (("default", ["--threads", "1"]),
-                        ("recipe", ["--preset", "local",
-                                    "--set", "learner.demo_margin_weight=1.0"])):  # fmt: skip
+    for name, extra in (
+        ("default", ["--threads", "1"]),
+        ("recipe", ["--preset", "local", "--set", "learner.demo_margin_weight=1.0"]),
+    ):
         result = CliRunner().invoke(app, ["bench", "learner", "--json", *tiny, *extra])
         assert result.exit_code == 0, result.output
         runs[name] = json.loads([ln for ln in result.stdout.splitlines() if ln.startswith("{")][-1])

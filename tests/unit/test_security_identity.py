@@ -226,8 +226,7 @@ def _node_tokens(sensor_or_node: str, zid: str = "a1b2c3d4e5f60718") -> dict[str
     )
 
     def ent(eid: int, kind: str, node: str, topic: str, t: object, qos: object) -> str:
-        return entity_token(3, zid, 0, eid, kind=kind, node=node, topic=topic, msgtype=t,
-                            qos=qos)  # type: ignore[arg-type]  # fmt: skip
+        return entity_token(3, zid, 0, eid, kind=kind, node=node, topic=topic, msgtype=t, qos=qos)  # type: ignore[arg-type]
 
     tokens = {
         f"{s}_lidar": [
@@ -240,9 +239,11 @@ def _node_tokens(sensor_or_node: str, zid: str = "a1b2c3d4e5f60718") -> dict[str
         node_token(3, zid, 0, name="policy"),
         ent(1, "MP", "policy", "/cmd_vel", TWIST, CMD_VEL_QOS),
         ent(2, "MP", "policy", "/robot/action", UINT8, CMD_VEL_QOS),
-        *(ent(3 + i, "MS", "policy", f"/{s}/scan", LASER_SCAN, SENSOR_DATA_QOS)
-          for i, s in enumerate(SENSORS)),
-    ]  # fmt: skip
+        *(
+            ent(3 + i, "MS", "policy", f"/{s}/scan", LASER_SCAN, SENSOR_DATA_QOS)
+            for i, s in enumerate(SENSORS)
+        ),
+    ]
     tokens["base"] = [
         node_token(3, zid, 0, name="base"),
         ent(1, "MS", "base", "/cmd_vel", TWIST, CMD_VEL_QOS),
@@ -257,8 +258,11 @@ def test_the_ros_wire_grants_each_robot_user_its_own_topics_and_tokens() -> None
 
     acl = access_control(run="r", robot=True)
     tokens = _node_tokens("all")
-    node_of = {**{sensor_user(s): f"{s}_lidar" for s in SENSORS}, "policy": "policy",
-               "plant": "base"}  # fmt: skip
+    node_of = {
+        **{sensor_user(s): f"{s}_lidar" for s in SENSORS},
+        "policy": "policy",
+        "plant": "base",
+    }
     scan = {s: topic_key(3, f"/{s}/scan", LASER_SCAN) for s in SENSORS}
     cmd_vel, action = topic_key(3, "/cmd_vel", TWIST), topic_key(3, "/robot/action", UINT8)
     for user in ROBOT_USERS:
@@ -277,9 +281,13 @@ def test_the_ros_wire_grants_each_robot_user_its_own_topics_and_tokens() -> None
         }[user]
         for key in [*scan.values(), cmd_vel, action]:
             assert _included(puts, key) == (key in wanted), (user, key)
-        heard = {"policy": [scan_subscription_key(3)], "plant": [
-            topic_key(3, "/cmd_vel", TWIST, type_hash="*"),
-            topic_key(3, "/robot/action", UINT8, type_hash="*")]}.get(user, [])  # fmt: skip
+        heard = {
+            "policy": [scan_subscription_key(3)],
+            "plant": [
+                topic_key(3, "/cmd_vel", TWIST, type_hash="*"),
+                topic_key(3, "/robot/action", UINT8, type_hash="*"),
+            ],
+        }.get(user, [])
         assert all(_included(subs, k) for k in heard) and (bool(subs) == bool(heard)), user
     # the training users gain no ROS key
     for user in ROLE_USERS:

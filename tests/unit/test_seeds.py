@@ -54,7 +54,7 @@ def test_fusion_train_seed_reaches_every_role(tmp_path: Path, monkeypatch) -> No
 
 
 def test_provenance_records_seed_commit_versions_and_redacted_settings() -> None:
-    from fusionrl.app.provenance import provenance
+    from fusionrl.core.provenance import provenance
 
     settings = load_settings(
         None, {**seed_overrides(1), "zenoh": {"user": "u", "password": "hunter2"}}, preset="local"

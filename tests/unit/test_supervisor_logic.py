@@ -312,22 +312,48 @@ def test_render_fills_the_tables_from_the_real_keys() -> None:
 
     snap = {
         "roles": {
-            "replay": {"replay": {"alive": True, "age_s": 0.1, "stats": {
-                "replay/size": 1234, "replay/capacity": 100000,
-                "replay/rejects": {"bad": 2, "dup": 1},
-                "replay/resident_bytes": 300 * 2**20}}},
-            "learner": {"learner": {"alive": True, "age_s": 0.1, "stats": {
-                "learner/updates_per_s": 88.5, "learner/avg_max_q": -1.25}}},
-            "actor": {"actor-0": {"alive": True, "age_s": 0.1, "stats": {
-                "actor/epsilon": 0.5, "actor/sensor_present": [1.0, 0.5, 0.25]}}},
+            "replay": {
+                "replay": {
+                    "alive": True,
+                    "age_s": 0.1,
+                    "stats": {
+                        "replay/size": 1234,
+                        "replay/capacity": 100000,
+                        "replay/rejects": {"bad": 2, "dup": 1},
+                        "replay/resident_bytes": 300 * 2**20,
+                    },
+                }
+            },
+            "learner": {
+                "learner": {
+                    "alive": True,
+                    "age_s": 0.1,
+                    "stats": {"learner/updates_per_s": 88.5, "learner/avg_max_q": -1.25},
+                }
+            },
+            "actor": {
+                "actor-0": {
+                    "alive": True,
+                    "age_s": 0.1,
+                    "stats": {"actor/epsilon": 0.5, "actor/sensor_present": [1.0, 0.5, 0.25]},
+                }
+            },
             "supervisor": {"local": {"alive": True, "age_s": 0.1, "stats": {}}},
         }
-    }  # fmt: skip
+    }
     console = Console(width=200, record=True)
     console.print(render(snap))
     text = console.export_text()
-    for expected in ("1,234", "100,000", "300M", "88.5", "-1.250", "0.500", "100/50/25",
-                     "supervisor/local"):  # fmt: skip
+    for expected in (
+        "1,234",
+        "100,000",
+        "300M",
+        "88.5",
+        "-1.250",
+        "0.500",
+        "100/50/25",
+        "supervisor/local",
+    ):
         assert expected in text, expected
     assert " 3 " in text  # rejects summed over reasons
 
@@ -437,9 +463,16 @@ def test_finish_run_writes_summary_and_plot_from_the_recorded_stats(tmp_path: Pa
                 + "\n"
             )
     result = RunResult(
-        reason="budget", wall_s=20.0, learner_steps=500, env_steps=4000, restarts={"actor-0": 1},
-        exit_codes={}, policy_path=None, stats_path=stats, endpoint="tcp/127.0.0.1:1",
-    )  # fmt: skip
+        reason="budget",
+        wall_s=20.0,
+        learner_steps=500,
+        env_steps=4000,
+        restarts={"actor-0": 1},
+        exit_codes={},
+        policy_path=None,
+        stats_path=stats,
+        endpoint="tcp/127.0.0.1:1",
+    )
     console = Console(record=True, width=200)
     summary = finish_run(Settings(), result, run_dir=tmp_path, console=console, evaluate=False)
     written = json.loads((tmp_path / "summary.json").read_text())

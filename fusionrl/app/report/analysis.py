@@ -62,8 +62,9 @@ class Scores:
         return np.asarray(getattr(self, score))
 
     def subset(self, starts: np.ndarray) -> Scores:
-        return Scores(self.seeds, self.returns[:, starts], self.successes[:, starts],
-                      self.within[:, starts])  # fmt: skip
+        return Scores(
+            self.seeds, self.returns[:, starts], self.successes[:, starts], self.within[:, starts]
+        )
 
 
 class Analysis:
@@ -145,8 +146,12 @@ def interval_rows(analysis: Analysis) -> list[dict[str, Any]]:
     rows = []
     for key in order_keys(analysis.scores):
         sc = analysis.scores[key]
-        row: dict[str, Any] = {"model": key[0], "sensors": key[1], "seeds": list(sc.seeds),
-                               "starts": analysis.n_starts}  # fmt: skip
+        row: dict[str, Any] = {
+            "model": key[0],
+            "sensors": key[1],
+            "seeds": list(sc.seeds),
+            "starts": analysis.n_starts,
+        }
         for stat in STATISTICS:
             iv = analysis.estimate(key, stat)
             row[stat] = {"point": iv.point, "lo": iv.lo, "hi": iv.hi}
@@ -226,8 +231,9 @@ def coverage(evals: dict[Key, dict[Seed, EvalResult]]) -> list[str]:
             lines.append(f"{model}: no evaluation")
             continue
         missing_sets = [s for s in SENSOR_SETS if s not in present]
-        seeds = sorted({sd for v in present.values() for sd in v},
-                       key=lambda s: -1 if s is None else s)  # fmt: skip
+        seeds = sorted(
+            {sd for v in present.values() for sd in v}, key=lambda s: -1 if s is None else s
+        )
         known = [s for s in seeds if s is not None]
         parts = []
         if None in seeds:

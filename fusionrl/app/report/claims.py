@@ -44,8 +44,9 @@ def check_claims(analysis: Analysis) -> list[dict[str, Any]]:
     claims: list[dict[str, Any]] = []
 
     def add(claim: str, criterion: str, verdict: Verdict, detail: str) -> None:
-        claims.append({"claim": claim, "criterion": criterion, "verdict": verdict,
-                       "detail": detail})  # fmt: skip
+        claims.append(
+            {"claim": claim, "criterion": criterion, "verdict": verdict, "detail": detail}
+        )
 
     a = analysis
     fused = [m for m in DQN_FUSED if a.has((m, "all"))]
@@ -62,14 +63,19 @@ def check_claims(analysis: Analysis) -> list[dict[str, Any]]:
             ", ".join(f"{m} {iv.fmt('+.2f')}" for m, iv in diffs.items()) + absent,
         )
     else:
-        add("Fused models beat single (Fig. 4)", "every fused model's IQM return (all sensors) "
-            "minus single's above 0", "not measured", "needs single and a fused model")  # fmt: skip
+        add(
+            "Fused models beat single (Fig. 4)",
+            "every fused model's IQM return (all sensors) minus single's above 0",
+            "not measured",
+            "needs single and a fused model",
+        )
 
     # 2. Early and late fusion are close (Fig. 4)
     early = [(m, "all") for m in fused if m.startswith("early")]
     late = [(m, "all") for m in fused if m.startswith("late")]
-    criterion = ("abs(mean early IQM - mean late IQM) minus half abs(mean fused IQM - single's) "
-                 "below 0")  # fmt: skip
+    criterion = (
+        "abs(mean early IQM - mean late IQM) minus half abs(mean fused IQM - single's) below 0"
+    )
     if early and late and a.has(SINGLE):
 
         def closeness(v: Callable[[Key], Any]) -> Any:
@@ -79,50 +85,85 @@ def check_claims(analysis: Analysis) -> list[dict[str, Any]]:
             return np.abs(mean_e - mean_l) - np.abs(gap) / 2
 
         iv = _combine(a, closeness)
-        add("Early and late fusion are close (Fig. 4)", criterion, verdict_below(iv, 0.0),
-            f"difference {iv.fmt('+.2f')}{absent}")  # fmt: skip
+        add(
+            "Early and late fusion are close (Fig. 4)",
+            criterion,
+            verdict_below(iv, 0.0),
+            f"difference {iv.fmt('+.2f')}{absent}",
+        )
     else:
-        add("Early and late fusion are close (Fig. 4)", criterion, "not measured",
-            "needs single, an early and a late model")  # fmt: skip
+        add(
+            "Early and late fusion are close (Fig. 4)",
+            criterion,
+            "not measured",
+            "needs single, an early and a late model",
+        )
 
     # 3. The bigger models are slightly better (Fig. 4)
     big = [(m, "all") for m in ("early-large", "late-concat") if m in fused]
     small = [(m, "all") for m in ("early-small", "late-conv", "late-acc") if m in fused]
     criterion = "mean IQM of early-large and late-concat minus that of the smaller fused above 0"
     if big and small:
-        iv = _combine(a, lambda v: np.mean([v(k) for k in big], axis=0)
-                      - np.mean([v(k) for k in small], axis=0))  # fmt: skip
-        add("The bigger models are slightly better (Fig. 4)", criterion, verdict_above(iv, 0.0),
-            f"big minus small {iv.fmt('+.2f')}{absent}")  # fmt: skip
+        iv = _combine(
+            a,
+            lambda v: np.mean([v(k) for k in big], axis=0) - np.mean([v(k) for k in small], axis=0),
+        )
+        add(
+            "The bigger models are slightly better (Fig. 4)",
+            criterion,
+            verdict_above(iv, 0.0),
+            f"big minus small {iv.fmt('+.2f')}{absent}",
+        )
     else:
-        add("The bigger models are slightly better (Fig. 4)", criterion, "not measured",
-            "needs a big and a small fused model")  # fmt: skip
+        add(
+            "The bigger models are slightly better (Fig. 4)",
+            criterion,
+            "not measured",
+            "needs a big and a small fused model",
+        )
 
     # 4. late-acc with the robot's sensor alone does worse than random (Fig. 5)
     la_r, rnd = ("late-acc", "robot"), ("random", "all")
     criterion = "IQM return of late-acc (robot) minus random's below 0"
     if a.has(la_r) and a.has(rnd):
         iv = a.difference(la_r, rnd, STAT)
-        add("late-acc with the robot's sensor alone does worse than random (Fig. 5)", criterion,
-            verdict_below(iv, 0.0), f"late-acc robot minus random {iv.fmt('+.2f')}")  # fmt: skip
+        add(
+            "late-acc with the robot's sensor alone does worse than random (Fig. 5)",
+            criterion,
+            verdict_below(iv, 0.0),
+            f"late-acc robot minus random {iv.fmt('+.2f')}",
+        )
     else:
-        add("late-acc with the robot's sensor alone does worse than random (Fig. 5)", criterion,
-            "not measured", "needs late-acc (robot) and random")  # fmt: skip
+        add(
+            "late-acc with the robot's sensor alone does worse than random (Fig. 5)",
+            criterion,
+            "not measured",
+            "needs late-acc (robot) and random",
+        )
 
     # 5-6. acc-dp on par with single (robot only), close to late-acc (all sensors)
     for claim, key, ref in (
-        ("acc-dp with the robot's sensor alone is on par with single (Fig. 5)",
-         ("acc-dp", "robot"), SINGLE),
-        ("acc-dp with all sensors is close to late-acc (Fig. 5)",
-         ("acc-dp", "all"), ("late-acc", "all")),
-    ):  # fmt: skip
+        (
+            "acc-dp with the robot's sensor alone is on par with single (Fig. 5)",
+            ("acc-dp", "robot"),
+            SINGLE,
+        ),
+        (
+            "acc-dp with all sensors is close to late-acc (Fig. 5)",
+            ("acc-dp", "all"),
+            ("late-acc", "all"),
+        ),
+    ):
         criterion = f"abs(IQM return difference) at most a quarter of {ref[0]}'s IQR"
         if a.has(key) and a.has(ref):
             iv = a.difference(key, ref, STAT)
             margin = 0.25 * a.iqr(ref)
-            add(claim, criterion, verdict_within(iv, margin),
-                f"{key[0]} ({key[1]}) minus {ref[0]} {iv.fmt('+.2f')}, margin "
-                f"+-{margin:.2f}")  # fmt: skip
+            add(
+                claim,
+                criterion,
+                verdict_within(iv, margin),
+                f"{key[0]} ({key[1]}) minus {ref[0]} {iv.fmt('+.2f')}, margin +-{margin:.2f}",
+            )
         else:
             add(claim, criterion, "not measured", f"needs {key[0]} ({key[1]}) and {ref[0]}")
 
@@ -134,8 +175,12 @@ def check_claims(analysis: Analysis) -> list[dict[str, Any]]:
     criterion = "every trained model (all sensors): share within 10 cm above 0.5"
     if trained:
         shares = {k[0]: a.estimate(k, "within_10cm") for k in sorted(trained)}
-        add(claim, criterion, all_of({m: verdict_above(iv, 0.5) for m, iv in shares.items()}),
-            ", ".join(f"{m} {iv.fmt('.0f', 100, '%')}" for m, iv in shares.items()))  # fmt: skip
+        add(
+            claim,
+            criterion,
+            all_of({m: verdict_above(iv, 0.5) for m, iv in shares.items()}),
+            ", ".join(f"{m} {iv.fmt('.0f', 100, '%')}" for m, iv in shares.items()),
+        )
     else:
         add(claim, criterion, "not measured", "no trained model evaluated with all sensors")
     return claims

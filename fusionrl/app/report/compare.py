@@ -72,8 +72,13 @@ class Row:
 
     def to_dict(self) -> dict[str, Any]:
         iv = lambda i: {"point": i.point, "lo": i.lo, "hi": i.hi}  # noqa: E731
-        return {"figure": self.figure, "base": iv(self.base), "against": iv(self.against),
-                "difference": iv(self.difference), "outcome": self.outcome}  # fmt: skip
+        return {
+            "figure": self.figure,
+            "base": iv(self.base),
+            "against": iv(self.against),
+            "difference": iv(self.difference),
+            "outcome": self.outcome,
+        }
 
 
 @dataclass(frozen=True)
@@ -86,9 +91,14 @@ class Comparison:
     rows: tuple[Row, ...]
 
     def to_dict(self) -> dict[str, Any]:
-        return {"model": self.model, "sensors": self.sensors,
-                "base_seeds": list(self.base_seeds), "against_seeds": list(self.against_seeds),
-                "starts": self.n_starts, "rows": [r.to_dict() for r in self.rows]}  # fmt: skip
+        return {
+            "model": self.model,
+            "sensors": self.sensors,
+            "base_seeds": list(self.base_seeds),
+            "against_seeds": list(self.against_seeds),
+            "starts": self.n_starts,
+            "rows": [r.to_dict() for r in self.rows],
+        }
 
 
 def _outcome(diff: Interval, higher_is_better: bool) -> Outcome:
@@ -138,10 +148,19 @@ def compare(
         ra, rb = boot.replicates("base", a, fig.stat), boot.replicates("against", b, fig.stat)
         pa, pb = float(fig.stat(a.reshape(1, -1))[0]), float(fig.stat(b.reshape(1, -1))[0])
         diff = interval(pb - pa, rb - ra)
-        rows.append(Row(name, interval(pa, ra), interval(pb, rb), diff,
-                        _outcome(diff, fig.higher_is_better)))  # fmt: skip
-    return Comparison(model, sensors, tuple(sorted(base, key=str)),
-                      tuple(sorted(against, key=str)), n, tuple(rows))  # fmt: skip
+        rows.append(
+            Row(
+                name, interval(pa, ra), interval(pb, rb), diff, _outcome(diff, fig.higher_is_better)
+            )
+        )
+    return Comparison(
+        model,
+        sensors,
+        tuple(sorted(base, key=str)),
+        tuple(sorted(against, key=str)),
+        n,
+        tuple(rows),
+    )
 
 
 def comparison_table(c: Comparison, base_name: str, against_name: str) -> str:

@@ -76,11 +76,13 @@ def fig3_avg_max_q(curves: list[Curve], path: Path) -> None:
         )
         colours.setdefault(c.label, line.get_color())
     _finish(
-        fig, ax, path,
+        fig,
+        ax,
+        path,
         xlabel="learner steps (minibatches of 32)",
         ylabel="average max_a Q(s, a) per minibatch",
         title="Fig. 3: average max Q during training",
-    )  # fmt: skip
+    )
 
 
 def seed_band(
@@ -178,11 +180,13 @@ def fig6_distance_cdf(evals: dict[Key, EvalResult], path: Path) -> list[Key]:
         ax.step(d, y, where="post", ls=style, label=label, lw=1.2)
     ax.axvline(WITHIN_M, color="grey", lw=0.8)
     _finish(
-        fig, ax, path,
+        fig,
+        ax,
+        path,
         xlabel="final distance can to grip spot (m)",
         ylabel="share of roll-outs",
         title="Fig. 6: cumulative distribution of final distances",
-    )  # fmt: skip
+    )
     return keys
 
 

@@ -111,11 +111,21 @@ def write_report(
     runs = load_runs(runs_dir)
     discussion = out / DISCUSSION if (out / DISCUSSION).is_file() else None
     page = _page(
-        rows, claims, seeds, curves, written, runs, discussion,
-        intervals=intervals, by_stratum=by_stratum, missing=missing, analysis=analysis,
+        rows,
+        claims,
+        seeds,
+        curves,
+        written,
+        runs,
+        discussion,
+        intervals=intervals,
+        by_stratum=by_stratum,
+        missing=missing,
+        analysis=analysis,
         starts_from=None if found is None else (_shown(found[1]), len(found[0])),
-        time_to=time_to, runs_dir=None if runs_dir is None else Path(runs_dir),
-    )  # fmt: skip
+        time_to=time_to,
+        runs_dir=None if runs_dir is None else Path(runs_dir),
+    )
     (out / name).write_text(page)
     summary = {
         "page": name,
@@ -309,14 +319,17 @@ def _page(
     parts += [runs_table(runs) if runs else "_No run summaries found._"]
     if time_to:
         parts += [
-            "", "### Time to quality", "",
+            "",
+            "### Time to quality",
+            "",
             "The first evaluation at which each run's greedy policy gripped in at least half,"
             " and in at least 80%, of the evaluator's own starts (not the starts above): how"
             " many runs got there, the median [range] of the active wall time (the run's"
             " training, on the machine it ran on) and of the updates. A run exported before"
-            " the wall time was kept counts by updates only.", "",
+            " the wall time was kept counts by updates only.",
+            "",
             time_to_quality_table(time_to),
-        ]  # fmt: skip
+        ]
     parts += ["", "## Figures", ""]
     captions = {
         "fig3": "Fig. 3: average max Q per minibatch during training"

@@ -61,17 +61,28 @@ def summary_rows(
         rows.append(row)
     if refs is not None:
         scripted = refs["scripted"]
-        rows.append({"model": "scripted (true poses)", "sensors": "all", **scripted.summary(),
-                     "normalised_score": 1.0})  # fmt: skip
+        rows.append(
+            {
+                "model": "scripted (true poses)",
+                "sensors": "all",
+                **scripted.summary(),
+                "normalised_score": 1.0,
+            }
+        )
         still = refs["stand-still"]
-        rows.append({
-            "model": "stand-still", "sensors": "-", "episodes": float(len(still)),
-            "median_return": float(np.median(still)),
-            "iqr_return": float(np.subtract(*np.quantile(still, [0.75, 0.25]))),
-            "within_10cm": float(refs.get("stand-still-within", float("nan"))),
-            "success_rate": 0.0, "mean_return": float(np.mean(still)),
-            "normalised_score": normalised_score(still, refs),
-        })  # fmt: skip
+        rows.append(
+            {
+                "model": "stand-still",
+                "sensors": "-",
+                "episodes": float(len(still)),
+                "median_return": float(np.median(still)),
+                "iqr_return": float(np.subtract(*np.quantile(still, [0.75, 0.25]))),
+                "within_10cm": float(refs.get("stand-still-within", float("nan"))),
+                "success_rate": 0.0,
+                "mean_return": float(np.mean(still)),
+                "normalised_score": normalised_score(still, refs),
+            }
+        )
     return rows
 
 
@@ -162,8 +173,12 @@ def _spread(values: list[float]) -> dict[str, float] | None:
     if not values:
         return None
     v = np.asarray(values)
-    return {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max()),
-            "n": int(v.size)}  # fmt: skip
+    return {
+        "median": float(np.median(v)),
+        "min": float(v.min()),
+        "max": float(v.max()),
+        "n": int(v.size),
+    }
 
 
 def time_to_quality_table(
@@ -179,10 +194,13 @@ def time_to_quality_table(
         wall, steps = row[f"wall_s_{key}"], row[f"steps_{key}"]
         text = f"{n} of {total}: "
         if wall is not None:
-            text += (f"{wall['median'] / 60:.1f} min [{wall['min'] / 60:.1f}, "
-                     f"{wall['max'] / 60:.1f}], ")  # fmt: skip
-        return text + (f"{steps['median'] / 1000:.0f}k updates [{steps['min'] / 1000:.0f}k, "
-                       f"{steps['max'] / 1000:.0f}k]")  # fmt: skip
+            text += (
+                f"{wall['median'] / 60:.1f} min [{wall['min'] / 60:.1f}, {wall['max'] / 60:.1f}], "
+            )
+        return text + (
+            f"{steps['median'] / 1000:.0f}k updates [{steps['min'] / 1000:.0f}k, "
+            f"{steps['max'] / 1000:.0f}k]"
+        )
 
     keys = [f"{round(100 * b)}" for b in bars]
     head = "| model | " + " | ".join(f"to {k}% grips" for k in keys) + " |"

@@ -227,7 +227,7 @@ def ros_grants(user: str) -> list[Grant]:
                 ("MP", "/cmd_vel", TWIST),
                 ("MP", "/robot/action", UINT8),
                 *(("MS", topic, LASER_SCAN) for topic in scans.values()),
-            ),  # fmt: skip
+            ),
             Grant("egress", ("declare_subscriber",), commands_heard, rooted=True),
         ]
     if user == "plant":

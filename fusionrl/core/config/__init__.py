@@ -178,10 +178,13 @@ def redact_secrets(doc: Any) -> Any:
     ``"<redacted>"`` where one is set: for records that leave the process (summaries, logs)."""
     if isinstance(doc, dict):
         return {
-            k: ("<redacted>" if v is not None and any(s in k for s in _SECRET_FIELDS)
-                else redact_secrets(v))
+            k: (
+                "<redacted>"
+                if v is not None and any(s in k for s in _SECRET_FIELDS)
+                else redact_secrets(v)
+            )
             for k, v in doc.items()
-        }  # fmt: skip
+        }
     if isinstance(doc, list):
         return [redact_secrets(v) for v in doc]
     return doc

@@ -89,8 +89,8 @@ LOCAL_PRESET: dict[str, dict[str, Any]] = merge_sections(
     RECIPE,
     {
         "learner": {
-            # 35,000 updates grip as often as 60,000 on 200 unseen starts (docs/learning.md: -0% [-6, +5]
-            # greedy, -1% [-5, +2] under the no-undo rule) in a bit over half the time
+            # 35,000 updates grip as often as 60,000 on 200 unseen starts (docs/learning.md:
+            # -0% [-6, +5] greedy, -1% [-5, +2] under the no-undo rule) in a bit over half the time
             "total_updates": 35_000,
             "publish_period_updates": 100,
             "checkpoint_period_s": 30.0,

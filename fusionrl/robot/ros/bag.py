@@ -6,7 +6,7 @@ and writes every sample's CDR bytes unchanged, stamped with its arrival time as 
 record`` does, into a rosbag2 directory (``metadata.yaml`` and one ``.mcap`` file) that ``ros2
 bag play``, Foxglove and the ``mcap`` tools open. Written with ``rosbags`` (the ``ros`` extra).
 
-**Replay** (:func:`replay`, ``fusion robot replay``): reads a bag in arrival order, feeds the
+**Replay** (:func:`replay_bag`, ``fusion robot replay``): reads a bag in arrival order, feeds the
 scans to the policy node's own fusion (:class:`fusionrl.robot.fuse.SensorTable`), and at each
 recorded ``/robot/action`` asks the policy for its action on what had arrived by then, fused at the
 time the node decided: in a real-time recording (stamps and arrivals on one clock) the action's
@@ -44,7 +44,7 @@ from fusionrl.robot.ros.topics import (
 )
 from fusionrl.robot.scan import Scan, ScanError
 
-__all__ = ["TOPICS", "record", "replay", "topic_of_key"]
+__all__ = ["TOPICS", "record", "replay_bag", "topic_of_key"]
 
 _VIRTUAL_S = 3600.0  # stamps this far from the arrivals are a lock-step run's virtual time
 
@@ -71,9 +71,13 @@ def _typestore() -> Any:
 
 
 def record(
-    zenoh_cfg: ZenohConfig, *, domain_id: int, out: Path, duration_s: float | None = None,
+    zenoh_cfg: ZenohConfig,
+    *,
+    domain_id: int,
+    out: Path,
+    duration_s: float | None = None,
     stop: threading.Event | None = None,
-) -> dict[str, int]:  # fmt: skip
+) -> dict[str, int]:
     """Record until ``stop`` (or ``duration_s``); returns the messages written per topic."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
@@ -191,10 +195,14 @@ def _arrival_observations(
             yield t_ns, data, table.fuse(_decision_s(t_ns * 1e-9, newest_stamp, wait_s, tick_s))
 
 
-def replay(
-    bag: Path, policy: Callable[[np.ndarray, np.ndarray], int], *, max_age_s: float = 0.1,
-    wait_s: float = 0.05, tick_s: float = 0.1,
-) -> dict[str, Any]:  # fmt: skip
+def replay_bag(
+    bag: Path,
+    policy: Callable[[np.ndarray, np.ndarray], int],
+    *,
+    max_age_s: float = 0.1,
+    wait_s: float = 0.05,
+    tick_s: float = 0.1,
+) -> dict[str, Any]:
     """Feed ``bag`` to ``policy``; the agreement with the recorded actions and the counts."""
     from rosbags.rosbag2 import Reader
 

@@ -68,9 +68,15 @@ class RosNode:
     """A ROS 2 node (``name`` in ``namespace``) in ``session``, on ROS domain ``domain_id``."""
 
     def __init__(
-        self, session: zenoh.Session, *, name: str, domain_id: int, epoch: int,
-        namespace: str = "/", lockstep: bool = False,
-    ) -> None:  # fmt: skip
+        self,
+        session: zenoh.Session,
+        *,
+        name: str,
+        domain_id: int,
+        epoch: int,
+        namespace: str = "/",
+        lockstep: bool = False,
+    ) -> None:
         self._session = session
         self.name = name
         self.namespace = namespace
@@ -90,9 +96,17 @@ class RosNode:
         eid = self._next_entity
         self._next_entity += 1
         key = entity_token(
-            self.domain_id, self.zid, self._node_id, eid, kind=kind, node=self.name,
-            topic=topic, msgtype=msgtype, qos=qos, namespace=self.namespace,
-        )  # fmt: skip
+            self.domain_id,
+            self.zid,
+            self._node_id,
+            eid,
+            kind=kind,
+            node=self.name,
+            topic=topic,
+            msgtype=msgtype,
+            qos=qos,
+            namespace=self.namespace,
+        )
         return key, self._session.liveliness().declare_token(key)
 
     def publisher(self, topic: str, msgtype: MsgType, qos: Qos) -> RosPublisher:
@@ -100,9 +114,10 @@ class RosNode:
         key = topic_key(self.domain_id, topic, msgtype)
         if self.lockstep:
             pub = self._session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK,
+                key,
+                congestion_control=zenoh.CongestionControl.BLOCK,
                 reliability=zenoh.Reliability.RELIABLE,
-            )  # fmt: skip
+            )
         else:
             reliability = (
                 zenoh.Reliability.BEST_EFFORT
@@ -115,9 +130,13 @@ class RosNode:
         return RosPublisher(pub, token, entity_gid(token_key, self.epoch), key)
 
     def subscribe(
-        self, topics: list[str], msgtype: MsgType, qos: Qos, key: str,
+        self,
+        topics: list[str],
+        msgtype: MsgType,
+        qos: Qos,
+        key: str,
         callback: Callable[[Any], None],
-    ) -> None:  # fmt: skip
+    ) -> None:
         """One zenoh subscriber on ``key`` (it may hold wildcards: any publisher of the type,
         whatever its hash) and one ``MS`` token per topic in ``topics``."""
         for topic in topics:

@@ -107,9 +107,15 @@ def encode_laserscan(msg: LaserScanMsg) -> bytes:
     body += name
     body += b"\x00" * _pad(len(body), 4)
     body += struct.pack(
-        "<7f", msg.angle_min, msg.angle_max, msg.angle_increment, msg.time_increment,
-        msg.scan_time, msg.range_min, msg.range_max,
-    )  # fmt: skip
+        "<7f",
+        msg.angle_min,
+        msg.angle_max,
+        msg.angle_increment,
+        msg.time_increment,
+        msg.scan_time,
+        msg.range_min,
+        msg.range_max,
+    )
     for arr in (msg.ranges, msg.intensities):
         values = np.ascontiguousarray(arr, dtype="<f4")
         body += struct.pack("<I", values.size) + values.tobytes()
@@ -184,9 +190,14 @@ def decode_laserscan(data: bytes) -> LaserScanMsg:
 
 def encode_twist(msg: TwistMsg) -> bytes:
     return CDR_LE + struct.pack(
-        "<6d", msg.linear_x, msg.linear_y, msg.linear_z,
-        msg.angular_x, msg.angular_y, msg.angular_z,
-    )  # fmt: skip
+        "<6d",
+        msg.linear_x,
+        msg.linear_y,
+        msg.linear_z,
+        msg.angular_x,
+        msg.angular_y,
+        msg.angular_z,
+    )
 
 
 def decode_twist(data: bytes) -> TwistMsg:

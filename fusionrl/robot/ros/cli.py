@@ -33,12 +33,18 @@ def register(robot_app: typer.Typer) -> None:
         ] = None,
         ros_domain_id: Annotated[
             Optional_Int,
-            typer.Option("--ros-domain-id", min=0, max=232,
-                         help="ROS_DOMAIN_ID of the run's topics (robot.ros_domain_id, 0)."),
+            typer.Option(
+                "--ros-domain-id",
+                min=0,
+                max=232,
+                help="ROS_DOMAIN_ID of the run's topics (robot.ros_domain_id, 0).",
+            ),
         ] = None,
-        run: RunOpt = None, connect: ConnectOpt = None, config: ConfigOpt = None,
+        run: RunOpt = None,
+        connect: ConnectOpt = None,
+        config: ConfigOpt = None,
         set_: SetOpt = None,
-    ) -> None:  # fmt: skip
+    ) -> None:
         """Record /robot/scan, /corner1/scan, /corner2/scan, /cmd_vel and /robot/action (a run
         with --wire ros2) into a rosbag2 with MCAP storage, until SIGINT or --duration-s."""
         from fusionrl.robot.ros.bag import record
@@ -62,7 +68,7 @@ def register(robot_app: typer.Typer) -> None:
             raise typer.Exit(2) from exc
         typer.echo(json.dumps({"bag": str(out), "messages": counts}))
 
-    @robot_app.command("replay")
+    @robot_app.command("replay_bag")
     def replay_cmd(
         bag: Annotated[Path, typer.Argument(help="A bag from fusion robot record.")],
         weights: Annotated[Path, typer.Option("--weights", help="Policy: .onnx or .safetensors.")],
@@ -73,11 +79,11 @@ def register(robot_app: typer.Typer) -> None:
         """Feed a bag's scans to a policy through the policy node's fusion; print how often its
         actions agree with the recorded /robot/action."""
         from fusionrl.robot.inference import load_policy
-        from fusionrl.robot.ros.bag import replay
+        from fusionrl.robot.ros.bag import replay_bag
 
         try:
             policy = load_policy(weights)
-            report = replay(bag, policy, max_age_s=max_age_s, wait_s=wait_s, tick_s=tick_s)
+            report = replay_bag(bag, policy, max_age_s=max_age_s, wait_s=wait_s, tick_s=tick_s)
         except (ValueError, RuntimeError, FileNotFoundError) as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from exc

@@ -130,24 +130,55 @@ def topic_key(domain_id: int, topic: str, msgtype: MsgType, *, type_hash: str | 
 def node_token(
     domain_id: int, zid: str, node_id: int, *, name: str, namespace: str = "/", enclave: str = "/"
 ) -> str:
-    return "/".join([
-        LIVELINESS_PREFIX, str(domain_id), zid, str(node_id), str(node_id), "NN",
-        mangle(enclave), mangle(namespace), mangle(name),
-    ])  # fmt: skip
+    return "/".join(
+        [
+            LIVELINESS_PREFIX,
+            str(domain_id),
+            zid,
+            str(node_id),
+            str(node_id),
+            "NN",
+            mangle(enclave),
+            mangle(namespace),
+            mangle(name),
+        ]
+    )
 
 
 def entity_token(
-    domain_id: int, zid: str, node_id: int, entity_id: int, *, kind: str, node: str, topic: str,
-    msgtype: MsgType, qos: Qos, namespace: str = "/", enclave: str = "/",
-) -> str:  # fmt: skip
+    domain_id: int,
+    zid: str,
+    node_id: int,
+    entity_id: int,
+    *,
+    kind: str,
+    node: str,
+    topic: str,
+    msgtype: MsgType,
+    qos: Qos,
+    namespace: str = "/",
+    enclave: str = "/",
+) -> str:
     """The token of a publisher (``kind="MP"``) or a subscription (``"MS"``)."""
     if kind not in ("MP", "MS"):
         raise ValueError(f"kind {kind!r}: MP (publisher) or MS (subscription)")
-    return "/".join([
-        LIVELINESS_PREFIX, str(domain_id), zid, str(node_id), str(entity_id), kind,
-        mangle(enclave), mangle(namespace), mangle(node), mangle(topic), msgtype.dds_name,
-        msgtype.hash, qos.keyexpr(),
-    ])  # fmt: skip
+    return "/".join(
+        [
+            LIVELINESS_PREFIX,
+            str(domain_id),
+            zid,
+            str(node_id),
+            str(entity_id),
+            kind,
+            mangle(enclave),
+            mangle(namespace),
+            mangle(node),
+            mangle(topic),
+            msgtype.dds_name,
+            msgtype.hash,
+            qos.keyexpr(),
+        ]
+    )
 
 
 def entity_gid(token: str, epoch: int) -> bytes:

@@ -43,9 +43,12 @@ class RosScanOut:
         self, session: zenoh.Session, config: RobotConfig, *, sensor: str, epoch: int
     ) -> None:
         self._node = RosNode(
-            session, name=f"{sensor}_lidar", domain_id=config.ros_domain_id, epoch=epoch,
+            session,
+            name=f"{sensor}_lidar",
+            domain_id=config.ros_domain_id,
+            epoch=epoch,
             lockstep=config.lockstep,
-        )  # fmt: skip
+        )
         self._pub = self._node.publisher(SCAN_TOPICS[sensor], LASER_SCAN, SENSOR_DATA_QOS)
         self._frame_id = FRAME_IDS[sensor]
         self._scan_time_s = config.tick_s
@@ -56,9 +59,11 @@ class RosScanOut:
 
     def encode(self, scan: Scan) -> bytes:
         msg = to_laserscan(
-            scan.ranges, capture_time_s=scan.capture_time_s, frame_id=self._frame_id,
+            scan.ranges,
+            capture_time_s=scan.capture_time_s,
+            frame_id=self._frame_id,
             scan_time_s=self._scan_time_s,
-        )  # fmt: skip
+        )
         return encode_laserscan(msg)
 
     def put(self, seq: int, payload: bytes) -> None:
@@ -74,19 +79,29 @@ class RosCommands:
     ``/robot/action`` each tick, a zero Twist on :meth:`close`."""
 
     def __init__(
-        self, session: zenoh.Session, config: RobotConfig, *, epoch: int,
+        self,
+        session: zenoh.Session,
+        config: RobotConfig,
+        *,
+        epoch: int,
         on_scan: Callable[[Any], None],
-    ) -> None:  # fmt: skip
+    ) -> None:
         self._node = RosNode(
-            session, name="policy", domain_id=config.ros_domain_id, epoch=epoch,
+            session,
+            name="policy",
+            domain_id=config.ros_domain_id,
+            epoch=epoch,
             lockstep=config.lockstep,
-        )  # fmt: skip
+        )
         self._cmd = self._node.publisher(CMD_VEL_TOPIC, TWIST, CMD_VEL_QOS)
         self._action = self._node.publisher(ACTION_TOPIC, UINT8, CMD_VEL_QOS)
         self._node.subscribe(
-            list(SCAN_TOPICS.values()), LASER_SCAN, SENSOR_DATA_QOS,
-            scan_subscription_key(config.ros_domain_id), on_scan,
-        )  # fmt: skip
+            list(SCAN_TOPICS.values()),
+            LASER_SCAN,
+            SENSOR_DATA_QOS,
+            scan_subscription_key(config.ros_domain_id),
+            on_scan,
+        )
 
     def command(self, action: int) -> None:
         self._cmd.put(encode_twist(ACTION_TWISTS[action]))
@@ -107,25 +122,39 @@ class RosBase:
     under ``cond``, whose waiters it wakes on every sample."""
 
     def __init__(
-        self, session: zenoh.Session, config: RobotConfig, *, epoch: int, cond: Any,
+        self,
+        session: zenoh.Session,
+        config: RobotConfig,
+        *,
+        epoch: int,
+        cond: Any,
         clock: Callable[[], float],
-    ) -> None:  # fmt: skip
+    ) -> None:
         self.book = CommandBook()
         self.cond = cond
         self._clock = clock
         self._node = RosNode(
-            session, name="base", domain_id=config.ros_domain_id, epoch=epoch,
+            session,
+            name="base",
+            domain_id=config.ros_domain_id,
+            epoch=epoch,
             lockstep=config.lockstep,
-        )  # fmt: skip
+        )
         domain = config.ros_domain_id
         self._node.subscribe(
-            [CMD_VEL_TOPIC], TWIST, CMD_VEL_QOS,
-            topic_key(domain, CMD_VEL_TOPIC, TWIST, type_hash="*"), self._on_twist,
-        )  # fmt: skip
+            [CMD_VEL_TOPIC],
+            TWIST,
+            CMD_VEL_QOS,
+            topic_key(domain, CMD_VEL_TOPIC, TWIST, type_hash="*"),
+            self._on_twist,
+        )
         self._node.subscribe(
-            [ACTION_TOPIC], UINT8, CMD_VEL_QOS,
-            topic_key(domain, ACTION_TOPIC, UINT8, type_hash="*"), self._on_action,
-        )  # fmt: skip
+            [ACTION_TOPIC],
+            UINT8,
+            CMD_VEL_QOS,
+            topic_key(domain, ACTION_TOPIC, UINT8, type_hash="*"),
+            self._on_action,
+        )
 
     @staticmethod
     def _attachment(sample: Any) -> bytes | None:

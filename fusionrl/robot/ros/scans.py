@@ -57,12 +57,18 @@ def to_laserscan(
     sec = math.floor(capture_time_s)
     nanosec = min(round((capture_time_s - sec) * 1e9), 999_999_999)
     return LaserScanMsg(
-        stamp_sec=sec, stamp_nanosec=nanosec, frame_id=frame_id,
-        angle_min=ANGLE_MIN_RAD, angle_max=ANGLE_MIN_RAD + (NUM_BEAMS - 1) * ANGLE_INCREMENT_RAD,
-        angle_increment=ANGLE_INCREMENT_RAD, time_increment=0.0, scan_time=scan_time_s,
-        range_min=RANGE_MIN_M, range_max=RANGE_MAX_M,
+        stamp_sec=sec,
+        stamp_nanosec=nanosec,
+        frame_id=frame_id,
+        angle_min=ANGLE_MIN_RAD,
+        angle_max=ANGLE_MIN_RAD + (NUM_BEAMS - 1) * ANGLE_INCREMENT_RAD,
+        angle_increment=ANGLE_INCREMENT_RAD,
+        time_increment=0.0,
+        scan_time=scan_time_s,
+        range_min=RANGE_MIN_M,
+        range_max=RANGE_MAX_M,
         ranges=np.where(values > 0, values, np.float32(np.inf)).astype(np.float32),
-    )  # fmt: skip
+    )
 
 
 def same_geometry(msg: LaserScanMsg) -> bool:

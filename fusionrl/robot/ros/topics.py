@@ -80,6 +80,9 @@ def decode_ros_scan(index: int, payload: bytes, attachment: bytes | None) -> Sca
         raise ScanError(exc.reason, str(exc)) from exc
     ranges = from_laserscan(msg)
     return Scan(
-        sensor=index, seq=att.sequence_number, epoch=att.epoch, capture_time_s=msg.stamp_s,
+        sensor=index,
+        seq=att.sequence_number,
+        epoch=att.epoch,
+        capture_time_s=msg.stamp_s,
         ranges=ranges,
-    )  # fmt: skip
+    )
