@@ -68,7 +68,7 @@ def register(robot_app: typer.Typer) -> None:
             raise typer.Exit(2) from exc
         typer.echo(json.dumps({"bag": str(out), "messages": counts}))
 
-    @robot_app.command("replay_bag")
+    @robot_app.command("replay")
     def replay_cmd(
         bag: Annotated[Path, typer.Argument(help="A bag from fusion robot record.")],
         weights: Annotated[Path, typer.Option("--weights", help="Policy: .onnx or .safetensors.")],
