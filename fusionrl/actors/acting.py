@@ -25,6 +25,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from fusionrl.arena import world
 from fusionrl.core.config import ActorConfig
 from fusionrl.core.wire import Transitions, scans_to_mm
 
@@ -98,11 +99,14 @@ def assemble_transitions(
     episode_ids: np.ndarray,
     episode_steps: np.ndarray,
     demo: np.ndarray | None = None,
+    can_robot: np.ndarray | None = None,
 ) -> Transitions:
     """K transitions (s, a, r, s', terminated, truncated) of one vector step, on the wire's dtypes.
 
     ``next_obs`` must already be the successor (see :func:`successor_obs`). Scans go from
     metres to uint16 millimetres here (the wire and the replay store millimetres).
+    ``can_robot`` (K, 2): the can in the robot's frame at s, the simulator's privileged view
+    (``actor.privileged``), or None.
     """
     k = int(np.asarray(actions).shape[0])
     return Transitions(
@@ -119,6 +123,7 @@ def assemble_transitions(
         episode_step=np.asarray(episode_steps, dtype=np.uint16).copy(),
         bootstrap_steps=np.ones(k, dtype=np.uint8),
         demo=None if demo is None else np.asarray(demo, dtype=bool).copy(),
+        can_robot=None if can_robot is None else np.asarray(can_robot, dtype=np.float32).copy(),
     )
 
 
@@ -255,7 +260,10 @@ class ActorStep:
         rng: np.random.Generator,
         actor_index: int = 0,
         episode_block: int | None = None,
+        privileged: bool = False,
     ) -> None:
+        """``privileged``: record the simulator's view of where the can is with each transition
+        (for the learner's auxiliary loss, ``learner.aux_weight``); never a policy input."""
         from fusionrl.actors.exploration import SensorHiding, schedule_from_config
         from fusionrl.actors.guide import Guide
         from fusionrl.actors.nstep import NStepReturns
@@ -270,6 +278,7 @@ class ActorStep:
         self.guide = Guide.from_config(k, cfg, rng)
         self.hiding = SensorHiding(k, p=cfg.hide_remote_p, rng=rng)
         self.seconds = _Seconds()
+        self.privileged = privileged
         self.env_steps = 0  # over all K arenas, since construction
         self.obs: dict[str, np.ndarray] = {}
 
@@ -289,6 +298,8 @@ class ActorStep:
         if guide.enabled:  # guided episodes: the scripted controller's actions
             actions = guide.override(actions, self.env.poses()[0])
             demo = guide.expert.copy()  # its own actions: demonstrations (learner.demo_margin_*)
+        # the privileged view of s (before the step moves anything), for the auxiliary loss
+        can_robot = world.can_in_robot_frame(*self.env.poses()) if self.privileged else None
         t1 = time.perf_counter()
         # Ended arenas have already reset (SAME_STEP).
         next_obs, reward, terminated, truncated, info = self.env.step(actions)
@@ -312,6 +323,7 @@ class ActorStep:
             episode_ids=self.book.ids,
             episode_steps=self.book.steps,
             demo=demo,
+            can_robot=can_robot,
         )
         complete = self.returns.push(one_step)  # the n-step rows now complete
         successes = ended_values(info, "success", ended)

@@ -90,4 +90,5 @@ class NStepReturns:
             episode_step=first.episode_step,
             bootstrap_steps=np.array([k], dtype=np.uint8),
             demo=first.demo,  # the action is the first step's, and so is its demonstrator
+            can_robot=first.can_robot,  # the privileged view of s, the first step's state
         )

@@ -116,7 +116,14 @@ def probe(
     policy = NetworkPolicy(NUM_ACTIONS)
     policy.net = learner.state.online  # no lag: the actors act with the learner's network
     env = VectorArena(k, config=settings.arena, seed=seed)
-    acting = ActorStep(env, ac, gamma=lc.gamma, rng=np.random.default_rng(seed), episode_block=0)
+    acting = ActorStep(
+        env,
+        ac,
+        gamma=lc.gamma,
+        rng=np.random.default_rng(seed),
+        episode_block=0,
+        privileged=lc.aux_weight > 0,
+    )
     acting.reset(seed=seed)
     configs = draw_configs(eval_episodes, eval_seed)
     refs = references(configs, seed=eval_seed, arena=settings.arena)

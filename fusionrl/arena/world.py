@@ -157,6 +157,14 @@ def grip_spots(robot: FloatArray) -> FloatArray:
     )
 
 
+def can_in_robot_frame(robot: FloatArray, can: FloatArray) -> FloatArray:
+    """(K,2) the can's centre in each robot's frame, metres: x ahead, y to the left (the
+    simulator's privileged view, for a training-only auxiliary loss; a policy never sees it)."""
+    dx, dy = can[:, 0] - robot[:, 0], can[:, 1] - robot[:, 1]
+    c, s = np.cos(robot[:, 2]), np.sin(robot[:, 2])
+    return np.stack((c * dx + s * dy, -s * dx + c * dy), axis=1)
+
+
 def can_distances(robot: FloatArray, can: FloatArray) -> FloatArray:
     """(K,) distance from the can's centre to the grip spot, metres."""
     g = grip_spots(robot)

@@ -11,7 +11,10 @@ per transition, ``sample_index`` (u64: the transition's insert index in the repl
 (flags 0), so the flag changed no schema version; a decoder from before the flag rejects a
 prioritized reply as ``bad_flags``. A message of either kind whose batch holds demonstrations
 (the scripted controller's actions, for a large-margin loss) sets :data:`FLAG_DEMO` and appends
-a u1 ``demo`` per transition, after the sample info.
+a u1 ``demo`` per transition, after the sample info. A message whose batch carries the
+simulator's privileged view (the can's position in the robot's frame, for a training-only
+auxiliary loss: never an input of the policy) sets :data:`FLAG_PRIVILEGED` and appends two f32
+``can_robot`` per transition, last.
 
 The learner answers with a ``KIND_PRIORITIES`` message (:func:`encode_priorities`,
 :func:`decode_priorities`): the same header, then the learner's step and budget (the replay
@@ -63,6 +66,13 @@ FLAG_SAMPLE_INFO = 0x01
 # fusionrl/actors/guide.py). A message without it has no demonstrations, so the flag changed no
 # schema version.
 FLAG_DEMO = 0x02
+# Header flag of either kind: two f32 ``can_robot`` per transition follow, last: the can's
+# position in the robot's frame at s (metres, x ahead, y to the left; NaN: unknown), which only
+# the simulator knows. The learner's auxiliary loss reads it (learner.aux_weight); the policy
+# never sees it. A message without it has none, so the flag changed no schema version.
+FLAG_PRIVILEGED = 0x04
+# The largest |coordinate| of can_robot a message may carry (the arena is a few metres across).
+MAX_CAN_ROBOT_M = 100.0
 
 MAX_RANGE_MM = 5600
 MAX_SENDER_BYTES = 128
@@ -136,6 +146,9 @@ class Transitions:
     sample_weight: np.ndarray | None = None  # (N,) float32
     # Where the action was the scripted controller's (N,) bool; None: no demonstrations.
     demo: np.ndarray | None = None
+    # The can's position in the robot's frame at s (N, 2) float32, metres (x ahead, y to the
+    # left; NaN rows: unknown); None: no privileged view (training-only, never a policy input).
+    can_robot: np.ndarray | None = None
     _len: int = field(init=False, repr=False, default=0)
 
     def __post_init__(self) -> None:
@@ -163,11 +176,19 @@ class Transitions:
                 arrays[name] = np.concatenate(got)
         if any(p.demo is not None for p in parts):
             arrays["demo"] = np.concatenate([p.demo_mask() for p in parts])
+        if any(p.can_robot is not None for p in parts):
+            arrays["can_robot"] = np.concatenate([p.can_robot_or_nan() for p in parts])
         return cls(**arrays)
 
     def demo_mask(self) -> np.ndarray:
         """``demo`` as a (N,) bool array, all False where the batch has none."""
         return np.zeros(len(self), dtype=bool) if self.demo is None else self.demo
+
+    def can_robot_or_nan(self) -> np.ndarray:
+        """``can_robot`` as a (N, 2) float32 array, NaN where the batch has none."""
+        if self.can_robot is None:
+            return np.full((len(self), 2), np.nan, dtype=np.float32)
+        return self.can_robot
 
     def select(self, index: np.ndarray | slice) -> Transitions:
         arrays = {name: getattr(self, name)[index] for name in _ALL}
@@ -176,6 +197,8 @@ class Transitions:
                 arrays[name] = a[index]
         if self.demo is not None:
             arrays["demo"] = self.demo[index]
+        if self.can_robot is not None:
+            arrays["can_robot"] = self.can_robot[index]
         return Transitions(**arrays)
 
 
@@ -246,6 +269,7 @@ def message_bytes(
     beams: int = NUM_BEAMS,
     sample_info: bool = False,
     demo: bool = False,
+    privileged: bool = False,
 ) -> int:
     per = sum(
         dt.itemsize * int(np.prod(_dims(d, sensors, beams), dtype=np.int64)) for _, dt, d in _FIELDS
@@ -254,6 +278,8 @@ def message_bytes(
         per += sum(dt.itemsize for _, dt in _SAMPLE_INFO)
     if demo:
         per += 1
+    if privileged:
+        per += 8
     return HEADER_BYTES + len(sender.encode()) + per * count
 
 
@@ -277,7 +303,11 @@ def encode(batch: Transitions, *, kind: int, sender: str, seq: int, epoch: int =
     info = [getattr(batch, name) is not None for name, _ in _SAMPLE_INFO]
     if any(info) and not (all(info) and kind == KIND_SAMPLE):
         raise ValueError("sample_index and sample_weight go together, on sample replies only")
-    flags = (FLAG_SAMPLE_INFO if all(info) else 0) | (FLAG_DEMO if batch.demo is not None else 0)
+    flags = (
+        (FLAG_SAMPLE_INFO if all(info) else 0)
+        | (FLAG_DEMO if batch.demo is not None else 0)
+        | (FLAG_PRIVILEGED if batch.can_robot is not None else 0)
+    )
     parts = [
         _HEADER.pack(
             MAGIC, SCHEMA_VERSION, kind, flags, sensors, beams, n, seq, epoch, len(sender_b)
@@ -289,6 +319,8 @@ def encode(batch: Transitions, *, kind: int, sender: str, seq: int, epoch: int =
         columns += [(name, dtype, ()) for name, dtype in _SAMPLE_INFO]
     if flags & FLAG_DEMO:
         columns.append(("demo", np.dtype("u1"), ()))
+    if flags & FLAG_PRIVILEGED:
+        columns.append(("can_robot", np.dtype("<f4"), (2,)))
     for name, dtype, dims_ in columns:
         arr = np.ascontiguousarray(getattr(batch, name), dtype=dtype)
         expected = (n, *dims_)
@@ -372,13 +404,16 @@ def decode(
     if kind not in KINDS or (expect_kind is not None and kind != expect_kind):
         raise WireError("bad_kind", f"message kind {kind}, expected {expect_kind or KINDS}")
     info_on_experience = flags & FLAG_SAMPLE_INFO and kind != KIND_SAMPLE
-    if flags & ~(FLAG_SAMPLE_INFO | FLAG_DEMO) or info_on_experience:
+    if flags & ~(FLAG_SAMPLE_INFO | FLAG_DEMO | FLAG_PRIVILEGED) or info_on_experience:
         raise WireError("bad_flags", f"header flags {flags:#x} on a message of kind {kind}")
     if (s, b) != (sensors, beams):
         raise WireError("bad_shape", f"{s} sensors x {b} beams, expected {sensors} x {beams}")
     _check_count(count)
     info, demo = bool(flags & FLAG_SAMPLE_INFO), bool(flags & FLAG_DEMO)
-    expected = message_bytes(count, sender=sender, sensors=s, beams=b, sample_info=info, demo=demo)
+    privileged = bool(flags & FLAG_PRIVILEGED)
+    expected = message_bytes(
+        count, sender=sender, sensors=s, beams=b, sample_info=info, demo=demo, privileged=privileged
+    )
     if len(buf) != expected:
         raise WireError("bad_size", f"{len(buf)} bytes, header implies {expected}")
     arrays: dict[str, np.ndarray] = {}
@@ -387,6 +422,8 @@ def decode(
         columns += [(name, dtype, (count,)) for name, dtype in _SAMPLE_INFO]
     if demo:
         columns.append(("demo", np.dtype("u1"), (count,)))
+    if privileged:
+        columns.append(("can_robot", np.dtype("<f4"), (count, 2)))
     for name, dtype, shape in columns:
         n_items = int(np.prod(shape))
         arr = np.frombuffer(buf, dtype=dtype, count=n_items, offset=offset).reshape(shape)
@@ -479,6 +516,10 @@ def _validate(a: dict[str, np.ndarray]) -> None:
         )
     if not np.isfinite(a["reward"]).all():
         raise WireError("bad_reward", "reward is NaN or infinite")
+    if (c := a.get("can_robot")) is not None and (np.abs(c[~np.isnan(c)]) > MAX_CAN_ROBOT_M).any():
+        raise WireError(
+            "bad_can_robot", f"can_robot holds a coordinate beyond {MAX_CAN_ROBOT_M} m (or inf)"
+        )
     if (w := a.get("sample_weight")) is not None and not ((w > 0) & (w <= 1)).all():
         raise WireError("bad_weight", "an importance-sampling weight outside (0, 1]")
     for name in ("scans_mm", "next_scans_mm"):

@@ -17,7 +17,7 @@ in one ``tolist()``, and one in-place ``lerp_`` over a flat buffer for the soft 
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 import torch
@@ -42,6 +42,7 @@ __all__ = [
     "REFINE_METRICS",
     "RMSPROP_ALPHA",
     "RMSPROP_EPS",
+    "AuxLoss",
     "Batch",
     "DQNConfig",
     "FusedRMSprop",
@@ -67,6 +68,8 @@ DQN_METRICS = (
     "grad_norm",
     "margin_loss",
     "demo_share",
+    "aux_loss",
+    "aux_side_acc",
 )
 REFINE_METRICS = ("loss", "avg_max_q", "teacher_avg_max_q", "kept_remote_frac")
 
@@ -92,6 +95,9 @@ class Batch:
     index: np.ndarray | None = None
     # (B,) bool: the action was the scripted controller's (a demonstration); None: none
     demo: torch.Tensor | None = None
+    # (B, 2) float32: the can in the robot's frame at s, the simulator's privileged view (NaN
+    # rows: unknown); None: the batch carries none (wire.Transitions.can_robot)
+    can_robot: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.action.shape[0])
@@ -135,6 +141,11 @@ class Batch:
             weight=weight,
             index=t.sample_index,
             demo=None if t.demo is None else torch.from_numpy(np.asarray(t.demo)).to(dev),
+            can_robot=(
+                None
+                if t.can_robot is None
+                else torch.from_numpy(np.asarray(t.can_robot, np.float32)).to(dev)
+            ),
         )
 
     def to(self, device: torch.device | str) -> Batch:
@@ -335,6 +346,59 @@ def td_loss(
     return loss, q_taken, td
 
 
+def _fc1(online: nn.Module) -> nn.Linear:
+    """The first fully connected layer of a Q-network of Table I (every one has it)."""
+    return cast(nn.Linear, online.fc1)
+
+
+class AuxLoss:
+    """A privileged auxiliary loss (``learner.aux_weight``): a training-only head on the online
+    network's fused features, fc1's output after its ReLU (the layer whose features a linear
+    read-out of the can's side is taken from), regresses the can's position in the robot's
+    frame, which only the simulator knows (``Batch.can_robot``). Its gradient, times ``weight``,
+    joins the TD loss's in the network's trunk and fc1; the head has its own Adam. The head is
+    not part of the network: weights files and exports hold Table I's network alone.
+
+    The loss is the smooth-L1 error in metres, averaged over the batch's rows that carry the
+    view; ``aux_side_acc`` is the share of those rows whose predicted side (the sign of y: can
+    to the left) is right.
+    """
+
+    def __init__(
+        self, online: nn.Module, *, weight: float, hidden: int = 64, lr: float = 1e-3
+    ) -> None:
+        fc1 = _fc1(online)
+        width, device = int(fc1.out_features), fc1.weight.device
+        self.weight = float(weight)
+        self.head = nn.Sequential(nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, 2))
+        self.head.to(device)
+        self.optimizer = torch.optim.Adam(self.head.parameters(), lr=lr)
+
+    def backward(self, online: nn.Module, batch: Batch) -> torch.Tensor:
+        """Add the weighted loss's gradient to ``online``'s ``.grad`` (after the TD loss's is
+        in) and to the head's; returns (loss, side accuracy), zeros without a view."""
+        zero = torch.zeros(2, device=batch.scans.device)
+        if batch.can_robot is None:
+            return zero
+        keep = ~torch.isnan(batch.can_robot[:, 0])
+        if not bool(keep.any()):
+            return zero
+        target = batch.can_robot[keep]
+        fc1 = _fc1(online)
+        feats = cast(PairPath, online).features(batch.scans[keep], batch.present[keep])
+        z = torch.nn.functional.linear(feats, fc1.weight, fc1.bias).relu()
+        pred = self.head(z)
+        loss = torch.nn.functional.smooth_l1_loss(pred, target)
+        self.optimizer.zero_grad(set_to_none=True)
+        (self.weight * loss).backward()
+        with torch.no_grad():
+            side = ((pred[:, 1] > 0) == (target[:, 1] > 0)).float().mean()
+        return torch.stack((loss.detach(), side))
+
+    def step(self) -> None:
+        self.optimizer.step()
+
+
 def dqn_update(
     online: PairPath,
     target: nn.Module,
@@ -343,6 +407,7 @@ def dqn_update(
     cfg: DQNConfig | None = None,
     *,
     td_abs_out: torch.Tensor | None = None,
+    aux: AuxLoss | None = None,
 ) -> dict[str, float]:
     """One double-DQN gradient step on ``batch``; returns loss and Fig. 3's ``avg_max_q``.
 
@@ -352,7 +417,8 @@ def dqn_update(
     (mean |y - Q(s, a)|), ``grad_norm`` (L2 norm of the gradient before the step; NaN unless
     ``cfg.grad_norm``), ``margin_loss`` (:func:`margin_loss` on the batch's demonstrations, 0
     unless ``cfg.margin_weight``; its gradient, times the weight, joins the TD loss's) and
-    ``demo_share`` (the batch's share of demonstrations).
+    ``demo_share`` (the batch's share of demonstrations), ``aux_loss`` and ``aux_side_acc``
+    (:class:`AuxLoss`, with ``aux``; 0 without, or on a batch without the privileged view).
 
     The online network is trained through its declared gradient path (every Q-network has
     it, :class:`fusionrl.models.networks.PairPath`): ``pair_forward`` gives Q(s), Q(s') and a tape,
@@ -408,13 +474,17 @@ def dqn_update(
 
     optimizer.zero_grad(set_to_none=True)
     online.pair_backward(tape, grad_q)
+    aux_stats = None if aux is None else aux.backward(online, batch)
     grad_norm = _grad_norm(optimizer) if cfg.grad_norm else torch.full((), float("nan"))
     optimizer.step()
+    if aux is not None:
+        aux.step()
 
     parts = [before_step, grad_norm.view(1).to(before_step)]
     stats = torch.cat(parts if margin_stats is None else [*parts, margin_stats]).tolist()
     if margin_stats is None:
         stats += [0.0, 0.0]  # no demonstrations: no margin loss, none of the batch
+    stats += [0.0, 0.0] if aux_stats is None else aux_stats.tolist()
     return dict(zip(DQN_METRICS, stats, strict=True))  # one device->host sync for all
 
 

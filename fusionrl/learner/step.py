@@ -129,7 +129,7 @@ def _dqn_rule(
     """Eq. 2 (double DQN), then the slow target's move (soft every update, or a hard copy)."""
     s, cfg = learner.state, learner.cfg
     metrics = rules.dqn_update(
-        s.online, s.target, s.optimizer, batch, learner.dqn, td_abs_out=td_abs
+        s.online, s.target, s.optimizer, batch, learner.dqn, td_abs_out=td_abs, aux=learner.aux
     )
     if cfg.target_update == "soft":
         rules.soft_update(s.target, s.online, cfg.target_tau)
@@ -187,6 +187,12 @@ class Learner:
         self._scheduled = rules.scheduled(cfg.lr_final, cfg.lr_warmup_updates)
         self._priorities = _PriorityBuffer(
             priorities, period=cfg.priority_period_updates, device=self.device
+        )
+        # the privileged auxiliary loss (double DQN only; its head is not in the weights)
+        self.aux = (
+            rules.AuxLoss(self.state.online, weight=cfg.aux_weight, hidden=cfg.aux_hidden)
+            if cfg.aux_weight > 0 and cfg.mode == "dqn"
+            else None
         )
 
     @property

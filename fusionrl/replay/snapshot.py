@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from fusionrl.core.fileio import fsync_path, replace_folder, temp_sibling
-from fusionrl.replay.storage import TRANSITION_FIELDS, Storage
+from fusionrl.replay.storage import OPTIONAL_FIELDS, TRANSITION_FIELDS, Storage
 
 # 2: the bootstrap_steps field; a format-1 snapshot (one-step transitions) loads with k = 1.
 SNAPSHOT_FORMAT = 2
@@ -171,8 +171,8 @@ def load_snapshot(path: str | Path, storage: Storage) -> dict[str, Any]:
         if name == "bootstrap_steps" and meta["format"] == 1:
             arr.fill(1)  # format 1 held one-step transitions only
             continue
-        if name == "demo" and name not in meta["lengths"]:
-            arr.fill(False)  # a snapshot from before demonstrations were stored
+        if name in OPTIONAL_FIELDS and name not in meta["lengths"]:
+            arr.fill(OPTIONAL_FIELDS[name])  # a snapshot from before the field was stored
             continue
         n = int(meta["lengths"][name])
         _read_into(path / f"{name}.npy", arr[:n])
@@ -181,6 +181,7 @@ def load_snapshot(path: str | Path, storage: Storage) -> dict[str, Any]:
     storage.rows_allocated = int(meta["rows_allocated"])
     storage.evicted_for_rows = int(meta.get("evicted_for_rows", 0))
     storage.has_demos = bool(storage.fields["demo"].any())
+    storage.has_privileged = bool((~np.isnan(storage.fields["can_robot_x"])).any())
     return meta
 
 

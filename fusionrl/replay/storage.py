@@ -42,7 +42,13 @@ TRANSITION_FIELDS: tuple[tuple[str, type], ...] = (
     ("bootstrap_steps", np.uint8),
     # the scripted controller's actions (fusionrl/actors/guide.py): False where a batch carried none
     ("demo", np.bool_),
+    # the simulator's privileged view, the can in the robot's frame (wire.Transitions.can_robot):
+    # NaN where a batch carried none
+    ("can_robot_x", np.float32),
+    ("can_robot_y", np.float32),
 )
+# The fields a batch may lack, and what a slot holds then.
+OPTIONAL_FIELDS = {"demo": False, "can_robot_x": np.nan, "can_robot_y": np.nan}
 
 # Most episode chains remembered per table; older ones are pruned (they can no longer link).
 _MAX_CHAINS = 65_536
@@ -95,9 +101,12 @@ class Storage:
         self.obs_row = np.zeros(capacity, dtype=np.int32)
         self.next_row = np.zeros(capacity, dtype=np.int32)
         self.fields: dict[str, np.ndarray] = {
-            name: np.zeros(capacity, dtype=dt) for name, dt in TRANSITION_FIELDS
+            name: np.full(capacity, OPTIONAL_FIELDS.get(name, 0), dtype=dt)
+            for name, dt in TRANSITION_FIELDS
         }
         self.has_demos = False  # whether any demonstration was ever stored: samples carry demo
+        # whether any privileged view was ever stored: samples carry can_robot
+        self.has_privileged = False
         self.head = 0
         self.tail = 0
         self.rows_allocated = 0
@@ -179,10 +188,18 @@ class Storage:
         slots = tseq % self.capacity
         self.obs_row[slots] = rows_obs
         self.next_row[slots] = rows_next
+        can = t.can_robot_or_nan()
         for name, _ in TRANSITION_FIELDS:
-            self.fields[name][slots] = t.demo_mask() if name == "demo" else getattr(t, name)
+            if name == "demo":
+                self.fields[name][slots] = t.demo_mask()
+            elif name.startswith("can_robot_"):
+                self.fields[name][slots] = can[:, 0 if name.endswith("x") else 1]
+            else:
+                self.fields[name][slots] = getattr(t, name)
         if t.demo is not None and t.demo.any():
             self.has_demos = True
+        if t.can_robot is not None:
+            self.has_privileged = True
         self._remember_chains(t, sender, next_seq)
 
     def _link(self, t: Transitions, sender: str) -> tuple[np.ndarray, np.ndarray]:
@@ -264,8 +281,17 @@ class Storage:
             present=self.present[o],
             next_scans_mm=self.scans_mm[nx],
             next_present=self.present[nx],
-            **{name: self.fields[name][slots] for name, _ in TRANSITION_FIELDS if name != "demo"},
+            **{
+                name: self.fields[name][slots]
+                for name, _ in TRANSITION_FIELDS
+                if name not in OPTIONAL_FIELDS
+            },
             demo=self.fields["demo"][slots] if self.has_demos else None,
+            can_robot=(
+                np.stack((self.fields["can_robot_x"][slots], self.fields["can_robot_y"][slots]), 1)
+                if self.has_privileged
+                else None
+            ),
         )
 
     def all(self) -> Transitions:

@@ -56,6 +56,18 @@ class LearnerConfig(RoleConfig):
     demo_margin: float = Field(
         0.8, gt=0, description="The margin of demo_margin_weight's loss (DQfD: 0.8)."
     )
+    aux_weight: float = Field(
+        0.0,
+        ge=0,
+        description="A privileged auxiliary loss, weighted by this (double DQN only): a "
+        "training-only head on the network's fused features (the input of its last two layers) "
+        "regresses where the can is in the robot's frame, which the simulator knows; the actors "
+        "then send that view with each transition. The head is not part of the network: weights "
+        "files and exports hold Table I's network alone. 0: off, as the paper.",
+    )
+    aux_hidden: int = Field(
+        64, ge=1, description="Hidden units of aux_weight's head (one ReLU layer, then 2 outputs)."
+    )
     target_update: Literal["soft", "hard"] = Field("soft", description="Slow-moving target kind.")
     target_tau: float = Field(0.005, gt=0, le=1, description="Soft target update rate per update.")
     target_period_updates: int = Field(2_000, ge=1, description="Hard target copy period.")
