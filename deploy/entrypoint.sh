@@ -4,7 +4,7 @@
 #   actor        gets a unique --id (actor-<container hostname>) and --index (a seed) unless
 #                given, so that `docker compose up --scale actor=40` needs no per-replica setup.
 #   router       the secured router (`fusion deploy router --certs DIR ...`, with --robot when
-#                FUSIONRL_POLICY_PASSWORD is set). Started as root
+#                FUSIONRL_POLICY_PASSWORD or its _FILE is set). Started as root
 #                (compose does), it copies the certificate files into its tmpfs, owned by the
 #                unprivileged user, and drops to that user: `fusion certs` writes the key with
 #                mode 0600 for the host user who ran it, and a bind mount keeps that owner.
@@ -42,7 +42,7 @@ case "$role" in
     done
     # The robot side's users too, once their passwords are given (docker-compose.yml passes
     # them empty otherwise); `fusion deploy router --robot` then needs all five.
-    if [ -n "${FUSIONRL_POLICY_PASSWORD:-}" ]; then
+    if [ -n "${FUSIONRL_POLICY_PASSWORD:-}" ] || [ -n "${FUSIONRL_POLICY_PASSWORD_FILE:-}" ]; then
       set -- --robot "$@"
     fi
     if [ "$(id -u)" = 0 ]; then

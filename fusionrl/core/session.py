@@ -36,11 +36,12 @@ def zenoh_config(cfg: ZenohConfig, *, mode: str | None = None) -> zenoh.Config:
         # and scouting": open() fails at once while the router is down unless a timeout is set).
         conf.insert_json5("connect/timeout_ms", json.dumps(int(cfg.open_timeout_s * 1000)))
     conf.insert_json5("transport/shared_memory/enabled", json.dumps(bool(cfg.shared_memory)))
-    if cfg.user is not None or cfg.password is not None:
-        if not cfg.user or not cfg.password:
-            raise ValueError("zenoh.user and zenoh.password must be given together")
+    password = cfg.secret()
+    if cfg.user is not None or password is not None:
+        if not cfg.user or not password:
+            raise ValueError("zenoh.user and zenoh.password (or password_file) go together")
         conf.insert_json5(
-            "transport/auth/usrpwd", json.dumps({"user": cfg.user, "password": cfg.password})
+            "transport/auth/usrpwd", json.dumps({"user": cfg.user, "password": password})
         )
     if cfg.tls_root_ca:
         conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(cfg.tls_root_ca))

@@ -28,6 +28,25 @@ def password_env(role: str) -> str:
 _SECRET = re.compile(r"^[^\s:]{12,256}$")
 
 
+def with_password_files(env: Mapping[str, str]) -> dict[str, str]:
+    """``env`` with each ``FUSIONRL_<ROLE>_PASSWORD_FILE`` read into its
+    ``FUSIONRL_<ROLE>_PASSWORD`` (the file's first line: a swarm or Kubernetes secret); a
+    variable set both ways, or a file that cannot be read, is refused by name."""
+    out = dict(env)
+    for name, path in env.items():
+        if not (name.startswith("FUSIONRL_") and name.endswith("_PASSWORD_FILE")):
+            continue
+        var = name.removesuffix("_FILE")
+        if env.get(var):
+            raise SecurityError(f"set {var} or {name}, not both")
+        try:
+            lines = Path(path).read_text().splitlines()
+        except OSError as exc:
+            raise SecurityError(f"{name}: cannot read {path}: {exc.strerror}") from None
+        out[var] = lines[0].strip() if lines else ""
+    return out
+
+
 def passwords_from_env(
     env: Mapping[str, str] | None = None,
     *,
@@ -42,7 +61,7 @@ def passwords_from_env(
     ``FUSIONRL_PLANT_PASSWORD`` and ``FUSIONRL_SENSOR_<S>_PASSWORD``. No defaults: a default
     password would be everyone's, so a deployment without credentials must not start.
     """
-    env = os.environ if env is None else env
+    env = with_password_files(os.environ if env is None else env)
     roles = users_for(actors=actors, roles=roles, robot=robot)
     missing = [password_env(r) for r in roles if not env.get(password_env(r))]
     if missing:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from pydantic import Field, ValidationInfo, field_validator
 
 from fusionrl.core.config.base import RoleConfig
@@ -26,6 +28,11 @@ class ZenohConfig(RoleConfig):
     user: str | None = Field(None, description="User name for the router's authentication.")
     password: str | None = Field(
         None, repr=False, description="Password for the router's authentication (never printed)."
+    )
+    password_file: str | None = Field(
+        None,
+        description="A file that holds the password instead (its first line; a Docker or "
+        "Kubernetes secret, e.g. /run/secrets/...): set this or password, not both.",
     )
     tls_root_ca: str | None = Field(None, description="CA certificate to verify a TLS router.")
     tls_connect_certificate: str | None = Field(
@@ -62,6 +69,25 @@ class ZenohConfig(RoleConfig):
     def _numeric_secret(cls, v: object) -> object:
         # FUSION_ZENOH__PASSWORD=1234 parses as a JSON number; a password is text.
         return str(v) if isinstance(v, int) and not isinstance(v, bool) else v
+
+    @field_validator("password_file")
+    @classmethod
+    def _password_file(cls, v: str | None, info: ValidationInfo) -> str | None:
+        if v is None:
+            return v
+        if info.data.get("password") is not None:
+            raise ValueError("set zenoh.password or zenoh.password_file, not both")
+        if not Path(v).is_file():
+            raise ValueError(f"{v} is not a readable file")
+        return v
+
+    def secret(self) -> str | None:
+        """The password: ``password``, or the first line of ``password_file`` (read now, so a
+        rotated secret is picked up by the next session)."""
+        if self.password_file is not None:
+            lines = Path(self.password_file).read_text().splitlines()
+            return lines[0].strip() if lines else ""
+        return self.password
 
     # Cross-field checks are field validators on the later field, not a model validator:
     # a model-level error echoes the whole section, password included, into the message.
