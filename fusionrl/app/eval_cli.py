@@ -365,6 +365,41 @@ def starts_command(
     typer.echo(f"wrote {episodes} starts (seed {seed}, digest {configs_digest(configs)}) to {out}")
 
 
+def readout_command(
+    weights: Annotated[
+        list[Path], typer.Option("--weights", help="Weights file(s) to read out (repeatable).")
+    ],
+    states: Annotated[
+        int, typer.Option("--states", min=100, help="Behind states (half fit, half held out).")
+    ] = 4000,
+    seed: Annotated[int, typer.Option("--seed", help="Seed the states are drawn with.")] = 4321,
+    json_out: JsonOpt = False,
+) -> None:
+    """Held-out accuracy of a linear read-out of "can to the left?" from fc1's features on
+    states only the corner lidars see the can in, with and without the corners."""
+    from fusionrl.app.readout import side_readout
+    from fusionrl.models import weights as model_weights
+
+    rows = []
+    for path in weights:
+        try:
+            loaded = model_weights.load(path)
+        except (OSError, ValueError) as exc:
+            typer.echo(f"error: --weights {path}: {exc}", err=True)
+            raise typer.Exit(2) from exc
+        r = side_readout(model_weights.build(loaded), states=states, seed=seed)
+        rows.append({"weights": str(path), "architecture": loaded.architecture, **r.to_dict()})
+        if not json_out:
+            typer.echo(
+                f"{path}: {loaded.architecture}, {r.states} behind states: "
+                f"side read-out {r.accuracy:.3f}, without the corners "
+                f"{r.accuracy_without_corners:.3f} (majority {r.majority:.3f})"
+            )
+    if json_out:
+        typer.echo(json.dumps({"readouts": rows}))
+
+
 def register(app: typer.Typer, bench_app: typer.Typer) -> None:
     app.command("eval")(eval_command)
     app.command("starts")(starts_command)
+    app.command("readout")(readout_command)
