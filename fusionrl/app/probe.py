@@ -137,6 +137,8 @@ def probe(
         act(0)
     credit = 0.0
     meters = {"loss": 0.0, "avg_max_q": 0.0}
+    if lc.aux_weight > 0:  # the auxiliary loss's own figures (learner.aux_weight)
+        meters.update({"aux_loss": 0.0, "aux_side_acc": 0.0})
     n_meter = 0
     record: dict[str, Any] = {}
     for step in range(1, total + 1):
@@ -159,8 +161,7 @@ def probe(
                 "env_steps": acting.env_steps,
                 "epsilon": round(acting.schedule(step), 4),
                 "guided_share": round(acting.guided_share(), 3),
-                "loss": meters["loss"] / max(n_meter, 1),
-                "avg_max_q": meters["avg_max_q"] / max(n_meter, 1),
+                **{name: total_ / max(n_meter, 1) for name, total_ in meters.items()},
                 **{
                     key: q[key]
                     for key in (

@@ -353,26 +353,43 @@ def _fc1(online: nn.Module) -> nn.Linear:
 
 class AuxLoss:
     """A privileged auxiliary loss (``learner.aux_weight``): a training-only head on the online
-    network's fused features, fc1's output after its ReLU (the layer whose features a linear
-    read-out of the can's side is taken from), regresses the can's position in the robot's
-    frame, which only the simulator knows (``Batch.can_robot``). Its gradient, times ``weight``,
-    joins the TD loss's in the network's trunk and fc1; the head has its own Adam. The head is
-    not part of the network: weights files and exports hold Table I's network alone.
+    network's fused features, fc1's output after its ReLU, regresses the can's bearing in the
+    robot's frame, which only the simulator knows (``Batch.can_robot``, as the unit vector
+    (cos, sin) of the bearing: the direction to turn, whatever the distance). Its gradient, times
+    ``weight``, joins the TD loss's in the network's trunk and fc1; the head has its own Adam.
+    With ``hidden`` 0 the head is linear: what it reads must then be linear in fc1's features,
+    where fc2 (the Q-values) reads too. The head is not part of the network: weights files and
+    exports hold Table I's network alone.
 
-    The loss is the smooth-L1 error in metres, averaged over the batch's rows that carry the
-    view; ``aux_side_acc`` is the share of those rows whose predicted side (the sign of y: can
+    The loss is the squared error of the unit vector, averaged over the rows that carry the
+    view of the last ``batches`` minibatches (this one's and the ``batches - 1`` before it: a
+    privileged target is cheap to learn from many times, and the trunk needs millions of
+    samples to learn where the can is, more than 32 a step give it within the budget);
+    ``aux_side_acc`` is the share of those rows whose predicted side (the sign of the sine: can
     to the left) is right.
     """
 
     def __init__(
-        self, online: nn.Module, *, weight: float, hidden: int = 64, lr: float = 1e-3
+        self,
+        online: nn.Module,
+        *,
+        weight: float,
+        hidden: int = 0,
+        batches: int = 1,
+        lr: float = 1e-3,
     ) -> None:
         fc1 = _fc1(online)
         width, device = int(fc1.out_features), fc1.weight.device
         self.weight = float(weight)
-        self.head = nn.Sequential(nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, 2))
+        self.head: nn.Module = (
+            nn.Linear(width, 2)
+            if hidden == 0
+            else nn.Sequential(nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, 2))
+        )
         self.head.to(device)
         self.optimizer = torch.optim.Adam(self.head.parameters(), lr=lr)
+        self.batches = int(batches)
+        self._recent: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
 
     def backward(self, online: nn.Module, batch: Batch) -> torch.Tensor:
         """Add the weighted loss's gradient to ``online``'s ``.grad`` (after the TD loss's is
@@ -381,14 +398,18 @@ class AuxLoss:
         if batch.can_robot is None:
             return zero
         keep = ~torch.isnan(batch.can_robot[:, 0])
-        if not bool(keep.any()):
+        if bool(keep.any()):
+            self._recent.append((batch.scans[keep], batch.present[keep], batch.can_robot[keep]))
+            del self._recent[: -self.batches]
+        if not self._recent:
             return zero
-        target = batch.can_robot[keep]
+        scans, present, can = (torch.cat(parts) for parts in zip(*self._recent, strict=True))
+        target = can / can.norm(dim=1, keepdim=True).clamp_min(1e-6)  # (cos, sin) of the bearing
         fc1 = _fc1(online)
-        feats = cast(PairPath, online).features(batch.scans[keep], batch.present[keep])
+        feats = cast(PairPath, online).features(scans, present)
         z = torch.nn.functional.linear(feats, fc1.weight, fc1.bias).relu()
         pred = self.head(z)
-        loss = torch.nn.functional.smooth_l1_loss(pred, target)
+        loss = torch.nn.functional.mse_loss(pred, target)
         self.optimizer.zero_grad(set_to_none=True)
         (self.weight * loss).backward()
         with torch.no_grad():

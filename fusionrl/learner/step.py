@@ -190,7 +190,12 @@ class Learner:
         )
         # the privileged auxiliary loss (double DQN only; its head is not in the weights)
         self.aux = (
-            rules.AuxLoss(self.state.online, weight=cfg.aux_weight, hidden=cfg.aux_hidden)
+            rules.AuxLoss(
+                self.state.online,
+                weight=cfg.aux_weight,
+                hidden=cfg.aux_hidden,
+                batches=cfg.aux_batches,
+            )
             if cfg.aux_weight > 0 and cfg.mode == "dqn"
             else None
         )

@@ -60,13 +60,24 @@ class LearnerConfig(RoleConfig):
         0.0,
         ge=0,
         description="A privileged auxiliary loss, weighted by this (double DQN only): a "
-        "training-only head on the network's fused features (the input of its last two layers) "
-        "regresses where the can is in the robot's frame, which the simulator knows; the actors "
+        "training-only head on the network's fused features (fc1's output) regresses the can's "
+        "bearing in the robot's frame, which the simulator knows; the actors "
         "then send that view with each transition. The head is not part of the network: weights "
         "files and exports hold Table I's network alone. 0: off, as the paper.",
     )
+    aux_batches: int = Field(
+        1,
+        ge=1,
+        le=64,
+        description="aux_weight's loss runs on the privileged rows of this many recent "
+        "minibatches (this one's and those before it): more samples for the trunk to learn "
+        "where the can is, at the cost of one forward and backward pass over them.",
+    )
     aux_hidden: int = Field(
-        64, ge=1, description="Hidden units of aux_weight's head (one ReLU layer, then 2 outputs)."
+        0,
+        ge=0,
+        description="Hidden units of aux_weight's head (one ReLU layer, then 2 outputs); 0: a "
+        "linear head, so the bearing must be linear in fc1's features, as the Q-values are.",
     )
     target_update: Literal["soft", "hard"] = Field("soft", description="Slow-moving target kind.")
     target_tau: float = Field(0.005, gt=0, le=1, description="Soft target update rate per update.")
