@@ -44,6 +44,7 @@ def report_command(
 ) -> None:
     """Draw Figures 3-6 and write the results table and the claims check as markdown."""
     from fusionrl.app.report import export_run, write_report
+    from fusionrl.core.summary import SUMMARY_FILE
     from fusionrl.evaluation import EvalError
 
     if not evals.is_dir():
@@ -53,7 +54,7 @@ def report_command(
         if runs is None or not export_from.is_dir():
             typer.echo("error: --export-from needs a folder of runs and --runs", err=True)
             raise typer.Exit(2)
-        for run in sorted(p for p in export_from.iterdir() if (p / "summary.json").is_file()):
+        for run in sorted(p for p in export_from.iterdir() if (p / SUMMARY_FILE).is_file()):
             typer.echo(f"exported {export_run(run, runs)}", err=True)
     try:
         written = write_report(evals, runs, out, name=name, configs=configs)

@@ -38,13 +38,14 @@ def export_run(run: str | Path, dest_root: str | Path) -> Path:
     Checkpoints, replay snapshots, logs and TensorBoard files stay behind.
     """
     from fusionrl.core.fileio import atomic_write_text
+    from fusionrl.core.summary import SUMMARY_FILE
 
     src = Path(run)
-    if not (src / "summary.json").is_file():
+    if not (src / SUMMARY_FILE).is_file():
         raise FileNotFoundError(f"{src}: no summary.json (not a finished `fusion train` run)")
     dest = Path(dest_root) / src.name
     dest.mkdir(parents=True, exist_ok=True)
-    for name in ("summary.json", "config.toml"):
+    for name in (SUMMARY_FILE, "config.toml"):
         if (src / name).is_file():
             atomic_write_text(dest / name, (src / name).read_text())
     lines: list[str] = []

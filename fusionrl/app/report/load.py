@@ -16,6 +16,7 @@ import numpy as np
 
 from fusionrl.core.config.learner import ARCHITECTURES
 from fusionrl.core.spec import SENSOR_SETS
+from fusionrl.core.summary import SUMMARY_FILE, read_summary
 from fusionrl.evaluation import EvalError, EvalResult
 
 __all__ = [
@@ -152,8 +153,8 @@ def _run_identity(run: Path) -> tuple[str, str]:
     docs: list[dict[str, Any]] = []
     with contextlib.suppress(OSError, tomllib.TOMLDecodeError):
         docs.append(tomllib.loads((run / "config.toml").read_text()))
-    with contextlib.suppress(OSError, json.JSONDecodeError):
-        docs.append(json.loads((run / "summary.json").read_text()))
+    with contextlib.suppress(OSError, ValueError):
+        docs.append(dict(read_summary(run / SUMMARY_FILE)))
     for doc in docs:
         if not isinstance(doc, dict):
             continue
@@ -271,8 +272,8 @@ def load_runs(runs_dir: str | Path | None) -> list[dict[str, Any]]:
     rows = []
     for run in sorted(p for p in root.iterdir() if p.is_dir()):
         try:
-            doc = json.loads((run / "summary.json").read_text())
-        except (OSError, json.JSONDecodeError):
+            doc: dict[str, Any] = dict(read_summary(run / SUMMARY_FILE))
+        except (OSError, ValueError):
             continue
         label, mode = _run_identity(run)
         steps = int(doc.get("learner_steps") or 0)

@@ -13,6 +13,7 @@ from typing import Any, Final
 from fusionrl.core.command import fusion_argv
 from fusionrl.core.config.learner import ARCHITECTURES
 from fusionrl.core.spec import POLICY_FILE, SENSOR_SETS
+from fusionrl.core.summary import SUMMARY_FILE, read_summary
 
 __all__ = [
     "CORES_PER_RUN",
@@ -20,7 +21,6 @@ __all__ = [
     "RECIPE_OPTIONS",
     "SENSOR_SETS",
     "STARTS",
-    "SUMMARY",
     "Job",
     "KeptPolicy",
     "SweepError",
@@ -45,7 +45,6 @@ __all__ = [
 # A local run (2 actors, a learner, a replay) keeps about two cores busy: docs/experiments.md.
 CORES_PER_RUN: Final = 2
 FINISHED: Final = ("budget", "wall-limit")  # how a run that needs no more training ended
-SUMMARY: Final = "summary.json"
 STARTS: Final = "starts.json"  # the sweep's own starts, where the report looks for them
 
 
@@ -166,9 +165,9 @@ def kept_policies(results: Path) -> list[KeptPolicy]:
 
     found = []
     for weights in sorted((results / "runs").glob(f"*/{POLICY_FILE}")):
-        summary = weights.parent / SUMMARY
+        summary = weights.parent / SUMMARY_FILE
         try:
-            doc = json.loads(summary.read_text())
+            doc = read_summary(summary)
             model, seed = str(doc["architecture"]), doc["seed"]
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise EvalError(f"{summary}: no readable architecture and seed ({exc})") from exc
@@ -239,10 +238,9 @@ def _teacher_lost(plan: SweepPlan, job: Job) -> bool:
 
 def _summary(path: Path) -> dict[str, Any] | None:
     try:
-        doc = json.loads((path / SUMMARY).read_text())
-    except (OSError, json.JSONDecodeError):
+        return dict(read_summary(path / SUMMARY_FILE))
+    except (OSError, ValueError):
         return None
-    return doc if isinstance(doc, dict) else None
 
 
 def trained(job: Job) -> bool:
