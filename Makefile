@@ -4,7 +4,7 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 
-.PHONY: run test test-unit test-integration cluster-image cluster-test bench lint clean
+.PHONY: run test test-unit test-integration cluster-image cluster-test swarm-test bench lint clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -21,7 +21,7 @@ test: $(STAMP)
 	$(BIN)/pytest -q
 
 test-unit: $(STAMP)
-	$(BIN)/pytest -q -m "not integration and not netns and not cluster"
+	$(BIN)/pytest -q -m "not integration and not netns and not cluster and not swarm"
 
 test-integration: $(STAMP)
 	$(BIN)/pytest -q -m "integration or netns"
@@ -35,6 +35,12 @@ cluster-image: $(STAMP)
 ## end, cleanup (tests/cluster; installs and starts the engine when needed)
 cluster-test: cluster-image
 	$(BIN)/pytest -q -s -m cluster -p no:cacheprovider --timeout 1500 tests/cluster
+
+## make swarm-test: deploy/stack.yml on a Docker Swarm of three machines made here (a network
+## namespace and a dockerd each): deploy, scale, a node lost and back, the budget's end, teardown
+## (tests/swarm; needs root)
+swarm-test: cluster-image
+	$(BIN)/pytest -q -s -m swarm -p no:cacheprovider --timeout 1800 tests/swarm
 
 ## make bench: every benchmark, figures printed
 bench: $(STAMP)

@@ -1,5 +1,6 @@
 # fusionrl on a Docker Swarm: the stack of docker-compose.yml, spread over several machines
-# (docs/cluster.md, "Many machines"). Validated only (tests/unit/test_stack.py), never deployed.
+# (docs/cluster.md, "Many machines"). Checked against compose by tests/unit/test_stack.py and
+# deployed on a swarm of three emulated machines by `make swarm-test` (tests/swarm).
 #
 #   docker swarm init                                          # on the first machine
 #   docker node update --label-add fusion.role=core NODE       # the router, replay, learner
@@ -8,7 +9,7 @@
 #   printf %s "$FUSIONRL_ACTOR_PASSWORD" | docker secret create fusionrl_actor_password -
 #                                                              # ... one per role (docs)
 #   docker stack deploy -c deploy/stack.yml fusion
-#   docker service scale fusion_actor=40
+#   fusion scale actors 40 --swarm fusion                      # docker service scale fusion_actor=40
 #
 # What differs from docker-compose.yml, and why (tests/unit/test_stack.py checks the rest is
 # the same: services, image, commands, healthchecks, FUSION_* settings):
@@ -23,9 +24,8 @@
 #   its interfaces (Swarm cannot bind one address, as compose's 127.0.0.1).
 # - Credentials are Swarm secrets, files under /run/secrets, never environment values:
 #   FUSION_ZENOH__PASSWORD_FILE in place of FUSION_ZENOH__PASSWORD, and for the router
-#   FUSIONRL_<ROLE>_PASSWORD_FILE in place of FUSIONRL_<ROLE>_PASSWORD. NOTE: fusionrl does not
-#   read *_FILE settings yet (the roles refuse the unknown field zenoh.password_file at start):
-#   this stack needs that support in fusionrl/core/config and fusion deploy router first.
+#   FUSIONRL_<ROLE>_PASSWORD_FILE in place of FUSIONRL_<ROLE>_PASSWORD (zenoh.password_file and
+#   `fusion deploy router` read the file's first line).
 # - The router's certificate and key are secrets; the clients get the CA as a config at
 #   /certs/ca.pem, the path compose mounts it at.
 # - The overlay network is not encrypted: zenoh's TLS covers all traffic to the router.

@@ -232,6 +232,14 @@ def scale_actors(
             "(COMPOSE_FILE, else docker-compose.yml and docker-compose.override.yml).",
         ),
     ] = None,
+    swarm: Annotated[
+        str | None,
+        typer.Option(
+            "--swarm",
+            help="Scale the actor service of this Docker Swarm stack instead (docker service "
+            "scale STACK_actor=N, on the engine DOCKER_HOST names: a manager).",
+        ),
+    ] = None,
     wait: Annotated[
         bool, typer.Option("--wait/--no-wait", help="Wait until that many actors run.")
     ] = True,
@@ -245,6 +253,19 @@ def scale_actors(
     as_json: JsonOpt = False,
 ) -> None:
     """Change the number of actors of a running `fusion train` (its control/actors queryable)."""
+    if compose and swarm is not None:
+        typer.echo("error: --compose and --swarm exclude each other", err=True)
+        raise typer.Exit(2)
+    if swarm is not None:
+        from fusionrl.app.compose import ComposeError, run_swarm_scale
+
+        try:
+            run_swarm_scale(n, swarm, detach=not wait, timeout_s=max(timeout_s, 60.0) + 600.0)
+        except (ComposeError, ValueError) as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(1) from exc
+        typer.echo(f"swarm: service {swarm}_actor scaled to {n}")
+        return
     if compose:
         try:
             from fusionrl.app.compose import run_compose_scale

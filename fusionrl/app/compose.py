@@ -1,4 +1,5 @@
-"""docker compose from Python: the command lines the cluster CLI runs (``fusion scale --compose``).
+"""docker compose and Docker Swarm from Python: the command lines the cluster CLI runs
+(``fusion scale actors N --compose``, ``fusion scale actors N --swarm STACK``).
 
 The functions that build command lines are pure (tested without a Docker engine); the runner
 takes the subprocess function as a parameter so a test can stand in for Docker.
@@ -18,6 +19,8 @@ __all__ = [
     "find_compose",
     "run_compose",
     "run_compose_scale",
+    "run_swarm_scale",
+    "swarm_scale_command",
 ]
 
 
@@ -109,3 +112,42 @@ def run_compose_scale(
     return run_compose(
         compose_scale_command(n, files=files, compose=cli), runner=runner, timeout_s=timeout_s
     )
+
+
+def swarm_scale_command(
+    n: int, stack: str, *, service: str = "actor", detach: bool = False
+) -> list[str]:
+    """``docker service scale [--detach] STACK_actor=N``: the actor service of a stack
+    deployed with ``docker stack deploy -c deploy/stack.yml STACK``. The engine is the one
+    the docker CLI is pointed at (``DOCKER_HOST``, ``docker context``), a manager of the
+    swarm. Without ``detach`` the CLI waits until the service converged (every task running,
+    and healthy where it has a healthcheck)."""
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        raise ValueError(f"number of {service} replicas must be an integer >= 0, got {n!r}")
+    if not stack or any(c.isspace() or c in "=/" for c in stack):
+        raise ValueError(f"not a stack name: {stack!r}")
+    return [
+        "docker",
+        "service",
+        "scale",
+        *(["--detach"] if detach else []),
+        f"{stack}_{service}={n}",
+    ]
+
+
+def run_swarm_scale(
+    n: int,
+    stack: str,
+    *,
+    detach: bool = False,
+    runner: Runner = subprocess.run,
+    timeout_s: float = 900.0,
+    env: dict[str, str] | None = None,
+) -> subprocess.CompletedProcess[str]:
+    """Scale the ``actor`` service of the Swarm stack ``stack`` to ``n`` replicas; the docker
+    CLI gets this process's environment (``DOCKER_HOST`` included) unless ``env`` is given.
+    :class:`ComposeError` when docker is missing or the command fails."""
+    argv = swarm_scale_command(n, stack, detach=detach)
+    if shutil.which("docker") is None:
+        raise ComposeError("docker is not installed (https://docs.docker.com/engine/install/)")
+    return run_compose(argv, runner=runner, timeout_s=timeout_s, env=env)

@@ -21,6 +21,8 @@ from fusionrl.app.compose import (
     compose_scale_command,
     find_compose,
     run_compose_scale,
+    run_swarm_scale,
+    swarm_scale_command,
 )
 from fusionrl.app.security import ROLE_USERS, access_control, password_env, render_router_json5
 
@@ -240,6 +242,74 @@ def test_scale_actors_runs_compose_and_reports_failure() -> None:
     assert calls == [compose_scale_command(3)]
     with pytest.raises(ComposeError, match="no such service"):
         run_compose_scale(3, compose=["docker", "compose"], runner=broken)
+
+
+def test_swarm_scale_command() -> None:
+    # `fusion scale actors N --swarm STACK`: the actor service of the stack deploy/stack.yml made
+    assert swarm_scale_command(12, "fusion") == ["docker", "service", "scale", "fusion_actor=12"]
+    assert swarm_scale_command(0, "ci", detach=True) == [
+        "docker",
+        "service",
+        "scale",
+        "--detach",
+        "ci_actor=0",
+    ]
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="integer >= 0"):
+            swarm_scale_command(bad, "fusion")  # type: ignore[arg-type]
+    for stack in ("", "a b", "x=1", "a/b"):
+        with pytest.raises(ValueError, match="not a stack name"):
+            swarm_scale_command(1, stack)
+
+
+def test_swarm_scale_honours_docker_host_and_reports_a_missing_docker(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    seen: list[tuple[list[str], dict[str, Any]]] = []
+
+    def ok(args: list[str], **kw: Any) -> subprocess.CompletedProcess[str]:
+        seen.append((args, kw))
+        return subprocess.CompletedProcess(args, 0, "converged", "")
+
+    monkeypatch.setattr(shutil, "which", lambda name: f"/usr/bin/{name}")
+    # the docker CLI inherits this process's environment, DOCKER_HOST included...
+    run_swarm_scale(4, "fusion", runner=ok)
+    assert seen[-1][0] == swarm_scale_command(4, "fusion") and seen[-1][1]["env"] is None
+    # ...or gets the one given
+    env = {"PATH": os.environ["PATH"], "DOCKER_HOST": "unix:///run/fusion-swarm/n1.sock"}
+    run_swarm_scale(4, "fusion", runner=ok, env=env)
+    assert seen[-1][1]["env"]["DOCKER_HOST"] == env["DOCKER_HOST"]
+
+    def refused(args: list[str], **kw: Any) -> subprocess.CompletedProcess[str]:
+        return subprocess.CompletedProcess(args, 1, "", "This node is not a swarm manager.")
+
+    with pytest.raises(ComposeError, match="not a swarm manager"):
+        run_swarm_scale(4, "fusion", runner=refused)
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    with pytest.raises(ComposeError, match="docker is not installed"):
+        run_swarm_scale(4, "fusion", runner=ok)
+    assert len(seen) == 2  # nothing ran without docker
+
+
+def test_fusion_scale_swarm_from_the_command_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    from typer.testing import CliRunner
+
+    from fusionrl.app import compose
+    from fusionrl.app.cli import app
+
+    calls: list[tuple[int, str, bool]] = []
+
+    def fake(n: int, stack: str, *, detach: bool = False, **kw: Any) -> None:
+        calls.append((n, stack, detach))
+
+    monkeypatch.setattr(compose, "run_swarm_scale", fake)
+    done = CliRunner().invoke(app, ["scale", "actors", "12", "--swarm", "fusion"])
+    assert done.exit_code == 0, done.output
+    assert calls == [(12, "fusion", False)] and "fusion_actor scaled to 12" in done.output
+    done = CliRunner().invoke(app, ["scale", "actors", "3", "--swarm", "s", "--no-wait"])
+    assert done.exit_code == 0 and calls[-1] == (3, "s", True)
+    done = CliRunner().invoke(app, ["scale", "actors", "3", "--swarm", "s", "--compose"])
+    assert done.exit_code == 2
 
 
 def test_find_compose_prefers_the_plugin(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -35,7 +35,7 @@ COMPOSE_ONLY_SERVICES: dict[str, str] = {
 # FUSION_* variables only the stack sets, each with its reason.
 SWARM_ONLY_SETTINGS: dict[str, str] = {
     "FUSION_ZENOH__PASSWORD_FILE": "the role's password as a Swarm secret file, in place of "
-    "FUSION_ZENOH__PASSWORD (fusionrl does not read it yet: docs/cluster.md, Many machines)",
+    "FUSION_ZENOH__PASSWORD (zenoh.password_file: docs/cluster.md, Many machines)",
     "FUSION_CERTS": "deploy/entrypoint.sh's folder of the router's certificate and key: the "
     "secrets under /run/secrets, where compose bind-mounts deploy/certs at /certs",
 }
