@@ -58,9 +58,7 @@ def behind_states(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
         kept.append(behind)
         have += len(behind)
     configs = np.concatenate(kept)[:n]
-    cfg = ArenaConfig().model_copy(
-        update={"sensor_offline_episode_p": 0.0, "sensor_offline_step_p": 0.0, "ray_dropout_p": 0.0}
-    )
+    cfg = ArenaConfig().fault_free()
     env = VectorArena(n, config=cfg, seed=seed)
     try:
         obs, _ = env.reset(

@@ -144,14 +144,7 @@ def evaluate(
 
         scripted = ScriptedDriver(len(configs))
     # The fault model is always off: the sensor set alone decides what is missing.
-    cfg = (arena or ArenaConfig()).model_copy(
-        update={
-            "backend": "vector",
-            "sensor_offline_episode_p": 0.0,
-            "sensor_offline_step_p": 0.0,
-            "ray_dropout_p": 0.0,
-        }
-    )
+    cfg = (arena or ArenaConfig()).fault_free()
     n = len(configs)
     env = _make_vector_env(n, cfg, seed)
     returns = np.zeros(n, dtype=np.float64)

@@ -152,14 +152,7 @@ def run_plant(
     stop = stop or threading.Event()
     stop_on_signals(stop)
     keys = Keys(zenoh_cfg.run)
-    cfg = arena.model_copy(
-        update={
-            "backend": "vector",
-            "sensor_offline_episode_p": 0.0,
-            "sensor_offline_step_p": 0.0,
-            "ray_dropout_p": 0.0,
-        }
-    )
+    cfg = arena.fault_free()
     env = SearchPickEnv(backend="vector", config=cfg)
     actions: Any = _Actions()
     episodes: list[dict[str, Any]] = []

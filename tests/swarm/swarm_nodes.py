@@ -30,7 +30,6 @@ import os
 import signal
 import subprocess
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -241,18 +240,38 @@ class Nodes:
             sh("ip", "netns", "add", node.netns)
             peer = f"{node.netns}-b"
             sh(
-                "ip", "link", "add", "eth0", "netns", node.netns,
-                "type", "veth", "peer", "name", peer, "netns", BRIDGE_NS,
-            )  # fmt: skip
+                "ip",
+                "link",
+                "add",
+                "eth0",
+                "netns",
+                node.netns,
+                "type",
+                "veth",
+                "peer",
+                "name",
+                peer,
+                "netns",
+                BRIDGE_NS,
+            )
             sh(*br, "link", "set", peer, "master", "br0", "up")
             ns = ("ip", "-n", node.netns)
             sh(*ns, "link", "set", "lo", "up")
             sh(*ns, "addr", "add", f"{node.addr}/24", "dev", "eth0")
             sh(*ns, "link", "set", "eth0", "up")
         sh(
-            "ip", "link", "add", HOST_LINK,
-            "type", "veth", "peer", "name", f"{HOST_LINK}-b", "netns", BRIDGE_NS,
-        )  # fmt: skip
+            "ip",
+            "link",
+            "add",
+            HOST_LINK,
+            "type",
+            "veth",
+            "peer",
+            "name",
+            f"{HOST_LINK}-b",
+            "netns",
+            BRIDGE_NS,
+        )
         sh(*br, "link", "set", f"{HOST_LINK}-b", "master", "br0", "up")
         sh("ip", "addr", "add", f"{HOST_ADDR}/24", "dev", HOST_LINK)
         sh("ip", "link", "set", HOST_LINK, "up")
@@ -275,9 +294,16 @@ class Nodes:
         token = m.docker("swarm", "join-token", "-q", "worker").stdout.strip()
         for node in self.nodes[1:]:
             node.docker(
-                "swarm", "join", "--token", token, "--advertise-addr", node.addr,
-                "--listen-addr", f"{node.addr}:2377", f"{m.addr}:2377",
-            )  # fmt: skip
+                "swarm",
+                "join",
+                "--token",
+                token,
+                "--advertise-addr",
+                node.addr,
+                "--listen-addr",
+                f"{node.addr}:2377",
+                f"{m.addr}:2377",
+            )
 
     def node_states(self) -> dict[str, str]:
         """node name (n1..) -> its status in the manager's `docker node ls` (Ready, Down, ...).
@@ -351,8 +377,11 @@ class Nodes:
         spaces = sh("ip", "netns", "list").stdout.split()
         out += [f"netns {s}" for s in spaces if s.startswith(PREFIX)]
         links = sh("ip", "-o", "link", "show").stdout
-        out += [f"link {line.split(':')[1].strip()}" for line in links.splitlines()
-                if f" {PREFIX}-" in line]  # fmt: skip
+        out += [
+            f"link {line.split(':')[1].strip()}"
+            for line in links.splitlines()
+            if f" {PREFIX}-" in line
+        ]
         for node in self.nodes:
             out += [f"process {pid} of {node.name}" for pid in node.pids()]
             out += [f"mount {m}" for m in node.mounts()]
@@ -389,12 +418,3 @@ def _ancestors() -> set[int]:
             break
         pid = int(stat.rsplit(")", 1)[1].split()[1])
     return out
-
-
-def wait_until(pred: Callable[[], Any], timeout_s: float, what: str, every_s: float = 1.0) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if got := pred():
-            return got
-        time.sleep(every_s)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")

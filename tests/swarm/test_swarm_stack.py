@@ -30,7 +30,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from swarm_nodes import HOST_ADDR, Nodes, sh, wait_until
+from conftest import wait_for
+from swarm_nodes import HOST_ADDR, Nodes, sh
 
 pytestmark = pytest.mark.swarm
 
@@ -129,9 +130,14 @@ class Swarm:
 
     def deploy(self) -> None:
         self.docker(
-            "stack", "deploy", "-c", str(self.tmp / "stack.yml"),
-            "-c", str(self.tmp / "override.yml"), STACK,
-        )  # fmt: skip
+            "stack",
+            "deploy",
+            "-c",
+            str(self.tmp / "stack.yml"),
+            "-c",
+            str(self.tmp / "override.yml"),
+            STACK,
+        )
 
     def replicas(self) -> dict[str, str]:
         """service -> "running/wanted" of `docker service ls`."""
@@ -142,9 +148,14 @@ class Swarm:
         """Names of the tasks of ``service`` running on node ``node`` (n1..)."""
         nid = self.nodes.node_ids()[node]
         out = self.docker(
-            "node", "ps", nid, "--filter", "desired-state=running",
-            "--format", "{{.Name}}|{{.CurrentState}}",
-        ).stdout  # fmt: skip
+            "node",
+            "ps",
+            nid,
+            "--filter",
+            "desired-state=running",
+            "--format",
+            "{{.Name}}|{{.CurrentState}}",
+        ).stdout
         return [
             line.split("|")[0]
             for line in out.splitlines()
@@ -260,10 +271,11 @@ def swarm(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Swarm]:
     try:
         nodes.start()
         nodes.form_swarm()
-        wait_until(
+        wait_for(
             lambda: nodes.node_states() == {"n1": "ready", "n2": "ready", "n3": "ready"},
             120,
             "3 nodes ready",
+            1.0,
         )
         figure("nodes_ready_s", round(time.monotonic() - t0, 1))
         t1 = time.monotonic()
@@ -295,7 +307,7 @@ def test_the_stack_deploys_on_three_nodes_and_the_learner_learns(swarm: Swarm) -
     t0 = time.monotonic()
     swarm.deploy()
     want = {f"{STACK}_{s}": "1/1" for s in ("router", "replay", "learner", "actor")}
-    wait_until(
+    wait_for(
         lambda: all(swarm.replicas().get(k) == v for k, v in want.items()),
         300,
         f"the stack's tasks running: {want}",
@@ -305,14 +317,20 @@ def test_the_stack_deploys_on_three_nodes_and_the_learner_learns(swarm: Swarm) -
     assert swarm.replicas()[f"{STACK}_monitor"] == "0/0"
     assert swarm.running_tasks("n1", "router") and swarm.running_tasks("n1", "learner")
     assert swarm.running_tasks("n1", "replay") and not swarm.running_tasks("n1", "actor")
-    wait_until(
-        lambda: (swarm.one("learner", swarm.try_snapshot() or {"roles": {}}).get(
-            "learner/learner_steps"
-        ) or 0) > 0,
+    wait_for(
+        lambda: (
+            (
+                swarm.one("learner", swarm.try_snapshot() or {"roles": {}}).get(
+                    "learner/learner_steps"
+                )
+                or 0
+            )
+            > 0
+        ),
         300,
         "the learner's first update, seen from the host",
         2.0,
-    )  # fmt: skip
+    )
     figure("deploy_to_first_update_s", round(time.monotonic() - t0, 1))
     snap = swarm.snapshot()
     assert set(swarm.members("replay", snap)) == {"replay"}
@@ -353,7 +371,7 @@ def test_fusion_scale_swarm_runs_12_actors_and_the_budget_holds(swarm: Swarm) ->
     on = {n: len(swarm.running_tasks(n)) for n in ("n1", "n2", "n3")}
     assert on["n1"] == 0 and on["n2"] + on["n3"] == ACTORS and on["n2"] and on["n3"], on
     figure("actors_per_node", on)
-    wait_until(
+    wait_for(
         lambda: len(swarm.members("actor", swarm.try_snapshot() or {"roles": {}})) == ACTORS,
         180,
         f"{ACTORS} actors seen by the monitor",
@@ -386,11 +404,11 @@ def test_node_3_lost_its_actors_run_on_node_2(swarm: Swarm) -> None:
         t0 = time.monotonic()
         n3.link(up=False)  # the cable pulled...
         n3.kill()  # ...and the machine powered off: every process of it, its containers too
-        wait_until(lambda: swarm.nodes.node_states().get("n3") == "down", 180, "n3 down", 1.0)
+        wait_for(lambda: swarm.nodes.node_states().get("n3") == "down", 180, "n3 down", 1.0)
         figure("node_lost_to_down_s", round(time.monotonic() - t0, 1))
-        wait_until(lambda: len(swarm.running_tasks("n2")) == ACTORS, 300, "12 actors on n2", 1.0)
+        wait_for(lambda: len(swarm.running_tasks("n2")) == ACTORS, 300, "12 actors on n2", 1.0)
         figure("actor_reschedule_s", round(time.monotonic() - t0, 1))
-        wait_until(
+        wait_for(
             lambda: len(swarm.members("actor", swarm.try_snapshot() or {"roles": {}})) == ACTORS,
             240,
             f"{ACTORS} actors alive again",
@@ -454,7 +472,7 @@ def test_node_3_back_ready_and_no_actor_id_twice(swarm: Swarm) -> None:
     t0 = time.monotonic()
     n3.link(up=True)  # the cable back, then the machine powered on: its dockerd clears the
     n3.start_daemon()  # containers its last run left (all dead) and rejoins the swarm
-    wait_until(lambda: swarm.nodes.node_states().get("n3") == "ready", 180, "n3 ready", 1.0)
+    wait_for(lambda: swarm.nodes.node_states().get("n3") == "ready", 180, "n3 ready", 1.0)
     figure("node_back_to_ready_s", round(time.monotonic() - t0, 1))
     time.sleep(20)  # time for any stale task of n3 to show up, were there one
     hostnames: list[str] = []
@@ -477,9 +495,13 @@ def test_node_3_back_ready_and_no_actor_id_twice(swarm: Swarm) -> None:
 
 def _learner_containers(swarm: Swarm) -> list[str]:
     out = swarm.manager.docker(
-        "ps", "-a", "--filter", f"label=com.docker.swarm.service.name={STACK}_learner",
-        "--format", "{{.ID}}|{{.Status}}",
-    ).stdout  # fmt: skip
+        "ps",
+        "-a",
+        "--filter",
+        f"label=com.docker.swarm.service.name={STACK}_learner",
+        "--format",
+        "{{.ID}}|{{.Status}}",
+    ).stdout
     return [line for line in out.splitlines() if line.strip()]
 
 
@@ -490,9 +512,13 @@ def test_the_learner_ends_at_its_budget_and_stays_down(swarm: Swarm) -> None:
     # learner may not be updating at all (test_the_learner_never_waited...).
     swarm.budget = swarm.one("learner")["learner/learner_steps"]
     swarm.docker(
-        "service", "update", "--detach", "--env-add",
-        f"FUSION_LEARNER__TOTAL_UPDATES={swarm.budget}", f"{STACK}_learner",
-    )  # fmt: skip
+        "service",
+        "update",
+        "--detach",
+        "--env-add",
+        f"FUSION_LEARNER__TOTAL_UPDATES={swarm.budget}",
+        f"{STACK}_learner",
+    )
     t0 = time.monotonic()
 
     def finished() -> str | None:
@@ -502,7 +528,7 @@ def test_the_learner_ends_at_its_budget_and_stays_down(swarm: Swarm) -> None:
         rows = out.splitlines()
         return rows[0] if rows and rows[0].startswith("Shutdown|Complete") else None
 
-    wait_until(finished, 300, f"the learner's budget of {swarm.budget}", 5.0)
+    wait_for(finished, 300, f"the learner's budget of {swarm.budget}", 5.0)
     figure("budget_moved_to_learner_done_s", round(time.monotonic() - t0, 1))
     time.sleep(20)  # on-failure: an exit 0 is final
     assert swarm.replicas()[f"{STACK}_learner"] == "0/1", swarm.replicas()
@@ -511,9 +537,16 @@ def test_the_learner_ends_at_its_budget_and_stays_down(swarm: Swarm) -> None:
     assert any("|Exited (0)" in r for r in rows), rows
     # the policy and summary.json on the learner's volume, on the core node
     out = swarm.manager.docker(
-        "run", "--rm", "-v", f"{STACK}_learner-checkpoints:/c:ro", "--entrypoint", "sh", IMAGE,
-        "-c", "ls /c && cat /c/summary.json",
-    ).stdout  # fmt: skip
+        "run",
+        "--rm",
+        "-v",
+        f"{STACK}_learner-checkpoints:/c:ro",
+        "--entrypoint",
+        "sh",
+        IMAGE,
+        "-c",
+        "ls /c && cat /c/summary.json",
+    ).stdout
     listing, _, body = out.partition("{")
     assert "policy.safetensors" in listing.split(), listing
     summary = json.loads("{" + body)
@@ -539,7 +572,7 @@ def test_stack_rm_and_teardown_leave_nothing(swarm: Swarm) -> None:
                 return False
         return True
 
-    wait_until(gone, 180, "the stack's containers and networks gone", 2.0)
+    wait_for(gone, 180, "the stack's containers and networks gone", 2.0)
     for node in swarm.nodes.nodes:
         vols = node.docker("volume", "ls", "-q").stdout.split()
         if vols:

@@ -45,3 +45,16 @@ class ArenaConfig(RoleConfig):
     ray_dropout_p: float = Field(
         0.0, ge=0, le=1, description="Probability a single ray reads 0 (no echo)."
     )
+
+    def fault_free(self) -> ArenaConfig:
+        """These settings on the vector backend with the fault model off (no sensor offline,
+        no ray dropout): what an evaluation runs, so that only its sensor set decides what is
+        missing."""
+        return self.model_copy(
+            update={
+                "backend": "vector",
+                "sensor_offline_episode_p": 0.0,
+                "sensor_offline_step_p": 0.0,
+                "ray_dropout_p": 0.0,
+            }
+        )
