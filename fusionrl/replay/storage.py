@@ -188,12 +188,14 @@ class Storage:
         slots = tseq % self.capacity
         self.obs_row[slots] = rows_obs
         self.next_row[slots] = rows_next
-        can = t.can_robot_or_nan()
+        can = t.can_robot
         for name, _ in TRANSITION_FIELDS:
             if name == "demo":
                 self.fields[name][slots] = t.demo_mask()
             elif name.startswith("can_robot_"):
-                self.fields[name][slots] = can[:, 0 if name.endswith("x") else 1]
+                # a batch without the view: NaN, written in place (no array per insert)
+                column = np.nan if can is None else can[:, 0 if name.endswith("x") else 1]
+                self.fields[name][slots] = column
             else:
                 self.fields[name][slots] = getattr(t, name)
         if t.demo is not None and t.demo.any():
