@@ -133,6 +133,9 @@ def probe(
         if (done := acting.step(policy, learner_step=learner_step).transitions) is not None:
             table.insert(done)
 
+    pretrain_s = 0.0
+    if lc.pretrain_updates > 0:  # DQfD's pre-training on scripted demonstrations
+        pretrain_s = _pretrain(learner, table, settings, seed=seed)
     while table.table.storage.size < settings.replay.min_size_to_sample:
         act(0)
     credit = 0.0
@@ -141,6 +144,30 @@ def probe(
         meters.update({"aux_loss": 0.0, "aux_side_acc": 0.0})
     n_meter = 0
     record: dict[str, Any] = {}
+    def evaluation() -> dict[str, Any]:
+        q = quality(
+            evaluate(learner.state.online, configs=configs, arena=settings.arena, device=str(device)),
+            refs,
+        )
+        keys = (
+            "success_rate",
+            "within_10cm",
+            "median_return",
+            "normalised_score",
+            "median_final_distance_m",
+            "stand_still_median_return",
+        )
+        return {key: q[key] for key in keys}
+
+    if lc.pretrain_updates > 0:  # what the pre-training alone gives
+        yield {
+            "update": 0,
+            "pretrain_updates": learner.pretrain_steps,
+            "pretrain_s": round(pretrain_s, 1),
+            "wall_s": round(time.monotonic() - t0, 1),
+            "env_steps": acting.env_steps,
+            **evaluation(),
+        }
     for step in range(1, total + 1):
         credit += per_update
         while credit >= k:  # the exact ratio: per_update env steps per update
@@ -151,10 +178,6 @@ def probe(
             meters[name] += metrics[name]
         n_meter += 1
         if step % eval_every == 0 or step == total:
-            online = learner.state.online
-            q = quality(
-                evaluate(online, configs=configs, arena=settings.arena, device=str(device)), refs
-            )
             record = {
                 "update": step,
                 "wall_s": round(time.monotonic() - t0, 1),
@@ -162,17 +185,7 @@ def probe(
                 "epsilon": round(acting.schedule(step), 4),
                 "guided_share": round(acting.guided_share(), 3),
                 **{name: total_ / max(n_meter, 1) for name, total_ in meters.items()},
-                **{
-                    key: q[key]
-                    for key in (
-                        "success_rate",
-                        "within_10cm",
-                        "median_return",
-                        "normalised_score",
-                        "median_final_distance_m",
-                        "stand_still_median_return",
-                    )
-                },
+                **evaluation(),
             }
             meters = dict.fromkeys(meters, 0.0)
             n_meter = 0
@@ -180,6 +193,35 @@ def probe(
     env.close()
     if result is not None:
         result.append(ProbeResult(learner.state.online, record))
+
+
+def _pretrain(learner: Any, table: _Replay, settings: Settings, *, seed: int) -> float:
+    """Fill the replay with scripted demonstrations and pre-train on them
+    (``learner.pretrain_updates``); returns the wall seconds both took."""
+    from fusionrl.actors.demos import scripted_demonstrations
+    from fusionrl.arena import VectorArena
+    from fusionrl.learner.rules import Batch
+
+    lc, t0 = settings.learner, time.monotonic()
+    env = VectorArena(64, config=settings.arena, seed=seed + 50_000)
+    try:
+        for chunk in scripted_demonstrations(
+            env,
+            settings.actor,
+            transitions=lc.pretrain_transitions,
+            gamma=lc.gamma,
+            seed=seed + 50_000,
+            privileged=lc.aux_weight > 0,
+        ):
+            table.insert(chunk)
+    finally:
+        env.close()
+    for _ in range(lc.pretrain_updates):
+        got = table.table.sample(lc.pretrain_batch_size, wait_s=0.0)
+        if not isinstance(got, Transitions):
+            raise RuntimeError(f"the probe's replay refused a sample: {got.reason} {got.detail}")
+        learner.pretrain_step(Batch.from_transitions(got, gamma=lc.gamma))
+    return time.monotonic() - t0
 
 
 def time_to(records: list[dict[str, Any]], key: str, level: float) -> float | None:

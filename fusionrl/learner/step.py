@@ -183,6 +183,7 @@ class Learner:
         self.droppath = DropPath(p=cfg.droppath_p).train()
         self.ray_dropout = RayDropout(p=cfg.ray_dropout_p).train()
         self._rule = _RULES[cfg.mode]
+        self.pretrain_steps = 0  # pre-training updates applied (pretrain_step)
         self._prioritized = cfg.mode == "dqn"  # refinement regresses a teacher: no |TD|
         self._scheduled = rules.scheduled(cfg.lr_final, cfg.lr_warmup_updates)
         self._priorities = _PriorityBuffer(
@@ -231,6 +232,13 @@ class Learner:
         if td_abs is not None:
             self._priorities.after_update(s.learner_step, cfg.total_updates)
         return metrics
+
+    def pretrain_step(self, batch: rules.Batch) -> dict[str, float]:
+        """One pre-training update on a batch of demonstrations (``learner.pretrain_updates``):
+        the rule's losses at the optimiser's current learning rate, the target's move; neither
+        the schedules nor ``learner_step`` advance, and no |TD| goes back."""
+        self.pretrain_steps += 1
+        return self._rule(self, batch, None)
 
     def next_weights(self) -> bytes:
         """The online network as the next weights version (safetensors bytes); counts it."""

@@ -79,6 +79,21 @@ class LearnerConfig(RoleConfig):
         description="Hidden units of aux_weight's head (one ReLU layer, then 2 outputs); 0: a "
         "linear head, so the bearing must be linear in fc1's features, as the Q-values are.",
     )
+    pretrain_updates: int = Field(
+        0,
+        ge=0,
+        description="DQfD's pre-training (Hester et al. 2018): this many updates on scripted "
+        "demonstrations (every episode driven by the scripted controller) before the first "
+        "DQN update, with the run's losses (TD, demo_margin_weight's margin, aux_weight's "
+        "privileged loss) at the constant lr; they do not count in total_updates and the "
+        "demonstrations stay in the replay. 0: none, as the paper.",
+    )
+    pretrain_transitions: int = Field(
+        50_000, ge=1, description="Scripted transitions collected for pretrain_updates."
+    )
+    pretrain_batch_size: int = Field(
+        256, ge=1, description="Minibatch size of pretrain_updates's updates."
+    )
     target_update: Literal["soft", "hard"] = Field("soft", description="Slow-moving target kind.")
     target_tau: float = Field(0.005, gt=0, le=1, description="Soft target update rate per update.")
     target_period_updates: int = Field(2_000, ge=1, description="Hard target copy period.")
