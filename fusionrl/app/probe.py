@@ -144,9 +144,12 @@ def probe(
         meters.update({"aux_loss": 0.0, "aux_side_acc": 0.0})
     n_meter = 0
     record: dict[str, Any] = {}
+
     def evaluation() -> dict[str, Any]:
         q = quality(
-            evaluate(learner.state.online, configs=configs, arena=settings.arena, device=str(device)),
+            evaluate(
+                learner.state.online, configs=configs, arena=settings.arena, device=str(device)
+            ),
             refs,
         )
         keys = (

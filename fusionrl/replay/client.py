@@ -350,7 +350,8 @@ class BatchFetcher:
         self.timeout_s = timeout_s
         self._session = session
         self._selector = (
-            f"{keys.replay_sample}?batch_size={batch_size};num_batches={batches_per_fetch}"
+            f"{keys.replay_sample}?batch_size={batch_size};num_batches={batches_per_fetch};"
+            f"timeout_ms={max(1, round(timeout_s * 1000))}"  # the replay draws nothing for us later
         )
         self._slots = threading.Semaphore(prefetch)
         self._ready: collections.deque[tuple[Transitions, bool]] = collections.deque()

@@ -13,8 +13,10 @@ Threads, and why:
   or the rate limiter up to ``sample_wait_s``, and a session runs a queryable's callbacks one
   at a time. Each query gets exactly one reply: one ``KIND_SAMPLE`` message holding
   ``batch_size * num_batches`` transitions (the client splits it), or an error
-  ``"<reason>: <detail>"`` with reason ``not_ready``, ``rate_limited``, ``bad_parameters`` or
-  ``busy``.
+  ``"<reason>: <detail>"`` with reason ``not_ready``, ``rate_limited``, ``bad_parameters``,
+  ``busy`` or ``expired``. A query names its own timeout (``timeout_ms``, as the learner's
+  fetcher does); one that waited here behind others until no answer could reach the asker in
+  time is answered ``expired`` and nothing is drawn for it (:func:`wait_budget`).
 * after each round of ingest the main loop acknowledges what it took, one ``KIND_ACK``
   message per actor process on ``replay/ack/<actor_id>`` (fusionrl/replay/acks.py; put with DROP: a
   lost ack costs a resend, which the sequence window answers as already held), so that an actor
@@ -151,7 +153,7 @@ def serve(settings: Settings, *, stop: threading.Event | None = None) -> None:
     table, log = state.table, state.log
     last_snapshot = time.monotonic()
     last_snapshot_tail = table.storage.tail
-    queries: queue.Queue[zenoh.Query] = queue.Queue(maxsize=64)
+    queries: queue.Queue[tuple[zenoh.Query, float]] = queue.Queue(maxsize=64)
 
     with open_session(settings.zenoh) as session:
         subscriber = session.declare_subscriber(
@@ -350,50 +352,88 @@ def _apply_priorities(updates: queue.Queue[bytes], table: Table) -> None:
 
 
 # ---- sampling ----------------------------------------------------------------------------
-def _accept_query(queries: queue.Queue[zenoh.Query], query: zenoh.Query, table: Table) -> None:
+# What a reply needs after the draw (encode, put, transit) out of the asker's own timeout.
+REPLY_MARGIN_S = 0.25
+
+
+def _accept_query(
+    queries: queue.Queue[tuple[zenoh.Query, float]], query: zenoh.Query, table: Table
+) -> None:
     try:
-        queries.put_nowait(query)
+        queries.put_nowait((query, time.monotonic()))
     except queue.Full:
         table.refuse("busy")
         query.reply_err(b"busy: too many sample queries waiting")
         query.drop()
 
 
-def _parse(query: zenoh.Query, cfg: ReplayConfig) -> tuple[int, int]:
+def _parse(query: zenoh.Query, cfg: ReplayConfig) -> tuple[int, int, float | None]:
+    """(batch_size, num_batches, the asker's timeout in seconds or None) of a sample query."""
     params = query.parameters
     try:
         batch_size = int(params.get("batch_size", "") or _BATCH_SIZE)
         num_batches = int(params.get("num_batches", "1") or "1")
+        timeout_ms = params.get("timeout_ms", "")
+        timeout_s = int(timeout_ms) / 1000.0 if timeout_ms else None
     except ValueError as exc:
-        raise ValueError(f"batch_size and num_batches must be integers ({exc})") from exc
+        raise ValueError(
+            f"batch_size, num_batches and timeout_ms must be integers ({exc})"
+        ) from exc
+    if timeout_s is not None and timeout_s <= 0:
+        raise ValueError(f"timeout_ms={timeout_ms} must be > 0")
     if not 1 <= batch_size <= cfg.max_batch_size:
         raise ValueError(f"batch_size={batch_size} outside 1..{cfg.max_batch_size}")
     if not 1 <= num_batches <= cfg.max_batches_per_query:
         raise ValueError(f"num_batches={num_batches} outside 1..{cfg.max_batches_per_query}")
-    return batch_size, num_batches
+    return batch_size, num_batches, timeout_s
+
+
+def wait_budget(
+    sample_wait_s: float, *, asker_timeout_s: float | None, queued_s: float
+) -> float | None:
+    """How long a sample query may wait for the gate and the limiter: ``sample_wait_s``, less
+    what its answer would arrive after the asker stopped listening (its ``timeout_ms``, the
+    ``queued_s`` it already waited here behind other queries, :data:`REPLY_MARGIN_S` for the
+    reply). None: the asker will have given up before any answer reaches it, so nothing may be
+    drawn for it (a draw it never receives still counts against the rate limiter, and enough
+    of them stall the learner for good: its updates pace the actors that feed the limiter)."""
+    if asker_timeout_s is None:
+        return sample_wait_s
+    left = asker_timeout_s - queued_s - REPLY_MARGIN_S
+    if left <= 0.0:
+        return None
+    return min(sample_wait_s, left)
 
 
 def _sample_worker(
     table: Table,
     cfg: ReplayConfig,
     keys: Keys,
-    queries: queue.Queue[zenoh.Query],
+    queries: queue.Queue[tuple[zenoh.Query, float]],
     stop: threading.Event,
 ) -> None:
     seq = 0
     while not stop.is_set() or not queries.empty():
         try:
-            query = queries.get(timeout=0.1)
+            query, arrived = queries.get(timeout=0.1)
         except queue.Empty:
             continue
         try:
             try:
-                batch_size, num_batches = _parse(query, cfg)
+                batch_size, num_batches, asker_timeout_s = _parse(query, cfg)
             except ValueError as exc:
                 table.refuse("bad_parameters")
                 query.reply_err(f"bad_parameters: {exc}".encode())
                 continue
-            wait_s = 0.0 if stop.is_set() else cfg.sample_wait_s
+            wait_s = wait_budget(
+                0.0 if stop.is_set() else cfg.sample_wait_s,
+                asker_timeout_s=asker_timeout_s,
+                queued_s=time.monotonic() - arrived,
+            )
+            if wait_s is None:
+                table.refuse("expired")
+                query.reply_err(b"expired: the query waited past its timeout_ms here")
+                continue
             got = table.sample(batch_size * num_batches, wait_s=wait_s, batch_size=batch_size)
             if isinstance(got, Admission):
                 query.reply_err(f"{got.reason}: {got.detail}".encode())

@@ -145,6 +145,49 @@ def test_sampling_below_min_size_times_out_with_the_reason(router_endpoint: str)
                 sampler.sample(timeout_s=1.0)
 
 
+def test_a_query_that_waited_past_its_timeout_is_answered_expired_with_nothing_drawn(
+    router_endpoint: str,
+) -> None:
+    # Four queries at once, each with a 1.5 s timeout, while the gate is closed: the worker
+    # takes them one by one, each may wait up to sample_wait_s (1 s), so the later ones would
+    # be answered after their askers gave up. Those are answered `expired`, in time, and
+    # nothing is drawn for them (an unseen draw would count against the rate limiter).
+    with (
+        replay_process(router_endpoint, "--capacity", "5000", "--min-size", "1000"),
+        open_session(ZenohConfig(run=RUN, connect=(router_endpoint,))) as session,
+    ):
+        wait_for(lambda: try_info(session), 30, "the replay")
+        selector = f"{KEYS.replay_sample}?batch_size=8;num_batches=1;timeout_ms=1500"
+        pending = [
+            session.get(selector, consolidation=zenoh.ConsolidationMode.NONE, timeout=1.5)
+            for _ in range(4)
+        ]
+        answers = []
+        for replies in pending:
+            got = [r for r in replies]
+            assert len(got) == 1, "every asker hears exactly one answer before its timeout"
+            assert got[0].ok is None
+            answers.append(got[0].err.payload.to_string().split(":")[0])
+        assert answers[0] == "not_ready"
+        assert "expired" in answers, answers
+        rec = info(session, KEYS)
+        assert rec["replay/refused_queries"].get("expired") == answers.count("expired")
+        assert rec["replay/sampled_transitions"] == 0
+
+
+def test_a_bad_timeout_ms_is_refused_as_bad_parameters(router_endpoint: str) -> None:
+    with (
+        replay_process(router_endpoint, "--capacity", "5000", "--min-size", "10"),
+        open_session(ZenohConfig(run=RUN, connect=(router_endpoint,))) as session,
+    ):
+        wait_for(lambda: try_info(session), 30, "the replay")
+        for bad in ("0", "soon"):
+            replies = list(session.get(f"{KEYS.replay_sample}?timeout_ms={bad}", timeout=5.0))
+            assert len(replies) == 1 and replies[0].ok is None
+            assert replies[0].err.payload.to_string().startswith("bad_parameters: ")
+        assert info(session, KEYS)["replay/refused_queries"]["bad_parameters"] == 2
+
+
 def test_malformed_payloads_are_rejected_and_counted(router_endpoint: str) -> None:
     with (
         replay_process(router_endpoint, "--capacity", "20000", "--min-size", "100"),
