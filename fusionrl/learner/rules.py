@@ -391,18 +391,41 @@ class AuxLoss:
         self.batches = int(batches)
         self._recent: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
 
-    def backward(self, online: nn.Module, batch: Batch) -> torch.Tensor:
-        """Add the weighted loss's gradient to ``online``'s ``.grad`` (after the TD loss's is
-        in) and to the head's; returns (loss, side accuracy), zeros without a view."""
+    def backward(
+        self, online: nn.Module, batch: Batch, tape: object = None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The weighted loss's gradient: (loss and side accuracy, zeros without a view; the
+        gradient at fc1's output for the tape's rows, or None). The head's gradient goes to its
+        ``.grad``. With one minibatch (``batches`` 1) and a tape that keeps fc1's output
+        (``PairPath.pair_fc1``), the loss reads the features of the TD loss's own forward pass
+        and the caller hands the returned gradient to ``pair_backward`` (one backward pass for
+        both); otherwise it runs its own forward and puts its gradient into ``online``'s
+        ``.grad`` here (call it after ``optimizer.zero_grad``)."""
         zero = torch.zeros(2, device=batch.scans.device)
+        self.optimizer.zero_grad(set_to_none=True)
         if batch.can_robot is None:
-            return zero
+            return zero, None
         keep = ~torch.isnan(batch.can_robot[:, 0])
+        path = cast(PairPath, online)
+        shared = path.pair_fc1(tape) if self.batches == 1 and tape is not None else None
+        if shared is not None:
+            if not bool(keep.any()):
+                return zero, None
+            z = shared.detach().requires_grad_(True)
+            pred_all = self.head(z)
+            can = batch.can_robot[keep]
+            target = can / can.norm(dim=1, keepdim=True).clamp_min(1e-6)
+            pred = pred_all[keep]
+            loss = torch.nn.functional.mse_loss(pred, target)
+            (self.weight * loss).backward()
+            with torch.no_grad():
+                side = ((pred[:, 1] > 0) == (target[:, 1] > 0)).float().mean()
+            return torch.stack((loss.detach(), side)), z.grad
         if bool(keep.any()):
             self._recent.append((batch.scans[keep], batch.present[keep], batch.can_robot[keep]))
             del self._recent[: -self.batches]
         if not self._recent:
-            return zero
+            return zero, None
         scans, present, can = (torch.cat(parts) for parts in zip(*self._recent, strict=True))
         target = can / can.norm(dim=1, keepdim=True).clamp_min(1e-6)  # (cos, sin) of the bearing
         fc1 = _fc1(online)
@@ -410,11 +433,10 @@ class AuxLoss:
         z = torch.nn.functional.linear(feats, fc1.weight, fc1.bias).relu()
         pred = self.head(z)
         loss = torch.nn.functional.mse_loss(pred, target)
-        self.optimizer.zero_grad(set_to_none=True)
         (self.weight * loss).backward()
         with torch.no_grad():
             side = ((pred[:, 1] > 0) == (target[:, 1] > 0)).float().mean()
-        return torch.stack((loss.detach(), side))
+        return torch.stack((loss.detach(), side)), None
 
     def step(self) -> None:
         self.optimizer.step()
@@ -494,8 +516,11 @@ def dqn_update(
             td_abs_out.copy_(td)  # |td| now: abs_ above was in place
 
     optimizer.zero_grad(set_to_none=True)
-    online.pair_backward(tape, grad_q)
-    aux_stats = None if aux is None else aux.backward(online, batch)
+    aux_stats, grad_fc1 = (None, None) if aux is None else aux.backward(online, batch, tape)
+    if grad_fc1 is None:
+        online.pair_backward(tape, grad_q)
+    else:  # the aux loss's gradient rides the TD loss's backward pass
+        online.pair_backward(tape, grad_q, grad_fc1)
     grad_norm = _grad_norm(optimizer) if cfg.grad_norm else torch.full((), float("nan"))
     optimizer.step()
     if aux is not None:

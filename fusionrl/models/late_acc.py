@@ -145,10 +145,13 @@ def pair_forward(
 
 
 @torch.no_grad()
-def pair_backward(tape: PairTape, grad_q: torch.Tensor) -> PairGrads:
+def pair_backward(
+    tape: PairTape, grad_q: torch.Tensor, grad_z1: torch.Tensor | None = None
+) -> PairGrads:
     """The chain rule of :func:`trunk` and the fc(256) > fc(7) head, for the tape's B rows.
 
-    ``grad_q`` (B, 7) is dLoss/dQ(s). The unit tests hold the result to autograd's gradients
+    ``grad_q`` (B, 7) is dLoss/dQ(s); ``grad_z1`` (B, 256), if given, a further dLoss/dz1 (a
+    loss on the features). The unit tests hold the result to autograd's gradients
     of the plain forward.
     """
     x, mask, h1, h2, z1, w1u, w2m, fc1_w, fc2_w = tape
@@ -157,7 +160,10 @@ def pair_backward(tape: PairTape, grad_q: torch.Tensor) -> PairGrads:
     # head: q = z1 fc2^T + b; z1 = relu(f fc1^T + b)
     g_fc2_w = grad_q.t() @ z1
     g_fc2_b = grad_q.sum(0)
-    d_z1 = _relu_backward(grad_q @ fc2_w, z1, 0.0)
+    d_out = grad_q @ fc2_w
+    if grad_z1 is not None:  # a loss on the features too (z1 after its ReLU)
+        d_out = d_out + grad_z1
+    d_z1 = _relu_backward(d_out, z1, 0.0)
     g_fc1_w = d_z1.t() @ flat(h2)
     g_fc1_b = d_z1.sum(0)
     # (B, L*C) position-major is the channels-last memory of (B, C, 1, L): a view

@@ -28,7 +28,7 @@ memory order), and fc1's weight columns follow that order.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -112,13 +112,41 @@ class PairPath(nn.Module):
             q_next = self(next_scans, next_present)
         return q.detach(), q_next, q
 
-    def pair_backward(self, tape: Any, grad_q: torch.Tensor) -> None:
+    def pair_backward(
+        self, tape: Any, grad_q: torch.Tensor, grad_fc1: torch.Tensor | None = None
+    ) -> None:
+        """``grad_fc1``, if given, is a further dLoss/d(fc1's output after its ReLU) of the
+        tape's B rows (a loss on the features, :class:`fusionrl.learner.rules.AuxLoss`), whose
+        gradient joins Q's in the same backward pass; only a tape with those features takes it
+        (:meth:`pair_fc1`)."""
+        if isinstance(tape, FeatureTape):
+            if grad_fc1 is None:
+                tape.q.backward(grad_q)
+            else:
+                torch.autograd.backward((tape.q, tape.fc1), (grad_q, grad_fc1))
+            return
         if not isinstance(tape, torch.Tensor):
             raise TypeError(
                 f"{type(self).__name__}.pair_backward: the tape comes from another pass "
                 f"({type(tape).__name__})"
             )
+        if grad_fc1 is not None:
+            raise TypeError(f"{type(self).__name__}.pair_backward: this tape has no fc1 output")
         tape.backward(grad_q)
+
+    def pair_fc1(self, tape: Any) -> torch.Tensor | None:
+        """fc1's output after its ReLU for the tape's B rows (no autograd history), or None
+        where the pass that made the tape does not keep it."""
+        if isinstance(tape, FeatureTape):
+            return tape.fc1.detach()
+        return None
+
+
+class FeatureTape(NamedTuple):
+    """The autograd tape of :meth:`QNetwork.pair_forward`: Q(s) and fc1's output on the way."""
+
+    q: torch.Tensor  # (B, 7) with its graph
+    fc1: torch.Tensor  # (B, 256) after the ReLU, in the same graph
 
 
 class QNetwork(PairPath):
@@ -140,6 +168,24 @@ class QNetwork(PairPath):
 
     def features(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
+
+    def pair_forward(
+        self,
+        scans: torch.Tensor,
+        present: torch.Tensor,
+        next_scans: torch.Tensor,
+        next_present: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, Any]:
+        """:meth:`PairPath.pair_forward` whose tape keeps fc1's output too (a
+        :class:`FeatureTape`), so a loss on the features shares this pass."""
+        self.check_inputs(scans, present)
+        with torch.enable_grad():
+            f = self.features(scans, present)
+            z = F.linear(f, self.fc1.weight, self.fc1.bias).relu()
+            q = F.linear(z, self.fc2.weight, self.fc2.bias)
+        with torch.no_grad():
+            q_next = self(next_scans, next_present)
+        return q.detach(), q_next, FeatureTape(q, z)
 
     def check_inputs(self, scans: torch.Tensor, present: torch.Tensor) -> None:
         """Raise ValueError naming the network unless scans is (B, 3, 128) and present (B, 3)."""
@@ -347,12 +393,20 @@ class LateAcc(Late):
         x, mask = self._pair_inputs(scans, present, next_scans, next_present)
         return late_acc.pair_forward(x, mask, scans.shape[0], self._pair_params())
 
-    def pair_backward(self, tape: Any, grad_q: torch.Tensor) -> None:
-        """Accumulate dLoss/dparameters into ``.grad`` from dLoss/dQ(s), as backward() would."""
+    def pair_fc1(self, tape: Any) -> torch.Tensor | None:
+        if isinstance(tape, late_acc.PairTape):
+            return tape.z1
+        return super().pair_fc1(tape)
+
+    def pair_backward(
+        self, tape: Any, grad_q: torch.Tensor, grad_fc1: torch.Tensor | None = None
+    ) -> None:
+        """Accumulate dLoss/dparameters into ``.grad`` from dLoss/dQ(s) (and, if given,
+        dLoss/d(fc1's output)), as backward() would."""
         if not isinstance(tape, late_acc.PairTape):
-            super().pair_backward(tape, grad_q)
+            super().pair_backward(tape, grad_q, grad_fc1)
             return
-        grads = late_acc.pair_backward(tape, grad_q)
+        grads = late_acc.pair_backward(tape, grad_q, grad_fc1)
         for param, grad in zip(self._pair_params(), grads, strict=True):
             if param.grad is None:
                 param.grad = grad

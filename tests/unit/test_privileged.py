@@ -170,3 +170,30 @@ def test_the_learner_builds_the_head_only_when_asked_and_exports_the_network_alo
     fresh.load_state_dict(loaded.state_dict)  # exactly Table I's parameters, no head
     n = sum(p.numel() for p in fresh.parameters())
     assert sum(v.numel() for v in loaded.state_dict.values()) == n
+
+
+@pytest.mark.parametrize("architecture", ["late-acc", "single", "early-small"])
+def test_the_aux_loss_on_the_td_loss_pass_equals_its_own_forward(architecture: str) -> None:
+    # batches 1 reads fc1's output from the TD loss's pass (late-acc's fused one, the others'
+    # autograd one) and hands its gradient to pair_backward; batches 2 with one minibatch seen
+    # runs its own forward over the same rows: one update of each gives the same network
+    torch.manual_seed(0)
+    nets = [make_q_network(architecture) for _ in range(2)]
+    nets[1].load_state_dict(nets[0].state_dict())
+    target = make_q_network(architecture)
+    target.load_state_dict(nets[0].state_dict())
+    batch = _learning_batch()
+    assert batch.can_robot is not None
+    batch.can_robot[::5] = float("nan")  # rows without the view take no aux gradient
+    metrics = []
+    for net, batches in zip(nets, (1, 2), strict=True):
+        aux = AuxLoss(net, weight=10.0, batches=batches)
+        torch.manual_seed(1)
+        aux.head = torch.nn.Linear(256, 2)  # the same head in both
+        aux.optimizer = torch.optim.Adam(aux.head.parameters(), lr=1e-3)
+        opt = make_optimizer(net, 3e-4)
+        metrics.append(dqn_update(net, target, opt, batch, DQNConfig(), aux=aux))
+    assert metrics[0]["aux_loss"] == pytest.approx(metrics[1]["aux_loss"], rel=1e-5)
+    assert metrics[0]["aux_side_acc"] == metrics[1]["aux_side_acc"]
+    for (name, a), b in zip(nets[0].named_parameters(), nets[1].parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6, msg=name)
