@@ -152,7 +152,7 @@ def actor_loop(
         gamma=settings.learner.gamma,
         rng=np.random.default_rng(seed),
         actor_index=actor_index,
-        privileged=settings.learner.aux_weight > 0,
+        privileged=settings.learner.privileged,
     )
     stats = ActorStats()
     budget = ExperienceBudget(

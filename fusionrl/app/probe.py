@@ -122,7 +122,7 @@ def probe(
         gamma=lc.gamma,
         rng=np.random.default_rng(seed),
         episode_block=0,
-        privileged=lc.aux_weight > 0,
+        privileged=lc.privileged,
     )
     acting.reset(seed=seed)
     configs = draw_configs(eval_episodes, eval_seed)
@@ -142,6 +142,8 @@ def probe(
     meters = {"loss": 0.0, "avg_max_q": 0.0}
     if lc.aux_weight > 0:  # the auxiliary loss's own figures (learner.aux_weight)
         meters.update({"aux_loss": 0.0, "aux_side_acc": 0.0})
+    if lc.turn_margin_weight > 0:  # the turn margin's (learner.turn_margin_weight)
+        meters.update({"turn_loss": 0.0, "turn_share": 0.0})
     n_meter = 0
     record: dict[str, Any] = {}
 
@@ -214,7 +216,7 @@ def _pretrain(learner: Any, table: _Replay, settings: Settings, *, seed: int) ->
             transitions=lc.pretrain_transitions,
             gamma=lc.gamma,
             seed=seed + 50_000,
-            privileged=lc.aux_weight > 0,
+            privileged=lc.privileged,
         ):
             table.insert(chunk)
     finally:

@@ -16,6 +16,7 @@ in one ``tolist()``, and one in-place ``lerp_`` over a flat buffer for the soft 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, cast
 
@@ -31,7 +32,10 @@ from fusionrl.learner.optimizer import (
     pack_parameters,
     packed,
 )
+from fusionrl.core.spec import ACTIONS
 from fusionrl.models import PairPath
+
+ROTATE_CW, ROTATE_CCW = ACTIONS.index("rotate_cw"), ACTIONS.index("rotate_ccw")
 
 if TYPE_CHECKING:
     from fusionrl.core.config.learner import LearnerConfig
@@ -70,6 +74,8 @@ DQN_METRICS = (
     "demo_share",
     "aux_loss",
     "aux_side_acc",
+    "turn_loss",
+    "turn_share",
 )
 REFINE_METRICS = ("loss", "avg_max_q", "teacher_avg_max_q", "kept_remote_frac")
 
@@ -169,6 +175,11 @@ class DQNConfig:
     # margin; see :func:`margin_loss`
     margin_weight: float = 0.0
     margin: float = 0.8
+    # the privileged turn margin (:func:`turn_margin_loss`): its weight (0: off), margin, and
+    # the smallest |bearing| of the can at which it applies, radians
+    turn_weight: float = 0.0
+    turn_margin: float = 0.8
+    turn_min_rad: float = math.pi / 2
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.gamma <= 1.0:
@@ -180,6 +191,13 @@ class DQNConfig:
                 f"DQNConfig: margin_weight must be >= 0 and margin > 0, got "
                 f"{self.margin_weight}, {self.margin}"
             )
+        if self.turn_weight < 0.0 or not self.turn_margin > 0.0:
+            raise ValueError(
+                f"DQNConfig: turn_weight must be >= 0 and turn_margin > 0, got "
+                f"{self.turn_weight}, {self.turn_margin}"
+            )
+        if not 0.0 <= self.turn_min_rad <= math.pi:
+            raise ValueError(f"DQNConfig.turn_min_rad must lie in [0, pi], got {self.turn_min_rad}")
         if not 0.0 <= self.advantage_alpha < 1.0:
             raise ValueError(
                 f"DQNConfig.advantage_alpha must lie in [0, 1), got {self.advantage_alpha}"
@@ -194,6 +212,9 @@ class DQNConfig:
             advantage_alpha=learner.advantage_alpha,
             margin_weight=learner.demo_margin_weight,
             margin=learner.demo_margin,
+            turn_weight=learner.turn_margin_weight,
+            turn_margin=learner.turn_margin,
+            turn_min_rad=math.radians(learner.turn_margin_min_deg),
         )
 
 
@@ -219,6 +240,39 @@ def margin_loss(
     grad.scatter_add_(1, best.view(-1, 1), (mask / b).view(-1, 1))
     grad.scatter_add_(1, action.view(-1, 1), (-mask / b).view(-1, 1))
     return loss, grad
+
+
+def turn_margin_loss(
+    q: torch.Tensor, can_robot: torch.Tensor, margin: float, min_rad: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A privileged margin between the two turns (``learner.turn_margin_weight``): where the
+    simulator's view puts the can at a bearing of at least ``min_rad`` off the robot's heading
+    (with the default pi/2: outside the robot lidar's 180 degrees), turning towards it
+    (``rotate_ccw`` for a can on the left, ``rotate_cw`` on the right) must lead turning away
+    by ``margin``: ``max(0, Q(s, away) + margin - Q(s, towards))``. It orders the two turns
+    only, not a turn against the other actions, so where the policy turns it turns the short
+    way, the scripted controller's way, and a turn and its inverse cannot take turns (the
+    loops that end every failed start where only the corner lidars see the can). It is the
+    DQfD margin with the controller's turn as the label on every state, the policy's own
+    included (as DAgger labels the learner's states); the label is the sign of the can's
+    bearing, which only the corner lidars can tell the network there.
+
+    Returns (loss: the sum over the batch / its size, dLoss/dQ(s), the batch's share of rows
+    with a label); rows whose view is NaN take none."""
+    b = q.shape[0]
+    x, y = can_robot[:, 0], can_robot[:, 1]
+    bearing = torch.atan2(y, x)
+    labelled = (bearing.abs() >= min_rad) & ~torch.isnan(x)
+    towards = torch.where(y > 0, ROTATE_CCW, ROTATE_CW).view(-1, 1)
+    away = torch.where(y > 0, ROTATE_CW, ROTATE_CCW).view(-1, 1)
+    q = q.detach()
+    short = (q.gather(1, away) + margin - q.gather(1, towards)).squeeze(1)
+    active = (labelled & (short > 0)).to(q.dtype)
+    loss = (short.clamp_min(0.0) * active).sum() / b
+    grad = torch.zeros_like(q)
+    grad.scatter_add_(1, away, (active / b).view(-1, 1))
+    grad.scatter_add_(1, towards, (-active / b).view(-1, 1))
+    return loss, grad, labelled.to(q.dtype).mean()
 
 
 def pseudo_huber(error: torch.Tensor, delta: float) -> torch.Tensor:
@@ -507,6 +561,13 @@ def dqn_update(
             m_loss, m_grad = margin_loss(q.detach(), batch.action, batch.demo, cfg.margin)
             grad_q = grad_q + cfg.margin_weight * m_grad
         margin_stats = torch.stack((m_loss, batch.demo.to(q.dtype).mean()))
+    turn_stats = None  # (turn margin loss, labelled share), with the privileged view only
+    if cfg.turn_weight > 0.0 and batch.can_robot is not None:
+        t_loss, t_grad, t_share = turn_margin_loss(
+            q, batch.can_robot, cfg.turn_margin, cfg.turn_min_rad
+        )
+        grad_q = grad_q + cfg.turn_weight * t_grad
+        turn_stats = torch.stack((t_loss, t_share))
     with torch.no_grad():
         # the metrics are of the batch before the step; computed here, next to the loss's
         # small ops, they run on warm caches (after the step's 7 MB of traffic they cost 4x)
@@ -531,6 +592,7 @@ def dqn_update(
     if margin_stats is None:
         stats += [0.0, 0.0]  # no demonstrations: no margin loss, none of the batch
     stats += [0.0, 0.0] if aux_stats is None else aux_stats.tolist()
+    stats += [0.0, 0.0] if turn_stats is None else turn_stats.tolist()
     return dict(zip(DQN_METRICS, stats, strict=True))  # one device->host sync for all
 
 

@@ -197,3 +197,68 @@ def test_the_aux_loss_on_the_td_loss_pass_equals_its_own_forward(architecture: s
     assert metrics[0]["aux_side_acc"] == metrics[1]["aux_side_acc"]
     for (name, a), b in zip(nets[0].named_parameters(), nets[1].parameters(), strict=True):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6, msg=name)
+
+
+# ---- the privileged turn margin (learner.turn_margin_weight) --------------------------------
+CW, CCW = 4, 5  # ACTIONS.index("rotate_cw"), ("rotate_ccw")
+
+
+def test_the_turn_margin_labels_only_cans_outside_the_robot_lidar() -> None:
+    from fusionrl.learner.rules import turn_margin_loss
+
+    can = torch.tensor(
+        [
+            [-1.0, 0.5],  # behind, on the left: turn ccw
+            [-1.0, -0.5],  # behind, on the right: turn cw
+            [1.0, 0.2],  # ahead: no label
+            [float("nan"), float("nan")],  # no view: no label
+        ]
+    )
+    q = torch.zeros(4, 7)
+    loss, grad, share = turn_margin_loss(q, can, 0.8, math.pi / 2)
+    assert share.item() == pytest.approx(0.5)
+    assert loss.item() == pytest.approx(2 * 0.8 / 4)
+    assert grad[0, CW].item() == pytest.approx(0.25) and grad[0, CCW].item() == pytest.approx(-0.25)
+    assert grad[1, CCW].item() == pytest.approx(0.25) and grad[1, CW].item() == pytest.approx(-0.25)
+    assert torch.count_nonzero(grad[2:]) == 0
+    assert torch.count_nonzero(grad[:, [0, 1, 2, 3, 6]]) == 0  # the two turns only
+
+
+def test_a_turn_margin_already_kept_costs_nothing() -> None:
+    from fusionrl.learner.rules import turn_margin_loss
+
+    q = torch.zeros(1, 7)
+    q[0, CCW] = 1.0
+    loss, grad, _ = turn_margin_loss(q, torch.tensor([[-1.0, 0.5]]), 0.8, math.pi / 2)
+    assert loss.item() == 0.0 and torch.count_nonzero(grad) == 0
+
+
+def test_the_turn_margin_trains_the_network_to_turn_towards_the_can() -> None:
+    torch.manual_seed(0)
+    net, target = make_q_network("late-acc"), make_q_network("late-acc")
+    target.load_state_dict(net.state_dict())
+    opt = make_optimizer(net, 3e-4)
+    batch = _learning_batch()
+    assert batch.can_robot is not None
+    batch.can_robot[:, 0] = -batch.can_robot[:, 0].abs() - 0.05  # every can behind
+    cfg = DQNConfig(turn_weight=1.0, turn_margin=0.8)
+    first = dqn_update(net, target, opt, batch, cfg)
+    assert first["turn_share"] == pytest.approx(60 / 64)  # 4 rows have no view
+    assert first["turn_loss"] > 0
+    for _ in range(200):
+        last = dqn_update(net, target, opt, batch, cfg)
+    assert last["turn_loss"] < 0.2 * first["turn_loss"]
+    with torch.no_grad():
+        q = net(batch.scans, batch.present)
+    towards = torch.where(batch.can_robot[:, 1] > 0, CCW, CW)
+    away = torch.where(batch.can_robot[:, 1] > 0, CW, CCW)
+    gap = q.gather(1, towards.view(-1, 1)) - q.gather(1, away.view(-1, 1))
+    assert (gap > 0).float().mean() > 0.9
+
+
+def test_the_learner_config_asks_for_the_view_for_either_privileged_loss() -> None:
+    assert not LearnerConfig().privileged
+    assert LearnerConfig(aux_weight=1.0).privileged
+    assert LearnerConfig(turn_margin_weight=1.0).privileged
+    with pytest.raises(ValueError, match="turn_margin_min_deg"):
+        LearnerConfig(turn_margin_min_deg=200)

@@ -79,6 +79,23 @@ class LearnerConfig(RoleConfig):
         description="Hidden units of aux_weight's head (one ReLU layer, then 2 outputs); 0: a "
         "linear head, so the bearing must be linear in fc1's features, as the Q-values are.",
     )
+    turn_margin_weight: float = Field(
+        0.0,
+        ge=0,
+        description="A privileged margin between the two turns, weighted by this (double DQN "
+        "only; fusionrl.learner.rules.turn_margin_loss): where the simulator puts the can at "
+        "least turn_margin_min_deg off the robot's heading, turning towards it must lead "
+        "turning away by turn_margin; the actors then send the simulator's view with each "
+        "transition. 0: off, as the paper.",
+    )
+    turn_margin: float = Field(0.8, gt=0, description="The margin of turn_margin_weight's loss.")
+    turn_margin_min_deg: float = Field(
+        90.0,
+        ge=0,
+        le=180,
+        description="turn_margin_weight's loss applies where the can's bearing is at least this "
+        "far off the heading (90: outside the robot lidar's 180 degrees).",
+    )
     pretrain_updates: int = Field(
         0,
         ge=0,
@@ -139,3 +156,9 @@ class LearnerConfig(RoleConfig):
         if self.mode == "refine" and not self.teacher:
             raise ValueError("mode=refine needs teacher (a late-acc weights file)")
         return self
+
+    @property
+    def privileged(self) -> bool:
+        """A loss of this learner reads the simulator's view of the can (``aux_weight``,
+        ``turn_margin_weight``): the actors must send it with each transition."""
+        return self.mode == "dqn" and (self.aux_weight > 0 or self.turn_margin_weight > 0)
