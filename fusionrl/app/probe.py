@@ -133,7 +133,21 @@ def probe(
         if (done := acting.step(policy, learner_step=learner_step).transitions) is not None:
             table.insert(done)
 
-    pretrain_s = 0.0
+    pretrain_s, pretrained = 0.0, dict[str, float]()
+    if lc.pretrain_bearing_updates > 0:  # the trunk fitted to the privileged bearing first
+        from fusionrl.learner.pretrain import pretrain_bearing, privileged_states
+
+        got = pretrain_bearing(
+            learner,
+            privileged_states(lc.pretrain_bearing_states, seed=seed + 70_000, arena=settings.arena),
+            updates=lc.pretrain_bearing_updates,
+            batch_size=lc.pretrain_batch_size,
+            lr=lc.pretrain_bearing_lr,
+            seed=seed,
+        )
+        pretrained.update(
+            bearing_loss=got["loss"], bearing_side_acc=got["side_acc"], bearing_s=got["seconds"]
+        )
     if lc.pretrain_updates > 0:  # DQfD's pre-training on scripted demonstrations
         pretrain_s = _pretrain(learner, table, settings, seed=seed)
     while table.table.storage.size < settings.replay.min_size_to_sample:
@@ -164,11 +178,12 @@ def probe(
         )
         return {key: q[key] for key in keys}
 
-    if lc.pretrain_updates > 0:  # what the pre-training alone gives
+    if lc.pretrain_updates > 0 or pretrained:  # what the pre-training alone gives
         yield {
             "update": 0,
             "pretrain_updates": learner.pretrain_steps,
             "pretrain_s": round(pretrain_s, 1),
+            **pretrained,
             "wall_s": round(time.monotonic() - t0, 1),
             "env_steps": acting.env_steps,
             **evaluation(),

@@ -269,6 +269,34 @@ def learner_loop(
     return last
 
 
+def _pretrain_bearing(learner: Any, settings: Settings) -> None:
+    """``learner.pretrain_bearing_updates`` before the first update, with its progress logged
+    and its result in every stats record after (``learner/pretrained``)."""
+    from fusionrl.learner.pretrain import pretrain_bearing, privileged_states
+
+    cfg = settings.learner
+    log.info("pre-training the trunk on the bearing: %d steps", cfg.pretrain_bearing_updates)
+    got = pretrain_bearing(
+        learner,
+        privileged_states(
+            cfg.pretrain_bearing_states, seed=cfg.seed + 70_000, arena=settings.arena
+        ),
+        updates=cfg.pretrain_bearing_updates,
+        batch_size=cfg.pretrain_batch_size,
+        lr=cfg.pretrain_bearing_lr,
+        seed=cfg.seed,
+        progress=lambda step, m: log.info(
+            "pre-training %d/%d: loss %.4f, side %.3f",
+            step,
+            cfg.pretrain_bearing_updates,
+            m["loss"],
+            m["side_acc"],
+        ),
+    )
+    learner.pretrained = {k: round(float(v), 4) for k, v in got.items()}
+    log.info("pre-training done in %.0f s", got["seconds"])
+
+
 def run_learner(
     settings: Settings, *, stop: threading.Event | None = None, ident: str = "learner"
 ) -> dict[str, Any]:
@@ -301,12 +329,14 @@ def run_learner(
         learner = Learner(cfg, device=device, priorities=priorities)
         ckpt_dir = Path(cfg.checkpoint_dir) if cfg.checkpoint_dir else None
         checkpoints = None
+        resumed = False
         if ckpt_dir is not None:
             checkpoints = Checkpoints(
                 ckpt_dir, architecture=cfg.architecture, keep=cfg.checkpoint_keep
             )
             if (found := checkpoints.restore_latest(learner.state)) is not None:
                 log.info("resumed from %s at learner step %d", found.path, found.learner_step)
+                resumed = True
             if (ckpt_dir / POLICY_FILE).is_file():
                 try:  # versions only rise, even past what was published after the checkpoint
                     learner.state.weights_version = max(
@@ -316,6 +346,8 @@ def run_learner(
                 except ValueError as exc:
                     log.warning("ignoring %s: %s", ckpt_dir / POLICY_FILE, exc)
             ckpt_dir.mkdir(parents=True, exist_ok=True)
+        if cfg.pretrain_bearing_updates and not resumed:
+            _pretrain_bearing(learner, settings)
         stats = _TensorBoard(
             announcer,
             cfg.tensorboard_dir,

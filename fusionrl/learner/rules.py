@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from fusionrl.core.spec import ACTIONS
 from fusionrl.learner.optimizer import (
     RMSPROP_ALPHA,
     RMSPROP_EPS,
@@ -32,7 +33,6 @@ from fusionrl.learner.optimizer import (
     pack_parameters,
     packed,
 )
-from fusionrl.core.spec import ACTIONS
 from fusionrl.models import PairPath
 
 ROTATE_CW, ROTATE_CCW = ACTIONS.index("rotate_cw"), ACTIONS.index("rotate_ccw")

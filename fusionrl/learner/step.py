@@ -184,6 +184,8 @@ class Learner:
         self.ray_dropout = RayDropout(p=cfg.ray_dropout_p).train()
         self._rule = _RULES[cfg.mode]
         self.pretrain_steps = 0  # pre-training updates applied (pretrain_step)
+        # the bearing pre-training's result (fusionrl.learner.pretrain), for the stats record
+        self.pretrained: dict[str, float] | None = None
         self._prioritized = cfg.mode == "dqn"  # refinement regresses a teacher: no |TD|
         self._scheduled = rules.scheduled(cfg.lr_final, cfg.lr_warmup_updates)
         self._priorities = _PriorityBuffer(
@@ -255,8 +257,11 @@ class Learner:
 
     def describe(self) -> dict[str, Any]:
         """The learner's fixed facts for its stats record."""
-        return {
+        facts: dict[str, Any] = {
             "mode": self.cfg.mode,
             "architecture": self.cfg.architecture,
             "device": str(self.device),
         }
+        if self.pretrained is not None:
+            facts["pretrained"] = self.pretrained
+        return facts

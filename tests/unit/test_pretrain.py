@@ -96,3 +96,48 @@ def test_pretraining_moves_the_network_toward_the_controller_but_not_the_run_ste
     assert learner.state.optimizer.param_groups[0]["lr"] == lr_before  # no schedule moved
     assert np.mean(margins[-20:]) < np.mean(margins[:20])
     assert agreement() > before + 0.04  # (0.47 -> 0.54 when written)
+
+
+# ---- the trunk fitted to the privileged bearing (learner.pretrain_bearing_updates) ----------
+def test_privileged_states_are_random_starts_with_the_view() -> None:
+    from fusionrl.learner.pretrain import privileged_states
+
+    scans, present, can = privileged_states(5000, seed=1)
+    assert scans.shape == (5000, 3, 128) and present.shape == (5000, 3) and can.shape == (5000, 2)
+    assert present.all() and np.isfinite(can).all()
+    assert len({tuple(r) for r in np.round(can, 4)}) == 5000  # 2 draws of 4,096, no repeat
+    assert 0.4 < (can[:, 1] > 0).mean() < 0.6  # as often left as right
+    again = privileged_states(5000, seed=1)
+    np.testing.assert_array_equal(scans, again[0])
+
+
+def test_bearing_pretraining_teaches_the_side_and_leaves_the_target_equal() -> None:
+    from fusionrl.learner.pretrain import pretrain_bearing, privileged_states
+
+    cfg = LearnerConfig(architecture="single", aux_weight=10.0, pretrain_bearing_updates=200)
+    learner = Learner(cfg, seed=0)
+    states = privileged_states(4096, seed=2)
+    seen = []
+    got = pretrain_bearing(
+        learner,
+        states,
+        updates=1000,
+        batch_size=64,
+        lr=1e-3,
+        progress=lambda step, m: seen.append((step, m["side_acc"])),
+    )
+    assert [s for s, _ in seen] == [500, 1000]
+    # single's own lidar sees the can in about half of the random starts: it learns those
+    assert got["side_acc"] > 0.7 and seen[-1][1] == got["side_acc"]
+    assert learner.learner_step == 0
+    for a, b in zip(
+        learner.state.online.state_dict().values(),
+        learner.state.target.state_dict().values(),
+        strict=True,
+    ):
+        assert torch.equal(a, b)
+
+
+def test_bearing_pretraining_needs_the_aux_head() -> None:
+    with pytest.raises(ValueError, match="pretrain_bearing_updates needs aux_weight"):
+        LearnerConfig(pretrain_bearing_updates=10)

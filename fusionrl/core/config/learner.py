@@ -96,6 +96,20 @@ class LearnerConfig(RoleConfig):
         description="turn_margin_weight's loss applies where the can's bearing is at least this "
         "far off the heading (90: outside the robot lidar's 180 degrees).",
     )
+    pretrain_bearing_updates: int = Field(
+        0,
+        ge=0,
+        description="Supervised pre-training of the trunk (fusionrl.learner.pretrain): this many "
+        "Adam steps fitting fc1's features, through aux_weight's head, to the can's bearing on "
+        "random states of the simulator, before the first DQN update (none after a resume); "
+        "needs aux_weight > 0. They do not count in total_updates. 0: none, as the paper.",
+    )
+    pretrain_bearing_states: int = Field(
+        100_000, ge=1, description="Random states drawn for pretrain_bearing_updates."
+    )
+    pretrain_bearing_lr: float = Field(
+        1e-3, gt=0, description="Adam's learning rate for pretrain_bearing_updates."
+    )
     pretrain_updates: int = Field(
         0,
         ge=0,
@@ -155,6 +169,11 @@ class LearnerConfig(RoleConfig):
     def _teacher_for_refine(self) -> LearnerConfig:
         if self.mode == "refine" and not self.teacher:
             raise ValueError("mode=refine needs teacher (a late-acc weights file)")
+        if self.pretrain_bearing_updates and (self.aux_weight <= 0 or self.mode != "dqn"):
+            raise ValueError(
+                "pretrain_bearing_updates needs aux_weight > 0 in mode dqn (its head and the aux "
+                "loss that keeps what the pre-training taught)"
+            )
         return self
 
     @property
