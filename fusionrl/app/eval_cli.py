@@ -1,8 +1,14 @@
-"""`fusion eval` and `fusion starts`: a policy run greedily from fixed start configurations
-beside the references (Sec. V-B), and fresh starts drawn for it.
+"""`fusion eval` and `fusion starts`: a policy run from fixed start configurations beside the
+references (Sec. V-B), and fresh starts drawn for it.
 
 ``eval --out FILE --skip-existing`` does nothing when FILE exists, so a long reproduction
 resumes where it stopped.
+
+A network acts under ``--rule`` when it is given, else under the rule its weights file records
+(``action_rule`` in the metadata, ``fusionrl.models.weights``), else greedy
+(``fusionrl.core.action_rule.resolve_rule``); each record says which (``action_rule``) and where it
+came from (``action_rule_source``: command line, weights or default), and a rule other than greedy
+names its rows MODEL+RULE whatever its source.
 """
 
 from __future__ import annotations
@@ -10,14 +16,18 @@ from __future__ import annotations
 import json
 import shlex
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import typer
 
-from fusionrl.core.action_rule import ActionRule
 from fusionrl.core.options import ConfigOpt, JsonOpt, SetOpt
 
 __all__ = ["register"]
+
+# --rule: auto (the weights' own rule, else greedy) or one of fusionrl.core.action_rule.ACTION_RULES
+RuleChoice = Literal["auto", "greedy", "no-undo"]
+AUTO: Literal["auto"] = "auto"
+REFERENCES = ("random", "scripted")  # policies that are no network: no rule applies
 
 SensorsOpt = Annotated[
     str,
@@ -73,21 +83,23 @@ def eval_command(
         ),
     ] = False,
     rule: Annotated[
-        ActionRule,
+        RuleChoice,
         typer.Option(
             "--rule",
             help="How a network's Q-values become an action: greedy (the paper's argmax) or "
-            "no-undo (the argmax among the moves that do not undo the last one); a rule other "
-            "than greedy names the rows MODEL+RULE.",
+            "no-undo (the argmax among the moves that do not undo the last one); auto: the rule "
+            "the weights file records (each file's own, for a results folder), greedy where it "
+            "records none. A rule other than greedy names the rows MODEL+RULE.",
         ),
-    ] = "greedy",
+    ] = AUTO,
     config: ConfigOpt = None,
     set_: SetOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
-    """Run a policy greedily from the fixed start configurations (Sec. V-B), beside the
-    references on the same starts: random actions, the scripted controller and standing still,
-    with the normalised score (0: random, 1: scripted).
+    """Run a policy from the fixed start configurations (Sec. V-B), beside the references on
+    the same starts: random actions, the scripted controller and standing still, with the
+    normalised score (0: random, 1: scripted). A network acts under --rule, by default the
+    rule its weights record (greedy where they record none).
 
     The arena's rules come from the settings ([arena] of --config, FUSION_ARENA__*); its
     fault model is off, so only --sensors decides which sensors are missing.
@@ -100,12 +112,10 @@ def eval_command(
     device = _torch_device(device)
 
     sets = list(SENSOR_SETS) if sensors == "each" else [x.strip() for x in sensors.split(",")]
-    model = label or (policy if policy in ("random", "scripted") else Path(policy).stem)
-    if rule != "greedy" and policy in ("random", "scripted"):
+    given = None if rule == AUTO else rule
+    if given not in (None, "greedy") and policy in REFERENCES:
         typer.echo(f"error: --rule {rule} applies to a network, not to {policy}", err=True)
         raise typer.Exit(2)
-    if rule != "greedy" and label is None:
-        model = f"{model}+{rule}"
     if out is not None and (out_dir is not None or len(sets) > 1):
         typer.echo("error: --out takes one sensor set; use --out-dir for several", err=True)
         raise typer.Exit(2)
@@ -128,6 +138,11 @@ def eval_command(
                 )
             cfgs = cfgs[:episodes]
         refs = None if no_references else reference_runs(cfgs, seed=seed, arena=arena)
+        network = policy not in REFERENCES and results is None  # a folder: each file's own
+        used, source = rule_of(given, policy) if network else ("greedy", "")
+        model = label or (policy if policy in REFERENCES else Path(policy).stem)
+        if used != "greedy" and label is None:
+            model = f"{model}+{used}"
         if results is not None:
             assert out_dir is not None
             records = _eval_kept(
@@ -141,7 +156,7 @@ def eval_command(
                 arena=arena,
                 device=device,
                 skip_existing=skip_existing,
-                rule=rule,
+                given=given,
             )
             sets = []
         for sensor_set in sets:
@@ -152,13 +167,15 @@ def eval_command(
                     cfgs,
                     refs,
                     dest=out if out_dir is None else out_dir / f"{model}__{sensor_set}.json",
-                    meta={"model": model},
+                    meta={"model": model, **_rule_meta(source)},
                     skip_existing=skip_existing,
                     seed=seed,
                     arena=arena,
                     device=device,
-                    rule=rule,
-                    command=_eval_line(policy, sensor_set, episodes, configs, seed, label, rule),
+                    rule=used,
+                    command=_eval_line(
+                        policy, sensor_set, episodes, configs, seed, label, used, pin=bool(source)
+                    ),
                 )
             )
     except EvalError as exc:
@@ -183,12 +200,13 @@ def _eval_kept(
     arena: Any,
     device: str,
     skip_existing: bool,
-    rule: str,
+    given: str | None,
 ) -> list[dict[str, Any]]:
     """``--weights RESULTS``: each policy a sweep's results folder keeps, on these starts, into
     ``out/evals/<model>__s<seed>__<sensors>.json`` marked with its training seed, the starts into
     ``out/starts.json``: a results folder that fusion compare and fusion report read as a
-    sweep's, for the check on starts that nothing was tuned on."""
+    sweep's, for the check on starts that nothing was tuned on. Each file acts under ``given``
+    (--rule), or (None) under the rule it records itself."""
     from fusionrl.app.sweep import STARTS, kept_policies
     from fusionrl.evaluation import (
         EvalError,
@@ -211,9 +229,10 @@ def _eval_kept(
             save_configs(starts, cfgs)
     records = []
     for i, policy in enumerate(kept, 1):
+        weights = str(policy.weights)
+        rule, source = rule_of(given, weights)
+        model = policy.model if rule == "greedy" else f"{policy.model}+{rule}"
         for sensor_set in sets:
-            model = policy.model if rule == "greedy" else f"{policy.model}+{rule}"
-            weights = str(policy.weights)
             records.append(
                 _one_record(
                     weights,
@@ -221,17 +240,47 @@ def _eval_kept(
                     cfgs,
                     refs,
                     dest=policy.record(out, sensor_set, model=model),
-                    meta={"model": model, "train_seed": policy.seed, "run": policy.run},
+                    meta={
+                        "model": model,
+                        "train_seed": policy.seed,
+                        "run": policy.run,
+                        **_rule_meta(source),
+                    },
                     skip_existing=skip_existing,
                     seed=seed,
                     arena=arena,
                     device=device,
                     rule=rule,
-                    command=_eval_line(weights, sensor_set, None, configs, seed, model, rule),
+                    command=_eval_line(
+                        weights, sensor_set, None, configs, seed, model, rule, pin=True
+                    ),
                     progress=f"[{i}/{len(kept)}] {policy.run} {sensor_set}: ",
                 )
             )
     return records
+
+
+def rule_of(given: str | None, weights: str) -> tuple[str, str]:
+    """The rule a weights file is evaluated under and its source (``command line``,
+    ``weights`` or ``default``; ``fusionrl.core.action_rule.resolve_rule``): ``given`` (--rule)
+    when set, else the rule the file records, else greedy. A file that cannot be read is
+    left to the evaluation, which says why."""
+    from fusionrl.core.action_rule import resolve_rule
+    from fusionrl.evaluation import EvalError
+    from fusionrl.models.weights import WeightsError, read_action_rule
+
+    recorded = None
+    if given is None and Path(weights).is_file():
+        try:
+            recorded = read_action_rule(weights)
+        except WeightsError as exc:
+            raise EvalError(f"weights file {weights}: {exc}") from exc
+    return resolve_rule(given, recorded)
+
+
+def _rule_meta(source: str) -> dict[str, str]:
+    """A record's ``action_rule_source`` (networks only: the rule applies to nothing else)."""
+    return {"action_rule_source": source} if source else {}
 
 
 def _one_record(
@@ -283,10 +332,14 @@ def _eval_line(
     seed: int,
     label: str | None,
     rule: str = "greedy",
+    *,
+    pin: bool = False,
 ) -> str:
-    """The command that reproduces one record (the report lists it beside the table)."""
+    """The command that reproduces one record (the report lists it beside the table): with
+    ``--rule`` where the rule is not greedy or ``pin`` says so (a network's record: its rule
+    named, so that the command gives the same record whatever the file records later)."""
     parts = ["fusion", "eval", "--weights", policy, "--sensors", sensors]
-    if rule != "greedy":
+    if rule != "greedy" or pin:
         parts += ["--rule", rule]
     if episodes is not None:
         parts += ["--episodes", str(episodes)]
@@ -311,6 +364,13 @@ def _torch_device(name: str) -> str:
         raise typer.Exit(2) from exc
 
 
+_SOURCE_WORDS = {
+    "command line": "--rule",
+    "weights": "recorded in the weights",
+    "default": "the default: the weights record none",
+}
+
+
 def _print_summary(record: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -318,6 +378,9 @@ def _print_summary(record: dict[str, Any]) -> None:
     s = record["summary"]
     q = record.get("quality")
     title = f"{record['model']} · sensors {record['sensors']} · {int(s['episodes'])} starts"
+    if record.get("action_rule_source"):  # a network: which rule, and who chose it
+        source = record["action_rule_source"]
+        title += f" · rule {record['action_rule']} ({_SOURCE_WORDS.get(source, source)})"
     if q is not None:
         title += f" · normalised score {q['normalised_score']:.2f} (0 random, 1 scripted)"
     table = Table(title=title)

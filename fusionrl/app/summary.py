@@ -1,9 +1,15 @@
-"""The end of a local run: greedy evaluation against random, ``summary.json`` and the plot.
+"""The end of a local run: the delivered weights stamped with their action rule, the evaluation
+against random, ``summary.json`` and the plot.
 
-The evaluation (Sec. V) runs the trained policy greedily and a uniform random policy on the same
-fixed start configurations (``fusionrl.evaluation.load_configs``), so the two mean returns are
-comparable. The plot shows the learner's average max_a Q per minibatch (the paper's Fig. 3) and
-its loss over learner steps, from the stats the supervisor recorded, and both policies' returns.
+The run's policy ships with ``cluster.action_rule`` (greedy by default, the paper's argmax):
+:func:`finish_run` records it in the delivered weights (``best.safetensors`` and
+``policy.safetensors``: the ``action_rule`` metadata of ``fusionrl.models.weights``), so that
+``fusion eval``, ``fusion export`` and the robot side act under it by default, and judges the
+headline under it. The evaluation (Sec. V) runs the trained policy under that rule and a uniform
+random policy on the same fixed start configurations (``fusionrl.evaluation.load_configs``), so the
+two mean returns are comparable; beside it, the same weights under the other rule. The plot shows
+the learner's average max_a Q per minibatch (the paper's Fig. 3) and its loss over learner steps,
+from the stats the supervisor recorded, and both policies' returns.
 """
 
 from __future__ import annotations
@@ -127,15 +133,18 @@ def _cpu_line(cpu: dict[str, Any]) -> str | None:
     return f"the machine's CPU over training ({cpu['host_capacity_s']:.0f} core-s): {parts}"
 
 
-def _evaluate(settings: Settings, policy_path: Path) -> dict[str, Any]:
-    """The trained policy, random actions and the scripted controller on the same starts, the
-    stand-still returns, and :func:`fusionrl.evaluation.quality` (normalised score and friends)."""
+def _evaluate(settings: Settings, policy_path: Path, *, rule: str = "greedy") -> dict[str, Any]:
+    """The trained policy (under ``rule``), random actions and the scripted controller on the
+    same starts, the stand-still returns, and :func:`fusionrl.evaluation.quality` (normalised
+    score and friends)."""
     from fusionrl.evaluation import evaluate, load_configs, quality, references
 
     configs = load_configs()[: settings.cluster.eval_episodes]
-    out: dict[str, Any] = {"episodes": int(len(configs)), "sensors": "all"}
+    out: dict[str, Any] = {"episodes": int(len(configs)), "sensors": "all", "action_rule": rule}
     t0 = time.monotonic()
-    policy = evaluate(str(policy_path), configs=configs, sensors="all", arena=settings.arena)
+    policy = evaluate(
+        str(policy_path), configs=configs, sensors="all", arena=settings.arena, rule=rule
+    )
     policy_s = time.monotonic() - t0
     refs = references(configs, seed=0, arena=settings.arena)
     for name, result in (
@@ -170,8 +179,8 @@ def _record(
 
 def _summary_of(settings: Settings, path: Path, *, rule: str = "greedy") -> dict[str, Any]:
     """The evaluation summary of a weights file on the same starts under an action rule (the
-    final weights beside the delivered best ones; the delivered ones under ``no-undo``,
-    ``fusionrl.core.action_rule.choose``)."""
+    final weights beside the delivered best ones; the delivered ones under the rule they do not
+    ship with, ``fusionrl.core.action_rule.choose``)."""
     from fusionrl.evaluation import evaluate, load_configs
 
     configs = load_configs()[: settings.cluster.eval_episodes]
@@ -184,8 +193,9 @@ def _print_quality(console: Any, evaluation: dict[str, Any]) -> None:
     from rich.table import Table
 
     q = evaluation["quality"]
+    rule = evaluation.get("action_rule", "greedy")
     table = Table(
-        title=f"greedy evaluation on {evaluation['episodes']} fixed starts · normalised score "
+        title=f"{rule} evaluation on {evaluation['episodes']} fixed starts · normalised score "
         f"{q['normalised_score']:.2f} (0: random, 1: scripted)",
         caption="best: the weights the evaluator scored best on its own starts (the run's "
         "policy); final: the last weights"
@@ -206,6 +216,7 @@ def _print_quality(console: Any, evaluation: dict[str, Any]) -> None:
     for key, name in (
         ("final", "trained (final)"),
         ("no_undo", "trained, no-undo rule (no move undoes the last)"),
+        ("greedy", "trained, greedy (the paper's argmax)"),
     ):
         if key not in evaluation:
             continue
@@ -288,6 +299,25 @@ def write_plot(
     plt.close(fig)
 
 
+def stamp_rule(paths: list[Path | None], rule: str, console: Any) -> list[str]:
+    """Record ``rule`` in each weights file of ``paths`` (its tensors untouched,
+    :func:`fusionrl.models.weights.stamp_action_rule`); the files stamped. A file that cannot
+    be stamped is reported and left as it is: a run's summary must not be lost to it."""
+    from fusionrl.models.weights import stamp_action_rule
+
+    done = []
+    for path in paths:
+        if path is None:
+            continue
+        try:
+            stamp_action_rule(path, rule)
+        except (OSError, ValueError) as exc:  # WeightsError is a ValueError
+            console.print(f"[yellow]action rule not recorded in {path}: {exc}[/]")
+            continue
+        done.append(str(path))
+    return done
+
+
 def finish_run(
     settings: Settings,
     result: RunResult,
@@ -297,28 +327,35 @@ def finish_run(
     evaluate: bool = True,
     seed: int | None = None,
 ) -> RunSummary:
-    """Evaluate (unless ``cluster.evaluate`` or ``evaluate`` is off), write ``summary.json``
-    and the plot. ``seed`` is the run seed the role seeds were derived from (``--seed``);
-    the summary (:class:`fusionrl.core.summary.RunSummary`) also records the git commit, the
-    package versions and every setting (:func:`fusionrl.core.provenance.provenance`)."""
+    """Stamp the delivered weights with ``cluster.action_rule``, evaluate under it (unless
+    ``cluster.evaluate`` or ``evaluate`` is off), write ``summary.json`` and the plot. ``seed``
+    is the run seed the role seeds were derived from (``--seed``); the summary
+    (:class:`fusionrl.core.summary.RunSummary`) also records the git commit, the package
+    versions and every setting (:func:`fusionrl.core.provenance.provenance`)."""
 
     evaluation: dict[str, Any] | None = None
     t0 = time.monotonic()
     # The run's policy: the weights the evaluator scored best on its own starts, else the last.
     delivered = result.best_path or result.policy_path
+    rule = settings.cluster.action_rule
+    stamped = stamp_rule([result.best_path, result.policy_path], rule, console)
     if settings.cluster.evaluate and evaluate:
         if delivered is None:
             console.print("[yellow]no weights were received from the learner: no evaluation[/]")
         else:
+            how = "greedily" if rule == "greedy" else f"under the {rule} rule"
             console.print(
-                f"evaluating {settings.learner.architecture} greedily beside stand-still, random "
+                f"evaluating {settings.learner.architecture} {how} beside stand-still, random "
                 "and the scripted controller..."
             )
-            evaluation = _evaluate(settings, delivered)
+            evaluation = _evaluate(settings, delivered, rule=rule)
             evaluation["choice"] = "best" if result.best_path else "final"
-            evaluation["no_undo"] = _summary_of(settings, delivered, rule="no-undo")
+            if rule == "greedy":
+                evaluation["no_undo"] = _summary_of(settings, delivered, rule="no-undo")
+            else:
+                evaluation["greedy"] = _summary_of(settings, delivered, rule="greedy")
             if result.best_path is not None and result.policy_path is not None:
-                evaluation["final"] = _summary_of(settings, result.policy_path)
+                evaluation["final"] = _summary_of(settings, result.policy_path, rule=rule)
     eval_s = time.monotonic() - t0
     episode = _record(settings, delivered, run_dir / "plots", console)
     series = learner_series(result.stats_path)
@@ -351,6 +388,8 @@ def finish_run(
             "restarts": {k: v for k, v in result.restarts.items() if v},
             "cpu": cpu_shares(result.cpu_s, result.host_cpu),
             "final_policy": str(result.policy_path) if result.policy_path else None,
+            "action_rule": rule,
+            "action_rule_recorded_in": stamped,
             "plot": str(plot_path),
             "episode": episode,
             "evaluation": evaluation,

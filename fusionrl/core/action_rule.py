@@ -9,6 +9,11 @@ cycle in which most failed episodes of the greedy policy end, facing away from t
 two turns' values nearly tie (docs/learning.md). An optimal policy of a deterministic
 arena never returns to a pose it just left, so the rule removes only choices no optimal policy
 makes; it costs a memory of one action per arena.
+
+Weights may record the rule they ship with (``action_rule`` in their metadata,
+``fusionrl.models.weights``; the ONNX model's ``metadata_props``): :func:`resolve_rule` picks the
+rule a policy acts under, the one given (``fusion eval --rule``, ``robot.action_rule``) over
+the recorded one over ``greedy``, and says where it came from.
 """
 
 from __future__ import annotations
@@ -19,10 +24,22 @@ import numpy as np
 
 from fusionrl.core.spec import UNDOES
 
-__all__ = ["ACTION_RULES", "ActionRule", "check_rule", "choose"]
+__all__ = [
+    "ACTION_RULES",
+    "DEFAULT_RULE",
+    "SOURCE_DEFAULT",
+    "SOURCE_WEIGHTS",
+    "ActionRule",
+    "check_rule",
+    "choose",
+    "resolve_rule",
+]
 
 ActionRule = Literal["greedy", "no-undo"]
 ACTION_RULES: tuple[ActionRule, ...] = get_args(ActionRule)
+DEFAULT_RULE: ActionRule = "greedy"  # the paper's; what weights that record no rule act under
+SOURCE_WEIGHTS = "weights"  # resolve_rule: the rule the weights record
+SOURCE_DEFAULT = "default"  # resolve_rule: none given, none recorded: greedy
 
 
 def check_rule(rule: str) -> str:
@@ -30,6 +47,20 @@ def check_rule(rule: str) -> str:
     if rule not in ACTION_RULES:
         raise ValueError(f"action rule {rule!r}: choose one of {', '.join(ACTION_RULES)}")
     return rule
+
+
+def resolve_rule(
+    given: str | None, recorded: str | None, *, given_by: str = "command line"
+) -> tuple[str, str]:
+    """The rule a policy acts under and where it came from: ``given`` (not None: said by the
+    caller, the source ``given_by``), else ``recorded`` (the rule its weights record, source
+    :data:`SOURCE_WEIGHTS`), else :data:`DEFAULT_RULE` (source :data:`SOURCE_DEFAULT`).
+    A rule that is not one of :data:`ACTION_RULES` raises ValueError naming the choices."""
+    if given is not None:
+        return check_rule(given), given_by
+    if recorded is not None:
+        return check_rule(recorded), SOURCE_WEIGHTS
+    return DEFAULT_RULE, SOURCE_DEFAULT
 
 
 def choose(q: np.ndarray, last: np.ndarray | None = None, *, rule: str = "greedy") -> np.ndarray:

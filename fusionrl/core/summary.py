@@ -51,6 +51,8 @@ class RunSummary(TypedDict, total=False):
     restarts: dict[str, int]
     cpu: dict[str, Any]
     final_policy: str | None
+    action_rule: str  # the rule the policy ships with (cluster.action_rule), judged under
+    action_rule_recorded_in: list[str]  # the weights files stamped with it
     plot: str
     episode: dict[str, Any] | None
     evaluation: dict[str, Any] | None

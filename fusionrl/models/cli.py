@@ -26,7 +26,8 @@ def export(
         bool, typer.Option("--float-mask", help="Make 'present' a float32 0/1 input, not bool.")
     ] = False,
 ) -> None:
-    """Export a weights file to ONNX (inputs scans, present; output q; dynamic batch)."""
+    """Export a weights file to ONNX (inputs scans, present; output q; dynamic batch); the
+    action rule the weights record, if any, goes into the model's metadata (action_rule)."""
     from fusionrl.models.export import export_onnx
     from fusionrl.models.weights import WeightsError, build, load
 
@@ -36,8 +37,14 @@ def export(
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from exc
     net = build(loaded)
-    data = export_onnx(net, onnx, present_dtype="float" if float_mask else "bool")
+    data = export_onnx(
+        net,
+        onnx,
+        present_dtype="float" if float_mask else "bool",
+        action_rule=loaded.action_rule,
+    )
+    rule = "none recorded" if loaded.action_rule is None else loaded.action_rule
     typer.echo(
         f"wrote {onnx} ({len(data)} bytes): {loaded.architecture}, version {loaded.version}, "
-        f"learner step {loaded.learner_step}"
+        f"learner step {loaded.learner_step}, action rule {rule}"
     )

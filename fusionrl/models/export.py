@@ -6,6 +6,10 @@ The graph has two inputs and one output, all with a dynamic batch dimension ``ba
     present  bool    (batch, 3)       (``present_dtype="float"``: float32 0/1, > 0.5 is present)
     q        float32 (batch, 7)       Q-values, ``fusionrl.core.wire`` action order
 
+With ``action_rule`` (``fusion export`` passes the weights' own, when they record one:
+``fusionrl.models.weights``) the model's ``metadata_props`` carry it under the key ``action_rule``,
+where the robot's policy node reads it (onnxruntime's ``custom_metadata_map``).
+
 It uses torch's TorchScript-based exporter (``dynamo=False``): the dynamo exporter needs
 ``onnxscript`` rewrites and is slower for no gain on these small static graphs; the legacy one
 works offline with torch 2.13 and gives a graph onnxruntime matches within 1e-5 (the test).
@@ -21,7 +25,9 @@ from typing import Literal
 import torch
 from torch import nn
 
+from fusionrl.core.action_rule import check_rule
 from fusionrl.models.networks import NUM_BEAMS, NUM_SENSORS
+from fusionrl.models.weights import ACTION_RULE_KEY
 
 OPSET = 17
 INPUT_NAMES = ("scans", "present")
@@ -45,10 +51,15 @@ def export_onnx(
     *,
     present_dtype: Literal["bool", "float"] = "bool",
     opset: int = OPSET,
+    action_rule: str | None = None,
 ) -> bytes:
-    """Export ``net`` (eval mode) to ONNX; write it to ``out`` if given; return the bytes."""
+    """Export ``net`` (eval mode) to ONNX; write it to ``out`` if given; return the bytes.
+    ``action_rule`` (one of ``fusionrl.core.action_rule.ACTION_RULES``; None: none) goes into
+    the model's ``metadata_props`` as ``action_rule``."""
     if present_dtype not in ("bool", "float"):
         raise ValueError(f"present_dtype must be 'bool' or 'float', got {present_dtype!r}")
+    if action_rule is not None:
+        check_rule(action_rule)
     was_training = net.training
     net.eval()
     module: nn.Module = _FloatMask(net) if present_dtype == "float" else net
@@ -73,8 +84,31 @@ def export_onnx(
     finally:
         net.train(was_training)
     data = buf.getvalue()
+    if action_rule is not None:
+        data = with_metadata(data, {ACTION_RULE_KEY: action_rule})
     if out is not None:
         path = Path(out)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(data)
     return data
+
+
+def with_metadata(data: bytes, props: dict[str, str]) -> bytes:
+    """ONNX model bytes with ``props`` in its ``metadata_props`` (a key already there is
+    replaced; the graph is untouched)."""
+    import onnx
+
+    model = onnx.load_model_from_string(data)
+    kept = [(p.key, p.value) for p in model.metadata_props if p.key not in props]
+    del model.metadata_props[:]
+    for key, value in [*kept, *props.items()]:
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, value
+    return bytes(model.SerializeToString())
+
+
+def metadata(data: bytes) -> dict[str, str]:
+    """An ONNX model's ``metadata_props`` as a dict."""
+    import onnx
+
+    return {p.key: p.value for p in onnx.load_model_from_string(data).metadata_props}

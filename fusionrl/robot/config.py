@@ -163,12 +163,13 @@ class RobotConfig(RoleConfig):
         "clock (t x tick_s), without sleeping; otherwise every process keeps wall-clock time.",
     )
     seed: int = Field(0, ge=0, description="Seed of the link models (each sensor its own).")
-    action_rule: ActionRule = Field(
-        "greedy",
+    action_rule: ActionRule | None = Field(
+        None,
         description="How the policy node turns Q-values into an action: greedy (argmax, the "
         "paper's) or no-undo (the argmax among the moves that do not undo the last one, "
         "fusionrl.core.action_rule.choose; its memory is cleared at each episode the plant "
-        "reports).",
+        "reports). None (the default): the rule the policy file records (the weights' "
+        "action_rule metadata, the ONNX model's action_rule metadata prop), else greedy.",
     )
     action_timeout_s: float = Field(
         10.0,

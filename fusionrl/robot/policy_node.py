@@ -178,7 +178,8 @@ class _Inbox:
 
 
 class _Stats:
-    def __init__(self) -> None:
+    def __init__(self, *, rule: str = "greedy", rule_source: str = "default") -> None:
+        self.rule, self.rule_source = rule, rule_source
         self.ticks = 0
         self.missed_ticks = 0
         self.clock_timeouts = 0
@@ -198,6 +199,8 @@ class _Stats:
         inf = np.asarray(self.inference_s or [math.nan])
         rec: dict[str, Any] = {
             "policy/kind": kind,
+            "policy/action_rule": self.rule,
+            "policy/action_rule_source": self.rule_source,
             "policy/ticks": self.ticks,
             "policy/missed_ticks": self.missed_ticks,
             "policy/clock_timeouts": self.clock_timeouts,
@@ -249,6 +252,7 @@ def run_policy_node(
 
     # ValueError names the file or the rule: before any session opens
     policy = load_policy(weights, config.action_rule)
+    log.info("policy %s: %s", weights, policy.describe())
     episode_ended = threading.Event()  # the plant reported an episode: the rule's memory goes
     stop = stop or threading.Event()
     stop_on_signals(stop)
@@ -269,7 +273,7 @@ def run_policy_node(
             settings=deadline_settings(config),
         ),
     )
-    stats = _Stats()
+    stats = _Stats(rule=policy.rule, rule_source=policy.rule_source)
     record: dict[str, Any] = {}
     with open_session(zenoh_cfg) as session:
         action_pub = declare_publisher(session, keys.robot_action, lockstep=config.lockstep)
@@ -289,7 +293,7 @@ def run_policy_node(
             alive = Members.subscribe(session, keys)
         announcer = Announcer(session, keys, role="policy", ident=ident)
 
-        if config.action_rule != "greedy":
+        if policy.rule != "greedy":  # only no-undo remembers: the plant's episodes clear it
             subs.append(
                 session.declare_subscriber(keys.robot_episode, lambda _sample: episode_ended.set())
             )

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from pydantic import Field, ValidationInfo, field_validator
 
+from fusionrl.core.action_rule import ActionRule
 from fusionrl.core.config.base import RoleConfig
 
 
@@ -54,6 +55,15 @@ class ClusterConfig(RoleConfig):
     )
     eval_episodes: int = Field(
         100, ge=1, description="Start configurations of the final evaluation."
+    )
+    action_rule: ActionRule = Field(
+        "greedy",
+        description="The action rule the run's policy ships with: the final evaluation's "
+        "headline is judged under it, and it is recorded in the weights the run delivers "
+        "(checkpoints/best.safetensors and policy.safetensors, the action_rule metadata of "
+        "fusionrl.models.weights), which fusion eval, fusion export and the robot side then act "
+        "under unless told otherwise. greedy: the paper's argmax; no-undo: the argmax among the "
+        "moves that do not undo the last one (fusionrl.core.action_rule.choose).",
     )
     wall_limit_s: float | None = Field(None, gt=0, description="Stop training after this long.")
     evaluator: bool = Field(
