@@ -439,7 +439,8 @@ def readout_command(
     json_out: JsonOpt = False,
 ) -> None:
     """Held-out accuracy of a linear read-out of "can to the left?" from fc1's features on
-    states only the corner lidars see the can in, with and without the corners."""
+    states only the corner lidars see the can in, with and without the corners, and how often
+    the policy's Q-values turn it towards the can there."""
     from fusionrl.app.readout import side_readout
     from fusionrl.models import weights as model_weights
 
@@ -456,7 +457,9 @@ def readout_command(
             typer.echo(
                 f"{path}: {loaded.architecture}, {r.states} behind states: "
                 f"side read-out {r.accuracy:.3f}, without the corners "
-                f"{r.accuracy_without_corners:.3f} (majority {r.majority:.3f})"
+                f"{r.accuracy_without_corners:.3f} (majority {r.majority:.3f}); "
+                f"turns towards the can {r.turns_towards:.3f}, without the corners "
+                f"{r.turns_towards_without_corners:.3f}"
             )
     if json_out:
         typer.echo(json.dumps({"readouts": rows}))

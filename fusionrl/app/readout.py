@@ -6,7 +6,9 @@ scans zeroed, marked absent) the same read-out says how much of that comes from 
 
 The read-out is an L2-regularised logistic regression fitted on half of the states and scored
 on the other half (held out); the share of the majority side is printed beside it, the floor
-a read-out that knows nothing reaches.
+a read-out that knows nothing reaches. Beside it, the policy's own answer on the same states:
+how often its Q-value for turning towards the can exceeds that for turning away (the scripted
+controller always turns towards it), with and without the corners.
 """
 
 from __future__ import annotations
@@ -32,6 +34,10 @@ class Readout:
     accuracy: float  # with every sensor present
     accuracy_without_corners: float  # the corner paths removed
     majority: float  # the held-out half's share of its commoner side
+    # the policy's own answer, on every state: the share where its Q-value for turning towards
+    # the can (rotate_ccw for a can on the left) exceeds that for turning away
+    turns_towards: float = float("nan")
+    turns_towards_without_corners: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -39,6 +45,8 @@ class Readout:
             "accuracy": self.accuracy,
             "accuracy_without_corners": self.accuracy_without_corners,
             "majority": self.majority,
+            "turns_towards": self.turns_towards,
+            "turns_towards_without_corners": self.turns_towards_without_corners,
         }
 
 
@@ -78,6 +86,20 @@ def _features(net: torch.nn.Module, scans: np.ndarray, present: np.ndarray) -> t
         return torch.nn.functional.linear(f, fc1.weight, fc1.bias).relu()
 
 
+def _turns_towards(
+    net: torch.nn.Module, scans: np.ndarray, present: np.ndarray, left: np.ndarray
+) -> float:
+    """Share of the states where Q(turn towards the can) > Q(turn away from it)."""
+    from fusionrl.core.spec import ACTIONS
+
+    cw, ccw = ACTIONS.index("rotate_cw"), ACTIONS.index("rotate_ccw")
+    with torch.no_grad():
+        q = net(torch.from_numpy(scans), torch.from_numpy(present)).double().numpy()
+    towards = np.where(left, q[:, ccw], q[:, cw])
+    away = np.where(left, q[:, cw], q[:, ccw])
+    return float((towards > away).mean())
+
+
 def _held_out_accuracy(x: torch.Tensor, y: np.ndarray, *, l2: float = 1e-3) -> float:
     """Fit on the even rows, score on the odd ones."""
     x = x.double()
@@ -115,4 +137,11 @@ def side_readout(net: torch.nn.Module, *, states: int = 4000, seed: int = 4321) 
     without = _held_out_accuracy(_features(net, blind, gone), left)
     held = left[1::2]
     majority = float(max(held.mean(), 1 - held.mean()))
-    return Readout(states, accuracy, without, majority)
+    return Readout(
+        states,
+        accuracy,
+        without,
+        majority,
+        turns_towards=_turns_towards(net, scans, present, left),
+        turns_towards_without_corners=_turns_towards(net, blind, gone, left),
+    )

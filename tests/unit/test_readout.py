@@ -12,7 +12,7 @@ import torch
 from typer.testing import CliRunner
 
 from fusionrl.app.cli import app
-from fusionrl.app.readout import _held_out_accuracy, behind_states
+from fusionrl.app.readout import _held_out_accuracy, _turns_towards, behind_states
 from fusionrl.app.report.strata import start_strata
 from fusionrl.models import make_q_network
 from fusionrl.models import weights as model_weights
@@ -45,7 +45,13 @@ def test_the_command_reads_out_a_weights_file(tmp_path: Path) -> None:
     assert res.exit_code == 0, res.output
     row = json.loads(res.stdout)["readouts"][0]
     assert row["architecture"] == "late-acc" and row["states"] == 200
-    for key in ("accuracy", "accuracy_without_corners", "majority"):
+    for key in (
+        "accuracy",
+        "accuracy_without_corners",
+        "majority",
+        "turns_towards",
+        "turns_towards_without_corners",
+    ):
         assert 0.0 <= row[key] <= 1.0
     bad = CliRunner().invoke(app, ["readout", "--weights", str(tmp_path / "nope")])
     assert bad.exit_code == 2 and "--weights" in bad.output
@@ -57,3 +63,22 @@ def test_behind_means_the_strata_say_so() -> None:
     configs = draw_configs(40, 11)
     labels = start_strata(configs)
     assert set(labels) <= {"seen", "hidden", "behind"} and (labels == "behind").any()
+
+
+class _TurnsByTheFirstRay(torch.nn.Module):
+    """Q-values that turn ccw when the robot lidar's first ray is short, cw otherwise."""
+
+    def forward(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
+        q = torch.zeros(scans.shape[0], 7)
+        short = scans[:, 0, 0] < 1.0
+        q[:, 5] = short.float()  # rotate_ccw
+        q[:, 4] = (~short).float()  # rotate_cw
+        return q
+
+
+def test_turns_towards_scores_the_policy_s_turn_against_the_can_s_side() -> None:
+    scans = np.full((4, 3, 128), 2.0, np.float32)
+    scans[:2, 0, 0] = 0.5  # rows 0, 1 turn ccw; rows 2, 3 turn cw
+    present = np.ones((4, 3), bool)
+    left = np.array([True, False, False, False])  # ccw is towards for row 0 only; cw for 1-3
+    assert _turns_towards(_TurnsByTheFirstRay(), scans, present, left) == 0.75
