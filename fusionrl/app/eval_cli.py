@@ -9,6 +9,12 @@ A network acts under ``--rule`` when it is given, else under the rule its weight
 (``fusionrl.core.action_rule.resolve_rule``); each record says which (``action_rule``) and where it
 came from (``action_rule_source``: command line, weights or default), and a rule other than greedy
 names its rows MODEL+RULE whatever its source.
+
+``--corners swapped`` feeds every episode, in place of its own corner scans, those another
+episode of the batch observes at the same step (one fixed pairing, a derangement drawn from
+``--seed``; ``fusionrl.evaluation.CornerSwap``): what the corner lidars are worth to a policy. Its
+rows are named MODEL[+RULE]+swapped-corners and its records say ``corners``, ``corner_pairing``
+and ``corner_partners``.
 """
 
 from __future__ import annotations
@@ -28,6 +34,9 @@ __all__ = ["register"]
 RuleChoice = Literal["auto", "greedy", "no-undo"]
 AUTO: Literal["auto"] = "auto"
 REFERENCES = ("random", "scripted")  # policies that are no network: no rule applies
+# --corners: fusionrl.evaluation.CORNERS (whose corner scans each episode's policy sees)
+CornersChoice = Literal["own", "swapped"]
+SWAPPED_SUFFIX = "+swapped-corners"  # the rows of --corners swapped, after any +RULE
 
 SensorsOpt = Annotated[
     str,
@@ -58,7 +67,12 @@ def eval_command(
         Path | None,
         typer.Option("--configs", help="Start configurations (default: the shipped 100)."),
     ] = None,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the random policy.")] = 0,
+    seed: Annotated[
+        int,
+        typer.Option(
+            "--seed", help="Seed of the random policy and of the pairing of --corners swapped."
+        ),
+    ] = 0,
     label: Annotated[
         str | None, typer.Option("--label", help="Model name in the report (file stem).")
     ] = None,
@@ -92,6 +106,17 @@ def eval_command(
             "records none. A rule other than greedy names the rows MODEL+RULE.",
         ),
     ] = AUTO,
+    corners: Annotated[
+        CornersChoice,
+        typer.Option(
+            "--corners",
+            help="Whose corner scans a network sees: own, or swapped: each episode sees, in "
+            "place of its own two corner scans, those another episode observes at the same "
+            "step (one fixed pairing, a derangement drawn from --seed; held once that episode "
+            "has ended; presence kept), its own robot scan and arena otherwise. Rows are named "
+            "MODEL+swapped-corners.",
+        ),
+    ] = "own",
     config: ConfigOpt = None,
     set_: SetOpt = None,
     json_out: JsonOpt = False,
@@ -116,6 +141,9 @@ def eval_command(
     if given not in (None, "greedy") and policy in REFERENCES:
         typer.echo(f"error: --rule {rule} applies to a network, not to {policy}", err=True)
         raise typer.Exit(2)
+    if corners != "own" and policy in REFERENCES:
+        typer.echo(f"error: --corners {corners} applies to a network, not to {policy}", err=True)
+        raise typer.Exit(2)
     if out is not None and (out_dir is not None or len(sets) > 1):
         typer.echo("error: --out takes one sensor set; use --out-dir for several", err=True)
         raise typer.Exit(2)
@@ -137,12 +165,19 @@ def eval_command(
                     f"{configs or 'the shipped file'}"
                 )
             cfgs = cfgs[:episodes]
+        if corners == "swapped" and len(cfgs) < 2:
+            raise EvalError(
+                f"--corners swapped needs at least 2 starts (each episode sees another's "
+                f"corner scans); got {len(cfgs)}"
+            )
         refs = None if no_references else reference_runs(cfgs, seed=seed, arena=arena)
         network = policy not in REFERENCES and results is None  # a folder: each file's own
         used, source = rule_of(given, policy) if network else ("greedy", "")
         model = label or (policy if policy in REFERENCES else Path(policy).stem)
         if used != "greedy" and label is None:
             model = f"{model}+{used}"
+        if corners == "swapped" and label is None:
+            model = f"{model}{SWAPPED_SUFFIX}"
         if results is not None:
             assert out_dir is not None
             records = _eval_kept(
@@ -157,6 +192,7 @@ def eval_command(
                 device=device,
                 skip_existing=skip_existing,
                 given=given,
+                corners=corners,
             )
             sets = []
         for sensor_set in sets:
@@ -173,8 +209,17 @@ def eval_command(
                     arena=arena,
                     device=device,
                     rule=used,
+                    corners=corners,
                     command=_eval_line(
-                        policy, sensor_set, episodes, configs, seed, label, used, pin=bool(source)
+                        policy,
+                        sensor_set,
+                        episodes,
+                        configs,
+                        seed,
+                        label,
+                        used,
+                        pin=bool(source),
+                        corners=corners,
                     ),
                 )
             )
@@ -201,12 +246,13 @@ def _eval_kept(
     device: str,
     skip_existing: bool,
     given: str | None,
+    corners: str = "own",
 ) -> list[dict[str, Any]]:
     """``--weights RESULTS``: each policy a sweep's results folder keeps, on these starts, into
     ``out/evals/<model>__s<seed>__<sensors>.json`` marked with its training seed, the starts into
     ``out/starts.json``: a results folder that fusion compare and fusion report read as a
     sweep's, for the check on starts that nothing was tuned on. Each file acts under ``given``
-    (--rule), or (None) under the rule it records itself."""
+    (--rule), or (None) under the rule it records itself, and sees ``corners`` (--corners)."""
     from fusionrl.app.sweep import STARTS, kept_policies
     from fusionrl.evaluation import (
         EvalError,
@@ -232,6 +278,8 @@ def _eval_kept(
         weights = str(policy.weights)
         rule, source = rule_of(given, weights)
         model = policy.model if rule == "greedy" else f"{policy.model}+{rule}"
+        if corners == "swapped":
+            model = f"{model}{SWAPPED_SUFFIX}"
         for sensor_set in sets:
             records.append(
                 _one_record(
@@ -251,8 +299,17 @@ def _eval_kept(
                     arena=arena,
                     device=device,
                     rule=rule,
+                    corners=corners,
                     command=_eval_line(
-                        weights, sensor_set, None, configs, seed, model, rule, pin=True
+                        weights,
+                        sensor_set,
+                        None,
+                        configs,
+                        seed,
+                        model,
+                        rule,
+                        pin=True,
+                        corners=corners,
                     ),
                     progress=f"[{i}/{len(kept)}] {policy.run} {sensor_set}: ",
                 )
@@ -297,6 +354,7 @@ def _one_record(
     arena: Any,
     device: str,
     rule: str,
+    corners: str = "own",
     progress: str = "",
 ) -> dict[str, Any]:
     """One evaluation record of ``fusion eval``: read back where ``skip_existing`` finds it,
@@ -311,7 +369,14 @@ def _one_record(
         doc: dict[str, Any] = json.loads(dest.read_text())
         return doc
     result = evaluate(
-        policy, configs=cfgs, sensors=sensors, seed=seed, arena=arena, device=device, rule=rule
+        policy,
+        configs=cfgs,
+        sensors=sensors,
+        seed=seed,
+        arena=arena,
+        device=device,
+        rule=rule,
+        corners=corners,
     )
     result.meta.update(meta, command=command)
     record = result.to_dict()
@@ -334,18 +399,22 @@ def _eval_line(
     rule: str = "greedy",
     *,
     pin: bool = False,
+    corners: str = "own",
 ) -> str:
     """The command that reproduces one record (the report lists it beside the table): with
     ``--rule`` where the rule is not greedy or ``pin`` says so (a network's record: its rule
-    named, so that the command gives the same record whatever the file records later)."""
+    named, so that the command gives the same record whatever the file records later), and
+    ``--corners swapped`` with the ``--seed`` its pairing was drawn from (where not 0)."""
     parts = ["fusion", "eval", "--weights", policy, "--sensors", sensors]
     if rule != "greedy" or pin:
         parts += ["--rule", rule]
+    if corners != "own":
+        parts += ["--corners", corners]
     if episodes is not None:
         parts += ["--episodes", str(episodes)]
     if configs is not None:
         parts += ["--configs", str(configs)]
-    if policy == "random" and seed != 0:
+    if (policy == "random" or corners != "own") and seed != 0:
         parts += ["--seed", str(seed)]
     if label is not None:
         parts += ["--label", label]
@@ -381,6 +450,8 @@ def _print_summary(record: dict[str, Any]) -> None:
     if record.get("action_rule_source"):  # a network: which rule, and who chose it
         source = record["action_rule_source"]
         title += f" · rule {record['action_rule']} ({_SOURCE_WORDS.get(source, source)})"
+    if record.get("corners") == "swapped":
+        title += f" · corners swapped ({record.get('corner_pairing', 'pairing unknown')})"
     if q is not None:
         title += f" · normalised score {q['normalised_score']:.2f} (0 random, 1 scripted)"
     table = Table(title=title)

@@ -3,7 +3,8 @@ V-B, V-C). Four ideas, one module each:
 
 - :mod:`~fusionrl.evaluation.starts`: the start configurations (draw, save, load, digest);
 - :mod:`~fusionrl.evaluation.policies`: what can be evaluated, as one ``fn(scans, present)``;
-- :mod:`~fusionrl.evaluation.rollout`: the batched greedy roll-out, sensor sets, loops;
+- :mod:`~fusionrl.evaluation.rollout`: the batched greedy roll-out, sensor sets, the corner
+  swap, loops;
 - :mod:`~fusionrl.evaluation.scores` and :mod:`~fusionrl.evaluation.references`: the record,
   its summary, and the score beside random actions, the scripted controller and standing still.
 
@@ -19,10 +20,13 @@ from fusionrl.evaluation.errors import EvalError
 from fusionrl.evaluation.policies import PolicyFn, resolve_policy
 from fusionrl.evaluation.references import REFERENCES, references, stand_still_returns
 from fusionrl.evaluation.rollout import (
+    CORNERS,
     LOOP_DISTINCT,
     LOOP_WINDOW,
+    CornerSwap,
     LoopBook,
     apply_sensor_set,
+    corner_pairing,
     evaluate,
     sensor_mask,
 )
@@ -39,6 +43,7 @@ from fusionrl.evaluation.starts import (
 
 __all__ = [
     "CONFIG_COLUMNS",
+    "CORNERS",
     "DEFAULT_CONFIGS",
     "DEFAULT_CONFIG_SEED",
     "LOOP_DISTINCT",
@@ -46,12 +51,14 @@ __all__ = [
     "REFERENCES",
     "SENSOR_SETS",
     "WITHIN_M",
+    "CornerSwap",
     "EvalError",
     "EvalResult",
     "LoopBook",
     "PolicyFn",
     "apply_sensor_set",
     "configs_digest",
+    "corner_pairing",
     "draw_configs",
     "evaluate",
     "load_configs",

@@ -2,14 +2,17 @@
 
 One evaluation runs every configuration at once on the vector backend (one batched forward pass
 per step), greedily (argmax Q, ties to the lowest action) or under an action rule, with the
-remote sensors forced off or on by a sensor set (Fig. 5: "all" vs "robot"). Nothing in it is
-random except the random baseline, whose actions come from ``seed``; with the arena's fault
-model switched off the results are a function of (policy, configurations, sensors, seed) alone.
+remote sensors forced off or on by a sensor set (Fig. 5: "all" vs "robot"), and optionally with
+every episode's corner scans taken from another episode of the batch (``corners="swapped"``: does
+the policy use the corner lidars?). Nothing in it is random except the random baseline, whose
+actions come from ``seed``, and the swap's pairing, drawn from ``seed``; with the arena's fault
+model switched off the results are a function of (policy, configurations, sensors, corners,
+seed) alone.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Final, Literal, get_args
 
 import numpy as np
 
@@ -23,13 +26,22 @@ if TYPE_CHECKING:
     from fusionrl.core.config import ArenaConfig
 
 __all__ = [
+    "CORNERS",
     "LOOP_DISTINCT",
     "LOOP_WINDOW",
+    "CornerSwap",
+    "Corners",
     "LoopBook",
     "apply_sensor_set",
+    "corner_pairing",
     "evaluate",
     "sensor_mask",
 ]
+
+# Whose corner scans an episode's policy sees: its own (the default, the paper's evaluation), or
+# those that another episode of the batch observes at the same step (CornerSwap).
+Corners = Literal["own", "swapped"]
+CORNERS: Final[tuple[str, ...]] = get_args(Corners)
 
 
 # A greedy policy's loops (a failure of the trained policies, docs/learning.md): an observation
@@ -113,6 +125,59 @@ def sensor_mask(sensors: str) -> tuple[bool, bool, bool]:
         raise EvalError(f"sensors={sensors!r}: choose one of {', '.join(SENSOR_SETS)}") from None
 
 
+def corner_pairing(n: int, seed: int) -> np.ndarray:
+    """(n,) int64: the fixed pairing of ``corners="swapped"``, episode i sees the corners of
+    episode ``pairing[i]``. A derangement (a permutation with no fixed point), uniform among
+    them: ``np.random.default_rng(seed).permutation(n)`` drawn again until no i maps to itself
+    (about e draws on average). The same (n, seed) gives the same pairing."""
+    if n < 2:
+        raise EvalError(
+            f"corners='swapped' needs at least 2 episodes (each one sees another's corner "
+            f"scans); got {n}"
+        )
+    rng = np.random.default_rng(seed)
+    index = np.arange(n)
+    while True:
+        pairing = rng.permutation(n)
+        if not np.any(pairing == index):
+            return pairing.astype(np.int64)
+
+
+class CornerSwap:
+    """Each episode's corner scans replaced by those of its partner (``pairing[i]``) at the same
+    step, its own robot scan and presence flags kept (the corners still say present).
+
+    All episodes run in lockstep, so the partner's scans of this step are at hand. Once the
+    partner's episode has ended (its arena steps on in a next episode, which belongs to no one),
+    the last corner scans it observed (those of its last step) are held for the rest of the
+    episode. Pure: the caller passes each step's scans and which episodes are still live."""
+
+    def __init__(self, pairing: np.ndarray) -> None:
+        self.pairing = np.asarray(pairing, dtype=np.int64)
+        n = len(self.pairing)
+        if sorted(self.pairing.tolist()) != list(range(n)) or np.any(self.pairing == np.arange(n)):
+            raise EvalError("corner pairing: expected a permutation of 0..n-1 with no fixed point")
+        self._held: np.ndarray | None = None
+
+    def step(
+        self, scans: np.ndarray, present: np.ndarray, live: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(scans the policy sees, presence): rows' corners (sensors 1 and 2) from their
+        partners, the partners' held scans where their episodes have ended."""
+        scans = np.asarray(scans, dtype=np.float32)
+        if len(scans) != len(self.pairing):
+            raise EvalError(f"corner swap: {len(scans)} rows for {len(self.pairing)} partners")
+        corners = scans[:, 1:]
+        if self._held is None:
+            self._held = corners.copy()
+        else:
+            live = np.asarray(live, dtype=bool)
+            self._held[live] = corners[live]
+        out = scans.copy()
+        out[:, 1:] = self._held[self.pairing]
+        return out, np.asarray(present, dtype=bool)
+
+
 def evaluate(
     policy: Any,
     *,
@@ -122,6 +187,7 @@ def evaluate(
     arena: ArenaConfig | None = None,
     device: str = "cpu",
     rule: str = "greedy",
+    corners: str = "own",
 ) -> EvalResult:
     """Run ``policy`` once from every configuration, all at once, and collect the outcomes.
 
@@ -131,13 +197,30 @@ def evaluate(
     actions, or ``"random"`` (uniform actions from ``seed``). ``arena`` (default: the arena's
     defaults) sets the rules, time limit and grip tolerance; its fault probabilities are set to 0
     whatever they were, so that only ``sensors`` decides what is missing.
+
+    ``corners``: ``own`` (the default), or ``swapped``: every episode's policy sees, in place of
+    its own two corner scans, those that episode ``corner_pairing(n, seed)[i]`` observes at the
+    same step (:class:`CornerSwap`; held once that episode has ended), with its own robot scan
+    and presence flags; the arena, reward and success stay the episode's own. The record says so
+    (``corners``, ``corner_pairing``, ``corner_partners``). It needs 2 episodes or more and a
+    policy that reads observations (not ``random`` or ``scripted``).
     """
     from fusionrl.core.config import ArenaConfig
 
     configs = check_configs(configs, where="configs")
     mask = sensor_mask(sensors)
+    if corners not in CORNERS:
+        raise EvalError(f"corners={corners!r}: choose one of {', '.join(CORNERS)}")
     act, meta = resolve_policy(policy, device=device, seed=seed, rule=rule)
     random_policy = meta["policy_kind"] == "random"
+    swap = None
+    if corners == "swapped":
+        if meta["policy_kind"] in ("random", "scripted"):
+            raise EvalError(
+                f"corners='swapped' changes what a policy observes; the "
+                f"{meta['policy_kind']} policy observes nothing"
+            )
+        swap = CornerSwap(corner_pairing(len(configs), seed))
     scripted = None
     if meta["policy_kind"] == "scripted":
         from fusionrl.arena.scripted import ScriptedDriver
@@ -164,9 +247,10 @@ def evaluate(
         for _ in range(cfg.max_episode_steps + 1):
             if done.all():
                 break
-            scans, present = apply_sensor_set(
-                np.asarray(obs["scans"], dtype=np.float32), obs["present"], sensors
-            )
+            raw, raw_present = np.asarray(obs["scans"], dtype=np.float32), obs["present"]
+            if swap is not None:  # the partners' corners, before the sensor set masks them
+                raw, raw_present = swap.step(raw, raw_present, ~done)
+            scans, present = apply_sensor_set(raw, raw_present, sensors)
             if scripted is None:
                 actions = np.asarray(act(scans, present)).astype(np.int64).reshape(n)
             else:  # the true poses of this step (info of the last step or of the reset)
@@ -205,6 +289,14 @@ def evaluate(
             "grip_tolerance_m": cfg.grip_tolerance_m,
         }
     )
+    if swap is not None:  # a record of the own corners stays as it always was
+        meta.update(
+            {
+                "corners": "swapped",
+                "corner_pairing": f"derangement, seed {seed}",
+                "corner_partners": swap.pairing.tolist(),
+            }
+        )
     label = (
         "random"
         if random_policy
