@@ -177,7 +177,11 @@ class QNetwork(PairPath):
         next_present: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor, Any]:
         """:meth:`PairPath.pair_forward` whose tape keeps fc1's output too (a
-        :class:`FeatureTape`), so a loss on the features shares this pass."""
+        :class:`FeatureTape`), so a loss on the features shares this pass. A subclass that
+        changes the head or the forward gets the plain pass of its own ``forward``."""
+        cls = type(self)
+        if cls.head is not QNetwork.head or cls.forward is not QNetwork.forward:
+            return super().pair_forward(scans, present, next_scans, next_present)
         self.check_inputs(scans, present)
         with torch.enable_grad():
             f = self.features(scans, present)

@@ -123,17 +123,24 @@ _PARAM = st.text(alphabet="abcdefghijklmnopqrstuvwxyz_=;&0123456789-+. x", max_s
             st.one_of(st.integers(-10, 10**6), _PARAM),
             st.one_of(st.integers(-10, 10**6), _PARAM),
         ),
+        st.builds(
+            "batch_size={};num_batches={};timeout_ms={}".format,
+            st.integers(1, 64),
+            st.integers(1, 4),
+            st.one_of(st.integers(-10, 10**6), _PARAM),
+        ),
     )
 )
 def test_fuzz_sample_parameters_are_in_bounds_or_a_value_error(text: str) -> None:
     cfg = ReplayConfig(capacity=1000, min_size_to_sample=10)
     try:
-        batch_size, num_batches = _parse(_Query(text), cfg)  # type: ignore[arg-type]
+        batch_size, num_batches, timeout_s = _parse(_Query(text), cfg)  # type: ignore[arg-type]
     except ValueError as exc:
-        assert "batch_size" in str(exc) or "num_batches" in str(exc)
+        assert any(name in str(exc) for name in ("batch_size", "num_batches", "timeout_ms"))
         return
     assert 1 <= batch_size <= cfg.max_batch_size
     assert 1 <= num_batches <= cfg.max_batches_per_query
+    assert timeout_s is None or timeout_s > 0
 
 
 # ---- priorities: into a prioritized table ------------------------------------------------------
