@@ -269,6 +269,16 @@ def learner_loop(
     return last
 
 
+def check_supported(cfg: Any) -> None:
+    """Refuse, at start, a setting the learner process does not carry out: DQfD's pre-training
+    on scripted demonstrations (``learner.pretrain_updates``) runs in ``fusion probe`` only."""
+    if cfg.pretrain_updates > 0:
+        raise ValueError(
+            f"learner.pretrain_updates={cfg.pretrain_updates}: the pre-training on scripted "
+            "demonstrations runs in `fusion probe` only; set it to 0 for the learner process"
+        )
+
+
 def _pretrain_bearing(learner: Any, settings: Settings) -> None:
     """``learner.pretrain_bearing_updates`` before the first update, with its progress logged
     and its result in every stats record after (``learner/pretrained``)."""
@@ -317,6 +327,7 @@ def run_learner(
     from fusionrl.replay.client import BatchFetcher
 
     cfg = settings.learner
+    check_supported(cfg)
     stop = stop or threading.Event()
     stop_on_signals(stop)
     device = pick_device(cfg.device)

@@ -141,3 +141,11 @@ def test_bearing_pretraining_teaches_the_side_and_leaves_the_target_equal() -> N
 def test_bearing_pretraining_needs_the_aux_head() -> None:
     with pytest.raises(ValueError, match="pretrain_bearing_updates needs aux_weight"):
         LearnerConfig(pretrain_bearing_updates=10)
+
+
+def test_the_learner_process_refuses_the_probe_only_demonstration_pretraining() -> None:
+    from fusionrl.learner.learner import check_supported
+
+    check_supported(LearnerConfig())  # the defaults pass
+    with pytest.raises(ValueError, match="learner.pretrain_updates=5"):
+        check_supported(LearnerConfig(pretrain_updates=5))

@@ -117,7 +117,8 @@ class LearnerConfig(RoleConfig):
         "demonstrations (every episode driven by the scripted controller) before the first "
         "DQN update, with the run's losses (TD, demo_margin_weight's margin, aux_weight's "
         "privileged loss) at the constant lr; they do not count in total_updates and the "
-        "demonstrations stay in the replay. 0: none, as the paper.",
+        "demonstrations stay in the replay. In `fusion probe` only (the learner process refuses "
+        "it). 0: none, as the paper.",
     )
     pretrain_transitions: int = Field(
         50_000, ge=1, description="Scripted transitions collected for pretrain_updates."
