@@ -466,31 +466,27 @@ class AuxLoss:
             if not bool(keep.any()):
                 return zero, None
             z = shared.detach().requires_grad_(True)
-            pred_all = self.head(z)
-            can = batch.can_robot[keep]
-            target = can / can.norm(dim=1, keepdim=True).clamp_min(1e-6)
-            pred = pred_all[keep]
-            loss = torch.nn.functional.mse_loss(pred, target)
-            (self.weight * loss).backward()
-            with torch.no_grad():
-                side = ((pred[:, 1] > 0) == (target[:, 1] > 0)).float().mean()
-            return torch.stack((loss.detach(), side)), z.grad
+            return self._fit(self.head(z)[keep], batch.can_robot[keep]), z.grad
         if bool(keep.any()):
             self._recent.append((batch.scans[keep], batch.present[keep], batch.can_robot[keep]))
             del self._recent[: -self.batches]
         if not self._recent:
             return zero, None
         scans, present, can = (torch.cat(parts) for parts in zip(*self._recent, strict=True))
-        target = can / can.norm(dim=1, keepdim=True).clamp_min(1e-6)  # (cos, sin) of the bearing
         fc1 = _fc1(online)
         feats = cast(PairPath, online).features(scans, present)
         z = torch.nn.functional.linear(feats, fc1.weight, fc1.bias).relu()
-        pred = self.head(z)
+        return self._fit(self.head(z), can), None
+
+    def _fit(self, pred: torch.Tensor, can: torch.Tensor) -> torch.Tensor:
+        """The weighted loss of ``pred`` against the bearing of ``can`` (its gradient into
+        ``.grad``); returns (loss, side accuracy)."""
+        target = can / can.norm(dim=1, keepdim=True).clamp_min(1e-6)  # (cos, sin) of the bearing
         loss = torch.nn.functional.mse_loss(pred, target)
         (self.weight * loss).backward()
         with torch.no_grad():
             side = ((pred[:, 1] > 0) == (target[:, 1] > 0)).float().mean()
-        return torch.stack((loss.detach(), side)), None
+        return torch.stack((loss.detach(), side))
 
     def step(self) -> None:
         self.optimizer.step()

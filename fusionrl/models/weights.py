@@ -307,14 +307,18 @@ def save(
     return atomic_write_bytes(path, data)
 
 
+def _read_file(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise WeightsError(f"cannot read weights file {path}: {exc.strerror or exc}") from exc
+
+
 def stamp_action_rule(path: str | Path, rule: str | None) -> Path:
     """Rewrite a weights file atomically with ``action_rule`` = ``rule`` (None: removed),
     its tensors untouched (:func:`with_action_rule`); WeightsError names the file."""
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise WeightsError(f"cannot read weights file {path}: {exc.strerror or exc}") from exc
+    data = _read_file(path)
     try:
         stamped = with_action_rule(data, rule)
     except WeightsError as exc:
@@ -325,10 +329,7 @@ def stamp_action_rule(path: str | Path, rule: str | None) -> Path:
 def load(path: str | Path, *, expect_architecture: str | None = None) -> LoadedWeights:
     """Read and validate a weights file; :class:`WeightsError` names the file on failure."""
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise WeightsError(f"cannot read weights file {path}: {exc.strerror or exc}") from exc
+    data = _read_file(path)
     try:
         return from_bytes(data, expect_architecture=expect_architecture)
     except WeightsError as exc:
