@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from fusionrl.core.config import ArenaConfig
+from fusionrl.learner.rules import swap_corners
 from fusionrl.models import PairPath
 
 if TYPE_CHECKING:
@@ -95,7 +96,11 @@ def pretrain_bearing(
     online.train()
     for step in range(1, updates + 1):
         rows = torch.randint(0, n, (batch_size,), generator=gen).to(device)
-        feats = cast(PairPath, online).features(scans[rows], present[rows])
+        x, flags = scans[rows], present[rows]
+        swap = learner.swap_rows(batch_size)  # the 180-degree symmetry, if the run uses it
+        if swap is not None:
+            x, flags = swap_corners(x, swap), swap_corners(flags, swap)
+        feats = cast(PairPath, online).features(x, flags)
         z = torch.nn.functional.linear(feats, fc1.weight, fc1.bias).relu()
         pred = aux.head(z)
         loss = torch.nn.functional.mse_loss(pred, target[rows])

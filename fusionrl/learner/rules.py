@@ -17,7 +17,7 @@ in one ``tolist()``, and one in-place ``lerp_`` over a flat buffer for the soft 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import TYPE_CHECKING, cast
 
 import numpy as np
@@ -58,6 +58,7 @@ __all__ = [
     "pack_parameters",
     "pseudo_huber",
     "pseudo_huber_td",
+    "swap_corners",
     "refine_update",
     "soft_update",
     "td_loss",
@@ -158,6 +159,35 @@ class Batch:
         values = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "index"}
         moved = {k: None if v is None else v.to(device) for k, v in values.items()}
         return Batch(**moved, index=self.index)  # type: ignore[arg-type]
+
+    def corners_swapped(self, rows: torch.Tensor) -> Batch:
+        """This batch with corner 1's and corner 2's scans and flags swapped on ``rows`` ((B,)
+        bool), in s and s' alike: the arena's 180-degree symmetry (``learner.corner_swap_p``).
+        Everything else, the can's place in the robot's frame included, is unchanged."""
+        return replace(
+            self,
+            scans=swap_corners(self.scans, rows),
+            present=swap_corners(self.present, rows),
+            next_scans=swap_corners(self.next_scans, rows),
+            next_present=swap_corners(self.next_present, rows),
+        )
+
+
+def swap_corners(x: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """``x`` ((B, 3, ...) per sensor: 0 the robot's, 1 and 2 the corners') with sensors 1 and 2
+    exchanged on the rows where ``rows`` ((B,) bool) is set; a new tensor, ``x`` untouched.
+
+    A half turn about the arena's centre maps corner 1's pose onto corner 2's and back, the
+    walls and the sensor housings onto themselves, and leaves the robot's own lidar and the
+    can's place in the robot's frame as they were (fusionrl.arena.world.CORNER_SENSOR_POSES)."""
+    if x.ndim < 2 or x.shape[1] != 3 or rows.shape != x.shape[:1]:
+        raise ValueError(
+            f"swap_corners: need (B, 3, ...) and (B,) rows, got {tuple(x.shape)}, "
+            f"{tuple(rows.shape)}"
+        )
+    swapped = x[:, [0, 2, 1]]
+    mask = rows.view(-1, *([1] * (x.ndim - 1)))
+    return torch.where(mask, swapped, x)
 
 
 @dataclass(frozen=True)

@@ -187,6 +187,11 @@ class Learner:
         # the bearing pre-training's result (fusionrl.learner.pretrain), for the stats record
         self.pretrained: dict[str, float] | None = None
         self._prioritized = cfg.mode == "dqn"  # refinement regresses a teacher: no |TD|
+        # the arena's 180-degree symmetry as augmentation (learner.corner_swap_p), own stream
+        self._swap_p = cfg.corner_swap_p if cfg.mode == "dqn" else 0.0
+        self._swap_gen = torch.Generator(device="cpu").manual_seed(
+            (0 if seed is None else seed) + 90_001
+        )
         self._scheduled = rules.scheduled(cfg.lr_final, cfg.lr_warmup_updates)
         self._priorities = _PriorityBuffer(
             priorities, period=cfg.priority_period_updates, device=self.device
@@ -229,7 +234,7 @@ class Learner:
         td_abs = None
         if self._prioritized and batch.index is not None:  # prioritized: |TD| goes back
             td_abs = self._priorities.slot(batch.index)
-        metrics = self._rule(self, batch, td_abs)
+        metrics = self._rule(self, self._augmented(batch), td_abs)
         s.learner_step += 1
         if td_abs is not None:
             self._priorities.after_update(s.learner_step, cfg.total_updates)
@@ -240,7 +245,19 @@ class Learner:
         the rule's losses at the optimiser's current learning rate, the target's move; neither
         the schedules nor ``learner_step`` advance, and no |TD| goes back."""
         self.pretrain_steps += 1
-        return self._rule(self, batch, None)
+        return self._rule(self, self._augmented(batch), None)
+
+    def swap_rows(self, n: int) -> torch.Tensor | None:
+        """(n,) bool on the learner's device: the rows whose corners swap
+        (``learner.corner_swap_p``, drawn from the learner's own stream); None when off."""
+        if self._swap_p <= 0:
+            return None
+        rows = torch.rand(n, generator=self._swap_gen) < self._swap_p
+        return rows.to(self.device)
+
+    def _augmented(self, batch: rules.Batch) -> rules.Batch:
+        rows = self.swap_rows(len(batch))
+        return batch if rows is None else batch.corners_swapped(rows)
 
     def next_weights(self) -> bytes:
         """The online network as the next weights version (safetensors bytes); counts it."""

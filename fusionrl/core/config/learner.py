@@ -96,6 +96,16 @@ class LearnerConfig(RoleConfig):
         description="turn_margin_weight's loss applies where the can's bearing is at least this "
         "far off the heading (90: outside the robot lidar's 180 degrees).",
     )
+    corner_swap_p: float = Field(
+        0.0,
+        ge=0,
+        le=1,
+        description="The arena's 180-degree symmetry as data augmentation (double DQN and "
+        "pretrain_bearing_updates): each training row has corner 1's and corner 2's scans and "
+        "presence flags swapped with this probability (in s and s' alike), which is the same "
+        "state seen from the arena rotated half a turn: the robot's lidar, the action, the "
+        "reward and the can's place in the robot's frame are unchanged. 0: off, as the paper.",
+    )
     pretrain_bearing_updates: int = Field(
         0,
         ge=0,
