@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -85,13 +85,16 @@ def probe(
     eval_seed: int = 101,
     seed: int = 0,
     result: list[ProbeResult] | None = None,
+    snapshot: Callable[[int, Any], None] | None = None,
 ) -> Iterator[dict[str, Any]]:
     """Train in-process; yield an evaluation record every ``eval_every`` updates (and at the end).
 
     ``updates`` (default ``learner.total_updates``) may stop the run early; the schedules
     (epsilon, the learning rate's annealing) are those of the configured run either way.
 
-    ``result``, if given, receives the trained network and last record when the loop ends.
+    ``result``, if given, receives the trained network and last record when the loop ends;
+    ``snapshot(update, network)``, if given, is called with the online network at every record
+    (before it is yielded), e.g. to keep the weights along the curve.
     """
     import torch
 
@@ -209,6 +212,8 @@ def probe(
             }
             meters = dict.fromkeys(meters, 0.0)
             n_meter = 0
+            if snapshot is not None:
+                snapshot(step, learner.state.online)
             yield record
     env.close()
     if result is not None:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -38,6 +38,14 @@ def probe_command(
     save: Annotated[
         Path | None, typer.Option("--save", help="Write the trained weights here.")
     ] = None,
+    save_every: Annotated[
+        bool,
+        typer.Option(
+            "--save-every",
+            help="Also write the weights at every record, beside --save as "
+            "NAME.uUPDATE.safetensors (a curve of policies to evaluate afterwards).",
+        ),
+    ] = False,
     device: DeviceOpt = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
@@ -47,9 +55,24 @@ def probe_command(
     from fusionrl.app.probe import ProbeResult, probe
     from fusionrl.core.options import settings_or_exit
 
+    if save_every and save is None:
+        typer.echo("error: --save-every needs --save (where the weights go)", err=True)
+        raise typer.Exit(2)
     settings = settings_or_exit(
         config, {"learner": {"device": device}}, preset=preset or "local", sets=set_
     )
+    architecture = settings.learner.architecture
+
+    def write(path: Path, net: Any, step: int) -> None:
+        from fusionrl.models import weights
+
+        path.parent.mkdir(parents=True, exist_ok=True)
+        weights.save(path, net, architecture=architecture, version=1, learner_step=step)
+
+    def snapshot(step: int, net: Any) -> None:
+        assert save is not None
+        write(save.with_name(f"{save.stem}.u{step}{save.suffix}"), net, step)
+
     done: list[ProbeResult] = []
     for record in probe(
         settings,
@@ -59,6 +82,7 @@ def probe_command(
         eval_seed=eval_seed,
         seed=seed,
         result=done,
+        snapshot=snapshot if save_every else None,
     ):
         line = json.dumps(record)
         typer.echo(line)
@@ -67,15 +91,7 @@ def probe_command(
             with open(out, "a") as f:
                 f.write(line + "\n")
     if save is not None and done:
-        from fusionrl.models import weights
-
-        weights.save(
-            save,
-            done[0].net,
-            architecture=settings.learner.architecture,
-            version=1,
-            learner_step=int(done[0].record.get("update", 0)),
-        )
+        write(save, done[0].net, int(done[0].record.get("update", 0)))
         typer.echo(f"wrote {save}", err=True)
 
 
