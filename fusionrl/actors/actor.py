@@ -182,6 +182,7 @@ def actor_loop(
                 "actor/guided_share": round(acting.guided_share(), 4),
                 "actor/rescue_share": round(acting.guide.rescue_share(), 4),
                 "actor/budget_share": round(share, 4),
+                "actor/budget_credit": None if budget.credit is None else round(budget.credit, 1),
                 **(extra_stats() if extra_stats is not None else {}),
             }
         )
@@ -214,10 +215,13 @@ def actor_loop(
                 paused_s += time.monotonic() - t_wait
                 stats.paused_s += time.monotonic() - t_wait
                 take_weights()
+                # credit at the share of the moment: actors may join or leave during a pause
+                share = share_of(cfg.budget_actors, alive_actors())
                 if stats_sink.due(cfg.stats_period_s):  # waiting is no reason to go silent
                     stats_sink.publish(last := record())
             if stop.is_set():  # stopped while waiting: no step beyond the budget
                 break
+            # charged even past max_pause_s without credit: the next updates' credit pays it back
             budget.spend(cfg.num_envs)
             # 2. One step of K arenas, epsilon from the learner's step (Sec. V).
             result = acting.step(policy, learner_step=policy.learner_step)
