@@ -126,6 +126,9 @@ def test_actors_join_before_torch_and_share_one_warmup(
             )
             sub.undeclare()
         assert {r["actor/budget_share"] for r in records.values()} == {0.5}
+        # what is left of each one's half, less than a vector step: why it waits
+        credits = [r["actor/budget_credit"] for r in records.values()]
+        assert all(c is not None and 0 <= c < K for c in credits), credits
         deadline = time.monotonic() + 60
         out = []
         for p in procs:

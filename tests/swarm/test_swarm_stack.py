@@ -372,9 +372,12 @@ def _window(swarm: Swarm, seconds: float) -> dict[str, float]:
 def test_fusion_scale_swarm_runs_12_actors_and_the_budget_holds(swarm: Swarm) -> None:
     from fusionrl.core.config import load_settings
 
-    actor = load_settings(preset="local").actor
+    settings = load_settings(preset="local")
+    actor = settings.actor
     assert actor.budget_actors and actor.env_steps_per_update
     per_update = actor.budget_actors * actor.env_steps_per_update  # the run's, any actor count
+    # one weights message's credit for each of the 12: what an actor holds in steady state
+    message = settings.learner.publish_period_updates * per_update / ACTORS
     t0 = time.monotonic()
     run(
         [FUSION, "scale", "actors", str(ACTORS), "--swarm", STACK],
@@ -393,7 +396,18 @@ def test_fusion_scale_swarm_runs_12_actors_and_the_budget_holds(swarm: Swarm) ->
         2.0,
     )
     figure("scale_to_12_seen_s", round(time.monotonic() - t0, 1))
-    time.sleep(45)  # past the newcomers' warm-up (each one's share of warmup_env_steps)
+
+    def settled() -> bool:
+        # the credit the lone actor earned at its larger share and could not spend is paid
+        # back first (fusionrl.actors.pacing): the budget's rate holds from then on
+        credits = [
+            m.get("actor/budget_credit")
+            for m in swarm.members("actor", swarm.try_snapshot() or {"roles": {}}).values()
+        ]
+        return len(credits) == ACTORS and all(c is not None and c <= 2 * message for c in credits)
+
+    wait_for(settled, 300, "every actor's credit down to a weights message's", 2.0)
+    figure("scale_to_12_settled_s", round(time.monotonic() - t0, 1))
     w = _window(swarm, 60)
     assert w["actors"] == ACTORS and w["updates"] > 0, w
     ratio = w["env_steps_per_s"] / w["updates_per_s"]
