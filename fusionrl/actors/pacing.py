@@ -1,11 +1,11 @@
 """Acting paced to learning, with one experience budget shared by all the run's actors.
 
-An actor may take ``warmup_env_steps`` env steps before the learner's first update (none if it
-joins after it), then ``env_steps_per_update`` per learner update (the learner's step comes with
-every weights message); it waits for the learner otherwise, at most ``actor.max_pause_s`` at a
-time so a stalled learner never deadlocks the run. That is a per-actor ratio: with N actors the
-run takes N times as much experience per update, and on a machine of few cores N actors that act
-flat out starve the learner (measured: 40 actors, 5-7 updates/s against 168 with 2).
+An actor may take ``warmup_env_steps`` env steps before its first weights, then
+``env_steps_per_update`` per learner update (the learner's step comes with every weights
+message); it waits for the learner otherwise, at most ``actor.max_pause_s`` at a time so a stalled
+learner never deadlocks the run. That is a per-actor ratio: with N actors the run takes N times
+as much experience per update, and on a machine of few cores N actors that act flat out starve
+the learner (measured: 40 actors, 5-7 updates/s against 168 with 2).
 
 ``actor.budget_actors`` = B turns the ratio into a budget for the whole run: each actor's rates
 (warm-up, env steps per update, ``max_env_steps_per_s``) are scaled by ``B / alive``, where
@@ -22,15 +22,14 @@ compose. A message shrinks with the share too (:func:`shared_batch`).
 :class:`ExperienceBudget` is a token bucket in env steps: credit grows with the learner's
 progress at the share of the moment, so an actor that joins late, or a run that grows from 2 to
 40 actors, changes only the rate from then on (no burst of the steps the newcomer "missed").
-The warm-up is the run's too, taken once: only the actors there before the learner's first
-update share it (each at the share of the moment, so it follows their count). One whose first
-weights come from a learner past step 0 joined after the run took it and gets none: with a
-warm-up of ``warmup_env_steps x share`` to every newcomer (the earlier rule), scaling 1 to 12
-actors of a budget for 2 gave the run 11 x 1500 x 2 / alive = 2,750-6,300 env steps beyond its
-budget. Every step is charged, the liveness step after ``max_pause_s`` too: credit may go below
-zero and the next updates' credit pays it back. The run's env steps over its updates are then
-``B x warmup_env_steps + B x env_steps_per_update x updates``, give or take the credit its actors
-hold or owe at the moment.
+A newcomer, an actor whose first weights come from a learner past step 0, takes its share of
+the warm-up once (``warmup_env_steps x share``), then the rate: beyond the budget's rate, but
+what replaces the experience an actor took with it when it went. The swarm test measured why it
+stays: without it (tried 2026-12-25), the six actors rescheduled after a node's loss had no
+credit until the learner moved, the learner waited at the replay's rate limiter for the
+inserts the lost actors never made, and it went 67 s without a batch (8 s with it); only the
+liveness steps after ``max_pause_s`` moved it. Every step is charged, the liveness step too:
+credit may go below zero and the next updates' credit pays it back.
 
 Credit an actor could not spend is kept, whatever the share it was earned at: the learner trained
 ahead of that experience (on the replay's ``samples_per_insert_tolerance``), and the steps that
@@ -76,10 +75,7 @@ class ExperienceBudget:
 
     Until that first update the warm-up allowance follows the share of the moment, so actors
     that start together take their own part of it only, though each may see only itself for an
-    instant; after it nothing is taken back. An actor whose first weights come from a learner
-    past step 0 gets no warm-up (learning started without it: the run took its warm-up), and what
-    it was given of one before those weights and did not take is withdrawn. Every step spent is
-    charged, allowed or not (credit below zero is paid back by the next updates' credit).
+    instant; after it nothing is taken back.
     """
 
     def __init__(self, *, env_steps_per_update: float | None, warmup_env_steps: int) -> None:
@@ -99,19 +95,13 @@ class ExperienceBudget:
         The first step seen is the baseline: only updates after it earn credit."""
         if self._rate is None:
             return
-        step = None if learner_step is None else max(0, int(learner_step))
-        if not self._learning and step is not None and step > 0 and self._base_step is None:
-            # first weights, from a learner that has updated already: the run's warm-up was taken
-            # by the actors there before; no share of it (nor of an allowance given before the
-            # weights came and not yet taken), only the rate from these weights on
-            self._learning = True
-            self._credit = min(self._credit or 0.0, 0.0)
         if not self._learning:
             allowance = self._warmup * share
             self._credit = (self._credit or 0.0) + allowance - self._warmup_given
             self._warmup_given = allowance
-        if step is None:
+        if learner_step is None:
             return
+        step = max(0, int(learner_step))
         self._learning = self._learning or step > 0
         if self._base_step is None or step < self._base_step:  # first weights, or a new learner
             self._base_step = step

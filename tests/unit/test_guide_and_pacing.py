@@ -34,12 +34,11 @@ def test_pacing_allows_warmup_then_a_fixed_ratio_per_update() -> None:
 
 
 def test_a_late_joiner_gets_no_burst_of_the_updates_before_it() -> None:
-    """An actor whose first weights come at step 50,000 takes 4 per update from then on, not
-    4 x 50,000 at once (a cumulative rule), nor a warm-up: the run took that before its first
-    update (tests/unit/test_pacing_budget.py)."""
+    """An actor whose first weights come at step 50,000 may take its warm-up, then 4 per update,
+    not 1500 + 4 x 50,000 at once (a cumulative rule)."""
     budget = ExperienceBudget(env_steps_per_update=4.0, warmup_env_steps=1500)
     budget.advance(50_000)
-    assert _spend_all(budget) == 0
+    assert _spend_all(budget) == 1500
     budget.advance(50_010)
     assert _spend_all(budget) == 40
 
@@ -81,17 +80,17 @@ def test_forty_actors_share_the_budget_of_two() -> None:
     share = share_of(2, 40)
     total = 0
     for b in budgets:
-        b.advance(0, share)  # baseline at the actors' first weights, before the first update
+        b.advance(1000, share)  # baseline at the actors' first weights
         total += _spend_all(b)
     assert total == pytest.approx(2 * 1500, abs=40)  # the warm-up of 2 actors
     total = 0
     for b in budgets:
-        b.advance(1000, share)
+        b.advance(2000, share)
         total += _spend_all(b)
     assert total == pytest.approx(2 * 4.0 * 1000, abs=40)
     # Scaling down to 2 actors: their share is whole again, from then on.
     for b in budgets[:2]:
-        b.advance(2000, share_of(2, 2))
+        b.advance(3000, share_of(2, 2))
     assert sum(_spend_all(b) for b in budgets[:2]) == pytest.approx(8000, abs=2)
 
 

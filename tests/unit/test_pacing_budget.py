@@ -1,5 +1,5 @@
 """One experience budget for the whole run (fusionrl/actors/pacing.py), as the swarm test scales
-it: one actor of a budget for 2, then 12 (issue 35: 8.64 env steps per update against 8).
+it: one actor of a budget for 2, then 12.
 
 Pure logic: several :class:`ExperienceBudget` instances, a learner that publishes its step every
 100 updates (the local preset's ``publish_period_updates``), actors that join while it learns.
@@ -49,30 +49,18 @@ class _Run:
                 self.env_steps += _spend(budget, self.speed[i])
 
 
-def test_an_actor_that_joins_after_learning_started_gets_no_warm_up() -> None:
-    """The warm-up is the run's, taken before the learner's first update: a newcomer at step
-    5,000 takes only its rate from its first weights on (the earlier rule gave it
-    1500 x share at once, on top of the run's budget)."""
+def test_a_newcomer_takes_its_share_of_the_warm_up_once_then_the_rate() -> None:
+    """An actor whose first weights come at step 5,000 takes 1500 x share once (what replaces
+    the experience of an actor that went: pacing.py says why), then the rate, never the
+    updates it missed."""
     budget = _budget()
     share = share_of(B, 12)
     budget.advance(5_000, share)
-    assert _spend(budget) == 0
+    assert _spend(budget) == pytest.approx(WARMUP * share, abs=1)
     budget.advance(5_100, share)
     assert _spend(budget) == pytest.approx(100 * RATE * share, abs=1)
-
-
-def test_a_warm_up_given_before_the_first_weights_is_withdrawn_when_they_show_learning() -> None:
-    """Acting before its first weights came (a slow weights query), the newcomer takes part of
-    the warm-up; the weights then show a learner past step 0: what it did not take is
-    withdrawn, what it took is not taken back."""
-    budget = _budget()
-    share = share_of(B, 12)
-    budget.advance(None, share)
-    assert _spend(budget, most=100) == 100
-    budget.advance(5_000, share)
-    assert _spend(budget) == 0
-    budget.advance(5_100, share)
-    assert _spend(budget) == pytest.approx(100 * RATE * share, abs=1)
+    budget.advance(5_200, share)
+    assert _spend(budget) == pytest.approx(100 * RATE * share, abs=1)  # no second warm-up
 
 
 def test_the_warm_up_still_comes_to_the_actors_there_before_learning() -> None:
@@ -89,10 +77,9 @@ def test_the_warm_up_still_comes_to_the_actors_there_before_learning() -> None:
 
 def test_scaling_1_to_12_actors_holds_the_run_budget() -> None:
     """The swarm test's schedule: one actor from the start, the learner's first update, then 11
-    actors joining one by one while it learns. Every update of the scaling and after it brings
-    the run B x rate = 8 env steps, and the run's total is its one warm-up plus 8 per update:
-    with a warm-up per newcomer (1500 x 2 / alive each) the scaling's updates carried 6,300 env
-    steps more, 2 per update over these 3,000."""
+    actors joining one by one while it learns. Once the newcomers' warm-ups are taken, every
+    update brings the run B x rate = 8 env steps whatever its actor count, and the run's total is
+    its warm-up, each newcomer's share of one, and 8 per update."""
     run = _Run()
     run.join(None)  # before the learner's first weights: the warm-up, all of it (alone)
     run.message(0)
@@ -107,12 +94,17 @@ def test_scaling_1_to_12_actors_holds_the_run_budget() -> None:
         step += PUBLISH
         run.message(step)
         run.join(step)
+    joined = run.env_steps
     for _ in range(19):
         step += PUBLISH
         run.message(step)
-    per_update = (run.env_steps - before_scaling) / (step - start)
+    per_update = (run.env_steps - joined) / (19 * PUBLISH)
     assert per_update == pytest.approx(B * RATE, rel=0.01)
-    assert run.env_steps == pytest.approx(B * WARMUP + B * RATE * step, rel=0.01)
+    newcomers = sum(WARMUP * B / n for n in range(2, 13))  # each one's share when it joined
+    assert run.env_steps - before_scaling == pytest.approx(
+        newcomers + B * RATE * (step - start), rel=0.01
+    )
+    assert run.env_steps == pytest.approx(B * WARMUP + newcomers + B * RATE * step, rel=0.01)
 
 
 def test_credit_earned_at_a_larger_share_is_kept_and_paid_back() -> None:
@@ -120,7 +112,7 @@ def test_credit_earned_at_a_larger_share_is_kept_and_paid_back() -> None:
     message of 800): the learner trains ahead on the replay's tolerance, and its credit grows.
     Scaled to 12, that credit is kept (not scaled down: the replay's rate limiter would stay at
     its bound), so the run takes more than 8 per update until it is spent, and then exactly 8;
-    over the run, one warm-up and 8 per update."""
+    over the run, one warm-up, the newcomers' shares of one and 8 per update."""
     run = _Run()
     run.join(None, speed=300)
     run.message(0)
@@ -135,7 +127,10 @@ def test_credit_earned_at_a_larger_share_is_kept_and_paid_back() -> None:
     while run.budgets[0].allows(1):  # the first actor pays back at its speed
         step += PUBLISH
         run.message(step)
-    assert run.env_steps == pytest.approx(B * WARMUP + B * RATE * step, abs=B * RATE * PUBLISH)
+    newcomers = sum(WARMUP * B / n for n in range(2, 13))
+    assert run.env_steps == pytest.approx(
+        B * WARMUP + newcomers + B * RATE * step, abs=B * RATE * PUBLISH
+    )
     taken, start = run.env_steps, step
     for _ in range(20):
         step += PUBLISH
