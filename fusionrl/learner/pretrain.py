@@ -74,9 +74,10 @@ def pretrain_bearing(
     """Fit the online network's trunk and fc1, with the aux loss's head, to the can's bearing on
     ``states`` (:func:`privileged_states`) for ``updates`` steps of Adam (``lr``) on
     ``batch_size`` rows drawn with replacement; then the target network takes the online one's
-    weights. ``progress(step, metrics)`` is called every 500 steps and at the end. Returns the
-    last 500 steps' mean loss and side accuracy (the share of rows whose predicted side, the
-    sign of the bearing's sine, is right), the steps and the seconds."""
+    weights. ``progress(step, metrics)`` is called every 500 steps and at the end. With
+    ``learner.pretrain_threads`` torch runs that many threads meanwhile, as many as before after.
+    Returns the last 500 steps' mean loss and side accuracy (the share of rows whose predicted
+    side, the sign of the bearing's sine, is right), the steps and the seconds."""
     aux = learner.aux
     if aux is None:
         raise ValueError("pretrain_bearing_updates needs aux_weight > 0: the aux loss's head")
@@ -94,29 +95,35 @@ def pretrain_bearing(
     sums, counted = torch.zeros(2), 0
     metrics: dict[str, float] = {"loss": float("nan"), "side_acc": float("nan")}
     online.train()
-    for step in range(1, updates + 1):
-        rows = torch.randint(0, n, (batch_size,), generator=gen).to(device)
-        x, flags = scans[rows], present[rows]
-        swap = learner.swap_rows(batch_size)  # the 180-degree symmetry, if the run uses it
-        if swap is not None:
-            x, flags = swap_corners(x, swap), swap_corners(flags, swap)
-        feats = cast(PairPath, online).features(x, flags)
-        z = torch.nn.functional.linear(feats, fc1.weight, fc1.bias).relu()
-        pred = aux.head(z)
-        loss = torch.nn.functional.mse_loss(pred, target[rows])
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        with torch.no_grad():
-            side = ((pred[:, 1] > 0) == (target[rows, 1] > 0)).float().mean()
-            sums += torch.stack((loss.detach(), side)).cpu()
-        counted += 1
-        if step % 500 == 0 or step == updates:
-            metrics = {"loss": float(sums[0]) / counted, "side_acc": float(sums[1]) / counted}
-            sums.zero_()
-            counted = 0
-            if progress is not None:
-                progress(step, metrics)
+    threads_before = torch.get_num_threads()
+    if learner.cfg.pretrain_threads is not None:  # the cores are the pre-training's meanwhile
+        torch.set_num_threads(learner.cfg.pretrain_threads)
+    try:
+        for step in range(1, updates + 1):
+            rows = torch.randint(0, n, (batch_size,), generator=gen).to(device)
+            x, flags = scans[rows], present[rows]
+            swap = learner.swap_rows(batch_size)  # the 180-degree symmetry, if the run uses it
+            if swap is not None:
+                x, flags = swap_corners(x, swap), swap_corners(flags, swap)
+            feats = cast(PairPath, online).features(x, flags)
+            z = torch.nn.functional.linear(feats, fc1.weight, fc1.bias).relu()
+            pred = aux.head(z)
+            loss = torch.nn.functional.mse_loss(pred, target[rows])
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            with torch.no_grad():
+                side = ((pred[:, 1] > 0) == (target[rows, 1] > 0)).float().mean()
+                sums += torch.stack((loss.detach(), side)).cpu()
+            counted += 1
+            if step % 500 == 0 or step == updates:
+                metrics = {"loss": float(sums[0]) / counted, "side_acc": float(sums[1]) / counted}
+                sums.zero_()
+                counted = 0
+                if progress is not None:
+                    progress(step, metrics)
+    finally:
+        torch.set_num_threads(threads_before)
     online.zero_grad(set_to_none=True)
     learner.state.target.load_state_dict(online.state_dict())
     return {**metrics, "updates": updates, "seconds": time.monotonic() - t0}

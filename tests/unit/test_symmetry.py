@@ -107,3 +107,20 @@ def test_the_bearing_pretraining_learns_under_the_swap() -> None:
     )
     assert got["side_acc"] > 0.6  # above chance: the swapped rows still teach the side
     assert np.isfinite(got["loss"])
+
+
+def test_the_pretraining_threads_apply_while_it_runs_and_are_restored_after() -> None:
+    before = torch.get_num_threads()
+    seen: list[int] = []
+    cfg = LearnerConfig(architecture="single", aux_weight=1.0, pretrain_threads=2)
+    learner = Learner(cfg, seed=0)
+    pretrain_bearing(
+        learner,
+        privileged_states(256, seed=1),
+        updates=500,
+        batch_size=16,
+        lr=1e-3,
+        progress=lambda step, m: seen.append(torch.get_num_threads()),
+    )
+    assert seen == [2]
+    assert torch.get_num_threads() == before

@@ -120,6 +120,13 @@ class LearnerConfig(RoleConfig):
     pretrain_bearing_lr: float = Field(
         1e-3, gt=0, description="Adam's learning rate for pretrain_bearing_updates."
     )
+    pretrain_threads: int | None = Field(
+        None,
+        ge=1,
+        description="torch intra-op threads for pretrain_bearing_updates only: the actors wait "
+        "for the first weights meanwhile, so the cores the updates share with them are free. "
+        "None: threads.",
+    )
     pretrain_updates: int = Field(
         0,
         ge=0,
