@@ -144,6 +144,27 @@ class Swarm:
         out = self.docker("service", "ls", "--format", "{{.Name}} {{.Replicas}}").stdout
         return dict(line.split()[:2] for line in out.splitlines() if line.strip())
 
+    def ended_tasks(self, service: str = "actor") -> dict[str, int]:
+        """Tasks of ``service`` that Swarm stopped or that failed, counted by their state and
+        error (`docker service ps`): restarts of a replica show here, with the reason (a
+        non-zero exit, an unhealthy container)."""
+        out = self.docker(
+            "service",
+            "ps",
+            f"{STACK}_{service}",
+            "--no-trunc",
+            "--filter",
+            "desired-state=shutdown",
+            "--format",
+            "{{.CurrentState}}|{{.Error}}",
+        ).stdout
+        counts: dict[str, int] = {}
+        for line in out.splitlines():
+            state, _, error = line.partition("|")
+            reason = f"{state.split()[0] if state.split() else '?'}: {error.strip() or '-'}"
+            counts[reason] = counts.get(reason, 0) + 1
+        return counts
+
     def running_tasks(self, node: str, service: str = "actor") -> list[str]:
         """Names of the tasks of ``service`` running on node ``node`` (n1..)."""
         nid = self.nodes.node_ids()[node]
@@ -409,6 +430,7 @@ def test_fusion_scale_swarm_runs_12_actors_and_the_budget_holds(swarm: Swarm) ->
     wait_for(settled, 300, "every actor's credit down to a weights message's", 2.0)
     figure("scale_to_12_settled_s", round(time.monotonic() - t0, 1))
     w = _window(swarm, 60)
+    figure("actor_tasks_ended_by_scale", swarm.ended_tasks())  # restarts, with their reasons
     assert w["actors"] == ACTORS and w["updates"] > 0, w
     ratio = w["env_steps_per_s"] / w["updates_per_s"]
     figure(
@@ -444,6 +466,7 @@ def test_node_3_lost_its_actors_run_on_node_2(swarm: Swarm) -> None:
             2.0,
         )
         figure("node_lost_to_12_actors_alive_s", round(time.monotonic() - t0, 1))
+        figure("actor_tasks_ended_by_loss", swarm.ended_tasks())
         steps_back = swarm.one("learner").get("learner/learner_steps", 0)
         time.sleep(60)  # the learner after the loss, with 12 actors again
     stall, spacing = watch.longest_stall_s(), watch.spacing_s()
