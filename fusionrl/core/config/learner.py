@@ -123,9 +123,10 @@ class LearnerConfig(RoleConfig):
     pretrain_threads: int | None = Field(
         None,
         ge=1,
-        description="torch intra-op threads for pretrain_bearing_updates only: the actors wait "
-        "for the first weights meanwhile, so the cores the updates share with them are free. "
-        "None: threads.",
+        description="torch intra-op threads for pretrain_bearing_updates only (the actors wait "
+        "for the first weights meanwhile). None: threads. On the 2-core VM 2 threads were "
+        "slower than 1 (22 against 18.7 ms a step, docs/learning.md): for machines of more "
+        "cores.",
     )
     pretrain_updates: int = Field(
         0,
