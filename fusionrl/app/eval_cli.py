@@ -31,7 +31,7 @@ from fusionrl.core.options import ConfigOpt, JsonOpt, SetOpt
 __all__ = ["register"]
 
 # --rule: auto (the weights' own rule, else greedy) or one of fusionrl.core.action_rule.ACTION_RULES
-RuleChoice = Literal["auto", "greedy", "no-undo"]
+RuleChoice = Literal["auto", "greedy", "no-undo", "no-loop"]
 AUTO: Literal["auto"] = "auto"
 REFERENCES = ("random", "scripted")  # policies that are no network: no rule applies
 # --corners: fusionrl.evaluation.CORNERS (whose corner scans each episode's policy sees)

@@ -1,8 +1,13 @@
 """How Q-values become an action: the action rule, without torch (the robot side runs it too).
 
-An action rule decides how Q-values become an action: ``greedy`` (the paper's argmax) or
-``no-undo``: the argmax among the actions that do not undo the row's last move
-(:data:`fusionrl.core.spec.UNDOES`). In this arena a move and its undo return the robot to the pose
+An action rule decides how Q-values become an action: ``greedy`` (the paper's argmax),
+``no-undo``: the argmax among the actions that do not undo the row's last action
+(:data:`fusionrl.core.spec.UNDOES`), or ``no-loop``: the argmax among the actions that neither
+undo the row's last move *carried out* nor repeat a move the arena just blocked or a grip that
+just failed (either leaves the pose, and the observation, unchanged, so the same argmax would
+repeat it for the rest of the episode: nearly every failure left under ``no-undo``,
+docs/learning.md). ``no-loop`` needs to be told what happened to each action
+(:data:`FEEDBACK_RULES`). In this arena a move and its undo return the robot to the pose
 it left, and with it (sensor noise aside) the observation, so a memoryless greedy policy that takes
 them in turn repeats them for the rest of the episode: the rotate-clockwise, rotate-anticlockwise
 cycle in which most failed episodes of the greedy policy end, facing away from the can where the
@@ -29,14 +34,17 @@ __all__ = [
     "DEFAULT_RULE",
     "SOURCE_DEFAULT",
     "SOURCE_WEIGHTS",
+    "FEEDBACK_RULES",
     "ActionRule",
     "check_rule",
     "choose",
     "resolve_rule",
 ]
 
-ActionRule = Literal["greedy", "no-undo"]
+ActionRule = Literal["greedy", "no-undo", "no-loop"]
 ACTION_RULES: tuple[ActionRule, ...] = get_args(ActionRule)
+# rules that must know, after each action, whether the arena carried it out
+FEEDBACK_RULES: tuple[str, ...] = ("no-loop",)
 DEFAULT_RULE: ActionRule = "greedy"  # the paper's; what weights that record no rule act under
 SOURCE_WEIGHTS = "weights"  # resolve_rule: the rule the weights record
 SOURCE_DEFAULT = "default"  # resolve_rule: none given, none recorded: greedy
@@ -63,9 +71,17 @@ def resolve_rule(
     return DEFAULT_RULE, SOURCE_DEFAULT
 
 
-def choose(q: np.ndarray, last: np.ndarray | None = None, *, rule: str = "greedy") -> np.ndarray:
+def choose(
+    q: np.ndarray,
+    last: np.ndarray | None = None,
+    *,
+    rule: str = "greedy",
+    blocked: np.ndarray | None = None,
+) -> np.ndarray:
     """(B,) int64 actions from (B, 7) Q-values under ``rule``; ``last`` (B,) the rows' previous
-    actions (negative: none yet, as at an episode's start), which only ``no-undo`` reads."""
+    actions (negative: none yet, as at an episode's start), which ``no-undo`` reads; under
+    ``no-loop`` ``last`` is each row's last move carried out and ``blocked`` (B,) the action
+    the arena just refused (a blocked move, a failed grip; negative: none), both banned."""
     check_rule(rule)
     q = np.asarray(q)
     if rule == "greedy" or last is None:
@@ -78,4 +94,10 @@ def choose(q: np.ndarray, last: np.ndarray | None = None, *, rule: str = "greedy
     masked = np.array(q, dtype=np.float64, copy=True)
     rows = np.flatnonzero(banned >= 0)
     masked[rows, banned[rows]] = -np.inf
+    if rule in FEEDBACK_RULES and blocked is not None:
+        blocked = np.asarray(blocked, dtype=np.int64)
+        if blocked.shape != (q.shape[0],):
+            raise ValueError(f"blocked actions: need shape ({q.shape[0]},), got {blocked.shape}")
+        rows = np.flatnonzero(blocked >= 0)
+        masked[rows, blocked[rows]] = -np.inf
     return masked.argmax(axis=1).astype(np.int64)

@@ -262,6 +262,9 @@ def evaluate(
             obs, reward, terminated, truncated, info = env.step(actions)
             live = ~done
             book.step(live, scans, present, actions, np.asarray(info["collision"], dtype=bool))
+            feedback = getattr(act, "feedback", None)  # a rule that must know (no-loop)
+            if feedback is not None:
+                feedback(np.asarray(info["collision"], bool), np.asarray(info["success"], bool))
             if scripted is not None:
                 for i in np.flatnonzero(live).tolist():
                     scripted.done(i, int(actions[i]), bool(info["collision"][i]))

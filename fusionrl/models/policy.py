@@ -4,8 +4,8 @@ The one adapter from observations (scans (B, 3, 128) float32 metres, present (B,
 a network's Q-values, used by the actors (epsilon-greedy), evaluation and episode recording.
 Greedy ties go to the lowest action index (``argmax``).
 
-The action rule (greedy, or no-undo) is :func:`fusionrl.core.action_rule.choose`, which needs no
-torch (the robot's policy node runs it without).
+The action rule (greedy, no-undo or no-loop) is :func:`fusionrl.core.action_rule.choose`, which
+needs no torch (the robot's policy node runs it without).
 """
 
 from __future__ import annotations
@@ -15,9 +15,12 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from fusionrl.core.action_rule import check_rule, choose
+from fusionrl.core.action_rule import FEEDBACK_RULES, check_rule, choose
+from fusionrl.core.spec import ACTIONS
 
-__all__ = ["GreedyFn", "greedy", "q_values"]
+__all__ = ["GreedyFn", "GreedyPolicy", "greedy", "q_values"]
+
+GRIP = ACTIONS.index("grip")
 
 # (scans (B, 3, 128) float32, present (B, 3) bool) -> actions (B,) int64
 GreedyFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -38,21 +41,49 @@ def q_values(
     return q.cpu().numpy()
 
 
-def greedy(net: torch.nn.Module, *, device: str = "cpu", rule: str = "greedy") -> GreedyFn:
+def greedy(net: torch.nn.Module, *, device: str = "cpu", rule: str = "greedy") -> GreedyPolicy:
     """``fn(scans, present) -> actions`` of ``net`` (put in eval mode on ``device``) under the
-    action ``rule`` (:func:`choose`). Under ``no-undo`` the function remembers its rows' last
-    actions: one function per batch of episodes that start together (as an evaluation's)."""
+    action ``rule`` (:func:`choose`). Under ``no-undo`` and ``no-loop`` the function remembers
+    its rows' last actions: one function per batch of episodes that start together (as an
+    evaluation's). Under ``no-loop`` the roll-out tells it what the arena did with each action,
+    ``fn.feedback(collision, success)`` after every step (:class:`GreedyPolicy`)."""
     check_rule(rule)
-    net = net.to(device).eval()
-    last: np.ndarray | None = None
+    return GreedyPolicy(net.to(device).eval(), device=device, rule=rule)
 
-    def act(scans: np.ndarray, present: np.ndarray) -> np.ndarray:
-        nonlocal last
-        q = q_values(net, scans, present, device=device)
-        if last is not None and len(last) != len(q):
-            raise ValueError(f"batch of {len(q)} rows after {len(last)}: one function per batch")
-        actions = choose(q, last, rule=rule)
-        last = actions if rule != "greedy" else None
+
+class GreedyPolicy:
+    """:func:`greedy`'s function: a network under an action rule, with the memory it needs."""
+
+    def __init__(self, net: torch.nn.Module, *, device: str, rule: str) -> None:
+        self.net, self.device, self.rule = net, device, rule
+        self.needs_feedback = rule in FEEDBACK_RULES
+        self._chosen: np.ndarray | None = None  # the rows' last actions
+        self._moved: np.ndarray | None = None  # no-loop: the rows' last moves carried out
+        self._refused: np.ndarray | None = None  # no-loop: the action just refused, or -1
+
+    def __call__(self, scans: np.ndarray, present: np.ndarray) -> np.ndarray:
+        q = q_values(self.net, scans, present, device=self.device)
+        if self._chosen is not None and len(self._chosen) != len(q):
+            raise ValueError(
+                f"batch of {len(q)} rows after {len(self._chosen)}: one function per batch"
+            )
+        if self.needs_feedback:
+            actions = choose(q, self._moved, rule=self.rule, blocked=self._refused)
+        else:
+            actions = choose(q, self._chosen, rule=self.rule)
+        self._chosen = actions if self.rule != "greedy" else None
         return actions
 
-    return act
+    def feedback(self, collision: np.ndarray, success: np.ndarray) -> None:
+        """What the arena did with the last actions: (B,) bool each, the move blocked, the
+        grip succeeded. Only ``no-loop`` reads it."""
+        if not self.needs_feedback or self._chosen is None:
+            return
+        chosen = self._chosen
+        refused = np.asarray(collision, dtype=bool) | (
+            (chosen == GRIP) & ~np.asarray(success, dtype=bool)
+        )
+        moved = ~refused & (chosen != GRIP)
+        before = np.full(len(chosen), -1) if self._moved is None else self._moved
+        self._moved = np.where(moved, chosen, before)
+        self._refused = np.where(refused, chosen, -1)

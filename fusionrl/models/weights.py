@@ -10,7 +10,7 @@ header's ``__metadata__`` (string to string) carries::
     learner_step    learner updates done when these weights were taken (int)
     parameter_count sum of tensor sizes, as in Table I
     action_rule     optional: the action rule the policy ships with, one of
-                    fusionrl.core.action_rule.ACTION_RULES (greedy, no-undo); absent in the
+                    fusionrl.core.action_rule.ACTION_RULES (greedy, no-undo, no-loop); absent in the
                     learner's files and every older file (None: fusion eval and the robot side
                     then act greedily). :func:`with_action_rule` stamps it on existing bytes
                     without touching the tensors

@@ -53,6 +53,14 @@ class _Rule:
         from fusionrl.core.action_rule import resolve_rule
 
         self.rule, self.rule_source = resolve_rule(rule, recorded, given_by=SOURCE_SETTINGS)
+        from fusionrl.core.action_rule import FEEDBACK_RULES
+
+        if self.rule in FEEDBACK_RULES:  # the robot reports no collisions or failed grips
+            raise ValueError(
+                f"action rule {self.rule} ({self.rule_source}) needs to know whether each move "
+                "was carried out, which the robot side is not told: set robot.action_rule to "
+                "no-undo or greedy"
+            )
         self.last = -1
 
     def describe(self) -> str:

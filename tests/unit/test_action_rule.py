@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from fusionrl.arena import world
 from fusionrl.core.action_rule import choose
@@ -63,3 +64,47 @@ def test_bad_rule_or_shapes_are_named() -> None:
         choose(q, None, rule="sticky")
     with pytest.raises(ValueError, match=r"need shape \(2,\)"):
         choose(q, np.zeros(3, int), rule="no-undo")
+
+
+FORWARD, CW, CCW = ACTIONS.index("forward"), ACTIONS.index("rotate_cw"), ACTIONS.index("rotate_ccw")
+
+
+def test_no_loop_bans_the_undo_of_the_last_move_carried_out_and_the_move_just_refused() -> None:
+    q = np.tile(np.arange(NUM_ACTIONS, dtype=np.float64), (3, 1))  # grip (6) best, then ccw (5)
+    q[:, GRIP] = -1.0
+    last_moved = np.array([CW, -1, CW])  # rows 0 and 2 last turned clockwise
+    refused = np.array([-1, CCW, FORWARD])  # row 1's turn anticlockwise was just blocked
+    got = choose(q, last_moved, rule="no-loop", blocked=refused)
+    # row 0: ccw undoes cw; row 1: ccw was refused; row 2: ccw undoes cw (forward refused too)
+    assert got.tolist() == [CW, CW, CW]
+    assert choose(q, last_moved, rule="no-undo").tolist() == [CW, CCW, CW]  # no refusal read
+    with pytest.raises(ValueError, match=r"blocked actions: need shape \(3,\)"):
+        choose(q, last_moved, rule="no-loop", blocked=np.zeros(2, int))
+
+
+class _FixedQ(torch.nn.Module):
+    """Pure logic: the same Q-values for every observation (forward best, then clockwise)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.bias = torch.nn.Parameter(torch.zeros(NUM_ACTIONS))
+
+    def forward(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
+        q = torch.zeros(scans.shape[0], NUM_ACTIONS)
+        q[:, FORWARD], q[:, CW] = 2.0, 1.0
+        return q + self.bias
+
+
+def test_the_no_loop_policy_does_not_repeat_a_blocked_move_and_remembers_what_happened() -> None:
+    from fusionrl.models.policy import greedy
+
+    obs = np.zeros((2, 3, 128), np.float32), np.ones((2, 3), bool)
+    act = greedy(_FixedQ(), rule="no-loop")
+    assert act(*obs).tolist() == [FORWARD, FORWARD]
+    act.feedback(np.array([True, False]), np.array([False, False]))  # row 0's forward blocked
+    assert act(*obs).tolist() == [CW, FORWARD]
+    act.feedback(np.array([False, False]), np.array([False, False]))
+    # row 0 turned clockwise and may go forward again (its pose changed); row 1 unaffected
+    assert act(*obs).tolist() == [FORWARD, FORWARD]
+    ruled = greedy(_FixedQ(), rule="no-undo")  # no feedback: blocked forever
+    assert [ruled(*obs)[0] for _ in range(3)] == [FORWARD] * 3

@@ -54,3 +54,8 @@ def test_a_bad_rule_in_the_settings_fails_naming_the_field() -> None:
     with pytest.raises(ValueError, match=r"robot\.action_rule: .*\(got 'sticky'\)"):
         build_config({"action_rule": "sticky"})
     assert build_config({"action_rule": "no-undo"}).action_rule == "no-undo"
+
+
+def test_the_robot_side_refuses_a_rule_that_needs_to_know_what_each_move_did() -> None:
+    with pytest.raises(ValueError, match="no-loop .*needs to know whether each move"):
+        _Rule("no-loop")

@@ -98,7 +98,7 @@ def test_a_bad_rule_fails_naming_the_field(tmp_path: Path) -> None:
     meta = {**good.metadata, "action_rule": "sticky"}
     bad = st_save({k: v.contiguous() for k, v in good.state_dict.items()}, metadata=meta)
     with pytest.raises(
-        w.WeightsError, match=r"action_rule must be one of greedy, no-undo, found 'sticky'"
+        w.WeightsError, match=r"action_rule must be one of greedy, no-undo, no-loop, found 'sticky'"
     ):
         w.from_bytes(bad)
     path = tmp_path / "bad.safetensors"
