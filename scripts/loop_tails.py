@@ -37,6 +37,7 @@ def main() -> None:
     env = VectorArena(n, config=cfg, seed=0)
     steps: list[list[tuple[str, bool]]] = [[] for _ in range(n)]
     done = np.zeros(n, dtype=bool)
+    feedback = getattr(act, "feedback", None)  # a rule that must know (no-loop)
     gripped = np.zeros(n, dtype=bool)
     try:
         obs, _ = env.reset(
@@ -46,6 +47,8 @@ def main() -> None:
             scans = np.asarray(obs["scans"], dtype=np.float32)
             actions = np.asarray(act(scans, obs["present"])).astype(np.int64).reshape(n)
             obs, _, terminated, truncated, info = env.step(actions)
+            if feedback is not None:
+                feedback(np.asarray(info["collision"], bool), np.asarray(info["success"], bool))
             for i in np.flatnonzero(~done):
                 steps[i].append((ACTIONS[actions[i]], bool(info["collision"][i])))
             ended = np.asarray(terminated, bool) | np.asarray(truncated, bool)

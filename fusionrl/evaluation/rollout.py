@@ -243,6 +243,7 @@ def evaluate(
         if scripted is not None:
             for i in range(n):
                 scripted.start(i, configs[i, :3], configs[i, 3:])
+        feedback = getattr(act, "feedback", None)  # a rule that must know (no-loop)
         # A guard against an env that never ends: the time limit plus slack.
         for _ in range(cfg.max_episode_steps + 1):
             if done.all():
@@ -262,7 +263,6 @@ def evaluate(
             obs, reward, terminated, truncated, info = env.step(actions)
             live = ~done
             book.step(live, scans, present, actions, np.asarray(info["collision"], dtype=bool))
-            feedback = getattr(act, "feedback", None)  # a rule that must know (no-loop)
             if feedback is not None:
                 feedback(np.asarray(info["collision"], bool), np.asarray(info["success"], bool))
             if scripted is not None:
