@@ -62,7 +62,12 @@ services:
     image: ${FUSION_IMAGE:-fusionrl:cpu}
     init: true
     restart: unless-stopped
-    sysctls: *tcp-sysctls
+    sysctls:
+      # Shorter than the others' 5: the router holds a link to every peer, and closing a link to
+      # a vanished one with data unsent blocks its routing for up to 10 s (zenoh's SO_LINGER)
+      # unless TCP gave up first; 3 retries give up in ~3 s, before the 10 s lease
+      # (docs/cluster.md, "When a machine or a link fails").
+      net.ipv4.tcp_retries2: 3
     user: "0:0"
     command: ["router", "--listen", "tls/0.0.0.0:7447"]
     environment:
@@ -160,11 +165,13 @@ services:
       learner:
         condition: service_started
     healthcheck:
+      # Generous: 12 replicas starting at once on two cores take minutes to import torch,
+      # and an unhealthy replica is restarted (swarm) and starts over.
       test: ["CMD-SHELL", "fusion-entrypoint healthcheck actor \"actor-$$(hostname)\""]
       interval: 30s
-      timeout: 10s
-      retries: 3
-      start_period: 60s
+      timeout: 20s
+      retries: 5
+      start_period: 180s
 
   monitor:
     # `docker compose --profile monitor run --rm monitor monitor --once --json`

@@ -66,7 +66,9 @@ services:
   router:
     image: ${FUSION_IMAGE:-fusionrl:cpu}
     init: true
-    sysctls: *tcp-sysctls
+    sysctls:
+      # as in docker-compose.yml: the router gives a vanished peer up in ~3 s, before its lease
+      net.ipv4.tcp_retries2: 3
     user: "0:0"
     command: ["router", "--listen", "tls/0.0.0.0:7447"]
     environment:
@@ -199,11 +201,13 @@ services:
       - replay
       - learner
     healthcheck:
+      # Generous: 12 replicas starting at once on two cores take minutes to import torch,
+      # and an unhealthy replica is restarted (swarm) and starts over.
       test: ["CMD-SHELL", "fusion-entrypoint healthcheck actor \"actor-$$(hostname)\""]
       interval: 30s
-      timeout: 10s
-      retries: 3
-      start_period: 60s
+      timeout: 20s
+      retries: 5
+      start_period: 180s
     deploy:
       endpoint_mode: dnsrr
       replicas: 1

@@ -42,7 +42,14 @@ if TYPE_CHECKING:
     from fusionrl.learner.checkpoint import Checkpoints
     from fusionrl.learner.step import Learner
 
-__all__ = ["POLICY_FILE", "WeightsPublisher", "learner_loop", "pick_device", "run_learner"]
+__all__ = [
+    "POLICY_FILE",
+    "BatchWaits",
+    "WeightsPublisher",
+    "learner_loop",
+    "pick_device",
+    "run_learner",
+]
 
 log = logging.getLogger(__name__)
 
@@ -121,6 +128,34 @@ class _Meter:
         out["sample_wait_s"] = self.sample_wait_s
         self.reset(now)
         return out
+
+
+class BatchWaits:
+    """How long the learner waited for one minibatch: the time of every ``sample`` call since
+    the last that returned a batch, summed (a wait of several timeouts is one wait). The wait
+    for the first batch (the replay's warm-up) is not counted; ``longest_s`` is the longest
+    since, the wait still open included."""
+
+    def __init__(self) -> None:
+        self._open_s = 0.0
+        self._longest_s = 0.0
+        self._started = False
+
+    def add(self, seconds: float, *, got: bool) -> None:
+        """One ``sample`` call that took ``seconds`` and returned a batch (``got``) or not."""
+        self._open_s += seconds
+        if got:
+            if self._started:
+                self._longest_s = max(self._longest_s, self._open_s)
+            self._started = True
+            self._open_s = 0.0
+
+    @property
+    def longest_s(self) -> float | None:
+        """The longest wait for one minibatch since the first batch; None before it."""
+        if not self._started:
+            return None
+        return max(self._longest_s, self._open_s)
 
 
 class _LazyPrioritySender:
@@ -217,6 +252,7 @@ def learner_loop(
 
     cfg = learner.cfg
     meter = _Meter()
+    waits = BatchWaits()
 
     def record() -> dict[str, Any]:
         rec: dict[str, Any] = {f"learner/{k}": v for k, v in meter.take().items()}
@@ -231,6 +267,7 @@ def learner_loop(
                 else checkpoints.resumed_from,
                 **{f"learner/{k}": v for k, v in learner.describe().items()},
                 **(extra_stats() if extra_stats is not None else {}),
+                "learner/longest_batch_wait_s": waits.longest_s,
                 "learner/done": learner.done,
             }
         )
@@ -245,7 +282,9 @@ def learner_loop(
             sampled = batches.sample(timeout_s=cfg.sample_timeout_s)
         except TimeoutError:
             sampled = None
-        meter.sample_wait_s += time.monotonic() - t0
+        waited = time.monotonic() - t0
+        meter.sample_wait_s += waited
+        waits.add(waited, got=sampled is not None)
         if sampled is not None:
             # 2. One update (gamma^k of n-step transitions; Eq. 2's gamma for k = 1).
             meter.add(

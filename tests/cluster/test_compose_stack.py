@@ -500,7 +500,7 @@ def test_the_run_ends_by_its_budget_and_its_policy_beats_standing_still(stack: S
             "eval",
             "--weights",
             str(out / "policy.safetensors"),
-            "--configs",
+            "--starts",
             str(stack.tmp / "starts.json"),
             "--json",
         ],

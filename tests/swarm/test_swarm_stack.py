@@ -14,7 +14,9 @@ dockerd started again, its link up): ready again, no actor id twice, no `sender_
 learner's budget moved near (`docker service update`): it exits 0 there and stays down, its
 policy and summary on its volume; `docker stack rm` and the teardown leave nothing.
 
-Figures are printed as `[figure] name: value` and written to results/cluster/swarm.json.
+Figures are printed as `[figure] name: value` and written to build/swarm-figures.json; a run
+worth keeping is copied to results/cluster/swarm.json by hand (the test never writes over a
+committed record).
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ FIRST_BUDGET = 1_000_000  # moved to the step reached by test_the_learner_ends..
 ROLES = ("actor", "learner", "replay", "monitor", "supervisor", "operator")
 FIGURES: dict[str, Any] = {}
 LOSS: dict[str, Any] = {}  # what test_node_3_lost... measured, for the starvation check
-FIGURES_FILE = REPO / "results" / "cluster" / "swarm.json"
+FIGURES_FILE = REPO / "build" / "swarm-figures.json"  # results/cluster/swarm.json: a kept copy
 
 OVERRIDE = """
 version: "3.9"
@@ -429,7 +431,21 @@ def test_fusion_scale_swarm_runs_12_actors_and_the_budget_holds(swarm: Swarm) ->
 
     wait_for(settled, 300, "every actor's credit down to a weights message's", 2.0)
     figure("scale_to_12_settled_s", round(time.monotonic() - t0, 1))
-    w = _window(swarm, 60)
+    # the rate of all 12 needs all 12 in both snapshots: a replica restarted meanwhile (its
+    # record missing from one) is waited for and the window taken again
+    tries: list[int] = []
+    for _ in range(4):
+        w = _window(swarm, 60)
+        tries.append(int(w["actors"]))
+        if w["actors"] == ACTORS:
+            break
+        wait_for(
+            lambda: len(swarm.members("actor", swarm.try_snapshot() or {"roles": {}})) == ACTORS,
+            180,
+            f"{ACTORS} actors seen by the monitor again",
+            2.0,
+        )
+    figure("budget_window_actors_per_try", tries)
     figure("actor_tasks_ended_by_scale", swarm.ended_tasks())  # restarts, with their reasons
     assert w["actors"] == ACTORS and w["updates"] > 0, w
     ratio = w["env_steps_per_s"] / w["updates_per_s"]
@@ -471,8 +487,11 @@ def test_node_3_lost_its_actors_run_on_node_2(swarm: Swarm) -> None:
         time.sleep(60)  # the learner after the loss, with 12 actors again
     stall, spacing = watch.longest_stall_s(), watch.spacing_s()
     waits = [p[2] for p in watch.points]
-    after = swarm.one("learner").get("learner/learner_steps", 0)
+    learner = swarm.one("learner")
+    after = learner.get("learner/learner_steps", 0)
     LOSS.update(
+        longest_wait_s=learner.get("learner/longest_batch_wait_s"),
+        longest_wait_before_s=swarm.one("learner", before).get("learner/longest_batch_wait_s"),
         stall_s=stall,
         flat=watch.flat_spans(),
         spacing_s=spacing,
@@ -482,6 +501,8 @@ def test_node_3_lost_its_actors_run_on_node_2(swarm: Swarm) -> None:
     figure(
         "learner_during_loss",
         {
+            "longest_batch_wait_s": LOSS["longest_wait_s"],
+            "longest_batch_wait_before_loss_s": LOSS["longest_wait_before_s"],
             "longest_without_update_s": round(stall, 1),
             "snapshot_spacing_max_s": round(spacing, 1),
             "stats_periods_all_waiting": sum(w >= 0.95 for w in waits),
@@ -514,11 +535,15 @@ def test_node_3_lost_its_actors_run_on_node_2(swarm: Swarm) -> None:
 
 def test_the_learner_never_waited_more_than_10_s_for_a_batch(swarm: Swarm) -> None:
     assert LOSS, "test_node_3_lost... did not run"
-    # the stall is measured to the snapshots' spacing (10 s on a busy machine): it never stood
-    # still 10 s, or its step rose between every two snapshots, at most 15 s apart
-    rose_throughout = LOSS["flat"] == 0 and LOSS["spacing_s"] <= 15.0
-    assert LOSS["stall_s"] <= 10.0 or rose_throughout, (
-        f"the learner went {LOSS['stall_s']:.1f} s without a batch ({LOSS['flat']} flat spans)"
+    # the learner's own measure (learner/longest_batch_wait_s, docs/stats.md): the longest it
+    # waited for one minibatch since its first, over the whole run up to 60 s after the 12
+    # actors were back, so the loss included; the snapshots' stall is only printed (it is
+    # bounded below by their spacing, 10 s on a busy machine)
+    longest = LOSS["longest_wait_s"]
+    assert longest is not None, "the learner published no longest_batch_wait_s"
+    assert longest <= 10.0, (
+        f"the learner waited {longest:.1f} s for one batch (before the loss: "
+        f"{LOSS['longest_wait_before_s']}); snapshots: {LOSS['stall_s']:.1f} s without an update"
     )
     assert LOSS["rise_after"] > 0, "no update in the 60 s after 12 actors were back"
 

@@ -97,8 +97,11 @@ def test_compose_shape() -> None:
         assert "healthcheck" in svc
     assert services["learner"]["depends_on"]["replay"]["condition"] == "service_healthy"
     assert services["tensorboard"]["profiles"] == ["tensorboard"]
-    for name in ("router", "replay", "learner", "actor"):  # as tests/integration/test_netns.py
+    for name in ("replay", "learner", "actor"):  # as tests/integration/test_netns.py
         assert services[name]["sysctls"]["net.ipv4.tcp_retries2"] == 5
+    # the router gives a vanished peer up before zenoh's 10 s lease closes the link (closing it
+    # with data unsent would block its routing for zenoh's 10 s SO_LINGER; docs/cluster.md)
+    assert services["router"]["sysctls"]["net.ipv4.tcp_retries2"] == 3
     volumes = " ".join(
         str(v) for v in services["replay"]["volumes"] + services["learner"]["volumes"]
     )
@@ -138,7 +141,8 @@ def test_no_literal_credential_in_the_deployment() -> None:
 def test_router_configs_are_rendered_from_security_module() -> None:
     secure = REPO / "deploy" / "zenoh" / "router-secure.json5"
     assert secure.read_text() == render_router_json5(), (
-        "deploy/zenoh/router-secure.json5 is stale: run `fusion deploy render-router-config`"
+        "deploy/zenoh/router-secure.json5 is stale: run "
+        "`fusion deploy render-router-config --out-dir deploy/zenoh`"
     )
     conf = zenoh.Config.from_file(str(secure))
     assert conf.get_json("scouting/multicast/enabled") == "false"
