@@ -172,6 +172,16 @@ class Batch:
             next_present=swap_corners(self.next_present, rows),
         )
 
+    def sensors_dropped(self, keep: torch.Tensor) -> Batch:
+        """This batch with the presence flags of s and s' cleared where ``keep`` ((B, 3) bool)
+        is not set: a sensor lost for the whole transition (``learner.dqn_droppath_p``)."""
+        if keep.shape != self.present.shape:
+            raise ValueError(
+                f"sensors_dropped: keep must be {tuple(self.present.shape)}, "
+                f"got {tuple(keep.shape)}"
+            )
+        return replace(self, present=self.present & keep, next_present=self.next_present & keep)
+
 
 def swap_corners(x: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
     """``x`` ((B, 3, ...) per sensor: 0 the robot's, 1 and 2 the corners') with sensors 1 and 2

@@ -192,6 +192,11 @@ class Learner:
         self._swap_gen = torch.Generator(device="cpu").manual_seed(
             (0 if seed is None else seed) + 90_001
         )
+        # sensor dropout in DQN (learner.dqn_droppath_p), its own stream too
+        self._drop_p = cfg.dqn_droppath_p if cfg.mode == "dqn" else 0.0
+        self._drop_gen = torch.Generator(device="cpu").manual_seed(
+            (0 if seed is None else seed) + 90_002
+        )
         self._scheduled = rules.scheduled(cfg.lr_final, cfg.lr_warmup_updates)
         self._priorities = _PriorityBuffer(
             priorities, period=cfg.priority_period_updates, device=self.device
@@ -255,9 +260,21 @@ class Learner:
         rows = torch.rand(n, generator=self._swap_gen) < self._swap_p
         return rows.to(self.device)
 
+    def kept_sensors(self, n: int) -> torch.Tensor | None:
+        """(n, 3) bool on the learner's device: the sensors each row keeps
+        (``learner.dqn_droppath_p``: each corner dropped with that probability, the robot's
+        lidar always kept; drawn from the learner's own stream); None when off."""
+        if self._drop_p <= 0:
+            return None
+        keep = torch.rand(n, 3, generator=self._drop_gen) >= self._drop_p
+        keep[:, 0] = True
+        return keep.to(self.device)
+
     def _augmented(self, batch: rules.Batch) -> rules.Batch:
         rows = self.swap_rows(len(batch))
-        return batch if rows is None else batch.corners_swapped(rows)
+        out = batch if rows is None else batch.corners_swapped(rows)
+        keep = self.kept_sensors(len(out))
+        return out if keep is None else out.sensors_dropped(keep)
 
     def next_weights(self) -> bytes:
         """The online network as the next weights version (safetensors bytes); counts it."""

@@ -96,6 +96,15 @@ class LearnerConfig(RoleConfig):
         description="turn_margin_weight's loss applies where the can's bearing is at least this "
         "far off the heading (90: outside the robot lidar's 180 degrees).",
     )
+    dqn_droppath_p: float = Field(
+        0.0,
+        ge=0,
+        le=1,
+        description="Sensor dropout in double DQN (not only in refine): each training row loses "
+        "each corner lidar with this probability, its presence flag cleared in s and s' alike "
+        "(the robot's own lidar is never dropped), so the network learns to act on whatever "
+        "sensors arrive. Not in the bearing pre-training. 0: off, as the paper.",
+    )
     corner_swap_p: float = Field(
         0.0,
         ge=0,
