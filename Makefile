@@ -6,9 +6,18 @@ STAMP   := $(VENV)/.installed
 
 .PHONY: run test test-unit test-integration cluster-image cluster-test swarm-test bench lint clean
 
+# torch first where PyPI would give a CPU-only machine its multi-GB CUDA build: scripts/torch-index.py
+# prints the arguments of a torch-only install from PyTorch's CPU index, or nothing (a GPU, a local
+# wheel of the pin, torch installed, not Linux; FUSION_TORCH_INDEX=pypi|URL decides instead), and
+# its reason in one line (docs/developers.md, Installing)
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
+	@torch_args="$$($(BIN)/python scripts/torch-index.py)" || exit 1; \
+	if [ -n "$$torch_args" ]; then \
+	  echo "$(BIN)/pip install --quiet $$torch_args"; \
+	  $(BIN)/pip install --quiet $$torch_args || exit 1; \
+	fi
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 

@@ -100,12 +100,13 @@ fi
 
 # 3. Greedy evaluation from the 100 fixed start configurations, every sensor set.
 "$FUSION" eval --weights random --out "$RESULTS/evals/random__all.json" --skip-existing >/dev/null
-sets=$(tr ' ' ',' <<<"$SENSOR_SETS")
+sets=()
+for set in $SENSOR_SETS; do sets+=(--sensors "$set"); done
 for model in $ARCHS acc-dp; do
     weights="$RESULTS/$model.safetensors"
     [[ -f "$weights" ]] || continue
     # One process per model for all its sensor sets (torch's start-up is paid once).
-    "$FUSION" eval --weights "$weights" --sensors "$sets" --out-dir "$RESULTS/evals" --skip-existing \
+    "$FUSION" eval --weights "$weights" "${sets[@]}" --out-dir "$RESULTS/evals" --skip-existing \
         >/dev/null
     log "$model: evaluated on $SENSOR_SETS"
 done
@@ -113,5 +114,5 @@ done
 # 4. Figures 3-6, the table and the claims check.
 # The runs' summaries and scalars go to $RESULTS/runs (committed): the page rebuilds from them.
 "$FUSION" report --evals "$RESULTS/evals" --runs "$RESULTS/runs" --export-from "$RUNS" \
-    --out "$DOCS" --name "$PAGE"
+    --out-dir "$DOCS" --name "$PAGE"
 log "done: $DOCS/$PAGE"

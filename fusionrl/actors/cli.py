@@ -6,25 +6,35 @@ PNG of one episode), ``fusion bench env`` and ``fusion bench actor``."""
 import json
 import logging
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import typer
 
 from fusionrl.core.options import (
+    Architecture,
+    Backend,
     ConfigOpt,
     ConnectOpt,
     JsonOpt,
     ListenOpt,
+    RuleOpt,
     RunOpt,
+    SensorSet,
     SetOpt,
+    StartsOpt,
     settings_or_exit,
+    value,
     zenoh_overrides,
 )
 
-OutOpt = Annotated[Path, typer.Option("--out", help="Folder for episode.gif and episode.png.")]
+OutDirOpt = Annotated[
+    Path, typer.Option("--out-dir", help="Folder for episode.gif and episode.png.")
+]
 Optional_Path = Path | None
-Optional_Str = str | None
+Optional_Backend = Backend | None
 Optional_Int = int | None
+# fusion actor --policy: the actor config's own choices (fusionrl.core.config.actor)
+ActorPolicy = Literal["epsilon-greedy", "greedy"]
 
 
 def register(app: typer.Typer, bench_app: typer.Typer) -> None:
@@ -33,23 +43,53 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
 
     @app.command("render")
     def render_cmd(
-        out: OutOpt = Path("runs/render"),
+        out: OutDirOpt = Path("runs/render"),
         weights: Annotated[
             Optional_Path,
             typer.Option(
-                "--weights", help="A weights file (fusionrl.models.weights) to act greedily with."
+                "--weights",
+                help="A weights file (fusionrl.models.weights) to act with under --rule "
+                "(default: random actions).",
+            ),
+        ] = None,
+        rule: RuleOpt = "auto",
+        sensors: Annotated[
+            SensorSet,
+            typer.Option("--sensors", help="Sensors the policy is given (Fig. 5), as fusion eval."),
+        ] = "all",
+        starts: StartsOpt = None,
+        start: Annotated[
+            Optional_Int,
+            typer.Option(
+                "--start-index",
+                min=0,
+                help="Play from this start (0: the first) of --starts or of the shipped 100, as "
+                "fusion eval does; default: a start the arena draws from --seed.",
             ),
         ] = None,
         backend: Annotated[
-            Optional_Str, typer.Option("--backend", help="pybullet or vector.")
+            Optional_Backend, typer.Option("--backend", help="The arena's backend.")
         ] = None,
         seed: Annotated[int, typer.Option("--seed", help="Seed of the start and the policy.")] = 0,
         config: ConfigOpt = None,
         set_: SetOpt = None,
+        json_out: JsonOpt = False,
     ) -> None:
-        """Play one episode (random policy, or greedy with --weights); write a GIF and a PNG."""
+        """Play one episode (random actions, or a weights file under --rule) and write a GIF and
+        a PNG of it."""
         settings = settings_or_exit(config, sets=set_)
-        render(out=out, weights=weights, backend=backend, seed=seed, arena=settings.arena)
+        render(
+            out=out,
+            weights=weights,
+            backend=value(backend),
+            seed=seed,
+            arena=settings.arena,
+            rule=value(rule),
+            sensors=value(sensors),
+            starts=starts,
+            start=start,
+            json_out=json_out,
+        )
 
     @bench_app.command("env")
     def bench_env_cmd(
@@ -72,28 +112,98 @@ def render(
     backend: str | None,
     seed: int,
     arena: Any,
+    rule: str = "auto",
+    sensors: str = "all",
+    starts: Path | None = None,
+    start: int | None = None,
+    json_out: bool = False,
 ) -> None:
-    """Play one episode and write ``out/episode.gif`` and ``out/episode.png``; print where."""
-    from fusionrl.actors.episode import greedy_policy, record_episode
+    """Play one episode and write ``out/episode.gif`` and ``out/episode.png``; print where (one
+    JSON object with ``json_out``). A network acts under ``rule`` (``auto``: the rule its weights
+    record, else greedy) as fusion eval's do, and sees the sensor set ``sensors``; the episode
+    starts from start ``start`` of ``starts`` (the shipped file when None), or where the arena
+    draws it from ``seed``."""
+    from fusionrl.actors.episode import record_episode
+    from fusionrl.evaluation import EvalError, load_configs
 
-    policy = None
-    if weights is not None:
-        try:
-            policy = greedy_policy(weights)
-        except (OSError, ValueError) as exc:
-            typer.echo(f"error: cannot load weights {weights}: {exc}", err=True)
-            raise typer.Exit(2) from exc
+    if weights is None and rule not in ("auto", "greedy"):
+        typer.echo(f"error: --rule {rule} applies to a network: give --weights", err=True)
+        raise typer.Exit(2)
+    if starts is not None and start is None:
+        typer.echo("error: --starts needs --start-index N (which of its starts)", err=True)
+        raise typer.Exit(2)
+    row = None
     try:
-        ep = record_episode(policy, out, backend=backend, config=arena, seed=seed)
-    except ValueError as exc:
+        if start is not None:
+            configs = load_configs(starts)
+            if start >= len(configs):
+                raise EvalError(
+                    f"--start-index {start}: {starts or 'the shipped file'} holds {len(configs)} "
+                    f"starts (0 to {len(configs) - 1})"
+                )
+            row = configs[start]
+        policy, used = _render_policy(weights, rule=rule, sensors=sensors, seed=seed)
+        ep = record_episode(policy, out, backend=backend, config=arena, seed=seed, start=row)
+    except (EvalError, OSError, ValueError) as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from exc
+    if json_out:
+        typer.echo(
+            json.dumps(
+                {
+                    **ep,
+                    "weights": None if weights is None else str(weights),
+                    "action_rule": used,
+                    "sensors": sensors,
+                    "start": start,
+                    "starts": None if start is None else str(starts or "shipped"),
+                    "seed": seed,
+                }
+            )
+        )
+        return
     typer.echo(
         f"episode: {ep['steps']} steps, return {ep['return']:.3f}, success {ep['success']}, "
         f"final distance {ep['distance_m']:.3f} m"
     )
     typer.echo(f"wrote {ep['gif']}")
     typer.echo(f"wrote {ep['png']}")
+
+
+def _render_policy(
+    weights: Path | None, *, rule: str, sensors: str, seed: int
+) -> tuple[Any, str | None]:
+    """obs -> action for one arena, and the rule it acts under (None: random actions): the
+    weights under ``rule`` (fusionrl.evaluation.resolve_policy, as fusion eval), or random
+    actions from ``seed``; both see only the sensor set ``sensors``."""
+    import numpy as np
+
+    from fusionrl.core.action_rule import resolve_rule
+    from fusionrl.evaluation import apply_sensor_set, resolve_policy
+    from fusionrl.models.weights import read_action_rule
+
+    used = None
+    if weights is None:
+        fn, _ = resolve_policy("random", seed=seed)
+    else:
+        if not weights.is_file():
+            raise ValueError(f"cannot load weights {weights}: no such file")
+        recorded = read_action_rule(weights) if rule == "auto" else None
+        used, _ = resolve_rule(None if rule == "auto" else rule, recorded)
+        fn, _ = resolve_policy(weights, rule=used)
+
+    class Act:
+        feedback = getattr(fn, "feedback", None)  # no-loop: told what the arena did
+
+        def __call__(self, obs: dict[str, Any]) -> int:
+            scans, present = apply_sensor_set(
+                np.asarray(obs["scans"], np.float32)[None],
+                np.asarray(obs["present"])[None],
+                sensors,
+            )
+            return int(np.asarray(fn(scans, present)).reshape(-1)[0])
+
+    return Act(), used
 
 
 def bench_env(*, json_out: bool, seconds: float, core: int | None) -> None:
@@ -146,11 +256,21 @@ def _register_actor(app: typer.Typer, bench_app: typer.Typer) -> None:
             int | None, typer.Option("--envs", help="Arenas stepped as one batch (K).")
         ] = None,
         policy: Annotated[
-            str | None,
-            typer.Option("--policy", help="epsilon-greedy (annealed) or greedy (fixed)."),
+            ActorPolicy | None,
+            typer.Option(
+                "--policy",
+                help="epsilon-greedy (the default: epsilon annealed with the learner's step, or "
+                "fixed by --epsilon) or greedy (the argmax, no exploration).",
+            ),
         ] = None,
         epsilon: Annotated[
-            float | None, typer.Option("--epsilon", help="Fixed epsilon of --policy greedy.")
+            float | None,
+            typer.Option(
+                "--epsilon",
+                min=0.0,
+                max=1.0,
+                help="A fixed epsilon for --policy epsilon-greedy, in place of the annealed one.",
+            ),
         ] = None,
         weights: Annotated[
             Path | None,
@@ -164,14 +284,24 @@ def _register_actor(app: typer.Typer, bench_app: typer.Typer) -> None:
         if index < 0:
             typer.echo(f"error: --index must be >= 0, got {index}", err=True)
             raise typer.Exit(2)
+        if policy == "greedy" and epsilon:
+            typer.echo(
+                f"error: --policy greedy --epsilon {epsilon}: a greedy policy does not explore; "
+                f"give --policy epsilon-greedy --epsilon {epsilon} for a fixed epsilon",
+                err=True,
+            )
+            raise typer.Exit(2)
+        # A fixed epsilon is the actor config's policy greedy with greedy_epsilon (its annealed
+        # epsilon-greedy has no fixed value); greedy alone is greedy_epsilon 0.
+        fixed = epsilon is not None
         settings = settings_or_exit(
             config,
             {
                 "zenoh": zenoh_overrides(run, connect, listen),
                 "actor": {
                     "num_envs": envs,
-                    "policy": policy,
-                    "greedy_epsilon": epsilon,
+                    "policy": "greedy" if fixed else policy,
+                    "greedy_epsilon": epsilon if fixed else (0.0 if policy == "greedy" else None),
                     "weights_path": str(weights) if weights else None,
                     "max_env_steps": max_env_steps,
                 },
@@ -250,12 +380,13 @@ def _register_actor(app: typer.Typer, bench_app: typer.Typer) -> None:
             list[int] | None, typer.Option("--envs", help="K to measure (repeatable).")
         ] = None,
         architecture: Annotated[
-            str, typer.Option("--architecture", help="Q-network.")
+            Architecture, typer.Option("--architecture", help="Q-network of Table I.")
         ] = "late-acc",
     ) -> None:
         """Env steps/s of the actor loop without zenoh (env, inference, assembly, encoding)."""
         from fusionrl.actors.actor import bench_actor_loop
 
+        architecture = value(architecture)
         cases = []
         for k in envs or [8, 16, 32]:
             case = bench_actor_loop(num_envs=k, seconds=seconds, architecture=architecture)

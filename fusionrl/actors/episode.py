@@ -24,11 +24,15 @@ def record_episode(
     backend: str | None = None,
     config: Any = None,
     seed: int = 0,
+    start: Any = None,
 ) -> dict[str, Any]:
     """Play one episode and write ``out_dir/episode.gif`` and ``out_dir/episode.png``.
 
-    ``policy`` maps an observation to an action; ``None`` acts uniformly at random (seeded).
-    Returns where the files went and how the episode ended.
+    ``policy`` maps an observation to an action; ``None`` acts uniformly at random (seeded). A
+    policy with a ``feedback(collision, success)`` method (a rule that must know what the arena
+    did, fusionrl.models.policy.GreedyPolicy) is told after every step. ``start``: a start
+    configuration (robot x, y, yaw, can x, y; fusionrl.evaluation.starts), else the arena's own
+    draw from ``seed``. Returns where the files went and how the episode ended.
     """
     env = SearchPickEnv(backend=backend, config=config, render_mode="rgb_array")
     if policy is None:
@@ -37,12 +41,19 @@ def record_episode(
         def policy(_obs: dict[str, Any]) -> int:
             return int(rng.integers(world.NUM_ACTIONS))
 
+    options = None
+    if start is not None:
+        row = np.asarray(start, dtype=np.float64).reshape(5)
+        options = {"robot": row[:3].copy(), "can": row[3:].copy()}
+    feedback = getattr(policy, "feedback", None)
     try:
-        obs, info = env.reset(seed=seed)
+        obs, info = env.reset(seed=seed, options=options)
         frames = [env.render()]
         ret, steps = 0.0, 0
         while True:
             obs, reward, terminated, truncated, info = env.step(policy(obs))
+            if feedback is not None:
+                feedback(np.asarray([info["collision"]], bool), np.asarray([info["success"]], bool))
             ret += float(reward)
             steps += 1
             frames.append(env.render())

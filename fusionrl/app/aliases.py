@@ -1,9 +1,12 @@
-"""The old names of renamed options, accepted for one release (0.2.0 drops them).
+"""The old names of renamed options, still accepted with a warning (a future release drops
+them).
 
 docs/cli.md has the vocabulary the names follow. An old name is rewritten to the new one
 before the command parses its arguments, with a warning on stderr; ``--help`` shows only the new
 names, and the commands themselves know nothing of the old ones. An argument that became an
-option (a weights file given positionally) gets its option name put in front of it.
+option (a weights file given positionally) gets its option name put in front of it, and a
+comma-separated list where an option became repeatable (``--sensors all,robot``) is given as one
+option per item.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ from typing import Any
 import typer
 from typer.core import TyperGroup, TyperOption
 
-__all__ = ["POSITIONAL", "RENAMED", "DeprecatedNames", "rewrite"]
+__all__ = ["LISTS", "POSITIONAL", "RENAMED", "DeprecatedNames", "rewrite"]
 
 # command path -> {old option: new option}
 RENAMED: dict[tuple[str, ...], dict[str, str]] = {
@@ -29,6 +32,30 @@ RENAMED: dict[tuple[str, ...], dict[str, str]] = {
     ("refine",): {"--wall-limit": "--wall-limit-s"},
     ("monitor",): {"--timeout": "--timeout-s"},
     ("scale", "actors"): {"--timeout": "--timeout-s"},
+    # a file of start configurations is --starts (--config is the TOML settings file)
+    ("eval",): {"--configs": "--starts"},
+    ("report",): {"--configs": "--starts", "--out": "--out-dir"},
+    ("robot",): {"--configs": "--starts"},
+    ("robot", "plant"): {"--configs": "--starts"},
+    # the network is --architecture; a folder is --out-dir; how long it runs, --duration-s
+    ("sweep",): {
+        "--configs": "--starts",
+        "--models": "--architecture",
+        "--out": "--out-dir",
+        "--stop-after-s": "--duration-s",
+    },
+    ("compare",): {"--against-model": "--against-architecture"},
+    ("render",): {"--out": "--out-dir"},
+    ("robot", "record"): {"--out": "--out-dir"},
+    ("bench", "replay"): {"--sample-s": "--duration-s"},
+    # --seeds is a list of seeds (fusion sweep), --loss SENSOR=P (the robot side's links)
+    ("robot", "crosscheck"): {"--seeds": "--seed-count", "--loss": "--loss-p"},
+}
+
+# command path -> options that are repeatable now and took one comma-separated value before
+LISTS: dict[tuple[str, ...], frozenset[str]] = {
+    ("eval",): frozenset({"--sensors"}),
+    ("sweep",): frozenset({"--architecture"}),
 }
 
 # command path -> the option that a positional argument of the old form now is
@@ -48,6 +75,7 @@ def rewrite(
     options that take a value) with old names replaced; returns them and one warning per
     replacement."""
     renamed = RENAMED.get(path, {})
+    lists = LISTS.get(path, frozenset())
     positional = POSITIONAL.get(path)
     takes_value = {
         opt: not (p.is_flag or p.count)
@@ -69,13 +97,24 @@ def rewrite(
             warnings.append(f"{name} is deprecated, use {new} (fusion {' '.join(path)})")
             arg = new + eq + value
             name = new
-        out.append(arg)
         i += 1
-        if arg.startswith("-"):
-            if not eq and takes_value.get(name, False) and i < len(args):
-                out.append(args[i])
-                i += 1
-        elif positional is not None:
+        if arg.startswith("-") and not eq and takes_value.get(name, False) and i < len(args):
+            eq, value = "=", args[i]
+            i += 1
+        if name in lists and eq and "," in value:
+            items = [v.strip() for v in value.split(",") if v.strip()]
+            warnings.append(
+                f"{name} {value} (comma-separated) is deprecated, repeat {name}: "
+                f"{' '.join(f'{name} {v}' for v in items)} (fusion {' '.join(path)})"
+            )
+            for v in items:
+                out += [name, v]
+            continue
+        if arg.startswith("-") and eq and not arg.startswith(name + "="):
+            out += [name, value]  # given as two arguments: kept as two
+            continue
+        out.append(arg)
+        if not arg.startswith("-") and positional is not None:
             warnings.append(
                 f"a positional {arg!r} is deprecated, use {positional} {arg} "
                 f"(fusion {' '.join(path)})"

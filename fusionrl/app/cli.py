@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata
+import inspect
 import re
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -26,9 +27,31 @@ from fusionrl.core.options import (
     zenoh_overrides,
 )
 
+# The panels of `fusion --help`, in this order, and their commands in theirs: the main job first,
+# the internal processes that `fusion train` and the cluster start last.
+PANELS: dict[str, tuple[str, ...]] = {
+    "Train and evaluate": ("train", "refine", "eval", "starts", "probe", "sweep"),
+    "Results": ("report", "compare", "curves", "readout", "render", "export", "bench"),
+    "Cluster": ("monitor", "scale", "deploy", "certs"),
+    "Robot": ("robot",),
+    "Roles": ("router", "replay", "learner", "actor", "evaluator"),
+}
+_ORDER = [name for names in PANELS.values() for name in names]
+
+
+class FusionGroup(DeprecatedNames):
+    """The root group: the old names rewritten (:class:`DeprecatedNames`), and the commands
+    listed panel by panel in the order of :data:`PANELS` (a command missing from it last)."""
+
+    def list_commands(self, ctx: Any) -> list[str]:
+        names = super().list_commands(ctx)
+        return sorted(names, key=lambda n: _ORDER.index(n) if n in _ORDER else len(_ORDER))
+
+
 app = typer.Typer(
     name="fusion",
-    cls=DeprecatedNames,
+    cls=FusionGroup,
+    rich_markup_mode="rich",  # [word] is markup: help texts write no brackets, no backticks
     help="fusionrl: sensor-fusion deep RL over Eclipse Zenoh (Bohez et al., IROS 2017). "
     "Exit codes: 0 done, 1 failed, 2 bad usage or settings, 130 interrupted (docs/cli.md).",
     no_args_is_help=True,
@@ -95,6 +118,41 @@ def router(
 
 for _name in COMMAND_MODULES:
     importlib.import_module(_name).register(app, bench_app)
+
+
+def _panel(name: str) -> str | None:
+    return next((panel for panel, names in PANELS.items() if name in names), None)
+
+
+def _paragraphs(callback: Any) -> list[str]:
+    """A command's docstring as the paragraphs of its help, one line each (rich help keeps a
+    docstring's line breaks, and they would break the lines of ``--help`` in the middle),
+    without the backticks of code in a docstring and with brackets escaped (rich would read
+    ``[arena]`` as markup and drop it)."""
+    from rich.markup import escape
+
+    doc = inspect.getdoc(callback) if callback is not None else None
+    return [
+        escape(" ".join(p.replace("`", "").split())) for p in (doc or "").split("\n\n") if p.strip()
+    ]
+
+
+def _unwrap(typer_app: typer.Typer) -> None:
+    for info in typer_app.registered_commands:
+        paragraphs = _paragraphs(info.callback)
+        if paragraphs and info.help is None:
+            info.help = "\n\n".join(paragraphs)
+            info.short_help = info.short_help or paragraphs[0]
+    for group in typer_app.registered_groups:
+        if group.typer_instance is not None:
+            _unwrap(group.typer_instance)
+
+
+_unwrap(app)
+for _info in app.registered_commands:
+    _info.rich_help_panel = _panel(_info.name or getattr(_info.callback, "__name__", ""))
+for _group in app.registered_groups:
+    _group.rich_help_panel = _panel(_group.name or "")
 
 
 # What a failed zenoh.open() most often means, and the settings that decide it.

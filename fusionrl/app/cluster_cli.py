@@ -18,18 +18,22 @@ import typer
 from fusionrl.core.config import Settings, ZenohConfig
 from fusionrl.core.config.seeds import seed_overrides
 from fusionrl.core.options import (
+    Architecture,
     ConfigOpt,
     ConnectOpt,
     DeviceOpt,
     JsonOpt,
     ListenOpt,
+    PresetOpt,
     RunOpt,
     SeedOpt,
     SetOpt,
     local_router_port,
     settings_or_exit,
+    value,
     zenoh_overrides,
 )
+from fusionrl.core.summary import SUMMARY_FILE
 
 __all__ = ["register"]
 
@@ -64,14 +68,7 @@ def _archive(run_dir: Path) -> Path | None:
 
 
 def train(
-    preset: Annotated[
-        str | None,
-        typer.Option(
-            "--preset",
-            help="local (default: the quick run), quality (the paper's quality in under an "
-            "hour) or paper.",
-        ),
-    ] = None,
+    preset: PresetOpt = None,
     actors: Annotated[int | None, typer.Option("--actors", help="Actor processes.")] = None,
     updates: Annotated[
         int | None, typer.Option("--updates", help="Learner budget in minibatches.")
@@ -82,7 +79,7 @@ def train(
     ] = None,
     capacity: Annotated[int | None, typer.Option("--capacity", help="Replay capacity.")] = None,
     architecture: Annotated[
-        str | None,
+        Architecture | None,
         typer.Option("--architecture", help="Q-network of Table I (learner and actors)."),
     ] = None,
     wall_limit_s: Annotated[
@@ -111,10 +108,14 @@ def train(
     listen: ListenOpt = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print the run's summary as one JSON object on stdout.")
+    ] = False,
 ) -> None:
     """Train on this machine: router, replay, learner and N actors as supervised processes."""
     from fusionrl.core.config.presets import merge_sections
 
+    architecture = value(architecture)
     overrides: dict[str, dict[str, Any]] = {
         "zenoh": {"run": run},
         "learner": {"total_updates": updates, "architecture": architecture, "device": device},
@@ -132,19 +133,24 @@ def train(
     if port is not None:
         overrides["cluster"]["router_port"] = port
     overrides = merge_sections(overrides, seed_overrides(seed))
-    settings = settings_or_exit(config, overrides, preset=preset or DEFAULT_PRESET, sets=set_)
+    settings = settings_or_exit(
+        config, overrides, preset=value(preset) or DEFAULT_PRESET, sets=set_
+    )
     run_dir = _run_dir(settings)
     if not resume:
         moved = _archive(run_dir)
         if moved is not None:
             typer.echo(f"{run_dir} held an earlier run: moved it to {moved}", err=True)
     code = _train_with_progress(settings, run_dir=run_dir, seed=seed)
+    summary = run_dir / SUMMARY_FILE
+    if json_out and code != 1 and summary.is_file():  # summary.json, as finish_run wrote it
+        typer.echo(json.dumps(json.loads(summary.read_text())))
     raise typer.Exit(code)
 
 
-def _train_with_progress(settings: Settings, *, run_dir: Path, seed: int | None = None) -> int:
-    """run_local under a rich progress bar of learner steps, then the summary; the exit code."""
-    from rich.console import Console
+def updates_progress(console: Any, label: str) -> Any:
+    """A rich progress bar of learner updates on ``console`` (stderr): done of the budget, the
+    time spent and left, and a task's ``figures`` field."""
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -154,12 +160,8 @@ def _train_with_progress(settings: Settings, *, run_dir: Path, seed: int | None 
         TimeRemainingColumn,
     )
 
-    from fusionrl.app.children import ClusterError
-    from fusionrl.app.supervisor import ClusterStatus, run_local
-
-    console = Console(stderr=True)
-    progress = Progress(
-        TextColumn("[bold]learner"),
+    return Progress(
+        TextColumn(f"[bold]{label}"),
         BarColumn(),
         MofNCompleteColumn(),
         TimeElapsedColumn(),
@@ -168,6 +170,17 @@ def _train_with_progress(settings: Settings, *, run_dir: Path, seed: int | None 
         console=console,
         transient=False,
     )
+
+
+def _train_with_progress(settings: Settings, *, run_dir: Path, seed: int | None = None) -> int:
+    """run_local under a rich progress bar of learner steps, then the summary; the exit code."""
+    from rich.console import Console
+
+    from fusionrl.app.children import ClusterError
+    from fusionrl.app.supervisor import ClusterStatus, run_local
+
+    console = Console(stderr=True)
+    progress = updates_progress(console, "learner")
     task = progress.add_task("train", total=settings.learner.total_updates, figures="starting")
 
     def on_status(s: ClusterStatus) -> None:

@@ -28,8 +28,6 @@ from fusionrl.core.options import (
     zenoh_overrides,
 )
 
-REPO_DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
-
 deploy_app = typer.Typer(help="Deployment: the secured router, secrets, healthchecks, configs.")
 
 
@@ -65,7 +63,7 @@ def secure_router(
     config: ConfigOpt = None,
     certs_dir: Annotated[
         Path | None,
-        typer.Option("--certs", help="Folder of `fusion certs` (enables TLS on tls/ endpoints)."),
+        typer.Option("--certs", help="Folder of fusion certs (enables TLS on tls/ endpoints)."),
     ] = None,
     mtls: Annotated[bool, typer.Option(help="Also demand client certificates.")] = False,
     ready_file: Annotated[
@@ -128,14 +126,14 @@ def write_secrets(
         typer.Option(
             "--actors",
             help="Per-actor passwords FUSIONRL_ACTOR_<i>_PASSWORD for actor-0..actor-<N-1> "
-            "(for `fusion deploy router --actors N`) instead of the shared actor one.",
+            "(for fusion deploy router --actors N) instead of the shared actor one.",
         ),
     ] = 0,
     robot: Annotated[
         bool,
         typer.Option(
             "--robot",
-            help="Also the robot side's passwords (for `fusion deploy router --robot`): "
+            help="Also the robot side's passwords (for fusion deploy router --robot): "
             "policy, plant, sensor-robot, sensor-corner1, sensor-corner2.",
         ),
     ] = False,
@@ -179,12 +177,24 @@ def check_env(
     typer.echo("credentials: every role has a password")
 
 
+# Where render-router-config writes without --out-dir: under runs/ in the current folder, not
+# into the source tree (which an installed package does not have).
+DEFAULT_ROUTER_CONFIG_DIR = Path("runs/deploy/zenoh")
+
+
 @deploy_app.command("render-router-config")
 def render_router_config(
-    out_dir: Annotated[Path, typer.Option(help="Folder of the zenoh configs.")] = REPO_DEPLOY
-    / "zenoh",
+    out_dir: Annotated[
+        Path,
+        typer.Option(
+            "--out-dir",
+            help="Folder of the zenoh configs (in a checkout, deploy/zenoh regenerates the "
+            "committed ones).",
+        ),
+    ] = DEFAULT_ROUTER_CONFIG_DIR,
 ) -> None:
-    """Regenerate deploy/zenoh/router-secure.json5 and acl.json5 from fusionrl/app/security/."""
+    """Write router-secure.json5 and acl.json5 (the committed ones: deploy/zenoh) from
+    fusionrl/app/security/."""
     from fusionrl.app.security import access_control, dump_json5, render_router_json5
 
     out_dir.mkdir(parents=True, exist_ok=True)

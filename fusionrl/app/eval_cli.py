@@ -22,28 +22,44 @@ from __future__ import annotations
 import json
 import shlex
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeAlias
 
 import typer
 
-from fusionrl.core.options import ConfigOpt, JsonOpt, SetOpt
+from fusionrl.core.options import (
+    Architecture,
+    ConfigOpt,
+    DeviceOpt,
+    JsonOpt,
+    Rule,
+    RuleOpt,
+    SetOpt,
+    StartsOpt,
+    choices,
+    value,
+)
+from fusionrl.core.spec import SENSOR_SETS
 
 __all__ = ["register"]
 
-# --rule: auto (the weights' own rule, else greedy) or one of fusionrl.core.action_rule.ACTION_RULES
-RuleChoice = Literal["auto", "greedy", "no-undo", "no-loop"]
-AUTO: Literal["auto"] = "auto"
+RuleChoice = Rule  # --rule: auto or one of fusionrl.core.action_rule.ACTION_RULES
+AUTO: Literal["auto"] = "auto"  # --rule: the weights' own rule, else greedy
 REFERENCES = ("random", "scripted")  # policies that are no network: no rule applies
 # --corners: fusionrl.evaluation.CORNERS (whose corner scans each episode's policy sees)
 CornersChoice = Literal["own", "swapped"]
 SWAPPED_SUFFIX = "+swapped-corners"  # the rows of --corners swapped, after any +RULE
 
+# --sensors of fusion eval: a sensor set of Fig. 5, or each of them
+if TYPE_CHECKING:
+    EvalSensors: TypeAlias = str
+else:
+    EvalSensors = choices("EvalSensors", (*SENSOR_SETS, "each"))
 SensorsOpt = Annotated[
-    str,
+    list[EvalSensors] | None,
     typer.Option(
         "--sensors",
-        help="Sensors present: all, robot, robot+corner1 or robot+corner2 (Fig. 5); several "
-        "comma-separated, or 'each' for all four (with --out-dir).",
+        help="Sensors present (Fig. 5; default all); repeat it for several sets, or give each "
+        "for all four (with --out-dir).",
     ),
 ]
 
@@ -59,14 +75,19 @@ def eval_command(
             "(evals/ and starts.json, for fusion compare and fusion report).",
         ),
     ],
-    sensors: SensorsOpt = "all",
+    architecture: Annotated[
+        Architecture | None,
+        typer.Option(
+            "--architecture",
+            help="The Table I network the weights must be (another is refused); of a results "
+            "folder, only the policies of this network.",
+        ),
+    ] = None,
+    sensors: SensorsOpt = None,
     episodes: Annotated[
         int | None, typer.Option("--episodes", min=1, help="The first N configurations (all).")
     ] = None,
-    configs: Annotated[
-        Path | None,
-        typer.Option("--configs", help="Start configurations (default: the shipped 100)."),
-    ] = None,
+    configs: StartsOpt = None,
     seed: Annotated[
         int,
         typer.Option(
@@ -84,28 +105,14 @@ def eval_command(
     skip_existing: Annotated[
         bool, typer.Option("--skip-existing", help="Skip a sensor set whose record exists.")
     ] = False,
-    device: Annotated[
-        str,
-        typer.Option(
-            "--device", help="Where the network runs: auto (CUDA when present), cpu, cuda."
-        ),
-    ] = "auto",
+    device: DeviceOpt = "auto",
     no_references: Annotated[
         bool,
         typer.Option(
             "--no-references", help="Skip the random, scripted and stand-still references."
         ),
     ] = False,
-    rule: Annotated[
-        RuleChoice,
-        typer.Option(
-            "--rule",
-            help="How a network's Q-values become an action: greedy (the paper's argmax) or "
-            "no-undo (the argmax among the moves that do not undo the last one); auto: the rule "
-            "the weights file records (each file's own, for a results folder), greedy where it "
-            "records none. A rule other than greedy names the rows MODEL+RULE.",
-        ),
-    ] = AUTO,
+    rule: RuleOpt = AUTO,
     corners: Annotated[
         CornersChoice,
         typer.Option(
@@ -126,26 +133,36 @@ def eval_command(
     normalised score (0: random, 1: scripted). A network acts under --rule, by default the
     rule its weights record (greedy where they record none).
 
-    The arena's rules come from the settings ([arena] of --config, FUSION_ARENA__*); its
-    fault model is off, so only --sensors decides which sensors are missing.
+    The arena's rules come from the settings (the arena section of --config,
+    FUSION_ARENA__*); its fault model is off, so only --sensors decides which sensors are
+    missing.
     """
     from fusionrl.core.options import settings_or_exit
-    from fusionrl.evaluation import SENSOR_SETS, EvalError, load_configs
+    from fusionrl.evaluation import EvalError, load_configs
     from fusionrl.evaluation import references as reference_runs
 
     arena = settings_or_exit(config, sets=set_).arena
-    device = _torch_device(device)
-
-    sets = list(SENSOR_SETS) if sensors == "each" else [x.strip() for x in sensors.split(",")]
+    torch_device = _torch_device(value(device) or "auto")
+    rule, architecture = value(rule), value(architecture)
+    chosen = [value(x) for x in sensors or ["all"]]
+    if "each" in chosen and len(chosen) > 1:
+        typer.echo("error: --sensors each is all four sets: give it alone", err=True)
+        raise typer.Exit(2)
+    sets = list(SENSOR_SETS) if chosen == ["each"] else list(dict.fromkeys(chosen))
     given = None if rule == AUTO else rule
     if given not in (None, "greedy") and policy in REFERENCES:
         typer.echo(f"error: --rule {rule} applies to a network, not to {policy}", err=True)
+        raise typer.Exit(2)
+    if architecture is not None and policy in REFERENCES:
+        typer.echo(f"error: --architecture applies to a network, not to {policy}", err=True)
         raise typer.Exit(2)
     if corners != "own" and policy in REFERENCES:
         typer.echo(f"error: --corners {corners} applies to a network, not to {policy}", err=True)
         raise typer.Exit(2)
     if out is not None and (out_dir is not None or len(sets) > 1):
-        typer.echo("error: --out takes one sensor set; use --out-dir for several", err=True)
+        typer.echo(
+            "error: --out (a file) takes one sensor set; use --out-dir for several", err=True
+        )
         raise typer.Exit(2)
     results = Path(policy) if Path(policy).is_dir() else None
     if results is not None and (out_dir is None or label is not None or out is not None):
@@ -170,6 +187,8 @@ def eval_command(
                 f"--corners swapped needs at least 2 starts (each episode sees another's "
                 f"corner scans); got {len(cfgs)}"
             )
+        if architecture is not None and results is None:
+            _check_architecture(Path(policy), architecture)
         refs = None if no_references else reference_runs(cfgs, seed=seed, arena=arena)
         network = policy not in REFERENCES and results is None  # a folder: each file's own
         used, source = rule_of(given, policy) if network else ("greedy", "")
@@ -189,10 +208,11 @@ def eval_command(
                 configs=configs,
                 seed=seed,
                 arena=arena,
-                device=device,
+                device=torch_device,
                 skip_existing=skip_existing,
                 given=given,
                 corners=corners,
+                architecture=architecture,
             )
             sets = []
         for sensor_set in sets:
@@ -207,7 +227,7 @@ def eval_command(
                     skip_existing=skip_existing,
                     seed=seed,
                     arena=arena,
-                    device=device,
+                    device=torch_device,
                     rule=used,
                     corners=corners,
                     command=_eval_line(
@@ -247,6 +267,7 @@ def _eval_kept(
     skip_existing: bool,
     given: str | None,
     corners: str = "own",
+    architecture: str | None = None,
 ) -> list[dict[str, Any]]:
     """``--weights RESULTS``: each policy a sweep's results folder keeps, on these starts, into
     ``out/evals/<model>__s<seed>__<sensors>.json`` marked with its training seed, the starts into
@@ -261,7 +282,9 @@ def _eval_kept(
         save_configs,
     )
 
-    kept = kept_policies(results)
+    kept = [p for p in kept_policies(results) if architecture in (None, p.model)]
+    if not kept:
+        raise EvalError(f"--weights {results}: it keeps no policy of {architecture}")
     starts = out / STARTS
     if starts.is_file() and configs_digest(load_configs(starts)) != configs_digest(cfgs):
         raise EvalError(f"--out-dir {out}: its {STARTS} holds other starts than these")
@@ -315,6 +338,20 @@ def _eval_kept(
                 )
             )
     return records
+
+
+def _check_architecture(weights: Path, architecture: str) -> None:
+    """``--architecture``: the weights file must hold that network (a missing file is left to
+    the evaluation, which says so)."""
+    from fusionrl.evaluation import EvalError
+    from fusionrl.models.weights import WeightsError, load
+
+    if not weights.is_file():
+        return
+    try:
+        load(weights, expect_architecture=architecture)
+    except WeightsError as exc:
+        raise EvalError(f"--architecture {architecture}: weights file {weights}: {exc}") from exc
 
 
 def rule_of(given: str | None, weights: str) -> tuple[str, str]:
@@ -413,7 +450,7 @@ def _eval_line(
     if episodes is not None:
         parts += ["--episodes", str(episodes)]
     if configs is not None:
-        parts += ["--configs", str(configs)]
+        parts += ["--starts", str(configs)]
     if (policy == "random" or corners != "own") and seed != 0:
         parts += ["--seed", str(seed)]
     if label is not None:
@@ -486,17 +523,24 @@ def starts_command(
     episodes: Annotated[
         int, typer.Option("--episodes", min=1, help="How many starts (one per episode).")
     ] = 100,
+    json_out: JsonOpt = False,
 ) -> None:
     """Draw fresh start configurations with the arena's own sampler (as an episode's reset
-    draws them) into a file for fusion eval --configs and fusion sweep --configs: starts that
-    nothing was tuned on. The draw depends on (--episodes, --seed) only;
-    the first k of a longer draw equal a draw of k."""
+    draws them) into a file for fusion eval --starts and fusion sweep --starts: starts that
+    nothing was tuned on. The draw depends on (--episodes, --seed) only; the first k of a
+    longer draw equal a draw of k."""
     from fusionrl.evaluation import configs_digest, draw_configs, save_configs
 
     configs = draw_configs(episodes, seed=seed)
     out.parent.mkdir(parents=True, exist_ok=True)
     save_configs(out, configs, seed=seed)
-    typer.echo(f"wrote {episodes} starts (seed {seed}, digest {configs_digest(configs)}) to {out}")
+    digest = configs_digest(configs)
+    if json_out:
+        typer.echo(
+            json.dumps({"starts": str(out), "episodes": episodes, "seed": seed, "digest": digest})
+        )
+    else:
+        typer.echo(f"wrote {episodes} starts (seed {seed}, digest {digest}) to {out}")
 
 
 def readout_command(

@@ -10,14 +10,17 @@ from typing import Annotated, Any
 
 import typer
 
-from fusionrl.core.options import ConfigOpt, DeviceOpt, JsonOpt, SetOpt
+from fusionrl.core.options import ConfigOpt, DeviceOpt, JsonOpt, Preset, SetOpt, value
 
 __all__ = ["register"]
+
+# Where fusion curves draws without --out: under runs/, not into the current folder.
+DEFAULT_CURVES = Path("runs/curves/curves.png")
 
 
 def probe_command(
     preset: Annotated[
-        str | None, typer.Option("--preset", help="Settings preset (default: local).")
+        Preset | None, typer.Option("--preset", help="Settings preset (default: local).")
     ] = None,
     updates: Annotated[
         int | None, typer.Option("--updates", min=1, help="Learner updates (learner budget).")
@@ -59,7 +62,7 @@ def probe_command(
         typer.echo("error: --save-every needs --save (where the weights go)", err=True)
         raise typer.Exit(2)
     settings = settings_or_exit(
-        config, {"learner": {"device": device}}, preset=preset or "local", sets=set_
+        config, {"learner": {"device": device}}, preset=value(preset) or "local", sets=set_
     )
     architecture = settings.learner.architecture
 
@@ -97,7 +100,7 @@ def probe_command(
 
 def curves_command(
     files: Annotated[list[Path], typer.Argument(help="Probe record files (JSON lines).")],
-    out: Annotated[Path, typer.Option("--out", help="The PNG to write.")] = Path("curves.png"),
+    out: Annotated[Path, typer.Option("--out", help="The PNG file to write.")] = DEFAULT_CURVES,
     json_out: JsonOpt = False,
 ) -> None:
     """Plot probe learning curves (seeds of one recipe: RECIPE__seedN.jsonl) and print each

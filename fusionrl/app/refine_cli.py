@@ -17,10 +17,12 @@ from fusionrl.core.options import (
     DeviceOpt,
     JsonOpt,
     ListenOpt,
+    Preset,
     RunOpt,
     SeedOpt,
     SetOpt,
     local_router_port,
+    value,
 )
 
 __all__ = ["register"]
@@ -36,6 +38,10 @@ EvaluateOpt = Annotated[
 ]
 
 
+# Where the refined weights go without --out: under runs/, never over the committed results/.
+DEFAULT_REFINED = Path("runs/refine/acc-dp.safetensors")
+
+
 class RefineData(StrEnum):
     """Who fills the refinement pool (``fusion refine --data``)."""
 
@@ -46,8 +52,13 @@ class RefineData(StrEnum):
 def refine_command(
     teacher: Annotated[Path, typer.Option("--teacher", help="Trained late-acc weights file.")],
     out: Annotated[
-        Path, typer.Option("--out", help="Where the refined acc-dp weights are copied.")
-    ] = Path("results/acc-dp.safetensors"),
+        Path,
+        typer.Option(
+            "--out",
+            help="The file the refined acc-dp weights are copied to (results/acc-dp.safetensors "
+            "replaces the committed ones).",
+        ),
+    ] = DEFAULT_REFINED,
     updates: Annotated[
         int | None, typer.Option("--updates", min=1, help="Minibatches (paper: 1M).")
     ] = None,
@@ -90,10 +101,9 @@ def refine_command(
         typer.Option("--wall-limit-s", help="Stop after this many seconds (wall clock)."),
     ] = None,
     preset: Annotated[
-        str | None,
+        Preset | None,
         typer.Option(
-            "--preset",
-            help="Base settings under the refinement recipe: local (default), quality or paper.",
+            "--preset", help="Base settings under the refinement recipe (default: local)."
         ),
     ] = None,
     device: DeviceOpt = None,
@@ -149,7 +159,7 @@ def refine_command(
     port = local_router_port(listen)
     if port is not None:
         overrides["cluster"]["router_port"] = port
-    settings = settings_or_exit(config, overrides, preset=preset or "local", sets=set_)
+    settings = settings_or_exit(config, overrides, preset=value(preset) or "local", sets=set_)
     code = _run_refine(settings, out=out, resume=resume, json_out=json_out, seed=seed)
     raise typer.Exit(code)
 
@@ -178,6 +188,7 @@ def _run_refine(
     from rich.console import Console
 
     from fusionrl.app.children import ClusterError
+    from fusionrl.app.cluster_cli import updates_progress
     from fusionrl.app.summary import finish_run
     from fusionrl.app.supervisor import ClusterStatus, run_local
     from fusionrl.core.summary import SUMMARY_FILE, write_summary
@@ -195,19 +206,20 @@ def _run_refine(
         f"{settings.replay.capacity:,} samples from {settings.cluster.actors} "
         f"{'teacher' if settings.actor.weights_path else 'student'} actors"
     )
-    last = [0.0]
+    progress = updates_progress(console, "refine")
+    task = progress.add_task("refine", total=lc.total_updates, figures="starting")
 
     def on_status(s: ClusterStatus) -> None:
-        if time.monotonic() - last[0] >= 10.0:
-            last[0] = time.monotonic()
-            loss = "-" if s.loss is None else f"{s.loss:.4f}"
-            console.print(
-                f"  {s.learner_steps:,}/{s.total_updates:,} updates  loss {loss}  "
-                f"replay {s.replay_size or 0:,}  {s.elapsed_s:.0f} s"
-            )
+        loss = "-" if s.loss is None else f"{s.loss:.4f}"
+        progress.update(
+            task,
+            completed=min(s.learner_steps, s.total_updates),
+            figures=f"loss {loss}  replay {s.replay_size or 0:,}",
+        )
 
     try:
-        result = run_local(settings, run_dir=run_dir, on_status=on_status, log=console.log)
+        with progress:
+            result = run_local(settings, run_dir=run_dir, on_status=on_status, log=console.log)
     except ClusterError as exc:
         console.print(f"[red]error:[/] {exc}")
         return 1

@@ -10,24 +10,35 @@ from typing import Annotated
 
 import typer
 
-from fusionrl.core.options import JsonOpt
+from fusionrl.core.options import Architecture, JsonOpt, SensorSet, value
 
 __all__ = ["register"]
 
 
+# Where fusion report writes without --out-dir: under runs/, never over the committed docs/.
+DEFAULT_REPORT_DIR = Path("runs/report")
+
+
 def report_command(
-    evals: Annotated[Path, typer.Option("--evals", help="Folder of `fusion eval --out` records.")],
+    evals: Annotated[
+        Path, typer.Option("--evals", help="Folder of evaluation records (fusion eval --out-dir).")
+    ],
     runs: Annotated[
         Path | None, typer.Option("--runs", help="Folder of training runs (Fig. 3).")
     ] = None,
-    out: Annotated[Path, typer.Option("--out", help="Where the page and figures go.")] = Path(
-        "docs"
-    ),
+    out: Annotated[
+        Path,
+        typer.Option(
+            "--out-dir",
+            help="Folder of the page and its figures (to regenerate docs/results.md, give "
+            "--out-dir docs).",
+        ),
+    ] = DEFAULT_REPORT_DIR,
     name: Annotated[str, typer.Option("--name", help="File name of the page.")] = "results.md",
     configs: Annotated[
         Path | None,
         typer.Option(
-            "--configs",
+            "--starts",
             help="The starts the records ran on, for the references and strata (default: a "
             "starts.json beside --evals, else the shipped 100; the records' digest decides).",
         ),
@@ -90,17 +101,18 @@ def compare_command(
         ),
     ],
     model: Annotated[
-        str, typer.Option("--architecture", help="The Table I model both folders trained.")
+        Architecture,
+        typer.Option("--architecture", help="The Table I model both folders trained."),
     ] = "late-acc",
     sensors: Annotated[
-        str, typer.Option("--sensors", help="Sensor set of the records (all, robot, ...).")
+        SensorSet, typer.Option("--sensors", help="Sensor set of the records.")
     ] = "all",
     against_model: Annotated[
         str | None,
         typer.Option(
-            "--against-model",
-            help="The row name in --against where it is not --architecture's: MODEL+RULE, the "
-            "same model acting under another action rule (fusion eval --rule).",
+            "--against-architecture",
+            help="The row name in --against where it is not --architecture's: ARCHITECTURE+RULE, "
+            "the same network acting under another action rule (fusion eval --rule).",
         ),
     ] = None,
     out: Annotated[
@@ -118,6 +130,7 @@ def compare_command(
     from fusionrl.app.report.strata import start_strata
     from fusionrl.evaluation import EvalError
 
+    model, sensors = value(model), value(sensors)
     folders = {
         "--base": _evals_folder(base, "--base"),
         "--against": _evals_folder(against, "--against"),

@@ -4,29 +4,32 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
-from fusionrl.core.options import ConfigOpt, JsonOpt, SetOpt
+from fusionrl.core.options import ArchitectureOrAll, ConfigOpt, JsonOpt, Preset, SetOpt, value
 
 __all__ = ["register"]
+
+# Where the results go without --out-dir: under runs/, never into the committed results/.
+DEFAULT_RESULTS = Path("runs/results/sweep")
 
 
 def sweep_command(
     models: Annotated[
-        str,
+        list[ArchitectureOrAll] | None,
         typer.Option(
-            "--models",
-            help="Comma-separated architectures of Table I, or all. acc-dp is refined from the "
-            "late-acc of the same seed (added when not listed).",
+            "--architecture",
+            help="A network of Table I (repeatable), or all (the default). acc-dp is refined "
+            "from the late-acc of the same seed (added when not listed).",
         ),
-    ] = "all",
+    ] = None,
     seeds: Annotated[
         str, typer.Option("--seeds", help="Run seeds: N, A-B or a comma-separated list.")
     ] = "0-4",
     preset: Annotated[
-        str, typer.Option("--preset", help="Base settings of every run (fusion train --preset).")
+        Preset, typer.Option("--preset", help="Base settings of every run (fusion train --preset).")
     ] = "local",
     updates: Annotated[
         int | None,
@@ -61,26 +64,33 @@ def sweep_command(
     stop_after_s: Annotated[
         float | None,
         typer.Option(
-            "--stop-after-s",
+            "--duration-s",
             min=0.0,
-            help="Start no new job after this many seconds (the end of a sitting); the same "
-            "command later does the rest.",
+            help="How long this sitting runs: no new job starts after this many seconds (those "
+            "running finish); the same command later does the rest.",
         ),
     ] = None,
     configs: Annotated[
         Path | None,
         typer.Option(
-            "--configs",
-            help="Start configurations of every evaluation (default: the shipped 100), kept "
-            "as OUT/starts.json; fusion starts draws a fresh set.",
+            "--starts",
+            help="JSON file of the start configurations of every evaluation (default: the "
+            "shipped 100), kept as OUT/starts.json; fusion starts draws a fresh set.",
         ),
     ] = None,
     out: Annotated[
-        Path, typer.Option("--out", help="Results folder: runs/, evals/, sweep.json (commit it).")
-    ] = Path("results/sweep"),
+        Path,
+        typer.Option(
+            "--out-dir",
+            help="Results folder: runs/, evals/, sweep.json (small, to commit: give a folder "
+            "under results/).",
+        ),
+    ] = DEFAULT_RESULTS,
     work: Annotated[
         Path | None,
-        typer.Option("--work", help="Full run folders (default: runs/sweep/<--out's name>)."),
+        typer.Option(
+            "--work", help="Full run folders (default: runs/sweep/<the name of --out-dir>)."
+        ),
     ] = None,
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="Print each job's state and command; run nothing.")
@@ -91,9 +101,10 @@ def sweep_command(
 ) -> None:
     """Train every model x seed (`fusion train --seed N`; acc-dp `fusion refine --seed N` from
     that seed's late-acc), evaluate each on the four sensor sets, and keep its summary, scalars
-    and evaluations under --out, as many runs at a time as --jobs. A job already complete there
-    is skipped and an unfinished run resumes from its checkpoint: run the same command again
-    after an interruption. Then: fusion report --evals OUT/evals --runs OUT/runs --out DIR."""
+    and evaluations under --out-dir, as many runs at a time as --jobs. A job already complete
+    there is skipped and an unfinished run resumes from its checkpoint: run the same command
+    again after an interruption. Then: fusion report --evals OUT/evals --runs OUT/runs
+    --out-dir DIR."""
     import json
 
     from fusionrl.app.sweep import (
@@ -106,12 +117,13 @@ def sweep_command(
         parse_seeds,
         plan_jobs,
         planned_state,
-        run_sweep,
         train_argv,
     )
     from fusionrl.core.config.presets import PRESETS
     from fusionrl.core.options import settings_or_exit
 
+    preset = value(preset)
+    names = [value(m) for m in models or ["all"]]
     try:
         if preset not in PRESETS:
             raise SweepError(f"--preset {preset!r}: known: {', '.join(PRESETS)}")
@@ -119,7 +131,7 @@ def sweep_command(
             raise SweepError(f"--config {config}: no such file")
         settings_or_exit(config, preset=preset, sets=set_)  # a bad --set fails here, not per job
         plan = SweepPlan(
-            models=tuple(parse_models(models)),
+            models=tuple(parse_models(",".join(names))),
             seeds=tuple(parse_seeds(seeds)),
             out=out,
             work=work if work is not None else Path("runs/sweep") / out.name,
@@ -158,12 +170,13 @@ def sweep_command(
         f"results in {plan.out}, run folders in {plan.work}",
         err=True,
     )
-    result = run_sweep(plan, say=lambda line: typer.echo(line, err=True))
+    result = _run_with_progress(plan, len(plan_jobs(plan)))
     failed = [run for run, e in result["jobs"].items() if e.get("state") == "failed"]
     if json_out:
         typer.echo(json.dumps(result))
     typer.echo(
-        f"next: fusion report --evals {plan.out / 'evals'} --runs {plan.out / 'runs'} --out DIR",
+        f"next: fusion report --evals {plan.out / 'evals'} --runs {plan.out / 'runs'} "
+        "--out-dir DIR",
         err=True,
     )
     if failed:
@@ -173,6 +186,34 @@ def sweep_command(
         raise typer.Exit(130)
     if failed:
         raise typer.Exit(1)
+
+
+def _run_with_progress(plan: Any, total: int) -> dict[str, Any]:
+    """:func:`fusionrl.app.sweep.run_sweep` under a rich progress bar of its jobs on stderr, its
+    lines printed above the bar."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.text import Text
+
+    from fusionrl.app.sweep import run_sweep
+
+    progress = Progress(
+        TextColumn("[bold]sweep"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=Console(stderr=True),
+    )
+    task = progress.add_task("sweep", total=total)
+
+    def say(line: str) -> None:
+        progress.console.print(Text(line))  # a line is text, not markup: "[3/10 done ...]"
+
+    def on_done(done: int, total: int) -> None:
+        progress.update(task, completed=done, total=total)
+
+    with progress:
+        return run_sweep(plan, say=say, on_done=on_done)
 
 
 def register(app: typer.Typer, bench_app: typer.Typer) -> None:

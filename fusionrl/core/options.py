@@ -8,13 +8,58 @@ no role. A bad value fails here, naming the field, before anything starts.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal, get_args
 
 import typer
 
+from fusionrl.core.action_rule import ACTION_RULES
 from fusionrl.core.config import ConfigError, Settings, load_settings, parse_setting_value
-from fusionrl.core.config.presets import merge_sections
+from fusionrl.core.config.arena import ArenaConfig
+from fusionrl.core.config.presets import PRESETS, merge_sections
+from fusionrl.core.spec import ARCHITECTURES, SENSOR_SETS
+
+
+def choices(name: str, values: Iterable[str]) -> type[StrEnum]:
+    """An Enum of ``values`` (each member's name and value the string itself) for an option:
+    typer lists the values in ``--help``, completes them in a shell and refuses any other value,
+    naming the option and listing them. Derived from the project's one list of each (the Table I
+    names, the presets, the sensor sets), never copied by hand."""
+    return StrEnum(name, {v: v for v in values})  # type: ignore[return-value]
+
+
+def value(choice: Any) -> Any:
+    """The plain string of a choice (``None`` and plain values as they are), for the settings and
+    for a child's command line."""
+    return choice.value if isinstance(choice, StrEnum) else choice
+
+
+if TYPE_CHECKING:  # to mypy, a choice is the string it holds
+    from typing import TypeAlias
+
+    Architecture: TypeAlias = str
+    ArchitectureOrAll: TypeAlias = str
+    Preset: TypeAlias = str
+    SensorSet: TypeAlias = str
+    Backend: TypeAlias = str
+    Rule: TypeAlias = str
+else:
+    # The seven Q-networks of Table I: the names fusionrl.models.networks builds (its registry is
+    # keyed by fusionrl.core.spec.ARCHITECTURES; tests/unit/test_cli_vocabulary.py holds the two
+    # equal).
+    Architecture = choices("Architecture", ARCHITECTURES)
+    # fusion sweep --architecture: any of them, or all
+    ArchitectureOrAll = choices("ArchitectureOrAll", (*ARCHITECTURES, "all"))
+    Preset = choices("Preset", PRESETS)  # fusionrl.core.config.presets
+    SensorSet = choices("SensorSet", SENSOR_SETS)  # Fig. 5's sets, most sensors first
+    Backend = choices("Backend", get_args(ArenaConfig.model_fields["backend"].annotation))
+    # --rule: auto (the rule the weights record, else greedy) or one of the action rules
+    Rule = Literal[("auto", *ACTION_RULES)]
+# Where a network runs: auto (CUDA when present), cpu, cuda (learner.device's values).
+Device = Literal["auto", "cpu", "cuda"]
+DEVICES: tuple[str, ...] = get_args(Device)
 
 RunOpt = Annotated[str | None, typer.Option("--run", help="Run name (keys under fusion/<run>/).")]
 ConnectOpt = Annotated[
@@ -37,8 +82,34 @@ SetOpt = Annotated[
     ),
 ]
 DeviceOpt = Annotated[
-    str | None,
+    Device | None,
     typer.Option("--device", help="Where the network runs: auto (CUDA when present), cpu, cuda."),
+]
+PresetOpt = Annotated[
+    Preset | None,
+    typer.Option(
+        "--preset",
+        help="Base settings: local (the default, the quick run), quality (more updates, "
+        "docs/learning.md) or paper (the paper's budget).",
+    ),
+]
+RuleOpt = Annotated[
+    Rule,
+    typer.Option(
+        "--rule",
+        help="How a network's Q-values become an action (fusionrl.core.action_rule): greedy "
+        "(the paper's argmax), no-undo (the argmax among the moves that do not undo the last "
+        "one) or no-loop (no-undo, nor a move just blocked or a grip just failed); auto: the "
+        "rule the weights file records, greedy where it records none. A rule other than greedy "
+        "names the rows MODEL+RULE.",
+    ),
+]
+StartsOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--starts",
+        help="JSON file of start configurations (fusion starts; default: the shipped 100).",
+    ),
 ]
 SeedOpt = Annotated[
     int | None,

@@ -31,10 +31,17 @@ _BATCH_SIZE: int = LearnerConfig.model_fields["batch_size"].default
 
 
 def synthetic_batch(
-    batch_size: int, device: torch.device, seed: int = 0, demo_share: float = 0.0
+    batch_size: int,
+    device: torch.device,
+    seed: int = 0,
+    demo_share: float = 0.0,
+    *,
+    privileged: bool = False,
 ) -> Batch:
     """A fixed random minibatch in metres (URG-04LX range 0.02-5.6 m), 10% terminated, and
-    where ``demo_share`` > 0 that share of it marked as demonstrations (at least one)."""
+    where ``demo_share`` > 0 that share of it marked as demonstrations (at least one); with
+    ``privileged`` every row carries the simulator's view of the can (``can_robot``, up to
+    2 m away), as the actors send it to a recipe whose losses read it."""
     g = torch.Generator().manual_seed(seed)
     b = batch_size
 
@@ -51,6 +58,7 @@ def synthetic_batch(
         terminated=(torch.rand(b, generator=g) < 0.1).to(device),
         truncated=torch.zeros(b, dtype=torch.bool, device=device),
         demo=_demo_marks(b, demo_share, g, device),
+        can_robot=((torch.rand(b, 2, generator=g) * 4.0 - 2.0).to(device) if privileged else None),
     )
 
 
@@ -149,7 +157,7 @@ def learner_step(
     cfg = cfg.model_copy(update={"seed": 0})
     learner = Learner(cfg, device=device)
     demos = DEMO_SHARE if cfg.demo_margin_weight > 0 else 0.0
-    batch = synthetic_batch(batch_size, device, demo_share=demos)
+    batch = synthetic_batch(batch_size, device, demo_share=demos, privileged=cfg.privileged)
 
     def update() -> None:
         learner.step(batch)

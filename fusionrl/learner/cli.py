@@ -6,25 +6,32 @@ import json
 import logging
 import os
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import typer
 
 from fusionrl.core.config import LearnerConfig, Settings
 from fusionrl.core.options import (
+    Architecture,
     ConfigOpt,
     ConnectOpt,
+    Device,
     DeviceOpt,
     JsonOpt,
     ListenOpt,
+    Preset,
     RunOpt,
     SetOpt,
     settings_or_exit,
+    value,
     zenoh_overrides,
 )
 from fusionrl.core.summary import SUMMARY_FILE, RunSummary, run_summary, write_summary
 
 _BATCH_SIZE: int = LearnerConfig.model_fields["batch_size"].default
+Optional_Architecture = Architecture | None
+# fusion learner --mode: the learner config's own (fusionrl.core.config.learner)
+LearnerMode = Literal["dqn", "refine"]
 
 
 def learner_summary(path: Path, settings: Settings, record: dict[str, Any]) -> RunSummary:
@@ -69,14 +76,14 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             int | None, typer.Option("--updates", help="Budget in minibatches (paper: 1.5M).")
         ] = None,
         mode: Annotated[
-            str | None,
+            LearnerMode | None,
             typer.Option("--mode", help="dqn (Eq. 2) or refine (Eq. 3, needs --teacher)."),
         ] = None,
         teacher: Annotated[
             Path | None, typer.Option("--teacher", help="Teacher weights for --mode refine.")
         ] = None,
         architecture: Annotated[
-            str | None, typer.Option("--architecture", help="Q-network of Table I.")
+            Optional_Architecture, typer.Option("--architecture", help="Q-network of Table I.")
         ] = None,
         device: DeviceOpt = None,
         ident: Annotated[
@@ -94,7 +101,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
                     "total_updates": updates,
                     "mode": mode,
                     "teacher": str(teacher) if teacher else None,
-                    "architecture": architecture,
+                    "architecture": value(architecture),
                     "device": device,
                 },
             },
@@ -130,7 +137,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
 def bench_learner(
     json_out: JsonOpt = False,
     architecture: Annotated[
-        list[str] | None,
+        list[Architecture] | None,
         typer.Option("--architecture", help="Q-network of Table I (repeatable); default all."),
     ] = None,
     threads: Annotated[
@@ -141,17 +148,22 @@ def bench_learner(
         ),
     ] = None,
     preset: Annotated[
-        str | None,
+        Preset | None,
         typer.Option(
             "--preset",
-            help="Time this preset's update (local, quality, paper: fusion train --preset) "
-            "instead of the defaults' double DQN.",
+            help="Time this preset's update (fusion train --preset) instead of the defaults' "
+            "double DQN.",
         ),
     ] = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
     batch_size: Annotated[int, typer.Option(help="Minibatch size (paper: 32).")] = _BATCH_SIZE,
-    device: Annotated[str, typer.Option(help="cpu, cuda or auto.")] = "cpu",
+    device: Annotated[
+        Device,
+        typer.Option(
+            "--device", help="Where the network runs: auto (CUDA when present), cpu, cuda."
+        ),
+    ] = "cpu",
     rounds: Annotated[int, typer.Option(help="Timed rounds per figure.")] = 7,
     per_round: Annotated[int, typer.Option(help="Updates (or forwards) per round.")] = 40,
     warmup: Annotated[int, typer.Option(help="Untimed updates before timing.")] = 30,
@@ -167,7 +179,8 @@ def bench_learner(
     """Updates/s of the full double-DQN step and inference samples/s, per architecture."""
     from fusionrl.models import ARCHITECTURES
 
-    names = tuple(architecture) if architecture else ARCHITECTURES
+    names = tuple(value(a) for a in architecture) if architecture else ARCHITECTURES
+    preset = value(preset)
     recipe_given = preset is not None or config is not None or bool(set_)
     learner_cfg = (
         settings_or_exit(config, preset=preset, sets=set_).learner if recipe_given else None
@@ -182,22 +195,15 @@ def bench_learner(
         )
         or "default"
     )
-    bad = [a for a in names if a not in ARCHITECTURES]
-    if bad:
-        typer.echo(f"error: unknown architecture(s) {bad}; known: {ARCHITECTURES}", err=True)
-        raise typer.Exit(2)
-    for name, value in (
+    for name, given in (
         ("threads", threads),
         ("batch-size", batch_size),
         ("rounds", rounds),
         ("per-round", per_round),
     ):
-        if value < 1:
-            typer.echo(f"error: --{name} must be >= 1, got {value}", err=True)
+        if given < 1:
+            typer.echo(f"error: --{name} must be >= 1, got {given}", err=True)
             raise typer.Exit(2)
-    if device not in ("cpu", "cuda", "auto"):
-        typer.echo(f"error: --device must be cpu, cuda or auto, got {device!r}", err=True)
-        raise typer.Exit(2)
 
     if profile:
         import torch

@@ -5,10 +5,13 @@ Heavy imports (torch, onnx) happen inside the commands so ``fusion --help`` stay
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Annotated
 
 import typer
+
+from fusionrl.core.options import JsonOpt
 
 
 def register(app: typer.Typer, bench_app: typer.Typer) -> None:
@@ -25,6 +28,7 @@ def export(
     float_mask: Annotated[
         bool, typer.Option("--float-mask", help="Make 'present' a float32 0/1 input, not bool.")
     ] = False,
+    json_out: JsonOpt = False,
 ) -> None:
     """Export a weights file to ONNX (inputs scans, present; output q; dynamic batch); the
     action rule the weights record, if any, goes into the model's metadata (action_rule)."""
@@ -43,6 +47,21 @@ def export(
         present_dtype="float" if float_mask else "bool",
         action_rule=loaded.action_rule,
     )
+    if json_out:
+        typer.echo(
+            json.dumps(
+                {
+                    "onnx": str(onnx),
+                    "bytes": len(data),
+                    "weights": str(weights),
+                    "architecture": loaded.architecture,
+                    "version": loaded.version,
+                    "learner_step": loaded.learner_step,
+                    "action_rule": loaded.action_rule,
+                }
+            )
+        )
+        return
     rule = "none recorded" if loaded.action_rule is None else loaded.action_rule
     typer.echo(
         f"wrote {onnx} ({len(data)} bytes): {loaded.architecture}, version {loaded.version}, "

@@ -70,7 +70,9 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         transitions: Annotated[
             int, typer.Option(help="Transitions stored (the table size).")
         ] = 1_000_000,
-        sample_s: Annotated[float, typer.Option(help="Seconds of timed sampling.")] = 5.0,
+        sample_s: Annotated[
+            float, typer.Option("--duration-s", help="Seconds of timed sampling.")
+        ] = 5.0,
         batches_per_fetch: Annotated[int, typer.Option(help="Batches per sample query.")] = 16,
         log_cost_transitions: Annotated[
             int, typer.Option(help="Fill of each log-on / log-off ingest run (0: skip).")

@@ -17,7 +17,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import typer
 
@@ -39,6 +39,12 @@ Optional_Path = Path | None
 Optional_Str = str | None
 Optional_Bool = bool | None
 Strs = list[str] | None
+# The choices of the robot config's fields (fusionrl.robot.config.RobotConfig) and its sensors
+# (fusionrl.core.spec.SENSORS); tests/unit/test_cli_vocabulary.py holds them equal.
+DeadlineChoice = Literal["adaptive", "fixed"]
+WireChoice = Literal["fusion", "ros2"]
+PlantInputChoice = Literal["action", "cmd_vel"]
+SensorChoice = Literal["robot", "corner1", "corner2"]
 
 TickOpt = Annotated[Optional_Float, typer.Option("--tick-s", help="Control period (s), 0.1.")]
 WaitOpt = Annotated[
@@ -46,7 +52,7 @@ WaitOpt = Annotated[
     typer.Option("--wait-s", help="Policy: how long a tick waits for its scans (s), 0.05."),
 ]
 DeadlineOpt = Annotated[
-    Optional_Str,
+    DeadlineChoice | None,
     typer.Option(
         "--deadline",
         help="Policy, real time: adaptive (each lidar waited for as long as its "
@@ -94,7 +100,7 @@ StatsOpt = Annotated[
     Optional_Float, typer.Option("--stats-period-s", help="Period of stats records (s).")
 ]
 WireOpt = Annotated[
-    Optional_Str,
+    WireChoice | None,
     typer.Option(
         "--wire",
         help="fusion (our scan and action messages, default) or ros2 (LaserScan, "
@@ -102,10 +108,15 @@ WireOpt = Annotated[
     ),
 ]
 RosDomainOpt = Annotated[
-    Optional_Int, typer.Option("--ros-domain-id", help="ROS_DOMAIN_ID with --wire ros2 (0).")
+    Optional_Int,
+    typer.Option(
+        "--ros-domain-id",
+        help="The ROS domain with --wire ros2 (over robot.ros_domain_id, then the "
+        "environment's ROS_DOMAIN_ID, then 0).",
+    ),
 ]
 PlantInputOpt = Annotated[
-    Optional_Str,
+    PlantInputChoice | None,
     typer.Option(
         "--plant-input",
         help="Plant: action (robot/action, default) or cmd_vel (with --wire "
@@ -147,7 +158,7 @@ class LinkOptions:
         that corner's fields there; a bad value ends the command with the field's name and
         exit code 2."""
         from fusionrl.core.config import ConfigError
-        from fusionrl.robot.config import build_config, parse_links
+        from fusionrl.robot.config import build_config, parse_links, ros_domain_default
 
         base = dict(section or {})
         given = {k: v for k, v in self.values().items() if v is not None}
@@ -158,7 +169,7 @@ class LinkOptions:
                 raise ConfigError(f"robot.links: expected a table per corner, got {links!r}")
             merged = {c: {**(links.get(c) or {}), **v} for c, v in flags.items()}
             merged.update({c: v for c, v in links.items() if c not in merged})
-            return build_config({**base, **given}, merged)
+            return build_config(ros_domain_default({**base, **given}, os.environ), merged)
         except ConfigError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from exc
@@ -288,7 +299,10 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             Optional_Int, typer.Option("--episodes", min=1, help="The first N starts (all).")
         ] = None,
         configs: Annotated[
-            Optional_Path, typer.Option("--configs", help="Start configurations (shipped 100).")
+            Optional_Path,
+            typer.Option(
+                "--starts", help="JSON file of start configurations (fusion starts; shipped 100)."
+            ),
         ] = None,
         out: Annotated[Optional_Path, typer.Option("--out", help="Write the record here.")] = None,
         log_dir: Annotated[
@@ -344,7 +358,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             raise typer.Exit(2) from exc
         record_path = out or log_dir / "record.json"
         common = _forward(run=run, config=config, set=set_, **link.values())
-        plant_args = _forward(episodes=episodes, configs=configs, out=record_path)
+        plant_args = _forward(episodes=episodes, starts=configs, out=record_path)
         plant_args += ["--label", Path(weights).stem]
         rc = run_robot(
             common=common,
@@ -367,7 +381,9 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
     @robot_app.command("sensor")
     @with_link_options
     def sensor_cmd(
-        sensor: Annotated[str, typer.Option("--sensor", help="robot, corner1 or corner2.")],
+        sensor: Annotated[
+            SensorChoice, typer.Option("--sensor", help="The lidar this node reads.")
+        ],
         run: RunOpt = None,
         connect: ConnectOpt = None,
         config: ConfigOpt = None,
@@ -419,7 +435,10 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             Optional_Int, typer.Option("--episodes", min=1, help="The first N starts (all).")
         ] = None,
         configs: Annotated[
-            Optional_Path, typer.Option("--configs", help="Start configurations (shipped 100).")
+            Optional_Path,
+            typer.Option(
+                "--starts", help="JSON file of start configurations (fusion starts; shipped 100)."
+            ),
         ] = None,
         out: Annotated[Optional_Path, typer.Option("--out", help="Write the record here.")] = None,
         label: Annotated[str, typer.Option("--label", help="Policy name in the record.")] = "",
@@ -448,7 +467,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         try:
             starts = load_configs(configs)
         except EvalError as exc:
-            typer.echo(f"error: --configs: {exc}", err=True)
+            typer.echo(f"error: --starts: {exc}", err=True)
             raise typer.Exit(2) from exc
         if episodes is not None:
             if episodes > len(starts):
@@ -495,9 +514,12 @@ def _register_table(robot_app: typer.Typer) -> None:
         log_dir: Annotated[
             Path, typer.Option("--log-dir", help="Each run's process output.")
         ] = Path("runs/robot/table"),
+        json_out: Annotated[
+            bool, typer.Option("--json", help="Print the table as one JSON object.")
+        ] = False,
     ) -> None:
         """Policies x corner-link conditions through the robot side; writes table.md."""
-        from fusionrl.robot.table import CONDITIONS, run_table
+        from fusionrl.robot.table import CONDITIONS, run_table, table_cells
 
         conds = list(CONDITIONS) if conditions is None else conditions.split(",")
         bad = [c for c in conds if c not in CONDITIONS]
@@ -508,15 +530,23 @@ def _register_table(robot_app: typer.Typer) -> None:
         if missing:
             typer.echo(f"error: weights: no such file {missing}", err=True)
             raise typer.Exit(2)
-        table = run_table(
-            weights=weights,
-            conditions=conds,
-            episodes=episodes,
-            out_dir=out_dir,
-            lockstep=lockstep,
-            seed=seed,
-            log_dir=log_dir,
-        )
+        try:
+            table = run_table(
+                weights=weights,
+                conditions=conds,
+                episodes=episodes,
+                out_dir=out_dir,
+                lockstep=lockstep,
+                seed=seed,
+                log_dir=log_dir,
+            )
+        except RuntimeError as exc:  # a cell's run failed: say which, and where its logs are
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(1) from exc
+        if json_out:
+            data = table_cells(out_dir, [w.stem for w in weights], conds)
+            typer.echo(json.dumps({"table": str(table), **data}))
+            return
         typer.echo(table.read_text())
 
 
@@ -575,9 +605,15 @@ def _register_crosscheck(robot_app: typer.Typer) -> None:
     def crosscheck_cmd(
         weights: Annotated[Path, typer.Option("--weights", help="A weights file (safetensors).")],
         loss: Annotated[
-            float, typer.Option("--loss", min=0.0, max=1.0, help="Per-step corner loss.")
+            float,
+            typer.Option(
+                "--loss-p", min=0.0, max=1.0, help="Per-step chance that each corner scan is lost."
+            ),
         ] = 0.3,
-        seeds: Annotated[int, typer.Option("--seeds", min=1, help="Seeds of the loss.")] = 3,
+        seeds: Annotated[
+            int,
+            typer.Option("--seed-count", min=1, help="How many seeds of the loss: 0 to N-1."),
+        ] = 3,
     ) -> None:
         """The independent-loss cells of ``fusion robot table`` without the robot side: the
         shipped starts through fusion eval's rollout with corners dropped per step."""

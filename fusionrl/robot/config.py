@@ -8,7 +8,8 @@ value fails at start with :class:`fusionrl.core.config.ConfigError` naming the f
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import re
+from collections.abc import Iterable, Mapping
 from typing import Any, Literal
 
 from pydantic import Field, ValidationError, ValidationInfo, field_validator, model_validator
@@ -26,11 +27,25 @@ from fusionrl.robot.deadline import (
     DEFAULT_WORTH,
 )
 
-__all__ = ["CORNERS", "LINK_OPTIONS", "LinkConfig", "RobotConfig", "build_config", "parse_links"]
+__all__ = [
+    "CORNERS",
+    "LINK_OPTIONS",
+    "ROS_DOMAIN_MAX",
+    "LinkConfig",
+    "RobotConfig",
+    "build_config",
+    "parse_links",
+    "ros_domain_default",
+    "ros_domain_from_env",
+]
 
 # The lidars that reach the robot over WiFi (Sec. III: each on a Raspberry Pi); the robot's
 # own lidar is wired to the onboard computer and has no link.
 CORNERS = SENSORS[1:]
+
+# The highest ROS domain: ROS 2's limit for its default RMW (DDS derives its UDP ports from the
+# domain); rmw_zenoh puts the domain in its keys, and this side keeps ROS 2's range.
+ROS_DOMAIN_MAX = 232
 
 
 class LinkConfig(RoleConfig):
@@ -191,7 +206,11 @@ class RobotConfig(RoleConfig):
         "real base and arm would (fusionrl/robot/ros/commands.py).",
     )
     ros_domain_id: int = Field(
-        0, ge=0, le=232, description="ROS_DOMAIN_ID of the ROS 2 topics (wire ros2)."
+        0,
+        ge=0,
+        le=ROS_DOMAIN_MAX,
+        description="The ROS domain of the ROS 2 topics (wire ros2); unset, the environment's "
+        "ROS_DOMAIN_ID, else 0.",
     )
     links: dict[str, LinkConfig] = Field(
         default_factory=lambda: {c: LinkConfig() for c in CORNERS},
@@ -274,3 +293,29 @@ def build_config(
             shown = err.get("input")
             lines.append(f"{loc}: {msg}" + ("" if isinstance(shown, dict) else f" (got {shown!r})"))
         raise ConfigError("invalid configuration:\n  " + "\n  ".join(lines)) from exc
+
+
+def ros_domain_from_env(environ: Mapping[str, str]) -> int | None:
+    """``ROS_DOMAIN_ID`` as ROS 2 reads it: unset or empty is None (the default domain), else a
+    whole number in 0..232; anything else raises ConfigError naming the variable."""
+    raw = environ.get("ROS_DOMAIN_ID")
+    if raw is None or not raw.strip():
+        return None
+    if not re.fullmatch(r"[0-9]+", raw.strip()):
+        raise ConfigError(
+            f"ROS_DOMAIN_ID: {raw!r} is not a whole number (a ROS domain, 0..{ROS_DOMAIN_MAX})"
+        )
+    value = int(raw.strip())
+    if value > ROS_DOMAIN_MAX:
+        raise ConfigError(f"ROS_DOMAIN_ID: {value} is not in 0..{ROS_DOMAIN_MAX}")
+    return value
+
+
+def ros_domain_default(values: dict[str, Any], environ: Mapping[str, str]) -> dict[str, Any]:
+    """``values`` (the robot settings, options over the [robot] section) with ``ros_domain_id``
+    from ``ROS_DOMAIN_ID`` where they give none and speak ROS 2 (``wire`` ros2): the option and
+    the settings override the variable, and the fusion wire ignores it."""
+    if values.get("ros_domain_id") is not None or values.get("wire") != "ros2":
+        return values
+    domain = ros_domain_from_env(environ)
+    return values if domain is None else {**values, "ros_domain_id": domain}

@@ -6,7 +6,7 @@ it steps the arena, captures what each lidar sees and publishes it as that lidar
 applies the action that arrives on ``robot/action``, and reports each episode on ``robot/episode``.
 
 Episodes run from the same start configurations as ``fusion eval`` (``fusionrl/evaluation/data``, or
-``--configs``), on the same vector backend with the arena's fault model off: the link models
+``--starts``), on the same vector backend with the arena's fault model off: the link models
 are the only source of missing sensors.
 
 **Real-time mode.** The plant keeps the shared wall clock's grid: at k x tick_s it applies the

@@ -15,7 +15,7 @@ from typing import Any
 
 from fusionrl.robot.launch import run_robot
 
-__all__ = ["CONDITIONS", "render_table", "run_table"]
+__all__ = ["CONDITIONS", "render_table", "run_table", "table_cells"]
 
 # name -> (what it is, the link options of every corner lidar)
 CONDITIONS: dict[str, tuple[str, list[str]]] = {
@@ -68,7 +68,10 @@ def run_table(
                 log_dir=log_dir / f"{path.stem}__{cond}",
             )
             if rc != 0:
-                raise RuntimeError(f"{path.stem} under {cond}: the plant exited with {rc}")
+                raise RuntimeError(
+                    f"{path.stem} under {cond}: the plant exited with {rc} (its processes' "
+                    f"output: {log_dir / f'{path.stem}__{cond}'})"
+                )
     table = out_dir / "table.md"
     table.write_text(render_table(out_dir, [p.stem for p in weights], conditions))
     return table
@@ -78,9 +81,47 @@ def _load(path: Path) -> dict[str, Any] | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
+def table_cells(out_dir: Path, policies: list[str], conditions: list[str]) -> dict[str, Any]:
+    """The table as data (what ``fusion robot table --json`` prints, and what
+    :func:`render_table` writes): per condition, each policy's summary from its record (None
+    where there is none yet) and the corners' share of ticks present in the last policy's
+    record of that row, and the starts per cell."""
+    rows = []
+    starts: set[int] = set()
+    for cond in conditions:
+        cells: dict[str, dict[str, Any] | None] = {}
+        present = None
+        for name in policies:
+            dest = out_dir / f"{name}__{cond}.json"
+            rec = _load(dest)
+            if rec is None:
+                cells[name] = None
+                continue
+            s = rec["summary"]
+            cells[name] = {
+                "success_rate": s["success_rate"],
+                "within_10cm": s["within_10cm"],
+                "median_return": s["median_return"],
+                "episodes": int(s["episodes"]),
+                "record": str(dest),
+            }
+            starts.add(int(s["episodes"]))
+            present = list(rec["robot"]["present_share"][1:])
+        rows.append(
+            {
+                "condition": cond,
+                "link": CONDITIONS[cond][0],
+                "cells": cells,
+                "corners_present": present,
+            }
+        )
+    return {"policies": policies, "rows": rows, "starts_per_cell": sorted(starts)}
+
+
 def render_table(out_dir: Path, policies: list[str], conditions: list[str]) -> str:
     """Markdown: one row per condition, for each policy success / within 10 cm / median return,
     and the corners' measured share of ticks present."""
+    data = table_cells(out_dir, policies, conditions)
     head = "| corner link | " + " | ".join(policies) + " | corners present |"
     lines = [
         "Each cell: success rate / share within 10 cm / median return.",
@@ -88,27 +129,18 @@ def render_table(out_dir: Path, policies: list[str], conditions: list[str]) -> s
         head,
         "|" + " --- |" * (len(policies) + 2),
     ]
-    for cond in conditions:
-        cells, present = [], "-"
-        for name in policies:
-            rec = _load(out_dir / f"{name}__{cond}.json")
-            if rec is None:
-                cells.append("-")
-                continue
-            s = rec["summary"]
-            cells.append(
-                f"{s['success_rate']:.0%} / {s['within_10cm']:.0%} / {s['median_return']:.2f}"
-            )
-            share = rec["robot"]["present_share"]
-            present = f"{share[1]:.0%}, {share[2]:.0%}"
-        lines.append(f"| {CONDITIONS[cond][0]} | " + " | ".join(cells) + f" | {present} |")
-    n = {
-        int(rec["summary"]["episodes"])
-        for name in policies
-        for cond in conditions
-        if (rec := _load(out_dir / f"{name}__{cond}.json")) is not None
-    }
-    lines += ["", f"Starts per cell: {', '.join(str(x) for x in sorted(n))}."]
+    for row in data["rows"]:
+        cells = [
+            "-"
+            if (c := row["cells"][name]) is None
+            else f"{c['success_rate']:.0%} / {c['within_10cm']:.0%} / {c['median_return']:.2f}"
+            for name in policies
+        ]
+        share = row["corners_present"]
+        present = "-" if share is None else f"{share[0]:.0%}, {share[1]:.0%}"
+        lines.append(f"| {row['link']} | " + " | ".join(cells) + f" | {present} |")
+    n = data["starts_per_cell"]
+    lines += ["", f"Starts per cell: {', '.join(str(x) for x in n)}."]
     return "\n".join(lines) + "\n"
 
 

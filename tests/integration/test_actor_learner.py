@@ -159,6 +159,9 @@ def test_replay_fills_learner_advances_actor_follows_and_resume(
         # SIGKILL: no chance to checkpoint on the way out; the newest periodic one counts.
         watch.wait("a checkpoint", lambda: len(list_checkpoints(ckpt_dir)) > 0, 20)
         version_before = learner_rec("learner/weights_version")
+        # the learner's own longest wait for one minibatch since its first (docs/stats.md)
+        longest = learner_rec("learner/longest_batch_wait_s")
+        assert longest is not None and 0.0 <= longest < 30.0, longest
         learner.kill()
         learner.wait(10)
         step = int(list_checkpoints(ckpt_dir)[-1].name.split("-")[1])

@@ -94,6 +94,62 @@ def test_fusion_robot_lockstep_runs_episodes_like_fusion_eval(
     assert record["lengths"] == ref.lengths.tolist()
 
 
+def test_fusion_robot_table_json_holds_the_cells_its_table_shows(
+    tmp_path: Path, weights: Path
+) -> None:
+    """``fusion robot table --json``: real lock-step runs of two link conditions, one start each;
+    its JSON holds each cell's summary as the run's record has it, and the same command without
+    --json (the records kept, so no run again) prints the table with those figures."""
+    out_dir = tmp_path / "table"
+    argv = [
+        "robot",
+        "table",
+        "--weights",
+        str(weights),
+        "--out-dir",
+        str(out_dir),
+        "--conditions",
+        "none,loss-60",
+        "--episodes",
+        "1",
+        "--log-dir",
+        str(tmp_path / "logs"),
+    ]
+    env = {**child_env(), "FUSION_ARENA__MAX_EPISODE_STEPS": "20"}
+    done = subprocess.run(
+        fusion_argv(*argv, "--json"), env=env, capture_output=True, text=True, timeout=240
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    data = json.loads(done.stdout)
+    assert data["table"] == str(out_dir / "table.md") and data["policies"] == ["acc-dp"]
+    assert [r["condition"] for r in data["rows"]] == ["none", "loss-60"]
+    assert data["starts_per_cell"] == [1]
+    for row in data["rows"]:
+        cell = row["cells"]["acc-dp"]
+        record = json.loads(Path(cell["record"]).read_text())
+        for key in ("success_rate", "within_10cm", "median_return"):
+            assert cell[key] == record["summary"][key]
+        assert cell["episodes"] == 1
+        assert row["corners_present"] == record["robot"]["present_share"][1:]
+    assert data["rows"][0]["corners_present"] == [1.0, 1.0]
+    assert max(data["rows"][1]["corners_present"]) < 1.0  # 60% of the corner scans lost
+
+    text = subprocess.run(fusion_argv(*argv), env=env, capture_output=True, text=True, timeout=60)
+    assert text.returncode == 0, text.stderr[-2000:]
+    assert text.stdout.rstrip("\n") == (out_dir / "table.md").read_text().rstrip("\n")
+    rows = [line for line in text.stdout.splitlines() if line.startswith("| ") and "%" in line]
+    assert len(rows) == 2
+    for line, row in zip(rows, data["rows"], strict=True):
+        link, cell, present = (c.strip() for c in line.strip("| ").split(" | "))
+        c = row["cells"]["acc-dp"]
+        assert link == row["link"]
+        assert cell == (
+            f"{c['success_rate']:.0%} / {c['within_10cm']:.0%} / {c['median_return']:.2f}"
+        )
+        assert present == ", ".join(f"{p:.0%}" for p in row["corners_present"])
+    assert "Starts per cell: 1." in text.stdout
+
+
 class _Watch:
     """The test's own view: every action (arrival time, message) and the policy's stats."""
 

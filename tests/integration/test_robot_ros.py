@@ -306,12 +306,13 @@ def test_a_recorded_lockstep_run_replays_to_the_same_actions(
         fusion_argv(
             "robot",
             "record",
-            "--out",
+            "--out-dir",
             str(bag),
             "--connect",
             router_endpoint,
             "--ros-domain-id",
             "11",
+            "--json",
         ),
         env=child_env(),
         stdout=subprocess.PIPE,
@@ -330,8 +331,6 @@ def test_a_recorded_lockstep_run_replays_to_the_same_actions(
                 "--lockstep",
                 "--wire",
                 "ros2",
-                "--ros-domain-id",
-                "11",
                 "--episodes",
                 "2",
                 "--out",
@@ -345,7 +344,9 @@ def test_a_recorded_lockstep_run_replays_to_the_same_actions(
                 "--run",
                 f"rb-{uuid.uuid4().hex[:6]}",
             ),
-            env={**child_env(), "FUSION_ARENA__MAX_EPISODE_STEPS": "30"},
+            # the domain from the environment, as ROS 2 users give it: the recorder hears
+            # nothing unless every part of the run honours it
+            env={**child_env(), "FUSION_ARENA__MAX_EPISODE_STEPS": "30", "ROS_DOMAIN_ID": "11"},
             capture_output=True,
             text=True,
             timeout=120,
@@ -360,15 +361,195 @@ def test_a_recorded_lockstep_run_replays_to_the_same_actions(
     record = json.loads(out.read_text())
     ticks = sum(record["lengths"])
     assert counts["/robot/action"] >= ticks and counts["/robot/scan"] >= ticks
-    replayed = subprocess.run(
-        fusion_argv("robot", "replay", str(bag), "--weights", str(weights)),
-        env=child_env(),
-        capture_output=True,
-        text=True,
-        timeout=120,
+    replayed, human = (
+        subprocess.run(
+            fusion_argv("robot", "replay", str(bag), "--weights", str(weights), *json_flag),
+            env=child_env(),
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        for json_flag in (["--json"], [])
     )
     assert replayed.returncode == 0, replayed.stderr[-2000:]
     report = json.loads(replayed.stdout.strip().splitlines()[-1])
     assert report["mode"] == "lockstep"
     assert report["actions"] >= ticks and report["agreement"] == 1.0, report
     assert report["refused"] == {}
+    # the human report says the JSON's figures
+    assert human.returncode == 0, human.stderr[-2000:]
+    assert human.stdout.splitlines()[0] == (
+        f"{bag} (lockstep): {report['agreeing']} of {report['actions']} recorded actions agree "
+        f"(100.0%); {report['scans']} scans, refused: none"
+    )
+    # bag info counts what the recorder says it wrote
+    info = _bag_info(bag)
+    assert {t["topic"]: t["count"] for t in info["topics"] if t["count"]} == {
+        k: n for k, n in counts.items() if k.startswith("/") and n
+    }
+
+
+def _bag_info(bag: Path, *args: str) -> dict[str, Any]:
+    import json
+    import subprocess
+
+    from conftest import child_env, fusion_argv
+
+    done = subprocess.run(
+        fusion_argv("robot", "bag", "info", str(bag), "--json", *args),
+        env=child_env(),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    info: dict[str, Any] = json.loads(done.stdout)
+    return info
+
+
+def test_record_takes_its_domain_from_ros_domain_id_and_bag_info_counts_what_was_sent(
+    router_endpoint: str, tmp_path: Path
+) -> None:
+    """Two ``fusion robot record`` processes on two ROS domains: one given by ROS_DOMAIN_ID,
+    the other by --ros-domain-id over a ROS_DOMAIN_ID that names the first. A peer sends a
+    different number of messages on each domain; each bag holds exactly its own domain's, as
+    ``fusion robot record`` and ``fusion robot bag info`` say, in JSON and in text. A truncated
+    copy of a bag is refused, naming its file."""
+    import json
+    import shutil
+    import signal
+    import subprocess
+
+    from conftest import child_env, fusion_argv
+
+    from fusionrl.robot.ros.bus import RosNode
+    from fusionrl.robot.ros.cdr import encode_twist
+    from fusionrl.robot.ros.names import CMD_VEL_QOS, SENSOR_DATA_QOS
+
+    env_bag, opt_bag = tmp_path / "env-bag", tmp_path / "opt-bag"
+    env_domain, opt_domain = 13, 14
+    record = ["robot", "record", "--connect", router_endpoint]
+    recorders = [
+        subprocess.Popen(
+            fusion_argv(*record, "--out-dir", str(env_bag), "--json"),
+            env={**child_env(), "ROS_DOMAIN_ID": str(env_domain)},
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        ),
+        subprocess.Popen(
+            fusion_argv(*record, "--out-dir", str(opt_bag), "--ros-domain-id", str(opt_domain)),
+            env={**child_env(), "ROS_DOMAIN_ID": str(env_domain)},  # the option wins
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        ),
+    ]
+    sent = {env_domain: {"/robot/scan": 5, "/cmd_vel": 3}, opt_domain: {"/robot/scan": 4}}
+    settings = load_settings(None, {"zenoh": {"connect": (router_endpoint,)}})
+    outputs = []
+    try:
+        with open_session(settings.zenoh) as session:
+            nodes = [RosNode(session, name=f"peer{d}", domain_id=d, epoch=d) for d in sent]
+            pubs = {
+                (d, topic): node.publisher(
+                    topic,
+                    LASER_SCAN if topic.endswith("scan") else TWIST,
+                    SENSOR_DATA_QOS if topic.endswith("scan") else CMD_VEL_QOS,
+                )
+                for node, d in zip(nodes, sent, strict=True)
+                for topic in sent[d]
+            }
+            try:
+                for (d, topic), pub in pubs.items():
+                    wait_for(lambda pub=pub: pub.matching, 30.0, f"the recorder of {d}{topic}")
+                first_ns = time.time_ns()
+                for (d, topic), pub in pubs.items():
+                    for k in range(sent[d][topic]):
+                        if topic.endswith("scan"):
+                            r = np.full(128, 1.0 + k, np.float32)
+                            pub.put(
+                                encode_laserscan(
+                                    to_laserscan(
+                                        r, capture_time_s=10.0 + k, frame_id="f", scan_time_s=0.1
+                                    )
+                                )
+                            )
+                        else:
+                            pub.put(encode_twist(ACTION_TWISTS[k]))
+                        time.sleep(0.05)
+                last_ns = time.time_ns()
+                time.sleep(1.0)  # the samples reach the recorders before they stop
+            finally:
+                for pub in pubs.values():
+                    pub.close()
+                for node in nodes:
+                    node.close()
+    finally:
+        for rec in recorders:
+            rec.send_signal(signal.SIGINT)
+        for rec in recorders:
+            outputs.append(rec.communicate(timeout=30))
+    assert [r.returncode for r in recorders] == [0, 0], [err[-2000:] for _, err in outputs]
+    result = json.loads(outputs[0][0])
+    assert result["ros_domain_id"] == env_domain and result["bag"] == str(env_bag)
+    assert result["messages"] == {**sent[env_domain], "dropped": 0}
+    # the text says what the JSON would: the domain, the total and each topic's count
+    text = outputs[1][0].splitlines()
+    assert text[0] == f"recorded 4 messages on ROS domain {opt_domain} into {opt_bag}", text
+    assert sorted(line.split() for line in text[1:]) == [["/robot/scan", "4"], ["dropped", "0"]]
+
+    for bag, domain in ((env_bag, env_domain), (opt_bag, opt_domain)):
+        info = _bag_info(bag)
+        counts = {t["topic"]: t["count"] for t in info["topics"]}
+        assert {k: n for k, n in counts.items() if n} == sent[domain], info
+        assert set(counts) == {
+            "/robot/scan",
+            "/corner1/scan",
+            "/corner2/scan",
+            "/cmd_vel",
+            "/robot/action",
+        }
+        assert info["messages"] == sum(sent[domain].values())
+        # the recorder stamps each message with its arrival
+        assert first_ns <= info["start_ns"] < info["end_ns"] <= last_ns + 1_000_000_000
+        assert info["duration_s"] == pytest.approx((info["end_ns"] - info["start_ns"]) * 1e-9)
+        assert info["size_bytes"] == sum(p.stat().st_size for p in bag.iterdir())
+        assert info["storage"] == "mcap"
+
+    def bag_info_text(path: Path) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            fusion_argv("robot", "bag", "info", str(path)),
+            env=child_env(),
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+
+    # text and JSON of bag info agree
+    info = _bag_info(env_bag)
+    done = bag_info_text(env_bag)
+    assert done.returncode == 0, done.stderr
+    lines = dict(line.split(":", 1) for line in done.stdout.splitlines() if not line[0].isspace())
+    assert lines["Messages"].strip() == str(info["messages"])
+    assert float(lines["Duration"].strip().removesuffix("s")) == pytest.approx(info["duration_s"])
+    assert (
+        lines["Start"]
+        .strip()
+        .endswith(f"({info['start_ns'] // 10**9}.{info['start_ns'] % 10**9:09d})")
+    )
+    topic_lines = [line for line in done.stdout.splitlines() if "Topic: " in line]
+    assert [
+        (line.split("Topic: ")[1].split(" |")[0], int(line.split("Count: ")[1].split(" |")[0]))
+        for line in topic_lines
+    ] == [(t["topic"], t["count"]) for t in info["topics"]]
+
+    # a bag cut short (its recorder killed mid-write) is refused, naming the file
+    cut = tmp_path / "cut"
+    shutil.copytree(env_bag, cut)
+    (mcap,) = cut.glob("*.mcap")
+    mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    done = bag_info_text(cut)
+    assert done.returncode == 2 and done.stdout == ""
+    assert str(mcap) in done.stderr and "truncated" in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr

@@ -32,7 +32,7 @@ def test_fusion_sweep_trains_evaluates_exports_and_then_skips(tmp_path: Path) ->
     out, work = tmp_path / "results", tmp_path / "work"
     args = [
         "sweep",
-        "--models",
+        "--architecture",
         "single",
         "--seeds",
         "0",
@@ -42,7 +42,7 @@ def test_fusion_sweep_trains_evaluates_exports_and_then_skips(tmp_path: Path) ->
         "5",
         "--config",
         str(config),
-        "--out",
+        "--out-dir",
         str(out),
         "--work",
         str(work),

@@ -17,7 +17,7 @@ from fusionrl.app.cli import app
 def test_render_writes_gif_and_png(tmp_path: Path) -> None:
     result = CliRunner().invoke(
         app,
-        ["render", "--out", str(tmp_path), "--seed", "3"],
+        ["render", "--out-dir", str(tmp_path), "--seed", "3"],
         env={"FUSION_ARENA__MAX_EPISODE_STEPS": "12"},
     )
     assert result.exit_code == 0, result.output
@@ -30,9 +30,12 @@ def test_render_writes_gif_and_png(tmp_path: Path) -> None:
 
 
 def test_render_rejects_an_unknown_backend(tmp_path: Path) -> None:
-    result = CliRunner().invoke(app, ["render", "--out", str(tmp_path), "--backend", "mujoco"])
+    result = CliRunner().invoke(
+        app, ["render", "--out-dir", str(tmp_path), "--backend", "mujoco"], terminal_width=200
+    )
     assert result.exit_code == 2
-    assert "unknown backend 'mujoco'" in result.output
+    assert "'--backend'" in result.output and "'mujoco' is not one of" in result.output
+    assert "'pybullet', 'vector'" in result.output
 
 
 @pytest.mark.integration
@@ -60,7 +63,7 @@ def test_render_greedy_on_a_weights_file(tmp_path: Path) -> None:
     weights.save(path, make_q_network("single"), architecture="single", version=3, learner_step=0)
     result = CliRunner().invoke(
         app,
-        ["render", "--out", str(tmp_path / "r"), "--weights", str(path)],
+        ["render", "--out-dir", str(tmp_path / "r"), "--weights", str(path)],
         env={"FUSION_ARENA__MAX_EPISODE_STEPS": "5"},
     )
     assert result.exit_code == 0, result.output

@@ -1,12 +1,15 @@
 """The `fusion` command's vocabulary (docs/cli.md), read from typer's own model of every
-subcommand: one name per idea, times with their unit, ``--set`` wherever settings are read,
-``--device`` wherever a network runs, the old names as warned aliases, ``--version``."""
+subcommand: one name per idea and one idea per name, no two options a letter apart, times with
+their unit, choices that list their values, ``--set`` wherever settings are read, ``--device``
+wherever a network runs, the old names as warned aliases, ``--version``."""
 
 from __future__ import annotations
 
 import re
 from collections.abc import Iterator
-from typing import Any
+from enum import Enum
+from types import UnionType
+from typing import Any, Literal, Union, get_args, get_origin
 
 import pytest
 import typer
@@ -20,13 +23,26 @@ from fusionrl.app.cli import app
 IDEAS = {
     "budget (minibatches)": ("--updates", ("--total-updates", "--num-updates", "--budget")),
     "arenas per actor (K)": ("--envs", ("--num-envs", "--k", "--arenas")),
-    "network": ("--architecture", ("--arch", "--network", "--net")),
     "weights file": ("--weights", ("--policy-file", "--model", "--weights-file")),
     "episodes": ("--episodes", ("--eval-episodes", "--num-episodes", "--n-episodes")),
     "where a network runs": ("--device", ("--torch-device", "--cuda")),
-    "a wait": ("--timeout-s", ("--timeout",)),
-    "the wall-clock budget": ("--wall-limit-s", ("--wall-limit",)),
+    "network": ("--architecture", ("--arch", "--network", "--net", "--models", "--model")),
+    "the network of --against": ("--against-architecture", ("--against-model",)),
+    "a file of start configurations": ("--starts", ("--configs", "--starts-file")),
+    "a wait that fails when exceeded": ("--timeout-s", ("--timeout",)),
+    "the wall-clock budget of a run": ("--wall-limit-s", ("--wall-limit",)),
+    "how long it runs": ("--duration-s", ("--stop-after-s", "--seconds", "--sample-s")),
+    "an output folder": ("--out-dir", ("--output-dir", "--outdir", "--output")),
 }
+# The same name with two types across commands, each pair with its reason: anything else that
+# differs is one name for two ideas (--seeds: a list in sweep, a count in crosscheck, before).
+SAME_IDEA_OTHER_TYPE = {
+    "--weights": "eval's policy is a weights file or random, scripted, a results folder (str)",
+    "--sensors": "eval takes each besides the four sets",
+    "--architecture": "sweep takes all besides the seven networks",
+}
+# Option names a letter apart on one command, each with its reason.
+A_LETTER_APART: dict[frozenset[str], str] = {}
 # A numeric option whose name says time must end with its unit.
 TIME_WORDS = (
     "timeout",
@@ -66,6 +82,116 @@ def options(cmd: Any) -> list[TyperOption]:
 
 def names(cmd: Any) -> set[str]:
     return {n for p in options(cmd) for n in (*p.opts, *p.secondary_opts)}
+
+
+def _distance(a: str, b: str) -> int:
+    """Levenshtein distance."""
+    row = list(range(len(b) + 1))
+    for i, ca in enumerate(a, 1):
+        prev, row[0] = row[0], i
+        for j, cb in enumerate(b, 1):
+            prev, row[j] = row[j], min(row[j] + 1, row[j - 1] + 1, prev + (ca != cb))
+    return row[-1]
+
+
+def _kind(p: TyperOption) -> str:
+    """What an option takes: a flag, a number, a path, a string, or one of a list of choices
+    (repeatable or not, Optional or not: the same idea)."""
+    t = p.type_descriptor.annotation
+    if get_origin(t) in (Union, UnionType):
+        args = [a for a in get_args(t) if a is not type(None)]
+        t = args[0] if len(args) == 1 else t
+    if get_origin(t) is list:
+        t = get_args(t)[0]
+    if get_origin(t) is Literal or (isinstance(t, type) and issubclass(t, Enum)):
+        return "choice of " + ",".join(sorted(_choices(t)))
+    return getattr(t, "__name__", str(t))
+
+
+def _choices(t: Any) -> list[str]:
+    return [str(v.value) for v in t] if isinstance(t, type) else [str(v) for v in get_args(t)]
+
+
+def test_one_name_has_one_meaning_across_the_subcommands() -> None:
+    kinds: dict[str, dict[str, list[str]]] = {}
+    for path, cmd in commands():
+        for p in options(cmd):
+            for o in p.opts:
+                kinds.setdefault(o, {}).setdefault(_kind(p), []).append(" ".join(path))
+    clashes = [
+        f"{name}: " + "; ".join(f"{k} in {', '.join(where)}" for k, where in by_kind.items())
+        for name, by_kind in kinds.items()
+        if len(by_kind) > 1 and name not in SAME_IDEA_OTHER_TYPE
+    ]
+    assert not clashes, "\n".join(clashes)
+    # each whitelisted name still has two kinds (else its reason is stale)
+    assert all(len(kinds[name]) > 1 for name in SAME_IDEA_OTHER_TYPE), SAME_IDEA_OTHER_TYPE
+
+
+def test_no_two_options_of_a_command_are_a_letter_apart() -> None:
+    close = [
+        f"fusion {' '.join(path)}: {a} and {b}"
+        for path, cmd in commands()
+        for a in sorted(names(cmd))
+        for b in sorted(names(cmd))
+        if a < b and _distance(a, b) == 1 and frozenset((a, b)) not in A_LETTER_APART
+    ]
+    assert not close, close
+
+
+def test_a_letter_apart_is_what_the_check_catches() -> None:
+    assert _distance("--config", "--configs") == 1 and _distance("--seed", "--seeds") == 1
+    assert _distance("--out", "--out-dir") > 1
+
+
+def test_out_is_a_file_and_out_dir_a_folder() -> None:
+    bad = []
+    for path, cmd in commands():
+        for p in options(cmd):
+            words = (p.help or "").lower()
+            if "--out" in p.opts and re.search(r"\b(folder|directory)\b", words.split("(")[0]):
+                bad.append(f"fusion {' '.join(path)} --out: {p.help}")
+            if "--out-dir" in p.opts and _kind(p) != "Path":
+                bad.append(f"fusion {' '.join(path)} --out-dir: {_kind(p)}")
+    assert not bad, bad
+
+
+# Options whose value is one of a fixed list: help lists them, completion offers them.
+CHOICE_OPTIONS = ("--architecture", "--preset", "--sensors", "--device", "--wire", "--backend")
+CHOICE_OPTIONS += ("--rule", "--deadline", "--plant-input", "--sensor", "--policy", "--mode")
+
+
+def test_every_choice_option_lists_its_choices() -> None:
+    plain = [
+        f"fusion {' '.join(path)} {o}: {_kind(p)}"
+        for path, cmd in commands()
+        for p in options(cmd)
+        for o in p.opts
+        if o in CHOICE_OPTIONS and not _kind(p).startswith("choice of ")
+    ]
+    assert not plain, plain
+
+
+def test_the_architectures_are_the_models_registry() -> None:
+    from fusionrl.core.options import Architecture, ArchitectureOrAll
+    from fusionrl.models.networks import _REGISTRY
+
+    assert [a.value for a in Architecture] == list(_REGISTRY)
+    assert [a.value for a in ArchitectureOrAll] == [*_REGISTRY, "all"]
+
+
+def test_the_robot_choices_are_the_robot_configs() -> None:
+    from fusionrl.core.spec import SENSORS
+    from fusionrl.robot import cli as robot_cli
+    from fusionrl.robot.config import RobotConfig
+
+    for field, choice in (
+        ("deadline", robot_cli.DeadlineChoice),
+        ("wire", robot_cli.WireChoice),
+        ("plant_input", robot_cli.PlantInputChoice),
+    ):
+        assert get_args(choice) == get_args(RobotConfig.model_fields[field].annotation), field
+    assert get_args(robot_cli.SensorChoice) == SENSORS
 
 
 def test_every_idea_has_one_name_across_the_subcommands() -> None:

@@ -276,7 +276,7 @@ def test_eval_cli_swapped_corners_names_its_rows_and_records_the_pairing(
     cfg_file = tmp_path / "starts.json"
     ev.save_configs(cfg_file, ev.draw_configs(4, seed=33), seed=33)
     w = _weights(tmp_path / "late-acc.safetensors")
-    base = ["eval", "--weights", str(w), "--configs", str(cfg_file), "--no-references"]
+    base = ["eval", "--weights", str(w), "--starts", str(cfg_file), "--no-references"]
     args = [*base, "--rule", "no-undo", "--corners", "swapped", "--seed", "5"]
     res = CliRunner().invoke(app, [*args, "--out-dir", str(tmp_path / "evals"), "--json"])
     assert res.exit_code == 0, res.output
@@ -308,7 +308,7 @@ def test_eval_cli_refuses_a_bad_corners_value_one_start_and_a_reference(tmp_path
     cfg_file = tmp_path / "starts.json"
     ev.save_configs(cfg_file, ev.draw_configs(3, seed=34), seed=34)
     w = _weights(tmp_path / "late-acc.safetensors")
-    base = ["eval", "--weights", str(w), "--configs", str(cfg_file), "--no-references"]
+    base = ["eval", "--weights", str(w), "--starts", str(cfg_file), "--no-references"]
     bad = CliRunner().invoke(app, [*base, "--corners", "theirs"])
     assert bad.exit_code == 2 and "--corners" in bad.output and "theirs" in bad.output
     one = CliRunner().invoke(app, [*base, "--corners", "swapped", "--episodes", "1"])
@@ -336,7 +336,7 @@ def test_eval_cli_swapped_corners_over_a_results_folder(
             "eval",
             "--weights",
             str(tmp_path / "sweep"),
-            "--configs",
+            "--starts",
             str(cfg_file),
             "--no-references",
             "--rule",

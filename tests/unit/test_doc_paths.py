@@ -8,8 +8,9 @@ of path characters that starts with a top-level folder of the repository (``fusi
 and trailing punctuation are dropped; a glob (``fusionrl/app/report/*.py``) or a placeholder
 (``results/sweep/<name>/``) counts when it matches something.
 
-Not checked: what a command is told to write (the path after ``--out``), and the few paths a
-page names that live outside a checkout on purpose, :data:`NOT_IN_REPO`, each with its reason.
+Not checked: what a command is told to write (the path after ``--out`` or ``--out-dir``), and
+the few paths a page names that live outside a checkout on purpose, :data:`NOT_IN_REPO`, each
+with its reason.
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ _PATH = re.compile(
 )
 _PLACEHOLDER = re.compile(r"<[^<>/]*>|\{[^{}/]*\}")
 
-_OUTPUT = re.compile(r"--out[= ]$")
+_OUTPUT = re.compile(r"--out(?:-dir)?[= ]$")
 
 # Paths (and everything under them) that pages name but that need not exist in a checkout.
 NOT_IN_REPO: dict[str, str] = {
@@ -132,7 +133,8 @@ def test_the_checker_reports_a_missing_path(tmp_path) -> None:
         "The wire is `fusionrl/core/wire.py:12`, see fusionrl/core/wire.py.\n"
         "Every module: `fusionrl/core/*.py`; one record: `fusionrl/<layer>/wire.py`.\n"
         "Upstream: https://example.org/tests/nowhere.py\n"
-        "Written: `fusion eval --out results/new.json`; made: `fusion certs deploy/certs`.\n"
+        "Written: `fusion eval --out results/new.json`, `fusion sweep --out-dir results/x`; made: "
+        "`fusion certs deploy/certs`.\n"
     )
     (repo / "docs" / "page.md").write_text(
         "intro\nthe old place, `fusionrl/actors/arena.py`.\nno match: fusionrl/gone/*.py\n"

@@ -205,7 +205,7 @@ def test_eval_cli_writes_record_and_skips_existing(fake_arena: None, tmp_path: A
         "random",
         "--sensors",
         "robot",
-        "--configs",
+        "--starts",
         str(cfg_file),
         "--episodes",
         "4",
@@ -303,7 +303,7 @@ def test_eval_cli_each_sensor_set_into_a_folder(fake_arena: None, tmp_path: Any)
         "random",
         "--sensors",
         "each",
-        "--configs",
+        "--starts",
         str(cfg_file),
         "--no-references",
     ]
@@ -316,7 +316,7 @@ def test_eval_cli_each_sensor_set_into_a_folder(fake_arena: None, tmp_path: Any)
     )
     assert (
         records[1]["command"]
-        == f"fusion eval --weights random --sensors {list(ev.SENSOR_SETS)[1]} --configs {cfg_file}"
+        == f"fusion eval --weights random --sensors {list(ev.SENSOR_SETS)[1]} --starts {cfg_file}"
     )
     both = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "x.json")])
     assert both.exit_code == 2 and "--out-dir" in both.output
@@ -374,7 +374,7 @@ def test_eval_cli_scripted_prints_the_references(tmp_path: Any) -> None:
     cfg_file = tmp_path / "configs.json"
     ev.save_configs(cfg_file, ev.draw_configs(12, seed=8), seed=8)
     res = CliRunner().invoke(
-        app, ["eval", "--weights", "scripted", "--configs", str(cfg_file), "--json"]
+        app, ["eval", "--weights", "scripted", "--starts", str(cfg_file), "--json"]
     )
     assert res.exit_code == 0, res.output
     record = json.loads(res.stdout)
@@ -403,7 +403,7 @@ def _kept_results(root: Any, seeds: tuple[int, ...]) -> Any:
 def test_eval_cli_of_a_results_folder_marks_each_kept_policy_with_its_seed(
     fake_arena: None, tmp_path: Any
 ) -> None:
-    """`fusion eval --weights RESULTS --configs NEW --out-dir D`: every policy the sweep kept on
+    """`fusion eval --weights RESULTS --starts NEW --out-dir D`: every policy the sweep kept on
     the new starts, records named and marked as a sweep's, the starts beside them, so that
     `fusion compare` pairs two such folders without any hand editing."""
     from typer.testing import CliRunner
@@ -415,7 +415,16 @@ def test_eval_cli_of_a_results_folder_marks_each_kept_policy_with_its_seed(
     ev.save_configs(cfg_file, _configs(4), seed=7)
     base = _kept_results(tmp_path / "base", (0, 2))
     against = _kept_results(tmp_path / "against", (1, 3, 4))
-    args = ["eval", "--configs", str(cfg_file), "--sensors", "all,robot", "--no-references"]
+    args = [
+        "eval",
+        "--starts",
+        str(cfg_file),
+        "--sensors",
+        "all",
+        "--sensors",
+        "robot",
+        "--no-references",
+    ]
     for results in (base, against):
         res = CliRunner().invoke(
             app,
@@ -459,7 +468,7 @@ def test_eval_cli_of_a_results_folder_marks_each_kept_policy_with_its_seed(
     assert no_out.exit_code == 2 and "--out-dir" in no_out.output
     other = tmp_path / "other-starts.json"
     ev.save_configs(other, _configs(3), seed=8)
-    clash_args = ["eval", "--configs", str(other), "--no-references", "--weights", str(base)]
+    clash_args = ["eval", "--starts", str(other), "--no-references", "--weights", str(base)]
     clash = CliRunner().invoke(app, [*clash_args, "--out-dir", str(tmp_path / "base-new")])
     assert clash.exit_code == 2 and "other starts" in clash.output
     empty = tmp_path / "empty"
@@ -509,7 +518,7 @@ def test_eval_cli_rule_names_its_rows_and_compare_pairs_them(
     cfg_file = tmp_path / "new-starts.json"
     ev.save_configs(cfg_file, _configs(4), seed=7)
     results = _kept_results(tmp_path / "sweep", (0, 1))
-    args = ["eval", "--weights", str(results), "--configs", str(cfg_file), "--no-references"]
+    args = ["eval", "--weights", str(results), "--starts", str(cfg_file), "--no-references"]
     plain = CliRunner().invoke(app, [*args, "--out-dir", str(tmp_path / "plain")])
     ruled = CliRunner().invoke(app, [*args, "--rule", "no-undo", "--out-dir", str(tmp_path / "r")])
     assert plain.exit_code == 0 and ruled.exit_code == 0, plain.output + ruled.output
@@ -520,7 +529,7 @@ def test_eval_cli_rule_names_its_rows_and_compare_pairs_them(
     missing = CliRunner().invoke(app, ["compare", *pair])
     assert missing.exit_code == 2 and "late-acc+no-undo (all)" in missing.output
     cmp = CliRunner().invoke(
-        app, ["compare", *pair, "--against-model", "late-acc+no-undo", "--json"]
+        app, ["compare", *pair, "--against-architecture", "late-acc+no-undo", "--json"]
     )
     assert cmp.exit_code == 0, cmp.output
     assert json.loads(cmp.stdout)["against_seeds"] == [0, 1]

@@ -419,6 +419,33 @@ def test_the_page_names_the_starts_its_records_ran_on(evals_dir: Path, tmp_path:
     assert "the 5 fixed start configurations of `" in head and "starts.json`" in head
 
 
+def test_an_exported_runs_paths_inside_the_checkout_are_relative(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Committed records name no place outside the repository: a run's settings name its
+    checkpoints by absolute path, and the export writes those inside the current folder (the
+    checkout) relative to it; a path elsewhere is kept as it is."""
+    monkeypatch.chdir(tmp_path)
+    run = tmp_path / "runs" / "repro-acc-dp"
+    run.mkdir(parents=True)
+    (run / "summary.json").write_text(
+        json.dumps(
+            {"architecture": "acc-dp", "teacher": f"{tmp_path}/results/late-acc.safetensors"}
+        )
+    )
+    (run / "config.toml").write_text(
+        f'[learner]\ncheckpoint_dir = "{run}/checkpoints"\nteacher = "/elsewhere/t.safetensors"\n'
+    )
+    dest = report.export_run(run, tmp_path / "results" / "runs")
+    kept = (dest / "config.toml").read_text()
+    assert 'checkpoint_dir = "runs/repro-acc-dp/checkpoints"' in kept
+    assert 'teacher = "/elsewhere/t.safetensors"' in kept
+    assert json.loads((dest / "summary.json").read_text())["teacher"] == (
+        "results/late-acc.safetensors"
+    )
+    assert str(tmp_path) not in kept
+
+
 def test_an_exported_run_keeps_its_active_wall_time_and_the_report_its_time_to_quality(
     tmp_path: Path,
 ) -> None:

@@ -130,7 +130,7 @@ def test_options_are_parsed_and_bad_ones_name_the_option() -> None:
     assert parse_models("single,late-acc") == ["single", "late-acc"]
     assert parse_models("late-acc,single") == ["single", "late-acc"]  # Table I's order
     assert len(parse_models("all")) == 7
-    with pytest.raises(SweepError, match="--models 'late-ac'"):
+    with pytest.raises(SweepError, match="--architecture 'late-ac'"):
         parse_models("late-ac")
     assert (default_jobs(1), default_jobs(2), default_jobs(3), default_jobs(16)) == (1, 1, 1, 8)
 
@@ -177,6 +177,19 @@ def test_a_sweep_trains_evaluates_and_exports_every_job(tmp_path: Path) -> None:
     assert any("2 of 5 seeds (0, 1)" in line for line in page["missing"])
 
 
+def test_a_sweep_reports_its_jobs_done_for_a_progress_bar(tmp_path: Path) -> None:
+    counts: list[tuple[int, int]] = []
+    run_sweep(
+        _plan(tmp_path),
+        execute=FakeFusion(),
+        say=lambda _: None,
+        on_done=lambda done, total: counts.append((done, total)),
+    )
+    assert counts[-1] == (6, 6)
+    assert [d for d, _ in counts] == sorted(d for d, _ in counts)  # never goes back
+    assert {t for _, t in counts} == {6}
+
+
 def test_an_interrupted_sweep_skips_what_is_complete_and_resumes_the_rest(
     tmp_path: Path,
 ) -> None:
@@ -207,13 +220,23 @@ def test_sweep_cli_dry_run_and_bad_values(tmp_path: Path) -> None:
 
     out = tmp_path / "results"
     res = CliRunner().invoke(
-        app, ["sweep", "--models", "late-acc", "--seeds", "0-1", "--out", str(out), "--dry-run"]
+        app,
+        [
+            "sweep",
+            "--architecture",
+            "late-acc",
+            "--seeds",
+            "0-1",
+            "--out-dir",
+            str(out),
+            "--dry-run",
+        ],
     )
     assert res.exit_code == 0, res.output
     assert "late-acc-s1" in res.output and "--seed 1" in res.output
-    bad = CliRunner().invoke(app, ["sweep", "--seeds", "x", "--out", str(out)])
+    bad = CliRunner().invoke(app, ["sweep", "--seeds", "x", "--out-dir", str(out)])
     assert bad.exit_code == 2 and "--seeds" in bad.output
-    bad = CliRunner().invoke(app, ["sweep", "--preset", "fast", "--out", str(out)])
+    bad = CliRunner().invoke(app, ["sweep", "--preset", "fast", "--out-dir", str(out)])
     assert bad.exit_code == 2 and "--preset" in bad.output
 
 
@@ -244,20 +267,20 @@ def test_fresh_starts_are_kept_with_the_results_and_every_evaluation_runs_on_the
     assert kept.read_bytes() == starts.read_bytes()
     evals = [c for c in fake.calls if c[3] == "eval"]
     assert len(evals) == 2  # the random baseline and single-s0
-    assert all(_opt(c, "--configs") == str(kept) for c in evals)
-    # the same command later, without --configs, stays on the folder's starts
+    assert all(_opt(c, "--starts") == str(kept) for c in evals)
+    # the same command later, without --starts, stays on the folder's starts
     later = _plan(tmp_path, models=("single",), seeds=(0,))
-    assert _opt(eval_argv(later, "w", tmp_path, label="x"), "--configs") == str(kept)
+    assert _opt(eval_argv(later, "w", tmp_path, label="x"), "--starts") == str(kept)
     # other starts into the same results folder are refused, naming the option
     other = tmp_path / "other.json"
     save_configs(other, draw_configs(4, seed=8), seed=8)
-    with pytest.raises(SweepError, match="--configs .*differs"):
+    with pytest.raises(SweepError, match="--starts .*differs"):
         check_starts(_plan(tmp_path, configs=other))
-    with pytest.raises(SweepError, match="--configs"):
+    with pytest.raises(SweepError, match="--starts"):
         check_starts(_plan(tmp_path, configs=tmp_path / "missing.json"))
-    # without --configs and no starts.json, the shipped starts: no --configs at all
+    # without --starts and no starts.json, the shipped starts: no --starts at all
     shipped = _plan(tmp_path / "elsewhere", models=("single",))
-    assert "--configs" not in eval_argv(shipped, "w", tmp_path, label="x")
+    assert "--starts" not in eval_argv(shipped, "w", tmp_path, label="x")
 
 
 def test_fusion_starts_draws_a_fresh_set_that_fusion_eval_reads(tmp_path: Path) -> None:

@@ -136,7 +136,7 @@ def compare(
         raise EvalError(
             f"{model} ({sensors}): the two folders' records ran on different starts (counts "
             f"{sorted(counts)}, digests {sorted(map(str, digests))}); a paired comparison needs "
-            "one set of starts (fusion sweep --configs)"
+            "one set of starts (fusion sweep --starts)"
         )
     n = counts.pop()
     boot = Bootstrap(strata if strata is not None else np.zeros(n), n_boot=n_boot, seed=seed)

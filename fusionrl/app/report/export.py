@@ -30,11 +30,13 @@ def export_run(run: str | Path, dest_root: str | Path) -> Path:
     to commit, so that `fusion report --runs dest_root` rebuilds the training table and Fig. 3
     from the repository alone.
 
-    Kept: ``summary.json`` and ``config.toml`` as they are, and ``scalars.jsonl``: the stats
-    records of the learner (step, avg max Q, loss, learning rate) and of the evaluator (its
-    learning curve), each with only those fields and only when they changed, and the run's
-    active wall seconds at it (``wall_s``: the time between records summed, a gap longer than
-    ``MAX_GAP_S`` counted as none, so that a run stopped and resumed counts its training only).
+    Kept: ``summary.json`` and ``config.toml`` as they are but for absolute paths inside the
+    current folder (the checkout the records are committed to), written relative to it, and
+    ``scalars.jsonl``: the stats records of the learner (step, avg max Q, loss, learning rate)
+    and of the evaluator (its learning curve), each with only those fields and only when they
+    changed, and the run's active wall seconds at it (``wall_s``: the time between records
+    summed, a gap longer than ``MAX_GAP_S`` counted as none, so that a run stopped and resumed
+    counts its training only).
     Checkpoints, replay snapshots, logs and TensorBoard files stay behind.
     """
     from fusionrl.core.fileio import atomic_write_text
@@ -45,9 +47,10 @@ def export_run(run: str | Path, dest_root: str | Path) -> Path:
         raise FileNotFoundError(f"{src}: no summary.json (not a finished `fusion train` run)")
     dest = Path(dest_root) / src.name
     dest.mkdir(parents=True, exist_ok=True)
+    here = f"{Path.cwd().resolve()}/"
     for name in (SUMMARY_FILE, "config.toml"):
         if (src / name).is_file():
-            atomic_write_text(dest / name, (src / name).read_text())
+            atomic_write_text(dest / name, (src / name).read_text().replace(here, ""))
     lines: list[str] = []
     last: dict[str, tuple[Any, ...]] = {}
     wall_s, prev_t = 0.0, None

@@ -68,7 +68,7 @@ def write_report(
     """Draw the figures under ``out_dir/figures/`` and write ``out_dir/name`` (markdown) and
     ``out_dir/results_summary.json``; returns what was written. The references and the strata
     are computed on the starts the records ran on: the first of ``configs``, a ``starts.json``
-    beside ``evals_dir`` (what ``fusion sweep --configs`` keeps) and the shipped configurations
+    beside ``evals_dir`` (what ``fusion sweep --starts`` keeps) and the shipped configurations
     whose digest matches the records' (:func:`records_starts`)."""
     out = Path(out_dir)
     _check_one_page(out, name)
@@ -157,7 +157,7 @@ def _check_one_page(out: Path, name: str) -> None:
         )
 
 
-STARTS: Final = "starts.json"  # a sweep's own starts, beside its evals/ (fusion sweep --configs)
+STARTS: Final = "starts.json"  # a sweep's own starts, beside its evals/ (fusion sweep --starts)
 
 
 def records_starts(

@@ -9,7 +9,7 @@ four sensor sets, then the run cut down to what the report reads
                                            late-acc's also policy.safetensors (acc-dp's teacher)
     evals/<model>__s<seed>__<sensors>.json the evaluation records (``train_seed`` = seed)
     evals/random__all.json                 the random baseline on the same starts
-    starts.json                            the starts, where --configs gave them (else the
+    starts.json                            the starts, where --starts gave them (else the
                                            shipped ones)
     sweep.json                             the plan and each job's state, wall and CPU time
 

@@ -81,7 +81,7 @@ def parse_models(text: str) -> list[str]:
     unknown = [m for m in names if m not in ARCHITECTURES]
     if unknown or not names:
         raise SweepError(
-            f"--models {text!r}: unknown {', '.join(unknown) or 'none given'}; known: "
+            f"--architecture {text!r}: unknown {', '.join(unknown) or 'none given'}; known: "
             f"{', '.join(ARCHITECTURES)} or all"
         )
     return [m for m in ARCHITECTURES if m in names]
@@ -334,12 +334,12 @@ def eval_argv(plan: SweepPlan, weights: str, dest: Path, *, label: str) -> list[
     if plan.episodes is not None:
         argv += ["--episodes", str(plan.episodes)]
     if plan.configs is not None or (plan.out / STARTS).is_file():
-        argv += ["--configs", str(plan.out / STARTS)]
+        argv += ["--starts", str(plan.out / STARTS)]
     return argv + _settings(plan)
 
 
 def check_starts(plan: SweepPlan) -> None:
-    """Fail (naming ``--configs``) where the starts cannot be read, or differ from the ones
+    """Fail (naming ``--starts``) where the starts cannot be read, or differ from the ones
     this results folder's records already ran on: every record of a sweep shares its starts."""
     from fusionrl.evaluation import EvalError, configs_digest, load_configs
 
@@ -348,10 +348,10 @@ def check_starts(plan: SweepPlan) -> None:
         given = load_configs(plan.configs) if plan.configs is not None else None
         have = load_configs(kept) if kept.is_file() else None
     except (EvalError, OSError, ValueError) as exc:
-        raise SweepError(f"--configs: {exc}") from exc
+        raise SweepError(f"--starts: {exc}") from exc
     if given is not None and have is not None and configs_digest(given) != configs_digest(have):
         raise SweepError(
-            f"--configs {plan.configs}: differs from the starts {kept} of the "
+            f"--starts {plan.configs}: differs from the starts {kept} of the "
             "records already there (one sweep, one set of starts)"
         )
 

@@ -16,8 +16,16 @@ __all__ = ["Progress"]
 class Progress:
     """The sweep's state, printed as it changes and kept in ``sweep.json``."""
 
-    def __init__(self, plan: SweepPlan, jobs: Sequence[Job], say: Callable[[str], None]) -> None:
-        self.plan, self.jobs, self._say = plan, jobs, say
+    def __init__(
+        self,
+        plan: SweepPlan,
+        jobs: Sequence[Job],
+        say: Callable[[str], None],
+        on_done: Callable[[int, int], None] | None = None,
+    ) -> None:
+        """``on_done(done, total)`` after every update: the jobs done (or skipped) of those
+        planned, for a progress bar."""
+        self.plan, self.jobs, self._say, self._on_done = plan, jobs, say, on_done
         self.t0 = time.monotonic()
         self.lock = threading.Lock()
         self.path = plan.out / "sweep.json"
@@ -69,6 +77,8 @@ class Progress:
             done = sum(1 for run in self.runs if self.state[run]["state"] in ("done", "skipped"))
             doc = {"plan": self.plan_doc, "jobs": self.state}
             atomic_write_text(self.path, json.dumps(doc, indent=1, default=list) + "\n")
+            if self._on_done is not None:
+                self._on_done(done, len(self.jobs))
             if message is not None:
                 elapsed = time.monotonic() - self.t0
                 h, rem = divmod(int(elapsed), 3600)

@@ -42,7 +42,7 @@ Execute = Callable[[list[str], Path], tuple[int, float]]
 
 
 def _keep_starts(plan: SweepPlan) -> None:
-    """Copy ``--configs`` into the results folder (once), where the report finds them."""
+    """Copy ``--starts`` into the results folder (once), where the report finds them."""
     if plan.configs is None or (plan.out / STARTS).is_file():
         return
     (plan.out / STARTS).write_bytes(Path(plan.configs).read_bytes())
@@ -176,23 +176,28 @@ def run_sweep(
     execute: Execute | None = None,
     say: Callable[[str], None] = print,
     stop: threading.Event | None = None,
+    on_done: Callable[[int, int], None] | None = None,
 ) -> dict[str, Any]:
     """Run every job not yet done, ``plan.jobs`` at a time (a refinement after its teacher);
     returns ``sweep.json``'s content and whether it was stopped. Jobs that fail are reported
     and left for the next run. SIGINT and SIGTERM (or ``stop``) start no new job; the running
     ones get the signal too (one process group), checkpoint and end, and are left
-    interrupted for the next run to resume."""
+    interrupted for the next run to resume. ``on_done(done, total)`` follows the jobs done."""
     from fusionrl.core.lifecycle import signals_stop
 
     stop = stop if stop is not None else threading.Event()
     if execute is None:
         execute = functools.partial(execute_process, stop=stop)
     with signals_stop(stop):
-        return _run_sweep(plan, execute, say, stop)
+        return _run_sweep(plan, execute, say, stop, on_done)
 
 
 def _run_sweep(
-    plan: SweepPlan, execute: Execute, say: Callable[[str], None], stop: threading.Event
+    plan: SweepPlan,
+    execute: Execute,
+    say: Callable[[str], None],
+    stop: threading.Event,
+    on_done: Callable[[int, int], None] | None,
 ) -> dict[str, Any]:
     jobs = plan_jobs(plan)
     for folder in (plan.out / "evals", plan.out / "runs", plan.work):
@@ -200,7 +205,7 @@ def _run_sweep(
     check_starts(plan)
     check_recipe(plan)
     _keep_starts(plan)
-    progress = Progress(plan, jobs, say)
+    progress = Progress(plan, jobs, say, on_done)
     _baseline(plan, progress, execute)
     pending = list(jobs)
     finished: dict[str, bool] = {}

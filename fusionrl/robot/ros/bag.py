@@ -16,11 +16,18 @@ the scans name, on that tick's scans and older ones by their stamps, at the tick
 decision time (its grid point plus ``wait_s``): the recorder hears sensors and policy on
 separate paths, and its log order is not the node's. The report counts how often the two
 actions agree; a scan the live node refused is refused here too.
+
+**Info** (:func:`bag_info`, ``fusion robot bag info``): what ``ros2 bag info`` says of a bag (its
+files and their size, the storage, the duration, the first and last message's log time, and each
+topic's type and message count), read from the messages themselves and checked against
+``metadata.yaml``: a bag whose files cannot be read, or whose metadata disagrees with what its
+storage holds, raises :class:`BagError` naming the file and what is wrong.
 """
 
 from __future__ import annotations
 
 import queue
+import struct
 import threading
 import time
 from collections import Counter
@@ -44,7 +51,7 @@ from fusionrl.robot.ros.topics import (
 )
 from fusionrl.robot.scan import Scan, ScanError
 
-__all__ = ["TOPICS", "record", "replay_bag", "topic_of_key"]
+__all__ = ["TOPICS", "BagError", "bag_info", "record", "replay_bag", "topic_of_key"]
 
 _VIRTUAL_S = 3600.0  # stamps this far from the arrivals are a lock-step run's virtual time
 
@@ -249,4 +256,158 @@ def replay_bag(
         "scans": scans,
         "refused": dict(refused),
         "disagreements": disagreements,
+    }
+
+
+class BagError(ValueError):
+    """A bag that cannot be read: the message names the file and what is wrong with it."""
+
+
+# What a damaged storage file raises inside rosbags (its ReaderError is added at the call).
+_READ_ERRORS: tuple[type[BaseException], ...] = (
+    OSError,
+    ValueError,
+    KeyError,
+    IndexError,
+    TypeError,
+    EOFError,
+    struct.error,
+    OverflowError,
+    MemoryError,  # a damaged length field: rosbags reads that many bytes
+)
+
+
+def _reader_error() -> type[BaseException]:
+    try:
+        from rosbags.rosbag2 import ReaderError
+    except ImportError as exc:
+        raise RuntimeError("rosbag2 files need rosbags: pip install 'fusionrl[ros]'") from exc
+    return ReaderError
+
+
+def _scan_storage(path: Path) -> tuple[dict[str, Any], Counter[str], list[int]]:
+    """Open ``path`` (a bag directory or one storage file) with rosbags and read every message:
+    its metadata, the messages per topic, and the first and last log time (``[]`` if none)."""
+    from rosbags.rosbag2 import Reader
+
+    counts: Counter[str] = Counter()
+    first: int | None = None
+    last: int | None = None
+    with Reader(path) as reader:
+        meta: dict[str, Any] = {
+            "message_count": reader.message_count,
+            "start_ns": reader.start_time,
+            "end_ns": reader.end_time,
+            "ros_distro": reader.ros_distro,
+            "compression": reader.compression_format,
+            "topics": [
+                {
+                    "topic": c.topic,
+                    "type": c.msgtype,
+                    "count": c.msgcount,
+                    "serialization_format": getattr(c.ext, "serialization_format", "cdr"),
+                }
+                for c in reader.connections
+            ],
+        }
+        for conn, t_ns, _ in reader.messages():
+            counts[conn.topic] += 1
+            first = t_ns if first is None else min(first, t_ns)
+            last = t_ns if last is None else max(last, t_ns)
+    return meta, counts, [] if first is None or last is None else [first, last]
+
+
+def _storage_files(path: Path) -> list[Path]:
+    if path.is_file():
+        return [path]
+    return sorted(p for p in path.iterdir() if p.is_file() and p.suffix in (".mcap", ".db3"))
+
+
+def _blame(path: Path, exc: BaseException) -> BagError:
+    """The error of a bag that rosbags refused, naming the file at fault: the first storage file
+    that does not open on its own, else the directory's metadata.yaml."""
+    errors = (_reader_error(), *_READ_ERRORS)
+    what = str(exc).strip() or type(exc).__name__
+    if path.is_dir() and "missing" in what:
+        return BagError(f"{path}: a storage file that metadata.yaml lists is missing ({what})")
+    if path.is_dir():
+        for storage in _storage_files(path):
+            try:
+                _scan_storage(storage)
+            except errors as inner:
+                return _storage_error(storage, inner)
+        return BagError(f"{path / 'metadata.yaml'}: not a valid rosbag2 metadata file ({what})")
+    return _storage_error(path, exc)
+
+
+def _storage_error(path: Path, exc: BaseException) -> BagError:
+    what = str(exc).strip() or type(exc).__name__
+    if "end magic" in what or "truncated" in what.lower() or "seems to be empty" in what:
+        return BagError(
+            f"{path}: truncated: the file ends before its MCAP footer (the recorder did not "
+            f"close it?) ({what})"
+        )
+    if "magic is invalid" in what:
+        return BagError(f"{path}: not an MCAP file ({what})")
+    return BagError(f"{path}: a damaged storage file ({what})")
+
+
+def bag_info(path: Path) -> dict[str, Any]:
+    """What ``ros2 bag info`` says of ``path``: a rosbag2 directory (``metadata.yaml`` and its
+    storage files, as :func:`record` writes) or one ``.mcap`` file. Counts, duration and the
+    first and last log time are read from the messages; a directory's ``metadata.yaml`` must
+    agree with them. Raises :class:`BagError` naming the file and what is wrong."""
+    path = Path(path)
+    if not path.exists():
+        raise BagError(f"{path}: no such file or directory")
+    if path.is_dir() and not (path / "metadata.yaml").is_file():
+        raise BagError(
+            f"{path}: no metadata.yaml, so not a rosbag2 directory (fusion robot record writes it "
+            "when it stops; a recorder killed with SIGKILL leaves none)"
+        )
+    if path.is_file() and path.suffix not in (".mcap", ".db3"):
+        raise BagError(f"{path}: not a bag (a rosbag2 directory, or an .mcap or .db3 file)")
+    errors = (_reader_error(), *_READ_ERRORS)
+    try:
+        meta, counts, span = _scan_storage(path)
+    except errors as exc:
+        raise _blame(path, exc) from exc
+    storage = ", ".join(str(p) for p in _storage_files(path))
+    said = f"{path / 'metadata.yaml'} says" if path.is_dir() else "its summary says"
+    for t in meta["topics"]:
+        if t["count"] != counts[t["topic"]]:
+            raise BagError(
+                f"{storage}: holds {counts[t['topic']]} messages on {t['topic']}, {said} "
+                f"{t['count']} (a damaged, truncated or edited bag)"
+            )
+    total = sum(counts.values())
+    if meta["message_count"] != total:
+        raise BagError(
+            f"{storage}: holds {total} messages, {said} {meta['message_count']} (a damaged, "
+            "truncated or edited bag)"
+        )
+    # rosbags: end_ns is one past the last message
+    if span and (meta["start_ns"], meta["end_ns"] - 1) != (span[0], span[1]):
+        raise BagError(
+            f"{storage}: its messages span {span[0]}..{span[1]} ns, {said} "
+            f"{meta['start_ns']}..{meta['end_ns'] - 1} ns (a damaged or edited bag)"
+        )
+    files: list[dict[str, Any]] = [
+        {"path": str(p), "bytes": p.stat().st_size}
+        for p in ([path] if path.is_file() else sorted(p for p in path.iterdir() if p.is_file()))
+    ]
+    start_ns: int | None = span[0] if span else None
+    end_ns: int | None = span[1] if span else None
+    return {
+        "bag": str(path),
+        "files": files,
+        "size_bytes": sum(f["bytes"] for f in files),
+        "storage": "sqlite3" if any(f["path"].endswith(".db3") for f in files) else "mcap",
+        "ros_distro": meta["ros_distro"],
+        "compression": meta["compression"],
+        "messages": total,
+        "start_ns": start_ns,
+        "end_ns": end_ns,
+        "duration_s": (span[1] - span[0]) * 1e-9 if span else 0.0,
+        "topics": meta["topics"],
     }
