@@ -11,7 +11,9 @@ from typing import Final, Literal, get_args
 
 __all__ = [
     "ACTIONS",
+    "ALL_ARCHITECTURES",
     "ARCHITECTURES",
+    "AnyArchitecture",
     "Architecture",
     "BEST_POLICY_FILE",
     "GRIP",
@@ -19,6 +21,9 @@ __all__ = [
     "NUM_BEAMS",
     "NUM_SENSORS",
     "POLICY_FILE",
+    "PREV_ACTIONS",
+    "PREV_NONE",
+    "VARIANT_ARCHITECTURES",
     "SENSORS",
     "UNDOES",
 ]
@@ -54,6 +59,18 @@ Architecture = Literal[
     "single", "early-small", "early-large", "late-concat", "late-conv", "late-acc", "acc-dp"
 ]
 ARCHITECTURES: Final[tuple[str, ...]] = get_args(Architecture)
+# Networks beside Table I's, for recipes of our own (never part of the reproduction):
+# late-acc-prev is Late (acc) whose fc1 also reads the previous action (docs/learning.md).
+VariantArchitecture = Literal["late-acc-prev"]
+VARIANT_ARCHITECTURES: Final[tuple[str, ...]] = get_args(VariantArchitecture)
+AnyArchitecture = Literal[Architecture, VariantArchitecture]
+ALL_ARCHITECTURES: Final[tuple[str, ...]] = (*ARCHITECTURES, *VARIANT_ARCHITECTURES)
+
+# The previous action as an input (a variant's, VARIANT_ARCHITECTURES): the action taken just
+# before a state in its episode, 0..6, or PREV_NONE for an episode's first state; a network
+# reads it one-hot over PREV_ACTIONS entries.
+PREV_NONE: Final = NUM_ACTIONS
+PREV_ACTIONS: Final = NUM_ACTIONS + 1
 
 # The newest published weights of a run, in its checkpoint folder (safetensors), and the weights
 # the evaluator scored best (the run's policy when an evaluator ran).

@@ -17,15 +17,19 @@ _EXPORTS = {
     **{
         name: "fusionrl.models.networks"
         for name in (
+            "ALL_ARCHITECTURES",
             "ARCHITECTURES",
             "NUM_ACTIONS",
             "NUM_BEAMS",
             "NUM_SENSORS",
             "PARAMETER_COUNTS",
+            "PREV_ACTIONS",
+            "PREV_NONE",
             "PairPath",
             "QNetwork",
             "make_q_network",
             "parameter_count",
+            "takes_prev_action",
             "validate_architecture",
         )
     },
@@ -42,16 +46,20 @@ def __getattr__(name: str) -> Any:
 
 
 __all__ = [
+    "ALL_ARCHITECTURES",
     "ARCHITECTURES",
     "NUM_ACTIONS",
     "NUM_BEAMS",
     "NUM_SENSORS",
     "PARAMETER_COUNTS",
+    "PREV_ACTIONS",
+    "PREV_NONE",
     "DropPath",
     "PairPath",
     "QNetwork",
     "RayDropout",
     "make_q_network",
     "parameter_count",
+    "takes_prev_action",
     "validate_architecture",
 ]

@@ -2,7 +2,10 @@
 
 Every network is called as ``net(scans, present)``: ``scans`` (B, 3, 128) float32 metres (sensor
 0 is the robot's own lidar, 1 and 2 the corner lidars), ``present`` (B, 3) bool; it returns
-(B, 7) Q-values, one per action of the arena (Sec. III).
+(B, 7) Q-values, one per action of the arena (Sec. III). A network whose ``takes_prev_action``
+is set (the variant *late-acc-prev*, not one of Table I's) is called as
+``net(scans, present, prev_action)`` with (B,) int64 previous actions (0..6, or
+:data:`PREV_NONE` at an episode's first state), which its fc1 reads one-hot.
 
 The layer shapes are pinned by the parameter counts of Table I (Sec. IV): 1-D convolutions of
 kernel width 5 over the 128 beams, stride 2 and padding 2 twice (128 -> 64 -> 32), 16 then 32
@@ -34,7 +37,15 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from fusionrl.core.spec import ARCHITECTURES, NUM_ACTIONS, NUM_BEAMS, NUM_SENSORS
+from fusionrl.core.spec import (
+    ALL_ARCHITECTURES,
+    NUM_ACTIONS,
+    NUM_BEAMS,
+    NUM_SENSORS,
+    PREV_ACTIONS,
+    PREV_NONE,
+)
+from fusionrl.core.spec import ARCHITECTURES as ARCHITECTURES  # re-exported: Table I's seven
 from fusionrl.models import late_acc
 from fusionrl.models.layout import flat, planes
 
@@ -55,6 +66,8 @@ PARAMETER_COUNTS: dict[str, int] = {
     "late-acc": 272_263,
     "acc-dp": 272_263,
 }
+# Beside Table I: late-acc with fc1 reading the one-hot previous action too (8 x 256 more).
+VARIANT_PARAMETER_COUNTS: dict[str, int] = {"late-acc-prev": 272_263 + PREV_ACTIONS * 256}
 
 
 def _conv(in_ch: int, out_ch: int, groups: int = 1) -> nn.Conv1d:
@@ -91,7 +104,8 @@ def _run(conv: nn.Conv1d, x: torch.Tensor) -> torch.Tensor:
 class PairPath(nn.Module):
     """The gradient path of a double-DQN step: Q(s) with a tape for its gradient, Q(s') without.
 
-    ``pair_forward(s, present, s', present') -> (q, q_next, tape)``: Q(s) and Q(s'), both
+    ``pair_forward(s, present, s', present') -> (q, q_next, tape)`` (and, for a network that
+    takes the previous action, ``prev_action`` and ``next_prev_action``): Q(s) and Q(s'), both
     (B, 7) and without autograd history, and the tape that ``pair_backward(tape, grad_q)``
     needs to accumulate dLoss/dparameters into each parameter's ``.grad`` (as ``backward()``
     would) from ``grad_q`` = dLoss/dQ(s). This default runs ``self(s, present)`` under
@@ -105,11 +119,14 @@ class PairPath(nn.Module):
         present: torch.Tensor,
         next_scans: torch.Tensor,
         next_present: torch.Tensor,
+        prev_action: torch.Tensor | None = None,
+        next_prev_action: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, Any]:
+        s_prev, next_prev = (() if p is None else (p,) for p in (prev_action, next_prev_action))
         with torch.enable_grad():
-            q = self(scans, present)
+            q = self(scans, present, *s_prev)
         with torch.no_grad():
-            q_next = self(next_scans, next_present)
+            q_next = self(next_scans, next_present, *next_prev)
         return q.detach(), q_next, q
 
     def pair_backward(
@@ -153,6 +170,8 @@ class QNetwork(PairPath):
     """Base of the seven: checks the inputs and owns the fc(256) > fc(7) head."""
 
     architecture: str = ""
+    # Whether fc1 also reads the one-hot previous action (a variant's, not Table I's).
+    takes_prev_action: bool = False
 
     def __init__(self, features: int) -> None:
         super().__init__()
@@ -169,30 +188,47 @@ class QNetwork(PairPath):
     def features(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
 
+    def fc1_input(
+        self, scans: torch.Tensor, present: torch.Tensor, prev_action: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """What fc1 reads: the fused features (after their ReLU), and for a network that takes
+        it, the one-hot previous action after them. Inputs are not checked here."""
+        return self.features(scans, present)
+
     def pair_forward(
         self,
         scans: torch.Tensor,
         present: torch.Tensor,
         next_scans: torch.Tensor,
         next_present: torch.Tensor,
+        prev_action: torch.Tensor | None = None,
+        next_prev_action: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, Any]:
         """:meth:`PairPath.pair_forward` whose tape keeps fc1's output too (a
         :class:`FeatureTape`), so a loss on the features shares this pass. A subclass that
         changes the head or the forward gets the plain pass of its own ``forward``."""
         cls = type(self)
         if cls.head is not QNetwork.head or cls.forward is not QNetwork.forward:
-            return super().pair_forward(scans, present, next_scans, next_present)
-        self.check_inputs(scans, present)
+            return super().pair_forward(
+                scans, present, next_scans, next_present, prev_action, next_prev_action
+            )
+        self.check_inputs(scans, present, prev_action)
         with torch.enable_grad():
-            f = self.features(scans, present)
+            f = self.fc1_input(scans, present, prev_action)
             z = F.linear(f, self.fc1.weight, self.fc1.bias).relu()
             q = F.linear(z, self.fc2.weight, self.fc2.bias)
         with torch.no_grad():
-            q_next = self(next_scans, next_present)
+            if next_prev_action is None:
+                q_next = self(next_scans, next_present)
+            else:
+                q_next = self(next_scans, next_present, next_prev_action)
         return q.detach(), q_next, FeatureTape(q, z)
 
-    def check_inputs(self, scans: torch.Tensor, present: torch.Tensor) -> None:
-        """Raise ValueError naming the network unless scans is (B, 3, 128) and present (B, 3)."""
+    def check_inputs(
+        self, scans: torch.Tensor, present: torch.Tensor, prev_action: torch.Tensor | None = None
+    ) -> None:
+        """Raise ValueError naming the network unless scans is (B, 3, 128), present (B, 3) and
+        ``prev_action`` (B,) integers where the network takes it, None where it does not."""
         if scans.dim() != 3 or scans.shape[1:] != (NUM_SENSORS, NUM_BEAMS):
             raise ValueError(
                 f"{self.architecture}: scans must be (B, {NUM_SENSORS}, {NUM_BEAMS}), "
@@ -203,10 +239,24 @@ class QNetwork(PairPath):
                 f"{self.architecture}: present must be ({scans.shape[0]}, {NUM_SENSORS}), "
                 f"got {tuple(present.shape)}"
             )
+        if not self.takes_prev_action:
+            if prev_action is not None:
+                raise ValueError(f"{self.architecture}: takes no previous action")
+            return
+        if prev_action is None:
+            raise ValueError(f"{self.architecture}: needs the previous action (B,) as an input")
+        if prev_action.shape != (scans.shape[0],) or prev_action.is_floating_point():
+            raise ValueError(
+                f"{self.architecture}: prev_action must be ({scans.shape[0]},) integers "
+                f"0..{PREV_NONE} ({PREV_NONE}: none), got {tuple(prev_action.shape)} "
+                f"{prev_action.dtype}"
+            )
 
-    def forward(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
-        self.check_inputs(scans, present)
-        return self.head(self.features(scans, present))
+    def forward(
+        self, scans: torch.Tensor, present: torch.Tensor, prev_action: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        self.check_inputs(scans, present, prev_action)
+        return self.head(self.fc1_input(scans, present, prev_action))
 
 
 def _zero_absent(scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
@@ -372,7 +422,9 @@ class LateAcc(Late):
         """
         cls = type(self)
         return (
-            cls.features is LateAcc.features
+            not self.takes_prev_action
+            and cls.fc1_input is QNetwork.fc1_input
+            and cls.features is LateAcc.features
             and cls.head is QNetwork.head
             and cls.forward is QNetwork.forward
             and cls._pair_params is LateAcc._pair_params
@@ -384,6 +436,8 @@ class LateAcc(Late):
         present: torch.Tensor,
         next_scans: torch.Tensor,
         next_present: torch.Tensor,
+        prev_action: torch.Tensor | None = None,
+        next_prev_action: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, Any]:
         """One forward over the 2B rows of [s; s'], no autograd: (Q(s), Q(s'), tape).
 
@@ -393,7 +447,9 @@ class LateAcc(Late):
         :meth:`PairPath.pair_forward` when :meth:`_fused_pass_fits` says no.
         """
         if not self._fused_pass_fits():
-            return super().pair_forward(scans, present, next_scans, next_present)
+            return super().pair_forward(
+                scans, present, next_scans, next_present, prev_action, next_prev_action
+            )
         x, mask = self._pair_inputs(scans, present, next_scans, next_present)
         return late_acc.pair_forward(x, mask, scans.shape[0], self._pair_params())
 
@@ -429,6 +485,29 @@ class AccDP(LateAcc):
     architecture = "acc-dp"
 
 
+class LateAccPrev(LateAcc):
+    """*late-acc-prev*, a variant beside Table I: *Late (acc)* whose fc1 also reads the previous
+    action, one-hot over :data:`PREV_ACTIONS` entries (the seven actions, then "none" at an
+    episode's first state), after the 1,024 fused features: 1,032 inputs, 2,048 parameters more
+    than *Late (acc)*. A memory of one step, learned: what the no-undo and no-loop rules impose
+    on a Table I network (docs/learning.md). It trains through the generic autograd pass."""
+
+    architecture = "late-acc-prev"
+    takes_prev_action = True
+
+    def __init__(self) -> None:
+        Late.__init__(self, 32 * FEATURE_LEN + PREV_ACTIONS)
+
+    def fc1_input(
+        self, scans: torch.Tensor, present: torch.Tensor, prev_action: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        if prev_action is None:
+            raise ValueError(f"{self.architecture}: needs the previous action (B,) as an input")
+        feats = self.features(scans, present)
+        onehot = F.one_hot(prev_action.long(), PREV_ACTIONS).to(feats.dtype)
+        return torch.cat((feats, onehot), dim=1)
+
+
 _REGISTRY: dict[str, Callable[[], QNetwork]] = {
     "single": Single,
     "early-small": EarlySmall,
@@ -437,18 +516,26 @@ _REGISTRY: dict[str, Callable[[], QNetwork]] = {
     "late-conv": LateConv,
     "late-acc": LateAcc,
     "acc-dp": AccDP,
+    "late-acc-prev": LateAccPrev,
 }
 
 
 def validate_architecture(name: str) -> str:
-    """Return ``name`` if it is one of :data:`ARCHITECTURES`, else raise naming the choices."""
+    """Return ``name`` if it is one of :data:`ALL_ARCHITECTURES` (Table I's seven and the
+    variants), else raise naming the choices."""
     if name not in _REGISTRY:
-        raise ValueError(f"unknown architecture {name!r}; known: {', '.join(ARCHITECTURES)}")
+        raise ValueError(f"unknown architecture {name!r}; known: {', '.join(ALL_ARCHITECTURES)}")
     return name
 
 
+def takes_prev_action(net: nn.Module) -> bool:
+    """Whether ``net`` reads the previous action as an input (:class:`LateAccPrev`)."""
+    return bool(getattr(net, "takes_prev_action", False))
+
+
 def make_q_network(name: str, *, seed: int | None = None) -> QNetwork:
-    """Build the Table I network ``name`` (PyTorch's default init; ``seed`` makes it repeatable)."""
+    """Build the network ``name`` (Table I's or a variant; PyTorch's default init; ``seed`` makes
+    it repeatable)."""
     cls = _REGISTRY[validate_architecture(name)]
     if seed is None:
         return cls()
