@@ -380,7 +380,8 @@ def _register_actor(app: typer.Typer, bench_app: typer.Typer) -> None:
             list[int] | None, typer.Option("--envs", help="K to measure (repeatable).")
         ] = None,
         architecture: Annotated[
-            Architecture, typer.Option("--architecture", help="Q-network of Table I.")
+            Architecture,
+            typer.Option("--architecture", help="Q-network: Table I's, or late-acc-prev."),
         ] = "late-acc",
     ) -> None:
         """Env steps/s of the actor loop without zenoh (env, inference, assembly, encoding)."""

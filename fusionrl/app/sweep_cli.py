@@ -21,8 +21,9 @@ def sweep_command(
         list[ArchitectureOrAll] | None,
         typer.Option(
             "--architecture",
-            help="A network of Table I (repeatable), or all (the default). acc-dp is refined "
-            "from the late-acc of the same seed (added when not listed).",
+            help="A network of Table I or late-acc-prev (repeatable), or all (Table I's seven, "
+            "the default). acc-dp is refined from the late-acc of the same seed (added when not "
+            "listed).",
         ),
     ] = None,
     seeds: Annotated[

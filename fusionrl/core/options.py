@@ -19,7 +19,7 @@ from fusionrl.core.action_rule import ACTION_RULES
 from fusionrl.core.config import ConfigError, Settings, load_settings, parse_setting_value
 from fusionrl.core.config.arena import ArenaConfig
 from fusionrl.core.config.presets import PRESETS, merge_sections
-from fusionrl.core.spec import ARCHITECTURES, SENSOR_SETS
+from fusionrl.core.spec import ALL_ARCHITECTURES, SENSOR_SETS
 
 
 def choices(name: str, values: Iterable[str]) -> type[StrEnum]:
@@ -46,12 +46,12 @@ if TYPE_CHECKING:  # to mypy, a choice is the string it holds
     Backend: TypeAlias = str
     Rule: TypeAlias = str
 else:
-    # The seven Q-networks of Table I: the names fusionrl.models.networks builds (its registry is
-    # keyed by fusionrl.core.spec.ARCHITECTURES; tests/unit/test_cli_vocabulary.py holds the two
-    # equal).
-    Architecture = choices("Architecture", ARCHITECTURES)
-    # fusion sweep --architecture: any of them, or all
-    ArchitectureOrAll = choices("ArchitectureOrAll", (*ARCHITECTURES, "all"))
+    # The seven Q-networks of Table I and the variants: the names fusionrl.models.networks builds
+    # (its registry is keyed by fusionrl.core.spec.ALL_ARCHITECTURES;
+    # tests/unit/test_cli_vocabulary.py holds the two equal).
+    Architecture = choices("Architecture", ALL_ARCHITECTURES)
+    # fusion sweep --architecture: any of them, or all (Table I's seven)
+    ArchitectureOrAll = choices("ArchitectureOrAll", (*ALL_ARCHITECTURES, "all"))
     Preset = choices("Preset", PRESETS)  # fusionrl.core.config.presets
     SensorSet = choices("SensorSet", SENSOR_SETS)  # Fig. 5's sets, most sensors first
     Backend = choices("Backend", get_args(ArenaConfig.model_fields["backend"].annotation))

@@ -83,7 +83,8 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
             Path | None, typer.Option("--teacher", help="Teacher weights for --mode refine.")
         ] = None,
         architecture: Annotated[
-            Optional_Architecture, typer.Option("--architecture", help="Q-network of Table I.")
+            Optional_Architecture,
+            typer.Option("--architecture", help="Q-network: Table I's, or late-acc-prev."),
         ] = None,
         device: DeviceOpt = None,
         ident: Annotated[

@@ -5,7 +5,7 @@ header's ``__metadata__`` (string to string) carries::
 
     format          "fusionrl-weights"
     format_version  "2" (format 1 files still load; see :func:`upgrade_state_dict`)
-    architecture    one of models.ARCHITECTURES
+    architecture    one of models.ALL_ARCHITECTURES (Table I's seven, or a variant)
     version         weights version (int, counts publications)
     learner_step    learner updates done when these weights were taken (int)
     parameter_count sum of tensor sizes, as in Table I
@@ -35,7 +35,7 @@ from torch import nn
 
 from fusionrl.core.action_rule import ACTION_RULES, check_rule
 from fusionrl.core.fileio import atomic_write_bytes
-from fusionrl.models.networks import ARCHITECTURES, FEATURE_LEN, QNetwork, make_q_network
+from fusionrl.models.networks import ALL_ARCHITECTURES, FEATURE_LEN, QNetwork, make_q_network
 
 FORMAT = "fusionrl-weights"
 FORMAT_VERSION = 2
@@ -117,8 +117,8 @@ def to_bytes(
 ) -> bytes:
     """Serialise ``net``'s state dict as safetensors bytes with our metadata (``action_rule``:
     the rule the policy ships with, recorded when given)."""
-    if architecture not in ARCHITECTURES:
-        raise WeightsError(f"unknown architecture {architecture!r}; known: {ARCHITECTURES}")
+    if architecture not in ALL_ARCHITECTURES:
+        raise WeightsError(f"unknown architecture {architecture!r}; known: {ALL_ARCHITECTURES}")
     if isinstance(net, QNetwork) and net.architecture not in (architecture,):
         raise WeightsError(
             f"network is {net.architecture!r} but metadata would say {architecture!r}"
@@ -208,8 +208,10 @@ def from_bytes(data: bytes, *, expect_architecture: str | None = None) -> Loaded
             f"weights format_version: expected one of {READABLE_VERSIONS}, found {fmt_version}"
         )
     arch = meta.get("architecture", "")
-    if arch not in ARCHITECTURES:
-        raise WeightsError(f"weights architecture: expected one of {ARCHITECTURES}, found {arch!r}")
+    if arch not in ALL_ARCHITECTURES:
+        raise WeightsError(
+            f"weights architecture: expected one of {ALL_ARCHITECTURES}, found {arch!r}"
+        )
     if expect_architecture is not None and arch != expect_architecture:
         raise WeightsError(
             f"weights architecture: expected {expect_architecture!r}, found {arch!r}"

@@ -11,8 +11,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from fusionrl.core.command import fusion_argv
-from fusionrl.core.config.learner import ARCHITECTURES
-from fusionrl.core.spec import POLICY_FILE, SENSOR_SETS
+from fusionrl.core.spec import ALL_ARCHITECTURES, ARCHITECTURES, POLICY_FILE, SENSOR_SETS
 from fusionrl.core.summary import SUMMARY_FILE, read_summary
 
 __all__ = [
@@ -72,19 +71,20 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def parse_models(text: str) -> list[str]:
-    """Comma-separated architectures of Table I, or ``all``; in Table I's order."""
+    """Comma-separated architectures (Table I's, or a variant such as late-acc-prev), or ``all``
+    (Table I's seven); in Table I's order, the variants after."""
     names = (
         list(ARCHITECTURES)
         if text.strip() == "all"
         else [m.strip() for m in text.split(",") if m.strip()]
     )
-    unknown = [m for m in names if m not in ARCHITECTURES]
+    unknown = [m for m in names if m not in ALL_ARCHITECTURES]
     if unknown or not names:
         raise SweepError(
             f"--architecture {text!r}: unknown {', '.join(unknown) or 'none given'}; known: "
-            f"{', '.join(ARCHITECTURES)} or all"
+            f"{', '.join(ALL_ARCHITECTURES)} or all"
         )
-    return [m for m in ARCHITECTURES if m in names]
+    return [m for m in ALL_ARCHITECTURES if m in names]
 
 
 def default_jobs(cores: int | None = None) -> int:

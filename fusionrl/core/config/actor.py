@@ -7,7 +7,7 @@ from typing import Literal
 from pydantic import Field, field_validator, model_validator
 
 from fusionrl.core.config.base import RoleConfig
-from fusionrl.core.config.learner import ARCHITECTURES
+from fusionrl.core.spec import ALL_ARCHITECTURES
 
 
 class ActorConfig(RoleConfig):
@@ -167,8 +167,8 @@ class ActorConfig(RoleConfig):
     @field_validator("architecture")
     @classmethod
     def _known_architecture(cls, v: str | None) -> str | None:
-        if v is not None and v not in ARCHITECTURES:
-            raise ValueError(f"unknown architecture {v!r}; known: {', '.join(ARCHITECTURES)}")
+        if v is not None and v not in ALL_ARCHITECTURES:
+            raise ValueError(f"unknown architecture {v!r}; known: {', '.join(ALL_ARCHITECTURES)}")
         return v
 
     @model_validator(mode="after")

@@ -7,13 +7,17 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from fusionrl.core.config.base import RoleConfig
-from fusionrl.core.spec import ARCHITECTURES, Architecture
+from fusionrl.core.spec import ARCHITECTURES, AnyArchitecture, Architecture
 
 __all__ = ["ARCHITECTURES", "Architecture", "LearnerConfig"]
 
 
 class LearnerConfig(RoleConfig):
-    architecture: Architecture = Field("late-acc", description="Q-network of Table I.")
+    architecture: AnyArchitecture = Field(
+        "late-acc",
+        description="Q-network: one of Table I's seven, or late-acc-prev (late-acc reading the "
+        "previous action too; a recipe variant, not the reproduction's).",
+    )
     mode: Literal["dqn", "refine"] = Field(
         "dqn", description="dqn: Eq. 2 with double Q-learning; refine: Eq. 3 from a teacher."
     )
