@@ -27,6 +27,7 @@ import numpy as np
 
 from fusionrl.arena import world
 from fusionrl.core.config import ActorConfig
+from fusionrl.core.spec import PREV_NONE
 from fusionrl.core.wire import Transitions, scans_to_mm
 
 __all__ = [
@@ -100,13 +101,16 @@ def assemble_transitions(
     episode_steps: np.ndarray,
     demo: np.ndarray | None = None,
     can_robot: np.ndarray | None = None,
+    prev_action: np.ndarray | None = None,
 ) -> Transitions:
     """K transitions (s, a, r, s', terminated, truncated) of one vector step, on the wire's dtypes.
 
     ``next_obs`` must already be the successor (see :func:`successor_obs`). Scans go from
     metres to uint16 millimetres here (the wire and the replay store millimetres).
     ``can_robot`` (K, 2): the can in the robot's frame at s, the simulator's privileged view
-    (``actor.privileged``), or None.
+    (``actor.privileged``), or None. ``prev_action`` (K,): the action taken before s in its
+    episode (``PREV_NONE``: none), for a network that reads it, or None; that of s' is
+    ``actions``.
     """
     k = int(np.asarray(actions).shape[0])
     return Transitions(
@@ -124,6 +128,11 @@ def assemble_transitions(
         bootstrap_steps=np.ones(k, dtype=np.uint8),
         demo=None if demo is None else np.asarray(demo, dtype=bool).copy(),
         can_robot=None if can_robot is None else np.asarray(can_robot, dtype=np.float32).copy(),
+        prev_action=(
+            None
+            if prev_action is None
+            else np.stack((np.asarray(prev_action), np.asarray(actions)), axis=1).astype(np.uint8)
+        ),
     )
 
 
@@ -204,12 +213,20 @@ class NetworkPolicy:
         self, obs: Mapping[str, np.ndarray], epsilon: float, rng: np.random.Generator
     ) -> np.ndarray:
         from fusionrl.actors.exploration import epsilon_greedy
-        from fusionrl.models.policy import q_values
+        from fusionrl.models.policy import q_values, takes_prev_action
 
         k = int(np.asarray(obs["scans"]).shape[0])
         if self.net is None:
             return rng.integers(0, self.num_actions, size=k, dtype=np.int64)
-        q = q_values(self.net, obs["scans"], obs["present"])
+        prev = None
+        if takes_prev_action(self.net):
+            if "prev_action" not in obs:
+                raise ValueError(
+                    f"{self.architecture}: reads the previous action, and the actor records "
+                    "none (learner.architecture must be this network's)"
+                )
+            prev = obs["prev_action"]
+        q = q_values(self.net, obs["scans"], obs["present"], prev_action=prev)
         return epsilon_greedy(q, epsilon, rng, num_actions=self.num_actions)
 
 
@@ -261,9 +278,13 @@ class ActorStep:
         actor_index: int = 0,
         episode_block: int | None = None,
         privileged: bool = False,
+        prev_action: bool = False,
     ) -> None:
         """``privileged``: record the simulator's view of where the can is with each transition
-        (for the learner's auxiliary loss, ``learner.aux_weight``); never a policy input."""
+        (for the learner's auxiliary loss, ``learner.aux_weight``); never a policy input.
+        ``prev_action``: record each transition's previous actions (of s and of s') and feed
+        the policy each arena's action taken last, for a network that reads it
+        (``learner.takes_prev_action``)."""
         from fusionrl.actors.exploration import SensorHiding, schedule_from_config
         from fusionrl.actors.guide import Guide
         from fusionrl.actors.nstep import NStepReturns
@@ -279,12 +300,16 @@ class ActorStep:
         self.hiding = SensorHiding(k, p=cfg.hide_remote_p, rng=rng)
         self.seconds = _Seconds()
         self.privileged = privileged
+        self.records_prev = prev_action
+        # each arena's action taken last in its episode (PREV_NONE at an episode's start)
+        self.prev_action = np.full(k, PREV_NONE, dtype=np.int64)
         self.env_steps = 0  # over all K arenas, since construction
         self.obs: dict[str, np.ndarray] = {}
 
     def reset(self, seed: int | None = None) -> None:
         """First observations of the K arenas; which of the first episodes are guided."""
         self.obs, _info = self.env.reset(seed=seed)
+        self.prev_action.fill(PREV_NONE)
         self.guide.new_episodes(np.arange(self.num_envs), *self.env.poses(), learner_step=0)
 
     def step(self, policy: ActorPolicy, *, learner_step: int) -> ActorStepResult:
@@ -293,6 +318,8 @@ class ActorStep:
         obs, guide, hiding = self.obs, self.guide, self.hiding
         epsilon = self.schedule(learner_step) if policy.ready else 1.0
         seen = {**obs, "present": hiding.apply(obs["present"])} if hiding.enabled else obs
+        if self.records_prev:
+            seen = {**seen, "prev_action": self.prev_action}
         actions = policy.act(seen, epsilon, self.rng)
         demo = None
         if guide.enabled:  # guided episodes: the scripted controller's actions
@@ -305,6 +332,8 @@ class ActorStep:
         next_obs, reward, terminated, truncated, info = self.env.step(actions)
         t2 = time.perf_counter()
         ended = np.asarray(terminated, bool) | np.asarray(truncated, bool)
+        prev_of_s = self.prev_action.copy() if self.records_prev else None
+        self.prev_action = np.where(ended, PREV_NONE, np.asarray(actions, dtype=np.int64))
         hiding.new_episodes(np.flatnonzero(ended))
         if guide.enabled:
             guide.observe(actions, info["collision"])
@@ -324,6 +353,7 @@ class ActorStep:
             episode_steps=self.book.steps,
             demo=demo,
             can_robot=can_robot,
+            prev_action=prev_of_s,
         )
         complete = self.returns.push(one_step)  # the n-step rows now complete
         successes = ended_values(info, "success", ended)

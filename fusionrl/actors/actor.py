@@ -153,6 +153,7 @@ def actor_loop(
         rng=np.random.default_rng(seed),
         actor_index=actor_index,
         privileged=settings.learner.privileged,
+        prev_action=settings.learner.takes_prev_action,
     )
     stats = ActorStats()
     budget = ExperienceBudget(

@@ -31,6 +31,7 @@ def scripted_demonstrations(
     gamma: float,
     seed: int,
     privileged: bool,
+    prev_action: bool = False,
 ) -> Iterator[Transitions]:
     """At least ``transitions`` transitions from ``env`` (K arenas, reset here), every episode
     driven by the scripted controller, in the chunks the actor step completes; the n-step
@@ -47,6 +48,7 @@ def scripted_demonstrations(
         rng=np.random.default_rng(seed),
         episode_block=0,
         privileged=privileged,
+        prev_action=prev_action,
     )
     acting.reset(seed=seed)
     nobody = NetworkPolicy(NUM_ACTIONS)  # no weights: every action is the controller's or random

@@ -91,4 +91,10 @@ class NStepReturns:
             bootstrap_steps=np.array([k], dtype=np.uint8),
             demo=first.demo,  # the action is the first step's, and so is its demonstrator
             can_robot=first.can_robot,  # the privileged view of s, the first step's state
+            # the previous action of s (the first step's) and of s' (the last step's action)
+            prev_action=(
+                None
+                if first.prev_action is None or last.prev_action is None
+                else np.array([[first.prev_action[0, 0], last.prev_action[0, 1]]], np.uint8)
+            ),
         )

@@ -126,6 +126,7 @@ def probe(
         rng=np.random.default_rng(seed),
         episode_block=0,
         privileged=lc.privileged,
+        prev_action=lc.takes_prev_action,
     )
     acting.reset(seed=seed)
     configs = draw_configs(eval_episodes, eval_seed)
@@ -237,6 +238,7 @@ def _pretrain(learner: Any, table: _Replay, settings: Settings, *, seed: int) ->
             gamma=lc.gamma,
             seed=seed + 50_000,
             privileged=lc.privileged,
+            prev_action=lc.takes_prev_action,
         ):
             table.insert(chunk)
     finally:

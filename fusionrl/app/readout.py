@@ -21,7 +21,8 @@ import torch
 
 from fusionrl.arena import VectorArena, world
 from fusionrl.core.config import ArenaConfig
-from fusionrl.models import PairPath
+from fusionrl.core.spec import PREV_NONE
+from fusionrl.models import QNetwork
 
 __all__ = ["Readout", "behind_states", "side_readout"]
 
@@ -78,10 +79,18 @@ def behind_states(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return np.asarray(obs["scans"], np.float32), np.asarray(obs["present"], bool), left
 
 
+def _first_step(net: torch.nn.Module, n: int) -> tuple[torch.Tensor, ...]:
+    """The previous-action input of an episode's first state (none), for a network that reads
+    it: the states here are starts."""
+    if not getattr(net, "takes_prev_action", False):
+        return ()
+    return (torch.full((n,), PREV_NONE, dtype=torch.int64),)
+
+
 def _features(net: torch.nn.Module, scans: np.ndarray, present: np.ndarray) -> torch.Tensor:
     with torch.no_grad():
         s, p = torch.from_numpy(scans), torch.from_numpy(present)
-        f = cast(PairPath, net).features(s, p)
+        f = cast(QNetwork, net).fc1_input(s, p, *_first_step(net, len(s)))
         fc1 = cast(torch.nn.Linear, net.fc1)
         return torch.nn.functional.linear(f, fc1.weight, fc1.bias).relu()
 
@@ -94,7 +103,8 @@ def _turns_towards(
 
     cw, ccw = ACTIONS.index("rotate_cw"), ACTIONS.index("rotate_ccw")
     with torch.no_grad():
-        q = net(torch.from_numpy(scans), torch.from_numpy(present)).double().numpy()
+        prev = _first_step(net, len(scans))
+        q = net(torch.from_numpy(scans), torch.from_numpy(present), *prev).double().numpy()
     towards = np.where(left, q[:, ccw], q[:, cw])
     away = np.where(left, q[:, cw], q[:, ccw])
     return float((towards > away).mean())

@@ -22,6 +22,7 @@ __all__ = [
     "NUM_SENSORS",
     "POLICY_FILE",
     "PREV_ACTIONS",
+    "PREV_ACTION_ARCHITECTURES",
     "PREV_NONE",
     "VARIANT_ARCHITECTURES",
     "SENSORS",
@@ -71,6 +72,8 @@ ALL_ARCHITECTURES: Final[tuple[str, ...]] = (*ARCHITECTURES, *VARIANT_ARCHITECTU
 # reads it one-hot over PREV_ACTIONS entries.
 PREV_NONE: Final = NUM_ACTIONS
 PREV_ACTIONS: Final = NUM_ACTIONS + 1
+# The architectures that read it (the rest of the system carries it only for them).
+PREV_ACTION_ARCHITECTURES: Final[tuple[str, ...]] = ("late-acc-prev",)
 
 # The newest published weights of a run, in its checkpoint folder (safetensors), and the weights
 # the evaluator scored best (the run's policy when an evaluator ran).

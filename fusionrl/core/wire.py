@@ -14,7 +14,10 @@ prioritized reply as ``bad_flags``. A message of either kind whose batch holds d
 a u1 ``demo`` per transition, after the sample info. A message whose batch carries the
 simulator's privileged view (the can's position in the robot's frame, for a training-only
 auxiliary loss: never an input of the policy) sets :data:`FLAG_PRIVILEGED` and appends two f32
-``can_robot`` per transition, last.
+``can_robot`` per transition. A message whose batch carries the previous actions (for a network
+that reads the action taken before a state, ``late-acc-prev``) sets :data:`FLAG_PREV_ACTION` and
+appends two u1 ``prev_action`` per transition, last (after ``can_robot`` when both are present).
+A message without either flag is unchanged byte for byte, so neither changed the schema version.
 
 The learner answers with a ``KIND_PRIORITIES`` message (:func:`encode_priorities`,
 :func:`decode_priorities`): the same header, then the learner's step and budget (the replay
@@ -24,9 +27,9 @@ the header (``epoch`` the actor process's), then per acknowledged message its ``
 became of it (``ACK_*``).
 
 :func:`decode` validates everything (magic, schema version, kind, sizes, shapes, action range,
-finite rewards, 0/1 flags, range limits) before it returns, and raises :class:`WireError`
-with a short machine-readable ``reason`` that services count rejects under. Nothing here ever
-unpickles.
+finite rewards, 0/1 flags, range limits, previous actions) before it returns, and raises
+:class:`WireError` with a short machine-readable ``reason`` that services count rejects under.
+Nothing here ever unpickles.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fusionrl.core.spec import NUM_ACTIONS, NUM_BEAMS, NUM_SENSORS
+from fusionrl.core.spec import NUM_ACTIONS, NUM_BEAMS, NUM_SENSORS, PREV_NONE
 
 MAGIC = b"FUSN"
 # 2: bootstrap_steps (n-step returns) after episode_step
@@ -71,8 +74,16 @@ FLAG_DEMO = 0x02
 # the simulator knows. The learner's auxiliary loss reads it (learner.aux_weight); the policy
 # never sees it. A message without it has none, so the flag changed no schema version.
 FLAG_PRIVILEGED = 0x04
+# Header flag of either kind: two u1 ``prev_action`` per transition follow, last (after
+# can_robot, if any): the action taken just before s in its episode and the one taken just before
+# s' (for a k-step transition, its k-th step's action), 0..NUM_ACTIONS-1, or PREV_NONE
+# (fusionrl/core/spec.py) for an episode's first state. A network that reads the previous action
+# (late-acc-prev) needs it; a message without it has none, so the flag changed no schema version.
+FLAG_PREV_ACTION = 0x08
 # The largest |coordinate| of can_robot a message may carry (the arena is a few metres across).
 MAX_CAN_ROBOT_M = 100.0
+# The flags a Transitions message may set (FLAG_SAMPLE_INFO on sample replies only).
+_KNOWN_FLAGS = FLAG_SAMPLE_INFO | FLAG_DEMO | FLAG_PRIVILEGED | FLAG_PREV_ACTION
 
 MAX_RANGE_MM = 5600
 MAX_SENDER_BYTES = 128
@@ -149,6 +160,10 @@ class Transitions:
     # The can's position in the robot's frame at s (N, 2) float32, metres (x ahead, y to the
     # left; NaN rows: unknown); None: no privileged view (training-only, never a policy input).
     can_robot: np.ndarray | None = None
+    # The previous actions (N, 2) uint8: column 0 the action taken just before s in its episode,
+    # column 1 the one just before s' (the k-th step's action of a k-step transition), PREV_NONE
+    # at an episode's first state; None: the batch carries none.
+    prev_action: np.ndarray | None = None
     _len: int = field(init=False, repr=False, default=0)
 
     def __post_init__(self) -> None:
@@ -178,6 +193,8 @@ class Transitions:
             arrays["demo"] = np.concatenate([p.demo_mask() for p in parts])
         if any(p.can_robot is not None for p in parts):
             arrays["can_robot"] = np.concatenate([p.can_robot_or_nan() for p in parts])
+        if any(p.prev_action is not None for p in parts):
+            arrays["prev_action"] = np.concatenate([p.prev_action_or_none() for p in parts])
         return cls(**arrays)
 
     def demo_mask(self) -> np.ndarray:
@@ -190,6 +207,12 @@ class Transitions:
             return np.full((len(self), 2), np.nan, dtype=np.float32)
         return self.can_robot
 
+    def prev_action_or_none(self) -> np.ndarray:
+        """``prev_action`` as a (N, 2) uint8 array, PREV_NONE where the batch has none."""
+        if self.prev_action is None:
+            return np.full((len(self), 2), PREV_NONE, dtype=np.uint8)
+        return self.prev_action
+
     def select(self, index: np.ndarray | slice) -> Transitions:
         arrays = {name: getattr(self, name)[index] for name in _ALL}
         for name, _ in _SAMPLE_INFO:
@@ -199,6 +222,8 @@ class Transitions:
             arrays["demo"] = self.demo[index]
         if self.can_robot is not None:
             arrays["can_robot"] = self.can_robot[index]
+        if self.prev_action is not None:
+            arrays["prev_action"] = self.prev_action[index]
         return Transitions(**arrays)
 
 
@@ -270,6 +295,7 @@ def message_bytes(
     sample_info: bool = False,
     demo: bool = False,
     privileged: bool = False,
+    prev_action: bool = False,
 ) -> int:
     per = sum(
         dt.itemsize * int(np.prod(_dims(d, sensors, beams), dtype=np.int64)) for _, dt, d in _FIELDS
@@ -280,6 +306,8 @@ def message_bytes(
         per += 1
     if privileged:
         per += 8
+    if prev_action:
+        per += 2
     return HEADER_BYTES + len(sender.encode()) + per * count
 
 
@@ -307,6 +335,7 @@ def encode(batch: Transitions, *, kind: int, sender: str, seq: int, epoch: int =
         (FLAG_SAMPLE_INFO if all(info) else 0)
         | (FLAG_DEMO if batch.demo is not None else 0)
         | (FLAG_PRIVILEGED if batch.can_robot is not None else 0)
+        | (FLAG_PREV_ACTION if batch.prev_action is not None else 0)
     )
     parts = [
         _HEADER.pack(
@@ -321,6 +350,8 @@ def encode(batch: Transitions, *, kind: int, sender: str, seq: int, epoch: int =
         columns.append(("demo", np.dtype("u1"), ()))
     if flags & FLAG_PRIVILEGED:
         columns.append(("can_robot", np.dtype("<f4"), (2,)))
+    if flags & FLAG_PREV_ACTION:
+        columns.append(("prev_action", np.dtype("u1"), (2,)))
     for name, dtype, dims_ in columns:
         arr = np.ascontiguousarray(getattr(batch, name), dtype=dtype)
         expected = (n, *dims_)
@@ -404,15 +435,22 @@ def decode(
     if kind not in KINDS or (expect_kind is not None and kind != expect_kind):
         raise WireError("bad_kind", f"message kind {kind}, expected {expect_kind or KINDS}")
     info_on_experience = flags & FLAG_SAMPLE_INFO and kind != KIND_SAMPLE
-    if flags & ~(FLAG_SAMPLE_INFO | FLAG_DEMO | FLAG_PRIVILEGED) or info_on_experience:
+    if flags & ~_KNOWN_FLAGS or info_on_experience:
         raise WireError("bad_flags", f"header flags {flags:#x} on a message of kind {kind}")
     if (s, b) != (sensors, beams):
         raise WireError("bad_shape", f"{s} sensors x {b} beams, expected {sensors} x {beams}")
     _check_count(count)
     info, demo = bool(flags & FLAG_SAMPLE_INFO), bool(flags & FLAG_DEMO)
-    privileged = bool(flags & FLAG_PRIVILEGED)
+    privileged, prev_action = bool(flags & FLAG_PRIVILEGED), bool(flags & FLAG_PREV_ACTION)
     expected = message_bytes(
-        count, sender=sender, sensors=s, beams=b, sample_info=info, demo=demo, privileged=privileged
+        count,
+        sender=sender,
+        sensors=s,
+        beams=b,
+        sample_info=info,
+        demo=demo,
+        privileged=privileged,
+        prev_action=prev_action,
     )
     if len(buf) != expected:
         raise WireError("bad_size", f"{len(buf)} bytes, header implies {expected}")
@@ -424,6 +462,8 @@ def decode(
         columns.append(("demo", np.dtype("u1"), (count,)))
     if privileged:
         columns.append(("can_robot", np.dtype("<f4"), (count, 2)))
+    if prev_action:
+        columns.append(("prev_action", np.dtype("u1"), (count, 2)))
     for name, dtype, shape in columns:
         n_items = int(np.prod(shape))
         arr = np.frombuffer(buf, dtype=dtype, count=n_items, offset=offset).reshape(shape)
@@ -519,6 +559,10 @@ def _validate(a: dict[str, np.ndarray]) -> None:
     if (c := a.get("can_robot")) is not None and (np.abs(c[~np.isnan(c)]) > MAX_CAN_ROBOT_M).any():
         raise WireError(
             "bad_can_robot", f"can_robot holds a coordinate beyond {MAX_CAN_ROBOT_M} m (or inf)"
+        )
+    if (p := a.get("prev_action")) is not None and p.max(initial=0) > PREV_NONE:
+        raise WireError(
+            "bad_prev_action", f"prev_action {int(p.max())} outside 0..{PREV_NONE} (PREV_NONE)"
         )
     if (w := a.get("sample_weight")) is not None and not ((w > 0) & (w <= 1)).all():
         raise WireError("bad_weight", "an importance-sampling weight outside (0, 1]")

@@ -25,7 +25,7 @@ import torch
 from fusionrl.core.config import LearnerConfig
 from fusionrl.learner.rules import Batch
 from fusionrl.learner.step import Learner
-from fusionrl.models import ARCHITECTURES, parameter_count
+from fusionrl.models import ARCHITECTURES, parameter_count, takes_prev_action
 
 _BATCH_SIZE: int = LearnerConfig.model_fields["batch_size"].default
 
@@ -37,11 +37,13 @@ def synthetic_batch(
     demo_share: float = 0.0,
     *,
     privileged: bool = False,
+    prev_action: bool = False,
 ) -> Batch:
     """A fixed random minibatch in metres (URG-04LX range 0.02-5.6 m), 10% terminated, and
     where ``demo_share`` > 0 that share of it marked as demonstrations (at least one); with
     ``privileged`` every row carries the simulator's view of the can (``can_robot``, up to
-    2 m away), as the actors send it to a recipe whose losses read it."""
+    2 m away), as the actors send it to a recipe whose losses read it; with ``prev_action``
+    random previous actions of s and s' (0..7), for a network that reads them."""
     g = torch.Generator().manual_seed(seed)
     b = batch_size
 
@@ -59,6 +61,10 @@ def synthetic_batch(
         truncated=torch.zeros(b, dtype=torch.bool, device=device),
         demo=_demo_marks(b, demo_share, g, device),
         can_robot=((torch.rand(b, 2, generator=g) * 4.0 - 2.0).to(device) if privileged else None),
+        prev_action=torch.randint(0, 8, (b,), generator=g).to(device) if prev_action else None,
+        next_prev_action=(
+            torch.randint(0, 8, (b,), generator=g).to(device) if prev_action else None
+        ),
     )
 
 
@@ -157,7 +163,13 @@ def learner_step(
     cfg = cfg.model_copy(update={"seed": 0})
     learner = Learner(cfg, device=device)
     demos = DEMO_SHARE if cfg.demo_margin_weight > 0 else 0.0
-    batch = synthetic_batch(batch_size, device, demo_share=demos, privileged=cfg.privileged)
+    batch = synthetic_batch(
+        batch_size,
+        device,
+        demo_share=demos,
+        privileged=cfg.privileged,
+        prev_action=cfg.takes_prev_action,
+    )
 
     def update() -> None:
         learner.step(batch)
@@ -201,11 +213,11 @@ def bench_architecture(
     }
     net = online.eval()
     for b in inference_batches:
-        x = synthetic_batch(b, device, seed=1)
+        x = synthetic_batch(b, device, seed=1, prev_action=takes_prev_action(net))
 
         def infer(x: Batch = x) -> None:
             with torch.no_grad():
-                net(x.scans, x.present)
+                net(x.scans, x.present, *(() if x.prev_action is None else (x.prev_action,)))
 
         secs = _rounds(infer, per_round=per_round, rounds=rounds, warmup=warmup // 2, sync=sync)
         result["inference_samples_per_s"][str(b)] = _summary(secs, per_call=b)

@@ -21,8 +21,9 @@ import numpy as np
 import torch
 
 from fusionrl.core.config import ArenaConfig
+from fusionrl.core.spec import PREV_ACTIONS
 from fusionrl.learner.rules import swap_corners
-from fusionrl.models import PairPath
+from fusionrl.models import QNetwork
 
 if TYPE_CHECKING:
     from fusionrl.learner.step import Learner
@@ -86,6 +87,11 @@ def pretrain_bearing(
     scans = torch.from_numpy(states[0]).to(device)
     present = torch.from_numpy(states[1]).to(device)
     can = torch.from_numpy(states[2]).to(device)
+    # a network that reads the previous action gets a random one per row (0..6 or none): the
+    # bearing must be read from the scans whatever was done before
+    takes_prev = bool(getattr(online, "takes_prev_action", False))
+    prev_gen = torch.Generator(device="cpu").manual_seed(seed + 1)
+    prev_all = torch.randint(0, PREV_ACTIONS, (scans.shape[0],), generator=prev_gen).to(device)
     target = can / can.norm(dim=1, keepdim=True).clamp_min(1e-6)  # (cos, sin) of the bearing
     params = [*online.parameters(), *aux.head.parameters()]
     optimizer = torch.optim.Adam(params, lr=lr)
@@ -105,7 +111,8 @@ def pretrain_bearing(
             swap = learner.swap_rows(batch_size)  # the 180-degree symmetry, if the run uses it
             if swap is not None:
                 x, flags = swap_corners(x, swap), swap_corners(flags, swap)
-            feats = cast(PairPath, online).features(x, flags)
+            prev = (prev_all[rows],) if takes_prev else ()
+            feats = cast(QNetwork, online).fc1_input(x, flags, *prev)
             z = torch.nn.functional.linear(feats, fc1.weight, fc1.bias).relu()
             pred = aux.head(z)
             loss = torch.nn.functional.mse_loss(pred, target[rows])

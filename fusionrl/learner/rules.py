@@ -33,7 +33,7 @@ from fusionrl.learner.optimizer import (
     pack_parameters,
     packed,
 )
-from fusionrl.models import PairPath
+from fusionrl.models import PairPath, QNetwork
 
 ROTATE_CW, ROTATE_CCW = ACTIONS.index("rotate_cw"), ACTIONS.index("rotate_ccw")
 
@@ -105,6 +105,10 @@ class Batch:
     # (B, 2) float32: the can in the robot's frame at s, the simulator's privileged view (NaN
     # rows: unknown); None: the batch carries none (wire.Transitions.can_robot)
     can_robot: torch.Tensor | None = None
+    # (B,) int64: the previous actions of s and of s' (0..6, PREV_NONE: an episode's first
+    # state), for a network that reads them; None: the batch carries none
+    prev_action: torch.Tensor | None = None
+    next_prev_action: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.action.shape[0])
@@ -135,6 +139,10 @@ class Batch:
             x = torch.from_numpy(a).to(device=dev, dtype=mm)
             return x.mul_(0.001)  # mm -> m on the device (the copy is 2 bytes/ray)
 
+        prev = None
+        if t.prev_action is not None:
+            prev = torch.from_numpy(np.ascontiguousarray(t.prev_action)).to(dev, torch.int64)
+
         return cls(
             scans=scans(t.scans_mm),
             present=torch.from_numpy(t.present).to(dev, torch.bool),
@@ -153,6 +161,8 @@ class Batch:
                 if t.can_robot is None
                 else torch.from_numpy(np.asarray(t.can_robot, np.float32)).to(dev)
             ),
+            prev_action=None if prev is None else prev[:, 0],
+            next_prev_action=None if prev is None else prev[:, 1],
         )
 
     def to(self, device: torch.device | str) -> Batch:
@@ -163,7 +173,8 @@ class Batch:
     def corners_swapped(self, rows: torch.Tensor) -> Batch:
         """This batch with corner 1's and corner 2's scans and flags swapped on ``rows`` ((B,)
         bool), in s and s' alike: the arena's 180-degree symmetry (``learner.corner_swap_p``).
-        Everything else, the can's place in the robot's frame included, is unchanged."""
+        Everything else, the can's place in the robot's frame and the previous actions
+        included, is unchanged."""
         return replace(
             self,
             scans=swap_corners(self.scans, rows),
@@ -440,6 +451,21 @@ def td_loss(
     return loss, q_taken, td
 
 
+def _prev_inputs(
+    online: nn.Module, batch: Batch
+) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    """The previous actions of s and s' for a network that reads them (None, None otherwise);
+    a ValueError where the network needs them and the batch carries none."""
+    if not getattr(online, "takes_prev_action", False):
+        return None, None
+    if batch.prev_action is None or batch.next_prev_action is None:
+        raise ValueError(
+            f"{getattr(online, 'architecture', 'the network')} reads the previous action, and "
+            "this batch carries none: the actors must record it (learner.architecture)"
+        )
+    return batch.prev_action, batch.next_prev_action
+
+
 def _fc1(online: nn.Module) -> nn.Linear:
     """The first fully connected layer of a Q-network of Table I (every one has it)."""
     return cast(nn.Linear, online.fc1)
@@ -483,7 +509,7 @@ class AuxLoss:
         self.head.to(device)
         self.optimizer = torch.optim.Adam(self.head.parameters(), lr=lr)
         self.batches = int(batches)
-        self._recent: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
+        self._recent: list[tuple[torch.Tensor, ...]] = []
 
     def backward(
         self, online: nn.Module, batch: Batch, tape: object = None
@@ -507,14 +533,16 @@ class AuxLoss:
                 return zero, None
             z = shared.detach().requires_grad_(True)
             return self._fit(self.head(z)[keep], batch.can_robot[keep]), z.grad
+        prev, _next_prev = _prev_inputs(online, batch)
         if bool(keep.any()):
-            self._recent.append((batch.scans[keep], batch.present[keep], batch.can_robot[keep]))
+            rows = (batch.scans[keep], batch.present[keep], batch.can_robot[keep])
+            self._recent.append(rows if prev is None else (*rows, prev[keep]))
             del self._recent[: -self.batches]
         if not self._recent:
             return zero, None
-        scans, present, can = (torch.cat(parts) for parts in zip(*self._recent, strict=True))
+        scans, present, can, *rest = (torch.cat(parts) for parts in zip(*self._recent, strict=True))
         fc1 = _fc1(online)
-        feats = cast(PairPath, online).features(scans, present)
+        feats = cast(QNetwork, online).fc1_input(scans, present, *rest)
         z = torch.nn.functional.linear(feats, fc1.weight, fc1.bias).relu()
         return self._fit(self.head(z), can), None
 
@@ -567,17 +595,22 @@ def dqn_update(
     (no extra device->host copy here); the caller reads it when it sends priorities.
     """
     cfg = cfg or DQNConfig()
+    prev, next_prev = _prev_inputs(online, batch)
     q, q_next_online, tape = online.pair_forward(
-        batch.scans, batch.present, batch.next_scans, batch.next_present
+        batch.scans, batch.present, batch.next_scans, batch.next_present, prev, next_prev
     )
     with torch.no_grad():
         if cfg.advantage_alpha:
+            both = () if prev is None or next_prev is None else (torch.cat((prev, next_prev)),)
             q_target_now, q_next_target = target(
                 torch.cat((batch.scans, batch.next_scans)),
                 torch.cat((batch.present, batch.next_present)),
+                *both,
             ).split(len(batch))
         else:
-            q_next_target = target(batch.next_scans, batch.next_present)
+            q_next_target = target(
+                batch.next_scans, batch.next_present, *(() if next_prev is None else (next_prev,))
+            )
         y = double_dqn_target(
             q_next_online,
             q_next_target,

@@ -26,6 +26,9 @@ from fusionrl.core.fileio import fsync_path, replace_folder, temp_sibling
 from fusionrl.replay.storage import OPTIONAL_FIELDS, TRANSITION_FIELDS, Storage
 
 # 2: the bootstrap_steps field; a format-1 snapshot (one-step transitions) loads with k = 1.
+# Optional fields added since (demo, can_robot_*, prev_action, next_prev_action) need no new
+# format: a snapshot without a field's file loads its OPTIONAL_FIELDS default, and an older build
+# ignores the files and meta keys it does not know.
 SNAPSHOT_FORMAT = 2
 _READABLE_FORMATS = (1, 2)
 MARKER = "COMPLETE"
@@ -85,6 +88,8 @@ def write_snapshot(
         "tail": storage.tail,
         "rows_allocated": storage.rows_allocated,
         "evicted_for_rows": storage.evicted_for_rows,
+        # PREV_NONE is also a stored value, so whether samples carry prev_action is recorded
+        "has_prev_action": storage.has_prev_action,
         "lengths": sizes,
         "written_unix_s": time.time(),
         "extra": extra or {},
@@ -182,6 +187,7 @@ def load_snapshot(path: str | Path, storage: Storage) -> dict[str, Any]:
     storage.evicted_for_rows = int(meta.get("evicted_for_rows", 0))
     storage.has_demos = bool(storage.fields["demo"].any())
     storage.has_privileged = bool((~np.isnan(storage.fields["can_robot_x"])).any())
+    storage.has_prev_action = bool(meta.get("has_prev_action", False))  # absent: older snapshot
     return meta
 
 

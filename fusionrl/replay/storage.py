@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from fusionrl.core.spec import PREV_NONE
 from fusionrl.core.wire import NUM_BEAMS, NUM_SENSORS, Transitions
 
 # Per-transition fields of the transition ring, with their dtypes (row indices come apart).
@@ -46,9 +47,19 @@ TRANSITION_FIELDS: tuple[tuple[str, type], ...] = (
     # NaN where a batch carried none
     ("can_robot_x", np.float32),
     ("can_robot_y", np.float32),
+    # the actions taken just before s and just before s' (wire.Transitions.prev_action, columns
+    # 0 and 1): PREV_NONE where a batch carried none
+    ("prev_action", np.uint8),
+    ("next_prev_action", np.uint8),
 )
 # The fields a batch may lack, and what a slot holds then.
-OPTIONAL_FIELDS = {"demo": False, "can_robot_x": np.nan, "can_robot_y": np.nan}
+OPTIONAL_FIELDS = {
+    "demo": False,
+    "can_robot_x": np.nan,
+    "can_robot_y": np.nan,
+    "prev_action": PREV_NONE,
+    "next_prev_action": PREV_NONE,
+}
 
 # Most episode chains remembered per table; older ones are pruned (they can no longer link).
 _MAX_CHAINS = 65_536
@@ -107,6 +118,9 @@ class Storage:
         self.has_demos = False  # whether any demonstration was ever stored: samples carry demo
         # whether any privileged view was ever stored: samples carry can_robot
         self.has_privileged = False
+        # whether any previous actions were ever stored: samples carry prev_action (snapshots
+        # record it, since PREV_NONE is also a value a batch may carry)
+        self.has_prev_action = False
         self.head = 0
         self.tail = 0
         self.rows_allocated = 0
@@ -188,7 +202,7 @@ class Storage:
         slots = tseq % self.capacity
         self.obs_row[slots] = rows_obs
         self.next_row[slots] = rows_next
-        can = t.can_robot
+        can, prev = t.can_robot, t.prev_action
         for name, _ in TRANSITION_FIELDS:
             if name == "demo":
                 self.fields[name][slots] = t.demo_mask()
@@ -196,12 +210,19 @@ class Storage:
                 # a batch without the view: NaN, written in place (no array per insert)
                 column = np.nan if can is None else can[:, 0 if name.endswith("x") else 1]
                 self.fields[name][slots] = column
+            elif name in ("prev_action", "next_prev_action"):
+                # a batch without them: PREV_NONE, written in place (no array per insert)
+                self.fields[name][slots] = (
+                    PREV_NONE if prev is None else prev[:, 0 if name == "prev_action" else 1]
+                )
             else:
                 self.fields[name][slots] = getattr(t, name)
         if t.demo is not None and t.demo.any():
             self.has_demos = True
         if t.can_robot is not None:
             self.has_privileged = True
+        if t.prev_action is not None:
+            self.has_prev_action = True
         self._remember_chains(t, sender, next_seq)
 
     def _link(self, t: Transitions, sender: str) -> tuple[np.ndarray, np.ndarray]:
@@ -292,6 +313,13 @@ class Storage:
             can_robot=(
                 np.stack((self.fields["can_robot_x"][slots], self.fields["can_robot_y"][slots]), 1)
                 if self.has_privileged
+                else None
+            ),
+            prev_action=(
+                np.stack(
+                    (self.fields["prev_action"][slots], self.fields["next_prev_action"][slots]), 1
+                )
+                if self.has_prev_action
                 else None
             ),
         )

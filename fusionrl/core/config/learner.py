@@ -7,7 +7,12 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from fusionrl.core.config.base import RoleConfig
-from fusionrl.core.spec import ARCHITECTURES, AnyArchitecture, Architecture
+from fusionrl.core.spec import (
+    ARCHITECTURES,
+    PREV_ACTION_ARCHITECTURES,
+    AnyArchitecture,
+    Architecture,
+)
 
 __all__ = ["ARCHITECTURES", "Architecture", "LearnerConfig"]
 
@@ -201,12 +206,23 @@ class LearnerConfig(RoleConfig):
     def _teacher_for_refine(self) -> LearnerConfig:
         if self.mode == "refine" and not self.teacher:
             raise ValueError("mode=refine needs teacher (a late-acc weights file)")
+        if self.mode == "refine" and self.takes_prev_action:
+            raise ValueError(
+                f"architecture={self.architecture}: mode=refine (DropPath, Eq. 3) is for Table "
+                "I's acc-dp; a network that reads the previous action trains in mode dqn"
+            )
         if self.pretrain_bearing_updates and (self.aux_weight <= 0 or self.mode != "dqn"):
             raise ValueError(
                 "pretrain_bearing_updates needs aux_weight > 0 in mode dqn (its head and the aux "
                 "loss that keeps what the pre-training taught)"
             )
         return self
+
+    @property
+    def takes_prev_action(self) -> bool:
+        """The network reads the previous action (late-acc-prev): the actors must send each
+        transition's previous actions of s and s' (``Transitions.prev_action``)."""
+        return self.architecture in PREV_ACTION_ARCHITECTURES
 
     @property
     def privileged(self) -> bool:
