@@ -8,9 +8,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from fusionrl.core.config import ReplayConfig
 from fusionrl.core.keys import Keys
+from fusionrl.core.spec import PREV_NONE
 from fusionrl.core.wire import KIND_EXPERIENCE, Transitions, decode, encode, field_names
 from fusionrl.replay.log import IngestLog, read_segment, segments
 from fusionrl.replay.plausible import Plausibility
@@ -21,12 +23,16 @@ KEYS = Keys("t")
 CHECK = Plausibility(reward_min_per_step=-1.0, reward_max_per_step=0.0, max_episode_steps=100)
 
 
-def message(seq: int, *, n: int = 8, epoch: int = 5) -> bytes:
+def message(seq: int, *, n: int = 8, epoch: int = 5, prev: bool = False) -> bytes:
     t = Transitions.empty(n)
     t.episode_id[:] = seq
     t.episode_step[:] = np.arange(n)
     t.reward[:] = -np.arange(n) / n
     t.scans_mm[:] = (seq * 13 + np.arange(n))[:, None, None] % 5600
+    if prev:  # the previous actions of s and s' (FLAG_PREV_ACTION)
+        t.action[:] = (seq + np.arange(n)) % 7
+        t.prev_action = np.stack((np.roll(t.action, 1), t.action), 1).astype(np.uint8)
+        t.prev_action[0, 0] = PREV_NONE
     return encode(t, kind=KIND_EXPERIENCE, sender="a", seq=seq, epoch=epoch)
 
 
@@ -161,3 +167,29 @@ def test_a_damaged_snapshot_is_set_aside_so_the_good_older_one_is_kept(tmp_path:
     assert st3.restored_from is not None
     assert st3.restored_from.endswith(f"snapshot-{16:016d}")
     assert third.storage.size == third.counters.inserted_transitions == 7 * 8
+
+
+@pytest.mark.parametrize("logged", [False, True])
+def test_the_previous_actions_survive_a_kill_from_the_snapshot_or_the_log(
+    tmp_path: Path, logged: bool
+) -> None:
+    # logged=False: the only messages with previous actions are in the snapshot (its meta says
+    # so); True: only in the log after it (replaying them turns them on)
+    cfg = _cfg(tmp_path)
+    table, log, state = _start(cfg)
+    _ingest(state, "x/a", message(0, prev=not logged))
+    _ingest(state, "x/a", message(1))
+    _snapshot(state)
+    _ingest(state, "x/a", message(2, prev=logged))
+    _ingest(state, "x/a", message(3))
+    rebuilt, relog, _ = _start(cfg)  # SIGKILL before: no final snapshot
+    assert relog.replayed_messages == 2
+    got, want = rebuilt.storage.all(), table.storage.all()
+    assert rebuilt.storage.has_prev_action and table.storage.has_prev_action
+    assert got.prev_action is not None and want.prev_action is not None
+    np.testing.assert_array_equal(got.prev_action, want.prev_action)
+    first = 16 if logged else 0  # the rows of the one message that carried them
+    assert got.prev_action[first, 0] == PREV_NONE and got.prev_action[first + 1, 0] != PREV_NONE
+    plain = np.ones(32, bool)
+    plain[first : first + 8] = False
+    assert (got.prev_action[plain] == PREV_NONE).all()

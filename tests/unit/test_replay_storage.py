@@ -8,10 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fusionrl.core.spec import PREV_NONE
 from fusionrl.core.wire import Transitions
 from fusionrl.replay.snapshot import (
     SnapshotMismatch,
     complete_snapshots,
+    load_snapshot,
     restore_latest,
     write_snapshot,
 )
@@ -232,3 +234,121 @@ def test_snapshot_files_load_without_pickle(tmp_path: Path) -> None:
     path, _ = write_snapshot(st, tmp_path)
     for f in path.glob("*.npy"):
         np.load(f, allow_pickle=False)
+
+
+# ---- the previous actions (wire.Transitions.prev_action) -------------------------------------
+def _prev_of(eid: int, step: int) -> tuple[int, int]:
+    """The previous actions that Episodes' batches would carry: PREV_NONE at step 0, then the
+    action of the step before (Episodes acts (eid + step) % 7)."""
+    return (PREV_NONE if step == 0 else (eid + step - 1) % 7, (eid + step) % 7)
+
+
+def _with_prev(t: Transitions) -> Transitions:
+    pairs = [_prev_of(int(e), int(s)) for e, s in zip(t.episode_id, t.episode_step, strict=True)]
+    t.prev_action = np.array(pairs, dtype=np.uint8).reshape(len(t), 2)
+    return t
+
+
+def test_the_previous_actions_are_stored_and_sampled_through_the_wrap() -> None:
+    eps = Episodes(seed=9, sensors=1, beams=4)
+    st = Storage(10, obs_rows=14, sensors=1, beams=4)
+    assert not st.has_prev_action
+    st.insert(eps.batch(episode_rows(1, 3)))
+    assert st.all().prev_action is None  # none stored yet: samples carry none
+    rows = episode_rows(6, 5, first_eid=10)  # 30 transitions: the table wraps three times
+    for k in range(0, len(rows), 4):
+        st.insert(_with_prev(eps.batch(rows[k : k + 4])))
+        got = st.all()
+        assert got.prev_action is not None and got.prev_action.dtype == np.uint8
+        want = [
+            (PREV_NONE, PREV_NONE) if e < 10 else _prev_of(e, s)
+            for e, s in zip(got.episode_id.tolist(), got.episode_step.tolist(), strict=True)
+        ]
+        assert got.prev_action.tolist() == [list(w) for w in want]
+    assert st.has_prev_action and st.size == 10 and st.head == 23
+    # a draw in any order reads its own rows
+    offsets = np.array([9, 0, 4, 4])
+    part, whole = st.gather(offsets).prev_action, st.all().prev_action
+    assert part is not None and whole is not None
+    np.testing.assert_array_equal(part, whole[offsets])
+    eps.check(st)
+
+
+def test_a_batch_without_previous_actions_after_one_with_them_reads_prev_none() -> None:
+    eps = Episodes(seed=10, sensors=1, beams=4)
+    st = Storage(32, sensors=1, beams=4)
+    st.insert(_with_prev(eps.batch([(0, 0, False), (0, 1, False)])))
+    st.insert(eps.batch([(0, 2, False), (0, 3, True)]))
+    got = st.all().prev_action
+    assert got is not None
+    assert got.tolist() == [[PREV_NONE, 0], [0, 1], [PREV_NONE, PREV_NONE], [PREV_NONE, PREV_NONE]]
+
+
+def test_a_batch_larger_than_a_chunk_keeps_its_previous_actions() -> None:
+    eps = Episodes(seed=11, sensors=1, beams=4)
+    st = Storage(8, sensors=1, beams=4)  # inserted in pieces of at most max_chunk
+    rows = episode_rows(3, 10)
+    assert len(rows) > st.max_chunk
+    st.insert(_with_prev(eps.batch(rows)))
+    got = st.all()
+    assert got.prev_action is not None
+    assert got.prev_action.tolist() == [list(_prev_of(e, s)) for e, s, _ in rows[-8:]]
+
+
+def test_snapshots_keep_the_previous_actions_and_whether_any_were_stored(tmp_path: Path) -> None:
+    eps = Episodes(seed=12, sensors=1, beams=4)
+    st = Storage(16, sensors=1, beams=4)
+    st.insert(eps.batch(episode_rows(1, 3)))
+    st.insert(_with_prev(eps.batch(episode_rows(2, 4, first_eid=5))))
+    path, _ = write_snapshot(st, tmp_path)
+    assert json.loads((path / "meta.json").read_text())["has_prev_action"] is True
+    fresh = Storage(16, sensors=1, beams=4)
+    restore_latest(tmp_path, fresh)
+    assert fresh.has_prev_action
+    restored = fresh.all().prev_action
+    assert restored is not None
+    np.testing.assert_array_equal(restored, st.all().prev_action)
+    for name in ("prev_action", "next_prev_action"):
+        np.testing.assert_array_equal(fresh.fields[name], st.fields[name])
+    # a table whose previous actions are all "none" still carries them: the data alone cannot tell
+    only_none = Storage(16, sensors=1, beams=4)
+    first = eps.batch([(40, 0, True)])
+    first.prev_action = np.full((1, 2), PREV_NONE, np.uint8)
+    only_none.insert(first)
+    path, _ = write_snapshot(only_none, tmp_path / "b")
+    back = Storage(16, sensors=1, beams=4)
+    load_snapshot(path, back)
+    restored = back.all().prev_action
+    assert back.has_prev_action and restored is not None and restored.tolist() == [[7, 7]]
+    # and a table that never held them restores without them
+    plain = Storage(16, sensors=1, beams=4)
+    plain.insert(eps.batch([(41, 0, True)]))
+    path, _ = write_snapshot(plain, tmp_path / "c")
+    back = Storage(16, sensors=1, beams=4)
+    back.has_prev_action = True  # whatever it held before, the snapshot says
+    load_snapshot(path, back)
+    assert not back.has_prev_action and back.all().prev_action is None
+
+
+def test_a_snapshot_from_before_the_previous_actions_loads_them_as_none(tmp_path: Path) -> None:
+    eps = Episodes(seed=13, sensors=1, beams=4)
+    st = Storage(16, sensors=1, beams=4)
+    st.insert(_with_prev(eps.batch(episode_rows(2, 3))))
+    path, _ = write_snapshot(st, tmp_path)
+    meta = json.loads((path / "meta.json").read_text())
+    del meta["has_prev_action"]
+    for name in ("prev_action", "next_prev_action"):
+        del meta["lengths"][name]
+        (path / f"{name}.npy").unlink()
+    (path / "meta.json").write_text(json.dumps(meta))
+    old = Storage(16, sensors=1, beams=4)
+    old.fields["prev_action"][:] = 3  # whatever the table held: the load overwrites it
+    load_snapshot(path, old)
+    assert not old.has_prev_action and old.all().prev_action is None and old.size == 6
+    assert (old.fields["prev_action"] == PREV_NONE).all()
+    assert (old.fields["next_prev_action"] == PREV_NONE).all()
+    eps.check(old)
+    # the table goes on, and a batch that carries them is sampled with them
+    old.insert(_with_prev(eps.batch([(20, 0, False)])))
+    got = old.all().prev_action
+    assert got is not None and got.tolist()[-2:] == [[7, 7], [7, 20 % 7]]

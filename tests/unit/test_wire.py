@@ -281,3 +281,132 @@ def test_fuzz_ack_byte_flips_decode_or_raise_wire_error(pos: int, value: int) ->
         assert exc.reason
     else:
         assert np.isin(acks.status, wire.ACK_STATUSES).all() and len(acks.seq) == len(acks.status)
+
+
+# ---- the previous actions (FLAG_PREV_ACTION) -----------------------------------------------
+def _with_prev(n: int, seed: int = 0) -> Transitions:
+    b = random_batch(n, seed=seed)
+    rng = np.random.default_rng(seed + 1)
+    b.prev_action = rng.integers(0, wire.PREV_NONE + 1, (n, 2)).astype(np.uint8)
+    b.prev_action[0] = (wire.PREV_NONE, b.action[0])  # an episode's first state
+    return b
+
+
+@pytest.mark.parametrize("kind", [KIND_EXPERIENCE, KIND_SAMPLE])
+def test_the_previous_actions_round_trip_alone(kind: int) -> None:
+    batch = _with_prev(6)
+    data = encode(batch, kind=kind, sender="a", seq=1)
+    assert data[7] == wire.FLAG_PREV_ACTION == 0x08
+    assert len(data) == wire.message_bytes(6, sender="a", prev_action=True)
+    assert len(data) == wire.message_bytes(6, sender="a") + 6 * 2
+    _, out = decode(data, expect_kind=kind)
+    assert out.prev_action is not None and out.prev_action.dtype == np.uint8
+    np.testing.assert_array_equal(out.prev_action, batch.prev_action)
+    assert (out.demo, out.can_robot, out.sample_index) == (None, None, None)
+    for name in wire.field_names():
+        np.testing.assert_array_equal(getattr(out, name), getattr(batch, name), err_msg=name)
+    # a message without them is what it always was: flags 0, no extra bytes, none decoded
+    plain = encode(random_batch(6), kind=kind, sender="a", seq=2)
+    assert plain[7] == 0 and len(plain) == wire.message_bytes(6, sender="a")
+    assert decode(plain)[1].prev_action is None
+
+
+def test_the_previous_actions_come_last_beside_every_other_column() -> None:
+    batch = _with_prev(5, seed=3)
+    batch.sample_index = np.arange(5, dtype=np.uint64) + 2**33
+    batch.sample_weight = np.linspace(0.2, 1.0, 5, dtype=np.float32)
+    batch.demo = np.array([True, False, True, False, False])
+    batch.can_robot = np.array([[0.5, -0.5], [np.nan, np.nan], [1, 2], [3, 4], [0, 0]], np.float32)
+    data = encode(batch, kind=KIND_SAMPLE, sender="replay", seq=7)
+    flags = wire.FLAG_SAMPLE_INFO | wire.FLAG_DEMO | wire.FLAG_PRIVILEGED | wire.FLAG_PREV_ACTION
+    assert data[7] == flags == 0x0F
+    kw = {"sample_info": True, "demo": True, "privileged": True}
+    assert len(data) == wire.message_bytes(5, sender="replay", prev_action=True, **kw)
+    assert len(data) == wire.message_bytes(5, sender="replay", **kw) + 5 * 2
+    assert batch.prev_action is not None
+    assert data[-10:] == batch.prev_action.tobytes()  # after can_robot, last
+    _, out = decode(data, expect_kind=KIND_SAMPLE)
+    np.testing.assert_array_equal(out.prev_action, batch.prev_action)
+    np.testing.assert_array_equal(out.can_robot, batch.can_robot)  # NaN row included
+    np.testing.assert_array_equal(out.demo, batch.demo)
+    np.testing.assert_array_equal(out.sample_index, batch.sample_index)
+    np.testing.assert_array_equal(out.sample_weight, batch.sample_weight)
+    # and on experience (no sample info): demo, can_robot, then prev_action
+    batch.sample_index = batch.sample_weight = None
+    _, out = decode(encode(batch, kind=KIND_EXPERIENCE, sender="a", seq=8))
+    np.testing.assert_array_equal(out.prev_action, batch.prev_action)
+    np.testing.assert_array_equal(out.can_robot, batch.can_robot)
+    np.testing.assert_array_equal(out.demo, batch.demo)
+
+
+@pytest.mark.parametrize("column", [0, 1])
+def test_a_previous_action_beyond_prev_none_is_refused(column: int) -> None:
+    batch = _with_prev(3)
+    assert batch.prev_action is not None
+    batch.prev_action[2, column] = wire.PREV_NONE + 1  # 8
+    with pytest.raises(WireError) as info:
+        decode(encode(batch, kind=KIND_EXPERIENCE, sender="a", seq=0))
+    assert info.value.reason == "bad_prev_action"
+    batch.prev_action[2, column] = 255
+    with pytest.raises(WireError) as info:
+        decode(encode(batch, kind=KIND_SAMPLE, sender="a", seq=0))
+    assert info.value.reason == "bad_prev_action"
+    batch.prev_action[2, column] = wire.PREV_NONE  # "none" itself is a value
+    _, out = decode(encode(batch, kind=KIND_EXPERIENCE, sender="a", seq=0))
+    assert out.prev_action is not None and out.prev_action[2, column] == wire.PREV_NONE
+
+
+@pytest.mark.parametrize("bit", [0x10, 0x20, 0x40, 0x80])
+def test_a_flags_byte_with_an_unknown_bit_is_bad_flags(bit: int) -> None:
+    data = bytearray(encode(_with_prev(2), kind=KIND_EXPERIENCE, sender="a", seq=0))
+    data[7] |= bit
+    with pytest.raises(WireError) as info:
+        decode(bytes(data))
+    assert info.value.reason == "bad_flags"
+
+
+def test_the_flag_without_its_bytes_is_bad_size() -> None:
+    data = bytearray(encode(random_batch(3), kind=KIND_EXPERIENCE, sender="a", seq=0))
+    data[7] = wire.FLAG_PREV_ACTION
+    with pytest.raises(WireError) as info:
+        decode(bytes(data))
+    assert info.value.reason == "bad_size"
+    _, out = decode(bytes(data) + bytes([1, 2] * 3))
+    assert out.prev_action is not None and out.prev_action.tolist() == [[1, 2]] * 3
+
+
+def test_concat_fills_parts_without_previous_actions_with_prev_none() -> None:
+    a, b = _with_prev(2, seed=1), random_batch(3, seed=2)
+    assert b.prev_action is None and a.prev_action is not None
+    np.testing.assert_array_equal(b.prev_action_or_none(), np.full((3, 2), 7, np.uint8))
+    both = Transitions.concat([b, a])
+    assert both.prev_action is not None and both.prev_action.dtype == np.uint8
+    assert both.prev_action.shape == (5, 2)
+    assert (both.prev_action[:3] == wire.PREV_NONE).all()
+    np.testing.assert_array_equal(both.prev_action[3:], a.prev_action)
+    np.testing.assert_array_equal(
+        both.select(np.array([4, 0])).prev_action, [a.prev_action[1], [7, 7]]
+    )
+    middle = both.select(slice(1, 3)).prev_action
+    assert middle is not None and middle.tolist() == [[7, 7], [7, 7]]
+    # parts of which none carries them: none
+    assert Transitions.concat([b, random_batch(1)]).prev_action is None
+    assert b.select(slice(0, 2)).prev_action is None
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2000), st.integers(0, 255))
+def test_fuzz_byte_flips_of_a_message_with_every_column(pos: int, value: int) -> None:
+    b = _with_prev(1, seed=pos)
+    b.demo = np.array([True])
+    b.can_robot = np.array([[0.5, -1.0]], np.float32)
+    data = bytearray(encode(b, kind=KIND_EXPERIENCE, sender="act", seq=9))
+    data[pos % len(data)] = value
+    try:
+        _, out = decode(bytes(data))
+    except WireError as exc:
+        assert exc.reason
+    else:
+        assert int(out.action.max()) < wire.NUM_ACTIONS
+        if out.prev_action is not None:
+            assert out.prev_action.shape == (1, 2) and int(out.prev_action.max()) <= wire.PREV_NONE
