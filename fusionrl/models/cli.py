@@ -30,8 +30,10 @@ def export(
     ] = False,
     json_out: JsonOpt = False,
 ) -> None:
-    """Export a weights file to ONNX (inputs scans, present; output q; dynamic batch); the
-    action rule the weights record, if any, goes into the model's metadata (action_rule)."""
+    """Export a weights file to ONNX (inputs scans, present, and prev_action for a network that
+    reads the previous action; output q; dynamic batch); the action rule the weights record, if
+    any, goes into the model's metadata (action_rule), as does needs_prev_action=1 where the
+    network reads the previous action."""
     from fusionrl.models.export import export_onnx
     from fusionrl.models.weights import WeightsError, build, load
 

@@ -1,10 +1,24 @@
-"""ONNX export of any Table I network, with the ``present`` mask as a graph input.
+"""ONNX export of any network, with the ``present`` mask as a graph input.
 
-The graph has two inputs and one output, all with a dynamic batch dimension ``batch``:
+A Table I network's graph has two inputs (:data:`INPUT_NAMES`) and one output, all with a
+dynamic batch dimension ``batch``:
 
     scans    float32 (batch, 3, 128)  ranges in metres
     present  bool    (batch, 3)       (``present_dtype="float"``: float32 0/1, > 0.5 is present)
     q        float32 (batch, 7)       Q-values, ``fusionrl.core.wire`` action order
+
+A network that reads the previous action (``late-acc-prev``,
+``fusionrl.models.networks.takes_prev_action``) has a third input after those two,
+:data:`PREV_INPUT_NAME`:
+
+    prev_action  int64 (batch,)  the action of the step before, 0..6, or 7
+                                 (``fusionrl.core.spec.PREV_NONE``) at an episode's first step
+
+:func:`input_names` gives a network's input names in order. Such a model's ``metadata_props``
+also carry :data:`NEEDS_PREV_KEY` = ``"1"`` (``needs_prev_action``), so that a runtime can tell
+without looking at the inputs; a Table I model has no such key. The graph does not check the
+range, where torch raises: ONNX's OneHot makes a value above 7 all zeros and counts a negative
+one from the end (-1 reads as 7), so a runtime must feed 0..7 itself.
 
 With ``action_rule`` (``fusion export`` passes the weights' own, when they record one:
 ``fusionrl.models.weights``) the model's ``metadata_props`` carry it under the key ``action_rule``,
@@ -26,23 +40,37 @@ import torch
 from torch import nn
 
 from fusionrl.core.action_rule import check_rule
-from fusionrl.models.networks import NUM_BEAMS, NUM_SENSORS
+from fusionrl.core.spec import PREV_NONE
+from fusionrl.models.networks import NUM_BEAMS, NUM_SENSORS, takes_prev_action
 from fusionrl.models.weights import ACTION_RULE_KEY
 
 OPSET = 17
-INPUT_NAMES = ("scans", "present")
+INPUT_NAMES = ("scans", "present")  # a Table I network's inputs
+PREV_INPUT_NAME = "prev_action"  # the third input of a network that reads the previous action
 OUTPUT_NAMES = ("q",)
+NEEDS_PREV_KEY = "needs_prev_action"  # metadata_props: "1" where the model has PREV_INPUT_NAME
+
+
+def input_names(net: nn.Module) -> tuple[str, ...]:
+    """The ONNX inputs of ``net``'s export, in order: :data:`INPUT_NAMES`, then
+    :data:`PREV_INPUT_NAME` for a network that reads the previous action."""
+    return (*INPUT_NAMES, PREV_INPUT_NAME) if takes_prev_action(net) else INPUT_NAMES
 
 
 class _FloatMask(nn.Module):
-    """Wraps a network so the exported ``present`` input is float32 (for runtimes without bool)."""
+    """Wraps a network so the exported ``present`` input is float32 (for runtimes without bool);
+    the previous action, where the network reads one, goes through unchanged."""
 
     def __init__(self, net: nn.Module) -> None:
         super().__init__()
         self.net = net
 
-    def forward(self, scans: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
-        return self.net(scans, present > 0.5)
+    def forward(
+        self, scans: torch.Tensor, present: torch.Tensor, prev_action: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        if prev_action is None:
+            return self.net(scans, present > 0.5)
+        return self.net(scans, present > 0.5, prev_action)
 
 
 def export_onnx(
@@ -55,7 +83,8 @@ def export_onnx(
 ) -> bytes:
     """Export ``net`` (eval mode) to ONNX; write it to ``out`` if given; return the bytes.
     ``action_rule`` (one of ``fusionrl.core.action_rule.ACTION_RULES``; None: none) goes into
-    the model's ``metadata_props`` as ``action_rule``."""
+    the model's ``metadata_props`` as ``action_rule``. A network that reads the previous action
+    gets the input ``prev_action`` and the metadata prop ``needs_prev_action`` = ``"1"``."""
     if present_dtype not in ("bool", "float"):
         raise ValueError(f"present_dtype must be 'bool' or 'float', got {present_dtype!r}")
     if action_rule is not None:
@@ -65,7 +94,13 @@ def export_onnx(
     module: nn.Module = _FloatMask(net) if present_dtype == "float" else net
     scans = torch.rand(2, NUM_SENSORS, NUM_BEAMS)
     present = torch.ones(2, NUM_SENSORS, dtype=torch.bool)
-    example = (scans, present.float() if present_dtype == "float" else present)
+    example: tuple[torch.Tensor, ...] = (
+        scans,
+        present.float() if present_dtype == "float" else present,
+    )
+    names = input_names(net)
+    if PREV_INPUT_NAME in names:
+        example += (torch.tensor([PREV_NONE, 0], dtype=torch.int64),)
     buf = io.BytesIO()
     try:
         with warnings.catch_warnings():
@@ -75,17 +110,20 @@ def export_onnx(
                 module,
                 example,
                 buf,  # type: ignore[arg-type]  # a file object works: the bytes go to it
-                input_names=list(INPUT_NAMES),
+                input_names=list(names),
                 output_names=list(OUTPUT_NAMES),
-                dynamic_axes={"scans": {0: "batch"}, "present": {0: "batch"}, "q": {0: "batch"}},
+                dynamic_axes={name: {0: "batch"} for name in (*names, *OUTPUT_NAMES)},
                 opset_version=opset,
                 dynamo=False,
             )
     finally:
         net.train(was_training)
     data = buf.getvalue()
-    if action_rule is not None:
-        data = with_metadata(data, {ACTION_RULE_KEY: action_rule})
+    props = {} if action_rule is None else {ACTION_RULE_KEY: action_rule}
+    if PREV_INPUT_NAME in names:
+        props[NEEDS_PREV_KEY] = "1"
+    if props:
+        data = with_metadata(data, props)
     if out is not None:
         path = Path(out)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -42,7 +42,7 @@ def q_values(
     (B,) ints 0..7: the previous actions, for a network that reads them (and only for one)."""
     if device is None:
         device = str(next(net.parameters()).device)
-    extra = ()
+    extra: tuple[torch.Tensor, ...] = ()
     if prev_action is not None:
         extra = (torch.as_tensor(np.asarray(prev_action, dtype=np.int64), device=device),)
     with torch.inference_mode():  # no autograd bookkeeping at all (measured ~5% faster)

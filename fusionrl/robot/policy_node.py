@@ -253,7 +253,8 @@ def run_policy_node(
     # ValueError names the file or the rule: before any session opens
     policy = load_policy(weights, config.action_rule)
     log.info("policy %s: %s", weights, policy.describe())
-    episode_ended = threading.Event()  # the plant reported an episode: the rule's memory goes
+    # the plant reported an episode: the rule's memory and the previous action input go
+    episode_ended = threading.Event()
     stop = stop or threading.Event()
     stop_on_signals(stop)
     keys = Keys(zenoh_cfg.run)
@@ -293,7 +294,9 @@ def run_policy_node(
             alive = Members.subscribe(session, keys)
         announcer = Announcer(session, keys, role="policy", ident=ident)
 
-        if policy.rule != "greedy":  # only no-undo remembers: the plant's episodes clear it
+        # no-undo and a network that reads the previous action remember: the plant's episodes
+        # clear it (greedy on a Table I network remembers nothing)
+        if policy.rule != "greedy" or policy.takes_prev_action:
             subs.append(
                 session.declare_subscriber(keys.robot_episode, lambda _sample: episode_ended.set())
             )

@@ -148,22 +148,31 @@ def crosscheck(weights: Path, *, loss: float, seeds: int) -> list[dict[str, floa
     """The robot side's independent-loss cells, without it: ``fusion eval``'s batched rollout
     (fusionrl.evaluation.evaluate) with each corner's scan dropped per step with probability
     ``loss`` (zeros, present False), one summary per seed. Another implementation of the same
-    fault, so it checks the pipeline, and its seeds show the spread of a cell."""
+    fault, so it checks the pipeline, and its seeds show the spread of a cell. Greedy (argmax,
+    ties to the lowest action); a network that reads the previous action gets each row's own
+    choice of the step before, none at the first, as the robot's policy feeds its own."""
     import numpy as np
 
     from fusionrl.evaluation import evaluate, load_configs
-    from fusionrl.models.policy import q_values
+    from fusionrl.models.policy import greedy
     from fusionrl.models.weights import build, load
 
     net = build(load(weights))
     out = []
     for seed in range(seeds):
         rng = np.random.default_rng(seed)
+        # a rollout, not single steps: every call is the next step of every episode (they all
+        # start together), so the greedy policy's per-row memory of its last choice is the
+        # previous action input of a network that reads one (none for a Table I network); a
+        # fresh one per seed
+        choose = greedy(net)
 
-        def act(scans: np.ndarray, present: np.ndarray, rng: Any = rng) -> np.ndarray:
+        def act(
+            scans: np.ndarray, present: np.ndarray, rng: Any = rng, choose: Any = choose
+        ) -> np.ndarray:
             present = present.copy()
             present[:, 1:] &= rng.random((len(scans), 2)) >= loss
-            return q_values(net, scans * present[:, :, None], present).argmax(axis=1)
+            return choose(scans * present[:, :, None], present)
 
         out.append(evaluate(act, configs=load_configs()).summary())
     return out

@@ -41,13 +41,35 @@ def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return save(path, net, architecture="acc-dp", version=1, learner_step=0)
 
 
-@pytest.mark.parametrize("rule", ["greedy", "no-undo"])
+@pytest.fixture(scope="module")
+def prev_weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A late-acc-prev network (it reads the previous action), its one-hot columns of fc1
+    scaled up so that its actions depend on that input: a policy node that fed it wrongly, or
+    forgot to clear it at an episode's end, would act otherwise than fusion eval."""
+    import torch
+
+    from fusionrl.core.spec import PREV_ACTIONS
+    from fusionrl.models import make_q_network
+    from fusionrl.models.weights import save
+
+    path = tmp_path_factory.mktemp("robot") / "late-acc-prev.safetensors"
+    net = make_q_network("late-acc-prev", seed=3)
+    with torch.no_grad():
+        net.fc1.weight[:, -PREV_ACTIONS:] *= 10
+    return save(path, net, architecture="late-acc-prev", version=1, learner_step=0)
+
+
+@pytest.mark.parametrize(
+    ("arch", "rule"), [("acc-dp", "greedy"), ("acc-dp", "no-undo"), ("late-acc-prev", "greedy")]
+)
 def test_fusion_robot_lockstep_runs_episodes_like_fusion_eval(
-    tmp_path: Path, weights: Path, rule: str
+    tmp_path: Path, weights: Path, prev_weights: Path, arch: str, rule: str
 ) -> None:
     from fusionrl.core.config import ArenaConfig
     from fusionrl.evaluation import evaluate, load_configs
 
+    if arch == "late-acc-prev":
+        weights = prev_weights
     out = tmp_path / "record.json"
     done = subprocess.run(
         fusion_argv(
@@ -76,7 +98,7 @@ def test_fusion_robot_lockstep_runs_episodes_like_fusion_eval(
     )
     logs = {p.name: p.read_text()[-2000:] for p in (tmp_path / "logs").glob("*.log")}
     assert done.returncode == 0, (done.stderr, logs)
-    assert "acc-dp · lockstep · 3 starts" in done.stdout
+    assert f"{arch} · lockstep · 3 starts" in done.stdout
     record = json.loads(out.read_text())
     assert record["episodes"] == 3 and record["robot"]["mode"] == "lockstep"
     assert record["robot"]["stalled_episodes"] == 0
