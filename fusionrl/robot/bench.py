@@ -31,7 +31,9 @@ def bench_inference(weights: str | Path, *, calls: int = 2000) -> dict[str, Any]
     torch_policy = TorchPolicy(weights)
     with tempfile.TemporaryDirectory() as tmp:
         onnx_path = Path(tmp) / "policy.onnx"
-        export_onnx(build(load(weights)), onnx_path)
+        loaded = load(weights)
+        # the recorded rule travels with the model, so both runtimes act under the same rule
+        export_onnx(build(loaded), onnx_path, action_rule=loaded.action_rule)
         onnx_policy = OnnxPolicy(onnx_path)
     rng = np.random.default_rng(0)
     scans = (rng.random((calls, 3, 128)) * 5.6).astype(np.float32)

@@ -212,3 +212,21 @@ def test_the_crosscheck_feeds_each_episode_its_own_previous_action(
         blind.append(q_values(net, scans, present, prev_action=np.full(6, PREV_NONE)).argmax(1))
         prev = actions
     assert not np.array_equal(np.stack(got), np.stack(blind))  # the feed mattered
+
+
+def test_the_inference_bench_runs_both_runtimes_under_the_recorded_rule(tmp_path: Path) -> None:
+    from fusionrl.models import make_q_network
+    from fusionrl.models.weights import save
+    from fusionrl.robot.bench import bench_inference
+
+    path = tmp_path / "rule.safetensors"
+    save(
+        path,
+        make_q_network("single", seed=3),
+        architecture="single",
+        version=1,
+        learner_step=1,
+        action_rule="no-undo",
+    )
+    got = bench_inference(path, calls=300)
+    assert got["same_actions"] == 1.0
