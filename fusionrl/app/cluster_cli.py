@@ -80,7 +80,9 @@ def train(
     capacity: Annotated[int | None, typer.Option("--capacity", help="Replay capacity.")] = None,
     architecture: Annotated[
         Architecture | None,
-        typer.Option("--architecture", help="Q-network of Table I (learner and actors)."),
+        typer.Option(
+            "--architecture", help="Q-network of Table I, or late-acc-prev (learner and actors)."
+        ),
     ] = None,
     wall_limit_s: Annotated[
         float | None,

@@ -139,7 +139,10 @@ def bench_learner(
     json_out: JsonOpt = False,
     architecture: Annotated[
         list[Architecture] | None,
-        typer.Option("--architecture", help="Q-network of Table I (repeatable); default all."),
+        typer.Option(
+            "--architecture",
+            help="Q-network of Table I or late-acc-prev (repeatable); default Table I's seven.",
+        ),
     ] = None,
     threads: Annotated[
         int | None,
