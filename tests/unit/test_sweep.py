@@ -130,6 +130,10 @@ def test_options_are_parsed_and_bad_ones_name_the_option() -> None:
     assert parse_models("single,late-acc") == ["single", "late-acc"]
     assert parse_models("late-acc,single") == ["single", "late-acc"]  # Table I's order
     assert len(parse_models("all")) == 7
+    # the variant beside Table I: only when named, after Table I's seven
+    assert "late-acc-prev" not in parse_models("all")
+    assert parse_models("late-acc-prev,all")[-2:] == ["acc-dp", "late-acc-prev"]
+    assert parse_models("late-acc-prev,single") == ["single", "late-acc-prev"]
     with pytest.raises(SweepError, match="--architecture 'late-ac'"):
         parse_models("late-ac")
     assert (default_jobs(1), default_jobs(2), default_jobs(3), default_jobs(16)) == (1, 1, 1, 8)

@@ -73,11 +73,9 @@ def parse_seeds(text: str) -> list[int]:
 def parse_models(text: str) -> list[str]:
     """Comma-separated architectures (Table I's, or a variant such as late-acc-prev), or ``all``
     (Table I's seven); in Table I's order, the variants after."""
-    names = (
-        list(ARCHITECTURES)
-        if text.strip() == "all"
-        else [m.strip() for m in text.split(",") if m.strip()]
-    )
+    names = [m.strip() for m in text.split(",") if m.strip()]
+    if "all" in names:  # all: Table I's seven, beside any variant named with it
+        names = [*ARCHITECTURES, *(m for m in names if m != "all")]
     unknown = [m for m in names if m not in ALL_ARCHITECTURES]
     if unknown or not names:
         raise SweepError(
