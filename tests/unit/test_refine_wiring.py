@@ -207,3 +207,21 @@ def test_learner_in_refine_mode_starts_the_student_from_the_teacher(tmp_path) ->
         )
     assert teacher is not None and not any(p.requires_grad for p in teacher.parameters())
     assert getattr(online, "architecture", "acc-dp") == "acc-dp"
+
+
+def test_the_refinement_loads_over_a_recipe_that_pre_trains_its_dqn_runs() -> None:
+    # a sweep lays one --config over every job: acc-dp's refinement must load over a recipe
+    # whose DQN runs pre-train the trunk on the bearing (it starts from its teacher instead)
+    from pathlib import Path
+
+    from fusionrl.core.config import load_settings
+    from fusionrl.core.config.presets import refine_recipe
+
+    recipe = Path(__file__).parents[2] / "docs/learning/recipes/bearing10k-swap-aux-w10.toml"
+    settings = load_settings(
+        recipe,
+        refine_recipe("teacher.safetensors", data="student", hide_p=0.5, epsilon=0.05),
+        preset="local",
+    )
+    assert settings.learner.mode == "refine" and settings.learner.pretrain_bearing_updates == 0
+    assert not settings.learner.privileged  # no aux loss in a refinement

@@ -126,7 +126,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 # Eq. 3's refinement (Sec. V-C): the learner in mode refine (an acc-dp student initialised from a
 # late-acc teacher, DropPath and ray dropout at their defaults), the actors acting greedily.
 REFINE_RECIPE: dict[str, dict[str, Any]] = {
-    "learner": {"mode": "refine", "architecture": "acc-dp"},
+    # the bearing pre-training is a DQN run's start (the student starts from its teacher)
+    "learner": {"mode": "refine", "architecture": "acc-dp", "pretrain_bearing_updates": 0},
     # the pool is the acting policy's own experience (Sec. V-C), no scripted episodes
     "actor": {"policy": "greedy", "guided_episode_p": 0.0, "guided_rescue_steps": 0},
     # the learning curve on every sensor and on the robot's lidar alone (Fig. 5)
