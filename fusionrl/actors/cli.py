@@ -381,7 +381,10 @@ def _register_actor(app: typer.Typer, bench_app: typer.Typer) -> None:
         ] = None,
         architecture: Annotated[
             Architecture,
-            typer.Option("--architecture", help="Q-network: Table I's, or late-acc-prev."),
+            typer.Option(
+                "--architecture",
+                help="Q-network: Table I's, or a variant (late-acc-prev, single-prev).",
+            ),
         ] = "late-acc",
     ) -> None:
         """Env steps/s of the actor loop without zenoh (env, inference, assembly, encoding)."""

@@ -81,7 +81,7 @@ def train(
     architecture: Annotated[
         Architecture | None,
         typer.Option(
-            "--architecture", help="Q-network of Table I, or late-acc-prev (learner and actors)."
+            "--architecture", help="Q-network of Table I, or a variant (learner and actors)."
         ),
     ] = None,
     wall_limit_s: Annotated[

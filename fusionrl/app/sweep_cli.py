@@ -21,7 +21,7 @@ def sweep_command(
         list[ArchitectureOrAll] | None,
         typer.Option(
             "--architecture",
-            help="A network of Table I or late-acc-prev (repeatable), or all (Table I's seven, "
+            help="A network of Table I or a variant (repeatable), or all (Table I's seven, "
             "the default). acc-dp is refined from the late-acc of the same seed (added when not "
             "listed).",
         ),

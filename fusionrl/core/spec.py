@@ -61,8 +61,9 @@ Architecture = Literal[
 ]
 ARCHITECTURES: Final[tuple[str, ...]] = get_args(Architecture)
 # Networks beside Table I's, for recipes of our own (never part of the reproduction):
-# late-acc-prev is Late (acc) whose fc1 also reads the previous action (docs/learning.md).
-VariantArchitecture = Literal["late-acc-prev"]
+# late-acc-prev and single-prev are Late (acc) and Single whose fc1 also reads the previous
+# action (docs/models.md).
+VariantArchitecture = Literal["late-acc-prev", "single-prev"]
 VARIANT_ARCHITECTURES: Final[tuple[str, ...]] = get_args(VariantArchitecture)
 AnyArchitecture = Literal[Architecture, VariantArchitecture]
 ALL_ARCHITECTURES: Final[tuple[str, ...]] = (*ARCHITECTURES, *VARIANT_ARCHITECTURES)
@@ -73,7 +74,7 @@ ALL_ARCHITECTURES: Final[tuple[str, ...]] = (*ARCHITECTURES, *VARIANT_ARCHITECTU
 PREV_NONE: Final = NUM_ACTIONS
 PREV_ACTIONS: Final = NUM_ACTIONS + 1
 # The architectures that read it (the rest of the system carries it only for them).
-PREV_ACTION_ARCHITECTURES: Final[tuple[str, ...]] = ("late-acc-prev",)
+PREV_ACTION_ARCHITECTURES: Final[tuple[str, ...]] = ("late-acc-prev", "single-prev")
 
 # The newest published weights of a run, in its checkpoint folder (safetensors), and the weights
 # the evaluator scored best (the run's policy when an evaluator ran).

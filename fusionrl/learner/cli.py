@@ -84,7 +84,10 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
         ] = None,
         architecture: Annotated[
             Optional_Architecture,
-            typer.Option("--architecture", help="Q-network: Table I's, or late-acc-prev."),
+            typer.Option(
+                "--architecture",
+                help="Q-network: Table I's, or a variant (late-acc-prev, single-prev).",
+            ),
         ] = None,
         device: DeviceOpt = None,
         ident: Annotated[
@@ -141,7 +144,7 @@ def bench_learner(
         list[Architecture] | None,
         typer.Option(
             "--architecture",
-            help="Q-network of Table I or late-acc-prev (repeatable); default Table I's seven.",
+            help="Q-network of Table I or a variant (repeatable); default Table I's seven.",
         ),
     ] = None,
     threads: Annotated[

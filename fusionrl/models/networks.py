@@ -66,8 +66,12 @@ PARAMETER_COUNTS: dict[str, int] = {
     "late-acc": 272_263,
     "acc-dp": 272_263,
 }
-# Beside Table I: late-acc with fc1 reading the one-hot previous action too (8 x 256 more).
-VARIANT_PARAMETER_COUNTS: dict[str, int] = {"late-acc-prev": 272_263 + PREV_ACTIONS * 256}
+# Beside Table I: late-acc and single with fc1 reading the one-hot previous action too (8 x 256
+# more each).
+VARIANT_PARAMETER_COUNTS: dict[str, int] = {
+    "late-acc-prev": 272_263 + PREV_ACTIONS * 256,
+    "single-prev": 266_887 + PREV_ACTIONS * 256,
+}
 
 
 def _conv(in_ch: int, out_ch: int, groups: int = 1) -> nn.Conv1d:
@@ -485,18 +489,14 @@ class AccDP(LateAcc):
     architecture = "acc-dp"
 
 
-class LateAccPrev(LateAcc):
-    """*late-acc-prev*, a variant beside Table I: *Late (acc)* whose fc1 also reads the previous
-    action, one-hot over :data:`PREV_ACTIONS` entries (the seven actions, then "none" at an
-    episode's first state), after the 1,024 fused features: 1,032 inputs, 2,048 parameters more
-    than *Late (acc)*. A memory of one step, learned: what the no-undo and no-loop rules impose
-    on a Table I network (docs/learning.md). It trains through the generic autograd pass."""
+class ReadsPrevAction(QNetwork):
+    """A variant beside Table I whose fc1 also reads the previous action, one-hot over
+    :data:`PREV_ACTIONS` entries (the seven actions, then "none" at an episode's first state),
+    after its network's features: 8 x 256 parameters more. A memory of one step, learned: what
+    the no-undo and no-loop rules impose on a Table I network (docs/learning.md). Mixed in
+    before the Table I class it extends."""
 
-    architecture = "late-acc-prev"
     takes_prev_action = True
-
-    def __init__(self) -> None:
-        Late.__init__(self, 32 * FEATURE_LEN + PREV_ACTIONS)
 
     def fc1_input(
         self, scans: torch.Tensor, present: torch.Tensor, prev_action: torch.Tensor | None = None
@@ -508,6 +508,28 @@ class LateAccPrev(LateAcc):
         return torch.cat((feats, onehot), dim=1)
 
 
+class LateAccPrev(ReadsPrevAction, LateAcc):
+    """*late-acc-prev*: *Late (acc)* reading the previous action after its 1,024 fused features
+    (fc1 1,032 -> 256). It trains through the generic autograd pass, not late-acc's fused one."""
+
+    architecture = "late-acc-prev"
+
+    def __init__(self) -> None:
+        Late.__init__(self, 32 * FEATURE_LEN + PREV_ACTIONS)
+
+
+class SinglePrev(ReadsPrevAction, Single):
+    """*single-prev*: *Single* reading the previous action after its 1,024 features: the
+    robot's lidar alone with the same memory, the comparator that tells fusion from memory."""
+
+    architecture = "single-prev"
+
+    def __init__(self) -> None:
+        QNetwork.__init__(self, 32 * FEATURE_LEN + PREV_ACTIONS)
+        self.conv1 = _conv(1, 16)
+        self.conv2 = _conv(16, 32)
+
+
 _REGISTRY: dict[str, Callable[[], QNetwork]] = {
     "single": Single,
     "early-small": EarlySmall,
@@ -517,6 +539,7 @@ _REGISTRY: dict[str, Callable[[], QNetwork]] = {
     "late-acc": LateAcc,
     "acc-dp": AccDP,
     "late-acc-prev": LateAccPrev,
+    "single-prev": SinglePrev,
 }
 
 

@@ -46,6 +46,17 @@ def test_the_variant_is_late_acc_with_the_one_hot_previous_action_after_the_feat
     assert torch.allclose(q0, net(scans, present, every))
 
 
+def test_single_prev_reads_the_robots_lidar_and_the_previous_action_only() -> None:
+    net = make_q_network("single-prev", seed=0)
+    assert parameter_count(net) == VARIANT_PARAMETER_COUNTS["single-prev"] == 268_935
+    scans, present = _obs(4, seed=5)
+    prev = torch.tensor([0, 2, 6, PREV_NONE])
+    blind = scans.clone()
+    blind[:, 1:] = 0.0  # the corners' scans change nothing
+    assert torch.equal(net(scans, present, prev), net(blind, present, prev))
+    assert not torch.equal(net(scans, present, prev), net(scans, present, prev.flip(0)))
+
+
 def test_a_network_refuses_a_previous_action_it_does_not_read_and_needs_one_it_does() -> None:
     scans, present = _obs(2)
     prev = torch.tensor([0, PREV_NONE])

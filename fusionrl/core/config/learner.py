@@ -20,8 +20,9 @@ __all__ = ["ARCHITECTURES", "Architecture", "LearnerConfig"]
 class LearnerConfig(RoleConfig):
     architecture: AnyArchitecture = Field(
         "late-acc",
-        description="Q-network: one of Table I's seven, or late-acc-prev (late-acc reading the "
-        "previous action too; a recipe variant, not the reproduction's).",
+        description="Q-network: one of Table I's seven, or a variant beside them, late-acc-prev "
+        "or single-prev (late-acc or single reading the previous action too; not the "
+        "reproduction's).",
     )
     mode: Literal["dqn", "refine"] = Field(
         "dqn", description="dqn: Eq. 2 with double Q-learning; refine: Eq. 3 from a teacher."
@@ -220,7 +221,7 @@ class LearnerConfig(RoleConfig):
 
     @property
     def takes_prev_action(self) -> bool:
-        """The network reads the previous action (late-acc-prev): the actors must send each
+        """The network reads the previous action (late-acc-prev, single-prev): the actors send each
         transition's previous actions of s and s' (``Transitions.prev_action``)."""
         return self.architecture in PREV_ACTION_ARCHITECTURES
 
