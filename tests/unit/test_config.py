@@ -110,3 +110,17 @@ def test_every_recipe_of_docs_learning_loads_over_the_local_preset_as_written(re
 
 def test_the_recipes_are_found() -> None:
     assert len(RECIPES) >= 10 and any(p.stem == "advantage0.9" for p in RECIPES)
+
+
+def test_the_fusion_preset_is_local_with_the_screened_previous_action_recipe() -> None:
+    # docs/learning.md screens the recipe file over --preset local; the preset must train it
+    recipe = Path(__file__).parents[2] / "docs/learning/recipes/bearing10k-swap-aux-w10-prev.toml"
+    screened = load_settings(recipe, {}, preset="local")
+    fusion = load_settings(None, {}, preset="fusion")
+    assert fusion.learner == screened.learner
+    assert (fusion.actor, fusion.replay, fusion.evaluator) == (
+        screened.actor,
+        screened.replay,
+        screened.evaluator,
+    )
+    assert fusion.cluster.wall_limit_s is not None and fusion.cluster.wall_limit_s >= 1_200

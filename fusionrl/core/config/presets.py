@@ -4,6 +4,10 @@
 
 ``local`` is the embedded default of ``fusion train`` / ``make run``: 35,000 updates, about 5
 minutes of training on a 2-core machine (7 minutes with the install and the evaluation).
+``fusion`` is ``local`` with the fusion research's recipe (docs/learning.md, "Fusion that
+fuses"): the network late-acc-prev (late-acc reading the previous action, beside Table I), the
+privileged aux loss, the trunk pre-trained on the can's bearing and the arena's symmetry as
+augmentation; about 10 minutes of training on that machine.
 ``quality`` is the same recipe with 90,000 updates, within 15 minutes on that machine. Under the
 no-undo action rule (``fusionrl.core.action_rule.choose``) their policies grip in about 9 of 10
 unseen starts, greedily in about 7 of 10 (docs/learning.md). ``paper`` is Sec. V exactly.
@@ -17,6 +21,8 @@ from __future__ import annotations
 from typing import Any, Literal
 
 __all__ = [
+    "FUSION_PRESET",
+    "FUSION_RECIPE",
     "LOCAL_PRESET",
     "PAPER_PRESET",
     "PRESETS",
@@ -117,10 +123,26 @@ QUALITY_PRESET: dict[str, dict[str, Any]] = merge_sections(
     },
 )
 
+# The fusion research's recipe over local (docs/learning.md, "Fusion that fuses"; frozen for the
+# registered sweep of docs/results_discussion.md): what each line adds was screened there.
+FUSION_RECIPE: dict[str, dict[str, Any]] = {
+    "learner": {
+        "architecture": "late-acc-prev",  # the previous action as an input (beside Table I)
+        "aux_weight": 10.0,  # the privileged head on fc1's features: the can's bearing
+        "pretrain_bearing_updates": 10_000,  # the trunk fitted to the bearing first
+        "corner_swap_p": 0.5,  # the arena's half-turn symmetry swaps the corner lidars
+    },
+    # the pre-training's 3 minutes come on top of local's training
+    "cluster": {"wall_limit_s": 1_500.0},
+}
+
+FUSION_PRESET: dict[str, dict[str, Any]] = merge_sections(LOCAL_PRESET, FUSION_RECIPE)
+
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "paper": PAPER_PRESET,
     "local": LOCAL_PRESET,
     "quality": QUALITY_PRESET,
+    "fusion": FUSION_PRESET,
 }
 
 # Eq. 3's refinement (Sec. V-C): the learner in mode refine (an acc-dp student initialised from a
