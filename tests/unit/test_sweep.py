@@ -162,6 +162,7 @@ def test_a_sweep_trains_evaluates_and_exports_every_job(tmp_path: Path) -> None:
     for run in ("single-s0", "acc-dp-s1"):
         assert sorted(p.name for p in (out / "runs" / run).iterdir()) == [
             "config.toml",
+            "policy.safetensors",  # every run's delivered weights
             "scalars.jsonl",
             "summary.json",
         ]
@@ -408,7 +409,9 @@ def test_a_teachers_weights_are_kept_with_the_results_for_a_later_sitting(tmp_pa
     run_sweep(plan, execute=FakeFusion(), say=lambda _: None)
     late, student = plan_jobs(plan)
     assert late.kept_weights.read_bytes() == b"weights"  # the fake's best.safetensors
-    assert not (plan.out / "runs" / "acc-dp-s0" / "policy.safetensors").exists()
+    # every run's delivered weights are kept, the refined student's too
+    assert student.kept_weights.is_file()
+    assert student.kept_weights.read_bytes() == student.weights.read_bytes()
     # a new checkout: no work folder, and acc-dp's results not there yet
     shutil.rmtree(plan.work)
     shutil.rmtree(student.exported)

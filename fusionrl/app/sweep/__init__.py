@@ -5,8 +5,8 @@ from the delivered weights of the ``late-acc`` job of the same seed), then ``fus
 four sensor sets, then the run cut down to what the report reads
 (``fusionrl.app.report.export_run``). The layout under ``--out``::
 
-    runs/<model>-s<seed>/                  summary.json, config.toml, scalars.jsonl (exported);
-                                           late-acc's also policy.safetensors (acc-dp's teacher)
+    runs/<model>-s<seed>/                  summary.json, config.toml, scalars.jsonl (exported)
+                                           and policy.safetensors, the delivered weights
     evals/<model>__s<seed>__<sensors>.json the evaluation records (``train_seed`` = seed)
     evals/random__all.json                 the random baseline on the same starts
     starts.json                            the starts, where --starts gave them (else the
@@ -14,9 +14,10 @@ four sensor sets, then the run cut down to what the report reads
     sweep.json                             the plan and each job's state, wall and CPU time
 
 so that ``fusion report --evals OUT/evals --runs OUT/runs`` draws the page from it alone. Full run
-folders (checkpoints, weights, logs) stay under ``--work``; only a teacher's delivered weights
-(late-acc, which acc-dp of the same seed refines from) are kept with the results too, because the
-work folder is not committed and a later sitting, on another checkout, must still refine from them.
+folders (checkpoints, logs) stay under ``--work``; every run's delivered weights are kept with the
+results too, because the work folder is not committed: a later sitting, on another checkout, must
+still refine acc-dp from its late-acc teacher, and ``fusion eval --weights OUT`` evaluates every
+row under another action rule or input (sweeps before 2026-12-25 kept late-acc's alone).
 A late-acc found complete in the results whose weights are in neither place, while acc-dp of its
 seed still has to be refined, is trained again (its results replaced) rather than left unrefinable.
 

@@ -126,7 +126,7 @@ class Job:
 
     @property
     def kept_weights(self) -> Path:
-        """A teacher's delivered weights kept with the exported run (see the module's text)."""
+        """The delivered weights kept with the exported run (see the module's text)."""
         return self.exported / POLICY_FILE
 
     @property
@@ -156,8 +156,9 @@ class KeptPolicy:
 
 
 def kept_policies(results: Path) -> list[KeptPolicy]:
-    """Every delivered policy under a sweep's ``results`` folder (``runs/<run>/policy.safetensors``,
-    today the late-acc teachers'), its model and seed read from the run's ``summary.json``:
+    """Every delivered policy under a sweep's ``results`` folder (``runs/<run>/policy.safetensors``:
+    every run's since 2026-12-25, the late-acc teachers' alone before), its model and seed read
+    from the run's ``summary.json``:
     what ``fusion eval --weights RESULTS`` evaluates on starts the sweep never saw."""
     from fusionrl.evaluation import EvalError
 

@@ -154,8 +154,9 @@ def run_job(
         return False
     _copy_records(job, scratch)
     export_run(job.run_dir, plan.out / "runs")
-    if job.teaches:
-        atomic_write_bytes(job.kept_weights, job.weights.read_bytes())
+    # every job's delivered weights stay with the results: a later sitting evaluates any row
+    # under another rule or input from them, and acc-dp refines from late-acc's
+    atomic_write_bytes(job.kept_weights, job.weights.read_bytes())
     progress.update(job, "done", state="done")
     return True
 
