@@ -18,7 +18,7 @@ from typer.core import TyperGroup
 from typer.testing import CliRunner
 
 from fusionrl.app.cli import PANELS, app
-from fusionrl.core.spec import ARCHITECTURES
+from fusionrl.core.spec import ARCHITECTURES, VARIANT_ARCHITECTURES
 
 WIDE = 400  # no wrapping inside a name in rich's boxes
 
@@ -72,20 +72,21 @@ def _param(path: tuple[str, ...], option: str) -> tuple[Any, Any]:
     return ctx, next(p for p in cmd.params if option in p.opts)
 
 
-def test_completion_offers_the_seven_networks() -> None:
+def test_completion_offers_the_seven_networks_and_the_variants() -> None:
     for path in (("train",), ("eval",), ("learner",), ("bench", "learner")):
         ctx, param = _param(path, "--architecture")
         offered = [c.value for c in param.shell_complete(ctx, "")]
-        assert offered == list(ARCHITECTURES), path
+        assert offered == [*ARCHITECTURES, *VARIANT_ARCHITECTURES], path
     ctx, param = _param(("train",), "--architecture")
     assert [c.value for c in param.shell_complete(ctx, "late-")] == [
         "late-concat",
         "late-conv",
         "late-acc",
+        "late-acc-prev",
     ]
 
 
-def test_the_shell_completion_of_fusion_offers_the_seven_networks() -> None:
+def test_the_shell_completion_of_fusion_offers_the_seven_networks_and_the_variants() -> None:
     result = CliRunner().invoke(
         app,
         [],
@@ -97,7 +98,7 @@ def test_the_shell_completion_of_fusion_offers_the_seven_networks() -> None:
         },
     )
     assert result.exit_code == 0, result.output
-    assert result.output.split() == list(ARCHITECTURES)
+    assert result.output.split() == [*ARCHITECTURES, *VARIANT_ARCHITECTURES]
 
 
 def test_fusion_help_puts_the_commands_in_panels_the_main_job_first() -> None:
