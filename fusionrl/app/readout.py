@@ -22,7 +22,7 @@ import torch
 from fusionrl.arena import VectorArena, world
 from fusionrl.core.config import ArenaConfig
 from fusionrl.core.spec import PREV_NONE
-from fusionrl.models import QNetwork
+from fusionrl.models import QNetwork, takes_prev_action
 
 __all__ = ["Readout", "behind_states", "side_readout"]
 
@@ -82,7 +82,7 @@ def behind_states(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
 def _first_step(net: torch.nn.Module, n: int) -> tuple[torch.Tensor, ...]:
     """The previous-action input of an episode's first state (none), for a network that reads
     it: the states here are starts."""
-    if not getattr(net, "takes_prev_action", False):
+    if not takes_prev_action(net):
         return ()
     return (torch.full((n,), PREV_NONE, dtype=torch.int64),)
 

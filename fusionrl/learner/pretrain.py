@@ -23,7 +23,7 @@ import torch
 from fusionrl.core.config import ArenaConfig
 from fusionrl.core.spec import PREV_ACTIONS
 from fusionrl.learner.rules import swap_corners
-from fusionrl.models import QNetwork
+from fusionrl.models import QNetwork, takes_prev_action
 
 if TYPE_CHECKING:
     from fusionrl.learner.step import Learner
@@ -89,7 +89,7 @@ def pretrain_bearing(
     can = torch.from_numpy(states[2]).to(device)
     # a network that reads the previous action gets a random one per row (0..6 or none): the
     # bearing must be read from the scans whatever was done before
-    takes_prev = bool(getattr(online, "takes_prev_action", False))
+    takes_prev = takes_prev_action(online)
     prev_gen = torch.Generator(device="cpu").manual_seed(seed + 1)
     prev_all = torch.randint(0, PREV_ACTIONS, (scans.shape[0],), generator=prev_gen).to(device)
     target = can / can.norm(dim=1, keepdim=True).clamp_min(1e-6)  # (cos, sin) of the bearing

@@ -33,7 +33,7 @@ from fusionrl.learner.optimizer import (
     pack_parameters,
     packed,
 )
-from fusionrl.models import PairPath, QNetwork
+from fusionrl.models import PairPath, QNetwork, takes_prev_action
 
 ROTATE_CW, ROTATE_CCW = ACTIONS.index("rotate_cw"), ACTIONS.index("rotate_ccw")
 
@@ -456,7 +456,7 @@ def _prev_inputs(
 ) -> tuple[torch.Tensor | None, torch.Tensor | None]:
     """The previous actions of s and s' for a network that reads them (None, None otherwise);
     a ValueError where the network needs them and the batch carries none."""
-    if not getattr(online, "takes_prev_action", False):
+    if not takes_prev_action(online):
         return None, None
     if batch.prev_action is None or batch.next_prev_action is None:
         raise ValueError(
