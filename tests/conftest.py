@@ -86,6 +86,14 @@ def secured_router(passwords: dict[str, str], *extra: str) -> Iterator[str]:
         stop_process(proc)
 
 
+def start_logged(args: list[str], log: Path) -> subprocess.Popen[bytes]:
+    """``fusion ARGS`` as a child process, its stdout and stderr appended to ``log``."""
+    with log.open("ab") as out:
+        return subprocess.Popen(
+            fusion_argv(*args), env=child_env(), stdout=out, stderr=subprocess.STDOUT
+        )
+
+
 def child_env() -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("FUSION_")}
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import child_env, free_port, fusion_argv, stop_process, wait_port
+from conftest import child_env, free_port, fusion_argv, start_logged, stop_process, wait_port
 
 from fusionrl.actors.exploration import EpsilonSchedule
 from fusionrl.arena import world
@@ -133,7 +133,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Run]:
                 session.declare_subscriber(keys.stats_all, on_stats),
             ]
             log = tmp / "processes.log"
-            procs.append(_start(["replay", *common, "--config", str(replay_cfg)], log))
+            procs.append(start_logged(["replay", *common, "--config", str(replay_cfg)], log))
             actors = []
             for index, (envs, steps, extra) in ACTORS.items():
                 cfg = tmp / f"actor-{index}.toml"
@@ -142,7 +142,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Run]:
                     f'{out.weights_path}"\n{extra}'
                 )
                 args = ["actor", *common, "--config", str(cfg), "--index", str(index)]
-                actors.append(_start(args, log))
+                actors.append(start_logged(args, log))
             procs.extend(actors)
             for proc in actors:  # each stops by itself at its budget, after its last put
                 assert proc.wait(180) == 0, log.read_text()[-3000:]
@@ -159,13 +159,6 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Run]:
         for proc in procs:
             stop_process(proc, 20.0)
         stop_process(router)
-
-
-def _start(args: list[str], log: Path) -> subprocess.Popen[bytes]:
-    with log.open("ab") as out:
-        return subprocess.Popen(
-            fusion_argv(*args), env=child_env(), stdout=out, stderr=subprocess.STDOUT
-        )
 
 
 def _episodes(t: Transitions, sender: str) -> dict[tuple[str, int], np.ndarray]:

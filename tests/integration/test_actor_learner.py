@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import child_env, fusion_argv
+from conftest import start_logged
 
 from fusionrl.actors.exploration import annealed_epsilon
 from fusionrl.core.config import ZenohConfig
@@ -86,13 +86,6 @@ class StatsWatch:
         self._sub.undeclare()
 
 
-def _start(args: list[str], log: Path) -> subprocess.Popen[bytes]:
-    with log.open("ab") as out:
-        return subprocess.Popen(
-            fusion_argv(*args), env=child_env(), stdout=out, stderr=subprocess.STDOUT
-        )
-
-
 def _stop_all(procs: list[subprocess.Popen[bytes]]) -> None:
     """SIGTERM to all at once (each stops cleanly), then wait; SIGKILL what hangs."""
     for proc in procs:
@@ -124,10 +117,10 @@ def test_replay_fills_learner_advances_actor_follows_and_resume(
     watch = StatsWatch(session)
     procs: list[subprocess.Popen[bytes]] = []
     try:
-        procs.append(_start(["replay", *common], tmp_path / "replay.log"))
-        learner = _start(learner_args, tmp_path / "learner.log")
+        procs.append(start_logged(["replay", *common], tmp_path / "replay.log"))
+        learner = start_logged(learner_args, tmp_path / "learner.log")
         procs.append(learner)
-        procs.append(_start(["actor", *common, "--index", "0"], tmp_path / "actor.log"))
+        procs.append(start_logged(["actor", *common, "--index", "0"], tmp_path / "actor.log"))
 
         def replay(k: str) -> Any:
             return watch.get("replay", "replay").get(k, 0) or 0
@@ -166,7 +159,7 @@ def test_replay_fills_learner_advances_actor_follows_and_resume(
         learner.wait(10)
         step = int(list_checkpoints(ckpt_dir)[-1].name.split("-")[1])
         assert step > 0
-        procs.append(_start(learner_args, tmp_path / "learner.log"))
+        procs.append(start_logged(learner_args, tmp_path / "learner.log"))
         watch.wait(
             "the restarted learner",
             lambda: (

@@ -15,12 +15,11 @@ from __future__ import annotations
 import subprocess
 import threading
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from conftest import child_env, free_port, fusion_argv, stop_process, wait_port
+from conftest import child_env, free_port, fusion_argv, start_logged, stop_process, wait_port
 
 from fusionrl.core.config import ZenohConfig
 from fusionrl.core.keys import Keys
@@ -98,8 +97,10 @@ def flow(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Transitions
         with open_session(ZenohConfig(run=RUN, connect=(endpoint,))) as session:
             keys = Keys(RUN)
             sub = session.declare_subscriber(keys.experience_all, on_experience)
-            procs.append(_start(["replay", *common, "--config", str(replay_cfg)], log))
-            actor = _start(["actor", *common, "--config", str(actor_cfg), "--index", "0"], log)
+            procs.append(start_logged(["replay", *common, "--config", str(replay_cfg)], log))
+            actor = start_logged(
+                ["actor", *common, "--config", str(actor_cfg), "--index", "0"], log
+            )
             procs.append(actor)
             assert actor.wait(180) == 0, log.read_text()[-3000:]
             with BatchFetcher(session, keys, batch_size=256, batches_per_fetch=1, prefetch=1) as f:
@@ -113,13 +114,6 @@ def flow(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Transitions
         for proc in procs:
             stop_process(proc, 20.0)
         stop_process(router)
-
-
-def _start(args: list[str], log: Path) -> subprocess.Popen[bytes]:
-    with log.open("ab") as out:
-        return subprocess.Popen(
-            fusion_argv(*args), env=child_env(), stdout=out, stderr=subprocess.STDOUT
-        )
 
 
 @pytest.mark.timeout(300)
